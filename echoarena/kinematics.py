@@ -1,0 +1,160 @@
+"""Pinocchio kinematics for an :class:`~echoarena.robots.Embodiment`: batched FK, link poses and an IK solver.
+
+FK is how the two task-space baselines get their conditioning (``ee_pose``: Ctrl-World style absolute poses,
+``ee_delta``: IRASim style ``g[i]⁻¹·g[i+1]``) from the joint chunks policies emit, and how episode logs draw the arm
+in Foxglove. IK is what the twin's scripted experts plan with.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from echoarena.robots import Embodiment
+
+__all__ = ["Kinematics", "IKResult"]
+
+
+@dataclass
+class IKResult:
+    q: np.ndarray  # arm joint positions (the arm's slice of the action vector, without the gripper)
+    converged: bool
+    position_error: float  # metres
+    rotation_error: float  # radians
+    iterations: int
+
+
+class Kinematics:
+    """Forward and inverse kinematics on the embodiment's URDF. Cheap to build; not thread-safe (one per thread)."""
+
+    def __init__(self, embodiment: Embodiment):
+        self.embodiment = embodiment
+        self.model = pin.buildModelFromUrdf(str(embodiment.urdf))
+        self.data = self.model.createData()
+        self._neutral = pin.neutral(self.model)
+        self._joint_q: dict[str, int] = {}
+        self._joint_v: dict[str, int] = {}
+        self._continuous: set[str] = set()
+        for jid in range(1, self.model.njoints):
+            name = self.model.names[jid]
+            self._joint_q[name] = self.model.idx_qs[jid]
+            self._joint_v[name] = self.model.idx_vs[jid]
+            if self.model.nqs[jid] == 2:
+                self._continuous.add(name)
+        self._ee_ids = []
+        for arm in embodiment.arms:
+            missing = [j for j in arm.joints + (arm.gripper.joints if arm.gripper else ()) if j not in self._joint_q]
+            if missing:
+                raise ValueError(f"embodiment {embodiment.name!r}: joints {missing} are not in {embodiment.urdf}")
+            if not self.model.existFrame(arm.ee_frame):
+                raise ValueError(f"embodiment {embodiment.name!r}: frame {arm.ee_frame!r} is not in {embodiment.urdf}")
+            self._ee_ids.append(self.model.getFrameId(arm.ee_frame))
+        self.link_names = [f.name for f in self.model.frames if f.type == pin.FrameType.BODY]
+
+    # -- configuration ----------------------------------------------------------------------------------------
+    def _set(self, q: np.ndarray, joint: str, value: float) -> None:
+        i = self._joint_q[joint]
+        if joint in self._continuous:
+            q[i], q[i + 1] = np.cos(value), np.sin(value)
+        else:
+            q[i] = value
+
+    def configuration(self, action: np.ndarray) -> np.ndarray:
+        """One action vector → Pinocchio's full ``q`` (joints the embodiment does not drive stay at neutral)."""
+        q = self._neutral.copy()
+        for arm, sl, g in self.embodiment.arm_slices():
+            for j, v in zip(arm.joints, action[sl]):
+                self._set(q, j, float(v))
+            if arm.gripper is not None:
+                for j, v in zip(arm.gripper.joints, arm.gripper.to_joints(action[g])):
+                    self._set(q, j, float(v))
+        return q
+
+    def _chunk(self, actions: np.ndarray, check: bool) -> np.ndarray:
+        if check:
+            return self.embodiment.check_actions(actions)
+        a = np.asarray(actions, dtype=np.float64)
+        return a[None] if a.ndim == 1 else a
+
+    # -- forward kinematics -----------------------------------------------------------------------------------
+    def fk_all(self, actions: np.ndarray, *, check: bool = True) -> np.ndarray:
+        """Chunk ``[T, action_dim]`` → end-effector poses ``[T, n_arms, 4, 4]`` in the URDF's base frame."""
+        a = self._chunk(actions, check)
+        out = np.empty((a.shape[0], len(self._ee_ids), 4, 4))
+        for t in range(a.shape[0]):
+            pin.framesForwardKinematics(self.model, self.data, self.configuration(a[t]))
+            for k, fid in enumerate(self._ee_ids):
+                out[t, k] = self.data.oMf[fid].homogeneous
+        return out
+
+    def fk(self, actions: np.ndarray, arm: int = 0, *, check: bool = True) -> np.ndarray:
+        """Chunk ``[T, action_dim]`` → poses ``[T, 4, 4]`` of one arm's end-effector frame."""
+        return self.fk_all(actions, check=check)[:, arm]
+
+    def link_poses(self, actions: np.ndarray, links: list[str] | None = None, *, check: bool = True) -> dict:
+        """``{link: [T, 4, 4]}`` for every body frame (or the ones named): what a 3D viewer needs to draw the arm."""
+        a = self._chunk(actions, check)
+        names = links or self.link_names
+        ids = []
+        for n in names:
+            if not self.model.existFrame(n):
+                raise ValueError(f"link {n!r} is not a frame of {self.embodiment.urdf}")
+            ids.append(self.model.getFrameId(n))
+        out = {n: np.empty((a.shape[0], 4, 4)) for n in names}
+        for t in range(a.shape[0]):
+            pin.framesForwardKinematics(self.model, self.data, self.configuration(a[t]))
+            for n, fid in zip(names, ids):
+                out[n][t] = self.data.oMf[fid].homogeneous
+        return out
+
+    # -- inverse kinematics -----------------------------------------------------------------------------------
+    def ik(
+        self,
+        target: np.ndarray,
+        q0: np.ndarray,
+        *,
+        arm: int = 0,
+        position_only: bool = False,
+        rotation_weight: float = 0.5,
+        max_iters: int = 200,
+        tol_pos: float = 1e-4,
+        tol_rot: float = 1e-3,
+        damping: float = 1e-3,
+    ) -> IKResult:
+        """Damped least squares on the end-effector frame, clamped to joint limits, seeded from ``q0``.
+
+        ``target`` is a 4×4 pose; ``q0`` is the arm's joint vector (no gripper). Error is measured in the frame
+        itself (``log6(current⁻¹·target)``), which keeps the Jacobian and the error in the same frame.
+        """
+        emb = self.embodiment
+        arm_spec, sl, g = emb.arm_slices()[arm]
+        lo_all, hi_all = emb.action_bounds()
+        action = np.clip(np.zeros(emb.action_dim), lo_all, hi_all)  # other arms and grippers: any valid value
+        lo, hi = lo_all[sl], hi_all[sl]
+        q_arm = np.clip(np.asarray(q0, dtype=np.float64).copy(), lo, hi)
+        target_se3 = pin.SE3(np.asarray(target[:3, :3]), np.asarray(target[:3, 3]))
+        fid = self._ee_ids[arm]
+        vcols = [self._joint_v[j] for j in arm_spec.joints]
+        w = np.array([1, 1, 1] + [0 if position_only else rotation_weight] * 3, dtype=np.float64)
+        pos_err = rot_err = np.inf
+        it = 0
+        for it in range(1, max_iters + 1):
+            action[sl] = q_arm
+            q = self.configuration(action)
+            pin.framesForwardKinematics(self.model, self.data, q)
+            current = self.data.oMf[fid]
+            err = pin.log6(current.actInv(target_se3)).vector
+            pos_err = float(np.linalg.norm(target_se3.translation - current.translation))
+            rot_err = float(np.linalg.norm(err[3:]))
+            if pos_err < tol_pos and (position_only or rot_err < tol_rot):
+                return IKResult(q_arm, True, pos_err, rot_err, it)
+            pin.computeJointJacobians(self.model, self.data, q)
+            J = pin.getFrameJacobian(self.model, self.data, fid, pin.ReferenceFrame.LOCAL)[:, vcols]
+            Jw = J * w[:, None]
+            ew = err * w
+            dq = Jw.T @ np.linalg.solve(Jw @ Jw.T + damping * np.eye(6), ew)
+            step = min(1.0, 0.5 / max(np.abs(dq).max(), 1e-12))  # at most 0.5 rad per iteration
+            q_arm = np.clip(q_arm + step * dq, lo, hi)
+        return IKResult(q_arm, False, pos_err, rot_err, it)
