@@ -1,0 +1,1 @@
+"""The HTTP service (FastAPI + uvicorn + pydantic): built by the service issue."""

@@ -1,0 +1,1 @@
+"""Policy adapters (the Policy protocol, family specs, transports, reference policies): built by the arena issue."""
