@@ -1,0 +1,279 @@
+"""Dataset generation from the twin: balanced success/failure episodes per task, or task-agnostic play.
+
+Attempts are numbered; attempt ``k`` of task ``T`` uses layout seed ``seed + k`` and its expert's knobs are a pure
+function of ``(seed, T, k)``. Workers run attempts in parallel, the parent process accepts them *in attempt order*
+(while its class quota — success or failure, judged from simulator state — is open) and commits each accepted
+episode to the dataset at once. So the dataset does not depend on the number of workers, every committed episode
+is complete on disk, and an interrupted run resumes from the state saved beside the data.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import time
+from collections import deque
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from echoarena.data.lerobot_v3 import DatasetWriter, EpisodeData
+from echoarena.twin.tasks import TASKS, get_task
+
+__all__ = ["GenerateConfig", "generate", "run_attempt", "AGNOSTIC"]
+
+AGNOSTIC = "task_agnostic"  # the name under which task-agnostic play is recorded
+AGNOSTIC_INSTRUCTION = "move around the table (task-agnostic play)"
+STATE_FILE = "meta/echoarena_generation.json"
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    tasks: tuple[str, ...]
+    episodes: int  # per task
+    out: Path
+    success_ratio: float | None = 0.5  # None: keep whatever the experts produce
+    seed: int = 0
+    workers: int = 0  # 0: one per CPU core
+    image_size: tuple[int, int] = (96, 96)
+    task_agnostic: bool = False
+    max_attempts_factor: int = 6
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
+        if self.success_ratio is not None and not 0.0 <= self.success_ratio <= 1.0:
+            raise ValueError(f"--success-ratio must be in [0, 1], got {self.success_ratio}")
+        if not self.task_agnostic:
+            for t in self.tasks:
+                get_task(t)
+
+    def key(self, task: str) -> dict:
+        """What must match for a resumed run to continue the same plan."""
+        return {
+            "task": task,
+            "episodes": self.episodes,
+            "success_ratio": self.success_ratio,
+            "seed": self.seed,
+            "image_size": list(self.image_size),
+            "task_agnostic": self.task_agnostic,
+        }
+
+
+def _intends_success(k: int, ratio: float) -> bool:
+    """Spread intended successes evenly through the attempts at the requested ratio (deterministic in k)."""
+    return int((k + 1) * ratio) > int(k * ratio)
+
+
+@dataclass(frozen=True)
+class _Attempt:
+    task: str
+    k: int
+    seed: int
+    intend_success: bool
+    image_size: tuple[int, int]
+    agnostic: bool
+
+
+_ENVS: dict = {}
+
+
+def run_attempt(a: _Attempt) -> dict:
+    """Run one episode in this process (envs are cached per task and image size). Returns arrays + metadata."""
+    from echoarena.twin.env import TwinConfig, TwinEnv
+    from echoarena.twin.experts import RandomMotionExpert, ScriptedExpert, sample_skill
+
+    scene_task = a.task
+    if a.agnostic:  # play happens in the scenes of the real tasks, drawn per attempt
+        names = sorted(TASKS)
+        scene_task = names[a.k % len(names)]
+    key = (scene_task, a.image_size)
+    if key not in _ENVS:
+        _ENVS[key] = TwinEnv(scene_task, TwinConfig(image_size=a.image_size))
+    env = _ENVS[key]
+    t0 = time.perf_counter()
+    obs = env.reset(a.seed)
+    rng = np.random.default_rng([a.seed, a.k, 7])
+    if a.agnostic:
+        expert = RandomMotionExpert(env, seed=int(rng.integers(2**31)), noise=float(rng.uniform(0, 0.01)))
+        skill, mode = {"noise": expert._follower.skill.noise}, "random_motion"
+        steps = env.task.episode_steps
+        instruction = AGNOSTIC_INSTRUCTION
+    else:
+        sk, mode = sample_skill(rng, fail=not a.intend_success)
+        expert = ScriptedExpert(env, sk, seed=int(rng.integers(2**31)))
+        skill, steps, instruction = sk.to_dict(), env.task.episode_steps, env.task.instruction
+    images = {cam: [obs.images[cam]] for cam in env.config.cameras}
+    states, actions = [obs.state], []
+    for _ in range(steps):
+        act = expert.act()
+        actions.append(act)
+        obs = env.step(act)
+        for cam in env.config.cameras:
+            images[cam].append(obs.images[cam])
+        states.append(obs.state)
+    actions.append(actions[-1])  # the final frame's action: hold the last target (see data/lerobot_v3.py)
+    outcome = env.outcome()
+    seconds = time.perf_counter() - t0
+    return {
+        "task": a.task,
+        "k": a.k,
+        "images": {c: np.stack(v) for c, v in images.items()},
+        "state": np.stack(states).astype(np.float32),
+        "action": np.stack(actions).astype(np.float32),
+        "instruction": instruction,
+        "meta": {
+            "seed": a.seed,
+            "attempt": a.k,
+            "scene_task": scene_task,
+            "success": bool(outcome.success) if not a.agnostic else False,
+            "partial_credit": float(outcome.partial_credit) if not a.agnostic else 0.0,
+            "grasped": bool(outcome.stages["grasp"]),
+            "stages": json.dumps(outcome.stages),
+            "skill": json.dumps(skill),
+            "failure_mode": mode,
+            "layout": json.dumps(env.layout),
+        },
+        "seconds": seconds,
+        "view_frames": (steps + 1) * len(env.config.cameras),
+        "pid": os.getpid(),
+    }
+
+
+def _load_state(root: Path) -> dict:
+    p = root / STATE_FILE
+    if not p.exists():
+        return {}
+    try:
+        return json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{p} is corrupt ({e}); delete it to restart the generation plan") from e
+
+
+def _save_state(root: Path, state: dict) -> None:
+    p = root / STATE_FILE
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_suffix(".tmp")
+    tmp.write_text(json.dumps(state, indent=1))
+    os.replace(tmp, p)
+
+
+def generate(cfg: GenerateConfig, *, progress: bool = True) -> dict:
+    """Generate (or resume) the dataset described by ``cfg``; returns a summary with throughput numbers."""
+    from echoarena.twin.env import TwinConfig
+
+    from echoarena import robots
+
+    emb = robots.get("panda")
+    twin_cfg = TwinConfig(image_size=cfg.image_size)
+    writer = DatasetWriter(
+        cfg.out,
+        fps=int(twin_cfg.control_hz),
+        robot_type="panda",
+        cameras=twin_cfg.cameras,
+        image_size=cfg.image_size,
+        state_names=emb.action_names,
+        action_names=emb.action_names,
+    )
+    state = _load_state(cfg.out)
+    tasks = [AGNOSTIC] if cfg.task_agnostic else list(cfg.tasks)
+    workers = cfg.workers or os.cpu_count() or 1
+    summary: dict = {"out": str(cfg.out), "workers": workers, "tasks": {}}
+    ctx = mp.get_context("spawn")  # a fresh interpreter per worker: no inherited EGL contexts
+    pool = ctx.Pool(workers) if workers > 1 else None
+    t_wall = time.perf_counter()
+    busy: dict[int, float] = {}
+    view_frames = 0
+    try:
+        for task in tasks:
+            st = state.get(task)
+            if st is not None and st["key"] != cfg.key(task):
+                raise ValueError(
+                    f"{cfg.out} already holds a {task!r} generation with settings {st['key']}, not {cfg.key(task)}; "
+                    "use a new --out folder or the same settings to resume"
+                )
+            st = st or {"key": cfg.key(task), "next_attempt": 0, "accepted": {"success": 0, "failure": 0, "all": 0}}
+            quota = _quota(cfg)
+            done = lambda: _full(st["accepted"], quota)  # noqa: E731
+            max_attempts = cfg.max_attempts_factor * cfg.episodes
+            bar = _progress(total=cfg.episodes, initial=st["accepted"]["all"], desc=task, enabled=progress)
+            pending: deque = deque()
+            k = st["next_attempt"]
+            window = 2 * workers
+            while not done():
+                while len(pending) < window and k < max_attempts:
+                    att = _Attempt(task, k, cfg.seed + k,
+                                   _intends_success(k, 0.5 if cfg.success_ratio is None else cfg.success_ratio),
+                                   tuple(cfg.image_size), cfg.task_agnostic)
+                    pending.append(pool.apply_async(run_attempt, (att,)) if pool else _Ready(run_attempt(att)))
+                    k += 1
+                if not pending:
+                    break
+                r = pending.popleft().get()
+                busy[r["pid"]] = busy.get(r["pid"], 0.0) + r["seconds"]
+                view_frames += r["view_frames"]
+                cls = "success" if r["meta"]["success"] else "failure"
+                if cfg.task_agnostic or cfg.success_ratio is None or st["accepted"][cls] < quota[cls]:
+                    writer.add_episode(
+                        EpisodeData(images=r["images"], state=r["state"], action=r["action"],
+                                    task=r["instruction"], extra={"twin_task": task, **r["meta"]})
+                    )
+                    st["accepted"][cls] += 1
+                    st["accepted"]["all"] += 1
+                    bar.update(1)
+                st["next_attempt"] = r["k"] + 1
+                state[task] = st
+                _save_state(cfg.out, state)
+            bar.close()
+            if not done():
+                raise RuntimeError(
+                    f"task {task!r}: after {max_attempts} attempts only {st['accepted']} episodes were accepted "
+                    f"(wanted {quota}); the experts rarely produce this outcome — change --success-ratio"
+                )
+            summary["tasks"][task] = dict(st["accepted"], attempts=st["next_attempt"])
+    finally:
+        if pool:
+            pool.close()
+            pool.join()
+    wall = time.perf_counter() - t_wall
+    summary.update(
+        episodes_in_dataset=writer.num_episodes,
+        wall_seconds=round(wall, 2),
+        view_frames_rendered=view_frames,
+        view_frames_per_second_total=round(view_frames / wall, 1) if wall > 0 and view_frames else None,
+        view_frames_per_second_per_process=round(view_frames / sum(busy.values()), 1) if busy else None,
+    )
+    return summary
+
+
+def _quota(cfg: GenerateConfig) -> dict:
+    if cfg.task_agnostic or cfg.success_ratio is None:
+        return {"all": cfg.episodes}
+    s = int(round(cfg.episodes * cfg.success_ratio))
+    return {"success": s, "failure": cfg.episodes - s, "all": cfg.episodes}
+
+
+def _full(accepted: dict, quota: dict) -> bool:
+    return all(accepted[k] >= v for k, v in quota.items())
+
+
+class _Ready:
+    def __init__(self, value):
+        self.value = value
+
+    def get(self):
+        return self.value
+
+
+def _progress(total: int, initial: int, desc: str, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, desc=desc, unit="ep", disable=not enabled, dynamic_ncols=True)
+
+
+def config_dict(cfg: GenerateConfig) -> dict:
+    d = asdict(cfg)
+    d["out"] = str(cfg.out)
+    return d

@@ -1,0 +1,116 @@
+"""The MuJoCo twin: determinism, tasks, the rubrics computed from state, and the experts' skill knobs."""
+
+import numpy as np
+import pytest
+
+from echoarena.twin.env import HOME_Q, TwinConfig, TwinEnv
+from echoarena.twin.experts import RandomMotionExpert, ScriptedExpert, Skill
+from echoarena.twin.tasks import TASKS, Outcome, get_task
+
+
+def run(env, expert):
+    while not env.done:
+        obs = env.step(expert.act())
+    return obs
+
+
+def test_at_least_four_tasks_with_instructions():
+    assert len(TASKS) >= 4
+    for t in TASKS.values():
+        assert t.instruction and t.episode_steps % 15 == 0
+
+
+def test_same_seed_same_frames_different_seed_different_layout():
+    cfg = TwinConfig(image_size=(48, 64))
+    a, b = TwinEnv("pick_place_red", cfg), TwinEnv("pick_place_red", cfg)
+    o1, o2 = a.reset(5), b.reset(5)
+    assert o1.images["side"].shape == (48, 64, 3) and set(o1.images) == {"side", "wrist"}
+    for cam in o1.images:
+        np.testing.assert_array_equal(o1.images[cam], o2.images[cam])
+    e1, e2 = ScriptedExpert(a, Skill(noise=0.01), seed=1), ScriptedExpert(b, Skill(noise=0.01), seed=1)
+    for _ in range(12):
+        o1, o2 = a.step(e1.act()), b.step(e2.act())
+    for cam in o1.images:
+        np.testing.assert_array_equal(o1.images[cam], o2.images[cam])
+    np.testing.assert_array_equal(o1.state, o2.state)
+    other = TwinEnv("pick_place_red", cfg).reset(6)
+    assert not np.array_equal(other.images["side"], TwinEnv("pick_place_red", cfg).reset(5).images["side"])
+    c = TwinEnv("pick_place_red", TwinConfig(render=False))
+    c.reset(6)
+    assert c.layout["poses"] != a.layout["poses"]
+
+
+def test_joint_position_tracking_is_tight():
+    env = TwinEnv("pick_place_red", TwinConfig(render=False))
+    env.reset(0)
+    target = HOME_Q + np.array([0.2, 0.1, -0.1, 0.15, 0.1, -0.1, 0.2])
+    for _ in range(5):
+        obs = env.step(np.r_[target, 1.0])
+    assert np.abs(obs.state[:7] - target).max() < 1e-3
+
+
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_clean_expert_succeeds_and_scores_full_credit(task):
+    env = TwinEnv(task, TwinConfig(render=False))
+    env.reset(11)
+    run(env, ScriptedExpert(env, Skill(), seed=0))
+    out = env.outcome()
+    assert out.success, out.stages
+    assert out.partial_credit == 1.0 and out.score("binary") == 1.0 and out.score("grasp_success") == 1.0
+
+
+def test_failure_knobs_fail_with_the_right_partial_credit():
+    env = TwinEnv("pick_place_red", TwinConfig(render=False))
+    # A grasp 5 cm off misses the cube: at most the reach stage.
+    env.reset(2)
+    run(env, ScriptedExpert(env, Skill(grasp_offset=0.05), seed=0))
+    assert not env.outcome().success and not env.outcome().stages["grasp"]
+    # Placing 12 cm off the plate: reached and grasped, not completed.
+    env.reset(2)
+    run(env, ScriptedExpert(env, Skill(place_offset=0.12), seed=0))
+    o = env.outcome()
+    assert o.stages["grasp"] and not o.success and o.score("grasp_success") == 0.5
+    # A slow arm runs out of time.
+    env.reset(2)
+    run(env, ScriptedExpert(env, Skill(speed=0.4), seed=0))
+    assert not env.outcome().success
+    # The wrong object: nothing of the task's rubric.
+    env.reset(2)
+    run(env, ScriptedExpert(env, Skill(wrong_target=True), seed=0))
+    assert env.outcome().partial_credit <= 0.25
+
+
+def test_random_motion_moves_the_arm_within_limits():
+    env = TwinEnv("both_cubes_plate", TwinConfig(render=False))
+    env.reset(0)
+    ex = RandomMotionExpert(env, seed=3)
+    states = [env.step(ex.act()).state for _ in range(40)]
+    spread = np.ptp(np.array(states)[:, :7], axis=0)
+    assert spread.max() > 0.3  # it really moves
+    assert env.outcome().partial_credit <= 0.75
+
+
+def test_rubrics():
+    o = Outcome()
+    o.stages.update(reach_source=True, grasp=True)
+    assert o.partial_credit == 0.5 and o.score("grasp_success") == 0.5 and o.score("binary") == 0.0
+    with pytest.raises(ValueError, match="unknown rubric"):
+        o.score("nope")
+
+
+def test_bad_input_is_refused_clearly():
+    with pytest.raises(KeyError, match="unknown task 'fly'.*pick_place_red"):
+        get_task("fly")
+    with pytest.raises(ValueError, match="image_size"):
+        TwinConfig(image_size=(4, 4))
+    with pytest.raises(ValueError, match="control_hz"):
+        TwinConfig(control_hz=7)
+    env = TwinEnv("pick_place_red", TwinConfig(render=False))
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.r_[HOME_Q, 1.0])
+    env.reset(0)
+    with pytest.raises(ValueError, match=r"action\[0\]\[0\].*finite"):
+        env.step(np.r_[np.nan, HOME_Q[1:], 1.0])
+    with pytest.raises(ValueError, match="panda_joint4"):
+        env.step(np.r_[HOME_Q[:3], 0.5, HOME_Q[4:], 1.0])
+    assert env.t == 0  # refused actions did not advance the episode
