@@ -1,0 +1,223 @@
+"""LeRobot v3.0 datasets: round trip, generation (balanced, resumable, interrupted), clips, bad input."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from echoarena.data.clips import ClipSampler
+from echoarena.data.lerobot_v3 import DatasetError, DatasetWriter, EpisodeData, LeRobotV3Dataset
+from echoarena.twin.generate import GenerateConfig, generate
+
+SIZE = (32, 48)
+
+
+def _writer(root, **kw):
+    names = [f"j{i}" for i in range(3)]
+    return DatasetWriter(root, fps=10, robot_type="test", cameras=("side", "wrist"), image_size=SIZE,
+                         state_names=names, action_names=names, **kw)
+
+
+def _episode(rng, T=12, task="do it"):
+    # Smooth images so H.264 at crf 18 reproduces them closely.
+    y, x = np.mgrid[: SIZE[0], : SIZE[1]]
+    imgs = {c: np.stack([np.stack([(x * 4 + t * 9 + o) % 256, (y * 5) % 256, np.full_like(x, 40 + t * 10)], -1)
+                         for t in range(T)]).astype(np.uint8) for o, c in ((0, "side"), (80, "wrist"))}
+    return EpisodeData(images=imgs, state=rng.normal(size=(T, 3)).astype(np.float32),
+                       action=rng.normal(size=(T, 3)).astype(np.float32), task=task,
+                       extra={"success": bool(rng.random() < 0.5), "partial_credit": 0.75, "seed": 3})
+
+
+def test_round_trip_and_append(tmp_path):
+    rng = np.random.default_rng(0)
+    w = _writer(tmp_path / "ds")
+    eps = [_episode(rng, 12, "a"), _episode(rng, 9, "b")]
+    for e in eps:
+        w.add_episode(e)
+    w2 = _writer(tmp_path / "ds")  # reopen and append
+    eps.append(_episode(rng, 7, "a"))
+    w2.add_episode(eps[-1])
+    ds = LeRobotV3Dataset(tmp_path / "ds")
+    assert len(ds) == 3 and ds.num_frames == 28 and ds.tasks == ["a", "b"]
+    assert ds.info["total_frames"] == 28 and ds.info["splits"] == {"train": "0:3"}
+    for i, e in enumerate(eps):
+        back = ds.episode(i)
+        np.testing.assert_array_equal(back.state, e.state)
+        np.testing.assert_array_equal(back.action, e.action)
+        assert back.task == e.task and back.extra["partial_credit"] == 0.75
+        for c in ("side", "wrist"):
+            err = np.abs(back.images[c].astype(int) - e.images[c]).mean(axis=(1, 2, 3))
+            shifted = np.abs(back.images[c][1:].astype(int) - e.images[c][:-1]).mean(axis=(1, 2, 3))
+            assert err.max() < 6.0 and (err[1:] < shifted).all()  # lossy, but every frame is the right frame
+    # Global frame index is contiguous across episodes, as LeRobot requires.
+    idx = np.concatenate([pq.read_table(p).column("index").to_numpy()
+                          for p in sorted((tmp_path / "ds/data").glob("*/*.parquet"))])
+    np.testing.assert_array_equal(idx, np.arange(28))
+    stats = ds.stats()
+    assert stats["observation.images.side"]["mean"][0][0][0] > 0 and stats["action"]["count"] == [28]
+    assert np.allclose(stats["observation.state"]["mean"], np.concatenate([e.state for e in eps]).mean(0), atol=1e-6)
+
+
+def test_bad_input_is_named(tmp_path):
+    rng = np.random.default_rng(1)
+    with pytest.raises(DatasetError, match="meta/info.json is missing"):
+        LeRobotV3Dataset(tmp_path)
+    (tmp_path / "junk").mkdir()
+    (tmp_path / "junk/file.txt").write_text("x")
+    with pytest.raises(DatasetError, match="not empty and is not a dataset"):
+        _writer(tmp_path / "junk")
+    w = _writer(tmp_path / "ds")
+    bad = _episode(rng)
+    bad.action[2, 1] = np.nan
+    with pytest.raises(ValueError, match="action contains NaN"):
+        w.add_episode(bad)
+    bad = _episode(rng)
+    bad.images["side"] = bad.images["side"][:, :8]
+    with pytest.raises(ValueError, match=r"images\['side'\]"):
+        w.add_episode(bad)
+    w.add_episode(_episode(rng))
+    # Different features cannot be appended to an existing dataset.
+    names = ["a", "b"]
+    with pytest.raises(DatasetError, match="other features"):
+        DatasetWriter(tmp_path / "ds", fps=10, robot_type="t", cameras=("side",), image_size=SIZE,
+                      state_names=names, action_names=names)
+    # A corrupt video names its file.
+    mp4 = next((tmp_path / "ds/videos/observation.images.wrist").glob("*/*.mp4"))
+    mp4.write_bytes(mp4.read_bytes()[:200])
+    ds = LeRobotV3Dataset(tmp_path / "ds")
+    with pytest.raises(DatasetError, match=r"file-000\.mp4"):
+        ds.video(0, "wrist")
+    ds.video(0, "side")  # the other camera is fine
+    with pytest.raises(KeyError, match="camera 'top' is not in this dataset"):
+        ds.video(0, "top")
+
+
+def test_generate_balanced_and_clips(tmp_path):
+    cfg = GenerateConfig(tasks=("pick_place_red",), episodes=4, out=tmp_path / "ds", workers=1, image_size=SIZE)
+    summary = generate(cfg, progress=False)
+    assert summary["tasks"]["pick_place_red"]["success"] == 2 and summary["tasks"]["pick_place_red"]["failure"] == 2
+    assert summary["view_frames_per_second_total"] > 0
+    ds = LeRobotV3Dataset(tmp_path / "ds")
+    assert sum(r["success"] for r in ds.episodes) == 2 and len(ds) == 4
+    for r in ds.episodes:  # labels are the twin's judgement, and the scene can be rebuilt from the seed
+        assert r["partial_credit"] == 1.0 if r["success"] else r["partial_credit"] < 1.0
+        assert json.loads(r["layout"])["poses"]
+    clips = ClipSampler(ds, clip_len=16, stride=15)
+    assert len(clips) == 4 * 5  # 76 frames → starts 0, 15, ..., 60
+    c = clips[3]
+    assert c.frames["side"].shape == (16, *SIZE, 3) and c.actions.shape == (15, 8) and c.state.shape == (16, 8)
+    # Action i of a clip leads to frame i + 1: the measured joints at frame i + 1 track it closely.
+    assert np.abs(c.state[1:, :7] - c.actions[:, :7]).max() < 0.05
+    # Same plan, more episodes: refused (the saved plan differs), with the fix in the message.
+    with pytest.raises(ValueError, match="use a new --out folder"):
+        generate(GenerateConfig(tasks=("pick_place_red",), episodes=6, out=tmp_path / "ds", workers=1,
+                                image_size=SIZE), progress=False)
+
+
+def test_task_agnostic_generation(tmp_path):
+    cfg = GenerateConfig(tasks=(), episodes=2, out=tmp_path / "play", workers=1, image_size=SIZE,
+                         task_agnostic=True)
+    generate(cfg, progress=False)
+    ds = LeRobotV3Dataset(tmp_path / "play")
+    assert len(ds) == 2 and all(r["failure_mode"] == "random_motion" for r in ds.episodes)
+    assert len({r["scene_task"] for r in ds.episodes}) == 2
+
+
+def test_interrupted_generation_keeps_complete_episodes_and_resumes(tmp_path):
+    out = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "echoarena", "twin", "generate", "--task", "push_blue_target", "--episodes", "6",
+           "--out", str(out), "--workers", "2", "--image-size", "32x48", "--quiet"]
+    env = dict(os.environ, MUJOCO_GL="egl")
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        files = list((out / "meta/episodes").glob("*/*.parquet")) if out.exists() else []
+        if len(files) >= 2:
+            break
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)  # no chance to clean up
+    proc.wait()
+    partial = LeRobotV3Dataset(out)
+    n = len(partial)
+    assert 2 <= n < 6
+    for i in range(n):  # every committed episode is complete and decodes
+        for cam in partial.cameras:
+            assert len(partial.video(i, cam)) == partial.episodes[i]["length"]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    ds = LeRobotV3Dataset(out)
+    assert len(ds) == 6 and sum(r["success"] for r in ds.episodes) == 3
+    # The resumed dataset is the one an uninterrupted run makes: same attempts, same order.
+    ref = tmp_path / "ref"
+    generate(GenerateConfig(tasks=("push_blue_target",), episodes=6, out=ref, workers=1, image_size=(32, 48)),
+             progress=False)
+    ref_ds = LeRobotV3Dataset(ref)
+    assert [r["seed"] for r in ds.episodes] == [r["seed"] for r in ref_ds.episodes]
+    np.testing.assert_array_equal(ds.arrays(5)["action"], ref_ds.arrays(5)["action"])
+    shutil.rmtree(ref)
+
+
+def test_cli_errors_are_one_line(tmp_path):
+    env = dict(os.environ, MUJOCO_GL="egl")
+    r = subprocess.run([sys.executable, "-m", "echoarena", "data", "info", str(tmp_path)], capture_output=True,
+                       text=True, env=env)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "meta/info.json is missing" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "echoarena", "twin", "generate", "--task", "fly", "--episodes", "1",
+                        "--out", str(tmp_path / "x")], capture_output=True, text=True, env=env)
+    assert r.returncode == 2 and "unknown task 'fly'" in r.stderr and not (tmp_path / "x").exists()
+    r = subprocess.run([sys.executable, "-m", "echoarena", "twin", "tasks"], capture_output=True, text=True, env=env)
+    names = [line.split("\t")[0] for line in r.stdout.splitlines()]
+    assert names[:4] == ["pick_place_red", "stack_green_yellow", "push_blue_target", "both_cubes_plate"]
+
+
+def _lerobot_python() -> str | None:
+    try:
+        import lerobot  # noqa: F401
+
+        return sys.executable
+    except ImportError:
+        pass
+    py = os.environ.get("ECHOARENA_LEROBOT_PYTHON")
+    return py if py and Path(py).exists() else None
+
+
+LOAD_WITH_LEROBOT = r"""
+import sys, json, numpy as np
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+ds = LeRobotDataset("local/echoarena", root=sys.argv[1], video_backend="pyav")
+out = {"len": len(ds), "episodes": ds.meta.total_episodes}
+last = ds[len(ds) - 1]
+out["task"] = last["task"]
+out["shape"] = list(last["observation.images.side"].shape)
+out["pixel_mean"] = float(last["observation.images.side"].mean())
+out["state"] = last["observation.state"].tolist()
+out["success"] = [bool(v) for v in ds.meta.episodes["success"]]
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.skipif(_lerobot_python() is None,
+                    reason="lerobot is not installed (set ECHOARENA_LEROBOT_PYTHON to a python that has it)")
+def test_dataset_loads_in_lerobot(tmp_path):
+    out = tmp_path / "ds"
+    generate(GenerateConfig(tasks=("stack_green_yellow",), episodes=2, out=out, workers=1, image_size=(32, 48)),
+             progress=False)
+    r = subprocess.run([_lerobot_python(), "-c", LOAD_WITH_LEROBOT, str(out)], capture_output=True, text=True,
+                       env=dict(os.environ, HF_HUB_OFFLINE="1"), timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    ours = LeRobotV3Dataset(out)
+    assert got["len"] == ours.num_frames and got["episodes"] == 2
+    assert got["task"] == "stack the green cube on the yellow cube" and got["shape"] == [3, 32, 48]
+    last = ours.video(1, "side")[-1]
+    assert abs(got["pixel_mean"] - last.mean() / 255.0) < 1e-3
+    np.testing.assert_allclose(got["state"], ours.arrays(1)["observation.state"][-1], atol=1e-6)
+    assert got["success"] == [bool(r["success"]) for r in ours.episodes]
