@@ -32,11 +32,20 @@ def run_demo(out: Path, image_size: tuple[int, int] = (96, 96), seed: int = 0) -
     out.mkdir(parents=True, exist_ok=True)
     emb = robots.get("panda")
     cfg = TwinConfig(image_size=image_size)
-    writer = DatasetWriter(out / "dataset", fps=int(cfg.control_hz), robot_type="panda", cameras=cfg.cameras,
-                           image_size=image_size, state_names=emb.action_names, action_names=emb.action_names)
+    writer = DatasetWriter(
+        out / "dataset",
+        fps=int(cfg.control_hz),
+        robot_type="panda",
+        cameras=cfg.cameras,
+        image_size=image_size,
+        state_names=emb.action_names,
+        action_names=emb.action_names,
+    )
     summary: dict = {"output": str(out.resolve()), "tasks": {}}
-    print(f"EchoArena demo: one scripted-expert episode per twin task ({len(TASKS)} tasks), "
-          f"{image_size[0]}x{image_size[1]} views")
+    print(
+        f"EchoArena demo: one scripted-expert episode per twin task ({len(TASKS)} tasks), "
+        f"{image_size[0]}x{image_size[1]} views"
+    )
     for name, task in TASKS.items():
         t0 = time.perf_counter()
         with TwinEnv(task, cfg) as env:
@@ -55,20 +64,39 @@ def run_demo(out: Path, image_size: tuple[int, int] = (96, 96), seed: int = 0) -
             outcome = env.outcome()
         seconds = time.perf_counter() - t0
         images = {c: np.stack(v) for c, v in frames.items()}
-        writer.add_episode(EpisodeData(images=images, state=np.stack(states), action=np.stack(actions, dtype=np.float32),
-                                       task=task.instruction, extra={"twin_task": name, "seed": seed,
-                                                                     **{k: v for k, v in outcome.to_dict().items()
-                                                                        if k in ("success", "partial_credit", "grasped")}}))
-        sheet = np.concatenate([np.concatenate([images[c][t] for c in cfg.cameras], axis=1)
-                                for t in range(0, len(states), 15)], axis=0)
+        writer.add_episode(
+            EpisodeData(
+                images=images,
+                state=np.stack(states),
+                action=np.stack(actions, dtype=np.float32),
+                task=task.instruction,
+                extra={
+                    "twin_task": name,
+                    "seed": seed,
+                    **{k: v for k, v in outcome.to_dict().items() if k in ("success", "partial_credit", "grasped")},
+                },
+            )
+        )
+        sheet = np.concatenate(
+            [np.concatenate([images[c][t] for c in cfg.cameras], axis=1) for t in range(0, len(states), 15)], axis=0
+        )
         Image.fromarray(sheet).save(out / f"{name}.png")
-        summary["tasks"][name] = {"instruction": task.instruction, **outcome.to_dict(), "steps": task.episode_steps,
-                                  "seconds": round(seconds, 2), "contact_sheet": f"{name}.png"}
-        print(f"  {name:22s} success={outcome.success!s:5s} partial={outcome.partial_credit:.2f} "
-              f"({task.episode_steps} steps, {seconds:.1f} s)  \"{task.instruction}\"")
+        summary["tasks"][name] = {
+            "instruction": task.instruction,
+            **outcome.to_dict(),
+            "steps": task.episode_steps,
+            "seconds": round(seconds, 2),
+            "contact_sheet": f"{name}.png",
+        }
+        print(
+            f"  {name:22s} success={outcome.success!s:5s} partial={outcome.partial_credit:.2f} "
+            f'({task.episode_steps} steps, {seconds:.1f} s)  "{task.instruction}"'
+        )
     ds = LeRobotV3Dataset(out / "dataset")
     summary["dataset"] = {"path": str((out / "dataset").resolve()), "episodes": len(ds), "frames": ds.num_frames}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    print(f"wrote {out.resolve()}/: dataset/ (LeRobot v3.0, {len(ds)} episodes, {ds.num_frames} frames), "
-          f"one contact sheet per task (*.png), summary.json")
+    print(
+        f"wrote {out.resolve()}/: dataset/ (LeRobot v3.0, {len(ds)} episodes, {ds.num_frames} frames), "
+        f"one contact sheet per task (*.png), summary.json"
+    )
     return summary

@@ -65,10 +65,10 @@ class Kinematics:
         """One action vector → Pinocchio's full ``q`` (joints the embodiment does not drive stay at neutral)."""
         q = self._neutral.copy()
         for arm, sl, g in self.embodiment.arm_slices():
-            for j, v in zip(arm.joints, action[sl]):
+            for j, v in zip(arm.joints, action[sl], strict=True):
                 self._set(q, j, float(v))
             if arm.gripper is not None:
-                for j, v in zip(arm.gripper.joints, arm.gripper.to_joints(action[g])):
+                for j, v in zip(arm.gripper.joints, arm.gripper.to_joints(action[g]), strict=True):
                     self._set(q, j, float(v))
         return q
 
@@ -105,7 +105,7 @@ class Kinematics:
         out = {n: np.empty((a.shape[0], 4, 4)) for n in names}
         for t in range(a.shape[0]):
             pin.framesForwardKinematics(self.model, self.data, self.configuration(a[t]))
-            for n, fid in zip(names, ids):
+            for n, fid in zip(names, ids, strict=True):
                 out[n][t] = self.data.oMf[fid].homogeneous
         return out
 

@@ -241,7 +241,8 @@ def from_urdf(
 ) -> Embodiment:
     """A single-arm embodiment from any URDF: every actuated joint is an arm joint; the end effector defaults to the
     last frame of the kinematic tree. Grippers need an explicit :class:`Gripper`, so none is guessed here."""
-    from echoarena.urdf import actuated_joints as urdf_actuated_joints, last_frame as urdf_last_frame
+    from echoarena.urdf import actuated_joints as urdf_actuated_joints
+    from echoarena.urdf import last_frame as urdf_last_frame
 
     urdf = Path(urdf).resolve()
     joints = tuple(urdf_actuated_joints(urdf))
@@ -295,8 +296,14 @@ def _ensure_builtins() -> None:
             arms=(
                 Arm(
                     "right",
-                    ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
-                     "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"),
+                    (
+                        "shoulder_pan_joint",
+                        "shoulder_lift_joint",
+                        "elbow_joint",
+                        "wrist_1_joint",
+                        "wrist_2_joint",
+                        "wrist_3_joint",
+                    ),
                     "tool0",
                 ),
             ),
@@ -330,13 +337,17 @@ def _ensure_builtins() -> None:
                     "right",
                     tuple(f"right_{j}" for j in ("s0", "s1", "e0", "e1", "w0", "w1", "w2")),
                     "right_gripper",
-                    Gripper(("r_gripper_l_finger_joint", "r_gripper_r_finger_joint"), (0.0, 0.0), (0.020833, -0.020833)),
+                    Gripper(
+                        ("r_gripper_l_finger_joint", "r_gripper_r_finger_joint"), (0.0, 0.0), (0.020833, -0.020833)
+                    ),
                 ),
                 Arm(
                     "left",
                     tuple(f"left_{j}" for j in ("s0", "s1", "e0", "e1", "w0", "w1", "w2")),
                     "left_gripper",
-                    Gripper(("l_gripper_l_finger_joint", "l_gripper_r_finger_joint"), (0.0, 0.0), (0.020833, -0.020833)),
+                    Gripper(
+                        ("l_gripper_l_finger_joint", "l_gripper_r_finger_joint"), (0.0, 0.0), (0.020833, -0.020833)
+                    ),
                 ),
             ),
             cameras=("head", "right_wrist", "left_wrist"),

@@ -20,7 +20,9 @@ ARM_OFFSET = {"right": 0, "left": 50}
 JOINTS, GRIPPER, EE_POS, EE_ROT6D = slice(0, 10), 10, slice(30, 33), slice(33, 39)
 
 
-def to_unified(emb: Embodiment, vector: np.ndarray, ee_poses: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def to_unified(
+    emb: Embodiment, vector: np.ndarray, ee_poses: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Embodiment vectors ``[..., action_dim]`` (+ optional poses ``[..., n_arms, 4, 4]``) → ``(unified, mask)``."""
     v = np.asarray(vector, dtype=np.float64)
     if v.shape[-1] != emb.action_dim:
@@ -58,7 +60,9 @@ def from_unified(emb: Embodiment, unified: np.ndarray) -> np.ndarray:
     return out
 
 
-def pad_views(images: dict[str, np.ndarray], expected: list[str], shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+def pad_views(
+    images: dict[str, np.ndarray], expected: list[str], shape: tuple[int, ...]
+) -> tuple[np.ndarray, np.ndarray]:
     """Stack the views a policy expects in its order; a view the robot lacks is zeros with mask False."""
     stack = np.zeros((len(expected),) + tuple(shape), dtype=np.uint8)
     mask = np.zeros(len(expected), dtype=bool)

@@ -66,9 +66,7 @@ def joint_limits(urdf: Path) -> dict[str, tuple[float, float]]:
 def actuated_joints(urdf: Path) -> list[str]:
     """Actuated joints that are not mimics, in file order."""
     return [
-        j.get("name")
-        for j in _tree(Path(urdf)).iter("joint")
-        if j.get("type") in _ACTUATED and j.find("mimic") is None
+        j.get("name") for j in _tree(Path(urdf)).iter("joint") if j.get("type") in _ACTUATED and j.find("mimic") is None
     ]
 
 

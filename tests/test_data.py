@@ -22,18 +22,34 @@ SIZE = (32, 48)
 
 def _writer(root, **kw):
     names = [f"j{i}" for i in range(3)]
-    return DatasetWriter(root, fps=10, robot_type="test", cameras=("side", "wrist"), image_size=SIZE,
-                         state_names=names, action_names=names, **kw)
+    return DatasetWriter(
+        root,
+        fps=10,
+        robot_type="test",
+        cameras=("side", "wrist"),
+        image_size=SIZE,
+        state_names=names,
+        action_names=names,
+        **kw,
+    )
 
 
 def _episode(rng, T=12, task="do it"):
     # Smooth images so H.264 at crf 18 reproduces them closely.
     y, x = np.mgrid[: SIZE[0], : SIZE[1]]
-    imgs = {c: np.stack([np.stack([(x * 4 + t * 9 + o) % 256, (y * 5) % 256, np.full_like(x, 40 + t * 10)], -1)
-                         for t in range(T)]).astype(np.uint8) for o, c in ((0, "side"), (80, "wrist"))}
-    return EpisodeData(images=imgs, state=rng.normal(size=(T, 3)).astype(np.float32),
-                       action=rng.normal(size=(T, 3)).astype(np.float32), task=task,
-                       extra={"success": bool(rng.random() < 0.5), "partial_credit": 0.75, "seed": 3})
+    imgs = {
+        c: np.stack(
+            [np.stack([(x * 4 + t * 9 + o) % 256, (y * 5) % 256, np.full_like(x, 40 + t * 10)], -1) for t in range(T)]
+        ).astype(np.uint8)
+        for o, c in ((0, "side"), (80, "wrist"))
+    }
+    return EpisodeData(
+        images=imgs,
+        state=rng.normal(size=(T, 3)).astype(np.float32),
+        action=rng.normal(size=(T, 3)).astype(np.float32),
+        task=task,
+        extra={"success": bool(rng.random() < 0.5), "partial_credit": 0.75, "seed": 3},
+    )
 
 
 def test_round_trip_and_append(tmp_path):
@@ -58,8 +74,9 @@ def test_round_trip_and_append(tmp_path):
             shifted = np.abs(back.images[c][1:].astype(int) - e.images[c][:-1]).mean(axis=(1, 2, 3))
             assert err.max() < 6.0 and (err[1:] < shifted).all()  # lossy, but every frame is the right frame
     # Global frame index is contiguous across episodes, as LeRobot requires.
-    idx = np.concatenate([pq.read_table(p).column("index").to_numpy()
-                          for p in sorted((tmp_path / "ds/data").glob("*/*.parquet"))])
+    idx = np.concatenate(
+        [pq.read_table(p).column("index").to_numpy() for p in sorted((tmp_path / "ds/data").glob("*/*.parquet"))]
+    )
     np.testing.assert_array_equal(idx, np.arange(28))
     stats = ds.stats()
     assert stats["observation.images.side"]["mean"][0][0][0] > 0 and stats["action"]["count"] == [28]
@@ -87,8 +104,15 @@ def test_bad_input_is_named(tmp_path):
     # Different features cannot be appended to an existing dataset.
     names = ["a", "b"]
     with pytest.raises(DatasetError, match="other features"):
-        DatasetWriter(tmp_path / "ds", fps=10, robot_type="t", cameras=("side",), image_size=SIZE,
-                      state_names=names, action_names=names)
+        DatasetWriter(
+            tmp_path / "ds",
+            fps=10,
+            robot_type="t",
+            cameras=("side",),
+            image_size=SIZE,
+            state_names=names,
+            action_names=names,
+        )
     # A corrupt video names its file.
     mp4 = next((tmp_path / "ds/videos/observation.images.wrist").glob("*/*.mp4"))
     mp4.write_bytes(mp4.read_bytes()[:200])
@@ -118,13 +142,14 @@ def test_generate_balanced_and_clips(tmp_path):
     assert np.abs(c.state[1:, :7] - c.actions[:, :7]).max() < 0.05
     # Same plan, more episodes: refused (the saved plan differs), with the fix in the message.
     with pytest.raises(ValueError, match="use a new --out folder"):
-        generate(GenerateConfig(tasks=("pick_place_red",), episodes=6, out=tmp_path / "ds", workers=1,
-                                image_size=SIZE), progress=False)
+        generate(
+            GenerateConfig(tasks=("pick_place_red",), episodes=6, out=tmp_path / "ds", workers=1, image_size=SIZE),
+            progress=False,
+        )
 
 
 def test_task_agnostic_generation(tmp_path):
-    cfg = GenerateConfig(tasks=(), episodes=2, out=tmp_path / "play", workers=1, image_size=SIZE,
-                         task_agnostic=True)
+    cfg = GenerateConfig(tasks=(), episodes=2, out=tmp_path / "play", workers=1, image_size=SIZE, task_agnostic=True)
     generate(cfg, progress=False)
     ds = LeRobotV3Dataset(tmp_path / "play")
     assert len(ds) == 2 and all(r["failure_mode"] == "random_motion" for r in ds.episodes)
@@ -133,8 +158,24 @@ def test_task_agnostic_generation(tmp_path):
 
 def test_interrupted_generation_keeps_complete_episodes_and_resumes(tmp_path):
     out = tmp_path / "ds"
-    cmd = [sys.executable, "-m", "echoarena", "twin", "generate", "--task", "push_blue_target", "--episodes", "6",
-           "--out", str(out), "--workers", "2", "--image-size", "32x48", "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "echoarena",
+        "twin",
+        "generate",
+        "--task",
+        "push_blue_target",
+        "--episodes",
+        "6",
+        "--out",
+        str(out),
+        "--workers",
+        "2",
+        "--image-size",
+        "32x48",
+        "--quiet",
+    ]
     env = dict(os.environ, MUJOCO_GL="egl")
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     deadline = time.time() + 240
@@ -157,8 +198,9 @@ def test_interrupted_generation_keeps_complete_episodes_and_resumes(tmp_path):
     assert len(ds) == 6 and sum(r["success"] for r in ds.episodes) == 3
     # The resumed dataset is the one an uninterrupted run makes: same attempts, same order.
     ref = tmp_path / "ref"
-    generate(GenerateConfig(tasks=("push_blue_target",), episodes=6, out=ref, workers=1, image_size=(32, 48)),
-             progress=False)
+    generate(
+        GenerateConfig(tasks=("push_blue_target",), episodes=6, out=ref, workers=1, image_size=(32, 48)), progress=False
+    )
     ref_ds = LeRobotV3Dataset(ref)
     assert [r["seed"] for r in ds.episodes] == [r["seed"] for r in ref_ds.episodes]
     np.testing.assert_array_equal(ds.arrays(5)["action"], ref_ds.arrays(5)["action"])
@@ -167,11 +209,28 @@ def test_interrupted_generation_keeps_complete_episodes_and_resumes(tmp_path):
 
 def test_cli_errors_are_one_line(tmp_path):
     env = dict(os.environ, MUJOCO_GL="egl")
-    r = subprocess.run([sys.executable, "-m", "echoarena", "data", "info", str(tmp_path)], capture_output=True,
-                       text=True, env=env)
+    r = subprocess.run(
+        [sys.executable, "-m", "echoarena", "data", "info", str(tmp_path)], capture_output=True, text=True, env=env
+    )
     assert r.returncode == 2 and "Traceback" not in r.stderr and "meta/info.json is missing" in r.stderr
-    r = subprocess.run([sys.executable, "-m", "echoarena", "twin", "generate", "--task", "fly", "--episodes", "1",
-                        "--out", str(tmp_path / "x")], capture_output=True, text=True, env=env)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "echoarena",
+            "twin",
+            "generate",
+            "--task",
+            "fly",
+            "--episodes",
+            "1",
+            "--out",
+            str(tmp_path / "x"),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
     assert r.returncode == 2 and "unknown task 'fly'" in r.stderr and not (tmp_path / "x").exists()
     r = subprocess.run([sys.executable, "-m", "echoarena", "twin", "tasks"], capture_output=True, text=True, env=env)
     names = [line.split("\t")[0] for line in r.stdout.splitlines()]
@@ -204,14 +263,22 @@ print(json.dumps(out))
 """
 
 
-@pytest.mark.skipif(_lerobot_python() is None,
-                    reason="lerobot is not installed (set ECHOARENA_LEROBOT_PYTHON to a python that has it)")
+@pytest.mark.skipif(
+    _lerobot_python() is None, reason="lerobot is not installed (set ECHOARENA_LEROBOT_PYTHON to a python that has it)"
+)
 def test_dataset_loads_in_lerobot(tmp_path):
     out = tmp_path / "ds"
-    generate(GenerateConfig(tasks=("stack_green_yellow",), episodes=2, out=out, workers=1, image_size=(32, 48)),
-             progress=False)
-    r = subprocess.run([_lerobot_python(), "-c", LOAD_WITH_LEROBOT, str(out)], capture_output=True, text=True,
-                       env=dict(os.environ, HF_HUB_OFFLINE="1"), timeout=600)
+    generate(
+        GenerateConfig(tasks=("stack_green_yellow",), episodes=2, out=out, workers=1, image_size=(32, 48)),
+        progress=False,
+    )
+    r = subprocess.run(
+        [_lerobot_python(), "-c", LOAD_WITH_LEROBOT, str(out)],
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, HF_HUB_OFFLINE="1"),
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     got = json.loads(r.stdout.strip().splitlines()[-1])
     ours = LeRobotV3Dataset(out)

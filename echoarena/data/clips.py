@@ -31,8 +31,14 @@ class Clip:
 class ClipSampler:
     """Enumerates (episode, start) windows and decodes each episode's videos once (small LRU cache)."""
 
-    def __init__(self, dataset: LeRobotV3Dataset | str, clip_len: int = 16, stride: int = 1,
-                 episodes: list[int] | None = None, cache_episodes: int = 8):
+    def __init__(
+        self,
+        dataset: LeRobotV3Dataset | str,
+        clip_len: int = 16,
+        stride: int = 1,
+        episodes: list[int] | None = None,
+        cache_episodes: int = 8,
+    ):
         self.ds = dataset if isinstance(dataset, LeRobotV3Dataset) else LeRobotV3Dataset(dataset)
         if clip_len < 2:
             raise ValueError(f"clip_len must be at least 2 (1 conditioning + predicted frames), got {clip_len}")

@@ -109,8 +109,13 @@ def _aggregate(stats: list[dict]) -> dict:
     w = counts.reshape((-1,) + (1,) * (arr["mean"].ndim - 1))
     mean = (arr["mean"] * w).sum(0) / total
     var = ((arr["std"] ** 2 + (arr["mean"] - mean) ** 2) * w).sum(0) / total
-    out = {"min": arr["min"].min(0).tolist(), "max": arr["max"].max(0).tolist(), "mean": mean.tolist(),
-           "std": np.sqrt(var).tolist(), "count": [int(total)]}
+    out = {
+        "min": arr["min"].min(0).tolist(),
+        "max": arr["max"].max(0).tolist(),
+        "mean": mean.tolist(),
+        "std": np.sqrt(var).tolist(),
+        "count": [int(total)],
+    }
     for k in stats[0]:
         if k.startswith("q"):
             out[k] = ((arr[k] * w).sum(0) / total).tolist()
@@ -163,20 +168,38 @@ def _tasks_table(tasks: list[str]) -> pa.Table:
     """meta/tasks.parquet as pandas writes it: the task string is the (named-less) index, task_index the column."""
     pandas_meta = {
         "index_columns": ["__index_level_0__"],
-        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
-                            "metadata": {"encoding": "UTF-8"}}],
+        "column_indexes": [
+            {
+                "name": None,
+                "field_name": None,
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": {"encoding": "UTF-8"},
+            }
+        ],
         "columns": [
-            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64",
-             "metadata": None},
-            {"name": None, "field_name": "__index_level_0__", "pandas_type": "unicode", "numpy_type": "object",
-             "metadata": None},
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
+            {
+                "name": None,
+                "field_name": "__index_level_0__",
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": None,
+            },
         ],
         "attributes": {},
         "creator": {"library": "pyarrow", "version": pa.__version__},
         "pandas_version": "2.2.3",
     }
-    t = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()),
-                  "__index_level_0__": pa.array(tasks, pa.string())})
+    t = pa.table(
+        {"task_index": pa.array(range(len(tasks)), pa.int64()), "__index_level_0__": pa.array(tasks, pa.string())}
+    )
     return t.replace_schema_metadata({"pandas": json.dumps(pandas_meta)})
 
 
@@ -217,14 +240,28 @@ class DatasetWriter:
         self.root = Path(root)
         self.fps, self.codec, self.crf = int(fps), codec, crf
         h, w = image_size
-        video_info = {"video.height": h, "video.width": w, "video.codec": "h264" if "264" in codec else codec,
-                      "video.pix_fmt": "yuv420p", "video.is_depth_map": False, "video.fps": self.fps,
-                      "video.channels": 3, "has_audio": False}
+        video_info = {
+            "video.height": h,
+            "video.width": w,
+            "video.codec": "h264" if "264" in codec else codec,
+            "video.pix_fmt": "yuv420p",
+            "video.is_depth_map": False,
+            "video.fps": self.fps,
+            "video.channels": 3,
+            "has_audio": False,
+        }
         features = {
             "observation.state": {"dtype": "float32", "shape": [len(state_names)], "names": list(state_names)},
             "action": {"dtype": "float32", "shape": [len(action_names)], "names": list(action_names)},
-            **{IMAGE_KEY_PREFIX + c: {"dtype": "video", "shape": [h, w, 3], "names": ["height", "width", "channels"],
-                                      "info": dict(video_info)} for c in cameras},
+            **{
+                IMAGE_KEY_PREFIX + c: {
+                    "dtype": "video",
+                    "shape": [h, w, 3],
+                    "names": ["height", "width", "channels"],
+                    "info": dict(video_info),
+                }
+                for c in cameras
+            },
             "timestamp": {"dtype": "float32", "shape": [1], "names": None},
             "frame_index": {"dtype": "int64", "shape": [1], "names": None},
             "episode_index": {"dtype": "int64", "shape": [1], "names": None},
@@ -277,7 +314,11 @@ class DatasetWriter:
         for p in list(self.root.glob("**/.*")):
             if p.is_file():
                 p.unlink()
-        for pattern in ("data/chunk-*/file-*.parquet", "videos/*/chunk-*/file-*.mp4", "meta/episodes/chunk-*/*.parquet"):
+        for pattern in (
+            "data/chunk-*/file-*.parquet",
+            "videos/*/chunk-*/file-*.mp4",
+            "meta/episodes/chunk-*/*.parquet",
+        ):
             for p in self.root.glob(pattern):
                 idx = int(p.parent.name.split("-")[1]) * CHUNKS_SIZE + int(p.stem.split("-")[1])
                 if idx >= n:
@@ -288,13 +329,19 @@ class DatasetWriter:
         T = ep.length
         feats = self.info["features"]
         if ep.action.shape != (T, feats["action"]["shape"][0]):
-            raise ValueError(f"action: expected shape [{T}, {feats['action']['shape'][0]}], got {list(ep.action.shape)}")
+            raise ValueError(
+                f"action: expected shape [{T}, {feats['action']['shape'][0]}], got {list(ep.action.shape)}"
+            )
         if ep.state.shape != (T, feats["observation.state"]["shape"][0]):
-            raise ValueError(f"state: expected [{T}, {feats['observation.state']['shape'][0]}], got {list(ep.state.shape)}")
+            raise ValueError(
+                f"state: expected [{T}, {feats['observation.state']['shape'][0]}], got {list(ep.state.shape)}"
+            )
         for c in self.cameras:
             if c not in ep.images or ep.images[c].shape != (T, *self.image_size, 3):
                 got = None if c not in ep.images else list(ep.images[c].shape)
-                raise ValueError(f"images[{c!r}]: expected [{T}, {self.image_size[0]}, {self.image_size[1]}, 3], got {got}")
+                raise ValueError(
+                    f"images[{c!r}]: expected [{T}, {self.image_size[0]}, {self.image_size[1]}, 3], got {got}"
+                )
         for name, arr in (("state", ep.state), ("action", ep.action)):
             if not np.isfinite(arr).all():
                 raise ValueError(f"{name} contains NaN or inf; refusing to write episode")
@@ -306,31 +353,53 @@ class DatasetWriter:
         start = self.info["total_frames"]
         ts = (np.arange(T) / self.fps).astype(np.float32)
 
-        table = pa.table({
-            "observation.state": _fsl(ep.state),
-            "action": _fsl(ep.action),
-            "timestamp": pa.array(ts, pa.float32()),
-            "frame_index": pa.array(np.arange(T), pa.int64()),
-            "episode_index": pa.array(np.full(T, e), pa.int64()),
-            "index": pa.array(np.arange(start, start + T), pa.int64()),
-            "task_index": pa.array(np.full(T, task_index), pa.int64()),
-        })
+        table = pa.table(
+            {
+                "observation.state": _fsl(ep.state),
+                "action": _fsl(ep.action),
+                "timestamp": pa.array(ts, pa.float32()),
+                "frame_index": pa.array(np.arange(T), pa.int64()),
+                "episode_index": pa.array(np.full(T, e), pa.int64()),
+                "index": pa.array(np.arange(start, start + T), pa.int64()),
+                "task_index": pa.array(np.full(T, task_index), pa.int64()),
+            }
+        )
         _atomic_parquet(table, self.root / DATA_PATH.format(chunk_index=chunk, file_index=file))
         row: dict = {
-            "episode_index": e, "tasks": [ep.task], "length": T,
-            "data/chunk_index": chunk, "data/file_index": file,
-            "dataset_from_index": start, "dataset_to_index": start + T,
+            "episode_index": e,
+            "tasks": [ep.task],
+            "length": T,
+            "data/chunk_index": chunk,
+            "data/file_index": file,
+            "dataset_from_index": start,
+            "dataset_to_index": start + T,
         }
-        stats = {"observation.state": _vector_stats(ep.state), "action": _vector_stats(ep.action),
-                 "timestamp": _vector_stats(ts), "frame_index": _vector_stats(np.arange(T)),
-                 "episode_index": _vector_stats(np.full(T, e)), "index": _vector_stats(np.arange(start, start + T)),
-                 "task_index": _vector_stats(np.full(T, task_index))}
+        stats = {
+            "observation.state": _vector_stats(ep.state),
+            "action": _vector_stats(ep.action),
+            "timestamp": _vector_stats(ts),
+            "frame_index": _vector_stats(np.arange(T)),
+            "episode_index": _vector_stats(np.full(T, e)),
+            "index": _vector_stats(np.arange(start, start + T)),
+            "task_index": _vector_stats(np.full(T, task_index)),
+        }
         for c in self.cameras:
             key = IMAGE_KEY_PREFIX + c
-            encode_mp4(self.root / VIDEO_PATH.format(video_key=key, chunk_index=chunk, file_index=file),
-                       ep.images[c], self.fps, self.codec, self.crf)
-            row.update({f"videos/{key}/chunk_index": chunk, f"videos/{key}/file_index": file,
-                        f"videos/{key}/from_timestamp": 0.0, f"videos/{key}/to_timestamp": T / self.fps})
+            encode_mp4(
+                self.root / VIDEO_PATH.format(video_key=key, chunk_index=chunk, file_index=file),
+                ep.images[c],
+                self.fps,
+                self.codec,
+                self.crf,
+            )
+            row.update(
+                {
+                    f"videos/{key}/chunk_index": chunk,
+                    f"videos/{key}/file_index": file,
+                    f"videos/{key}/from_timestamp": 0.0,
+                    f"videos/{key}/to_timestamp": T / self.fps,
+                }
+            )
             stats[key] = _image_stats(ep.images[c])
         row["meta/episodes/chunk_index"], row["meta/episodes/file_index"] = chunk, file
         cols: dict[str, pa.Array] = {}
@@ -443,8 +512,9 @@ class LeRobotV3Dataset:
 
     def _data_table(self, i: int) -> pa.Table:
         r = self.episodes[i]
-        path = self.root / self.info["data_path"].format(chunk_index=r["data/chunk_index"],
-                                                         file_index=r["data/file_index"])
+        path = self.root / self.info["data_path"].format(
+            chunk_index=r["data/chunk_index"], file_index=r["data/file_index"]
+        )
         try:
             t = pq.read_table(path)
         except (pa.ArrowInvalid, OSError) as e:
@@ -465,8 +535,9 @@ class LeRobotV3Dataset:
         out["timestamp"] = t.column("timestamp").to_numpy()
         out["frame_index"] = t.column("frame_index").to_numpy()
         if len(out["frame_index"]) != int(self.episodes[i]["length"]):
-            raise DatasetError(f"episode {i}: data has {len(out['frame_index'])} frames, metadata says "
-                               f"{self.episodes[i]['length']}")
+            raise DatasetError(
+                f"episode {i}: data has {len(out['frame_index'])} frames, metadata says {self.episodes[i]['length']}"
+            )
         return out
 
     def video(self, i: int, camera: str) -> np.ndarray:
@@ -476,23 +547,35 @@ class LeRobotV3Dataset:
             raise KeyError(f"camera {camera!r} is not in this dataset; it has {self.cameras}")
         r = self.episodes[i]
         path = self.root / self.info["video_path"].format(
-            video_key=key, chunk_index=r[f"videos/{key}/chunk_index"], file_index=r[f"videos/{key}/file_index"])
+            video_key=key, chunk_index=r[f"videos/{key}/chunk_index"], file_index=r[f"videos/{key}/file_index"]
+        )
         if not path.is_file():
             raise DatasetError(f"episode {i}: video {path} is missing")
         frames = decode_mp4(path, r[f"videos/{key}/from_timestamp"], r[f"videos/{key}/to_timestamp"], self.fps)
         if len(frames) != int(r["length"]):
-            raise DatasetError(f"episode {i}: video {path} has {len(frames)} frames, the episode has {r['length']}; "
-                               "the file is truncated or corrupt")
+            raise DatasetError(
+                f"episode {i}: video {path} has {len(frames)} frames, the episode has {r['length']}; "
+                "the file is truncated or corrupt"
+            )
         return frames
 
     def episode(self, i: int) -> EpisodeData:
         a = self.arrays(i)
         r = self.episodes[i]
-        extra = {k: v for k, v in r.items() if not (k.startswith(("videos/", "data/", "meta/", "dataset_"))
-                                                     or k in ("episode_index", "tasks", "length"))}
-        return EpisodeData(images={c: self.video(i, c) for c in self.cameras}, state=a["observation.state"],
-                           action=a["action"], task=r["tasks"][0], extra=extra)
+        extra = {
+            k: v
+            for k, v in r.items()
+            if not (
+                k.startswith(("videos/", "data/", "meta/", "dataset_")) or k in ("episode_index", "tasks", "length")
+            )
+        }
+        return EpisodeData(
+            images={c: self.video(i, c) for c in self.cameras},
+            state=a["observation.state"],
+            action=a["action"],
+            task=r["tasks"][0],
+            extra=extra,
+        )
 
     def stats(self) -> dict:
         return json.loads((self.root / "meta/stats.json").read_text())
-

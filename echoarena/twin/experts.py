@@ -150,7 +150,7 @@ class ScriptedExpert:
         return np.array([np.cos(a), np.sin(a), 0.0]) * size
 
     def _actions(self) -> Iterator[np.ndarray]:
-        env, task, f = self.env, self.env.task, self._follower
+        task, f = self.env.task, self._follower
         sources = list(task.sources)
         if self.skill.wrong_target:
             sources = ["distractor"] + sources[1:]
@@ -223,8 +223,12 @@ class RandomMotionExpert:
                 xy = p[:2] + rng.normal(0, 0.01, 2)
                 z = float(rng.uniform(GRASP_Z, 0.06))
             else:
-                xy = np.array([rng.uniform(WORKSPACE["x"][0] - 0.06, WORKSPACE["x"][1] + 0.04),
-                               rng.uniform(WORKSPACE["y"][0] - 0.04, WORKSPACE["y"][1] + 0.04)])
+                xy = np.array(
+                    [
+                        rng.uniform(WORKSPACE["x"][0] - 0.06, WORKSPACE["x"][1] + 0.04),
+                        rng.uniform(WORKSPACE["y"][0] - 0.04, WORKSPACE["y"][1] + 0.04),
+                    ]
+                )
                 z = float(rng.uniform(0.03, 0.35))
             yaw = float(rng.uniform(-np.pi / 3, np.pi / 3))
             grip = f.gripper if rng.random() < 0.6 else float(rng.random() < 0.5)

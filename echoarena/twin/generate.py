@@ -162,9 +162,8 @@ def _save_state(root: Path, state: dict) -> None:
 
 def generate(cfg: GenerateConfig, *, progress: bool = True) -> dict:
     """Generate (or resume) the dataset described by ``cfg``; returns a summary with throughput numbers."""
-    from echoarena.twin.env import TwinConfig
-
     from echoarena import robots
+    from echoarena.twin.env import TwinConfig
 
     emb = robots.get("panda")
     twin_cfg = TwinConfig(image_size=cfg.image_size)
@@ -196,17 +195,21 @@ def generate(cfg: GenerateConfig, *, progress: bool = True) -> dict:
                 )
             st = st or {"key": cfg.key(task), "next_attempt": 0, "accepted": {"success": 0, "failure": 0, "all": 0}}
             quota = _quota(cfg)
-            done = lambda: _full(st["accepted"], quota)  # noqa: E731
             max_attempts = cfg.max_attempts_factor * cfg.episodes
             bar = _progress(total=cfg.episodes, initial=st["accepted"]["all"], desc=task, enabled=progress)
             pending: deque = deque()
             k = st["next_attempt"]
             window = 2 * workers
-            while not done():
+            while not _full(st["accepted"], quota):
                 while len(pending) < window and k < max_attempts:
-                    att = _Attempt(task, k, cfg.seed + k,
-                                   _intends_success(k, 0.5 if cfg.success_ratio is None else cfg.success_ratio),
-                                   tuple(cfg.image_size), cfg.task_agnostic)
+                    att = _Attempt(
+                        task,
+                        k,
+                        cfg.seed + k,
+                        _intends_success(k, 0.5 if cfg.success_ratio is None else cfg.success_ratio),
+                        tuple(cfg.image_size),
+                        cfg.task_agnostic,
+                    )
                     pending.append(pool.apply_async(run_attempt, (att,)) if pool else _Ready(run_attempt(att)))
                     k += 1
                 if not pending:
@@ -217,8 +220,13 @@ def generate(cfg: GenerateConfig, *, progress: bool = True) -> dict:
                 cls = "success" if r["meta"]["success"] else "failure"
                 if cfg.task_agnostic or cfg.success_ratio is None or st["accepted"][cls] < quota[cls]:
                     writer.add_episode(
-                        EpisodeData(images=r["images"], state=r["state"], action=r["action"],
-                                    task=r["instruction"], extra={"twin_task": task, **r["meta"]})
+                        EpisodeData(
+                            images=r["images"],
+                            state=r["state"],
+                            action=r["action"],
+                            task=r["instruction"],
+                            extra={"twin_task": task, **r["meta"]},
+                        )
                     )
                     st["accepted"][cls] += 1
                     st["accepted"]["all"] += 1
@@ -227,7 +235,7 @@ def generate(cfg: GenerateConfig, *, progress: bool = True) -> dict:
                 state[task] = st
                 _save_state(cfg.out, state)
             bar.close()
-            if not done():
+            if not _full(st["accepted"], quota):
                 raise RuntimeError(
                     f"task {task!r}: after {max_attempts} attempts only {st['accepted']} episodes were accepted "
                     f"(wanted {quota}); the experts rarely produce this outcome — change --success-ratio"

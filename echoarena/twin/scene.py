@@ -62,8 +62,12 @@ def _add_object(spec: mujoco.MjSpec, name: str, obj: ObjectSpec) -> None:
         # A flat marker on the table: no collisions, placed per episode through its mocap pose.
         body = wb.add_body(name=name, mocap=True, pos=[0.5, 0, 0.0005])
         body.add_geom(
-            name=f"{name}_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=[TARGET_HALF, TARGET_HALF, 0.0005],
-            rgba=list(obj.rgba), contype=0, conaffinity=0,
+            name=f"{name}_geom",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[TARGET_HALF, TARGET_HALF, 0.0005],
+            rgba=list(obj.rgba),
+            contype=0,
+            conaffinity=0,
         )
         return
     body = wb.add_body(name=name, pos=[0.5, 0, 0.1])
@@ -76,9 +80,7 @@ def _add_object(spec: mujoco.MjSpec, name: str, obj: ObjectSpec) -> None:
             name=f"{name}_geom", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[PLATE_RADIUS, 0.006], mass=0.4, **common
         )
     elif obj.kind == "cylinder":
-        body.add_geom(
-            name=f"{name}_geom", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.022, 0.03], mass=0.08, **common
-        )
+        body.add_geom(name=f"{name}_geom", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.022, 0.03], mass=0.08, **common)
     else:
         raise ValueError(f"unknown object kind {obj.kind!r} for {name!r}")
 
@@ -114,7 +116,7 @@ def build_scene(cfg: SceneConfig) -> mujoco.MjModel:
         elif j.name in arm.gripper.joints:
             j.damping = [5.0, 0.0, 0.0]
             j.armature = 0.01
-    for name, kp, force in zip(arm.joints, ARM_KP, ARM_FORCE):
+    for name, kp, force in zip(arm.joints, ARM_KP, ARM_FORCE, strict=True):
         act = spec.add_actuator(name=f"act_{name}", target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         act.set_to_position(kp=kp, dampratio=1.0)
         lo, hi = emb.limits()[name]
@@ -145,24 +147,58 @@ def build_scene(cfg: SceneConfig) -> mujoco.MjModel:
             cam.quat = _quat_looking_along_hand(tilt_deg=-32.0)
 
     wb = spec.worldbody
-    spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX, builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
-                     rgb1=[0.75, 0.8, 0.85], rgb2=[0.35, 0.38, 0.42], width=64, height=64)
+    spec.add_texture(
+        name="sky",
+        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+        rgb1=[0.75, 0.8, 0.85],
+        rgb2=[0.35, 0.38, 0.42],
+        width=64,
+        height=64,
+    )
     wb.add_light(name="key", pos=[0.45, 0.1, 1.8], dir=[0.0, 0.0, -1.0], diffuse=[0.6, 0.6, 0.6], castshadow=True)
     wb.add_light(name="fill", pos=[1.2, 0.8, 1.2], dir=[-0.6, -0.5, -0.8], diffuse=[0.25, 0.25, 0.25], castshadow=False)
-    tex = spec.add_texture(name="wood", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
-                           rgb1=[0.62, 0.5, 0.38], rgb2=[0.58, 0.47, 0.35], width=256, height=256)
+    tex = spec.add_texture(
+        name="wood",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+        rgb1=[0.62, 0.5, 0.38],
+        rgb2=[0.58, 0.47, 0.35],
+        width=256,
+        height=256,
+    )
     mat = spec.add_material(name="table", rgba=[1, 1, 1, 1])
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = tex.name
     mat.texrepeat = [8, 8]
-    wb.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.55, 0.6, 0.02], pos=[0.35, 0.0, -0.02],
-                material="table", friction=[1.0, 0.02, 0.001], condim=4)
-    wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.1], pos=[0, 0, -0.75],
-                rgba=[0.3, 0.32, 0.35, 1])
-    wb.add_geom(name="backdrop", type=mujoco.mjtGeom.mjGEOM_BOX, size=[1.5, 0.01, 1.0], pos=[0.4, -0.9, 0.2],
-                rgba=[0.55, 0.6, 0.65, 1], contype=0, conaffinity=0)
+    wb.add_geom(
+        name="table",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[0.55, 0.6, 0.02],
+        pos=[0.35, 0.0, -0.02],
+        material="table",
+        friction=[1.0, 0.02, 0.001],
+        condim=4,
+    )
+    wb.add_geom(
+        name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.1], pos=[0, 0, -0.75], rgba=[0.3, 0.32, 0.35, 1]
+    )
+    wb.add_geom(
+        name="backdrop",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[1.5, 0.01, 1.0],
+        pos=[0.4, -0.9, 0.2],
+        rgba=[0.55, 0.6, 0.65, 1],
+        contype=0,
+        conaffinity=0,
+    )
     # Third-person camera on the robot's left, looking across the workspace (Franka-Real's "left side" view).
-    wb.add_camera(name="side", pos=[1.2, 0.72, 0.72], fovy=42.0, mode=mujoco.mjtCamLight.mjCAMLIGHT_TARGETBODY,
-                  targetbody="side_target")
+    wb.add_camera(
+        name="side",
+        pos=[1.2, 0.72, 0.72],
+        fovy=42.0,
+        mode=mujoco.mjtCamLight.mjCAMLIGHT_TARGETBODY,
+        targetbody="side_target",
+    )
     wb.add_body(name="side_target", pos=[0.45, 0.0, 0.19])
 
     for name in cfg.objects:

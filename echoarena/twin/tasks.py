@@ -62,8 +62,10 @@ class Task:
                     ok = False
                     break
             # Sources start well away from their destination, so nothing is complete at t = 0.
-            if ok and all(np.hypot(poses[s][0] - poses[self.destination][0],
-                                   poses[s][1] - poses[self.destination][1]) > 0.14 for s in self.sources):
+            if ok and all(
+                np.hypot(poses[s][0] - poses[self.destination][0], poses[s][1] - poses[self.destination][1]) > 0.14
+                for s in self.sources
+            ):
                 colour = list(DISTRACTOR_COLOURS)[int(rng.integers(len(DISTRACTOR_COLOURS)))]
                 return {"poses": poses, "distractor_colour": colour}
         raise RuntimeError(f"could not place the objects of task {self.name!r}")
@@ -109,11 +111,18 @@ class Outcome:
 def _task_list() -> list[Task]:
     return [
         Task("pick_place_red", "put the red cube on the plate", ("red_cube",), "plate", "place", 75),
-        Task("stack_green_yellow", "stack the green cube on the yellow cube", ("green_cube",), "yellow_cube",
-             "stack", 75),
+        Task(
+            "stack_green_yellow", "stack the green cube on the yellow cube", ("green_cube",), "yellow_cube", "stack", 75
+        ),
         Task("push_blue_target", "push the blue cube onto the orange target", ("blue_cube",), "target", "push", 60),
-        Task("both_cubes_plate", "put the red cube and the green cube on the plate", ("red_cube", "green_cube"),
-             "plate", "place", 135),
+        Task(
+            "both_cubes_plate",
+            "put the red cube and the green cube on the plate",
+            ("red_cube", "green_cube"),
+            "plate",
+            "place",
+            135,
+        ),
     ]
 
 
