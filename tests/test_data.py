@@ -288,3 +288,26 @@ def test_dataset_loads_in_lerobot(tmp_path):
     assert abs(got["pixel_mean"] - last.mean() / 255.0) < 1e-3
     np.testing.assert_allclose(got["state"], ours.arrays(1)["observation.state"][-1], atol=1e-6)
     assert got["success"] == [bool(r["success"]) for r in ours.episodes]
+
+
+def test_resume_after_crash_between_commit_and_metadata(tmp_path):
+    """A crash after an episode's metadata row but before info.json and the plan state: nothing is run twice."""
+    out = tmp_path / "ds"
+    cfg = GenerateConfig(tasks=("pick_place_red",), episodes=3, out=out, workers=1, image_size=SIZE)
+    generate(cfg, progress=False)
+    ds = LeRobotV3Dataset(out)
+    last = ds.episodes[-1]
+    info = json.loads((out / "meta/info.json").read_text())
+    info["total_episodes"] -= 1
+    info["total_frames"] -= last["length"]
+    (out / "meta/info.json").write_text(json.dumps(info))
+    state = json.loads((out / "meta/echoarena_generation.json").read_text())
+    state["pick_place_red"]["next_attempt"] = last["attempt"]  # as if the episode had not been recorded
+    (out / "meta/echoarena_generation.json").write_text(json.dumps(state))
+    (out / "data/chunk-000/.echoarena-tmp-file-003.parquet.x").write_bytes(b"half-written")
+    generate(cfg, progress=False)
+    ds = LeRobotV3Dataset(out)
+    attempts = [r["attempt"] for r in ds.episodes]
+    assert len(ds) == 3 and len(set(attempts)) == 3
+    assert ds.info["total_frames"] == ds.num_frames and ds.info["total_episodes"] == 3
+    assert not list(out.glob("**/.echoarena-tmp-*"))

@@ -39,6 +39,7 @@ VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.m
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 IMAGE_KEY_PREFIX = "observation.images."
 QUANTILES = (1, 10, 50, 90, 99)
+TMP_PREFIX = ".echoarena-tmp-"  # files being written; a crash can leave them, the next writer removes them
 INDEX_FEATURES = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 
 
@@ -64,7 +65,7 @@ class EpisodeData:
 # -- small pieces ----------------------------------------------------------------------------------------------
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{TMP_PREFIX}{path.name}.")
     with os.fdopen(fd, "wb") as f:
         f.write(data)
     os.replace(tmp, path)
@@ -72,7 +73,7 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
 
 def _atomic_parquet(table: pa.Table, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{TMP_PREFIX}{path.name}.")
     os.close(fd)
     pq.write_table(table, tmp, compression="snappy")
     os.replace(tmp, path)
@@ -129,7 +130,7 @@ def encode_mp4(path: Path, frames: np.ndarray, fps: int, codec: str = "libx264",
     if frames.shape[1] % 2 or frames.shape[2] % 2:
         raise ValueError(f"yuv420p video needs even height and width, got {frames.shape[1]}×{frames.shape[2]}")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".mp4")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{TMP_PREFIX}{path.stem}.", suffix=".mp4")
     os.close(fd)
     with av.open(tmp, "w", format="mp4") as container:
         stream = container.add_stream(codec, rate=fps, options={"g": "2", "crf": str(crf)})
@@ -281,6 +282,7 @@ class DatasetWriter:
             self.tasks = existing.tasks
             self.episodes = existing.episodes
             self._ep_stats = [existing.episode_stats(i) for i in range(len(existing.episodes))]
+            self._reconcile()
         else:
             if self.root.exists() and any(self.root.iterdir()):
                 raise DatasetError(f"{self.root} exists, is not empty and is not a dataset; choose a new folder")
@@ -308,10 +310,26 @@ class DatasetWriter:
     def num_episodes(self) -> int:
         return len(self.episodes)
 
+    def _reconcile(self) -> None:
+        """Bring dataset-level metadata up to the committed episodes (a crash can land between the two writes)."""
+        for r in self.episodes:
+            for t in r["tasks"]:
+                if t not in self.tasks:
+                    self.tasks.append(t)
+        totals = {
+            "total_episodes": len(self.episodes),
+            "total_frames": sum(int(r["length"]) for r in self.episodes),
+            "total_tasks": len(self.tasks),
+            "splits": {"train": f"0:{len(self.episodes)}"},
+        }
+        if any(self.info.get(k) != v for k, v in totals.items()):
+            self.info.update(totals)
+            self._write_dataset_meta()
+
     def _clean_orphans(self) -> None:
         """Files of an episode whose commit never finished (no metadata row) and temp files are removed."""
         n = len(self.episodes)
-        for p in list(self.root.glob("**/.*")):
+        for p in list(self.root.glob(f"**/{TMP_PREFIX}*")):
             if p.is_file():
                 p.unlink()
         for pattern in (

@@ -193,7 +193,16 @@ def generate(cfg: GenerateConfig, *, progress: bool = True) -> dict:
                     f"{cfg.out} already holds a {task!r} generation with settings {st['key']}, not {cfg.key(task)}; "
                     "use a new --out folder or the same settings to resume"
                 )
-            st = st or {"key": cfg.key(task), "next_attempt": 0, "accepted": {"success": 0, "failure": 0, "all": 0}}
+            st = st or {"key": cfg.key(task), "next_attempt": 0}
+            # What is committed is read from the dataset itself, not from the state file, which a crash can leave
+            # one episode behind: no attempt is ever committed twice.
+            mine = [r for r in writer.episodes if r.get("twin_task") == task]
+            st["accepted"] = {
+                "success": sum(bool(r["success"]) for r in mine),
+                "failure": sum(not r["success"] for r in mine),
+                "all": len(mine),
+            }
+            st["next_attempt"] = max([st["next_attempt"]] + [int(r["attempt"]) + 1 for r in mine])
             quota = _quota(cfg)
             max_attempts = cfg.max_attempts_factor * cfg.episodes
             bar = _progress(total=cfg.episodes, initial=st["accepted"]["all"], desc=task, enabled=progress)
