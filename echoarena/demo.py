@@ -8,6 +8,7 @@ Later issues grow this into the full arena: service, closed loop, leaderboard.
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from pathlib import Path
 
@@ -15,9 +16,10 @@ import numpy as np
 from PIL import Image
 
 from echoarena import robots
-from echoarena.data.lerobot_v3 import DatasetWriter, EpisodeData, LeRobotV3Dataset
+from echoarena.data.lerobot_v3 import DatasetWriter, LeRobotV3Dataset
 from echoarena.twin.env import TwinConfig, TwinEnv
 from echoarena.twin.experts import ScriptedExpert, Skill
+from echoarena.twin.record import record_episode
 from echoarena.twin.tasks import TASKS
 
 __all__ = ["run_demo"]
@@ -26,8 +28,8 @@ __all__ = ["run_demo"]
 def run_demo(out: Path, image_size: tuple[int, int] = (96, 96), seed: int = 0) -> dict:
     out = Path(out)
     if (out / "dataset").exists():
-        import shutil
-
+        if not (out / "summary.json").exists():
+            raise ValueError(f"{out / 'dataset'} exists and was not written by the demo; choose another --out")
         shutil.rmtree(out / "dataset")  # the demo's own output from an earlier run; nothing else is touched
     out.mkdir(parents=True, exist_ok=True)
     emb = robots.get("panda")
@@ -49,36 +51,19 @@ def run_demo(out: Path, image_size: tuple[int, int] = (96, 96), seed: int = 0) -
     for name, task in TASKS.items():
         t0 = time.perf_counter()
         with TwinEnv(task, cfg) as env:
-            obs = env.reset(seed)
-            expert = ScriptedExpert(env, Skill(), seed=seed)
-            frames = {c: [obs.images[c]] for c in cfg.cameras}
-            states, actions = [obs.state], []
-            while not env.done:
-                a = expert.act()
-                obs = env.step(a)
-                actions.append(a)
-                states.append(obs.state)
-                for c in cfg.cameras:
-                    frames[c].append(obs.images[c])
-            actions.append(actions[-1])
-            outcome = env.outcome()
+            episode, outcome = record_episode(env, ScriptedExpert(env, Skill(), seed=seed), seed)
         seconds = time.perf_counter() - t0
-        images = {c: np.stack(v) for c, v in frames.items()}
-        writer.add_episode(
-            EpisodeData(
-                images=images,
-                state=np.stack(states),
-                action=np.stack(actions, dtype=np.float32),
-                task=task.instruction,
-                extra={
-                    "twin_task": name,
-                    "seed": seed,
-                    **{k: v for k, v in outcome.to_dict().items() if k in ("success", "partial_credit", "grasped")},
-                },
-            )
-        )
+        episode.extra = {
+            "twin_task": name,
+            "seed": seed,
+            "success": outcome.success,
+            "partial_credit": outcome.partial_credit,
+            "grasped": outcome.stages["grasp"],
+        }
+        writer.add_episode(episode)
+        images = episode.images
         sheet = np.concatenate(
-            [np.concatenate([images[c][t] for c in cfg.cameras], axis=1) for t in range(0, len(states), 15)], axis=0
+            [np.concatenate([images[c][t] for c in cfg.cameras], axis=1) for t in range(0, episode.length, 15)], axis=0
         )
         Image.fromarray(sheet).save(out / f"{name}.png")
         summary["tasks"][name] = {

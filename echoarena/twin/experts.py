@@ -206,7 +206,7 @@ class RandomMotionExpert:
     opening and closing the gripper at random — the ~1000 pre-training trajectories of seed 001 A.1."""
 
     def __init__(self, env: TwinEnv, seed: int = 0, noise: float = 0.0):
-        self.env = env
+        self.env, self.noise = env, noise
         self.rng = np.random.default_rng(seed)
         self._follower = _WaypointFollower(env, Skill(noise=noise), self.rng)
         self._plan = self._actions()

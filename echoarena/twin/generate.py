@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from echoarena.data.lerobot_v3 import DatasetWriter, EpisodeData
+from echoarena.data.lerobot_v3 import DatasetWriter
 from echoarena.twin.tasks import TASKS, get_task
 
 __all__ = ["GenerateConfig", "generate", "run_attempt", "AGNOSTIC"]
@@ -84,6 +84,7 @@ def run_attempt(a: _Attempt) -> dict:
     """Run one episode in this process (envs are cached per task and image size). Returns arrays + metadata."""
     from echoarena.twin.env import TwinConfig, TwinEnv
     from echoarena.twin.experts import RandomMotionExpert, ScriptedExpert, sample_skill
+    from echoarena.twin.record import record_episode
 
     scene_task = a.task
     if a.agnostic:  # play happens in the scenes of the real tasks, drawn per attempt
@@ -94,50 +95,35 @@ def run_attempt(a: _Attempt) -> dict:
         _ENVS[key] = TwinEnv(scene_task, TwinConfig(image_size=a.image_size))
     env = _ENVS[key]
     t0 = time.perf_counter()
-    obs = env.reset(a.seed)
+    env.reset(a.seed)  # the layout must exist before the expert plans (RandomMotionExpert reads object poses)
     rng = np.random.default_rng([a.seed, a.k, 7])
     if a.agnostic:
-        expert = RandomMotionExpert(env, seed=int(rng.integers(2**31)), noise=float(rng.uniform(0, 0.01)))
-        skill, mode = {"noise": expert._follower.skill.noise}, "random_motion"
-        steps = env.task.episode_steps
-        instruction = AGNOSTIC_INSTRUCTION
+        noise = float(rng.uniform(0, 0.01))
+        expert = RandomMotionExpert(env, seed=int(rng.integers(2**31)), noise=noise)
+        skill, mode, instruction = {"noise": noise}, "random_motion", AGNOSTIC_INSTRUCTION
     else:
         sk, mode = sample_skill(rng, fail=not a.intend_success)
         expert = ScriptedExpert(env, sk, seed=int(rng.integers(2**31)))
-        skill, steps, instruction = sk.to_dict(), env.task.episode_steps, env.task.instruction
-    images = {cam: [obs.images[cam]] for cam in env.config.cameras}
-    states, actions = [obs.state], []
-    for _ in range(steps):
-        act = expert.act()
-        actions.append(act)
-        obs = env.step(act)
-        for cam in env.config.cameras:
-            images[cam].append(obs.images[cam])
-        states.append(obs.state)
-    actions.append(actions[-1])  # the final frame's action: hold the last target (see data/lerobot_v3.py)
-    outcome = env.outcome()
-    seconds = time.perf_counter() - t0
+        skill, instruction = sk.to_dict(), env.task.instruction
+    episode, outcome = record_episode(env, expert, a.seed, instruction)
+    episode.extra = {
+        "twin_task": a.task,
+        "seed": a.seed,
+        "attempt": a.k,
+        "scene_task": scene_task,
+        "success": bool(outcome.success) and not a.agnostic,
+        "partial_credit": 0.0 if a.agnostic else float(outcome.partial_credit),
+        "grasped": bool(outcome.stages["grasp"]),
+        "stages": json.dumps(outcome.stages),
+        "skill": json.dumps(skill),
+        "failure_mode": mode,
+        "layout": json.dumps(env.layout),
+    }
     return {
-        "task": a.task,
         "k": a.k,
-        "images": {c: np.stack(v) for c, v in images.items()},
-        "state": np.stack(states).astype(np.float32),
-        "action": np.stack(actions).astype(np.float32),
-        "instruction": instruction,
-        "meta": {
-            "seed": a.seed,
-            "attempt": a.k,
-            "scene_task": scene_task,
-            "success": bool(outcome.success) if not a.agnostic else False,
-            "partial_credit": float(outcome.partial_credit) if not a.agnostic else 0.0,
-            "grasped": bool(outcome.stages["grasp"]),
-            "stages": json.dumps(outcome.stages),
-            "skill": json.dumps(skill),
-            "failure_mode": mode,
-            "layout": json.dumps(env.layout),
-        },
-        "seconds": seconds,
-        "view_frames": (steps + 1) * len(env.config.cameras),
+        "episode": episode,
+        "seconds": time.perf_counter() - t0,
+        "view_frames": episode.length * len(env.config.cameras),
         "pid": os.getpid(),
     }
 
@@ -226,17 +212,9 @@ def generate(cfg: GenerateConfig, *, progress: bool = True) -> dict:
                 r = pending.popleft().get()
                 busy[r["pid"]] = busy.get(r["pid"], 0.0) + r["seconds"]
                 view_frames += r["view_frames"]
-                cls = "success" if r["meta"]["success"] else "failure"
+                cls = "success" if r["episode"].extra["success"] else "failure"
                 if cfg.task_agnostic or cfg.success_ratio is None or st["accepted"][cls] < quota[cls]:
-                    writer.add_episode(
-                        EpisodeData(
-                            images=r["images"],
-                            state=r["state"],
-                            action=r["action"],
-                            task=r["instruction"],
-                            extra={"twin_task": task, **r["meta"]},
-                        )
-                    )
+                    writer.add_episode(r["episode"])
                     st["accepted"][cls] += 1
                     st["accepted"]["all"] += 1
                     bar.update(1)
