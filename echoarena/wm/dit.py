@@ -1,0 +1,161 @@
+"""IRASim-style latent video diffusion transformer with frame-level action conditioning ("Frame-Ada").
+
+Shapes: latents ``x`` are ``[B, F, V, C, h, w]`` (frames, views, latent channels, latent height/width); actions are
+``[B, F-1, action_dim]`` — action ``i`` conditions frame ``i + 1``; frame 0 is the clean conditioning frame and gets
+a learned *mask embedding* instead of an action.
+
+How views are combined: each view is patchified on its own and gets a learned view embedding; the tokens of all
+views of one frame form that frame's token set. Spatial attention runs over a frame's tokens (so views see each
+other), temporal attention over the frames at one (view, patch) position. Blocks alternate spatial and temporal,
+as in Latte/IRASim. Each frame's action embedding plus the timestep embedding drives the adaLN-Zero modulation of
+that frame's tokens, so the conditioning is per frame, not pooled over the clip ("Video-Ada").
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from diffusers import ConfigMixin, ModelMixin
+from diffusers.configuration_utils import register_to_config
+from diffusers.models.embeddings import TimestepEmbedding, Timesteps, get_1d_sincos_pos_embed_from_grid
+from torch import nn
+
+__all__ = ["ActionDiT"]
+
+
+def _sincos_2d(dim: int, h: int, w: int) -> torch.Tensor:
+    """[h*w, dim] fixed 2-D sin-cos embedding (half the channels for rows, half for columns)."""
+    gy, gx = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
+    ey = get_1d_sincos_pos_embed_from_grid(dim // 2, gy.reshape(-1), output_type="pt")
+    ex = get_1d_sincos_pos_embed_from_grid(dim // 2, gx.reshape(-1), output_type="pt")
+    return torch.cat([ey, ex], dim=1).float()
+
+
+def _modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    return x * (1 + scale) + shift
+
+
+class _Block(nn.Module):
+    """One transformer block with adaLN-Zero; attends over axis ``-2`` of its [..., L, D] input."""
+
+    def __init__(self, dim: int, heads: int, mlp_ratio: float):
+        super().__init__()
+        self.heads = heads
+        self.norm1 = nn.LayerNorm(dim, elementwise_affine=False, eps=1e-6)
+        self.qkv = nn.Linear(dim, 3 * dim)
+        self.proj = nn.Linear(dim, dim)
+        self.norm2 = nn.LayerNorm(dim, elementwise_affine=False, eps=1e-6)
+        hidden = int(dim * mlp_ratio)
+        self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(approximate="tanh"), nn.Linear(hidden, dim))
+        self.ada = nn.Sequential(nn.SiLU(), nn.Linear(dim, 6 * dim))
+        nn.init.zeros_(self.ada[1].weight)  # adaLN-Zero: every block starts as the identity
+        nn.init.zeros_(self.ada[1].bias)
+
+    def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        """``x`` [N, L, D] sequences; ``c`` [N, 1, D] or [N, L, D] conditioning (broadcast over what it lacks)."""
+        s1, sc1, g1, s2, sc2, g2 = self.ada(c).chunk(6, dim=-1)
+        h = _modulate(self.norm1(x), s1, sc1)
+        n, L, d = h.shape
+        q, k, v = self.qkv(h).view(n, L, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
+        a = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(n, L, d)
+        x = x + g1 * self.proj(a)
+        return x + g2 * self.mlp(_modulate(self.norm2(x), s2, sc2))
+
+
+class ActionDiT(ModelMixin, ConfigMixin):
+    """Latent video DiT conditioned per frame on an action vector (see the module docstring for the shapes)."""
+
+    @register_to_config
+    def __init__(
+        self,
+        in_channels: int = 4,
+        latent_height: int = 12,
+        latent_width: int = 12,
+        num_views: int = 2,
+        num_frames: int = 16,
+        patch_size: int = 2,
+        hidden_size: int = 256,
+        depth: int = 8,
+        num_heads: int = 4,
+        mlp_ratio: float = 4.0,
+        action_dim: int = 8,
+        learn_sigma: bool = False,
+    ):
+        super().__init__()
+        if latent_height % patch_size or latent_width % patch_size:
+            raise ValueError(f"latent size {latent_height}x{latent_width} is not divisible by patch {patch_size}")
+        if hidden_size % num_heads or hidden_size % 4:
+            raise ValueError(f"hidden_size {hidden_size} must be divisible by num_heads {num_heads} and by 4")
+        p = patch_size
+        self.gh, self.gw = latent_height // p, latent_width // p
+        self.out_channels = in_channels * (2 if learn_sigma else 1)
+        self.patch = nn.Linear(in_channels * p * p, hidden_size)
+        self.register_buffer("pos_space", _sincos_2d(hidden_size, self.gh, self.gw), persistent=False)
+        t_pos = get_1d_sincos_pos_embed_from_grid(hidden_size, torch.arange(num_frames, dtype=torch.float64), "pt")
+        self.register_buffer("pos_time", t_pos.float(), persistent=False)
+        self.view_embed = nn.Parameter(torch.zeros(num_views, hidden_size))
+        nn.init.normal_(self.view_embed, std=0.02)
+        self.t_proj = Timesteps(256, flip_sin_to_cos=True, downscale_freq_shift=0)
+        self.t_embed = TimestepEmbedding(256, hidden_size)
+        self.action_embed = nn.Sequential(
+            nn.Linear(action_dim, hidden_size), nn.SiLU(), nn.Linear(hidden_size, hidden_size)
+        )
+        self.mask_embed = nn.Parameter(torch.zeros(hidden_size))  # stands in for the conditioning frame's action
+        self.blocks = nn.ModuleList([_Block(hidden_size, num_heads, mlp_ratio) for _ in range(depth)])
+        self.final_norm = nn.LayerNorm(hidden_size, elementwise_affine=False, eps=1e-6)
+        self.final_ada = nn.Sequential(nn.SiLU(), nn.Linear(hidden_size, 2 * hidden_size))
+        self.final = nn.Linear(hidden_size, p * p * self.out_channels)
+        for m in (self.final_ada[1], self.final):
+            nn.init.zeros_(m.weight)
+            nn.init.zeros_(m.bias)
+
+    def frame_conditioning(self, timestep: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """[B, F, D]: timestep embedding + (mask embedding for frame 0, action embedding for frames 1..F-1)."""
+        B = actions.shape[0]
+        t = self.t_embed(self.t_proj(timestep.reshape(-1).expand(B)).to(actions.dtype))
+        a = self.action_embed(actions)
+        frame = torch.cat([self.mask_embed.expand(B, 1, -1).to(a.dtype), a], dim=1)
+        return frame + t[:, None, :]
+
+    def forward(self, x: torch.Tensor, timestep: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        cfg = self.config
+        B, Fr, V, C, h, w = x.shape
+        if (V, C, h, w) != (cfg.num_views, cfg.in_channels, cfg.latent_height, cfg.latent_width) or Fr > cfg.num_frames:
+            raise ValueError(
+                f"latents: expected [B, ≤{cfg.num_frames}, {cfg.num_views}, {cfg.in_channels}, {cfg.latent_height}, "
+                f"{cfg.latent_width}], got {list(x.shape)}"
+            )
+        if actions.shape != (B, Fr - 1, cfg.action_dim):
+            raise ValueError(f"actions: expected [{B}, {Fr - 1}, {cfg.action_dim}], got {list(actions.shape)}")
+        p, gh, gw, D = cfg.patch_size, self.gh, self.gw, cfg.hidden_size
+        # Patchify: [B, F, V, C, h, w] → tokens [B, F, V*gh*gw, D]
+        t = x.reshape(B, Fr, V, C, gh, p, gw, p).permute(0, 1, 2, 4, 6, 3, 5, 7).reshape(B, Fr, V, gh * gw, C * p * p)
+        t = self.patch(t) + self.pos_space + self.view_embed[None, None, :, None, :]
+        t = t + self.pos_time[:Fr][None, :, None, None, :]
+        N = V * gh * gw
+        t = t.reshape(B, Fr, N, D)
+        c = self.frame_conditioning(timestep, actions)  # [B, F, D]
+        for i, blk in enumerate(self.blocks):
+            if i % 2 == 0:  # spatial: sequences are frames, conditioning is that frame's
+                t = blk(t.reshape(B * Fr, N, D), c.reshape(B * Fr, 1, D)).reshape(B, Fr, N, D)
+            else:  # temporal: sequences are token positions across frames, conditioning per frame
+                tt = t.permute(0, 2, 1, 3).reshape(B * N, Fr, D)
+                cc = c[:, None].expand(B, N, Fr, D).reshape(B * N, Fr, D)
+                t = blk(tt, cc).reshape(B, N, Fr, D).permute(0, 2, 1, 3)
+        shift, scale = self.final_ada(c).chunk(2, dim=-1)
+        t = self.final(_modulate(self.final_norm(t), shift[:, :, None], scale[:, :, None]))
+        out = t.reshape(B, Fr, V, gh, gw, self.out_channels, p, p).permute(0, 1, 2, 5, 3, 6, 4, 7)
+        return out.reshape(B, Fr, V, self.out_channels, h, w)
+
+    def flops_per_sample(self, frames: int | None = None) -> float:
+        """Forward FLOPs of one clip (2 per multiply-add; attention and linear layers), for GFLOP/s reports."""
+        cfg = self.config
+        Fr = frames or cfg.num_frames
+        N = cfg.num_views * self.gh * self.gw
+        D, L = cfg.hidden_size, Fr * N
+        hidden = int(D * cfg.mlp_ratio)
+        linear = L * (3 * D * D + D * D + 2 * D * hidden)
+        attn_spatial = 2 * Fr * N * N * D
+        attn_temporal = 2 * N * Fr * Fr * D
+        per_block_attn = [attn_spatial if i % 2 == 0 else attn_temporal for i in range(cfg.depth)]
+        return 2.0 * (cfg.depth * linear + sum(per_block_attn) + L * D * cfg.in_channels * cfg.patch_size**2 * 2)

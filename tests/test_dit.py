@@ -1,0 +1,59 @@
+"""The world model's DiT: shapes, diffusers save/load, adaLN-Zero start, and frame-level conditioning."""
+
+import pytest
+import torch
+
+from echoarena.wm.dit import ActionDiT
+
+SMALL = dict(
+    latent_height=4, latent_width=6, num_views=2, num_frames=5, hidden_size=32, depth=2, num_heads=2, action_dim=8
+)
+
+
+def _perturbed(model):
+    torch.manual_seed(0)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    return model
+
+
+def test_shapes_and_zero_init():
+    m = ActionDiT(**SMALL)
+    x = torch.randn(3, 5, 2, 4, 4, 6)
+    out = m(x, torch.tensor([10, 500, 999]), torch.randn(3, 4, 8))
+    assert out.shape == x.shape
+    assert torch.count_nonzero(out) == 0  # adaLN-Zero + zero final layer: the untrained model predicts zeros
+    with pytest.raises(ValueError, match=r"actions: expected \[3, 4, 8\]"):
+        m(x, torch.tensor([1]), torch.randn(3, 4, 7))
+    with pytest.raises(ValueError, match="latents: expected"):
+        m(torch.randn(3, 5, 1, 4, 4, 6), torch.tensor([1]), torch.randn(3, 4, 8))
+
+
+def test_save_and_load_pretrained(tmp_path):
+    m = _perturbed(ActionDiT(**SMALL)).eval()
+    m.save_pretrained(tmp_path / "dit")
+    back = ActionDiT.from_pretrained(tmp_path / "dit").eval()
+    assert back.config.hidden_size == 32
+    x, a = torch.randn(1, 5, 2, 4, 4, 6), torch.randn(1, 4, 8)
+    torch.testing.assert_close(m(x, torch.tensor([3]), a), back(x, torch.tensor([3]), a))
+
+
+def test_action_conditioning_is_per_frame():
+    """With spatial blocks only (depth 1), changing the action of frame k changes frame k's output and no other."""
+    m = _perturbed(ActionDiT(**dict(SMALL, depth=1))).eval()
+    x, a = torch.randn(1, 5, 2, 4, 4, 6), torch.randn(1, 4, 8)
+    base = m(x, torch.tensor([100]), a)
+    a2 = a.clone()
+    a2[0, 2] += 1.0  # action 2 conditions frame 3
+    diff = (m(x, torch.tensor([100]), a2) - base).abs().amax(dim=(0, 2, 3, 4, 5))
+    assert diff[3] > 1e-4 and torch.all(diff[[0, 1, 2, 4]] == 0)
+    # With a temporal block, the change reaches other frames too (the clip is modelled jointly).
+    m2 = _perturbed(ActionDiT(**SMALL)).eval()
+    d2 = (m2(x, torch.tensor([100]), a2) - m2(x, torch.tensor([100]), a)).abs().amax(dim=(0, 2, 3, 4, 5))
+    assert (d2 > 1e-6).sum() > 1
+
+
+def test_flop_count_is_positive_and_grows_with_frames():
+    m = ActionDiT(**SMALL)
+    assert m.flops_per_sample(5) > m.flops_per_sample(3) > 0
