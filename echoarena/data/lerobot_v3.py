@@ -40,7 +40,6 @@ EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.par
 IMAGE_KEY_PREFIX = "observation.images."
 QUANTILES = (1, 10, 50, 90, 99)
 TMP_PREFIX = ".echoarena-tmp-"  # files being written; a crash can leave them, the next writer removes them
-INDEX_FEATURES = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 
 
 class DatasetError(ValueError):

@@ -18,10 +18,9 @@ import numpy as np
 from echoarena import robots
 from echoarena.urdf import mujoco_spec
 
-__all__ = ["ObjectSpec", "OBJECTS", "build_scene", "SceneConfig", "CUBE_HALF", "TABLE_HEIGHT"]
+__all__ = ["ObjectSpec", "OBJECTS", "build_scene", "SceneConfig", "CUBE_HALF"]
 
 CUBE_HALF = 0.02  # metres: 4 cm cubes
-TABLE_HEIGHT = 0.0  # the table top is the world's z = 0 plane; the robot base stands on it
 PLATE_RADIUS = 0.075
 TARGET_HALF = 0.05
 
