@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import sys
 from pathlib import Path
 
@@ -105,6 +106,64 @@ def cmd_data_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train_vae(args: argparse.Namespace) -> int:
+    from echoarena.wm.vae import TwinVAEConfig, train_vae
+
+    cfg = TwinVAEConfig(
+        steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed, max_minutes=args.max_minutes
+    )
+    metrics = train_vae(args.data, args.out, cfg, progress=not args.quiet)
+    print(json.dumps(metrics, indent=1))
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from echoarena.wm.train import TrainConfig, train
+
+    cfg = TrainConfig(
+        data=args.data,
+        out=args.out,
+        vae=args.vae,
+        preset=args.preset,
+        stage=args.stage,
+        interface=args.interface,
+        init=args.init,
+        val_data=args.val_data or [],
+        embodiment=args.embodiment,
+        steps=args.steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        seed=args.seed,
+        ckpt_every=args.ckpt_every,
+        val_every=args.ckpt_every,
+        cache=args.cache,
+    )
+    command = "echoarena " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    last = train(cfg, progress=not args.quiet, max_minutes=args.max_minutes, command=command)
+    print(json.dumps(last))
+    return 0
+
+
+def cmd_fidelity(args: argparse.Namespace) -> int:
+    from echoarena.wm.fidelity import FidelityConfig, run_fidelity
+
+    cfg = FidelityConfig(
+        model=args.model,
+        data=args.data,
+        out=args.out,
+        rounds=args.rounds,
+        episodes=args.episodes,
+        sampler=args.sampler,
+        steps=args.steps,
+        seed=args.seed,
+        batch_size=args.batch_size,
+    )
+    command = "echoarena " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    report = run_fidelity(cfg, progress=not args.quiet, update_card_=args.card, command=command)
+    print(json.dumps(report["summary"], indent=1))
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from echoarena.demo import run_demo
 
@@ -185,6 +244,71 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("dataset", help="dataset folder")
     s.add_argument("--verify", action="store_true", help="decode every episode's data and videos")
     s.set_defaults(func=cmd_data_info)
+
+    s = sub.add_parser(
+        "train-vae",
+        help="train the small twin VAE (diffusers AutoencoderKL) on dataset frames",
+        description="Train a small AutoencoderKL on every camera frame of the datasets and write a diffusers folder "
+        "with its measured latent scaling factor. Any diffusers VAE folder (e.g. the SDXL VAE) can be used instead.",
+    )
+    s.add_argument("--data", nargs="+", required=True, help="dataset folder(s)")
+    s.add_argument("--out", required=True, help="output folder (a diffusers AutoencoderKL)")
+    s.add_argument("--steps", type=int, default=3000, help="optimiser steps (default 3000)")
+    s.add_argument("--batch-size", type=int, default=16, help="frames per step (default 16)")
+    s.add_argument("--lr", type=float, default=1e-3, help="peak learning rate (one-cycle; default 1e-3)")
+    s.add_argument("--seed", type=int, default=3407, help="seed (default 3407)")
+    s.add_argument("--max-minutes", type=float, help="stop early after this many minutes")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_train_vae)
+
+    s = sub.add_parser(
+        "train",
+        help="train (or resume) the action-conditioned video DiT: one stage, pretrain or finetune",
+        description="DDPM training on VAE latents of 16-frame clips (1 conditioning + 15 predicted frames). "
+        "Re-running the same command resumes exactly; the exported model is refreshed in OUT/model at each checkpoint.",
+    )
+    s.add_argument("--data", nargs="+", required=True, help="training dataset folder(s)")
+    s.add_argument("--out", required=True, help="run folder (created, or resumed)")
+    s.add_argument("--vae", required=True, help="diffusers VAE folder (from `echoarena train-vae`, or e.g. SDXL's)")
+    s.add_argument("--preset", default="twin", help="twin (default), simpler, robotwin or franka_real (Table 1)")
+    s.add_argument("--stage", default="finetune", choices=["pretrain", "finetune"], help="lr and steps of this stage")
+    s.add_argument(
+        "--interface",
+        default="joint",
+        choices=["joint", "ee_pose", "ee_delta"],
+        help="what conditions the frames: joint (default), ee_pose (Ctrl-World), ee_delta (IRASim)",
+    )
+    s.add_argument("--init", help="start from this run's (or model's) DiT, e.g. the pre-training run")
+    s.add_argument("--val-data", nargs="*", help="validation dataset folder(s) (default: hold out 5%% of episodes)")
+    s.add_argument("--embodiment", help="registry name (default: the preset's)")
+    s.add_argument("--steps", type=int, help="optimiser steps (default: the preset's for the stage)")
+    s.add_argument("--batch-size", type=int, help="clips per step (default: the preset's)")
+    s.add_argument("--lr", type=float, help="learning rate (default: the preset's for the stage)")
+    s.add_argument("--seed", type=int, help="seed (default 3407)")
+    s.add_argument("--ckpt-every", type=int, default=200, help="checkpoint and validate every N steps (default 200)")
+    s.add_argument("--max-minutes", type=float, help="stop cleanly after this many minutes (resume later)")
+    s.add_argument("--cache", help="latent cache folder (default ~/.cache/echoarena/latents or $ECHOARENA_CACHE)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_train)
+
+    s = sub.add_parser(
+        "fidelity",
+        help="open-loop fidelity of a world model on held-out episodes (PSNR/SSIM vs the repeat-frame baseline)",
+        description="Replay held-out episodes' joint actions through the world model from their first frame, "
+        "round after round, and score every predicted frame against the recorded one.",
+    )
+    s.add_argument("--model", default=None, help="world model folder (default: the shipped twin model)")
+    s.add_argument("--data", required=True, help="held-out dataset folder")
+    s.add_argument("--out", required=True, help="JSON report path (a PNG plot is written beside it)")
+    s.add_argument("--rounds", type=int, default=3, help="rounds of 15 frames per episode (default 3)")
+    s.add_argument("--episodes", type=int, help="use only the first N episodes")
+    s.add_argument("--sampler", default="dpmsolver++", help="ddim, dpmsolver++ (default) or ddpm")
+    s.add_argument("--steps", type=int, default=10, help="sampler steps (default 10)")
+    s.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    s.add_argument("--batch-size", type=int, default=8, help="episodes per world-model batch (default 8)")
+    s.add_argument("--card", action="store_true", help="write the result into the model's card (README.md)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_fidelity)
     return p
 
 

@@ -1,0 +1,192 @@
+"""Open-loop fidelity (``echoarena fidelity``): replay held-out episodes' joint actions through the world model.
+
+Each held-out episode starts from its recorded first frame and joints; its recorded joint targets go through the
+world model in rounds of 15 (the last generated frame conditions the next round). Every predicted frame is scored
+against the recorded one, beside two references computed on the same frames:
+
+- ``repeat``: the baseline that predicts "nothing moves" — the conditioning frame repeated;
+- ``vae``: the VAE's own reconstruction of the recorded frame, the ceiling the DiT cannot pass.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+from echoarena.wm.metrics_image import psnr, ssim
+from echoarena.wm.world_model import WorldModel
+
+__all__ = ["FidelityConfig", "run_fidelity"]
+
+
+@dataclass
+class FidelityConfig:
+    data: str
+    out: str
+    model: str | None = None
+    rounds: int = 3
+    episodes: int | None = None
+    sampler: str = "dpmsolver++"
+    steps: int = 10
+    seed: int = 0
+    batch_size: int = 8
+
+
+def _mean(x: list[float]) -> float:
+    return round(float(np.mean(x)), 3) if len(x) else float("nan")
+
+
+def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress: bool = True) -> dict:
+    """Per-episode, per-step PSNR/SSIM of the model, the repeat baseline and the VAE ceiling."""
+    R = wm.round_len
+    T = cfg.rounds * R
+    missing = [c for c in wm.cameras if c not in ds.cameras]
+    if missing:
+        raise ValueError(f"--data {ds.root}: lacks the model's view(s) {missing} (it has {ds.cameras})")
+    if ds.info.get("robot_type") not in (None, "", wm.embodiment.name):
+        raise ValueError(f"--data {ds.root}: recorded on {ds.info['robot_type']!r}; the model is for "
+                         f"{wm.embodiment.name!r}")
+    eligible = [e for e in range(len(ds)) if int(ds.episodes[e]["length"]) >= T + 1]
+    if cfg.episodes:
+        eligible = eligible[: cfg.episodes]
+    if not eligible:
+        raise ValueError(f"--data {ds.root}: no episode has the {T + 1} frames that {cfg.rounds} rounds need; "
+                         "pass fewer --rounds")
+    rows = []
+    t_model = 0.0
+    bar = tqdm(total=len(eligible), desc="fidelity", disable=not progress, dynamic_ncols=True)
+    for i in range(0, len(eligible), cfg.batch_size):
+        batch = eligible[i : i + cfg.batch_size]
+        gts, firsts, joints, chunks = [], [], [], []
+        for e in batch:
+            video = np.stack([ds.video(e, c)[: T + 1] for c in wm.cameras], axis=1)  # [T+1, V, H, W, 3]
+            arr = ds.arrays(e)
+            gts.append(video)
+            firsts.append(video[0])
+            joints.append(arr["observation.state"][0])
+            chunks.append(arr["action"][:T])
+        t0 = time.perf_counter()
+        states = wm.start(firsts, joints, [cfg.seed + e for e in batch])
+        results = wm.step(states, chunks, steps=cfg.steps, sampler=cfg.sampler)
+        t_model += time.perf_counter() - t0
+        for e, gt, res in zip(batch, gts, results, strict=True):
+            target = gt[1:]  # [T, V, H, W, 3]
+            V = target.shape[1]
+            rec = wm.codec.decode(wm.codec.encode(target.reshape(T * V, *target.shape[2:]))).reshape(target.shape)
+            rep = np.broadcast_to(gt[:1], target.shape)
+            row = {"episode": e, "task": ds.episodes[e].get("twin_task") or ds.episodes[e]["tasks"][0]}
+            for name, pred in (("model", res.frames), ("repeat", rep), ("vae", rec)):
+                row[f"psnr_{name}"] = psnr(pred, target).tolist()  # [T][V]
+                row[f"ssim_{name}"] = ssim(np.ascontiguousarray(pred), target).tolist()
+            rows.append(row)
+        bar.update(len(batch))
+    bar.close()
+    return {"rows": rows, "model_seconds": t_model, "frames": len(eligible) * T * len(wm.cameras)}
+
+
+def _summarise(rows: list[dict], cameras: list[str], R: int, rounds: int) -> dict:
+    T = R * rounds
+    out: dict = {"episodes": len(rows), "views": cameras, "round_len": R, "rounds": rounds}
+    for metric in ("psnr", "ssim"):
+        for name in ("model", "repeat", "vae"):
+            a = np.array([r[f"{metric}_{name}"] for r in rows])  # [N, T, V]
+            out[f"{metric}_{name}_per_step"] = [round(float(v), 3) for v in a.mean(axis=(0, 2))]
+            out[f"{metric}_{name}_step{R}"] = round(float(a[:, R - 1].mean()), 3)
+            out[f"{metric}_{name}_rollout"] = round(float(a.mean()), 3)  # every frame of all rounds
+            out[f"{metric}_{name}_step{T}"] = round(float(a[:, T - 1].mean()), 3)
+            out[f"{metric}_{name}_per_view_rollout"] = {c: round(float(a[:, :, v].mean()), 3)
+                                                        for v, c in enumerate(cameras)}
+    tasks = sorted({r["task"] for r in rows})
+    out["per_task"] = {
+        t: {
+            f"psnr_{n}_{k}": _mean([float(np.mean(r[f"psnr_{n}"][R - 1])) if k == f"step{R}" else
+                                    float(np.mean(r[f"psnr_{n}"])) for r in rows if r["task"] == t])
+            for n in ("model", "repeat") for k in (f"step{R}", "rollout")
+        }
+        for t in tasks
+    }
+    return out
+
+
+def _plot(summary: dict, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    R, T = summary["round_len"], summary["round_len"] * summary["rounds"]
+    steps = np.arange(1, T + 1)
+    for ax, metric in zip(axes, ("psnr", "ssim"), strict=True):
+        for name, style in (("model", "-"), ("repeat", "--"), ("vae", ":")):
+            label = {"model": "world model", "repeat": "repeat first frame", "vae": "VAE reconstruction"}[name]
+            ax.plot(steps, summary[f"{metric}_{name}_per_step"], style, label=label)
+        for r in range(1, summary["rounds"]):
+            ax.axvline(r * R + 0.5, color="grey", lw=0.5)
+        ax.set_xlabel("predicted step")
+        ax.set_ylabel("PSNR (dB)" if metric == "psnr" else "SSIM")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def update_card(model_dir: Path, summary: dict, cfg: FidelityConfig, command: str) -> None:
+    card = model_dir / "README.md"
+    if not card.is_file():
+        return
+    R, T = summary["round_len"], summary["round_len"] * summary["rounds"]
+    body = "\n".join([
+        f"Fidelity on `{cfg.data}` ({summary['episodes']} held-out episodes, {cfg.sampler} {cfg.steps} steps, "
+        f"seed {cfg.seed}), from `{command}`:",
+        "",
+        "| | world model | repeat first frame | VAE ceiling |",
+        "|---|---|---|---|",
+        *[
+            f"| {label} | {summary[f'{m}_model_{k}']:.2f} | {summary[f'{m}_repeat_{k}']:.2f} | "
+            f"{summary[f'{m}_vae_{k}']:.2f} |"
+            for m, k, label in (
+                ("psnr", f"step{R}", f"PSNR at step {R} (dB)"),
+                ("psnr", "rollout", f"PSNR over the {summary['rounds']}-round rollout (dB)"),
+                ("psnr", f"step{T}", f"PSNR at step {T} (dB)"),
+                ("ssim", f"step{R}", f"SSIM at step {R}"),
+                ("ssim", "rollout", "SSIM over the rollout"),
+            )
+        ],
+    ])
+    text = card.read_text()
+    new = re.sub(r"<!-- fidelity:begin -->.*<!-- fidelity:end -->",
+                 lambda _: f"<!-- fidelity:begin -->\n{body}\n<!-- fidelity:end -->", text, flags=re.S)
+    card.write_text(new)
+
+
+def run_fidelity(cfg: FidelityConfig, progress: bool = True, update_card_: bool = False, command: str = "") -> dict:
+    if cfg.rounds < 1:
+        raise ValueError(f"--rounds must be at least 1, got {cfg.rounds}")
+    wm = WorldModel.from_pretrained(cfg.model)
+    ds = LeRobotV3Dataset(cfg.data)
+    t0 = time.time()
+    ev = evaluate(wm, ds, cfg, progress)
+    summary = _summarise(ev["rows"], wm.cameras, wm.round_len, cfg.rounds)
+    summary["model"] = wm.path
+    summary["interface"] = wm.interface_name
+    summary["sampler"], summary["steps"] = cfg.sampler, cfg.steps
+    summary["generated_view_frames_per_s"] = round(ev["frames"] / ev["model_seconds"], 2)
+    summary["wall_s"] = round(time.time() - t0, 1)
+    out = Path(cfg.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    report = {"config": asdict(cfg), "command": command, "summary": summary, "episodes": ev["rows"]}
+    out.write_text(json.dumps(report, indent=1))
+    _plot(summary, out.with_suffix(".png"), f"{wm.path} — {wm.interface_name}, {cfg.sampler} {cfg.steps} steps")
+    if update_card_:
+        update_card(Path(wm.path), summary, cfg, command)
+    return report

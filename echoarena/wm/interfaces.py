@@ -1,0 +1,107 @@
+"""Action interfaces: what a world model is conditioned on, computed from the joint chunks every caller sends.
+
+The public API of a world model always takes joint chunks; the interface stored in the checkpoint decides which
+features of them condition the frames:
+
+- ``joint``    (EchoArena): the joint targets themselves, gripper value included.
+- ``ee_pose``  (Ctrl-World style): the absolute end-effector pose ``g_t`` of each arm from Pinocchio FK, as position
+  + 6D rotation (first two columns of R), plus the gripper value.
+- ``ee_delta`` (IRASim style): ``g[t-1]⁻¹ · g[t]`` — the step expressed in the previous end-effector frame — as
+  position + 6D rotation, plus the absolute gripper value. ``g[-1]`` is the pose at the chunk's start joints.
+
+Features are normalised per channel (mean/std measured on the training data, stored in the checkpoint), so each
+channel reaches the action MLP at unit scale whatever its units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from echoarena.geometry import invert, pose_to_pos_rot6d
+from echoarena.kinematics import Kinematics
+from echoarena.robots import Embodiment
+
+__all__ = ["INTERFACES", "ActionInterface"]
+
+INTERFACES = ("joint", "ee_pose", "ee_delta")
+
+
+@dataclass
+class ActionInterface:
+    name: str
+    embodiment: Embodiment
+    mean: np.ndarray | None = None
+    std: np.ndarray | None = None
+    _kin: Kinematics | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.name not in INTERFACES:
+            raise ValueError(f"action interface {self.name!r} is unknown; choose one of {', '.join(INTERFACES)}")
+
+    @property
+    def dim(self) -> int:
+        if self.name == "joint":
+            return self.embodiment.action_dim
+        return sum(9 + (1 if a.gripper else 0) for a in self.embodiment.arms)
+
+    @property
+    def kinematics(self) -> Kinematics:
+        if self._kin is None:
+            self._kin = Kinematics(self.embodiment)
+        return self._kin
+
+    def raw_features(self, joints: np.ndarray, start: np.ndarray, check: bool = True) -> np.ndarray:
+        """Joint chunk ``[T, A]`` (and the joints ``[A]`` the chunk starts from) → features ``[T, dim]``, not normalised."""
+        emb = self.embodiment
+        a = emb.check_actions(joints, "actions") if check else np.asarray(joints, np.float64)
+        s = emb.check_actions(start, "start_joints")[0] if check else np.asarray(start, np.float64).reshape(-1)
+        if self.name == "joint":
+            return a.astype(np.float32)
+        poses = self.kinematics.fk_all(np.concatenate([s[None], a]), check=False)  # [T+1, arms, 4, 4]
+        cols = []
+        for k, (arm, _, g) in enumerate(emb.arm_slices()):
+            g_arm = poses[:, k]
+            if self.name == "ee_pose":
+                cols.append(pose_to_pos_rot6d(g_arm[1:]))
+            else:
+                cols.append(pose_to_pos_rot6d(invert(g_arm[:-1]) @ g_arm[1:]))
+            if arm.gripper is not None:
+                cols.append(a[:, g : g + 1])
+        return np.concatenate(cols, axis=1).astype(np.float32)
+
+    def fit(self, features: np.ndarray) -> ActionInterface:
+        """Measure the per-channel normalisation on training features ``[N, dim]``."""
+        f = np.asarray(features, np.float64)
+        self.mean = f.mean(0).astype(np.float32)
+        self.std = np.maximum(f.std(0), 1e-3).astype(np.float32)  # constant channels (e.g. 6D entries) stay finite
+        return self
+
+    def normalize(self, features: np.ndarray) -> np.ndarray:
+        if self.mean is None or self.std is None:
+            raise RuntimeError(f"action interface {self.name!r} has no normalisation; call fit() or load a checkpoint")
+        return ((features - self.mean) / self.std).astype(np.float32)
+
+    def features(self, joints: np.ndarray, start: np.ndarray, check: bool = True) -> np.ndarray:
+        """Normalised conditioning features ``[T, dim]`` of a joint chunk."""
+        return self.normalize(self.raw_features(joints, start, check=check))
+
+    def to_dict(self) -> dict:
+        return {
+            "name": self.name,
+            "dim": self.dim,
+            "mean": None if self.mean is None else self.mean.tolist(),
+            "std": None if self.std is None else self.std.tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict, embodiment: Embodiment) -> ActionInterface:
+        it = cls(d["name"], embodiment)
+        if d.get("mean") is not None:
+            it.mean, it.std = np.asarray(d["mean"], np.float32), np.asarray(d["std"], np.float32)
+        if it.dim != d.get("dim", it.dim):
+            raise ValueError(
+                f"checkpoint's {d['name']} interface has {d['dim']} channels; {embodiment.name} gives {it.dim}"
+            )
+        return it

@@ -1,0 +1,95 @@
+"""Latent cache: every frame of a dataset encoded once by the VAE, so DiT training never touches pixels.
+
+A cache file holds, per episode, the scaled latent means ``[T, V, C, h, w]`` (fp16), the actions, the measured state
+and the task. Its name is a hash of the dataset's identity (path, episode count, frame count) and of the VAE's
+weights, so a new VAE or a grown dataset gets a new file and a stale one is never read by mistake.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+from echoarena.wm.vae import FrameCodec
+
+__all__ = ["LatentEpisode", "LatentDataset", "cache_dir", "encode_dataset"]
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("ECHOARENA_CACHE", Path.home() / ".cache" / "echoarena")) / "latents"
+
+
+@dataclass
+class LatentEpisode:
+    latents: torch.Tensor  # fp16 [T, V, C, h, w]
+    actions: np.ndarray  # float32 [T, A]
+    state: np.ndarray  # float32 [T, A]
+    task: str
+    index: int
+
+
+def _vae_fingerprint(codec: FrameCodec) -> str:
+    h = hashlib.sha256(json.dumps(dict(codec.vae.config), sort_keys=True, default=str).encode())
+    for k, v in sorted(codec.vae.state_dict().items()):
+        h.update(k.encode())
+        h.update(v.detach().to(torch.float32).cpu().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+def _dataset_fingerprint(ds: LeRobotV3Dataset) -> str:
+    key = {"root": str(Path(ds.root).resolve()), "episodes": len(ds), "frames": ds.num_frames, "cams": ds.cameras}
+    return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+
+
+class LatentDataset:
+    """The encoded episodes of one dataset, with the camera order the latents' view axis follows."""
+
+    def __init__(self, episodes: list[LatentEpisode], cameras: list[str], robot_type: str, root: str):
+        self.episodes, self.cameras, self.robot_type, self.root = episodes, cameras, robot_type, root
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+
+def encode_dataset(
+    root: str | Path,
+    codec: FrameCodec,
+    cameras: list[str] | None = None,
+    cache: Path | None = None,
+    progress: bool = True,
+) -> LatentDataset:
+    """Encode (or load from the cache) every episode of the dataset at ``root``, views in ``cameras`` order."""
+    ds = LeRobotV3Dataset(root)
+    cams = list(cameras or ds.cameras)
+    missing = [c for c in cams if c not in ds.cameras]
+    if missing:
+        raise ValueError(f"--data {root}: has cameras {ds.cameras}, the model needs {cams} (missing {missing})")
+    cache = cache or cache_dir()
+    path = cache / f"{_dataset_fingerprint(ds)}-{_vae_fingerprint(codec)}-{'+'.join(cams)}.pt"
+    robot = ds.info.get("robot_type", "")
+    if path.is_file():
+        blob = torch.load(path, weights_only=False)
+        return LatentDataset([LatentEpisode(**e) for e in blob["episodes"]], cams, robot, str(root))
+    episodes = []
+    for e in tqdm(range(len(ds)), desc=f"encode {Path(root).name}", disable=not progress, dynamic_ncols=True):
+        arrays = ds.arrays(e)
+        lat = torch.stack([codec.encode(ds.video(e, c)) for c in cams], dim=1).to(torch.float16)
+        a, s = arrays["action"].astype(np.float32), arrays["observation.state"].astype(np.float32)
+        for name, v in (("action", a), ("observation.state", s)):
+            if not np.isfinite(v).all():
+                t = int(np.argwhere(~np.isfinite(v))[0][0])
+                raise ValueError(f"--data {root}: episode {e} has a non-finite {name} at frame {t}; regenerate it")
+        episodes.append(LatentEpisode(lat, a, s, ds.episodes[e]["tasks"][0], e))
+    cache.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save({"episodes": [e.__dict__ for e in episodes]}, tmp)
+    tmp.replace(path)
+    return LatentDataset(episodes, cams, robot, str(root))

@@ -1,0 +1,50 @@
+"""Frame-quality metrics: PSNR and SSIM on uint8 RGB frames (data range 255), batched over leading axes.
+
+SSIM is Wang et al. 2004's: an 11×11 Gaussian window (σ = 1.5), K1 = 0.01, K2 = 0.03, population (not sample)
+variances, per channel, averaged over the valid region and the channels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+__all__ = ["psnr", "ssim"]
+
+
+def psnr(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """PSNR in dB of frames ``[..., H, W, 3]`` (one value per frame; identical frames give +inf → capped at 100)."""
+    if pred.shape != target.shape:
+        raise ValueError(f"psnr: shapes differ {pred.shape} vs {target.shape}")
+    mse = ((pred.astype(np.float64) - target.astype(np.float64)) ** 2).mean(axis=(-3, -2, -1))
+    with np.errstate(divide="ignore"):
+        out = 10 * np.log10(255.0**2 / mse)
+    return np.minimum(out, 100.0)
+
+
+def _gaussian_window(size: int = 11, sigma: float = 1.5) -> torch.Tensor:
+    x = torch.arange(size, dtype=torch.float64) - (size - 1) / 2
+    g = torch.exp(-(x**2) / (2 * sigma**2))
+    g = g / g.sum()
+    return torch.outer(g, g)
+
+
+def ssim(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Mean SSIM of frames ``[..., H, W, 3]`` (one value per frame)."""
+    if pred.shape != target.shape:
+        raise ValueError(f"ssim: shapes differ {pred.shape} vs {target.shape}")
+    lead = pred.shape[:-3]
+    H, W, C = pred.shape[-3:]
+    x = torch.from_numpy(pred.reshape(-1, H, W, C).astype(np.float64)).permute(0, 3, 1, 2)
+    y = torch.from_numpy(target.reshape(-1, H, W, C).astype(np.float64)).permute(0, 3, 1, 2)
+    w = _gaussian_window().to(x.dtype)[None, None].repeat(C, 1, 1, 1)
+
+    def filt(z: torch.Tensor) -> torch.Tensor:
+        return F.conv2d(z, w, groups=C)
+
+    c1, c2 = (0.01 * 255) ** 2, (0.03 * 255) ** 2
+    mx, my = filt(x), filt(y)
+    sxx, syy, sxy = filt(x * x) - mx**2, filt(y * y) - my**2, filt(x * y) - mx * my
+    s = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx**2 + my**2 + c1) * (sxx + syy + c2))
+    return s.mean(dim=(1, 2, 3)).numpy().reshape(lead)

@@ -1,0 +1,116 @@
+"""Training presets: the three settings of the paper's Table 1 (IRASim-XL/2 backbone) and a CPU-sized twin preset.
+
+Only the observation layout and the embodiment change between settings; the backbone and the recipe (16-frame clips,
+one masked conditioning frame, frame-level conditioning, joint actions, DDPM with 1000 linear-beta steps and epsilon
+prediction, AdamW, gradient clipping 0.1, seed 3407) are shared. The twin preset keeps the recipe but shrinks the
+backbone (and raises the learning rates, with a batch of 8 instead of 2) so that pre-training plus fine-tuning fit in
+about two hours of a 2-core CPU; its numbers are marked as such below.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+__all__ = ["PRESETS", "Preset", "get_preset", "IRASIM_XL2"]
+
+IRASIM_XL2 = {"hidden_size": 1152, "depth": 28, "num_heads": 16, "patch_size": 2}
+
+
+@dataclass(frozen=True)
+class Preset:
+    name: str
+    description: str
+    num_views: int
+    image_size: tuple[int, int]  # per view (height, width)
+    action_dim: int  # joint-space action size of the setting's embodiment (grippers included)
+    embodiment: str | None  # registry name, or None when the user must name theirs
+    model: dict = field(default_factory=dict)  # ActionDiT kwargs beyond the data layout
+    lr_pretrain: float | None = 1e-4  # None: this setting has no task-agnostic pre-training (Franka-Real)
+    lr_finetune: float = 2.5e-5
+    steps_pretrain: int = 200_000
+    steps_finetune: int = 150_000
+    batch_size: int = 2
+    ema_decay: float = 0.9999
+    grad_clip: float = 0.1
+    num_frames: int = 16
+    seed: int = 3407
+    vae_downsample: int = 8
+
+    @property
+    def latent_size(self) -> tuple[int, int]:
+        return self.image_size[0] // self.vae_downsample, self.image_size[1] // self.vae_downsample
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+PRESETS: dict[str, Preset] = {
+    p.name: p
+    for p in (
+        Preset(
+            "simpler",
+            "Simpler-WidowX (BridgeV2): 1 view 256×320, single arm, 6 joints + gripper; IRASim-XL/2",
+            num_views=1,
+            image_size=(256, 320),
+            action_dim=7,
+            embodiment=None,
+            model=dict(IRASIM_XL2),
+        ),
+        Preset(
+            "robotwin",
+            "RoboTwin (AgileX): 3 views 176×304, dual arm, 2 × (6 joints + gripper); IRASim-XL/2",
+            num_views=3,
+            image_size=(176, 304),
+            action_dim=14,
+            embodiment=None,
+            model=dict(IRASIM_XL2),
+        ),
+        Preset(
+            "franka_real",
+            "Franka-Real: 2 views 240×320, Panda 7 joints + gripper, no task-agnostic pre-training; IRASim-XL/2",
+            num_views=2,
+            image_size=(240, 320),
+            action_dim=8,
+            embodiment="panda",
+            model=dict(IRASIM_XL2),
+            lr_pretrain=None,
+        ),
+        Preset(
+            "twin",
+            "MuJoCo twin (CPU-sized): 2 views 96×96, Panda 7 joints + gripper; depth 8, hidden 160 — "
+            "lr 4e-4 / 1e-4 and EMA 0.999 because the whole budget is a few thousand steps",
+            num_views=2,
+            image_size=(96, 96),
+            action_dim=8,
+            embodiment="panda",
+            model={"hidden_size": 160, "depth": 8, "num_heads": 4, "patch_size": 2},
+            lr_pretrain=4e-4,
+            lr_finetune=1e-4,
+            steps_pretrain=1500,
+            steps_finetune=3000,
+            batch_size=8,
+            ema_decay=0.999,
+        ),
+        Preset(
+            "tiny",
+            "Smoke tests only: 2 views 32×32, Panda; depth 2, hidden 32 — trains in seconds, predicts nothing useful",
+            num_views=2,
+            image_size=(32, 32),
+            action_dim=8,
+            embodiment="panda",
+            model={"hidden_size": 32, "depth": 2, "num_heads": 2, "patch_size": 2},
+            lr_pretrain=1e-3,
+            lr_finetune=1e-3,
+            steps_pretrain=4,
+            steps_finetune=4,
+            batch_size=2,
+            ema_decay=0.99,
+        ),
+    )
+}
+
+
+def get_preset(name: str) -> Preset:
+    if name not in PRESETS:
+        raise ValueError(f"--preset {name!r} is unknown; choose one of {', '.join(PRESETS)}")
+    return PRESETS[name]

@@ -1,0 +1,474 @@
+"""DDPM training of the action-conditioned DiT on cached latents (``echoarena train``).
+
+The recipe (IRASim / the paper's Table 1): 16-frame clips, frame 0 clean and masked, frames 1–15 noised at one
+timestep per clip, epsilon prediction over 1000 linear-beta steps, loss on the predicted frames only, AdamW with a
+constant learning rate, gradient clipping 0.1, EMA weights, seed 3407. Stages: ``pretrain`` on task-agnostic play,
+then ``finetune`` (``--init`` the pre-trained run) on task episodes, each with its preset's learning rate.
+
+A run folder holds ``config.json`` (what must match to resume), ``log.jsonl`` (loss, validation loss, time),
+``checkpoint/`` (weights, EMA, optimiser and RNG states: resuming continues the exact same sequence of batches) and
+``model/`` — the exported world model (VAE + EMA DiT in fp16 + scheduler + ``echoarena.json`` + model card),
+refreshed at every checkpoint. Re-running the same command resumes; ``--max-minutes`` stops cleanly at a budget.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from diffusers import DDPMScheduler
+from diffusers.training_utils import EMAModel
+from tqdm import tqdm
+
+from echoarena import robots
+from echoarena.wm.dit import ActionDiT
+from echoarena.wm.interfaces import ActionInterface
+from echoarena.wm.latents import LatentDataset, encode_dataset
+from echoarena.wm.presets import Preset, get_preset
+from echoarena.wm.vae import FrameCodec
+
+__all__ = ["TrainConfig", "train", "training_scheduler", "MODEL_FORMAT"]
+
+MODEL_FORMAT = "echoarena-world-model/1"
+STAGES = ("pretrain", "finetune")
+
+
+def training_scheduler() -> DDPMScheduler:
+    """IRASim's DDPM: 1000 steps, linear betas 1e-4…0.02, epsilon prediction."""
+    return DDPMScheduler(
+        num_train_timesteps=1000,
+        beta_schedule="linear",
+        beta_start=1e-4,
+        beta_end=0.02,
+        prediction_type="epsilon",
+        clip_sample=False,
+    )
+
+
+@dataclass
+class TrainConfig:
+    data: list[str]
+    out: str
+    vae: str
+    preset: str = "twin"
+    stage: str = "finetune"
+    interface: str = "joint"
+    init: str | None = None  # a run or model folder whose DiT (and normalisation) this stage starts from
+    val_data: list[str] = field(default_factory=list)  # default: the last val_fraction of the training episodes
+    val_fraction: float = 0.05
+    embodiment: str | None = None  # default: the preset's
+    steps: int | None = None  # default: the preset's for the stage
+    batch_size: int | None = None
+    lr: float | None = None
+    seed: int | None = None
+    ckpt_every: int = 200
+    val_every: int = 200
+    val_clips: int = 32
+    cache: str | None = None
+
+    def resolved(self) -> dict:
+        """Everything that decides the run's result (what a resumed run must share)."""
+        p = get_preset(self.preset)
+        if self.stage not in STAGES:
+            raise ValueError(f"--stage {self.stage!r}: choose pretrain or finetune")
+        lr = self.lr
+        if lr is None:
+            lr = p.lr_pretrain if self.stage == "pretrain" else p.lr_finetune
+            if lr is None:
+                raise ValueError(f"--stage pretrain: the {p.name} preset has no pre-training stage (Table 1)")
+        d = asdict(self)
+        d.pop("cache")
+        d.update(
+            steps=self.steps or (p.steps_pretrain if self.stage == "pretrain" else p.steps_finetune),
+            batch_size=self.batch_size or p.batch_size,
+            lr=lr,
+            seed=p.seed if self.seed is None else self.seed,
+            embodiment=self.embodiment or p.embodiment,
+            data=[str(Path(x).resolve()) for x in self.data],
+            val_data=[str(Path(x).resolve()) for x in self.val_data],
+            vae=str(Path(self.vae).resolve()),
+            init=str(Path(self.init).resolve()) if self.init else None,
+        )
+        if d["embodiment"] is None:
+            raise ValueError(f"--embodiment is required with the {p.name} preset (a registry name or URDF)")
+        return d
+
+
+def _git_commit() -> str:
+    try:
+        root = Path(__file__).resolve().parents[2]
+        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout.strip()
+        return out.stdout.strip() + ("-dirty" if dirty else "") if out.returncode == 0 else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+class _ClipBank:
+    """Uniform random 16-frame windows over latent episodes, with their conditioning features."""
+
+    def __init__(self, datasets: list[LatentDataset], interface: ActionInterface, clip_len: int):
+        self.eps = [e for d in datasets for e in d.episodes if e.latents.shape[0] >= clip_len]
+        if not self.eps:
+            raise ValueError(f"no episode is at least {clip_len} frames long")
+        self.windows = np.array([e.latents.shape[0] - clip_len + 1 for e in self.eps])
+        self.cum = np.cumsum(self.windows)
+        self.it, self.L = interface, clip_len
+
+    def __len__(self) -> int:
+        return int(self.cum[-1])
+
+    def clip(self, i: int) -> tuple[torch.Tensor, np.ndarray]:
+        k = int(np.searchsorted(self.cum, i, side="right"))
+        s = int(i - (self.cum[k - 1] if k else 0))
+        e = self.eps[k]
+        lat = e.latents[s : s + self.L].float()
+        raw = self.it.raw_features(e.actions[s : s + self.L - 1], e.state[s], check=False)
+        return lat, raw
+
+    def batch(self, idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        lats, feats = zip(*(self.clip(int(i)) for i in idx), strict=True)
+        return torch.stack(lats), torch.from_numpy(np.stack([self.it.normalize(f) for f in feats]))
+
+
+def _check_data(ds: LatentDataset, preset: Preset, emb: robots.Embodiment, codec: FrameCodec) -> None:
+    where = f"--data {ds.root}"
+    if len(ds.cameras) != preset.num_views:
+        raise ValueError(
+            f"{where}: has {len(ds.cameras)} views {ds.cameras}; the {preset.name} preset needs {preset.num_views}"
+        )
+    if ds.robot_type and ds.robot_type != emb.name:
+        raise ValueError(f"{where}: was recorded on {ds.robot_type!r}; this run trains for {emb.name!r}")
+    e = ds.episodes[0]
+    if e.actions.shape[1] != emb.action_dim:
+        raise ValueError(
+            f"{where}: actions have {e.actions.shape[1]} channels; {emb.name} has {emb.action_dim} "
+            f"({', '.join(emb.action_names)})"
+        )
+    h, w = e.latents.shape[-2:]
+    ih, iw = h * codec.downsample, w * codec.downsample
+    if (ih, iw) != tuple(preset.image_size):
+        raise ValueError(
+            f"{where}: frames are {ih}x{iw}; the {preset.name} preset needs "
+            f"{preset.image_size[0]}x{preset.image_size[1]}"
+        )
+
+
+def _load_init(init: str) -> tuple[Path, dict]:
+    p = Path(init)
+    model = p / "model" if (p / "model" / "echoarena.json").is_file() else p
+    if not (model / "echoarena.json").is_file():
+        raise FileNotFoundError(
+            f"--init {init}: no world model there (expected echoarena.json or model/echoarena.json)"
+        )
+    return model, json.loads((model / "echoarena.json").read_text())
+
+
+def _write_json_atomic(path: Path, obj: dict) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    tmp.replace(path)
+
+
+def export_model(run: Path, model: ActionDiT, ema: EMAModel, codec_dir: Path, meta: dict, card: str) -> Path:
+    """Write ``run/model``: VAE, EMA DiT in fp16, scheduler, echoarena.json and the model card (atomically)."""
+    tmp, out = run / "model.tmp", run / "model"
+    shutil.rmtree(tmp, ignore_errors=True)
+    # A separate copy holds the EMA weights in fp16, so the live model and its optimiser are never touched.
+    shipped = ActionDiT.from_config(model.config)
+    weights = dict(model.state_dict())
+    for (name, _), shadow in zip(model.named_parameters(), ema.shadow_params, strict=True):
+        weights[name] = shadow
+    shipped.load_state_dict(weights)
+    shipped.to(torch.float16).save_pretrained(tmp / "dit", safe_serialization=True)
+    shutil.copytree(codec_dir, tmp / "vae", ignore=shutil.ignore_patterns("training.json"))
+    training_scheduler().save_pretrained(tmp / "scheduler")
+    (tmp / "echoarena.json").write_text(json.dumps(meta, indent=1))
+    (tmp / "README.md").write_text(card)
+    if out.exists():
+        old = run / "model.old"
+        shutil.rmtree(old, ignore_errors=True)
+        out.replace(old)
+        tmp.replace(out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        tmp.replace(out)
+    return out
+
+
+def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str) -> str:
+    lines = [
+        f"# EchoArena world model — {meta['preset']} preset, `{meta['interface']['name']}` interface",
+        "",
+        "An IRASim-style latent video DiT conditioned frame by frame on actions "
+        f"({meta['interface']['name']}), for the {meta['embodiment']} embodiment with views "
+        f"{', '.join(meta['cameras'])} at {meta['image_size'][0]}x{meta['image_size'][1]}.",
+        "",
+        "## How it was made",
+        f"- Command: `{command}`",
+        f"- Commit: `{meta['train']['commit']}`",
+        f"- Stage: {cfg['stage']}" + (f", initialised from `{cfg['init']}`" if cfg["init"] else ""),
+        f"- Data: {', '.join(f'`{d}`' for d in cfg['data'])} ({meta['train']['train_clips']} clip windows)",
+        f"- Seed {cfg['seed']}, {meta['train']['step']}/{cfg['steps']} steps of batch {cfg['batch_size']}, "
+        f"lr {cfg['lr']:g}, grad clip {meta['train']['grad_clip']}, EMA {meta['train']['ema_decay']}",
+        f"- Wall time {meta['train']['minutes']:.1f} min on {meta['train']['machine']}",
+        "",
+        "## Metrics",
+        f"- Validation loss (EMA weights, epsilon MSE on predicted frames): {log_tail.get('val_loss', 'n/a')}",
+        "",
+        "<!-- fidelity:begin -->",
+        "Fidelity: not measured yet (`echoarena fidelity --model THIS_FOLDER --data HELD_OUT --out f.json --card`).",
+        "<!-- fidelity:end -->",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _machine() -> str:
+    import os
+    import platform
+
+    return f"{platform.machine()} {os.cpu_count()} cores, torch {torch.__version__} ({torch.get_num_threads()} threads)"
+
+
+def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = None, command: str = "") -> dict:
+    """Run (or resume) one training stage; returns the last log entry."""
+    rc = cfg.resolved()
+    preset = get_preset(rc["preset"])
+    emb = robots.get(rc["embodiment"])
+    if emb.action_dim != preset.action_dim:
+        raise ValueError(
+            f"--embodiment {emb.name} has {emb.action_dim} action channels; the {preset.name} preset "
+            f"is for {preset.action_dim}"
+        )
+    run = Path(cfg.out)
+    run.mkdir(parents=True, exist_ok=True)
+    cfg_path = run / "config.json"
+    ckpt = run / "checkpoint"
+    if cfg_path.is_file() and ckpt.is_dir():
+        old = json.loads(cfg_path.read_text())
+        diff = {k for k in rc if k != "steps" and old.get(k) != rc[k]}
+        if diff:
+            raise ValueError(
+                f"--out {run} holds a run with different settings ({', '.join(sorted(diff))}); "
+                "resume it with the same arguments or pass a new --out"
+            )
+    codec_dir = Path(rc["vae"])
+    codec = FrameCodec.from_pretrained(codec_dir)
+    init_meta = None
+    if rc["init"]:
+        init_dir, init_meta = _load_init(rc["init"])
+        if init_meta["interface"]["name"] != rc["interface"]:
+            raise ValueError(
+                f"--init {rc['init']} is a {init_meta['interface']['name']!r} model; this run trains "
+                f"the {rc['interface']!r} interface — initialise from a model of the same interface"
+            )
+    cams = init_meta["cameras"] if init_meta else None
+    cache = Path(cfg.cache) if cfg.cache else None
+    train_sets = [encode_dataset(d, codec, cams, cache, progress) for d in rc["data"]]
+    cams = train_sets[0].cameras
+    val_sets = [encode_dataset(d, codec, cams, cache, progress) for d in rc["val_data"]]
+    for ds in train_sets + val_sets:
+        if ds.cameras != cams:
+            raise ValueError(f"--data {ds.root}: cameras {ds.cameras} differ from {cams}")
+        _check_data(ds, preset, emb, codec)
+    if not val_sets:  # hold out the last episodes of each training set
+        held = []
+        for ds in train_sets:
+            n = max(1, int(round(len(ds) * rc["val_fraction"]))) if len(ds) > 1 else 0
+            held.append(LatentDataset(ds.episodes[len(ds) - n :], ds.cameras, ds.robot_type, ds.root))
+            ds.episodes = ds.episodes[: len(ds) - n]
+        val_sets = [h for h in held if len(h)]
+
+    interface = ActionInterface(rc["interface"], emb)
+    if init_meta:
+        interface = ActionInterface.from_dict(init_meta["interface"], emb)
+    L = preset.num_frames
+    bank = _ClipBank(train_sets, interface, L)
+    if interface.mean is None:
+        fit_rng = np.random.default_rng(rc["seed"])
+        interface.fit(np.concatenate([bank.clip(int(i))[1] for i in fit_rng.integers(len(bank), size=512)]))
+    val_bank = _ClipBank(val_sets, interface, L) if val_sets else None
+
+    lat_h, lat_w = train_sets[0].episodes[0].latents.shape[-2:]
+    if init_meta:
+        model = ActionDiT.from_pretrained(init_dir / "dit", torch_dtype=torch.float32)
+        want = {"num_views": len(cams), "latent_height": lat_h, "latent_width": lat_w, "action_dim": interface.dim}
+        bad = {k: (model.config[k], v) for k, v in want.items() if model.config[k] != v}
+        if bad:
+            raise ValueError(f"--init {rc['init']}: its DiT does not fit this data: {bad} (model, data)")
+    else:
+        torch.manual_seed(rc["seed"])
+        model = ActionDiT(
+            in_channels=codec.latent_channels,
+            latent_height=lat_h,
+            latent_width=lat_w,
+            num_views=len(cams),
+            num_frames=L,
+            action_dim=interface.dim,
+            **preset.model,
+        )
+    model.train()
+    ema = EMAModel(model.parameters(), decay=preset.ema_decay, use_ema_warmup=True, inv_gamma=1.0, power=2 / 3)
+    opt = torch.optim.AdamW(model.parameters(), lr=rc["lr"], weight_decay=0.0)
+    sched = training_scheduler()
+    rng = np.random.default_rng(rc["seed"])
+    gen = torch.Generator().manual_seed(rc["seed"])
+    step, elapsed = 0, 0.0
+    if ckpt.is_dir():
+        state = torch.load(ckpt / "trainer.pt", weights_only=False)
+        model.load_state_dict(ActionDiT.from_pretrained(ckpt / "dit").state_dict())
+        ema.load_state_dict(state["ema"])
+        opt.load_state_dict(state["optim"])
+        rng.bit_generator.state = state["numpy_rng"]
+        gen.set_state(state["torch_rng"])
+        step, elapsed = state["step"], state["elapsed"]
+        interface = ActionInterface.from_dict(state["interface"], emb)
+        bank.it = interface
+        if val_bank:
+            val_bank.it = interface
+    _write_json_atomic(cfg_path, rc)
+
+    # A fixed validation batch: the same clips, timesteps and noise at every evaluation.
+    val = None
+    if val_bank:
+        vr = np.random.default_rng(12345)
+        vx, va = val_bank.batch(vr.integers(len(val_bank), size=cfg.val_clips))
+        vg = torch.Generator().manual_seed(12345)
+        vt = torch.randint(0, 1000, (len(vx),), generator=vg)
+        vn = torch.randn(vx.shape, generator=vg)
+        val = (vx, va, vt, vn)
+
+    def loss_on(x0, a, t, noise, net) -> torch.Tensor:
+        xt = sched.add_noise(x0, noise, t)
+        xt[:, 0] = x0[:, 0]  # the conditioning frame stays clean
+        pred = net(xt, t, a)
+        return F.mse_loss(pred[:, 1:], noise[:, 1:])
+
+    @torch.no_grad()
+    def val_loss() -> float | None:
+        if val is None:
+            return None
+        ema.store(model.parameters())
+        ema.copy_to(model.parameters())
+        model.eval()
+        try:
+            vx, va, vt, vn = val
+            losses = [
+                float(loss_on(vx[i : i + 8], va[i : i + 8], vt[i : i + 8], vn[i : i + 8], model))
+                for i in range(0, len(vx), 8)
+            ]
+        finally:
+            ema.restore(model.parameters())
+            model.train()
+        return round(float(np.mean(losses)), 5)
+
+    meta = {
+        "format": MODEL_FORMAT,
+        "preset": preset.name,
+        "embodiment": emb.name,
+        "cameras": cams,
+        "image_size": list(preset.image_size),
+        "num_frames": L,
+        "interface": interface.to_dict(),
+        "control_hz": emb.control_hz,
+        "train": {},
+    }
+    log_path = run / "log.jsonl"
+    last: dict = {}
+
+    def save(t_start: float) -> None:
+        tmp = run / "checkpoint.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        model.save_pretrained(tmp / "dit", safe_serialization=True)
+        torch.save(
+            {
+                "step": step,
+                "elapsed": elapsed + time.time() - t_start,
+                "ema": ema.state_dict(),
+                "optim": opt.state_dict(),
+                "numpy_rng": rng.bit_generator.state,
+                "torch_rng": gen.get_state(),
+                "interface": interface.to_dict(),
+            },
+            tmp / "trainer.pt",
+        )
+        if ckpt.exists():
+            shutil.rmtree(run / "checkpoint.old", ignore_errors=True)
+            ckpt.replace(run / "checkpoint.old")
+        tmp.replace(ckpt)
+        shutil.rmtree(run / "checkpoint.old", ignore_errors=True)
+        meta["train"] = {
+            "step": step,
+            "minutes": (elapsed + time.time() - t_start) / 60,
+            "commit": _git_commit(),
+            "machine": _machine(),
+            "train_clips": len(bank),
+            "grad_clip": preset.grad_clip,
+            "ema_decay": preset.ema_decay,
+            "config": rc,
+            "val_loss": last.get("val_loss"),
+        }
+        export_model(run, model, ema, codec_dir, meta, _model_card(meta, rc, last, command))
+
+    t0 = time.time()
+    total = rc["steps"]
+    bar = tqdm(total=total, initial=step, desc=f"train {rc['stage']}", disable=not progress, dynamic_ncols=True)
+    loss_avg = None
+    with log_path.open("a") as log:
+        while step < total:
+            x0, a = bank.batch(rng.integers(len(bank), size=rc["batch_size"]))
+            t = torch.randint(0, sched.config.num_train_timesteps, (len(x0),), generator=gen)
+            noise = torch.randn(x0.shape, generator=gen)
+            loss = loss_on(x0, a, t, noise, model)
+            if not torch.isfinite(loss):
+                raise RuntimeError(f"loss became {float(loss)} at step {step}; lower --lr (now {rc['lr']:g})")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), preset.grad_clip)
+            opt.step()
+            ema.step(model.parameters())
+            step += 1
+            loss_avg = float(loss) if loss_avg is None else 0.95 * loss_avg + 0.05 * float(loss)
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss_avg:.4f}")
+            entry = {
+                "step": step,
+                "loss": round(float(loss), 5),
+                "grad_norm": round(float(gnorm), 4),
+                "time_s": round(elapsed + time.time() - t0, 1),
+            }
+            if step % cfg.val_every == 0 or step == total:
+                entry["val_loss"] = val_loss()
+            last.update(entry)
+            if step % 10 == 0 or "val_loss" in entry:
+                log.write(json.dumps(entry) + "\n")
+                log.flush()
+            out_of_time = max_minutes is not None and time.time() - t0 > max_minutes * 60
+            if step % cfg.ckpt_every == 0 or step == total or out_of_time:
+                if "val_loss" not in entry:
+                    last["val_loss"] = entry["val_loss"] = val_loss()
+                save(t0)
+            if out_of_time:
+                print(
+                    f"stopped at step {step}/{total} after {max_minutes:g} min; the same command resumes",
+                    file=sys.stderr,
+                )
+                break
+    bar.close()
+    if step >= total and not (run / "model").is_dir():
+        save(t0)
+    return last

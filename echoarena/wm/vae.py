@@ -1,0 +1,191 @@
+"""The frame codec: a diffusers ``AutoencoderKL`` — the project's small twin VAE, or any local diffusers VAE folder.
+
+Why a small VAE of our own: the SDXL VAE costs ~0.3 TFLOP per 96×96 frame, which would dominate both training
+(latent caching) and every closed-loop round on a 2-core CPU. The twin renders are simple, so a 4-level VAE with
+8–64 channels reconstructs them well at 1/8 resolution with 4 latent channels — the same latent layout as SDXL's,
+so the DiT does not care which one produced its latents. The latent scale (``scaling_factor``) is measured on the
+training frames (1 / std of the latents), as Stable Diffusion did for its 0.18215; the SDXL VAE carries its 0.13025.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from diffusers import AutoencoderKL
+from tqdm import tqdm
+
+from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+__all__ = ["FrameCodec", "TwinVAEConfig", "train_vae", "twin_vae", "load_frames"]
+
+
+def twin_vae(sample_size: int = 96) -> AutoencoderKL:
+    """The small twin VAE (≈0.7M parameters, downsampling 8, 4 latent channels; ~20 ms per 96×96 frame to decode)."""
+    return AutoencoderKL(
+        in_channels=3,
+        out_channels=3,
+        down_block_types=("DownEncoderBlock2D",) * 4,
+        up_block_types=("UpDecoderBlock2D",) * 4,
+        block_out_channels=(8, 16, 32, 64),
+        layers_per_block=1,
+        latent_channels=4,
+        norm_num_groups=4,
+        sample_size=sample_size,
+        scaling_factor=1.0,  # replaced by the measured value after training
+        force_upcast=False,
+    )
+
+
+class FrameCodec:
+    """uint8 frames ↔ scaled latents, in batches, without gradients; the one place that knows the VAE's conventions."""
+
+    def __init__(self, vae: AutoencoderKL, batch_size: int = 64):
+        self.vae = vae.eval().requires_grad_(False)
+        self.batch_size = batch_size
+
+    @classmethod
+    def from_pretrained(cls, path: str | Path, **kw) -> FrameCodec:
+        path = Path(path)
+        if not (path / "config.json").is_file():
+            raise FileNotFoundError(
+                f"--vae {path}: not a diffusers VAE folder (no config.json); pass a folder that "
+                "`AutoencoderKL.from_pretrained` loads, e.g. one written by `echoarena train-vae`"
+            )
+        return cls(AutoencoderKL.from_pretrained(path, torch_dtype=torch.float32), **kw)
+
+    @property
+    def scaling_factor(self) -> float:
+        return float(self.vae.config.scaling_factor)
+
+    @property
+    def downsample(self) -> int:
+        return 2 ** (len(self.vae.config.block_out_channels) - 1)
+
+    @property
+    def latent_channels(self) -> int:
+        return int(self.vae.config.latent_channels)
+
+    @torch.no_grad()
+    def encode(
+        self, frames: np.ndarray, sample: bool = False, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """uint8 [N, H, W, 3] → float32 latents [N, C, H/8, W/8], multiplied by the scaling factor (mean by default)."""
+        out = []
+        for i in range(0, len(frames), self.batch_size):
+            x = torch.from_numpy(np.ascontiguousarray(frames[i : i + self.batch_size])).permute(0, 3, 1, 2)
+            x = x.float().div_(127.5).sub_(1.0)
+            dist = self.vae.encode(x).latent_dist
+            out.append(dist.sample(generator) if sample else dist.mean)
+        return torch.cat(out) * self.scaling_factor
+
+    @torch.no_grad()
+    def decode(self, latents: torch.Tensor) -> np.ndarray:
+        """Scaled latents [N, C, h, w] → uint8 frames [N, H, W, 3]."""
+        out = []
+        for i in range(0, len(latents), self.batch_size):
+            z = latents[i : i + self.batch_size].float() / self.scaling_factor
+            x = self.vae.decode(z).sample
+            out.append(((x.clamp(-1, 1) + 1) * 127.5).round().to(torch.uint8).permute(0, 2, 3, 1).numpy())
+        return np.concatenate(out) if out else np.zeros((0,), np.uint8)
+
+
+def load_frames(datasets: list[str | Path], every: int = 1) -> np.ndarray:
+    """All camera frames of the given datasets (every ``every``-th frame), uint8 [N, H, W, 3]."""
+    frames = []
+    for root in datasets:
+        ds = LeRobotV3Dataset(root)
+        for e in range(len(ds)):
+            for cam in ds.cameras:
+                frames.append(ds.video(e, cam)[::every])
+    if not frames:
+        raise ValueError(f"--data {', '.join(map(str, datasets))}: no episodes to train on")
+    shapes = {f.shape[1:] for f in frames}
+    if len(shapes) > 1:
+        raise ValueError(f"--data: frames of different sizes {sorted(shapes)}; train one VAE per image size")
+    return np.concatenate(frames)
+
+
+@dataclass
+class TwinVAEConfig:
+    """Defaults sized for ~15 minutes on a 2-core CPU at 96×96."""
+
+    steps: int = 3000
+    batch_size: int = 16
+    lr: float = 1e-3
+    kl_weight: float = 1e-6  # small, as in SD's VAE: a near-deterministic code with a bounded latent scale
+    seed: int = 3407
+    val_fraction: float = 0.05
+    max_minutes: float | None = None
+
+
+def _psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
+    return float("inf") if mse == 0 else 10 * math.log10(255.0**2 / mse)
+
+
+def train_vae(datasets: list[str | Path], out: str | Path, cfg: TwinVAEConfig, progress: bool = True) -> dict:
+    """Train the twin VAE on every frame of ``datasets``; write a diffusers folder with its measured scaling factor."""
+    out = Path(out)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    frames = load_frames(datasets)
+    H, W = frames.shape[1:3]
+    if H % 8 or W % 8:
+        raise ValueError(f"frames are {H}x{W}; the VAE needs sizes divisible by 8 (regenerate with --image-size)")
+    perm = rng.permutation(len(frames))
+    n_val = max(1, int(len(frames) * cfg.val_fraction))
+    val, train = frames[perm[:n_val]], frames[perm[n_val:]]
+    vae = twin_vae(sample_size=H)
+    opt = torch.optim.AdamW(vae.parameters(), lr=cfg.lr, weight_decay=0.0)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps, pct_start=0.05)
+    t0 = time.time()
+    bar = tqdm(range(cfg.steps), desc="train-vae", disable=not progress, dynamic_ncols=True)
+    loss_ema = None
+    done = 0
+    for _ in bar:
+        idx = rng.integers(len(train), size=cfg.batch_size)
+        x = torch.from_numpy(train[idx]).permute(0, 3, 1, 2).float().div(127.5).sub(1.0)
+        if rng.random() < 0.5:  # the twin's scenes are not mirror-symmetric, but the codec should not care
+            x = x.flip(-1)
+        dist = vae.encode(x).latent_dist
+        rec = vae.decode(dist.sample()).sample
+        rec_loss = F.l1_loss(rec, x) + F.mse_loss(rec, x)
+        loss = rec_loss + cfg.kl_weight * dist.kl().mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(vae.parameters(), 1.0)
+        opt.step()
+        sched.step()
+        loss_ema = float(rec_loss) if loss_ema is None else 0.98 * loss_ema + 0.02 * float(rec_loss)
+        bar.set_postfix(rec=f"{loss_ema:.4f}")
+        done += 1
+        if cfg.max_minutes and time.time() - t0 > cfg.max_minutes * 60:
+            break
+    codec = FrameCodec(vae)
+    lat = codec.encode(train[rng.integers(len(train), size=min(2048, len(train)))])
+    scaling = float(1.0 / lat.std())
+    vae.register_to_config(scaling_factor=scaling)
+    rec = FrameCodec(vae).decode(FrameCodec(vae).encode(val))
+    metrics = {
+        "val_psnr_db": round(_psnr(rec, val), 2),
+        "val_frames": int(len(val)),
+        "train_frames": int(len(train)),
+        "steps": done,
+        "minutes": round((time.time() - t0) / 60, 1),
+        "scaling_factor": scaling,
+        "params": sum(p.numel() for p in vae.parameters()),
+        "image_size": [int(H), int(W)],
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    vae.to(torch.float16).save_pretrained(out, safe_serialization=True)
+    (out / "training.json").write_text(
+        json.dumps({"config": asdict(cfg), "data": [str(d) for d in datasets], "metrics": metrics}, indent=1)
+    )
+    return metrics

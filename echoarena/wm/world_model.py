@@ -1,0 +1,225 @@
+"""The world model at inference: joint chunks in, predicted camera frames out, round after round.
+
+``WorldModel.from_pretrained(folder)`` loads what ``echoarena train`` exports (VAE, DiT, DDPM config, action
+interface). A *round* takes the current conditioning latent of each episode and 15 joint targets and samples 15
+new latent frames with a few-step solver (DDIM or DPM-Solver++, built from the training DDPM's config — any diffusers
+scheduler class can be passed instead); the conditioning frame is re-imposed after every solver step. The last
+generated latent conditions the next round, so rounds chain without a decode/encode trip. Frames are decoded only
+where asked (all of them for logging, or only the last few that a policy looks at).
+
+Every episode owns its noise generator, so an episode's frames depend on its seed, not on which other episodes
+share its batch.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler, SchedulerMixin
+
+from echoarena import robots
+from echoarena.wm.dit import ActionDiT
+from echoarena.wm.interfaces import ActionInterface
+from echoarena.wm.train import MODEL_FORMAT
+from echoarena.wm.vae import FrameCodec
+
+__all__ = ["WorldModel", "EpisodeState", "RoundResult", "make_sampler", "SAMPLERS", "default_model_path"]
+
+SAMPLERS = ("ddim", "dpmsolver++", "ddpm")
+
+
+def default_model_path() -> Path:
+    """The shipped twin world model (``joint`` interface)."""
+    return Path(__file__).resolve().parent.parent / "models" / "twin-joint"
+
+
+def make_sampler(name: str | SchedulerMixin, train_config: dict) -> SchedulerMixin:
+    """A solver for the model's DDPM: by name, or any diffusers scheduler object (reconfigured to the training betas)."""
+    if isinstance(name, SchedulerMixin):
+        return type(name).from_config(train_config)
+    key = name.lower()
+    if key == "ddim":
+        return DDIMScheduler.from_config(train_config, timestep_spacing="trailing", set_alpha_to_one=False)
+    if key in ("dpmsolver++", "dpm++", "dpm-solver++"):
+        return DPMSolverMultistepScheduler.from_config(
+            train_config, algorithm_type="dpmsolver++", solver_order=2, timestep_spacing="trailing"
+        )
+    if key == "ddpm":
+        return DDPMScheduler.from_config(train_config)
+    raise ValueError(f"--sampler {name!r} is unknown; choose one of {', '.join(SAMPLERS)}")
+
+
+@dataclass
+class EpisodeState:
+    """What the world model carries between rounds of one episode."""
+
+    latent: torch.Tensor  # [V, C, h, w] the conditioning latent of the next round
+    joints: np.ndarray  # [A] the joint targets the next chunk starts from
+    generator: torch.Generator
+    rounds: int = 0
+
+
+@dataclass
+class RoundResult:
+    frames: np.ndarray | None  # uint8 [B, n_decoded, V, H, W, 3] (the last n_decoded of the round's frames)
+    latents: torch.Tensor  # [B, 15, V, C, h, w]
+    ee_poses: np.ndarray  # [B, 15, arms, 4, 4] FK of the commanded joints
+    timings: dict = field(default_factory=dict)
+
+
+class WorldModel:
+    def __init__(self, dit: ActionDiT, codec: FrameCodec, meta: dict, train_scheduler: dict, path: str = ""):
+        if meta.get("format") != MODEL_FORMAT:
+            raise ValueError(f"{path}: not an EchoArena world model (format {meta.get('format')!r})")
+        self.dit = dit.eval().requires_grad_(False)
+        self.codec = codec
+        self.meta = meta
+        self.path = path
+        self.embodiment = robots.get(meta["embodiment"])
+        self.cameras: list[str] = list(meta["cameras"])
+        self.image_size = tuple(meta["image_size"])
+        self.interface = ActionInterface.from_dict(meta["interface"], self.embodiment)
+        self.train_scheduler = dict(train_scheduler)
+        self.round_len = int(meta["num_frames"]) - 1
+
+    @classmethod
+    def from_pretrained(cls, path: str | Path | None = None, dtype: torch.dtype = torch.float32) -> WorldModel:
+        path = Path(path) if path else default_model_path()
+        if (path / "model" / "echoarena.json").is_file():  # a training run folder
+            path = path / "model"
+        if not (path / "echoarena.json").is_file():
+            raise FileNotFoundError(f"--model {path}: no world model there (expected echoarena.json); "
+                                    "pass a folder written by `echoarena train` (its OUT/model)")
+        meta = json.loads((path / "echoarena.json").read_text())
+        dit = ActionDiT.from_pretrained(path / "dit", torch_dtype=dtype)
+        codec = FrameCodec.from_pretrained(path / "vae")
+        sched = DDPMScheduler.from_pretrained(path / "scheduler").config
+        return cls(dit, codec, meta, sched, str(path))
+
+    @property
+    def interface_name(self) -> str:
+        return self.interface.name
+
+    # -- episodes ---------------------------------------------------------------------------------------------
+    def _frames_to_views(self, frames: dict[str, np.ndarray] | np.ndarray, field_name: str) -> np.ndarray:
+        """Conditioning images as {camera: uint8 [H, W, 3]} or an array [V, H, W, 3] → [V, H, W, 3] in model order."""
+        H, W = self.image_size
+        if isinstance(frames, dict):
+            missing = [c for c in self.cameras if c not in frames]
+            if missing:
+                raise ValueError(f"{field_name}: missing view(s) {missing}; this model needs {self.cameras}")
+            arr = np.stack([np.asarray(frames[c]) for c in self.cameras])
+        else:
+            arr = np.asarray(frames)
+        if arr.shape != (len(self.cameras), H, W, 3) or arr.dtype != np.uint8:
+            raise ValueError(f"{field_name}: expected uint8 [{len(self.cameras)}, {H}, {W}, 3] "
+                             f"(views {self.cameras}), got {arr.dtype} {list(arr.shape)}")
+        return arr
+
+    def start(self, frames: list, joints: list | np.ndarray, seeds: list[int]) -> list[EpisodeState]:
+        """Begin episodes from their first observation (one per episode) and measured joints ``[A]`` each."""
+        if not (len(frames) == len(joints) == len(seeds)):
+            raise ValueError(f"start: {len(frames)} observations, {len(joints)} joint states, {len(seeds)} seeds")
+        views = np.stack([self._frames_to_views(f, f"frames[{i}]") for i, f in enumerate(frames)])
+        B, V = views.shape[:2]
+        lat = self.codec.encode(views.reshape(B * V, *views.shape[2:])).reshape(B, V, *self._latent_shape())
+        states = []
+        for b in range(B):
+            j = self.embodiment.check_actions(joints[b], f"joints[{b}]")[0]
+            states.append(EpisodeState(lat[b], j, torch.Generator().manual_seed(int(seeds[b]))))
+        return states
+
+    def _latent_shape(self) -> tuple[int, int, int]:
+        c = self.dit.config
+        return c.in_channels, c.latent_height, c.latent_width
+
+    @torch.no_grad()
+    def sample_latents(
+        self,
+        cond: torch.Tensor,
+        features: torch.Tensor,
+        generators: list[torch.Generator],
+        steps: int = 10,
+        sampler: str | SchedulerMixin = "dpmsolver++",
+    ) -> torch.Tensor:
+        """``cond`` [B, V, C, h, w], ``features`` [B, F-1, dim] → sampled latents [B, F-1, V, C, h, w]."""
+        if steps < 1:
+            raise ValueError(f"steps must be at least 1, got {steps}")
+        sched = make_sampler(sampler, self.train_scheduler)
+        sched.set_timesteps(steps)
+        B, Fm1 = features.shape[:2]
+        shape = (Fm1 + 1, *cond.shape[1:])
+        dtype = self.dit.dtype
+        x = torch.stack([torch.randn(shape, generator=g) for g in generators]).to(dtype)
+        cond = cond.to(dtype)
+        x[:, 0] = cond
+        a = features.to(dtype)
+        for t in sched.timesteps:
+            eps = self.dit(x, t.reshape(1).expand(B), a)
+            noise_gens = generators[0] if isinstance(sched, DDPMScheduler) else None
+            x = sched.step(eps, t, x, generator=noise_gens).prev_sample
+            x[:, 0] = cond  # re-impose the clean conditioning frame after every step
+        return x[:, 1:].float()
+
+    def step(
+        self,
+        states: list[EpisodeState],
+        chunks: list[np.ndarray] | np.ndarray,
+        steps: int = 10,
+        sampler: str | SchedulerMixin = "dpmsolver++",
+        decode_last: int | None = None,
+    ) -> list[RoundResult]:
+        """Advance each episode by its joint chunk ``[H, A]`` (any H ≥ 1: rounds of 15, the last padded by holding
+        the final target and trimmed). Returns per episode the frames for its whole chunk (decoded: all, or only
+        the last ``decode_last``), its latents and the FK end-effector poses of the commanded joints."""
+        import time
+
+        if len(chunks) != len(states):
+            raise ValueError(f"step: {len(chunks)} action chunks for {len(states)} episodes")
+        emb = self.embodiment
+        chunks = [emb.check_actions(c, f"actions[{i}]") for i, c in enumerate(chunks)]
+        R = self.round_len
+        n_rounds = [int(np.ceil(len(c) / R)) for c in chunks]
+        lat_out: list[list[torch.Tensor]] = [[] for _ in states]
+        t_dit = 0.0
+        for r in range(max(n_rounds)):
+            live = [b for b in range(len(states)) if r < n_rounds[b]]
+            feats, conds = [], []
+            for b in live:
+                part = chunks[b][r * R : (r + 1) * R]
+                if len(part) < R:
+                    part = np.concatenate([part, np.repeat(part[-1:], R - len(part), 0)])
+                start = states[b].joints if r == 0 else chunks[b][r * R - 1]
+                feats.append(self.interface.features(part, start, check=False))
+                conds.append(states[b].latent)
+            t0 = time.perf_counter()
+            lat = self.sample_latents(torch.stack(conds), torch.from_numpy(np.stack(feats)),
+                                      [states[b].generator for b in live], steps, sampler)
+            t_dit += time.perf_counter() - t0
+            for i, b in enumerate(live):
+                lat_out[b].append(lat[i])
+                states[b].latent = lat[i, -1] if (r + 1) * R <= len(chunks[b]) else lat[i, len(chunks[b]) - r * R - 1]
+                states[b].rounds += 1
+        results = []
+        t_vae = 0.0
+        for b, st in enumerate(states):
+            H = len(chunks[b])
+            lat = torch.cat(lat_out[b])[:H]
+            st.joints = chunks[b][-1]
+            n = H if decode_last is None else min(decode_last, H)
+            frames = None
+            if n > 0:
+                t0 = time.perf_counter()
+                V = lat.shape[1]
+                frames = self.codec.decode(lat[H - n :].reshape(n * V, *lat.shape[2:]))
+                frames = frames.reshape(n, V, *frames.shape[1:])
+                t_vae += time.perf_counter() - t0
+            poses = self.interface.kinematics.fk_all(chunks[b], check=False)
+            results.append(RoundResult(frames, lat, poses))
+        for r_ in results:
+            r_.timings = {"dit_s": t_dit, "vae_s": t_vae, "episodes": len(states)}
+        return results

@@ -1,0 +1,221 @@
+"""World model: action interfaces, image metrics, VAE + DiT training (exact resume), sampling, fidelity, bad input."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from echoarena import robots
+from echoarena.geometry import compose_deltas, pos_rot6d_to_pose
+from echoarena.kinematics import Kinematics
+from echoarena.twin.generate import GenerateConfig, generate
+from echoarena.wm.fidelity import FidelityConfig, run_fidelity
+from echoarena.wm.interfaces import ActionInterface
+from echoarena.wm.metrics_image import psnr, ssim
+from echoarena.wm.train import TrainConfig, train
+from echoarena.wm.vae import TwinVAEConfig, train_vae
+from echoarena.wm.world_model import WorldModel
+
+# -- interfaces ----------------------------------------------------------------------------------------------------
+
+
+def _random_chunk(emb, rng, T):
+    lo, hi = emb.action_bounds()
+    return lo + (hi - lo) * rng.uniform(0.1, 0.9, size=(T, emb.action_dim))
+
+
+@pytest.mark.parametrize("name", ["panda", "baxter"])
+def test_interfaces_match_forward_kinematics(name):
+    emb = robots.get(name)
+    kin = Kinematics(emb)
+    rng = np.random.default_rng(1)
+    chunk, start = _random_chunk(emb, rng, 15), _random_chunk(emb, rng, 1)[0]
+    joint = ActionInterface("joint", emb).raw_features(chunk, start)
+    np.testing.assert_allclose(joint, chunk, atol=1e-6)
+    pose = ActionInterface("ee_pose", emb).raw_features(chunk, start)
+    delta = ActionInterface("ee_delta", emb).raw_features(chunk, start)
+    per_arm = 10
+    assert pose.shape == delta.shape == (15, per_arm * len(emb.arms))
+    g = kin.fk_all(chunk)
+    g0 = kin.fk_all(start[None])[0]
+    for k, (_, _, gi) in enumerate(emb.arm_slices()):
+        cols = slice(k * per_arm, k * per_arm + 9)
+        np.testing.assert_allclose(pos_rot6d_to_pose(pose[:, cols].astype(np.float64)), g[:, k], atol=1e-5)
+        # Composing the IRASim deltas from the start pose gives back the absolute poses.
+        d = pos_rot6d_to_pose(delta[:, cols].astype(np.float64))
+        np.testing.assert_allclose(compose_deltas(g0[k], d)[1:], g[:, k], atol=1e-4)
+        np.testing.assert_allclose(pose[:, k * per_arm + 9], chunk[:, gi], atol=1e-6)
+
+
+def test_interface_rejects_bad_input():
+    emb = robots.get("panda")
+    it = ActionInterface("joint", emb)
+    chunk = _random_chunk(emb, np.random.default_rng(0), 5)
+    chunk[2, 3] = np.nan
+    with pytest.raises(ValueError, match=r"actions\[2\]\[3\]"):
+        it.raw_features(chunk, chunk[0])
+    with pytest.raises(ValueError, match="unknown"):
+        ActionInterface("cartesian", emb)
+    with pytest.raises(RuntimeError, match="normalisation"):
+        it.features(_random_chunk(emb, np.random.default_rng(0), 5), chunk[0])
+
+
+# -- metrics -------------------------------------------------------------------------------------------------------
+
+
+def test_psnr_and_ssim():
+    rng = np.random.default_rng(0)
+    a = rng.integers(0, 256, size=(4, 32, 32, 3), dtype=np.uint8)
+    assert np.all(psnr(a, a) == 100.0)
+    np.testing.assert_allclose(ssim(a, a), 1.0, atol=1e-9)
+    b = a.astype(np.int16) + 10  # a constant offset of 10 grey levels: MSE 100 where nothing clips
+    b = np.clip(b, 0, 255).astype(np.uint8)
+    mask = a.astype(int) + 10 <= 255
+    mse = np.where(mask, 100.0, (b.astype(float) - a) ** 2).mean(axis=(1, 2, 3))
+    np.testing.assert_allclose(psnr(b, a), 10 * np.log10(255**2 / mse), rtol=1e-9)
+    noise = rng.integers(0, 256, size=a.shape, dtype=np.uint8)
+    s = ssim(noise, a)
+    assert s.shape == (4,) and np.all(s < 0.1)
+    np.testing.assert_allclose(ssim(noise, a), ssim(a, noise), atol=1e-12)
+    smooth = np.repeat(np.repeat(a[:, ::4, ::4], 4, 1), 4, 2)
+    assert np.all(ssim(smooth, smooth) > ssim(smooth, noise))
+
+
+# -- training, sampling, fidelity (tiny models on a tiny twin dataset) -------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = tmp_path_factory.mktemp("wm")
+    data = root / "data"
+    generate(
+        GenerateConfig(tasks=("push_blue_target",), episodes=3, out=data, image_size=(32, 32), workers=1, seed=7),
+        progress=False,
+    )
+    vae = root / "vae"
+    metrics = train_vae([data], vae, TwinVAEConfig(steps=3, batch_size=4), progress=False)
+    return {"root": root, "data": data, "vae": vae, "vae_metrics": metrics, "cache": root / "cache"}
+
+
+def _cfg(tiny, out, **kw):
+    return TrainConfig(data=[str(tiny["data"])], out=str(out), vae=str(tiny["vae"]), preset="tiny",
+                       cache=str(tiny["cache"]), ckpt_every=2, val_every=2, val_clips=4, **kw)
+
+
+def _weights(run):
+    from echoarena.wm.dit import ActionDiT
+
+    return {k: v.clone() for k, v in ActionDiT.from_pretrained(run / "checkpoint" / "dit").state_dict().items()}
+
+
+def test_vae_folder_is_a_diffusers_autoencoder(tiny):
+    from diffusers import AutoencoderKL
+
+    vae = AutoencoderKL.from_pretrained(tiny["vae"])
+    assert vae.config.scaling_factor == pytest.approx(tiny["vae_metrics"]["scaling_factor"])
+    assert tiny["vae_metrics"]["image_size"] == [32, 32]
+
+
+def test_training_resumes_exactly(tiny):
+    root = tiny["root"]
+    last = train(_cfg(tiny, root / "straight", steps=6), progress=False)
+    assert last["step"] == 6 and np.isfinite(last["loss"]) and np.isfinite(last["val_loss"])
+    train(_cfg(tiny, root / "split", steps=3), progress=False)
+    assert json.loads((root / "split" / "model" / "echoarena.json").read_text())["train"]["step"] == 3
+    train(_cfg(tiny, root / "split", steps=6), progress=False)  # same command, more steps: resumes at 3
+    a, b = _weights(root / "straight"), _weights(root / "split")
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    log = [json.loads(x) for x in (root / "split" / "log.jsonl").read_text().splitlines()]
+    assert [e["step"] for e in log if "val_loss" in e] == [2, 3, 4, 6]
+    with pytest.raises(ValueError, match="different settings.*lr"):
+        train(_cfg(tiny, root / "split", steps=6, lr=1e-2), progress=False)
+
+
+def test_world_model_rounds_are_deterministic_and_batch_independent(tiny):
+    run = tiny["root"] / "straight"
+    if not (run / "model").is_dir():
+        train(_cfg(tiny, run, steps=6), progress=False)
+    wm = WorldModel.from_pretrained(run)
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+    ds = LeRobotV3Dataset(tiny["data"])
+    arr = ds.arrays(0)
+    first = {c: ds.video(0, c)[0] for c in wm.cameras}
+    chunk = arr["action"][:20]  # 2 rounds, the second padded and trimmed
+    out = []
+    for seeds in ([5], [5, 6]):
+        states = wm.start([first] * len(seeds), [arr["observation.state"][0]] * len(seeds), seeds)
+        res = wm.step(states, [chunk] * len(seeds), steps=3, sampler="ddim")
+        assert res[0].frames.shape == (20, 2, 32, 32, 3) and res[0].frames.dtype == np.uint8
+        assert res[0].ee_poses.shape == (20, 1, 4, 4)
+        assert states[0].rounds == 2
+        out.append(res)
+    assert np.abs(out[0][0].frames.astype(int) - out[1][0].frames.astype(int)).max() <= 1
+    assert not np.array_equal(out[1][0].frames, out[1][1].frames)  # another seed, other frames
+    states = wm.start([first], [arr["observation.state"][0]], [5])
+    last = wm.step(states, [chunk[:15]], steps=2, sampler="dpmsolver++", decode_last=2)[0]
+    assert last.frames.shape == (2, 2, 32, 32, 3) and last.latents.shape[0] == 15
+    with pytest.raises(ValueError, match="sampler"):
+        wm.step(states, [chunk[:15]], steps=2, sampler="euler-magic")
+    bad = chunk[:15].copy()
+    bad[4, 0] = 99.0
+    with pytest.raises(robots.JointLimitError, match=r"actions\[0\]\[4\]\[0\]|actions\[0\]"):
+        wm.step(states, [bad], steps=2)
+    with pytest.raises(ValueError, match="missing view"):
+        wm.start([{"side": first["side"]}], [arr["observation.state"][0]], [0])
+
+
+def test_fidelity_report_and_card(tiny):
+    run = tiny["root"] / "straight"
+    if not (run / "model").is_dir():
+        train(_cfg(tiny, run, steps=6), progress=False)
+    out = tiny["root"] / "fid" / "f.json"
+    cfg = FidelityConfig(data=str(tiny["data"]), out=str(out), model=str(run / "model"), rounds=2, steps=2)
+    rep = run_fidelity(cfg, progress=False, update_card_=True, command="echoarena fidelity ...")
+    s = rep["summary"]
+    assert s["episodes"] == 3 and len(s["psnr_model_per_step"]) == 30
+    for k in ("psnr_model_step15", "psnr_repeat_step15", "psnr_vae_rollout", "ssim_model_rollout"):
+        assert np.isfinite(s[k])
+    assert s["psnr_repeat_per_step"][0] > s["psnr_repeat_per_step"][-1] or s["psnr_repeat_per_step"][0] == 100
+    assert out.with_suffix(".png").stat().st_size > 1000
+    card = (run / "model" / "README.md").read_text()
+    assert "PSNR at step 15" in card and "echoarena fidelity ..." in card
+
+
+def test_bad_training_input_is_refused(tiny, monkeypatch):
+    import dataclasses
+
+    from echoarena.wm import presets
+
+    root = tiny["root"]
+    one_view = dataclasses.replace(presets.PRESETS["tiny"], name="tiny1", num_views=1)
+    monkeypatch.setitem(presets.PRESETS, "tiny1", one_view)
+    with pytest.raises(ValueError, match="2 views.*needs 1"):
+        train(TrainConfig(data=[str(tiny["data"])], out=str(root / "x"), vae=str(tiny["vae"]), preset="tiny1",
+                          cache=str(tiny["cache"])), progress=False)
+    with pytest.raises(ValueError, match="8 action channels.*simpler preset is for 7"):
+        train(TrainConfig(data=[str(tiny["data"])], out=str(root / "x"), vae=str(tiny["vae"]), preset="simpler",
+                          embodiment="panda", cache=str(tiny["cache"])), progress=False)
+    with pytest.raises(ValueError, match="frames are 32x32.*96x96"):
+        train(TrainConfig(data=[str(tiny["data"])], out=str(root / "y"), vae=str(tiny["vae"]), preset="twin",
+                          cache=str(tiny["cache"])), progress=False)
+    run = root / "straight"
+    if not (run / "model").is_dir():
+        train(_cfg(tiny, run, steps=6), progress=False)
+    with pytest.raises(ValueError, match="'joint' model.*ee_pose"):
+        train(_cfg(tiny, root / "z", steps=2, init=str(run), interface="ee_pose"), progress=False)
+
+
+def test_cli_errors_are_one_line(tiny):
+    r = subprocess.run([sys.executable, "-m", "echoarena", "train", "--data", str(tiny["data"]), "--out",
+                        str(tiny["root"] / "cli"), "--vae", str(tiny["vae"]), "--preset", "nope"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.strip().startswith("echoarena: error: --preset 'nope' is unknown")
+    assert "Traceback" not in r.stderr
+    r = subprocess.run([sys.executable, "-m", "echoarena", "fidelity", "--model", str(tiny["root"]), "--data",
+                        str(tiny["data"]), "--out", str(tiny["root"] / "f.json")], capture_output=True, text=True)
+    assert r.returncode == 2 and "no world model there" in r.stderr
