@@ -10,7 +10,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test lint setup clean-venv
+.PHONY: demo test lint setup clean-venv twin-data twin-vae twin-world-model
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -31,3 +31,30 @@ lint: $(STAMP)
 
 clean-venv:
 	rm -rf $(VENV)
+
+# The shipped twin world model, end to end, with the project's own commands (about two hours on 2 CPU cores):
+#   make twin-world-model                      # joint interface (the default model)
+#   make twin-world-model INTERFACE=ee_pose    # Ctrl-World-style baseline; INTERFACE=ee_delta for IRASim-style
+# Each step resumes if interrupted; data and the VAE are shared between interfaces.
+INTERFACE ?= joint
+DATA ?= data
+RUNS ?= runs
+ECHO := $(PY) -m echoarena
+
+twin-data: $(STAMP)
+	$(ECHO) twin generate --task all --episodes 50 --seed 0 --out $(DATA)/twin_train --quiet
+	$(ECHO) twin generate --task-agnostic --episodes 60 --seed 500000 --out $(DATA)/twin_play --quiet
+	$(ECHO) twin generate --task all --episodes 6 --seed 900000 --out $(DATA)/twin_heldout --quiet
+
+twin-vae: twin-data
+	test -f $(RUNS)/vae/config.json || $(ECHO) train-vae --data $(DATA)/twin_train --out $(RUNS)/vae \
+		--steps 2000 --batch-size 16
+
+twin-world-model: twin-vae
+	$(ECHO) train --stage pretrain --interface $(INTERFACE) --data $(DATA)/twin_play \
+		--val-data $(DATA)/twin_heldout --vae $(RUNS)/vae --out $(RUNS)/twin-$(INTERFACE)-pretrain --quiet
+	$(ECHO) train --stage finetune --interface $(INTERFACE) --data $(DATA)/twin_train \
+		--val-data $(DATA)/twin_heldout --vae $(RUNS)/vae --init $(RUNS)/twin-$(INTERFACE)-pretrain \
+		--out $(RUNS)/twin-$(INTERFACE) --quiet
+	$(ECHO) fidelity --model $(RUNS)/twin-$(INTERFACE) --data $(DATA)/twin_heldout \
+		--out $(RUNS)/twin-$(INTERFACE)/fidelity.json --card --quiet

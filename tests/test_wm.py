@@ -219,3 +219,21 @@ def test_cli_errors_are_one_line(tiny):
     r = subprocess.run([sys.executable, "-m", "echoarena", "fidelity", "--model", str(tiny["root"]), "--data",
                         str(tiny["data"]), "--out", str(tiny["root"] / "f.json")], capture_output=True, text=True)
     assert r.returncode == 2 and "no world model there" in r.stderr
+
+
+def test_non_finite_actions_in_data_are_refused(tiny):
+    from echoarena.data.lerobot_v3 import DatasetWriter, EpisodeData, LeRobotV3Dataset
+
+    src = LeRobotV3Dataset(tiny["data"])
+    names = src.info["features"]["action"]["names"]
+    root = tiny["root"] / "nan_data"
+    w = DatasetWriter(root, fps=10, robot_type="panda", cameras=("side", "wrist"), image_size=(32, 32),
+                      state_names=names, action_names=names)
+    arr = src.arrays(0)
+    action = arr["action"].copy()
+    action[5, 2] = np.nan
+    w.add_episode(EpisodeData(images={c: src.video(0, c) for c in ("side", "wrist")},
+                              state=arr["observation.state"], action=action, task="push"))
+    with pytest.raises(ValueError, match="episode 0 has a non-finite action at frame 5"):
+        train(TrainConfig(data=[str(root)], out=str(tiny["root"] / "nan_run"), vae=str(tiny["vae"]), preset="tiny",
+                          cache=str(tiny["cache"])), progress=False)

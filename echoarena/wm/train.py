@@ -209,7 +209,7 @@ def export_model(run: Path, model: ActionDiT, ema: EMAModel, codec_dir: Path, me
     return out
 
 
-def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str) -> str:
+def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: dict | None) -> str:
     lines = [
         f"# EchoArena world model — {meta['preset']} preset, `{meta['interface']['name']}` interface",
         "",
@@ -221,6 +221,13 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str) -> str:
         f"- Command: `{command}`",
         f"- Commit: `{meta['train']['commit']}`",
         f"- Stage: {cfg['stage']}" + (f", initialised from `{cfg['init']}`" if cfg["init"] else ""),
+        *(
+            [f"- Previous stage ({init_meta['train']['config']['stage']}, {init_meta['train']['step']} steps, "
+             f"{init_meta['train']['minutes']:.1f} min): `{init_meta['train'].get('command', '')}` on "
+             f"{', '.join(f'`{d}`' for d in init_meta['train']['config']['data'])}"]
+            if init_meta
+            else []
+        ),
         f"- Data: {', '.join(f'`{d}`' for d in cfg['data'])} ({meta['train']['train_clips']} clip windows)",
         f"- Seed {cfg['seed']}, {meta['train']['step']}/{cfg['steps']} steps of batch {cfg['batch_size']}, "
         f"lr {cfg['lr']:g}, grad clip {meta['train']['grad_clip']}, EMA {meta['train']['ema_decay']}",
@@ -421,8 +428,9 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
             "ema_decay": preset.ema_decay,
             "config": rc,
             "val_loss": last.get("val_loss"),
+            "command": command,
         }
-        export_model(run, model, ema, codec_dir, meta, _model_card(meta, rc, last, command))
+        export_model(run, model, ema, codec_dir, meta, _model_card(meta, rc, last, command, init_meta))
 
     t0 = time.time()
     total = rc["steps"]
