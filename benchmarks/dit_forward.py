@@ -1,6 +1,6 @@
 """DiT forward pass of the default ActionDiT config: median time and achieved GFLOP/s at several batch sizes.
 
-    python -m benchmarks.dit_forward --batches 1,16
+python -m benchmarks.dit_forward --batches 1,16
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ import torch
 
 from benchmarks.report import write_section
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
-from echoarena.wm.fidelity import FidelityConfig, evaluate, _summarise
+from echoarena.wm.fidelity import FidelityConfig, _summarise, evaluate
 from echoarena.wm.world_model import WorldModel
 
 
@@ -63,16 +63,29 @@ def main() -> None:
     L = cfg.num_frames * cfg.num_views * (cfg.latent_height // cfg.patch_size) * (cfg.latent_width // cfg.patch_size)
     ceil = matmul_ceiling(args.repeats, (L, cfg.hidden_size, int(cfg.hidden_size * cfg.mlp_ratio)))
     fp32_peak = ceil[("float32", "2048³")]
-    lines = ["## World model (default twin model)", "", f"Model `{wm.path}` ({wm.interface_name} interface), "
-             f"{sum(p.numel() for p in dit.parameters()) / 1e6:.2f}M DiT parameters, "
-             f"{dit.flops_per_sample() / 1e9:.2f} GFLOP per 16-frame clip forward; torch "
-             f"{torch.__version__}, {torch.get_num_threads()} threads.", "",
-             "### Matmul ceiling", "", "| dtype | shape | GFLOP/s |", "|---|---|---|"]
+    lines = [
+        "## World model (default twin model)",
+        "",
+        f"Model `{wm.path}` ({wm.interface_name} interface), "
+        f"{sum(p.numel() for p in dit.parameters()) / 1e6:.2f}M DiT parameters, "
+        f"{dit.flops_per_sample() / 1e9:.2f} GFLOP per 16-frame clip forward; torch "
+        f"{torch.__version__}, {torch.get_num_threads()} threads.",
+        "",
+        "### Matmul ceiling",
+        "",
+        "| dtype | shape | GFLOP/s |",
+        "|---|---|---|",
+    ]
     for (dt, label), v in ceil.items():
         lines.append(f"| {dt} | {label} | {v:.1f} |")
 
-    lines += ["", "### DiT forward", "", "| batch | median ms | GFLOP/s | share of fp32 2048³ ceiling |",
-              "|---|---|---|---|"]
+    lines += [
+        "",
+        "### DiT forward",
+        "",
+        "| batch | median ms | GFLOP/s | share of fp32 2048³ ceiling |",
+        "|---|---|---|---|",
+    ]
     for B in (1, 4, 16):
         x = torch.randn(B, cfg.num_frames, cfg.num_views, cfg.in_channels, cfg.latent_height, cfg.latent_width)
         a, t = torch.randn(B, cfg.num_frames - 1, cfg.action_dim), torch.full((B,), 500)
@@ -89,34 +102,55 @@ def main() -> None:
     steps_list = [int(s) for s in args.steps.split(",")]
     batches = [int(b) for b in args.batches.split(",")]
     head = "| sampler steps | " + " | ".join(f"view-frames/s at batch {b}" for b in batches)
-    lines += ["", f"### Generation ({args.sampler}, one round of 15 frames × {len(wm.cameras)} views, all decoded)", "",
-              head + f" | PSNR step 15 (dB) | PSNR 3-round rollout (dB) | SSIM rollout |",
-              "|---" * (len(batches) + 4) + "|"]
+    lines += [
+        "",
+        f"### Generation ({args.sampler}, one round of 15 frames × {len(wm.cameras)} views, all decoded)",
+        "",
+        head + " | PSNR step 15 (dB) | PSNR 3-round rollout (dB) | SSIM rollout |",
+        "|---" * (len(batches) + 4) + "|",
+    ]
     base = None
     for steps in steps_list:
         rates = []
         for B in batches:
+
             def one_round(B=B, steps=steps):
                 st = wm.start([first] * B, [arr["observation.state"][0]] * B, list(range(B)))
                 wm.step(st, [chunk] * B, steps=steps, sampler=args.sampler)
 
             med = _median_time(one_round, max(1, args.repeats - 1))
             rates.append(B * 15 * len(wm.cameras) / med)
-        fc = FidelityConfig(data=args.data, out="", model=args.model, rounds=3, episodes=args.episodes,
-                            sampler=args.sampler, steps=steps, batch_size=8)
+        fc = FidelityConfig(
+            data=args.data,
+            out="",
+            model=args.model,
+            rounds=3,
+            episodes=args.episodes,
+            sampler=args.sampler,
+            steps=steps,
+            batch_size=8,
+        )
         s = _summarise(evaluate(wm, ds, fc, progress=False)["rows"], wm.cameras, wm.round_len, 3)
         base = base or s
-        lines.append(f"| {steps} | " + " | ".join(f"{r:.1f}" for r in rates) +
-                     f" | {s['psnr_model_step15']:.2f} | {s['psnr_model_rollout']:.2f} | {s['ssim_model_rollout']:.3f} |")
-    lines += ["", f"Baselines on the same {base['episodes']} held-out episodes: repeat-the-first-frame PSNR "
-              f"{base['psnr_repeat_step15']:.2f} dB at step 15 and {base['psnr_repeat_rollout']:.2f} dB over the "
-              f"rollout; the VAE's own reconstruction {base['psnr_vae_rollout']:.2f} dB (the ceiling)."]
+        lines.append(
+            f"| {steps} | "
+            + " | ".join(f"{r:.1f}" for r in rates)
+            + f" | {s['psnr_model_step15']:.2f} | {s['psnr_model_rollout']:.2f} | {s['ssim_model_rollout']:.3f} |"
+        )
+    lines += [
+        "",
+        f"Baselines on the same {base['episodes']} held-out episodes: repeat-the-first-frame PSNR "
+        f"{base['psnr_repeat_step15']:.2f} dB at step 15 and {base['psnr_repeat_rollout']:.2f} dB over the "
+        f"rollout; the VAE's own reconstruction {base['psnr_vae_rollout']:.2f} dB (the ceiling).",
+    ]
     body = "\n".join(lines)
     print(body)
     if args.write:
-        cmd = "python -m benchmarks.world_model " + " ".join(
-            f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if v is not None and k != "write"
-        ) + f" --write {args.write}"
+        cmd = (
+            "python -m benchmarks.world_model "
+            + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if v is not None and k != "write")
+            + f" --write {args.write}"
+        )
         write_section(args.write, "world-model", body, cmd)
 
 

@@ -101,20 +101,32 @@ def tiny(tmp_path_factory):
 
 
 def _cfg(tiny, out, **kw):
-    return TrainConfig(data=[str(tiny["data"])], out=str(out), vae=str(tiny["vae"]), preset="tiny",
-                       cache=str(tiny["cache"]), ckpt_every=2, val_every=2, val_clips=4, **kw)
+    return TrainConfig(
+        data=[str(tiny["data"])],
+        out=str(out),
+        vae=str(tiny["vae"]),
+        preset="tiny",
+        cache=str(tiny["cache"]),
+        ckpt_every=2,
+        val_every=2,
+        val_clips=4,
+        **kw,
+    )
 
 
 def _weights(run):
     from echoarena.wm.dit import ActionDiT
 
-    return {k: v.clone() for k, v in ActionDiT.from_pretrained(run / "checkpoint" / "dit").state_dict().items()}
+    return {
+        k: v.clone()
+        for k, v in ActionDiT.from_pretrained(run / "checkpoint" / "dit", low_cpu_mem_usage=False).state_dict().items()
+    }
 
 
 def test_vae_folder_is_a_diffusers_autoencoder(tiny):
     from diffusers import AutoencoderKL
 
-    vae = AutoencoderKL.from_pretrained(tiny["vae"])
+    vae = AutoencoderKL.from_pretrained(tiny["vae"], low_cpu_mem_usage=False)
     assert vae.config.scaling_factor == pytest.approx(tiny["vae_metrics"]["scaling_factor"])
     assert tiny["vae_metrics"]["image_size"] == [32, 32]
 
@@ -195,14 +207,39 @@ def test_bad_training_input_is_refused(tiny, monkeypatch):
     one_view = dataclasses.replace(presets.PRESETS["tiny"], name="tiny1", num_views=1)
     monkeypatch.setitem(presets.PRESETS, "tiny1", one_view)
     with pytest.raises(ValueError, match="2 views.*needs 1"):
-        train(TrainConfig(data=[str(tiny["data"])], out=str(root / "x"), vae=str(tiny["vae"]), preset="tiny1",
-                          cache=str(tiny["cache"])), progress=False)
+        train(
+            TrainConfig(
+                data=[str(tiny["data"])],
+                out=str(root / "x"),
+                vae=str(tiny["vae"]),
+                preset="tiny1",
+                cache=str(tiny["cache"]),
+            ),
+            progress=False,
+        )
     with pytest.raises(ValueError, match="8 action channels.*simpler preset is for 7"):
-        train(TrainConfig(data=[str(tiny["data"])], out=str(root / "x"), vae=str(tiny["vae"]), preset="simpler",
-                          embodiment="panda", cache=str(tiny["cache"])), progress=False)
+        train(
+            TrainConfig(
+                data=[str(tiny["data"])],
+                out=str(root / "x"),
+                vae=str(tiny["vae"]),
+                preset="simpler",
+                embodiment="panda",
+                cache=str(tiny["cache"]),
+            ),
+            progress=False,
+        )
     with pytest.raises(ValueError, match="frames are 32x32.*96x96"):
-        train(TrainConfig(data=[str(tiny["data"])], out=str(root / "y"), vae=str(tiny["vae"]), preset="twin",
-                          cache=str(tiny["cache"])), progress=False)
+        train(
+            TrainConfig(
+                data=[str(tiny["data"])],
+                out=str(root / "y"),
+                vae=str(tiny["vae"]),
+                preset="twin",
+                cache=str(tiny["cache"]),
+            ),
+            progress=False,
+        )
     run = root / "straight"
     if not (run / "model").is_dir():
         train(_cfg(tiny, run, steps=6), progress=False)
@@ -211,13 +248,42 @@ def test_bad_training_input_is_refused(tiny, monkeypatch):
 
 
 def test_cli_errors_are_one_line(tiny):
-    r = subprocess.run([sys.executable, "-m", "echoarena", "train", "--data", str(tiny["data"]), "--out",
-                        str(tiny["root"] / "cli"), "--vae", str(tiny["vae"]), "--preset", "nope"],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "echoarena",
+            "train",
+            "--data",
+            str(tiny["data"]),
+            "--out",
+            str(tiny["root"] / "cli"),
+            "--vae",
+            str(tiny["vae"]),
+            "--preset",
+            "nope",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2 and r.stderr.strip().startswith("echoarena: error: --preset 'nope' is unknown")
     assert "Traceback" not in r.stderr
-    r = subprocess.run([sys.executable, "-m", "echoarena", "fidelity", "--model", str(tiny["root"]), "--data",
-                        str(tiny["data"]), "--out", str(tiny["root"] / "f.json")], capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "echoarena",
+            "fidelity",
+            "--model",
+            str(tiny["root"]),
+            "--data",
+            str(tiny["data"]),
+            "--out",
+            str(tiny["root"] / "f.json"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2 and "no world model there" in r.stderr
 
 
@@ -227,13 +293,42 @@ def test_non_finite_actions_in_data_are_refused(tiny):
     src = LeRobotV3Dataset(tiny["data"])
     names = src.info["features"]["action"]["names"]
     root = tiny["root"] / "nan_data"
-    w = DatasetWriter(root, fps=10, robot_type="panda", cameras=("side", "wrist"), image_size=(32, 32),
-                      state_names=names, action_names=names)
+    w = DatasetWriter(
+        root,
+        fps=10,
+        robot_type="panda",
+        cameras=("side", "wrist"),
+        image_size=(32, 32),
+        state_names=names,
+        action_names=names,
+    )
     arr = src.arrays(0)
-    action = arr["action"].copy()
+    w.add_episode(
+        EpisodeData(
+            images={c: src.video(0, c) for c in ("side", "wrist")},
+            state=arr["observation.state"],
+            action=arr["action"],
+            task="push",
+        )
+    )
+    # Our writer refuses NaN, so corrupt the parquet the way a foreign tool might have written it.
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = next((root / "data").rglob("*.parquet"))
+    table = pq.read_table(path)
+    action = np.stack(table.column("action").to_numpy(zero_copy_only=False)).astype(np.float32)
     action[5, 2] = np.nan
-    w.add_episode(EpisodeData(images={c: src.video(0, c) for c in ("side", "wrist")},
-                              state=arr["observation.state"], action=action, task="push"))
+    col = pa.FixedSizeListArray.from_arrays(pa.array(action.reshape(-1)), action.shape[1])
+    pq.write_table(table.set_column(table.schema.get_field_index("action"), "action", col), path)
     with pytest.raises(ValueError, match="episode 0 has a non-finite action at frame 5"):
-        train(TrainConfig(data=[str(root)], out=str(tiny["root"] / "nan_run"), vae=str(tiny["vae"]), preset="tiny",
-                          cache=str(tiny["cache"])), progress=False)
+        train(
+            TrainConfig(
+                data=[str(root)],
+                out=str(tiny["root"] / "nan_run"),
+                vae=str(tiny["vae"]),
+                preset="tiny",
+                cache=str(tiny["cache"]),
+            ),
+            progress=False,
+        )

@@ -51,14 +51,16 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
     if missing:
         raise ValueError(f"--data {ds.root}: lacks the model's view(s) {missing} (it has {ds.cameras})")
     if ds.info.get("robot_type") not in (None, "", wm.embodiment.name):
-        raise ValueError(f"--data {ds.root}: recorded on {ds.info['robot_type']!r}; the model is for "
-                         f"{wm.embodiment.name!r}")
+        raise ValueError(
+            f"--data {ds.root}: recorded on {ds.info['robot_type']!r}; the model is for {wm.embodiment.name!r}"
+        )
     eligible = [e for e in range(len(ds)) if int(ds.episodes[e]["length"]) >= T + 1]
     if cfg.episodes:
         eligible = eligible[: cfg.episodes]
     if not eligible:
-        raise ValueError(f"--data {ds.root}: no episode has the {T + 1} frames that {cfg.rounds} rounds need; "
-                         "pass fewer --rounds")
+        raise ValueError(
+            f"--data {ds.root}: no episode has the {T + 1} frames that {cfg.rounds} rounds need; pass fewer --rounds"
+        )
     rows = []
     t_model = 0.0
     bar = tqdm(total=len(eligible), desc="fidelity", disable=not progress, dynamic_ncols=True)
@@ -101,14 +103,21 @@ def _summarise(rows: list[dict], cameras: list[str], R: int, rounds: int) -> dic
             out[f"{metric}_{name}_step{R}"] = round(float(a[:, R - 1].mean()), 3)
             out[f"{metric}_{name}_rollout"] = round(float(a.mean()), 3)  # every frame of all rounds
             out[f"{metric}_{name}_step{T}"] = round(float(a[:, T - 1].mean()), 3)
-            out[f"{metric}_{name}_per_view_rollout"] = {c: round(float(a[:, :, v].mean()), 3)
-                                                        for v, c in enumerate(cameras)}
+            out[f"{metric}_{name}_per_view_rollout"] = {
+                c: round(float(a[:, :, v].mean()), 3) for v, c in enumerate(cameras)
+            }
     tasks = sorted({r["task"] for r in rows})
     out["per_task"] = {
         t: {
-            f"psnr_{n}_{k}": _mean([float(np.mean(r[f"psnr_{n}"][R - 1])) if k == f"step{R}" else
-                                    float(np.mean(r[f"psnr_{n}"])) for r in rows if r["task"] == t])
-            for n in ("model", "repeat") for k in (f"step{R}", "rollout")
+            f"psnr_{n}_{k}": _mean(
+                [
+                    float(np.mean(r[f"psnr_{n}"][R - 1])) if k == f"step{R}" else float(np.mean(r[f"psnr_{n}"]))
+                    for r in rows
+                    if r["task"] == t
+                ]
+            )
+            for n in ("model", "repeat")
+            for k in (f"step{R}", "rollout")
         }
         for t in tasks
     }
@@ -145,27 +154,33 @@ def update_card(model_dir: Path, summary: dict, cfg: FidelityConfig, command: st
     if not card.is_file():
         return
     R, T = summary["round_len"], summary["round_len"] * summary["rounds"]
-    body = "\n".join([
-        f"Fidelity on `{cfg.data}` ({summary['episodes']} held-out episodes, {cfg.sampler} {cfg.steps} steps, "
-        f"seed {cfg.seed}), from `{command}`:",
-        "",
-        "| | world model | repeat first frame | VAE ceiling |",
-        "|---|---|---|---|",
-        *[
-            f"| {label} | {summary[f'{m}_model_{k}']:.2f} | {summary[f'{m}_repeat_{k}']:.2f} | "
-            f"{summary[f'{m}_vae_{k}']:.2f} |"
-            for m, k, label in (
-                ("psnr", f"step{R}", f"PSNR at step {R} (dB)"),
-                ("psnr", "rollout", f"PSNR over the {summary['rounds']}-round rollout (dB)"),
-                ("psnr", f"step{T}", f"PSNR at step {T} (dB)"),
-                ("ssim", f"step{R}", f"SSIM at step {R}"),
-                ("ssim", "rollout", "SSIM over the rollout"),
-            )
-        ],
-    ])
+    body = "\n".join(
+        [
+            f"Fidelity on `{cfg.data}` ({summary['episodes']} held-out episodes, {cfg.sampler} {cfg.steps} steps, "
+            f"seed {cfg.seed}), from `{command}`:",
+            "",
+            "| | world model | repeat first frame | VAE ceiling |",
+            "|---|---|---|---|",
+            *[
+                f"| {label} | {summary[f'{m}_model_{k}']:.2f} | {summary[f'{m}_repeat_{k}']:.2f} | "
+                f"{summary[f'{m}_vae_{k}']:.2f} |"
+                for m, k, label in (
+                    ("psnr", f"step{R}", f"PSNR at step {R} (dB)"),
+                    ("psnr", "rollout", f"PSNR over the {summary['rounds']}-round rollout (dB)"),
+                    ("psnr", f"step{T}", f"PSNR at step {T} (dB)"),
+                    ("ssim", f"step{R}", f"SSIM at step {R}"),
+                    ("ssim", "rollout", "SSIM over the rollout"),
+                )
+            ],
+        ]
+    )
     text = card.read_text()
-    new = re.sub(r"<!-- fidelity:begin -->.*<!-- fidelity:end -->",
-                 lambda _: f"<!-- fidelity:begin -->\n{body}\n<!-- fidelity:end -->", text, flags=re.S)
+    new = re.sub(
+        r"<!-- fidelity:begin -->.*<!-- fidelity:end -->",
+        lambda _: f"<!-- fidelity:begin -->\n{body}\n<!-- fidelity:end -->",
+        text,
+        flags=re.S,
+    )
     card.write_text(new)
 
 

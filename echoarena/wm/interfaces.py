@@ -53,7 +53,7 @@ class ActionInterface:
         return self._kin
 
     def raw_features(self, joints: np.ndarray, start: np.ndarray, check: bool = True) -> np.ndarray:
-        """Joint chunk ``[T, A]`` (and the joints ``[A]`` the chunk starts from) → features ``[T, dim]``, not normalised."""
+        """Joint chunk ``[T, A]`` (starting from joints ``[A]``) → features ``[T, dim]``, not normalised."""
         emb = self.embodiment
         a = emb.check_actions(joints, "actions") if check else np.asarray(joints, np.float64)
         s = emb.check_actions(start, "start_joints")[0] if check else np.asarray(start, np.float64).reshape(-1)

@@ -193,7 +193,7 @@ def export_model(run: Path, model: ActionDiT, ema: EMAModel, codec_dir: Path, me
     for (name, _), shadow in zip(model.named_parameters(), ema.shadow_params, strict=True):
         weights[name] = shadow
     shipped.load_state_dict(weights)
-    shipped.to(torch.float16).save_pretrained(tmp / "dit", safe_serialization=True)
+    shipped.half().save_pretrained(tmp / "dit", safe_serialization=True)
     shutil.copytree(codec_dir, tmp / "vae", ignore=shutil.ignore_patterns("training.json"))
     training_scheduler().save_pretrained(tmp / "scheduler")
     (tmp / "echoarena.json").write_text(json.dumps(meta, indent=1))
@@ -222,9 +222,11 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
         f"- Commit: `{meta['train']['commit']}`",
         f"- Stage: {cfg['stage']}" + (f", initialised from `{cfg['init']}`" if cfg["init"] else ""),
         *(
-            [f"- Previous stage ({init_meta['train']['config']['stage']}, {init_meta['train']['step']} steps, "
-             f"{init_meta['train']['minutes']:.1f} min): `{init_meta['train'].get('command', '')}` on "
-             f"{', '.join(f'`{d}`' for d in init_meta['train']['config']['data'])}"]
+            [
+                f"- Previous stage ({init_meta['train']['config']['stage']}, {init_meta['train']['step']} steps, "
+                f"{init_meta['train']['minutes']:.1f} min): `{init_meta['train'].get('command', '')}` on "
+                f"{', '.join(f'`{d}`' for d in init_meta['train']['config']['data'])}"
+            ]
             if init_meta
             else []
         ),
@@ -312,7 +314,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
 
     lat_h, lat_w = train_sets[0].episodes[0].latents.shape[-2:]
     if init_meta:
-        model = ActionDiT.from_pretrained(init_dir / "dit", torch_dtype=torch.float32)
+        model = ActionDiT.from_pretrained(init_dir / "dit", torch_dtype=torch.float32, low_cpu_mem_usage=False)
         want = {"num_views": len(cams), "latent_height": lat_h, "latent_width": lat_w, "action_dim": interface.dim}
         bad = {k: (model.config[k], v) for k, v in want.items() if model.config[k] != v}
         if bad:
@@ -337,7 +339,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     step, elapsed = 0, 0.0
     if ckpt.is_dir():
         state = torch.load(ckpt / "trainer.pt", weights_only=False)
-        model.load_state_dict(ActionDiT.from_pretrained(ckpt / "dit").state_dict())
+        model.load_state_dict(ActionDiT.from_pretrained(ckpt / "dit", low_cpu_mem_usage=False).state_dict())
         ema.load_state_dict(state["ema"])
         opt.load_state_dict(state["optim"])
         rng.bit_generator.state = state["numpy_rng"]
@@ -450,12 +452,13 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
             opt.step()
             ema.step(model.parameters())
             step += 1
-            loss_avg = float(loss) if loss_avg is None else 0.95 * loss_avg + 0.05 * float(loss)
+            loss_f = loss.item()
+            loss_avg = loss_f if loss_avg is None else 0.95 * loss_avg + 0.05 * loss_f
             bar.update(1)
             bar.set_postfix(loss=f"{loss_avg:.4f}")
             entry = {
                 "step": step,
-                "loss": round(float(loss), 5),
+                "loss": round(loss_f, 5),
                 "grad_norm": round(float(gnorm), 4),
                 "time_s": round(elapsed + time.time() - t0, 1),
             }

@@ -58,7 +58,7 @@ class FrameCodec:
                 f"--vae {path}: not a diffusers VAE folder (no config.json); pass a folder that "
                 "`AutoencoderKL.from_pretrained` loads, e.g. one written by `echoarena train-vae`"
             )
-        return cls(AutoencoderKL.from_pretrained(path, torch_dtype=torch.float32), **kw)
+        return cls(AutoencoderKL.from_pretrained(path, torch_dtype=torch.float32, low_cpu_mem_usage=False), **kw)
 
     @property
     def scaling_factor(self) -> float:
@@ -163,7 +163,8 @@ def train_vae(datasets: list[str | Path], out: str | Path, cfg: TwinVAEConfig, p
         torch.nn.utils.clip_grad_norm_(vae.parameters(), 1.0)
         opt.step()
         sched.step()
-        loss_ema = float(rec_loss) if loss_ema is None else 0.98 * loss_ema + 0.02 * float(rec_loss)
+        rec_f = rec_loss.item()
+        loss_ema = rec_f if loss_ema is None else 0.98 * loss_ema + 0.02 * rec_f
         bar.set_postfix(rec=f"{loss_ema:.4f}")
         done += 1
         if cfg.max_minutes and time.time() - t0 > cfg.max_minutes * 60:
@@ -184,7 +185,7 @@ def train_vae(datasets: list[str | Path], out: str | Path, cfg: TwinVAEConfig, p
         "image_size": [int(H), int(W)],
     }
     out.mkdir(parents=True, exist_ok=True)
-    vae.to(torch.float16).save_pretrained(out, safe_serialization=True)
+    vae.half().save_pretrained(out, safe_serialization=True)
     (out / "training.json").write_text(
         json.dumps({"config": asdict(cfg), "data": [str(d) for d in datasets], "metrics": metrics}, indent=1)
     )

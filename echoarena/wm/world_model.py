@@ -38,7 +38,7 @@ def default_model_path() -> Path:
 
 
 def make_sampler(name: str | SchedulerMixin, train_config: dict) -> SchedulerMixin:
-    """A solver for the model's DDPM: by name, or any diffusers scheduler object (reconfigured to the training betas)."""
+    """A solver for the model's DDPM: by name, or any diffusers scheduler (reconfigured to the training betas)."""
     if isinstance(name, SchedulerMixin):
         return type(name).from_config(train_config)
     key = name.lower()
@@ -92,10 +92,12 @@ class WorldModel:
         if (path / "model" / "echoarena.json").is_file():  # a training run folder
             path = path / "model"
         if not (path / "echoarena.json").is_file():
-            raise FileNotFoundError(f"--model {path}: no world model there (expected echoarena.json); "
-                                    "pass a folder written by `echoarena train` (its OUT/model)")
+            raise FileNotFoundError(
+                f"--model {path}: no world model there (expected echoarena.json); "
+                "pass a folder written by `echoarena train` (its OUT/model)"
+            )
         meta = json.loads((path / "echoarena.json").read_text())
-        dit = ActionDiT.from_pretrained(path / "dit", torch_dtype=dtype)
+        dit = ActionDiT.from_pretrained(path / "dit", torch_dtype=dtype, low_cpu_mem_usage=False)
         codec = FrameCodec.from_pretrained(path / "vae")
         sched = DDPMScheduler.from_pretrained(path / "scheduler").config
         return cls(dit, codec, meta, sched, str(path))
@@ -116,8 +118,10 @@ class WorldModel:
         else:
             arr = np.asarray(frames)
         if arr.shape != (len(self.cameras), H, W, 3) or arr.dtype != np.uint8:
-            raise ValueError(f"{field_name}: expected uint8 [{len(self.cameras)}, {H}, {W}, 3] "
-                             f"(views {self.cameras}), got {arr.dtype} {list(arr.shape)}")
+            raise ValueError(
+                f"{field_name}: expected uint8 [{len(self.cameras)}, {H}, {W}, 3] "
+                f"(views {self.cameras}), got {arr.dtype} {list(arr.shape)}"
+            )
         return arr
 
     def start(self, frames: list, joints: list | np.ndarray, seeds: list[int]) -> list[EpisodeState]:
@@ -197,8 +201,13 @@ class WorldModel:
                 feats.append(self.interface.features(part, start, check=False))
                 conds.append(states[b].latent)
             t0 = time.perf_counter()
-            lat = self.sample_latents(torch.stack(conds), torch.from_numpy(np.stack(feats)),
-                                      [states[b].generator for b in live], steps, sampler)
+            lat = self.sample_latents(
+                torch.stack(conds),
+                torch.from_numpy(np.stack(feats)),
+                [states[b].generator for b in live],
+                steps,
+                sampler,
+            )
             t_dit += time.perf_counter() - t0
             for i, b in enumerate(live):
                 lat_out[b].append(lat[i])
