@@ -57,3 +57,20 @@ def test_action_conditioning_is_per_frame():
 def test_flop_count_is_positive_and_grows_with_frames():
     m = ActionDiT(**SMALL)
     assert m.flops_per_sample(5) > m.flops_per_sample(3) > 0
+
+
+@pytest.mark.parametrize("views,action_dim", [(1, 7), (3, 16)])
+def test_one_to_three_views_share_spatial_attention(views, action_dim):
+    cfg = dict(SMALL, num_views=views, action_dim=action_dim)
+    m = _perturbed(ActionDiT(**cfg)).eval()
+    x = torch.randn(2, 5, views, 4, 4, 6)
+    a = torch.randn(2, 4, action_dim)
+    t = torch.tensor([300, 300])
+    with torch.no_grad():
+        out = m(x, t, a)
+        assert out.shape == x.shape
+        if views > 1:  # a change in view 0 reaches the last view (spatial attention spans all views of a frame)
+            x2 = x.clone()
+            x2[:, 2, 0] += 1.0
+            out2 = m(x2, t, a)
+            assert (out2[:, 2, -1] - out[:, 2, -1]).abs().max() > 1e-4

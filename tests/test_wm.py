@@ -177,6 +177,13 @@ def test_world_model_rounds_are_deterministic_and_batch_independent(tiny):
     bad[4, 0] = 99.0
     with pytest.raises(robots.JointLimitError, match=r"actions\[0\]\[4\]\[0\]|actions\[0\]"):
         wm.step(states, [bad], steps=2)
+    ddpm = [
+        wm.step(wm.start([first], [arr["observation.state"][0]], [9]), [chunk[:15]], steps=3, sampler="ddpm")[0]
+        for _ in range(2)
+    ]
+    np.testing.assert_array_equal(ddpm[0].frames, ddpm[1].frames)  # ancestral noise comes from the episode's seed
+    with pytest.raises(ValueError, match="'joint' model.*'ee_delta'"):
+        WorldModel.from_pretrained(run, interface="ee_delta")
     with pytest.raises(ValueError, match="missing view"):
         wm.start([{"side": first["side"]}], [arr["observation.state"][0]], [0])
 
@@ -332,3 +339,18 @@ def test_non_finite_actions_in_data_are_refused(tiny):
             ),
             progress=False,
         )
+
+
+def test_shipped_model_beats_repeating_the_first_frame(tmp_path):
+    """The default twin model, on twin episodes it never saw, predicts better than "nothing moves"."""
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+    from echoarena.wm.fidelity import _summarise, evaluate
+    from echoarena.wm.world_model import default_model_path
+
+    assert (default_model_path() / "echoarena.json").is_file(), "the shipped twin model is missing"
+    data = tmp_path / "fresh"
+    generate(GenerateConfig(tasks=("pick_place_red",), episodes=2, out=data, workers=1, seed=31337), progress=False)
+    wm = WorldModel.from_pretrained(interface="joint")
+    cfg = FidelityConfig(data=str(data), out="", rounds=1, steps=10)
+    s = _summarise(evaluate(wm, LeRobotV3Dataset(data), cfg, progress=False)["rows"], wm.cameras, 15, 1)
+    assert s["psnr_model_step15"] > s["psnr_repeat_step15"] + 2.0, s

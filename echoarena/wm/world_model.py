@@ -87,7 +87,10 @@ class WorldModel:
         self.round_len = int(meta["num_frames"]) - 1
 
     @classmethod
-    def from_pretrained(cls, path: str | Path | None = None, dtype: torch.dtype = torch.float32) -> WorldModel:
+    def from_pretrained(
+        cls, path: str | Path | None = None, dtype: torch.dtype = torch.float32, interface: str | None = None
+    ) -> WorldModel:
+        """Load an exported model (or a run folder's ``model/``); ``interface`` refuses a model of another one."""
         path = Path(path) if path else default_model_path()
         if (path / "model" / "echoarena.json").is_file():  # a training run folder
             path = path / "model"
@@ -97,6 +100,11 @@ class WorldModel:
                 "pass a folder written by `echoarena train` (its OUT/model)"
             )
         meta = json.loads((path / "echoarena.json").read_text())
+        if interface and meta.get("interface", {}).get("name") != interface:
+            raise ValueError(
+                f"--model {path} is a {meta.get('interface', {}).get('name')!r} model; this run "
+                f"expects the {interface!r} interface"
+            )
         dit = ActionDiT.from_pretrained(path / "dit", torch_dtype=dtype, low_cpu_mem_usage=False)
         codec = FrameCodec.from_pretrained(path / "vae")
         sched = DDPMScheduler.from_pretrained(path / "scheduler").config
@@ -164,8 +172,8 @@ class WorldModel:
         a = features.to(dtype)
         for t in sched.timesteps:
             eps = self.dit(x, t.reshape(1).expand(B), a)
-            noise_gens = generators[0] if isinstance(sched, DDPMScheduler) else None
-            x = sched.step(eps, t, x, generator=noise_gens).prev_sample
+            # Ancestral (DDPM) steps draw fresh noise: from each episode's own generator, one per batch row.
+            x = sched.step(eps, t, x, generator=generators if isinstance(sched, DDPMScheduler) else None).prev_sample
             x[:, 0] = cond  # re-impose the clean conditioning frame after every step
         return x[:, 1:].float()
 

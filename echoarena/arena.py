@@ -1,0 +1,270 @@
+"""The closed loop (seed 001, B.1), in one file: policies act on frames, an environment renders what happens.
+
+    episode specs ──▶ env.reset ──▶ first frames ─┐
+          ┌──────────────────────────────────────┘
+          ▼
+    for each live episode: PolicyObservation(last f frames of each of its v views, its last commanded joints,
+          │                                  the instruction)  ──▶ policy.infer ──▶ [H, dof] joint chunk
+          ▼                                  (checked: shape, finite, limits, time; a failure ends only that episode)
+    env.step(all chunks at once)  ──▶  one frame per executed action (the world model batches every episode
+          │                             through one DiT forward per round of 15)
+          ▼
+    append frames, commands, FK end-effector poses, timings  ──▶ until the task's fixed episode length
+
+Two environments implement the same interface: ``TwinEnvironment`` (MuJoCo ground truth) and
+``WorldModelEnvironment`` (the learned simulator, in process). Both start an episode from the twin's scene for its
+(task, seed), so the same episode runs in both from the same initial frame. Proprioception is the policy's own last
+commanded joints in both (the world model has no joint sensor), so the two differ only in who renders the frames.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from echoarena import robots
+from echoarena.twin.env import HOME_Q, TwinConfig, TwinEnv
+from echoarena.twin.tasks import get_task
+from policies.base import Policy, PolicyError, PolicyObservation
+
+# Every twin episode starts at the home pose with the gripper open; so does its world-model copy.
+START_JOINTS = np.r_[HOME_Q, 1.0]
+
+__all__ = [
+    "EpisodeSpec",
+    "EpisodeRecord",
+    "Environment",
+    "TwinEnvironment",
+    "WorldModelEnvironment",
+    "run_episodes",
+]
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    task: str
+    seed: int
+    policy: str  # the name the policy is reported under
+
+
+@dataclass
+class EpisodeRecord:
+    """Everything about one episode that logging and judging need."""
+
+    spec: EpisodeSpec
+    env: str  # "twin" or the world model's id
+    instruction: str
+    cameras: list[str]
+    frames: dict[str, list[np.ndarray]]  # camera → frames [H, W, 3], frame 0 is the initial observation
+    commands: list[np.ndarray] = field(default_factory=list)  # joint targets, one per executed step
+    ee_poses: list[np.ndarray] = field(default_factory=list)  # [arms, 4, 4] FK of each command
+    chunks: list[int] = field(default_factory=list)  # chunk sizes, in order
+    timings: dict[str, float] = field(default_factory=lambda: {"policy_s": 0.0, "env_s": 0.0})
+    failure: str | None = None  # why the policy's episode ended early (shape, NaN, limits, timeout, error)
+    outcome: dict | None = None  # ground truth (twin only)
+
+    @property
+    def steps(self) -> int:
+        return len(self.commands)
+
+
+class Environment(Protocol):
+    """A batched simulator: many episodes step together."""
+
+    name: str
+    embodiment: robots.Embodiment
+    cameras: list[str]
+
+    def reset(self, specs: list[EpisodeSpec]) -> list[dict[str, np.ndarray]]:
+        """Start the episodes; returns each one's first frame per camera."""
+        ...
+
+    def step(self, indices: list[int], chunks: list[np.ndarray]) -> list[dict[str, np.ndarray]]:
+        """Execute ``chunks[k]`` in episode ``indices[k]``; returns per episode {camera: [len(chunk), H, W, 3]}."""
+        ...
+
+    def outcome(self, index: int) -> dict | None:
+        """Ground truth for the episode, where this environment knows it."""
+        ...
+
+
+class TwinEnvironment:
+    """Ground truth: one MuJoCo twin per episode."""
+
+    name = "twin"
+
+    def __init__(self, config: TwinConfig | None = None):
+        self.config = config or TwinConfig()
+        self.embodiment = robots.get("panda")
+        self.cameras = list(self.config.cameras)
+        self._envs: list[TwinEnv] = []
+        self._cache: dict[str, TwinEnv] = {}
+
+    def reset(self, specs: list[EpisodeSpec]) -> list[dict[str, np.ndarray]]:
+        self.close()
+        self._envs = [TwinEnv(s.task, self.config) for s in specs]
+        return [env.reset(s.seed).images for env, s in zip(self._envs, specs, strict=True)]
+
+    def step(self, indices: list[int], chunks: list[np.ndarray]) -> list[dict[str, np.ndarray]]:
+        out = []
+        for i, chunk in zip(indices, chunks, strict=True):
+            obs = self._envs[i].step_chunk(chunk)
+            out.append({c: np.stack([o.images[c] for o in obs]) for c in self.cameras})
+        return out
+
+    def outcome(self, index: int) -> dict | None:
+        return self._envs[index].outcome().to_dict()
+
+    def close(self) -> None:
+        for e in self._envs:
+            e.close()
+        self._envs = []
+
+
+class WorldModelEnvironment:
+    """The learned simulator: episodes start from the twin's first frame and then live in the world model."""
+
+    def __init__(self, world_model, steps: int = 10, sampler: str = "dpmsolver++", twin: TwinConfig | None = None):
+        self.wm = world_model
+        self.name = f"wm:{world_model.interface_name}:{world_model.path}"
+        self.embodiment = world_model.embodiment
+        self.cameras = list(world_model.cameras)
+        self.steps, self.sampler = steps, sampler
+        self.twin = twin or TwinConfig(image_size=tuple(world_model.image_size), cameras=tuple(self.cameras))
+        self._states: list = []
+
+    def reset(self, specs: list[EpisodeSpec]) -> list[dict[str, np.ndarray]]:
+        firsts = []
+        for s in specs:
+            with TwinEnv(s.task, self.twin) as env:
+                firsts.append(env.reset(s.seed).images)
+        self._states = self.wm.start(firsts, [START_JOINTS] * len(specs), [s.seed for s in specs])
+        return firsts
+
+    def step(self, indices: list[int], chunks: list[np.ndarray]) -> list[dict[str, np.ndarray]]:
+        res = self.wm.step([self._states[i] for i in indices], chunks, steps=self.steps, sampler=self.sampler)
+        return [{c: r.frames[:, v] for v, c in enumerate(self.cameras)} for r in res]
+
+    def outcome(self, index: int) -> dict | None:
+        return None
+
+
+def _resize(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    if img.shape[:2] == tuple(size):
+        return img
+    from PIL import Image
+
+    return np.asarray(Image.fromarray(img).resize((size[1], size[0]), Image.BILINEAR))
+
+
+def _observation(policy: Policy, rec: EpisodeRecord, joints: np.ndarray) -> PolicyObservation:
+    spec = policy.spec
+    frames, mask = {}, {}
+    H, W = spec.image_size
+    for view in spec.views:
+        if view in rec.frames:
+            hist = rec.frames[view][-spec.frames :]
+            hist = [hist[0]] * (spec.frames - len(hist)) + hist  # repeat the first frame until history exists
+            frames[view] = np.stack([_resize(f, (H, W)) for f in hist])
+            mask[view] = True
+        else:  # VITA: a view the embodiment lacks is zero-padded and masked
+            frames[view] = np.zeros((spec.frames, H, W, 3), np.uint8)
+            mask[view] = False
+    return PolicyObservation(frames, joints.copy(), rec.instruction, rec.steps, mask)
+
+
+def _check_chunk(chunk, emb: robots.Embodiment, horizon: int) -> np.ndarray:
+    a = np.asarray(chunk, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != emb.action_dim or not 1 <= a.shape[0] <= max(horizon, 1) * 4:
+        raise PolicyError(f"returned shape {list(a.shape)}; expected [H, {emb.action_dim}] with H = {horizon}")
+    try:
+        return emb.check_actions(a, "policy actions")
+    except ValueError as e:
+        raise PolicyError(str(e)) from None
+
+
+def run_episodes(
+    env: Environment,
+    specs: list[EpisodeSpec],
+    make_policy: Callable[[EpisodeSpec], Policy],
+    timeout_s: float = 60.0,
+    on_chunk: Callable[[int, EpisodeRecord, dict], None] | None = None,
+) -> list[EpisodeRecord]:
+    """Run every episode to its task's fixed length; returns their records in ``specs`` order.
+
+    ``make_policy(spec)`` gives each episode its own policy instance (policies keep state between calls).
+    ``on_chunk(index, record, frames)`` is called after every executed chunk (the episode logger hooks in here).
+    """
+    emb = env.embodiment
+    first = env.reset(specs)
+    records = [
+        EpisodeRecord(s, env.name, get_task(s.task).instruction, list(env.cameras), {c: [f[c]] for c in env.cameras})
+        for s, f in zip(specs, first, strict=True)
+    ]
+    lengths = [get_task(s.task).episode_steps for s in specs]
+    pols = [make_policy(s) for s in specs]
+    for pol, rec in zip(pols, records, strict=True):
+        pol.reset(rec.instruction)
+    joints = [START_JOINTS.copy() for _ in specs]  # proprioception = the last commanded joints
+    pool = cf.ThreadPoolExecutor(max_workers=1)
+    try:
+        while live := [i for i, r in enumerate(records) if r.failure is None and r.steps < lengths[i]]:
+            idx, chunks = [], []
+            for i in live:
+                rec, pol = records[i], pols[i]
+                obs = _observation(pol, rec, joints[i])
+                t0 = time.perf_counter()
+                try:
+                    chunk = _check_chunk(pool.submit(pol.infer, obs).result(timeout=timeout_s), emb, pol.spec.horizon)
+                except cf.TimeoutError:
+                    rec.failure = f"policy timed out after {timeout_s:g} s"
+                    pool.shutdown(wait=False, cancel_futures=True)  # abandon the stuck call's thread
+                    pool = cf.ThreadPoolExecutor(max_workers=1)
+                except PolicyError as e:
+                    rec.failure = f"policy error: {e}"
+                except Exception as e:  # a policy's own bug ends its episode, not the batch
+                    rec.failure = f"policy raised {type(e).__name__}: {e}"
+                rec.timings["policy_s"] += time.perf_counter() - t0
+                if rec.failure is None:
+                    idx.append(i)
+                    chunks.append(chunk[: lengths[i] - rec.steps])
+            if not idx:
+                continue
+            t0 = time.perf_counter()
+            frames = env.step(idx, chunks)
+            dt = (time.perf_counter() - t0) / len(idx)
+            for i, chunk, fr in zip(idx, chunks, frames, strict=True):
+                rec = records[i]
+                rec.timings["env_s"] += dt
+                rec.chunks.append(len(chunk))
+                poses = robots_fk(emb, chunk)
+                for t in range(len(chunk)):
+                    rec.commands.append(chunk[t])
+                    rec.ee_poses.append(poses[t])
+                    for c in env.cameras:
+                        rec.frames[c].append(fr[c][t])
+                joints[i] = chunk[-1].copy()
+                if on_chunk:
+                    on_chunk(i, rec, fr)
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+    for i, rec in enumerate(records):
+        rec.outcome = env.outcome(i)
+    return records
+
+
+_KIN: dict[str, object] = {}
+
+
+def robots_fk(emb: robots.Embodiment, chunk: np.ndarray) -> np.ndarray:
+    """FK end-effector poses [T, arms, 4, 4] of a joint chunk (one Kinematics per embodiment, reused)."""
+    from echoarena.kinematics import Kinematics
+
+    if emb.name not in _KIN:
+        _KIN[emb.name] = Kinematics(emb)
+    return _KIN[emb.name].fk_all(chunk, check=False)
