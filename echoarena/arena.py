@@ -209,7 +209,10 @@ def run_episodes(
     lengths = [get_task(s.task).episode_steps for s in specs]
     pols = [make_policy(s) for s in specs]
     for pol, rec in zip(pols, records, strict=True):
-        pol.reset(rec.instruction)
+        try:
+            pol.reset(rec.instruction)
+        except Exception as e:  # an unreachable server or a bad checkpoint ends this episode only
+            rec.failure = f"policy reset failed: {e}"
     joints = [START_JOINTS.copy() for _ in specs]  # proprioception = the last commanded joints
     pool = cf.ThreadPoolExecutor(max_workers=1)
     try:

@@ -164,6 +164,37 @@ def cmd_fidelity(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_policies(args: argparse.Namespace) -> int:
+    from policies import registry
+
+    for name in registry.names():
+        spec, desc = registry.make(name).spec, registry.REFERENCE[name].description
+        size = f"{spec.image_size[0]}x{spec.image_size[1]}"
+        views = ",".join(spec.views)
+        print(f"{name}\t{spec.family}, H={spec.horizon}, f={spec.frames}, {views} {size}, {spec.embodiment} — {desc}")
+    return 0
+
+
+def cmd_rollout(args: argparse.Namespace) -> int:
+    from echoarena.rollout import RolloutConfig, rollout
+
+    cfg = RolloutConfig(
+        policy=args.policy,
+        task=args.task,
+        env=args.env,
+        episodes=args.episodes,
+        seed=args.seed,
+        out=args.out,
+        model=args.model,
+        steps=args.steps,
+        sampler=args.sampler,
+        batch=args.batch,
+    )
+    for line in rollout(cfg):
+        print(line, flush=True)
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from echoarena.demo import run_demo
 
@@ -309,6 +340,31 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--card", action="store_true", help="write the result into the model's card (README.md)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_fidelity)
+
+    s = sub.add_parser(
+        "policies",
+        help="list the reference policies and their specs",
+        description="The named reference policies for the twin (all act from camera frames).",
+    )
+    s.set_defaults(func=cmd_policies)
+
+    s = sub.add_parser(
+        "rollout",
+        help="run a policy in closed loop in the twin or the world model and write the episodes",
+        description="Closed-loop episodes: the policy sees frames, returns joint chunks, the environment (the twin's "
+        "ground truth, or the world model starting from the twin's first frame) renders what follows.",
+    )
+    s.add_argument("--policy", required=True, help="reference policy name (see `echoarena policies`)")
+    s.add_argument("--task", required=True, help="twin task (see `echoarena twin tasks`)")
+    s.add_argument("--env", default="twin", choices=["twin", "wm"], help="twin (ground truth) or wm (world model)")
+    s.add_argument("--episodes", type=int, default=4, help="episodes (default 4)")
+    s.add_argument("--seed", type=int, default=0, help="episode k uses scene seed SEED+k (default 0)")
+    s.add_argument("--out", required=True, help="output folder (episodes as a LeRobot v3.0 dataset + summary)")
+    s.add_argument("--model", help="world model folder for --env wm (default: the shipped twin model)")
+    s.add_argument("--steps", type=int, default=10, help="world-model sampler steps (default 10)")
+    s.add_argument("--sampler", default="dpmsolver++", help="world-model sampler (default dpmsolver++)")
+    s.add_argument("--batch", type=int, default=8, help="episodes stepped together (default 8)")
+    s.set_defaults(func=cmd_rollout)
     return p
 
 

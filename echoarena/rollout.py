@@ -1,0 +1,113 @@
+"""``echoarena rollout``: closed-loop episodes of one policy on one task, in the twin or the world model, written out.
+
+Episodes go to ``OUT/episodes`` as a LeRobot v3.0 dataset (frames of every camera, the commanded joints as both
+state and action, and per-episode policy, seed, environment, outcome and failure) and to ``OUT/summary.jsonl``, one
+line per episode. Episodes already in ``OUT`` are not run again (the same command resumes).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from echoarena.arena import EpisodeRecord, EpisodeSpec, TwinEnvironment, WorldModelEnvironment, run_episodes
+from echoarena.data.lerobot_v3 import DatasetWriter, EpisodeData
+from echoarena.twin.env import TwinConfig
+from echoarena.twin.tasks import get_task
+from policies import registry
+
+__all__ = ["RolloutConfig", "rollout"]
+
+
+@dataclass
+class RolloutConfig:
+    policy: str
+    task: str
+    out: str
+    env: str = "twin"
+    episodes: int = 4
+    seed: int = 0
+    model: str | None = None
+    steps: int = 10
+    sampler: str = "dpmsolver++"
+    batch: int = 8
+
+    def __post_init__(self) -> None:
+        if self.env not in ("twin", "wm"):
+            raise ValueError(f"--env {self.env!r}: choose twin or wm")
+        if self.episodes < 1:
+            raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
+        if self.batch < 1:
+            raise ValueError(f"--batch must be at least 1, got {self.batch}")
+        get_task(self.task)
+        registry.make(self.policy)
+
+
+def _summary(rec: EpisodeRecord) -> dict:
+    return {
+        "policy": rec.spec.policy,
+        "task": rec.spec.task,
+        "seed": rec.spec.seed,
+        "env": rec.env,
+        "steps": rec.steps,
+        "success": None if rec.outcome is None else rec.outcome["success"],
+        "partial_credit": None if rec.outcome is None else rec.outcome["partial_credit"],
+        "failure": rec.failure,
+        "policy_s": round(rec.timings["policy_s"], 3),
+        "env_s": round(rec.timings["env_s"], 3),
+    }
+
+
+def rollout(cfg: RolloutConfig):
+    """Run the episodes in batches; yields one summary line (text) per finished episode."""
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if cfg.env == "twin":
+        env = TwinEnvironment(TwinConfig())
+    else:
+        from echoarena.wm.world_model import WorldModel
+
+        env = WorldModelEnvironment(WorldModel.from_pretrained(cfg.model), steps=cfg.steps, sampler=cfg.sampler)
+    summary_path = out / "summary.jsonl"
+    done = set()
+    if summary_path.is_file():
+        for line in summary_path.read_text().splitlines():
+            d = json.loads(line)
+            done.add((d["policy"], d["task"], d["seed"], d["env"]))
+    specs = [EpisodeSpec(cfg.task, cfg.seed + k, cfg.policy) for k in range(cfg.episodes)]
+    specs = [s for s in specs if (s.policy, s.task, s.seed, env.name) not in done]
+    emb = env.embodiment
+    H, W = env.twin.image_size if cfg.env == "wm" else env.config.image_size
+    writer = DatasetWriter(
+        out / "episodes",
+        fps=10,
+        robot_type=emb.name,
+        cameras=tuple(env.cameras),
+        image_size=(H, W),
+        state_names=emb.action_names,
+        action_names=emb.action_names,
+    )
+    for b in range(0, len(specs), cfg.batch):
+        recs = run_episodes(env, specs[b : b + cfg.batch], lambda s: registry.make(s.policy, s.seed))
+        for rec in recs:
+            s = _summary(rec)
+            if rec.steps:
+                cmds = np.stack(rec.commands).astype(np.float32)
+                state = np.concatenate([cmds[:1], cmds]).astype(np.float32)  # commanded joints before each frame
+                action = np.concatenate([cmds, cmds[-1:]]).astype(np.float32)
+                writer.add_episode(
+                    EpisodeData(
+                        images={c: np.stack(rec.frames[c]) for c in env.cameras},
+                        state=state,
+                        action=action,
+                        task=rec.instruction,
+                        extra={k: v for k, v in s.items() if v is not None and k not in ("task",)}
+                        | {"twin_task": rec.spec.task},
+                    )
+                )
+            with summary_path.open("a") as f:
+                f.write(json.dumps(s) + "\n")
+            yield json.dumps(s)

@@ -1,0 +1,57 @@
+"""Named reference policies for the twin: a spread of skill, all acting from pixels.
+
+``make(name, seed)`` builds a fresh instance for one episode. The twin success rates these names reach are measured
+by ``python -m benchmarks.reference_policies`` (results in BENCHMARKS.md), never assumed here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from policies.base import Policy
+from policies.visual_servo import ServoSkill, VisualServoPolicy
+
+__all__ = ["REFERENCE", "ReferencePolicy", "make", "names"]
+
+
+@dataclass(frozen=True)
+class ReferencePolicy:
+    name: str
+    description: str
+    build: Callable[[int], Policy]
+
+
+def _servo(name: str, desc: str, **skill) -> ReferencePolicy:
+    s = ServoSkill(**skill)
+    return ReferencePolicy(
+        name,
+        f"{desc} ({', '.join(f'{k}={v}' for k, v in skill.items()) or 'clean'})",
+        lambda seed: VisualServoPolicy(s, seed=seed, name=name),
+    )
+
+
+REFERENCE: dict[str, ReferencePolicy] = {
+    p.name: p
+    for p in (
+        _servo("servo-expert", "locates objects by colour, re-looks before grasping"),
+        _servo("servo-steady", "a little joint jitter", noise=0.006),
+        _servo("servo-noservo", "no second look before grasping, small bias", servo=False, bias=0.012),
+        _servo("servo-biased", "a systematic 2 cm localisation error", bias=0.02, servo=False),
+        _servo("servo-slow", "moves slowly and may run out of time", slowness=1.7),
+        _servo("servo-shaky", "strong joint jitter", noise=0.03),
+        _servo("servo-confused", "goes for the wrong spot half of the time", confusion=0.5),
+        _servo("servo-clumsy", "jitter, bias and no second look", noise=0.025, bias=0.025, servo=False),
+        _servo("servo-lost", "confused and shaky", confusion=0.8, noise=0.04, servo=False),
+    )
+}
+
+
+def names() -> list[str]:
+    return list(REFERENCE)
+
+
+def make(name: str, seed: int = 0) -> Policy:
+    if name not in REFERENCE:
+        raise ValueError(f"policy {name!r} is unknown; `echoarena policies` lists them: {', '.join(REFERENCE)}")
+    return REFERENCE[name].build(seed)

@@ -1,0 +1,119 @@
+"""Policies and the closed loop: msgpack-numpy, the openpi protocol on loopback, failure handling, VITA padding."""
+
+import urllib.request
+
+import numpy as np
+import pytest
+
+from echoarena.arena import START_JOINTS, EpisodeSpec, TwinEnvironment, run_episodes
+from echoarena.twin.env import TwinConfig
+from policies import registry
+from policies.base import PolicySpec
+from policies.msgpack_numpy import packb, unpackb
+from policies.openpi import OpenPIPolicy, OpenPIServer
+from policies.visual_servo import VisualServoPolicy
+
+
+def test_msgpack_numpy_round_trip():
+    msg = {
+        "a": np.arange(12, dtype=np.float32).reshape(3, 4),
+        "b": np.uint8(7),
+        "c": [np.int64(3), "x"],
+        "img": np.zeros((2, 8, 8, 3), np.uint8),
+    }
+    out = unpackb(packb(msg))
+    np.testing.assert_array_equal(out["a"], msg["a"])
+    assert out["a"].dtype == np.float32 and not out["a"].flags.writeable
+    assert out["b"] == 7 and out["b"].dtype == np.uint8 and out["c"][1] == "x"
+    with pytest.raises(ValueError, match="unsupported dtype"):
+        packb({"x": np.array([1 + 2j])})
+
+
+class _Hold:
+    """Holds the start pose; variants break the contract in one way each."""
+
+    def __init__(self, mode="ok"):
+        self.mode = mode
+        self.spec = PolicySpec(family="test", horizon=15, views=("side", "wrist", "front"), image_size=(48, 48))
+        self.seen = []
+
+    def reset(self, instruction):
+        pass
+
+    def infer(self, obs):
+        self.seen.append(obs)
+        a = np.tile(START_JOINTS, (15, 1))
+        if self.mode == "shape":
+            return a[:, :7]
+        if self.mode == "nan":
+            a[3, 2] = np.nan
+        if self.mode == "limits":
+            a[0, 0] = 5.0
+        if self.mode == "raise":
+            raise RuntimeError("bug in policy")
+        if self.mode == "slow":
+            import time
+
+            time.sleep(3)
+        return a
+
+
+def test_loop_records_each_policy_failure_and_goes_on():
+    modes = ["ok", "shape", "nan", "limits", "raise", "slow"]
+    pols = {m: _Hold(m) for m in modes}
+    env = TwinEnvironment(TwinConfig(image_size=(32, 32)))
+    specs = [EpisodeSpec("push_blue_target", 3, m) for m in modes]
+    recs = run_episodes(env, specs, lambda s: pols[s.policy], timeout_s=1.0)
+    by = {r.spec.policy: r for r in recs}
+    assert by["ok"].failure is None and by["ok"].steps == 60 and by["ok"].outcome["success"] is False
+    assert len(by["ok"].frames["side"]) == 61 and len(by["ok"].ee_poses) == 60
+    assert "expected [H, 8]" in by["shape"].failure
+    assert "policy actions[3][2]" in by["nan"].failure and "finite" in by["nan"].failure
+    assert "outside its limits" in by["limits"].failure
+    assert "RuntimeError: bug in policy" in by["raise"].failure
+    assert "timed out after 1 s" in by["slow"].failure
+    # VITA: the view the twin lacks arrives zero-filled and masked; the others are resized to the policy's size.
+    obs = pols["ok"].seen[0]
+    assert obs.view_mask == {"side": True, "wrist": True, "front": False}
+    assert obs.frames["front"].shape == (1, 48, 48, 3) and not obs.frames["front"].any()
+    assert obs.frames["side"].shape == (1, 48, 48, 3) and obs.frames["side"].any()
+    np.testing.assert_allclose(pols["ok"].seen[1].state, START_JOINTS)  # proprioception = last command
+
+
+def test_visual_servo_expert_solves_the_twin_from_pixels():
+    env = TwinEnvironment()
+    specs = [EpisodeSpec("pick_place_red", 1000 + k, "servo-expert") for k in range(3)]
+    recs = run_episodes(env, specs, lambda s: registry.make(s.policy, s.seed))
+    assert sum(r.outcome["success"] for r in recs) >= 2, [r.outcome for r in recs]
+
+
+def test_openpi_protocol_on_loopback_matches_in_process():
+    spec = EpisodeSpec("pick_place_red", 1001, "served")
+    env = TwinEnvironment()
+    local = run_episodes(env, [spec], lambda s: VisualServoPolicy(seed=s.seed))[0]
+    with OpenPIServer(lambda seed: VisualServoPolicy(seed=seed), metadata={"policy": "servo-expert"}) as srv:
+        assert urllib.request.urlopen(f"http://127.0.0.1:{srv.port}/healthz", timeout=5).status == 200
+        remote_pol = OpenPIPolicy(srv.uri, VisualServoPolicy().spec, seed=1001)
+        remote = run_episodes(env, [spec], lambda s: remote_pol)[0]
+        assert remote_pol.metadata == {"policy": "servo-expert"}
+    assert remote.failure is None
+    np.testing.assert_array_equal(np.stack(remote.commands), np.stack(local.commands))
+    assert remote.outcome == local.outcome
+
+
+def test_openpi_server_error_becomes_a_recorded_failure():
+    class Broken(_Hold):
+        def infer(self, obs):
+            raise ValueError("weights not loaded")
+
+    with OpenPIServer(lambda seed: Broken()) as srv:
+        pol = OpenPIPolicy(srv.uri, _Hold().spec)
+        rec = run_episodes(
+            TwinEnvironment(TwinConfig(image_size=(32, 32))), [EpisodeSpec("push_blue_target", 0, "x")], lambda s: pol
+        )[0]
+    assert rec.failure and "openpi server failed: ValueError: weights not loaded" in rec.failure
+    pol = OpenPIPolicy("ws://127.0.0.1:9", _Hold().spec, timeout_s=2)
+    rec = run_episodes(
+        TwinEnvironment(TwinConfig(image_size=(32, 32))), [EpisodeSpec("push_blue_target", 0, "x")], lambda s: pol
+    )[0]
+    assert rec.failure and "cannot reach the openpi server" in rec.failure
