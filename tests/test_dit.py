@@ -74,3 +74,17 @@ def test_one_to_three_views_share_spatial_attention(views, action_dim):
             x2[:, 2, 0] += 1.0
             out2 = m(x2, t, a)
             assert (out2[:, 2, -1] - out[:, 2, -1]).abs().max() > 1e-4
+
+
+@pytest.mark.parametrize("name", ["simpler", "robotwin", "franka_real"])
+def test_paper_presets_are_irasim_xl2(name):
+    from echoarena.wm.presets import get_preset
+
+    p = get_preset(name)
+    h, w = p.latent_size
+    with torch.device("meta"):  # the real size, without allocating 2.7 GB
+        m = ActionDiT(latent_height=h, latent_width=w, num_views=p.num_views, action_dim=p.action_dim, **p.model)
+    n = sum(x.numel() for x in m.parameters())
+    assert 660e6 < n < 700e6, n  # IRASim-XL/2 ≈ 679M
+    assert (m.config.hidden_size, m.config.depth, m.config.num_heads, m.config.patch_size) == (1152, 28, 16, 2)
+    assert p.lr_finetune == 2.5e-5 and p.grad_clip == 0.1 and p.seed == 3407 and p.batch_size == 2

@@ -117,3 +117,34 @@ def test_openpi_server_error_becomes_a_recorded_failure():
         TwinEnvironment(TwinConfig(image_size=(32, 32))), [EpisodeSpec("push_blue_target", 0, "x")], lambda s: pol
     )[0]
     assert rec.failure and "cannot reach the openpi server" in rec.failure
+
+
+def test_rdt_adapter_unified_vector_and_image_order():
+    from echoarena.unified import UNIFIED_DIM
+    from policies.base import PolicyObservation
+    from policies.rdt import RDTPolicy
+
+    class HoldInUnified:
+        """Stands in for RDT-1B's step(): records its inputs and answers 'hold', in the unified layout."""
+
+        def step(self, proprio, images, text):
+            self.args = (proprio, images, text)
+            return np.repeat(proprio, 64, axis=1)
+
+    model = HoldInUnified()
+    pol = RDTPolicy(model, text_encoder=lambda s: np.full((1, 3, 8), len(s), np.float32))
+    pol.reset("pick up the red cube")
+    frames = {
+        v: np.stack([np.full((96, 96, 3), 10 * k + i, np.uint8) for k in range(2)])
+        for i, v in enumerate(("side", "wrist"))
+    }
+    obs = PolicyObservation(frames, START_JOINTS, "pick up the red cube", 0, {"side": True, "wrist": True})
+    chunk = pol.infer(obs)
+    assert chunk.shape == (15, 8)
+    np.testing.assert_allclose(chunk, np.tile(START_JOINTS, (15, 1)), atol=1e-6)
+    proprio, images, text = model.args
+    assert proprio.shape == (1, 1, UNIFIED_DIM) and np.allclose(proprio[0, 0, :7], START_JOINTS[:7])
+    assert proprio[0, 0, 10] == 1.0 and pol.state_mask[:7].all() and not pol.state_mask[50:].any()
+    assert pol.state_mask[30:39].all()  # end-effector pose from FK
+    assert [None if im is None else int(im[0, 0, 0]) for im in images] == [0, 1, None, 10, 11, None]
+    assert text.shape == (1, 3, 8)
