@@ -87,7 +87,7 @@ PRESETS: dict[str, Preset] = {
             lr_pretrain=4e-4,
             lr_finetune=1e-4,
             steps_pretrain=1200,
-            steps_finetune=2400,
+            steps_finetune=2000,
             batch_size=8,
             ema_decay=0.999,
         ),
