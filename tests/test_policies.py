@@ -148,3 +148,26 @@ def test_rdt_adapter_unified_vector_and_image_order():
     assert pol.state_mask[30:39].all()  # end-effector pose from FK
     assert [None if im is None else int(im[0, 0, 0]) for im in images] == [0, 1, None, 10, 11, None]
     assert text.shape == (1, 3, 8)
+
+
+def test_http_policy_transport_on_loopback():
+    from policies.http_policy import HTTPPolicy, HTTPPolicyServer
+
+    spec = EpisodeSpec("pick_place_red", 1002, "served")
+    env = TwinEnvironment()
+    local = run_episodes(env, [spec], lambda s: VisualServoPolicy(seed=s.seed))[0]
+    with HTTPPolicyServer(lambda seed: VisualServoPolicy(seed=seed)) as srv:
+        assert urllib.request.urlopen(srv.url + "/healthz", timeout=5).status == 200
+        remote = run_episodes(env, [spec], lambda s: HTTPPolicy(srv.url, VisualServoPolicy().spec, seed=s.seed))[0]
+        bad = HTTPPolicy(srv.url, VisualServoPolicy().spec)
+        bad.session = "nope"
+        with pytest.raises(Exception, match="404: unknown session"):
+            bad.infer(_obs_like())
+    assert remote.failure is None
+    np.testing.assert_array_equal(np.stack(remote.commands), np.stack(local.commands))
+
+
+def _obs_like():
+    from policies.base import PolicyObservation
+
+    return PolicyObservation({"side": np.zeros((1, 96, 96, 3), np.uint8)}, START_JOINTS, "x", 0, {"side": True})
