@@ -195,6 +195,25 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train_policy(args: argparse.Namespace) -> int:
+    from policies.train_policy import PolicyTrainConfig, train_policy
+
+    save_at = [int(x) for x in args.save_at.split(",")] if args.save_at else []
+    cfg = PolicyTrainConfig(
+        family=args.family,
+        data=args.data,
+        out=args.out,
+        steps=args.steps,
+        save_at=save_at,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        seed=args.seed,
+        all_episodes=args.all_episodes,
+    )
+    print(json.dumps(train_policy(cfg, progress=not args.quiet), indent=1))
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from echoarena.demo import run_demo
 
@@ -365,6 +384,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sampler", default="dpmsolver++", help="world-model sampler (default dpmsolver++)")
     s.add_argument("--batch", type=int, default=8, help="episodes stepped together (default 8)")
     s.set_defaults(func=cmd_rollout)
+
+    s = sub.add_parser(
+        "train-policy",
+        help="behaviour-clone a compact ACT or Diffusion Policy on twin episodes",
+        description="Train a small ACT or DP (pixels + commanded joints → 15 joint targets) on a twin dataset's "
+        "successful episodes; checkpoints at each --save-at budget give policies of several skill levels.",
+    )
+    s.add_argument("--family", required=True, choices=["act", "dp"], help="act or dp")
+    s.add_argument("--data", nargs="+", required=True, help="twin dataset folder(s)")
+    s.add_argument("--out", required=True, help="output folder (one step-N/ checkpoint per budget)")
+    s.add_argument("--steps", type=int, default=4000, help="optimiser steps (default 4000)")
+    s.add_argument("--save-at", help="comma-separated budgets to save at, e.g. 250,1000,4000")
+    s.add_argument("--batch-size", type=int, default=32, help="samples per step (default 32)")
+    s.add_argument("--lr", type=float, default=3e-4, help="AdamW learning rate (default 3e-4)")
+    s.add_argument("--seed", type=int, default=3407, help="seed (default 3407)")
+    s.add_argument("--all-episodes", action="store_true", help="learn from failed episodes too")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_train_policy)
     return p
 
 

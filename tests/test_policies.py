@@ -171,3 +171,36 @@ def _obs_like():
     from policies.base import PolicyObservation
 
     return PolicyObservation({"side": np.zeros((1, 96, 96, 3), np.uint8)}, START_JOINTS, "x", 0, {"side": True})
+
+
+@pytest.mark.parametrize("family", ["act", "dp"])
+def test_learned_policy_trains_saves_budgets_and_acts_in_the_loop(tmp_path, family):
+    from echoarena.twin.generate import GenerateConfig, generate
+    from policies.learned import LearnedPolicy
+    from policies.train_policy import PolicyTrainConfig, train_policy
+
+    data = tmp_path / "data"
+    generate(
+        GenerateConfig(tasks=("push_blue_target",), episodes=2, out=data, image_size=(32, 32), workers=1),
+        progress=False,
+    )
+    cfg = PolicyTrainConfig(
+        family=family,
+        data=[str(data)],
+        out=str(tmp_path / "pol"),
+        steps=4,
+        save_at=[2],
+        batch_size=4,
+        image_size=32,
+        all_episodes=True,
+        hidden=32,
+    )
+    out = train_policy(cfg, progress=False)
+    assert [p.split("/")[-1] for p in out["saved"]] == ["step-2", "step-4"]
+    pol = LearnedPolicy(out["saved"][-1], seed=0)
+    assert pol.spec.frames == (2 if family == "dp" else 1) and pol.spec.image_size == (32, 32)
+    env = TwinEnvironment(TwinConfig(image_size=(32, 32)))
+    rec = run_episodes(env, [EpisodeSpec("push_blue_target", 5, family)], lambda s: pol)[0]
+    assert rec.failure is None and rec.steps == 60
+    with pytest.raises(FileNotFoundError, match="policy.json"):
+        LearnedPolicy(tmp_path)

@@ -1,0 +1,254 @@
+"""Compact learned policies for the twin — ACT and Diffusion Policy — trained on twin data by the project's command.
+
+Both read pixels (every view, resized to ``image_size``) and the commanded joints, and predict a chunk of ``horizon``
+joint targets; both are diffusers ``ModelMixin``/``ConfigMixin`` models, so a checkpoint is a folder.
+
+- ``ACTModel`` (Zhao et al. 2023, scaled down): per-view CNN feature maps as tokens plus a state token and a latent
+  style token go through a transformer encoder; ``horizon`` learned queries decode the chunk (L1 loss). Training adds
+  ACT's CVAE encoder over the true chunk (KL weight 10); inference uses z = 0.
+- ``DPModel`` (Chi et al. 2023, scaled down): the observation (``n_obs`` frames per view + joints) is encoded to one
+  conditioning vector that FiLM-modulates a 1-D temporal U-Net denoising the action chunk; DDPM with 100 squared-cosine
+  steps in training, DDIM with 10 steps at inference.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from diffusers import ConfigMixin, DDIMScheduler, DDPMScheduler, ModelMixin
+from diffusers.configuration_utils import register_to_config
+from diffusers.models.embeddings import Timesteps
+from torch import nn
+
+from echoarena import robots
+from policies.base import PolicyObservation, PolicySpec
+
+__all__ = ["ACTModel", "DPModel", "LearnedPolicy", "VisionEncoder"]
+
+
+class VisionEncoder(nn.Module):
+    """A small CNN: [N, 3, S, S] in [-1, 1] → [N, C, S/16, S/16] features (GroupNorm, no pretrained weights)."""
+
+    def __init__(self, channels: int = 128):
+        super().__init__()
+        chans = (32, 64, 128, channels)
+        layers, c_in = [], 3
+        for c in chans:
+            layers += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), nn.GroupNorm(8, c), nn.SiLU()]
+            c_in = c
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+def _images_in(images: torch.Tensor) -> torch.Tensor:
+    """uint8 [B, ..., H, W, 3] → float [B·…, 3, H, W] in [-1, 1]."""
+    x = images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2).float()
+    return x / 127.5 - 1.0
+
+
+class ACTModel(ModelMixin, ConfigMixin):
+    @register_to_config
+    def __init__(
+        self,
+        action_dim: int = 8,
+        state_dim: int = 8,
+        horizon: int = 15,
+        num_views: int = 2,
+        image_size: int = 64,
+        hidden: int = 128,
+        layers: int = 3,
+        heads: int = 4,
+        latent_dim: int = 16,
+        kl_weight: float = 10.0,
+    ):
+        super().__init__()
+        self.vision = VisionEncoder(hidden)
+        g = image_size // 16
+        self.view_pos = nn.Parameter(torch.randn(num_views, g * g, hidden) * 0.02)
+        self.state_in = nn.Linear(state_dim, hidden)
+        self.latent_in = nn.Linear(latent_dim, hidden)
+        enc = nn.TransformerEncoderLayer(hidden, heads, 4 * hidden, dropout=0.1, batch_first=True, norm_first=True)
+        self.encoder = nn.TransformerEncoder(enc, layers, enable_nested_tensor=False)
+        dec = nn.TransformerDecoderLayer(hidden, heads, 4 * hidden, dropout=0.1, batch_first=True, norm_first=True)
+        self.decoder = nn.TransformerDecoder(dec, layers)
+        self.queries = nn.Parameter(torch.randn(horizon, hidden) * 0.02)
+        self.head = nn.Linear(hidden, action_dim)
+        # CVAE posterior q(z | state, chunk) — used in training only
+        self.cls = nn.Parameter(torch.zeros(1, 1, hidden))
+        self.action_in = nn.Linear(action_dim, hidden)
+        self.post_pos = nn.Parameter(torch.randn(horizon + 2, hidden) * 0.02)
+        post = nn.TransformerEncoderLayer(hidden, heads, 4 * hidden, dropout=0.1, batch_first=True, norm_first=True)
+        self.posterior = nn.TransformerEncoder(post, 2, enable_nested_tensor=False)
+        self.to_latent = nn.Linear(hidden, 2 * latent_dim)
+
+    def _obs_tokens(self, images: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        B, V = images.shape[:2]
+        f = self.vision(_images_in(images[:, :, -1]))  # latest frame of each view: [B·V, C, g, g]
+        tok = f.flatten(2).transpose(1, 2).reshape(B, V, -1, f.shape[1]) + self.view_pos
+        return torch.cat([self.state_in(state)[:, None], tok.reshape(B, -1, f.shape[1])], dim=1)
+
+    def forward(self, images: torch.Tensor, state: torch.Tensor, z: torch.Tensor | None = None) -> torch.Tensor:
+        """images uint8 [B, V, f, H, W, 3], state [B, D] (normalised) → normalised actions [B, horizon, A]."""
+        B = state.shape[0]
+        if z is None:
+            z = torch.zeros(B, self.config.latent_dim, device=state.device)
+        tokens = torch.cat([self.latent_in(z)[:, None], self._obs_tokens(images, state)], dim=1)
+        memory = self.encoder(tokens)
+        out = self.decoder(self.queries.expand(B, -1, -1), memory)
+        return self.head(out)
+
+    def loss(self, images: torch.Tensor, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        B = state.shape[0]
+        seq = torch.cat([self.cls.expand(B, -1, -1), self.state_in(state)[:, None], self.action_in(actions)], dim=1)
+        h = self.posterior(seq + self.post_pos)[:, 0]
+        mu, logvar = self.to_latent(h).chunk(2, dim=-1)
+        z = mu + torch.randn_like(mu) * (0.5 * logvar).exp()
+        pred = self.forward(images, state, z)
+        kl = -0.5 * (1 + logvar - mu**2 - logvar.exp()).sum(-1).mean()
+        return F.l1_loss(pred, actions) + self.config.kl_weight * kl
+
+    @torch.no_grad()
+    def predict(self, images: torch.Tensor, state: torch.Tensor, generator=None) -> torch.Tensor:
+        return self.forward(images, state)
+
+
+class _FiLMBlock(nn.Module):
+    def __init__(self, c_in: int, c_out: int, cond: int):
+        super().__init__()
+        self.conv1 = nn.Conv1d(c_in, c_out, 3, padding=1)
+        self.conv2 = nn.Conv1d(c_out, c_out, 3, padding=1)
+        self.n1, self.n2 = nn.GroupNorm(8, c_out), nn.GroupNorm(8, c_out)
+        self.film = nn.Linear(cond, 2 * c_out)
+        self.skip = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
+
+    def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        h = F.mish(self.n1(self.conv1(x)))
+        scale, shift = self.film(c)[..., None].chunk(2, dim=1)
+        h = h * (1 + scale) + shift
+        h = F.mish(self.n2(self.conv2(h)))
+        return h + self.skip(x)
+
+
+class DPModel(ModelMixin, ConfigMixin):
+    @register_to_config
+    def __init__(
+        self,
+        action_dim: int = 8,
+        state_dim: int = 8,
+        horizon: int = 16,
+        n_obs: int = 2,
+        num_views: int = 2,
+        image_size: int = 64,
+        hidden: int = 128,
+        cond_dim: int = 256,
+        train_steps: int = 100,
+        inference_steps: int = 10,
+    ):
+        super().__init__()
+        self.vision = VisionEncoder(hidden)
+        g = image_size // 16
+        self.obs_proj = nn.Linear(num_views * n_obs * hidden * g * g // 4 + n_obs * state_dim, cond_dim)
+        self.pool = nn.AvgPool2d(2) if g >= 2 else nn.Identity()
+        self.t_proj = Timesteps(64, flip_sin_to_cos=True, downscale_freq_shift=0)
+        self.t_mlp = nn.Sequential(nn.Linear(64, cond_dim), nn.Mish(), nn.Linear(cond_dim, cond_dim))
+        c = cond_dim
+        self.down1 = _FiLMBlock(action_dim, hidden, c)
+        self.down2 = _FiLMBlock(hidden, 2 * hidden, c)
+        self.mid = _FiLMBlock(2 * hidden, 2 * hidden, c)
+        self.up2 = _FiLMBlock(4 * hidden, hidden, c)
+        self.up1 = _FiLMBlock(2 * hidden, hidden, c)
+        self.out = nn.Conv1d(hidden, action_dim, 1)
+
+    def scheduler(self) -> DDPMScheduler:
+        return DDPMScheduler(
+            num_train_timesteps=self.config.train_steps,
+            beta_schedule="squaredcos_cap_v2",
+            prediction_type="epsilon",
+            clip_sample=True,
+        )
+
+    def encode(self, images: torch.Tensor, state_hist: torch.Tensor) -> torch.Tensor:
+        """images uint8 [B, V, n_obs, H, W, 3], state_hist [B, n_obs, D] → conditioning [B, cond_dim]."""
+        B = images.shape[0]
+        f = self.pool(self.vision(_images_in(images))).reshape(B, -1)
+        return self.obs_proj(torch.cat([f, state_hist.reshape(B, -1)], dim=1))
+
+    def denoise(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        """x [B, horizon, A] noisy actions → predicted noise."""
+        c = cond + self.t_mlp(self.t_proj(t.reshape(-1).expand(x.shape[0])).to(x.dtype))
+        h0 = x.transpose(1, 2)
+        h1 = self.down1(h0, c)
+        h2 = self.down2(F.avg_pool1d(h1, 2, ceil_mode=True), c)
+        m = self.mid(h2, c)
+        u2 = self.up2(torch.cat([m, h2], 1), c)
+        u2 = F.interpolate(u2, size=h1.shape[-1], mode="nearest")
+        u1 = self.up1(torch.cat([u2, h1], 1), c)
+        return self.out(u1).transpose(1, 2)
+
+    def loss(self, images: torch.Tensor, state_hist: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        sched = self.scheduler()
+        noise = torch.randn_like(actions)
+        t = torch.randint(0, self.config.train_steps, (actions.shape[0],), device=actions.device)
+        return F.mse_loss(self.denoise(sched.add_noise(actions, noise, t), t, self.encode(images, state_hist)), noise)
+
+    @torch.no_grad()
+    def predict(self, images: torch.Tensor, state_hist: torch.Tensor, generator=None) -> torch.Tensor:
+        cond = self.encode(images, state_hist)
+        sched = DDIMScheduler.from_config(self.scheduler().config)
+        sched.set_timesteps(self.config.inference_steps)
+        x = torch.randn((cond.shape[0], self.config.horizon, self.config.action_dim), generator=generator)
+        for t in sched.timesteps:
+            x = sched.step(self.denoise(x, t, cond), t, x).prev_sample
+        return x
+
+
+class LearnedPolicy:
+    """A trained ACT or DP checkpoint folder (from ``echoarena train-policy``) behind the Policy protocol."""
+
+    def __init__(self, folder: str | Path, seed: int = 0, name: str | None = None):
+        folder = Path(folder)
+        if not (folder / "policy.json").is_file():
+            raise FileNotFoundError(
+                f"{folder}: not a policy checkpoint (no policy.json); train one with `echoarena train-policy`"
+            )
+        self.meta = json.loads((folder / "policy.json").read_text())
+        cls = {"act": ACTModel, "dp": DPModel}[self.meta["family"]]
+        self.model = cls.from_pretrained(folder, torch_dtype=torch.float32, low_cpu_mem_usage=False).eval()
+        s = int(self.meta["image_size"])
+        self.n_obs = int(getattr(self.model.config, "n_obs", 1))
+        self.spec = PolicySpec(
+            family=self.meta["family"],
+            horizon=15,
+            frames=self.n_obs,
+            views=tuple(self.meta["cameras"]),
+            image_size=(s, s),
+            description=name or f"{self.meta['family']} at {self.meta['step']} steps",
+        )
+        self.mean = np.asarray(self.meta["action_mean"], np.float32)
+        self.std = np.asarray(self.meta["action_std"], np.float32)
+        self.lo, self.hi = robots.get(self.spec.embodiment).action_bounds()
+        self.seed = seed
+
+    def reset(self, instruction: str) -> None:
+        self.gen = torch.Generator().manual_seed(self.seed)
+        self.history: list = []
+
+    def infer(self, obs: PolicyObservation) -> np.ndarray:
+        state = (np.asarray(obs.state, np.float32) - self.mean) / self.std
+        self.history = (self.history + [state])[-self.n_obs :]
+        while len(self.history) < self.n_obs:
+            self.history.insert(0, self.history[0])
+        imgs = torch.from_numpy(np.stack([obs.frames[v][-self.n_obs :] for v in self.spec.views]))[None]
+        with torch.no_grad():
+            if self.meta["family"] == "dp":
+                pred = self.model.predict(imgs, torch.from_numpy(np.stack(self.history))[None], self.gen)[0, 1:16]
+            else:
+                pred = self.model.predict(imgs, torch.from_numpy(state)[None])[0]
+        chunk = pred.numpy() * self.std + self.mean
+        return np.clip(chunk, self.lo, self.hi)

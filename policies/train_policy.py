@@ -1,0 +1,166 @@
+"""``echoarena train-policy``: behaviour cloning of the compact ACT / Diffusion Policy models on twin episodes.
+
+Samples are (episode, t): the views at t (and t−1 for DP's two observation frames), the *commanded* joints before t
+as proprioception (what the arena gives a policy: its own last command; the home pose at t = 0), and the next
+commands as targets (ACT: ``a[t : t+15]``; DP: ``a[t-1 : t+15]``, of which the arena executes the last 15, as DP's
+executed slice starts at ``n_obs − 1``). Only successful episodes are used unless ``--all-episodes``. Checkpoints are
+written at each ``--save-at`` budget, so one run yields policies of several skill levels.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image
+from tqdm import tqdm
+
+from echoarena.arena import START_JOINTS
+from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+from policies.learned import ACTModel, DPModel
+
+__all__ = ["PolicyTrainConfig", "train_policy"]
+
+FAMILIES = {"act": ACTModel, "dp": DPModel}
+
+
+@dataclass
+class PolicyTrainConfig:
+    family: str
+    data: list[str]
+    out: str
+    steps: int = 4000
+    save_at: list[int] = field(default_factory=list)
+    batch_size: int = 32
+    lr: float = 3e-4
+    image_size: int = 64
+    seed: int = 3407
+    all_episodes: bool = False
+    hidden: int = 96
+
+    def __post_init__(self) -> None:
+        if self.family not in FAMILIES:
+            raise ValueError(f"--family {self.family!r}: choose dp or act")
+        if self.steps < 1:
+            raise ValueError(f"--steps must be at least 1, got {self.steps}")
+        bad = [s for s in self.save_at if not 1 <= s <= self.steps]
+        if bad:
+            raise ValueError(f"--save-at {bad}: budgets must lie in [1, --steps={self.steps}]")
+
+
+def _resize(frames: np.ndarray, s: int) -> np.ndarray:
+    return np.stack([np.asarray(Image.fromarray(f).resize((s, s), Image.BILINEAR)) for f in frames])
+
+
+class _Samples:
+    def __init__(self, cfg: PolicyTrainConfig):
+        self.views: list[np.ndarray] = []  # per episode: uint8 [T, V, s, s, 3]
+        self.prev_cmd: list[np.ndarray] = []  # per episode: [T, A] the command before each frame
+        self.cmds: list[np.ndarray] = []
+        cams = None
+        for root in cfg.data:
+            ds = LeRobotV3Dataset(root)
+            cams = cams or ds.cameras
+            if ds.cameras != cams:
+                raise ValueError(f"--data {root}: cameras {ds.cameras} differ from {cams}")
+            for e in range(len(ds)):
+                if not cfg.all_episodes and not ds.episodes[e].get("success", False):
+                    continue
+                a = ds.arrays(e)["action"].astype(np.float32)
+                if a.shape[1] != len(START_JOINTS):
+                    raise ValueError(f"--data {root}: actions have {a.shape[1]} channels; the twin's Panda has 8")
+                self.views.append(np.stack([_resize(ds.video(e, c), cfg.image_size) for c in cams], axis=1))
+                self.cmds.append(a)
+                self.prev_cmd.append(np.concatenate([START_JOINTS[None].astype(np.float32), a[:-1]]))
+        if not self.cmds:
+            raise ValueError("--data: no (successful) episodes to learn from; pass --all-episodes to use failures")
+        self.cameras = cams
+        allc = np.concatenate(self.cmds)
+        self.mean, self.std = allc.mean(0), np.maximum(allc.std(0), 1e-3)
+        self.index = [(e, t) for e, c in enumerate(self.cmds) for t in range(len(c))]
+
+    def norm(self, x: np.ndarray) -> np.ndarray:
+        return (x - self.mean) / self.std
+
+    def batch(self, rng: np.random.Generator, n: int, family: str, horizon: int):
+        imgs, states, targets = [], [], []
+        for i in rng.integers(len(self.index), size=n):
+            e, t = self.index[i]
+            T = len(self.cmds[e])
+            if family == "dp":
+                obs_t = [max(t - 1, 0), t]
+                imgs.append(self.views[e][obs_t].transpose(1, 0, 2, 3, 4))  # [V, 2, s, s, 3]
+                states.append(self.norm(self.prev_cmd[e][obs_t]))
+                idx = np.clip(np.arange(t - 1, t - 1 + horizon), 0, T - 1)
+            else:
+                imgs.append(self.views[e][t][:, None])  # [V, 1, s, s, 3]
+                states.append(self.norm(self.prev_cmd[e][t]))
+                idx = np.clip(np.arange(t, t + horizon), 0, T - 1)
+            targets.append(self.norm(self.cmds[e][idx]))
+        return (
+            torch.from_numpy(np.stack(imgs)),
+            torch.from_numpy(np.stack(states)).float(),
+            torch.from_numpy(np.stack(targets)).float(),
+        )
+
+
+def _save(model, samples: _Samples, cfg: PolicyTrainConfig, folder: Path, step: int, loss: float, minutes: float):
+    folder.mkdir(parents=True, exist_ok=True)
+    model.save_pretrained(folder, safe_serialization=True)
+    meta = {
+        "family": cfg.family,
+        "cameras": samples.cameras,
+        "image_size": cfg.image_size,
+        "action_mean": samples.mean.tolist(),
+        "action_std": samples.std.tolist(),
+        "step": step,
+        "train": asdict(cfg),
+        "loss": loss,
+        "minutes": round(minutes, 1),
+        "episodes": len(samples.cmds),
+    }
+    (folder / "policy.json").write_text(json.dumps(meta, indent=1))
+    (folder / "README.md").write_text(
+        f"# {cfg.family.upper()} twin policy — {step} steps\n\n"
+        f"- Command: `echoarena train-policy --family {cfg.family} --data {' '.join(cfg.data)} --out {cfg.out} "
+        f"--steps {cfg.steps}" + (f" --save-at {','.join(map(str, cfg.save_at))}" if cfg.save_at else "") + "`\n"
+        f"- Data: {len(samples.cmds)} {'' if cfg.all_episodes else 'successful '}episodes; seed {cfg.seed}; "
+        f"batch {cfg.batch_size}, lr {cfg.lr:g}, images {cfg.image_size}²\n"
+        f"- Training loss at this budget: {loss:.4f} ({minutes:.1f} min)\n"
+        "- Twin success rates: see BENCHMARKS.md (`python -m benchmarks.reference_policies`)\n"
+    )
+
+
+def train_policy(cfg: PolicyTrainConfig, progress: bool = True) -> dict:
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    samples = _Samples(cfg)
+    V = len(samples.cameras)
+    if cfg.family == "act":
+        model = ACTModel(num_views=V, image_size=cfg.image_size, hidden=cfg.hidden, horizon=15)
+    else:
+        model = DPModel(num_views=V, image_size=cfg.image_size, hidden=cfg.hidden, horizon=16)
+    horizon = model.config.horizon
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=1e-4)
+    out = Path(cfg.out)
+    saves = sorted(set(cfg.save_at) | {cfg.steps})
+    t0, avg = time.time(), None
+    model.train()
+    for step in tqdm(range(1, cfg.steps + 1), desc=f"train-policy {cfg.family}", disable=not progress):
+        imgs, state, target = samples.batch(rng, cfg.batch_size, cfg.family, horizon)
+        loss = model.loss(imgs, state, target)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        v = loss.item()
+        avg = v if avg is None else 0.98 * avg + 0.02 * v
+        if step in saves:
+            model.eval()
+            _save(model, samples, cfg, out / f"step-{step}", step, avg, (time.time() - t0) / 60)
+            model.train()
+    return {"saved": [str(out / f"step-{s}") for s in saves], "loss": avg, "minutes": (time.time() - t0) / 60}
