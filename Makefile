@@ -10,7 +10,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test lint setup clean-venv twin-data twin-vae twin-world-model
+.PHONY: demo test lint setup clean-venv twin-data twin-vae twin-world-model ship-twin-model
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -58,3 +58,10 @@ twin-world-model: twin-vae
 		--out $(RUNS)/twin-$(INTERFACE) --quiet
 	$(ECHO) fidelity --model $(RUNS)/twin-$(INTERFACE) --data $(DATA)/twin_heldout \
 		--out $(RUNS)/twin-$(INTERFACE)/fidelity.json --card --quiet
+
+# Copy a trained twin model (with its card and fidelity report) into the package as the shipped default.
+ship-twin-model:
+	rm -rf echoarena/models/twin-$(INTERFACE)
+	mkdir -p echoarena/models
+	cp -r $(RUNS)/twin-$(INTERFACE)/model echoarena/models/twin-$(INTERFACE)
+	cp $(RUNS)/twin-$(INTERFACE)/fidelity.json $(RUNS)/twin-$(INTERFACE)/fidelity.png echoarena/models/twin-$(INTERFACE)/
