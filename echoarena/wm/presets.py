@@ -2,9 +2,12 @@
 
 Only the observation layout and the embodiment change between settings; the backbone and the recipe (16-frame clips,
 one masked conditioning frame, frame-level conditioning, joint actions, DDPM with 1000 linear-beta steps and epsilon
-prediction, AdamW, gradient clipping 0.1, seed 3407) are shared. The twin preset keeps the recipe but shrinks the
-backbone (and raises the learning rates, with a batch of 8 instead of 2) so that pre-training plus fine-tuning fit in
-about two hours of a 2-core CPU; its numbers are marked as such below.
+prediction, AdamW, gradient clipping 0.1, seed 3407) are shared. The twin preset keeps the recipe's structure but
+shrinks the backbone and changes what is needed to learn anything in about two hours of a 2-core CPU (a few thousand
+steps): higher learning rates with a batch of 8, v-prediction instead of epsilon (an epsilon model early in training
+turns its noise error into x0 garbage at high noise levels: the first twin run, 1200 steps, scored below the
+repeat-the-first-frame baseline), and *residual* frames — the DiT diffuses each frame's difference from the clean
+conditioning latent, so the static scene is given and the budget goes into what moves.
 """
 
 from __future__ import annotations
@@ -35,6 +38,8 @@ class Preset:
     num_frames: int = 16
     seed: int = 3407
     vae_downsample: int = 8
+    prediction_type: str = "epsilon"  # IRASim's; "v_prediction" keeps early x0 estimates sane on a short budget
+    residual: bool = False  # diffuse frames as differences from the conditioning latent (what moves, not the scene)
 
     @property
     def latent_size(self) -> tuple[int, int]:
@@ -78,18 +83,21 @@ PRESETS: dict[str, Preset] = {
         Preset(
             "twin",
             "MuJoCo twin (CPU-sized): 2 views 96×96, Panda 7 joints + gripper; depth 8, hidden 160 — "
-            "lr 4e-4 / 1e-4 and EMA 0.999 because the whole budget is a few thousand steps",
+            "lr 4e-4 / 2e-4, EMA 0.999, v-prediction and residual frames because the whole budget is a few "
+            "thousand steps",
             num_views=2,
             image_size=(96, 96),
             action_dim=8,
             embodiment="panda",
             model={"hidden_size": 160, "depth": 8, "num_heads": 4, "patch_size": 2},
             lr_pretrain=4e-4,
-            lr_finetune=1e-4,
+            lr_finetune=2e-4,
             steps_pretrain=1200,
-            steps_finetune=2000,
+            steps_finetune=2300,
             batch_size=8,
             ema_decay=0.999,
+            prediction_type="v_prediction",
+            residual=True,
         ),
         Preset(
             "tiny",
@@ -105,6 +113,8 @@ PRESETS: dict[str, Preset] = {
             steps_finetune=4,
             batch_size=2,
             ema_decay=0.99,
+            prediction_type="v_prediction",
+            residual=True,
         ),
     )
 }

@@ -41,14 +41,14 @@ MODEL_FORMAT = "echoarena-world-model/1"
 STAGES = ("pretrain", "finetune")
 
 
-def training_scheduler() -> DDPMScheduler:
-    """IRASim's DDPM: 1000 steps, linear betas 1e-4…0.02, epsilon prediction."""
+def training_scheduler(prediction_type: str = "epsilon") -> DDPMScheduler:
+    """IRASim's DDPM: 1000 steps, linear betas 1e-4…0.02, epsilon prediction (or v, per preset)."""
     return DDPMScheduler(
         num_train_timesteps=1000,
         beta_schedule="linear",
         beta_start=1e-4,
         beta_end=0.02,
-        prediction_type="epsilon",
+        prediction_type=prediction_type,
         clip_sample=False,
     )
 
@@ -96,6 +96,7 @@ class TrainConfig:
             val_data=[str(Path(x).resolve()) for x in self.val_data],
             vae=str(Path(self.vae).resolve()),
             init=str(Path(self.init).resolve()) if self.init else None,
+            objective={"prediction_type": p.prediction_type, "residual": p.residual},
         )
         if d["embodiment"] is None:
             raise ValueError(f"--embodiment is required with the {p.name} preset (a registry name or URDF)")
@@ -195,7 +196,7 @@ def export_model(run: Path, model: ActionDiT, ema: EMAModel, codec_dir: Path, me
     shipped.load_state_dict(weights)
     shipped.half().save_pretrained(tmp / "dit", safe_serialization=True)
     shutil.copytree(codec_dir, tmp / "vae", ignore=shutil.ignore_patterns("training.json"))
-    training_scheduler().save_pretrained(tmp / "scheduler")
+    training_scheduler(meta["objective"]["prediction_type"]).save_pretrained(tmp / "scheduler")
     (tmp / "echoarena.json").write_text(json.dumps(meta, indent=1))
     (tmp / "README.md").write_text(card)
     if out.exists():
@@ -233,6 +234,8 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
         f"- Data: {', '.join(f'`{d}`' for d in cfg['data'])} ({meta['train']['train_clips']} clip windows)",
         f"- Seed {cfg['seed']}, {meta['train']['step']}/{cfg['steps']} steps of batch {cfg['batch_size']}, "
         f"lr {cfg['lr']:g}, grad clip {meta['train']['grad_clip']}, EMA {meta['train']['ema_decay']}",
+        f"- Objective: DDPM, {meta['objective']['prediction_type']}"
+        + (", residual frames (differences from the conditioning latent)" if meta["objective"]["residual"] else ""),
         f"- Wall time {meta['train']['minutes']:.1f} min on {meta['train']['machine']}",
         "",
         "## Metrics",
@@ -333,7 +336,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     model.train()
     ema = EMAModel(model.parameters(), decay=preset.ema_decay, use_ema_warmup=True, inv_gamma=1.0, power=2 / 3)
     opt = torch.optim.AdamW(model.parameters(), lr=rc["lr"], weight_decay=0.0)
-    sched = training_scheduler()
+    sched = training_scheduler(preset.prediction_type)
     rng = np.random.default_rng(rc["seed"])
     gen = torch.Generator().manual_seed(rc["seed"])
     step, elapsed = 0, 0.0
@@ -362,10 +365,14 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         val = (vx, va, vt, vn)
 
     def loss_on(x0, a, t, noise, net) -> torch.Tensor:
-        xt = sched.add_noise(x0, noise, t)
-        xt[:, 0] = x0[:, 0]  # the conditioning frame stays clean
-        pred = net(xt, t, a)
-        return F.mse_loss(pred[:, 1:], noise[:, 1:])
+        z = x0.clone()
+        if preset.residual:  # predicted frames as differences from the conditioning frame
+            z[:, 1:] = x0[:, 1:] - x0[:, :1]
+        zt = sched.add_noise(z, noise, t)
+        zt[:, 0] = x0[:, 0]  # the conditioning frame stays clean
+        pred = net(zt, t, a)
+        target = noise if preset.prediction_type == "epsilon" else sched.get_velocity(z, noise, t)
+        return F.mse_loss(pred[:, 1:], target[:, 1:])
 
     @torch.no_grad()
     def val_loss() -> float | None:
@@ -393,6 +400,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         "image_size": list(preset.image_size),
         "num_frames": L,
         "interface": interface.to_dict(),
+        "objective": {"prediction_type": preset.prediction_type, "residual": preset.residual},
         "control_hz": emb.control_hz,
         "train": {},
     }

@@ -85,6 +85,7 @@ class WorldModel:
         self.interface = ActionInterface.from_dict(meta["interface"], self.embodiment)
         self.train_scheduler = dict(train_scheduler)
         self.round_len = int(meta["num_frames"]) - 1
+        self.residual = bool(meta.get("objective", {}).get("residual", False))
 
     @classmethod
     def from_pretrained(
@@ -175,7 +176,8 @@ class WorldModel:
             # Ancestral (DDPM) steps draw fresh noise: from each episode's own generator, one per batch row.
             x = sched.step(eps, t, x, generator=generators if isinstance(sched, DDPMScheduler) else None).prev_sample
             x[:, 0] = cond  # re-impose the clean conditioning frame after every step
-        return x[:, 1:].float()
+        out = x[:, 1:].float()
+        return out + cond[:, None].float() if self.residual else out
 
     def step(
         self,
