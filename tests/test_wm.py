@@ -351,6 +351,6 @@ def test_shipped_model_beats_repeating_the_first_frame(tmp_path):
     data = tmp_path / "fresh"
     generate(GenerateConfig(tasks=("pick_place_red",), episodes=2, out=data, workers=1, seed=31337), progress=False)
     wm = WorldModel.from_pretrained(interface="joint")
-    cfg = FidelityConfig(data=str(data), out="", rounds=1, steps=10)
+    cfg = FidelityConfig(data=str(data), out="", rounds=1, steps=1, sampler="ddim")
     s = _summarise(evaluate(wm, LeRobotV3Dataset(data), cfg, progress=False)["rows"], wm.cameras, 15, 1)
     assert s["psnr_model_step15"] > s["psnr_repeat_step15"] + 2.0, s
