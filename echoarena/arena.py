@@ -92,6 +92,10 @@ class Environment(Protocol):
         """Ground truth for the episode, where this environment knows it."""
         ...
 
+    def close(self) -> None:
+        """Release the episodes (called once their outcomes are read)."""
+        ...
+
 
 class TwinEnvironment:
     """Ground truth: one MuJoCo twin per episode."""
@@ -152,6 +156,9 @@ class WorldModelEnvironment:
 
     def outcome(self, index: int) -> dict | None:
         return None
+
+    def close(self) -> None:
+        self._states = []
 
 
 def _resize(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -258,6 +265,7 @@ def run_episodes(
         pool.shutdown(wait=False, cancel_futures=True)
     for i, rec in enumerate(records):
         rec.outcome = env.outcome(i)
+    env.close()  # a remote world model finishes and indexes its episodes here
     return records
 
 

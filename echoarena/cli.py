@@ -214,6 +214,51 @@ def cmd_train_policy(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from api.service import ServiceConfig, create_app
+    from echoarena.wm.world_model import WorldModel
+    from storage import EpisodeIndex
+
+    paths = args.model or [None]
+    models = {}
+    for p in paths:
+        wm = WorldModel.from_pretrained(p)
+        mid = Path(wm.path).name if Path(wm.path).name != "model" else Path(wm.path).parent.name
+        if mid in models:
+            raise ValueError(f"--model {p}: two models would share the id {mid!r}; rename one folder")
+        models[mid] = wm
+    cfg = ServiceConfig(store=args.store, steps=args.steps, sampler=args.sampler, max_batch=args.max_batch,
+                        max_wait_s=args.max_wait_ms / 1000, session_ttl_s=args.session_ttl)
+    index = EpisodeIndex(Path(args.store) / "index.sqlite")
+    if args.create_key:
+        key = index.create_key(args.create_key)
+        if args.key_file:
+            Path(args.key_file).write_text(key + "\n")
+            os.chmod(args.key_file, 0o600)
+            print(f"API key for {args.create_key!r} written to {args.key_file}", flush=True)
+        else:
+            print(f"API key for {args.create_key!r}: {key}", flush=True)
+    app = create_app(models, cfg, index=index)
+    print(f"serving {sorted(models)} on http://{args.host}:{args.port} (OpenAPI page: /docs)", flush=True)
+    uvicorn.run(app, host=args.host, port=args.port, log_level="warning" if args.quiet else "info")
+    return 0
+
+
+def cmd_keys(args: argparse.Namespace) -> int:
+    from storage import EpisodeIndex
+
+    index = EpisodeIndex(Path(args.store) / "index.sqlite")
+    if args.keys_command == "create":
+        print(index.create_key(args.name))
+    else:
+        if not index.revoke_key(args.key):
+            raise ValueError("that key is not in this store (or is revoked already)")
+        print("revoked")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from echoarena.demo import run_demo
 
@@ -402,6 +447,48 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--all-episodes", action="store_true", help="learn from failed episodes too")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_train_policy)
+
+    s = sub.add_parser(
+        "serve",
+        help="serve world models over HTTP (sessions, stateless rollouts, episode MCAP logs)",
+        description="The EchoArena service: policy clients drive the world model in closed loop; every session is "
+        "logged to an MCAP episode under --store and indexed. Every route but /healthz needs an API key.",
+    )
+    s.add_argument("--model", action="append", help="world model folder (repeatable; default: the shipped model)")
+    s.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
+    s.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    s.add_argument("--store", default="out/store", help="episode store: MCAP files and the SQLite index")
+    s.add_argument("--steps", type=int, default=1, help="sampler steps per round (default 1: BENCHMARKS.md)")
+    s.add_argument("--sampler", default="ddim", help="ddim, dpmsolver++ or ddpm (default ddim)")
+    s.add_argument("--max-batch", type=int, default=16, help="sessions batched into one forward (default 16)")
+    s.add_argument("--max-wait-ms", type=float, default=20.0, help="longest wait for a batch to fill (default 20)")
+    s.add_argument("--session-ttl", type=float, default=900.0, help="seconds an idle session lives (default 900)")
+    s.add_argument("--create-key", metavar="NAME", help="create an API key for NAME at start and print it")
+    s.add_argument("--key-file", help="write the created key to this file (mode 600) instead of printing it")
+    s.add_argument("--quiet", action="store_true", help="log warnings only")
+    s.set_defaults(func=cmd_serve)
+
+    keys = sub.add_parser("keys", help="create or revoke API keys", description="API keys of a store (hashed).")
+    ksub = keys.add_subparsers(dest="keys_command", required=True, metavar="SUBCOMMAND")
+    s = ksub.add_parser("create", help="create a key for NAME and print it (it is not stored in clear)")
+    s.add_argument("name")
+    s.add_argument("--store", default="out/store")
+    s.set_defaults(func=cmd_keys)
+    s = ksub.add_parser("revoke", help="revoke a key")
+    s.add_argument("key")
+    s.add_argument("--store", default="out/store")
+    s.set_defaults(func=cmd_keys)
+
+    from storage import inspect as _inspect
+
+    s = sub.add_parser(
+        "inspect",
+        help="summarise, verify, export or recover an episode MCAP file",
+        description="An episode's MCAP file: topics, counts, duration, metadata and judge; --verify checks it; "
+        "--export writes a video per camera; --recover salvages every finished round of a file cut short.",
+    )
+    _inspect.add_arguments(s)
+    s.set_defaults(func=_inspect.run)
     return p
 
 

@@ -1,1 +1,14 @@
-"""MCAP episode logs with Foxglove schemas and the SQLite episode index: built by the service/storage issue."""
+"""What EchoArena keeps of its episodes: one MCAP log per episode and a SQLite index of them all.
+
+- ``EpisodeLog`` writes an episode as MCAP in Foxglove schemas (camera images, joint commands, end-effector and
+  link transforms, round markers), durable after every round so a killed run loses no finished round.
+- ``read_episode`` / ``recover`` read logs back, finished or cut short, and rebuild a finished file.
+- ``EpisodeIndex`` indexes episodes, judge results, human labels and API keys, safe under concurrent writers.
+- ``storage.inspect`` backs the ``echoarena inspect`` command (summary, verify, export, recover).
+"""
+
+from storage.episode_log import EpisodeLog
+from storage.index import EpisodeIndex
+from storage.recover import EpisodeContent, EpisodeReadError, read_episode, recover
+
+__all__ = ["EpisodeContent", "EpisodeIndex", "EpisodeLog", "EpisodeReadError", "read_episode", "recover"]

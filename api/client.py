@@ -1,0 +1,231 @@
+"""Python client of the service, and ``HTTPEnvironment``: the closed loop's ``Environment`` over HTTP.
+
+``ArenaClient`` speaks msgpack-numpy by default (raw uint8 frames, no image codec on either side) or JSON, keeps
+one persistent connection per thread, and turns the service's error bodies into ``ArenaError`` with the field and
+reason. ``HTTPEnvironment`` runs the episodes of ``echoarena.arena.run_episodes`` in a remote world model: one
+session per episode, and each round's chunks sent concurrently so the server batches them into one forward.
+"""
+
+from __future__ import annotations
+
+import base64
+import concurrent.futures as cf
+import http.client
+import io
+import json
+import threading
+import urllib.parse
+from typing import Any
+
+import numpy as np
+
+from policies.msgpack_numpy import packb, unpackb
+
+__all__ = ["ArenaClient", "ArenaError", "HTTPEnvironment"]
+
+MSGPACK = "application/msgpack"
+
+
+class ArenaError(RuntimeError):
+    """A non-2xx reply: ``status``, ``field`` (where in the request) and ``reason`` (what to change)."""
+
+    def __init__(self, status: int, reason: str, field: str | None = None):
+        super().__init__(f"HTTP {status}: {field + ': ' if field else ''}{reason}")
+        self.status, self.reason, self.field = status, reason, field
+
+
+def _decode_frames(frames: dict) -> dict[str, np.ndarray]:
+    """Reply frames → camera: uint8 [T, H, W, 3] (msgpack arrays as they are; JSON images decoded)."""
+    from PIL import Image
+
+    out = {}
+    for cam, v in frames.items():
+        if isinstance(v, np.ndarray):
+            out[cam] = v
+        else:
+            out[cam] = np.stack(
+                [np.asarray(Image.open(io.BytesIO(base64.b64decode(im["data"]))).convert("RGB")) for im in v]
+            )
+    return out
+
+
+class ArenaClient:
+    def __init__(self, url: str, api_key: str, encoding: str = "msgpack", timeout_s: float = 600.0):
+        if encoding not in ("msgpack", "json"):
+            raise ValueError(f"encoding {encoding!r}: choose msgpack or json")
+        u = urllib.parse.urlsplit(url)
+        if u.scheme not in ("http", "https") or not u.hostname:
+            raise ValueError(f"url {url!r}: expected http://HOST:PORT")
+        self.url, self.api_key, self.encoding, self.timeout_s = url.rstrip("/"), api_key, encoding, timeout_s
+        self._u = u
+        self._local = threading.local()
+
+    # -- transport ------------------------------------------------------------------------------------------------
+    def _conn(self) -> http.client.HTTPConnection:
+        c = getattr(self._local, "conn", None)
+        if c is None:
+            cls = http.client.HTTPSConnection if self._u.scheme == "https" else http.client.HTTPConnection
+            c = self._local.conn = cls(self._u.hostname, self._u.port, timeout=self.timeout_s)
+        return c
+
+    def request(self, method: str, path: str, body: dict | None = None, raw: bool = False) -> Any:
+        headers = {"Authorization": f"Bearer {self.api_key}"}
+        data = None
+        if body is not None:
+            if self.encoding == "msgpack":
+                data, headers["Content-Type"] = packb(body), MSGPACK
+            else:
+                data, headers["Content-Type"] = json.dumps(_jsonable(body)).encode(), "application/json"
+        headers["Accept"] = MSGPACK if self.encoding == "msgpack" else "application/json"
+        for attempt in range(2):  # a kept-alive connection the server closed is reopened once
+            conn = self._conn()
+            try:
+                conn.request(method, self._u.path.rstrip("/") + path, body=data, headers=headers)
+                resp = conn.getresponse()
+                payload = resp.read()
+                break
+            except (http.client.RemoteDisconnected, BrokenPipeError, ConnectionResetError):
+                conn.close()
+                self._local.conn = None
+                if attempt:
+                    raise
+            except OSError as e:
+                conn.close()
+                self._local.conn = None
+                raise ConnectionError(f"cannot reach the EchoArena service at {self.url}: {e}") from None
+        ctype = resp.getheader("content-type", "")
+        if resp.status >= 400:
+            try:
+                err = json.loads(payload)["error"]
+                raise ArenaError(resp.status, err.get("reason", ""), err.get("field"))
+            except (ValueError, KeyError, TypeError):
+                raise ArenaError(resp.status, payload[:500].decode(errors="replace")) from None
+        if raw:
+            return payload
+        if ctype.startswith(MSGPACK):
+            return unpackb(payload)
+        if ctype.startswith("application/json"):
+            return json.loads(payload)
+        return payload.decode()
+
+    # -- API ------------------------------------------------------------------------------------------------------
+    def health(self) -> dict:
+        return self.request("GET", "/healthz")
+
+    def models(self) -> list[dict]:
+        return self.request("GET", "/v1/models")
+
+    def rollout(self, frames: dict[str, np.ndarray], actions: np.ndarray, joints=None, seed: int = 0,
+                steps: int | None = None, model: str | None = None) -> dict:
+        body = {"frames": _images(frames, self.encoding), "actions": np.asarray(actions, np.float64), "seed": seed}
+        body |= {k: v for k, v in (("joints", joints), ("steps", steps), ("model", model)) if v is not None}
+        r = self.request("POST", "/v1/rollout", body)
+        r["frames"] = _decode_frames(r["frames"])
+        return r
+
+    def create_session(self, task: str | None = None, seed: int = 0, policy: str = "client",
+                       frames: dict[str, np.ndarray] | None = None, joints=None, instruction: str | None = None,
+                       model: str | None = None, steps: int | None = None) -> dict:
+        body: dict[str, Any] = {"seed": seed, "policy": policy}
+        if task is not None:
+            body["task"] = task
+        if frames is not None:
+            body["frames"] = _images(frames, self.encoding)
+        for k, v in (("joints", joints), ("instruction", instruction), ("model", model), ("steps", steps)):
+            if v is not None:
+                body[k] = np.asarray(v, np.float64) if k == "joints" else v
+        r = self.request("POST", "/v1/sessions", body)
+        r["frames"] = {c: f[0] for c, f in _decode_frames(r["frames"]).items()}
+        return r
+
+    def step(self, session: str, actions: np.ndarray, decode_last: int | None = None) -> dict:
+        body: dict[str, Any] = {"actions": np.asarray(actions, np.float64)}
+        if decode_last is not None:
+            body["decode_last"] = decode_last
+        r = self.request("POST", f"/v1/sessions/{session}/step", body)
+        r["frames"] = _decode_frames(r["frames"])
+        return r
+
+    def close_session(self, session: str, label: str | None = None) -> dict:
+        return self.request("POST", f"/v1/sessions/{session}/close", {"label": label} if label else {})
+
+    def episodes(self, **filters) -> list[dict]:
+        q = urllib.parse.urlencode({k: v for k, v in filters.items() if v is not None})
+        return self.request("GET", "/v1/episodes" + (f"?{q}" if q else ""))
+
+    def episode(self, episode: str) -> dict:
+        return self.request("GET", f"/v1/episodes/{episode}")
+
+    def download_mcap(self, episode: str, path) -> None:
+        from pathlib import Path
+
+        Path(path).write_bytes(self.request("GET", f"/v1/episodes/{episode}/mcap", raw=True))
+
+
+def _images(frames: dict[str, np.ndarray], encoding: str) -> dict:
+    if encoding == "msgpack":
+        return {c: np.ascontiguousarray(f, dtype=np.uint8) for c, f in frames.items()}
+    from api.schemas import encode_image
+
+    return {c: encode_image(np.asarray(f, np.uint8)) for c, f in frames.items()}
+
+
+def _jsonable(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+class HTTPEnvironment:
+    """``Environment`` whose frames come from a remote EchoArena service (one session per episode)."""
+
+    def __init__(self, client: ArenaClient, model: str | None = None, workers: int = 16):
+        self.client = client
+        info = next((m for m in client.models() if (m["id"] == model if model else m["default"])), None)
+        if info is None:
+            raise ValueError(f"model {model!r} is not served at {client.url}")
+        from echoarena import robots
+
+        self.model = info["id"]
+        self.name = f"wm:{info['action_interface']}:{client.url}/{self.model}"
+        self.embodiment = robots.get(info["embodiment"])
+        self.cameras = list(info["cameras"])
+        self.episode_ids: list[str | None] = []
+        self._sessions: list[str] = []
+        self._specs: list = []
+        self._pool = cf.ThreadPoolExecutor(max_workers=workers)
+
+    def reset(self, specs) -> list[dict[str, np.ndarray]]:
+        self.close()
+        self._specs = list(specs)
+        replies = list(
+            self._pool.map(
+                lambda s: self.client.create_session(task=s.task, seed=s.seed, policy=s.policy, model=self.model),
+                self._specs,
+            )
+        )
+        self._sessions = [r["session"] for r in replies]
+        self.episode_ids = [r["episode"] for r in replies]
+        return [r["frames"] for r in replies]
+
+    def step(self, indices: list[int], chunks: list[np.ndarray]) -> list[dict[str, np.ndarray]]:
+        futs = [self._pool.submit(self.client.step, self._sessions[i], c) for i, c in zip(indices, chunks, strict=True)]
+        return [f.result()["frames"] for f in futs]
+
+    def outcome(self, index: int) -> dict | None:
+        return None
+
+    def close(self) -> None:
+        """Close every open session (its episode is finished and indexed on the server)."""
+        sessions, self._sessions = self._sessions, []
+        for f in [self._pool.submit(self.client.close_session, s) for s in sessions]:
+            try:
+                f.result()
+            except ArenaError:
+                pass  # already closed or expired: the server has recorded it either way

@@ -1,0 +1,269 @@
+"""Request and response bodies of the service, as pydantic models (so the OpenAPI page documents them).
+
+Two encodings carry the same models. JSON (the default): images are ``{"format": "png"|"jpeg", "data": base64}``
+and numbers are plain lists. msgpack-numpy (``Content-Type`` / ``Accept: application/msgpack``, openpi's wire format):
+images are uint8 arrays ``[H, W, 3]`` (or ``[T, H, W, 3]`` per view) and number grids are arrays, with no image codec
+on either side — the fast path for policy clients. Validation is the same for both: a bad field is a 422 naming it.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import io
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer, WithJsonSchema
+
+__all__ = [
+    "ImagePayload",
+    "Image",
+    "Frames",
+    "Actions",
+    "ErrorBody",
+    "RolloutRequest",
+    "RolloutResponse",
+    "SessionCreate",
+    "SessionInfo",
+    "StepRequest",
+    "StepResponse",
+    "CloseRequest",
+    "EpisodeInfo",
+    "ModelInfo",
+    "encode_image",
+]
+
+MAX_IMAGE_BYTES = 8 * 2**20
+
+
+class ImagePayload(BaseModel):
+    """An encoded image in a JSON body."""
+
+    format: Literal["png", "jpeg"] = Field("png", description="png (lossless, the default) or jpeg")
+    data: str = Field(description="the encoded file, base64")
+
+
+def _decode_image(value: Any) -> np.ndarray:
+    """JSON ``ImagePayload`` (or a bare base64 string) or a msgpack uint8 array → uint8 [H, W, 3]."""
+    if isinstance(value, np.ndarray):
+        if value.dtype != np.uint8 or value.ndim != 3 or value.shape[2] != 3:
+            raise ValueError(f"an image array must be uint8 [H, W, 3], got {value.dtype} {list(value.shape)}")
+        return value
+    if isinstance(value, str):
+        value = {"data": value}
+    if not isinstance(value, dict):
+        raise ValueError('an image is {"format": "png"|"jpeg", "data": "<base64>"} (or a uint8 array in msgpack)')
+    p = ImagePayload.model_validate(value)
+    try:
+        raw = base64.b64decode(p.data, validate=True)
+    except (binascii.Error, ValueError):
+        raise ValueError("image data is not valid base64") from None
+    if len(raw) > MAX_IMAGE_BYTES:
+        raise ValueError(f"image is {len(raw)} bytes; the limit is {MAX_IMAGE_BYTES}")
+    from PIL import Image as PILImage
+
+    try:
+        with PILImage.open(io.BytesIO(raw)) as im:
+            if im.format is None or im.format.lower() not in ("png", "jpeg"):
+                raise ValueError(f"image is {im.format}, not PNG or JPEG")
+            arr = np.asarray(im.convert("RGB"))
+    except ValueError:
+        raise
+    except Exception as e:  # PIL raises many types for a corrupt file
+        raise ValueError(f"image could not be decoded as {p.format}: {type(e).__name__}") from None
+    return arr
+
+
+def encode_image(img: np.ndarray, fmt: str = "png", quality: int = 90) -> dict:
+    from PIL import Image as PILImage
+
+    buf = io.BytesIO()
+    PILImage.fromarray(np.ascontiguousarray(img)).save(buf, format="PNG" if fmt == "png" else "JPEG", quality=quality)
+    return {"format": fmt, "data": base64.b64encode(buf.getvalue()).decode()}
+
+
+_IMAGE_SCHEMA = ImagePayload.model_json_schema()
+_IMAGE_SCHEMA.pop("title", None)
+
+Image = Annotated[
+    Any,
+    BeforeValidator(_decode_image),
+    WithJsonSchema({**_IMAGE_SCHEMA, "description": "an image: PNG/JPEG base64 in JSON, uint8 [H, W, 3] in msgpack"}),
+]
+
+
+def _decode_frames(value: Any) -> list[np.ndarray]:
+    """A view's frames: a list of images, or (msgpack) one uint8 array [T, H, W, 3]."""
+    if isinstance(value, np.ndarray) and value.ndim == 4:
+        return [_decode_image(v) for v in value]
+    if not isinstance(value, list | tuple):
+        raise ValueError("a view's frames are a list of images (or a uint8 array [T, H, W, 3] in msgpack)")
+    return [_decode_image(v) for v in value]
+
+
+Frames = Annotated[
+    Any,
+    BeforeValidator(_decode_frames),
+    WithJsonSchema({"type": "array", "items": _IMAGE_SCHEMA, "description": "one view's frames, in time order"}),
+]
+
+
+def _to_grid(value: Any, what: str) -> np.ndarray:
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be numbers") from None
+    if not np.isfinite(a).all():
+        bad = np.argwhere(~np.isfinite(a))[0].tolist()
+        raise ValueError(f"{what} contains NaN or inf (first at index {bad}); send finite numbers")
+    return a
+
+
+def _decode_actions(value: Any) -> np.ndarray:
+    a = _to_grid(value, "actions")
+    if a.ndim != 2:
+        raise ValueError(f"actions must be a 2-D chunk [H, dof], got shape {list(a.shape)}")
+    return a
+
+
+def _decode_vector(value: Any) -> np.ndarray:
+    a = _to_grid(value, "joints")
+    if a.ndim != 1:
+        raise ValueError(f"joints must be a vector [dof], got shape {list(a.shape)}")
+    return a
+
+
+_ARRAY = PlainSerializer(lambda a: np.asarray(a).tolist(), when_used="json")
+Actions = Annotated[
+    Any,
+    BeforeValidator(_decode_actions),
+    _ARRAY,
+    WithJsonSchema(
+        {
+            "type": "array",
+            "items": {"type": "array", "items": {"type": "number"}},
+            "description": "a joint chunk [H, dof] (absolute joint targets; gripper last, 1 = open)",
+        }
+    ),
+]
+Joints = Annotated[
+    Any,
+    BeforeValidator(_decode_vector),
+    _ARRAY,
+    WithJsonSchema({"type": "array", "items": {"type": "number"}, "description": "joint positions [dof]"}),
+]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+
+
+class ErrorDetail(BaseModel):
+    field: str | None = Field(None, description="where in the request the problem is, e.g. body.actions")
+    reason: str = Field(description="what is wrong and how to fix it")
+
+
+class ErrorBody(BaseModel):
+    error: ErrorDetail
+
+
+class RolloutRequest(_Strict):
+    """Stateless: one conditioning observation and a joint chunk → the frames the world model predicts."""
+
+    model: str | None = Field(None, description="model id from GET /v1/models; the server's default if absent")
+    frames: dict[str, Image] = Field(description="the conditioning frame of every camera of the model, by name")
+    joints: Joints | None = Field(
+        None, description="the joint positions the chunk starts from; the twin's home pose if absent"
+    )
+    actions: Actions
+    seed: int = Field(
+        0, ge=0, le=2**63 - 1, description="noise seed: the same request with the same seed gives the same frames"
+    )
+    steps: int | None = Field(None, ge=1, le=100, description="sampler steps; the server default if absent")
+    image_format: Literal["png", "jpeg"] = Field("png", description="encoding of the returned JSON images")
+
+
+class RolloutResponse(BaseModel):
+    model: str
+    frames: dict[str, list[ImagePayload]] = Field(description="per camera one generated frame per action")
+    ee_poses: list[list[list[list[float]]]] = Field(description="[H, arms, 4, 4] FK of the commanded joints")
+    rounds: int = Field(description="world-model rounds of 15 frames this chunk took")
+    timings: dict[str, float]
+
+
+class SessionCreate(_Strict):
+    """A closed-loop episode: start from a twin task's scene, or from an observation the client uploads."""
+
+    task: str | None = Field(None, description="a twin task (GET /v1/models lists them); the scene comes from seed")
+    seed: int = Field(0, ge=0, le=2**31 - 1, description="scene seed (twin task) and noise seed")
+    frames: dict[str, Image] | None = Field(None, description="an uploaded first observation instead of a task")
+    joints: Joints | None = Field(None, description="joint positions of the uploaded observation")
+    instruction: str | None = Field(None, max_length=1000, description="the language instruction (uploaded scenes)")
+    policy: str = Field("client", max_length=200, description="the name the episode is recorded under")
+    model: str | None = None
+    steps: int | None = Field(None, ge=1, le=100)
+    image_format: Literal["png", "jpeg"] = "png"
+
+
+class SessionInfo(BaseModel):
+    session: str
+    model: str
+    cameras: list[str]
+    image_size: list[int]
+    joint_names: list[str]
+    action_dim: int
+    instruction: str
+    max_chunk: int
+    frames: dict[str, list[ImagePayload]] = Field(description="the first observation (one frame per camera)")
+    joints: list[float]
+    expires_in_s: float
+
+
+class StepRequest(_Strict):
+    actions: Actions
+    decode_last: int | None = Field(
+        None, ge=1, description="return only the last N frames of the chunk (what the policy looks at)"
+    )
+
+
+class StepResponse(BaseModel):
+    frames: dict[str, list[ImagePayload]]
+    ee_poses: list[list[list[list[float]]]]
+    steps: int = Field(description="executed actions in the episode so far")
+    rounds: int
+    timings: dict[str, float]
+
+
+class CloseRequest(_Strict):
+    label: str | None = Field(None, max_length=200, description="a free label stored with the episode")
+
+
+class EpisodeInfo(BaseModel):
+    id: str
+    policy: str | None
+    task: str | None
+    seed: int | None
+    model: str | None
+    action_interface: str | None
+    status: str
+    steps: int | None
+    rounds: int | None
+    success: bool | None = None
+    judge: dict | None = None
+    label: str | None = None
+    created: float
+    finished: float | None = None
+    mcap: str = Field(description="URL path of the episode's MCAP file")
+
+
+class ModelInfo(BaseModel):
+    id: str
+    default: bool
+    action_interface: str
+    embodiment: str
+    cameras: list[str]
+    image_size: list[int]
+    joint_names: list[str]
+    round_frames: int
+    tasks: list[str]

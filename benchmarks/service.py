@@ -1,0 +1,204 @@
+"""The service's cost, measured side by side in one run: what HTTP and encoding add to a round, the batching gain with
+1, 4 and 16 concurrent sessions, and MCAP write throughput.
+
+    python -m benchmarks.service --write BENCHMARKS.md
+
+The server is a separate process (``echoarena serve``), as in deployment; clients run here. A round is one joint
+chunk of 15 actions → 15 frames of each view. "In process" calls ``WorldModel.step`` directly, and "+ MCAP" adds
+the episode log's ``write_round`` with its per-round fsync (which the server always does), so the HTTP overhead is
+what the service adds on top of the same work. ``--pause PID`` stops other processes (SIGSTOP) while measuring and
+resumes them after, so a background job does not skew the ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.report import write_section
+
+
+def _chunk(k: int) -> np.ndarray:
+    from echoarena.arena import START_JOINTS
+
+    rng = np.random.default_rng(k)
+    target = START_JOINTS.copy()
+    target[:7] += rng.uniform(-0.15, 0.15, 7)
+    return START_JOINTS[None] + np.linspace(0, 1, 15)[:, None] * (target - START_JOINTS)[None]
+
+
+def _start_server(store: Path, port: int, max_wait_ms: float) -> tuple[subprocess.Popen, str]:
+    keyfile = store / "key"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "echoarena", "serve", "--port", str(port), "--store", str(store), "--create-key",
+         "bench", "--key-file", str(keyfile), "--quiet", "--max-wait-ms", str(max_wait_ms)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+    )
+    for _ in range(1200):
+        try:
+            urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz").read()
+            return proc, keyfile.read_text().strip()
+        except OSError:
+            if proc.poll() is not None:
+                raise RuntimeError("the server exited at start") from None
+            time.sleep(0.1)
+    raise RuntimeError("the server did not start")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=7, help="rounds per latency measurement (median)")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds per session in the concurrency runs")
+    ap.add_argument("--concurrency", default="1,4,16")
+    ap.add_argument("--pause", type=int, nargs="*", default=[], help="PIDs to SIGSTOP while measuring")
+    ap.add_argument("--write", type=Path)
+    args = ap.parse_args()
+    from api.client import ArenaClient
+    from echoarena.arena import START_JOINTS
+    from echoarena.kinematics import Kinematics
+    from echoarena.wm.world_model import WorldModel
+    from storage import EpisodeLog
+
+    for pid in args.pause:
+        os.kill(pid, signal.SIGSTOP)
+    try:
+        wm = WorldModel.from_pretrained()
+        tmp = Path(tempfile.mkdtemp(prefix="echoarena-bench-"))
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        proc, key = _start_server(tmp / "store", port, 20.0)
+        url = f"http://127.0.0.1:{port}"
+        try:
+            rows, conc, mcap = _measure(args, wm, url, key, tmp, ArenaClient, EpisodeLog, Kinematics, START_JOINTS)
+        finally:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(timeout=60)
+    finally:
+        for pid in args.pause:
+            os.kill(pid, signal.SIGCONT)
+
+    base = rows["in process + MCAP"]
+    lines = [
+        "## Service",
+        "",
+        f"Default twin model, 1 DDIM step per round (the service default), rounds of 15 actions → 15 frames × "
+        f"{len(wm.cameras)} views of {wm.image_size[0]}×{wm.image_size[1]}; server in its own process on loopback. "
+        f"Median of {args.repeats} rounds, all measured in this run.",
+        "",
+        "| round | median s | vs in process + MCAP |",
+        "|---|---|---|",
+    ]
+    for k, v in rows.items():
+        lines.append(f"| {k} | {v:.3f} | {v / base - 1:+.1%} |")
+    lines += [
+        "",
+        f"Concurrent sessions ({args.rounds} rounds each, every client its own connection, server batching with a "
+        "20 ms bounded wait):",
+        "",
+        "| sessions | wall s | frames/s (all views) | vs 1 session |",
+        "|---|---|---|---|",
+    ]
+    one = conc[min(conc)]["fps"]
+    for n, d in conc.items():
+        lines.append(f"| {n} | {d['wall']:.1f} | {d['fps']:.1f} | {d['fps'] / one:.2f}× |")
+    lines += ["", "MCAP episode log, one round per write (frames encoded, flushed and fsynced):", "",
+              "| image format | rounds/s | view-frames/s | MB/s written |", "|---|---|---|---|"]
+    for fmt, d in mcap.items():
+        lines.append(f"| {fmt} | {d['rounds_s']:.1f} | {d['frames_s']:.0f} | {d['mb_s']:.1f} |")
+    body = "\n".join(lines)
+    print(body)
+    if args.write:
+        write_section(args.write, "service", body, "python -m benchmarks.service --write " + str(args.write))
+
+
+def _measure(args, wm, url, key, tmp, ArenaClient, EpisodeLog, Kinematics, START_JOINTS):
+    from echoarena.twin.env import TwinConfig, TwinEnv
+
+    with TwinEnv("pick_place_red", TwinConfig(image_size=tuple(wm.image_size), cameras=tuple(wm.cameras))) as env:
+        first = env.reset(0).images
+    kin = Kinematics(wm.embodiment)
+    links = kin.link_names
+
+    def in_process(log=None):
+        st = wm.start([first], [START_JOINTS], [0])
+        times = []
+        for k in range(args.repeats + 1):
+            c = _chunk(k)
+            t0 = time.perf_counter()
+            r = wm.step(st, [c], steps=1, sampler="ddim")[0]
+            if log is not None:
+                fr = {cam: r.frames[:, v] for v, cam in enumerate(wm.cameras)}
+                log.write_round(fr, c, r.ee_poses, kin.link_poses(c, check=False))
+            times.append(time.perf_counter() - t0)
+        return statistics.median(times[1:])
+
+    def over_http(encoding):
+        c = ArenaClient(url, key, encoding=encoding)
+        s = c.create_session(task="pick_place_red", seed=0)
+        times = []
+        for k in range(args.repeats + 1):
+            t0 = time.perf_counter()
+            c.step(s["session"], _chunk(k))
+            times.append(time.perf_counter() - t0)
+        c.close_session(s["session"])
+        return statistics.median(times[1:])
+
+    rows = {"in process": in_process()}
+    with EpisodeLog(tmp / "inproc.mcap", {"policy": "bench"}, list(wm.cameras), wm.embodiment.action_names,
+                    link_names=links) as log:
+        log.write_initial(first)
+        rows["in process + MCAP"] = in_process(log)
+    rows["HTTP, msgpack"] = over_http("msgpack")
+    rows["HTTP, JSON + PNG"] = over_http("json")
+
+    conc = {}
+    for n in (int(x) for x in args.concurrency.split(",")):
+        clients = [ArenaClient(url, key) for _ in range(n)]
+        sess = [c.create_session(task="pick_place_red", seed=k) for k, c in enumerate(clients)]
+
+        def run(k, clients=clients, sess=sess):
+            for j in range(args.rounds):
+                clients[k].step(sess[k]["session"], _chunk(k * 100 + j))
+
+        t0 = time.perf_counter()
+        with cf.ThreadPoolExecutor(n) as pool:
+            list(pool.map(run, range(n)))
+        wall = time.perf_counter() - t0
+        for c, s in zip(clients, sess, strict=True):
+            c.close_session(s["session"])
+        conc[n] = {"wall": wall, "fps": n * args.rounds * 15 * len(wm.cameras) / wall}
+
+    mcap = {}
+    st = wm.start([first], [START_JOINTS], [0])
+    r = wm.step(st, [_chunk(0)], steps=1, sampler="ddim")[0]
+    frames = {cam: r.frames[:, v] for v, cam in enumerate(wm.cameras)}
+    poses = kin.link_poses(_chunk(0), check=False)
+    for fmt in ("jpeg", "png"):
+        path = tmp / f"w-{fmt}.mcap"
+        n = 20
+        with EpisodeLog(path, {"policy": "bench"}, list(wm.cameras), wm.embodiment.action_names, image_format=fmt,
+                        link_names=links) as log:
+            t0 = time.perf_counter()
+            for _ in range(n):
+                log.write_round(frames, _chunk(0), r.ee_poses, poses)
+            dt = time.perf_counter() - t0
+        mcap[fmt] = {"rounds_s": n / dt, "frames_s": n * 15 * len(wm.cameras) / dt,
+                     "mb_s": path.stat().st_size / dt / 1e6}
+    return rows, conc, mcap
+
+
+if __name__ == "__main__":
+    main()
