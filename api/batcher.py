@@ -3,7 +3,8 @@
 A CPU (or GPU) does far more frames per second at batch 16 than at batch 1, but every policy client sends its chunk
 on its own. ``RoundBatcher`` is the meeting point: requests queue up, a single worker thread takes the first one,
 waits at most ``max_wait_s`` for others (up to ``max_batch``), and runs them through one ``WorldModel.step``. The
-wait is bounded so a lone client pays at most a few milliseconds for the chance of company.
+wait is bounded, and skipped once every session that could join (``peers()``, the open sessions) is in the batch,
+so a lone client pays nothing for the chance of company.
 """
 
 from __future__ import annotations
@@ -38,11 +39,12 @@ class _Job:
 class RoundBatcher:
     """One worker thread that owns the world model; ``submit`` returns a future of the episode's ``RoundResult``."""
 
-    def __init__(self, world_model, max_batch: int = 16, max_wait_s: float = 0.02):
+    def __init__(self, world_model, max_batch: int = 16, max_wait_s: float = 0.02, peers=None):
         if max_batch < 1:
             raise ValueError(f"max_batch must be at least 1, got {max_batch}")
         self.wm = world_model
         self.max_batch, self.max_wait_s = max_batch, max_wait_s
+        self.peers = peers or (lambda: max_batch)  # how many requests could possibly share a batch
         self._q: queue.Queue[_Job | None] = queue.Queue()
         self._closed = False
         self.batch_sizes: Counter[int] = Counter()
@@ -62,7 +64,7 @@ class RoundBatcher:
         """``first`` plus whatever arrives within the wait; jobs with another key go back for the next batch."""
         batch, other = [first], []
         deadline = time.perf_counter() + self.max_wait_s
-        while len(batch) < self.max_batch:
+        while len(batch) < min(self.max_batch, max(1, self.peers())):
             left = deadline - time.perf_counter()
             if left <= 0:
                 break

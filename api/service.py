@@ -207,8 +207,16 @@ def create_app(
     store = Path(cfg.store)
     (store / "episodes").mkdir(parents=True, exist_ok=True)
     index = index or EpisodeIndex(store / "index.sqlite")
-    batchers = {k: RoundBatcher(m, cfg.max_batch, cfg.max_wait_s) for k, m in models.items()}
     sessions: dict[str, _Session] = {}
+    inflight = Counter()  # stateless rollouts being served, per model
+
+    def _peers(model_id: str) -> int:
+        # list() copies the dict in one step under the GIL: safe against the event loop adding sessions meanwhile
+        return sum(s.model_id == model_id for s in list(sessions.values())) + inflight[model_id]
+
+    batchers = {
+        k: RoundBatcher(m, cfg.max_batch, cfg.max_wait_s, peers=lambda k=k: _peers(k)) for k, m in models.items()
+    }
     expired: dict[str, float] = {}
     metrics = _Metrics()
     kin_cache: dict[str, Any] = {}
@@ -424,7 +432,11 @@ def create_app(
         joints = _check_joints(wm, req.joints)
         t0 = time.perf_counter()
         state = (await run_in_threadpool(wm.start, [frames], [joints], [req.seed]))[0]
-        res = await _round(mid, state, chunk, req.steps or cfg.steps)
+        inflight[mid] += 1
+        try:
+            res = await _round(mid, state, chunk, req.steps or cfg.steps)
+        finally:
+            inflight[mid] -= 1
         out = {c: res.frames[:, v] for v, c in enumerate(wm.cameras)}
         payload = {
             "model": mid,

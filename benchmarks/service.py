@@ -42,9 +42,25 @@ def _chunk(k: int) -> np.ndarray:
 def _start_server(store: Path, port: int, max_wait_ms: float) -> tuple[subprocess.Popen, str]:
     keyfile = store / "key"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "echoarena", "serve", "--port", str(port), "--store", str(store), "--create-key",
-         "bench", "--key-file", str(keyfile), "--quiet", "--max-wait-ms", str(max_wait_ms)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+        [
+            sys.executable,
+            "-m",
+            "echoarena",
+            "serve",
+            "--port",
+            str(port),
+            "--store",
+            str(store),
+            "--create-key",
+            "bench",
+            "--key-file",
+            str(keyfile),
+            "--quiet",
+            "--max-wait-ms",
+            str(max_wait_ms),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.STDOUT,
     )
     for _ in range(1200):
         try:
@@ -57,21 +73,38 @@ def _start_server(store: Path, port: int, max_wait_ms: float) -> tuple[subproces
     raise RuntimeError("the server did not start")
 
 
+def _with_descendants(pids: list[int]) -> list[int]:
+    """The processes and all their children (a pool's workers must stop too)."""
+    out, todo = [], list(pids)
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        for task in Path(f"/proc/{p}/task").glob("*/children"):
+            todo += [int(c) for c in task.read_text().split()]
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--repeats", type=int, default=7, help="rounds per latency measurement (median)")
+    ap.add_argument("--repeats", type=int, default=15, help="rounds per latency measurement (median)")
     ap.add_argument("--rounds", type=int, default=3, help="rounds per session in the concurrency runs")
     ap.add_argument("--concurrency", default="1,4,16")
+    ap.add_argument("--settle", type=float, default=0.0, help="idle seconds before each timed round")
     ap.add_argument("--pause", type=int, nargs="*", default=[], help="PIDs to SIGSTOP while measuring")
     ap.add_argument("--write", type=Path)
     args = ap.parse_args()
+    # Both processes (this one and the server it starts) park idle OpenMP threads instead of spinning: with two
+    # processes taking turns on 2 cores, a spinning pool steals a core from the other one and the comparison would
+    # measure that instead of HTTP. Set before torch is imported; the server inherits it.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from api.client import ArenaClient
     from echoarena.arena import START_JOINTS
     from echoarena.kinematics import Kinematics
     from echoarena.wm.world_model import WorldModel
     from storage import EpisodeLog
 
-    for pid in args.pause:
+    paused = _with_descendants(args.pause)
+    for pid in paused:
         os.kill(pid, signal.SIGSTOP)
     try:
         wm = WorldModel.from_pretrained()
@@ -87,7 +120,7 @@ def main() -> None:
             proc.send_signal(signal.SIGINT)
             proc.wait(timeout=60)
     finally:
-        for pid in args.pause:
+        for pid in paused:
             os.kill(pid, signal.SIGCONT)
 
     base = rows["in process + MCAP"]
@@ -96,13 +129,24 @@ def main() -> None:
         "",
         f"Default twin model, 1 DDIM step per round (the service default), rounds of 15 actions → 15 frames × "
         f"{len(wm.cameras)} views of {wm.image_size[0]}×{wm.image_size[1]}; server in its own process on loopback. "
-        f"Median of {args.repeats} rounds, all measured in this run.",
+        f"Median of {args.repeats} rounds of each kind, interleaved (one of each per repeat) in this run. The last "
+        "two rows are what the server itself reported for its msgpack rounds: the rest of an HTTP round is transport, "
+        "encoding and queueing.",
         "",
         "| round | median s | vs in process + MCAP |",
         "|---|---|---|",
     ]
+    overhead = rows.pop("overhead")
     for k, v in rows.items():
         lines.append(f"| {k} | {v:.3f} | {v / base - 1:+.1%} |")
+    lines += [
+        "",
+        f"**HTTP + encoding overhead, msgpack: {overhead:+.1%}** per round: the client's wall time over the "
+        "server's own work for that round (world model + MCAP log), median over rounds; it pairs numbers from the "
+        "same request. Both processes run with `OMP_WAIT_POLICY=" + os.environ["OMP_WAIT_POLICY"] + "`: with the "
+        "default spinning policy the idle process's OpenMP pool steals a core from the working one, and in-process "
+        "vs HTTP rows would measure that, not the transport.",
+    ]
     lines += [
         "",
         f"Concurrent sessions ({args.rounds} rounds each, every client its own connection, server batching with a "
@@ -114,14 +158,22 @@ def main() -> None:
     one = conc[min(conc)]["fps"]
     for n, d in conc.items():
         lines.append(f"| {n} | {d['wall']:.1f} | {d['fps']:.1f} | {d['fps'] / one:.2f}× |")
-    lines += ["", "MCAP episode log, one round per write (frames encoded, flushed and fsynced):", "",
-              "| image format | rounds/s | view-frames/s | MB/s written |", "|---|---|---|---|"]
+    lines += [
+        "",
+        "MCAP episode log, one round per write (frames encoded, flushed and fsynced):",
+        "",
+        "| image format | rounds/s | view-frames/s | MB/s written |",
+        "|---|---|---|---|",
+    ]
     for fmt, d in mcap.items():
         lines.append(f"| {fmt} | {d['rounds_s']:.1f} | {d['frames_s']:.0f} | {d['mb_s']:.1f} |")
     body = "\n".join(lines)
     print(body)
     if args.write:
         write_section(args.write, "service", body, "python -m benchmarks.service --write " + str(args.write))
+
+
+ROWS = ("in process", "in process + MCAP", "HTTP, msgpack", "HTTP, JSON + PNG")
 
 
 def _measure(args, wm, url, key, tmp, ArenaClient, EpisodeLog, Kinematics, START_JOINTS):
@@ -132,37 +184,55 @@ def _measure(args, wm, url, key, tmp, ArenaClient, EpisodeLog, Kinematics, START
     kin = Kinematics(wm.embodiment)
     links = kin.link_names
 
-    def in_process(log=None):
-        st = wm.start([first], [START_JOINTS], [0])
-        times = []
-        for k in range(args.repeats + 1):
-            c = _chunk(k)
-            t0 = time.perf_counter()
-            r = wm.step(st, [c], steps=1, sampler="ddim")[0]
-            if log is not None:
-                fr = {cam: r.frames[:, v] for v, cam in enumerate(wm.cameras)}
-                log.write_round(fr, c, r.ee_poses, kin.link_poses(c, check=False))
-            times.append(time.perf_counter() - t0)
-        return statistics.median(times[1:])
+    # Interleaved: one round of each kind per repeat, so the machine's drift hits all of them alike.
+    st = wm.start([first], [START_JOINTS], [0])
+    st_log = wm.start([first], [START_JOINTS], [0])
+    log = EpisodeLog(
+        tmp / "inproc.mcap", {"policy": "bench"}, list(wm.cameras), wm.embodiment.action_names, link_names=links
+    )
+    log.write_initial(first)
+    http = {enc: ArenaClient(url, key, encoding=enc) for enc in ("msgpack", "json")}
+    sess = {enc: c.create_session(task="pick_place_red", seed=0)["session"] for enc, c in http.items()}
+    times: dict[str, list[float]] = {k: [] for k in ROWS}
+    server: dict[str, list[float]] = {"round": [], "log": [], "overhead": []}
+    for k in range(args.repeats + 1):
+        c = _chunk(k)
 
-    def over_http(encoding):
-        c = ArenaClient(url, key, encoding=encoding)
-        s = c.create_session(task="pick_place_red", seed=0)
-        times = []
-        for k in range(args.repeats + 1):
-            t0 = time.perf_counter()
-            c.step(s["session"], _chunk(k))
-            times.append(time.perf_counter() - t0)
-        c.close_session(s["session"])
-        return statistics.median(times[1:])
+        def in_process(c=c):
+            wm.step(st, [c], steps=1, sampler="ddim")
 
-    rows = {"in process": in_process()}
-    with EpisodeLog(tmp / "inproc.mcap", {"policy": "bench"}, list(wm.cameras), wm.embodiment.action_names,
-                    link_names=links) as log:
-        log.write_initial(first)
-        rows["in process + MCAP"] = in_process(log)
-    rows["HTTP, msgpack"] = over_http("msgpack")
-    rows["HTTP, JSON + PNG"] = over_http("json")
+        def in_process_logged(c=c):
+            r = wm.step(st_log, [c], steps=1, sampler="ddim")[0]
+            frames = {cam: r.frames[:, v] for v, cam in enumerate(wm.cameras)}
+            log.write_round(frames, c, r.ee_poses, kin.link_poses(c, check=False))
+
+        replies: list[dict] = []
+        kinds = (
+            in_process,
+            in_process_logged,
+            lambda c=c, out=replies: out.append(http["msgpack"].step(sess["msgpack"], c)),
+            lambda c=c: http["json"].step(sess["json"], c),
+        )
+        for name, fn in zip(ROWS, kinds, strict=True):
+            if args.settle:
+                time.sleep(args.settle)
+            t0 = time.perf_counter()
+            fn()
+            if k:  # the first round of each kind warms up
+                times[name].append(time.perf_counter() - t0)
+        if k:
+            t = replies[0]["timings"]
+            server["round"].append(t["round_s"])
+            server["log"].append(t["log_s"])
+            # what HTTP + encoding added to this very round: the client's wall time over the server's own work
+            server["overhead"].append(times["HTTP, msgpack"][-1] / (t["round_s"] + t["log_s"]) - 1)
+    log.close()
+    for enc, c in http.items():
+        c.close_session(sess[enc])
+    rows = {k: statistics.median(v) for k, v in times.items()}
+    rows["server side of an HTTP msgpack round: world model"] = statistics.median(server["round"])
+    rows["server side of an HTTP msgpack round: MCAP log"] = statistics.median(server["log"])
+    rows["overhead"] = statistics.median(server["overhead"])
 
     conc = {}
     for n in (int(x) for x in args.concurrency.split(",")):
@@ -189,14 +259,18 @@ def _measure(args, wm, url, key, tmp, ArenaClient, EpisodeLog, Kinematics, START
     for fmt in ("jpeg", "png"):
         path = tmp / f"w-{fmt}.mcap"
         n = 20
-        with EpisodeLog(path, {"policy": "bench"}, list(wm.cameras), wm.embodiment.action_names, image_format=fmt,
-                        link_names=links) as log:
+        with EpisodeLog(
+            path, {"policy": "bench"}, list(wm.cameras), wm.embodiment.action_names, image_format=fmt, link_names=links
+        ) as log:
             t0 = time.perf_counter()
             for _ in range(n):
                 log.write_round(frames, _chunk(0), r.ee_poses, poses)
             dt = time.perf_counter() - t0
-        mcap[fmt] = {"rounds_s": n / dt, "frames_s": n * 15 * len(wm.cameras) / dt,
-                     "mb_s": path.stat().st_size / dt / 1e6}
+        mcap[fmt] = {
+            "rounds_s": n / dt,
+            "frames_s": n * 15 * len(wm.cameras) / dt,
+            "mb_s": path.stat().st_size / dt / 1e6,
+        }
     return rows, conc, mcap
 
 
