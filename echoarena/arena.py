@@ -133,7 +133,7 @@ class TwinEnvironment:
 class WorldModelEnvironment:
     """The learned simulator: episodes start from the twin's first frame and then live in the world model."""
 
-    def __init__(self, world_model, steps: int = 10, sampler: str = "dpmsolver++", twin: TwinConfig | None = None):
+    def __init__(self, world_model, steps: int = 1, sampler: str = "ddim", twin: TwinConfig | None = None):
         self.wm = world_model
         self.name = f"wm:{world_model.interface_name}:{world_model.path}"
         self.embodiment = world_model.embodiment

@@ -189,6 +189,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
         steps=args.steps,
         sampler=args.sampler,
         batch=args.batch,
+        lerobot=args.lerobot,
     )
     for line in rollout(cfg):
         print(line, flush=True)
@@ -397,8 +398,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="JSON report path (a PNG plot is written beside it)")
     s.add_argument("--rounds", type=int, default=3, help="rounds of 15 frames per episode (default 3)")
     s.add_argument("--episodes", type=int, help="use only the first N episodes")
-    s.add_argument("--sampler", default="dpmsolver++", help="ddim, dpmsolver++ (default) or ddpm")
-    s.add_argument("--steps", type=int, default=10, help="sampler steps (default 10)")
+    s.add_argument("--sampler", default="ddim", help="ddim (default), dpmsolver++ or ddpm")
+    s.add_argument("--steps", type=int, default=1, help="sampler steps (default 1: the shipped model's best)")
     s.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     s.add_argument("--batch-size", type=int, default=8, help="episodes per world-model batch (default 8)")
     s.add_argument("--card", action="store_true", help="write the result into the model's card (README.md)")
@@ -425,8 +426,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="episode k uses scene seed SEED+k (default 0)")
     s.add_argument("--out", required=True, help="output folder (episodes as a LeRobot v3.0 dataset + summary)")
     s.add_argument("--model", help="world model folder for --env wm (default: the shipped twin model)")
-    s.add_argument("--steps", type=int, default=10, help="world-model sampler steps (default 10)")
-    s.add_argument("--sampler", default="dpmsolver++", help="world-model sampler (default dpmsolver++)")
+    s.add_argument("--steps", type=int, default=1, help="world-model sampler steps (default 1)")
+    s.add_argument("--sampler", default="ddim", help="world-model sampler (default ddim)")
+    s.add_argument("--lerobot", action="store_true", help="also write the episodes as a LeRobot v3.0 dataset")
     s.add_argument("--batch", type=int, default=8, help="episodes stepped together (default 8)")
     s.set_defaults(func=cmd_rollout)
 

@@ -1,8 +1,10 @@
 """``echoarena rollout``: closed-loop episodes of one policy on one task, in the twin or the world model, written out.
 
-Episodes go to ``OUT/episodes`` as a LeRobot v3.0 dataset (frames of every camera, the commanded joints as both
-state and action, and per-episode policy, seed, environment, outcome and failure) and to ``OUT/summary.jsonl``, one
-line per episode. Episodes already in ``OUT`` are not run again (the same command resumes).
+Each episode goes to ``OUT/mcap/<policy>__<task>__<seed>__<env>.mcap`` (Foxglove schemas, one durable round per
+executed chunk, the outcome in its metadata) and one line of ``OUT/summary.jsonl``; with ``lerobot=True`` also into
+``OUT/episodes``, a LeRobot v3.0 dataset (frames, the commanded joints as state and action, per-episode policy, seed,
+environment, outcome and failure) for training on. Episodes already in ``OUT`` are not run again (the same command
+resumes).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import numpy as np
 
 from echoarena.arena import EpisodeRecord, EpisodeSpec, TwinEnvironment, WorldModelEnvironment, run_episodes
 from echoarena.data.lerobot_v3 import DatasetWriter, EpisodeData
+from echoarena.recording import EpisodeRecorder
 from echoarena.twin.env import TwinConfig
 from echoarena.twin.tasks import get_task
 from policies import registry
@@ -31,9 +34,10 @@ class RolloutConfig:
     episodes: int = 4
     seed: int = 0
     model: str | None = None
-    steps: int = 10
-    sampler: str = "dpmsolver++"
+    steps: int = 1
+    sampler: str = "ddim"
     batch: int = 8
+    lerobot: bool = False
 
     def __post_init__(self) -> None:
         if self.env not in ("twin", "wm"):
@@ -81,20 +85,28 @@ def rollout(cfg: RolloutConfig):
     specs = [s for s in specs if (s.policy, s.task, s.seed, env.name) not in done]
     emb = env.embodiment
     H, W = env.twin.image_size if cfg.env == "wm" else env.config.image_size
-    writer = DatasetWriter(
-        out / "episodes",
-        fps=10,
-        robot_type=emb.name,
-        cameras=tuple(env.cameras),
-        image_size=(H, W),
-        state_names=emb.action_names,
-        action_names=emb.action_names,
-    )
+    writer = None
+    if cfg.lerobot:
+        writer = DatasetWriter(
+            out / "episodes",
+            fps=10,
+            robot_type=emb.name,
+            cameras=tuple(env.cameras),
+            image_size=(H, W),
+            state_names=emb.action_names,
+            action_names=emb.action_names,
+        )
+    from dataclasses import asdict
+
     for b in range(0, len(specs), cfg.batch):
-        recs = run_episodes(env, specs[b : b + cfg.batch], lambda s: registry.make(s.policy, s.seed))
-        for rec in recs:
-            s = _summary(rec)
-            if rec.steps:
+        recorder = EpisodeRecorder(out / "mcap", emb, configs={"rollout": asdict(cfg)})
+        recs = run_episodes(
+            env, specs[b : b + cfg.batch], lambda s: registry.make(s.policy, s.seed), on_chunk=recorder.on_chunk
+        )
+        paths = recorder.finish(recs)
+        for rec, path in zip(recs, paths, strict=True):
+            s = _summary(rec) | {"mcap": None if path is None else str(path.relative_to(out))}
+            if writer is not None and rec.steps:
                 cmds = np.stack(rec.commands).astype(np.float32)
                 state = np.concatenate([cmds[:1], cmds]).astype(np.float32)  # commanded joints before each frame
                 action = np.concatenate([cmds, cmds[-1:]]).astype(np.float32)

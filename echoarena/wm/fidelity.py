@@ -33,8 +33,8 @@ class FidelityConfig:
     model: str | None = None
     rounds: int = 3
     episodes: int | None = None
-    sampler: str = "dpmsolver++"
-    steps: int = 10
+    sampler: str = "ddim"
+    steps: int = 1
     seed: int = 0
     batch_size: int = 8
 

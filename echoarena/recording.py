@@ -1,0 +1,99 @@
+"""MCAP logs for closed-loop episodes run in this process (``echoarena rollout``, the leaderboard).
+
+``EpisodeRecorder.on_chunk`` plugs into ``arena.run_episodes``: each episode's log opens at its first chunk and
+every executed chunk is a durable round, so an interrupted run leaves files that ``echoarena inspect --recover``
+salvages. ``finish`` closes each log with the episode's outcome (twin ground truth or a judge's verdict) and failure.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from echoarena.arena import EpisodeRecord
+from echoarena.kinematics import Kinematics
+from storage import EpisodeLog
+
+__all__ = ["EpisodeRecorder", "episode_filename"]
+
+
+def episode_filename(policy: str, task: str, seed: int, env: str) -> str:
+    """A stable, filesystem-safe name: the same episode always maps to the same file."""
+    env_tag = "twin" if env == "twin" else "wm-" + env.split(":")[1] if ":" in env else env
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", f"{policy}__{task}__{seed}__{env_tag}")
+    return safe + ".mcap"
+
+
+class EpisodeRecorder:
+    def __init__(
+        self,
+        out_dir: str | Path,
+        embodiment,
+        configs: dict[str, dict] | None = None,
+        image_format: str = "jpeg",
+        extra_meta: dict | None = None,
+    ):
+        self.out = Path(out_dir)
+        self.emb = embodiment
+        self.kin = Kinematics(embodiment)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.configs = configs or {}
+        self.image_format = image_format
+        self.extra_meta = extra_meta or {}
+        self.logs: dict[int, EpisodeLog] = {}
+        self.paths: dict[int, Path] = {}
+
+    def path_for(self, rec: EpisodeRecord) -> Path:
+        return self.out / episode_filename(rec.spec.policy, rec.spec.task, rec.spec.seed, rec.env)
+
+    def _open(self, index: int, rec: EpisodeRecord) -> EpisodeLog:
+        path = self.path_for(rec)
+        if path.exists():  # left by an interrupted run: kept aside, never overwritten
+            path.rename(path.with_suffix(".mcap.interrupted"))
+        meta = {
+            "policy": rec.spec.policy,
+            "task": rec.spec.task,
+            "seed": rec.spec.seed,
+            "env": rec.env,
+            "instruction": rec.instruction,
+            **self.extra_meta,
+        }
+        log = EpisodeLog(
+            path,
+            meta,
+            cameras=list(rec.cameras),
+            joint_names=self.emb.action_names,
+            configs=self.configs,
+            image_format=self.image_format,
+            link_names=self.kin.link_names,
+        )
+        log.write_initial({c: rec.frames[c][0] for c in rec.cameras})
+        self.logs[index], self.paths[index] = log, path
+        return log
+
+    def on_chunk(self, index: int, rec: EpisodeRecord, frames: dict[str, np.ndarray]) -> None:
+        """``run_episodes``' hook: append the chunk just executed as one durable round."""
+        log = self.logs.get(index) or self._open(index, rec)
+        n = len(next(iter(frames.values())))
+        commands = np.stack(rec.commands[-n:])
+        links = self.kin.link_poses(commands, check=False)
+        log.write_round(
+            {c: np.asarray(frames[c][:n]) for c in rec.cameras}, commands, np.stack(rec.ee_poses[-n:]), links
+        )
+
+    def finish(self, records: list[EpisodeRecord], judged: list[dict | None] | None = None) -> list[Path | None]:
+        """Close every log with the episode's outcome (or ``judged[i]``) and failure; returns the file paths."""
+        out: list[Path | None] = []
+        for i, rec in enumerate(records):
+            log = self.logs.pop(i, None)
+            if log is None:
+                out.append(None)  # the policy failed before its first chunk: nothing to log
+                continue
+            result = dict((judged[i] if judged else None) or rec.outcome or {})
+            if rec.failure:
+                result["failure"] = rec.failure
+            log.close(result or None)
+            out.append(self.paths[i])
+        return out
