@@ -230,8 +230,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
         if mid in models:
             raise ValueError(f"--model {p}: two models would share the id {mid!r}; rename one folder")
         models[mid] = wm
-    cfg = ServiceConfig(store=args.store, steps=args.steps, sampler=args.sampler, max_batch=args.max_batch,
-                        max_wait_s=args.max_wait_ms / 1000, session_ttl_s=args.session_ttl)
+    cfg = ServiceConfig(
+        store=args.store,
+        steps=args.steps,
+        sampler=args.sampler,
+        max_batch=args.max_batch,
+        max_wait_s=args.max_wait_ms / 1000,
+        session_ttl_s=args.session_ttl,
+    )
     index = EpisodeIndex(Path(args.store) / "index.sqlite")
     if args.create_key:
         key = index.create_key(args.create_key)
@@ -257,6 +263,52 @@ def cmd_keys(args: argparse.Namespace) -> int:
         if not index.revoke_key(args.key):
             raise ValueError("that key is not in this store (or is revoked already)")
         print("revoked")
+    return 0
+
+
+def cmd_train_judge(args: argparse.Namespace) -> int:
+    from echoarena.judge import JudgeTrainConfig, train_judge
+
+    cfg = JudgeTrainConfig(
+        data=args.data,
+        val_data=args.val_data,
+        out=args.out,
+        vae=args.vae,
+        steps=args.steps,
+        batch_size=args.batch_size,
+        seed=args.seed,
+        target_accuracy=args.target_accuracy,
+    )
+    r = train_judge(cfg, progress=not args.quiet)
+    print(json.dumps({"out": args.out, "wall_s": r["wall_s"], **r["metrics"]}, indent=2))
+    return 0
+
+
+def cmd_judge_eval(args: argparse.Namespace) -> int:
+    from echoarena.judge import FrameJudge, evaluate_judge
+
+    r = evaluate_judge(FrameJudge.from_pretrained(args.judge), args.data)
+    text = json.dumps(r, indent=2)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    print(text)
+    return 0
+
+
+def cmd_leaderboard(args: argparse.Namespace) -> int:
+    from echoarena.leaderboard import LeaderboardConfig, run_leaderboard
+
+    cfg = LeaderboardConfig.from_file(args.config)
+    for k in ("backend", "workers", "judge"):
+        if getattr(args, k) is not None:
+            setattr(cfg, k, getattr(args, k))
+    cfg.__post_init__()
+    res = run_leaderboard(cfg, args.out, progress=not args.quiet)
+    print(Path(args.out, "report.md").read_text())
+    print(
+        f"report: {Path(args.out, 'report.html')}  results: {Path(args.out, 'results.json')}  "
+        f"episodes: {Path(args.out, 'mcap')}/ ({res['rows']} in the store)"
+    )
     return 0
 
 
@@ -480,6 +532,44 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("key")
     s.add_argument("--store", default="out/store")
     s.set_defaults(func=cmd_keys)
+
+    s = sub.add_parser(
+        "train-judge",
+        help="train the frame-reading judge of world-model episodes on twin episodes",
+        description="A small classifier of the four rubric stages from frames, trained on twin episodes (stages from "
+        "simulator state), with an abstention threshold calibrated on --val-data.",
+    )
+    s.add_argument("--data", nargs="+", required=True, help="twin task datasets to learn from")
+    s.add_argument("--val-data", nargs="+", required=True, help="twin task datasets to calibrate on")
+    s.add_argument("--vae", help="the world model's VAE folder: half the training clips pass through it")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--steps", type=int, default=800, help="optimiser steps (default 800)")
+    s.add_argument("--batch-size", type=int, default=32)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--target-accuracy", type=float, default=0.95, help="of confident verdicts (default 0.95)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_train_judge)
+
+    s = sub.add_parser("judge-eval", help="measure the judge's agreement with ground truth on held-out twin episodes")
+    s.add_argument("--judge", required=True, help="judge folder")
+    s.add_argument("--data", nargs="+", required=True, help="held-out twin task datasets")
+    s.add_argument("--out", help="write the result JSON here")
+    s.set_defaults(func=cmd_judge_eval)
+
+    s = sub.add_parser(
+        "leaderboard",
+        help="rank policies in world models against twin ground truth (resumable batch job)",
+        description="Policies × tasks × world models × seeds: twin ground truth, world-model episodes judged from "
+        "their frames, success rates with Wilson intervals, Pearson / Spearman / Kendall / MMRV against the twin, "
+        "paired A/B; writes OUT/results.json, report.md, report.html and one MCAP per episode. Rerun to resume.",
+    )
+    s.add_argument("--config", required=True, help="leaderboard TOML (see echoarena/configs/)")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--backend", choices=["process", "ray", "inline"], help="override the config's backend")
+    s.add_argument("--workers", type=int, help="override the config's worker count")
+    s.add_argument("--judge", help="override the config's frame judge folder")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_leaderboard)
 
     from storage import inspect as _inspect
 

@@ -12,7 +12,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["wilson", "pearson", "spearman", "kendall", "mmrv", "RankAgreement", "rank_agreement"]
+__all__ = [
+    "wilson",
+    "pearson",
+    "spearman",
+    "kendall",
+    "mmrv",
+    "RankAgreement",
+    "rank_agreement",
+    "paired_wins",
+    "bradley_terry",
+]
 
 
 def wilson(successes: int, trials: int, z: float = 1.959964) -> tuple[float, float, float]:
@@ -156,3 +166,45 @@ def rank_agreement(
         sum(len(x) for x in R),
         sum(len(x) for x in S),
     )
+
+
+def paired_wins(outcomes: dict[str, dict[tuple, float]]) -> tuple[list[str], np.ndarray]:
+    """A/B on identical seeds: ``outcomes[policy][(task, seed)]`` → (names, wins) with ``wins[i, j]`` the episodes
+    policy i succeeded in where j, from the same initial scene, did not (ties — both or neither — carry no
+    information about the order and are left out, as in pairwise-preference arenas)."""
+    names = sorted(outcomes)
+    n = len(names)
+    wins = np.zeros((n, n))
+    for i, a in enumerate(names):
+        for j, b in enumerate(names):
+            if i == j:
+                continue
+            shared = outcomes[a].keys() & outcomes[b].keys()
+            wins[i, j] = sum(outcomes[a][k] > outcomes[b][k] for k in shared)
+    return names, wins
+
+
+def bradley_terry(wins: np.ndarray, prior: float = 0.5, iters: int = 10_000, tol: float = 1e-10) -> np.ndarray:
+    """Bradley–Terry strengths (log scale, mean 0) from a wins matrix, by Hunter's (2004) MM updates.
+
+    ``prior`` adds that many virtual wins each way between every pair, so a policy that never lost (or never won)
+    gets a finite strength and the fit exists for any data.
+    """
+    W = np.asarray(wins, np.float64)
+    n = W.shape[0]
+    if W.shape != (n, n):
+        raise ValueError(f"wins must be square, got {list(W.shape)}")
+    if (W < 0).any():
+        raise ValueError("wins must be non-negative counts")
+    W = W + prior * (1 - np.eye(n))
+    games = W + W.T
+    p = np.ones(n)
+    for _ in range(iters):
+        denom = (games / (p[:, None] + p[None, :])).sum(axis=1)
+        new = W.sum(axis=1) / denom
+        new /= np.exp(np.log(new).mean())
+        if np.abs(new - p).max() < tol:
+            p = new
+            break
+        p = new
+    return np.log(p)

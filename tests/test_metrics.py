@@ -52,3 +52,18 @@ def test_rank_agreement_bootstrap_brackets_the_point():
     assert lo <= ra.pearson <= hi and 0 <= ra.mmrv <= 1
     with pytest.raises(ValueError, match="no trials"):
         rank_agreement([[1, 0], []], [[1], [0]])
+
+
+def test_bradley_terry_matches_hand_computed_strengths():
+    from echoarena.metrics import bradley_terry, paired_wins
+
+    # two policies, A won 3 of the 4 decided pairs: the MLE is p_A / p_B = 3
+    s = bradley_terry(np.array([[0, 3], [1, 0]]), prior=0)
+    assert abs(np.exp(s[0] - s[1]) - 3.0) < 1e-9 and abs(s.mean()) < 1e-12
+    # a policy that never lost still gets a finite strength with the prior, and is ranked first
+    s = bradley_terry(np.array([[0, 5, 5], [0, 0, 2], [0, 1, 0]]))
+    assert np.isfinite(s).all() and s.argmax() == 0 and s[1] > s[2]
+    names, w = paired_wins({"a": {("t", 0): 1, ("t", 1): 1, ("t", 2): 0}, "b": {("t", 0): 0, ("t", 1): 1, ("t", 9): 0}})
+    assert names == ["a", "b"] and w.tolist() == [[0, 1], [0, 0]]  # seed 1 is a tie; seeds 2 and 9 are not shared
+    with pytest.raises(ValueError, match="square"):
+        bradley_terry(np.zeros((2, 3)))

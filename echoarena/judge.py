@@ -1,0 +1,347 @@
+"""The automatic judge of world-model episodes: a small classifier that reads only frames and says which rubric
+stages an episode reached — or that it is unsure.
+
+A world-model episode has no simulator state, so its success must be read off the generated video (seed 001 used
+people; WorldEval and Ctrl-World a VLM). ``JudgeNet`` sees ``num_frames`` frames of every view spread over the
+episode (stages latch, so a grasp seen mid-episode counts even if the cube is later dropped), encodes each with a
+small shared CNN, pools over time, and predicts the four latched stages of the twin rubric (reach the source, grasp,
+reach the destination, complete) for the episode's task. It is trained on twin episodes whose stages come from
+simulator state; half of the training frames are passed through the world model's own VAE first, so the judge has
+seen the blur it will meet in generated frames.
+
+It abstains: ``unsure`` when the success probability is inside the band calibrated on held-out episodes so that
+the confident verdicts reach ``target_accuracy``. Its agreement with ground truth and its coverage are measured on
+held-out twin episodes by ``echoarena judge-eval`` (and reported beside every leaderboard).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from diffusers import ConfigMixin, ModelMixin
+from diffusers.configuration_utils import register_to_config
+
+from echoarena.twin.tasks import STAGES, TASKS
+
+__all__ = [
+    "default_judge_path",
+    "JudgeNet",
+    "FrameJudge",
+    "JudgeTrainConfig",
+    "train_judge",
+    "evaluate_judge",
+    "frame_positions",
+]
+
+
+def default_judge_path() -> Path:
+    """The shipped judge (trained by ``make twin-judge``), beside the shipped world model."""
+    return Path(__file__).parent / "models" / "twin-judge"
+
+
+def frame_positions(n_frames: int, k: int) -> np.ndarray:
+    """``k`` indices spread over an episode of ``n_frames`` frames (0 is the initial observation), the last included."""
+    return np.clip(np.round(np.linspace(1 / k, 1, k) * (n_frames - 1)).astype(int), 0, n_frames - 1)
+
+
+class JudgeNet(ModelMixin, ConfigMixin):
+    @register_to_config
+    def __init__(
+        self,
+        num_views: int = 2,
+        num_frames: int = 6,
+        tasks: tuple[str, ...] = tuple(TASKS),
+        width: int = 16,
+        hidden: int = 128,
+        image_size: tuple[int, int] = (96, 96),
+        cameras: tuple[str, ...] = ("side", "wrist"),
+        threshold: float = 0.8,
+    ):
+        super().__init__()
+        w = width
+
+        def block(i, o):
+            return nn.Sequential(nn.Conv2d(i, o, 4, 2, 1), nn.GroupNorm(4, o), nn.GELU())
+
+        self.encoder = nn.Sequential(block(3, w), block(w, 2 * w), block(2 * w, 4 * w), block(4 * w, 4 * w))
+        self.view_proj = nn.Linear(num_views * 4 * w, hidden)
+        self.task_embed = nn.Embedding(len(tasks), hidden)
+        self.time_embed = nn.Parameter(torch.zeros(num_frames, hidden))
+        self.head = nn.Sequential(nn.Linear(2 * hidden, hidden), nn.GELU(), nn.Linear(hidden, len(STAGES)))
+
+    def forward(self, frames: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
+        """``frames`` uint8 or float [B, T, V, H, W, 3], ``task`` long [B] → stage logits [B, 4]."""
+        B, T, V, H, W, _ = frames.shape
+        x = frames.float().div(255.0) if frames.dtype == torch.uint8 else frames
+        x = x.reshape(B * T * V, H, W, 3).permute(0, 3, 1, 2) * 2 - 1
+        f = self.encoder(x).mean(dim=(2, 3)).reshape(B, T, -1)
+        f = self.view_proj(f) + self.time_embed[None, :T] + self.task_embed(task)[:, None]
+        pooled = torch.cat([f.max(dim=1).values, f[:, -1]], dim=-1)  # any time (latched stages) + the final state
+        return self.head(F.gelu(pooled))
+
+
+class FrameJudge:
+    """Verdicts for episodes from their frames: ``{"success", "unsure", "p_success", "stages", "partial_credit"}``."""
+
+    def __init__(self, net: JudgeNet, path: str = ""):
+        self.net = net.eval().requires_grad_(False)
+        self.path = path
+        self.tasks = list(net.config.tasks)
+        self.cameras = list(net.config.cameras)
+
+    @classmethod
+    def from_pretrained(cls, path: str | Path) -> FrameJudge:
+        path = Path(path)
+        if not (path / "config.json").is_file():
+            raise FileNotFoundError(
+                f"--judge {path}: no judge there (expected config.json from `echoarena train-judge`)"
+            )
+        return cls(JudgeNet.from_pretrained(path), str(path))
+
+    @property
+    def threshold(self) -> float:
+        return float(self.net.config.threshold)
+
+    def _clip(self, frames: dict[str, list | np.ndarray], task: str) -> np.ndarray:
+        if task not in self.tasks:
+            raise ValueError(f"task {task!r}: this judge knows {self.tasks}")
+        missing = [c for c in self.cameras if c not in frames]
+        if missing:
+            raise ValueError(f"frames: missing camera(s) {missing}; the judge reads {self.cameras}")
+        n = len(frames[self.cameras[0]])
+        pos = frame_positions(n, self.net.config.num_frames)
+        H, W = self.net.config.image_size
+        views = []
+        for c in self.cameras:
+            v = np.stack([np.asarray(frames[c][i]) for i in pos])
+            if v.shape[1:] != (H, W, 3):
+                raise ValueError(f"frames[{c!r}] are {v.shape[1:]}; the judge reads {H}x{W} RGB")
+            views.append(v)
+        return np.stack(views, axis=1)  # [T, V, H, W, 3]
+
+    @torch.no_grad()
+    def judge(self, episodes: list[tuple[dict[str, list | np.ndarray], str]], batch: int = 32) -> list[dict]:
+        """``episodes``: (camera → frames in time order, task) each → one verdict each."""
+        out = []
+        for b in range(0, len(episodes), batch):
+            part = episodes[b : b + batch]
+            x = torch.from_numpy(np.stack([self._clip(f, t) for f, t in part]))
+            task = torch.tensor([self.tasks.index(t) for _, t in part])
+            p = torch.sigmoid(self.net(x, task)).numpy()
+            out += [self._verdict(row) for row in p]
+        return out
+
+    def _verdict(self, p: np.ndarray) -> dict:
+        ps = float(p[STAGES.index("complete")])
+        unsure = max(ps, 1 - ps) < self.threshold
+        stages = {s: round(float(v), 4) for s, v in zip(STAGES, p, strict=True)}
+        return {
+            "judge": "frames",
+            "success": None if unsure else ps >= 0.5,
+            "unsure": unsure,
+            "p_success": round(ps, 4),
+            "stages": stages,
+            "partial_credit": 0.25 * sum(v >= 0.5 for v in p),
+        }
+
+
+# -- training ------------------------------------------------------------------------------------------------------
+@dataclass
+class JudgeTrainConfig:
+    data: list[str]
+    val_data: list[str]
+    out: str
+    vae: str | None = None  # the world model's VAE: half the training clips are VAE round trips
+    steps: int = 800
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    num_frames: int = 6
+    width: int = 16
+    seed: int = 0
+    roundtrip_p: float = 0.5
+    target_accuracy: float = 0.95  # of the confident verdicts on the validation episodes
+    jitter: int = 3  # frames a sampled position may move in training
+    extra: dict = field(default_factory=dict)
+
+
+def _load(datasets: list[str], cameras: tuple[str, ...]) -> list[dict]:
+    """Every task episode with its frames and latched stages (task-agnostic play episodes have no rubric)."""
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+    eps = []
+    for root in datasets:
+        ds = LeRobotV3Dataset(root)
+        for i in range(len(ds)):
+            e = ds.episode(i)
+            task = e.extra.get("twin_task")
+            if task not in TASKS or "stages" not in e.extra:
+                continue
+            stages = json.loads(e.extra["stages"]) if isinstance(e.extra["stages"], str) else e.extra["stages"]
+            eps.append(
+                {
+                    "frames": np.stack([e.images[c] for c in cameras], axis=1),  # [N, V, H, W, 3]
+                    "task": task,
+                    "y": np.array([float(stages[s]) for s in STAGES], np.float32),
+                    "source": f"{root}#{i}",
+                }
+            )
+    if not eps:
+        raise ValueError(f"{datasets}: no twin task episodes with stages to learn from")
+    return eps
+
+
+def _roundtrip(eps: list[dict], vae: str, k: int) -> None:
+    """Precompute each episode's canonical clip passed through the VAE (what generated frames look like)."""
+    from echoarena.wm.vae import FrameCodec
+
+    codec = FrameCodec.from_pretrained(vae)
+    for e in eps:
+        pos = frame_positions(len(e["frames"]), k)
+        clip = e["frames"][pos]  # [k, V, H, W, 3]
+        flat = clip.reshape(-1, *clip.shape[2:])
+        e["roundtrip"] = codec.decode(codec.encode(flat)).reshape(clip.shape)
+
+
+def _sample(e: dict, k: int, jitter: int, rng: np.random.Generator, roundtrip_p: float) -> np.ndarray:
+    if "roundtrip" in e and rng.random() < roundtrip_p:
+        return e["roundtrip"]
+    n = len(e["frames"])
+    pos = frame_positions(n, k)
+    pos[:-1] = np.clip(pos[:-1] + rng.integers(-jitter, jitter + 1, k - 1), 0, n - 1)
+    return e["frames"][np.sort(pos)]
+
+
+def _predict(net: JudgeNet, eps: list[dict], k: int, use_roundtrip: bool = False) -> np.ndarray:
+    tasks = list(net.config.tasks)
+    with torch.no_grad():
+        out = []
+        for b in range(0, len(eps), 32):
+            part = eps[b : b + 32]
+            x = np.stack(
+                [e["roundtrip"] if use_roundtrip else e["frames"][frame_positions(len(e["frames"]), k)] for e in part]
+            )
+            t = torch.tensor([tasks.index(e["task"]) for e in part])
+            out.append(torch.sigmoid(net(torch.from_numpy(x), t)).numpy())
+    return np.concatenate(out)
+
+
+def _calibrate(p_success: np.ndarray, y: np.ndarray, target: float) -> float:
+    """The lowest confidence threshold whose confident verdicts reach ``target`` accuracy on validation."""
+    for t in np.arange(0.5, 0.995, 0.01):
+        conf = np.maximum(p_success, 1 - p_success) >= t
+        if conf.sum() == 0:
+            break
+        if ((p_success[conf] >= 0.5) == (y[conf] >= 0.5)).mean() >= target:
+            return float(round(t, 2))
+    return 0.99
+
+
+def agreement(verdicts: list[dict], truth: list[bool]) -> dict:
+    """How the judge's verdicts compare with ground truth: accuracy of confident ones, coverage, confusions."""
+    conf = [(v["success"], t) for v, t in zip(verdicts, truth, strict=True) if not v["unsure"]]
+    n = len(truth)
+    tp = sum(p and t for p, t in conf)
+    tn = sum((not p) and (not t) for p, t in conf)
+    fp = sum(p and not t for p, t in conf)
+    fn = sum((not p) and t for p, t in conf)
+    return {
+        "episodes": n,
+        "confident": len(conf),
+        "coverage": len(conf) / n if n else None,
+        "accuracy_confident": (tp + tn) / len(conf) if conf else None,
+        "accuracy_all_forced": sum((v["p_success"] >= 0.5) == t for v, t in zip(verdicts, truth, strict=True)) / n
+        if n
+        else None,
+        "true_positive": tp,
+        "true_negative": tn,
+        "false_positive": fp,
+        "false_negative": fn,
+    }
+
+
+def train_judge(cfg: JudgeTrainConfig, progress: bool = True) -> dict:
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    cams = ("side", "wrist")
+    t0 = time.perf_counter()
+    train, val = _load(cfg.data, cams), _load(cfg.val_data, cams)
+    H, W = train[0]["frames"].shape[2:4]
+    if cfg.vae:
+        _roundtrip(train + val, cfg.vae, cfg.num_frames)
+    net = JudgeNet(num_views=len(cams), num_frames=cfg.num_frames, width=cfg.width, image_size=(H, W), cameras=cams)
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s / cfg.steps, 1))))
+    # Balance success and failure in each batch: the rubric's last stage is what the leaderboard counts.
+    succ = [i for i, e in enumerate(train) if e["y"][-1] > 0.5]
+    fail = [i for i, e in enumerate(train) if e["y"][-1] <= 0.5]
+    if not succ or not fail:
+        raise ValueError("the judge needs both successful and failed training episodes")
+    tasks = list(net.config.tasks)
+    log = []
+    from tqdm import tqdm
+
+    bar = tqdm(range(cfg.steps), disable=not progress, desc="judge")
+    for step in bar:
+        idx = np.r_[rng.choice(succ, cfg.batch_size // 2), rng.choice(fail, cfg.batch_size - cfg.batch_size // 2)]
+        x = np.stack([_sample(train[i], cfg.num_frames, cfg.jitter, rng, cfg.roundtrip_p) for i in idx])
+        x = torch.from_numpy(x).float().div(255)
+        x = (x * torch.empty(len(idx), 1, 1, 1, 1, 1).uniform_(0.85, 1.15)).clamp(0, 1)  # lighting jitter
+        y = torch.from_numpy(np.stack([train[i]["y"] for i in idx]))
+        t = torch.tensor([tasks.index(train[i]["task"]) for i in idx])
+        loss = F.binary_cross_entropy_with_logits(net(x, t), y)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        if step % 50 == 0 or step == cfg.steps - 1:
+            log.append({"step": step, "loss": round(float(loss), 5)})
+            bar.set_postfix(loss=f"{float(loss):.3f}")
+    net.eval()
+    p = _predict(net, val, cfg.num_frames)
+    y = np.stack([e["y"] for e in val])
+    ps = p[:, STAGES.index("complete")]
+    threshold = _calibrate(ps, y[:, -1], cfg.target_accuracy)
+    net.register_to_config(threshold=threshold)
+    net.save_pretrained(out)
+    judge = FrameJudge(net, str(out))
+    metrics = {
+        "val_raw": agreement([judge._verdict(r) for r in p], [bool(v) for v in y[:, -1]]),
+        "val_stage_accuracy": {s: float(((p[:, k] >= 0.5) == (y[:, k] >= 0.5)).mean()) for k, s in enumerate(STAGES)},
+        "threshold": threshold,
+    }
+    if cfg.vae:
+        pr = _predict(net, val, cfg.num_frames, use_roundtrip=True)
+        metrics["val_vae_roundtrip"] = agreement([judge._verdict(r) for r in pr], [bool(v) for v in y[:, -1]])
+    result = {
+        "config": asdict(cfg),
+        "train_episodes": len(train),
+        "val_episodes": len(val),
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "metrics": metrics,
+        "log": log,
+    }
+    (out / "judge.json").write_text(json.dumps(result, indent=2))
+    return result
+
+
+def evaluate_judge(judge: FrameJudge, datasets: list[str]) -> dict:
+    """Agreement with simulator ground truth on twin episodes the judge never saw, overall and per task."""
+    eps = _load(datasets, tuple(judge.cameras))
+    verdicts = judge.judge([({c: e["frames"][:, v] for v, c in enumerate(judge.cameras)}, e["task"]) for e in eps])
+    truth = [bool(e["y"][-1]) for e in eps]
+    per_task = {}
+    for task in sorted({e["task"] for e in eps}):
+        idx = [i for i, e in enumerate(eps) if e["task"] == task]
+        per_task[task] = agreement([verdicts[i] for i in idx], [truth[i] for i in idx])
+    return {"judge": judge.path, "data": datasets, "overall": agreement(verdicts, truth), "per_task": per_task}

@@ -1,0 +1,407 @@
+"""``echoarena leaderboard --config FILE``: policies × tasks × world models × seeds, judged, ranked, compared.
+
+The job a lab runs every night. Ground truth comes from the twin (``twin_episodes`` per policy and task, simulator
+judge); each world model runs ``episodes`` per policy and task (12, as in seed 001) from the *same* initial scenes
+(seeds ``seed + k``), so every world-model episode has a twin twin and A/B pairs share their scene. World-model
+episodes are judged from their frames by the frame judge (``echoarena/judge.py``), which may abstain; a human label
+in the store overrides it.
+
+Work is cut into units — one twin episode, or a batch of world-model episodes of one task stepped together through
+one DiT forward per round — and run on a local process pool (the default), Ray, or in this process. Every finished
+episode is appended to ``OUT/episodes.jsonl`` and indexed in ``OUT/index.sqlite`` at once, so an interrupted run
+resumes without repeating an episode. Each episode's MCAP file is in ``OUT/mcap``. The report (``results.json``,
+``report.md``, ``report.html``) is rebuilt from those rows at the end (``echoarena/report.py``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import time
+import tomllib
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+from echoarena.twin.tasks import TASKS
+
+__all__ = ["WorldModelEntry", "LeaderboardConfig", "run_leaderboard", "load_rows", "plan"]
+
+
+@dataclass
+class WorldModelEntry:
+    """A world model to rank policies in: a local folder (``path``; None = the shipped model) or a service URL."""
+
+    id: str
+    path: str | None = None
+    url: str | None = None
+    api_key_env: str = "ECHOARENA_API_KEY"  # where the key for ``url`` is read from
+
+    def __post_init__(self) -> None:
+        if not self.id or any(c in self.id for c in "/\\: "):
+            raise ValueError(f"world_models.id {self.id!r}: use a short name without / \\ : or spaces")
+        if self.path and self.url:
+            raise ValueError(f"world_models[{self.id}]: give a path or a url, not both")
+
+
+@dataclass
+class LeaderboardConfig:
+    name: str = "default"
+    policies: list[str] | str = "all"  # reference policy names, or "all"
+    tasks: list[str] | str = "all"
+    episodes: int = 12  # per (policy, task) in each world model
+    twin_episodes: int = 50  # ground truth per (policy, task); 0 runs no ground truth
+    seed: int = 200_000
+    world_models: list[WorldModelEntry] = field(default_factory=lambda: [WorldModelEntry("joint")])
+    judge: str | None = None  # frame judge folder (None = the shipped one)
+    steps: int = 1
+    sampler: str = "ddim"
+    batch: int = 16  # world-model episodes stepped together
+    backend: str = "process"  # process | ray | inline
+    workers: int = max(1, (os.cpu_count() or 2))
+    bootstrap: int = 2000
+    mcap: bool = True
+
+    def __post_init__(self) -> None:
+        from policies import registry
+
+        if self.policies == "all":
+            self.policies = registry.names()
+        if self.tasks == "all":
+            self.tasks = list(TASKS)
+        if isinstance(self.policies, str) or isinstance(self.tasks, str):
+            raise ValueError('policies and tasks are lists of names, or "all"')
+        for p in self.policies:
+            if p not in registry.REFERENCE:
+                raise ValueError(f"policies: {p!r} is unknown; `echoarena policies` lists {registry.names()}")
+        for t in self.tasks:
+            if t not in TASKS:
+                raise ValueError(f"tasks: {t!r} is unknown; the twin tasks are {sorted(TASKS)}")
+        if len(set(self.policies)) < 2:
+            raise ValueError("policies: a leaderboard needs at least two distinct policies")
+        self.world_models = [w if isinstance(w, WorldModelEntry) else WorldModelEntry(**w) for w in self.world_models]
+        ids = [w.id for w in self.world_models]
+        if len(set(ids)) != len(ids) or "twin" in ids:
+            raise ValueError(f"world_models: ids must be unique and not 'twin', got {ids}")
+        for name in ("episodes", "twin_episodes", "batch", "steps"):
+            if getattr(self, name) < (0 if name in ("episodes", "twin_episodes") else 1):
+                raise ValueError(f"{name} must be {'≥ 0' if 'episodes' in name else '≥ 1'}, got {getattr(self, name)}")
+        if self.backend not in ("process", "ray", "inline"):
+            raise ValueError(f"backend {self.backend!r}: choose process, ray or inline")
+        if self.workers < 1:
+            raise ValueError(f"workers must be ≥ 1, got {self.workers}")
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> LeaderboardConfig:
+        """A TOML (or JSON) file with these fields; unknown fields are refused by name."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"--config {path}: no such file")
+        text = path.read_text()
+        try:
+            raw = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+        except (json.JSONDecodeError, tomllib.TOMLDecodeError) as e:
+            raise ValueError(
+                f"--config {path}: not valid {'JSON' if path.suffix == '.json' else 'TOML'}: {e}"
+            ) from None
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(raw) - known)
+        if unknown:
+            raise ValueError(f"--config {path}: unknown field(s) {unknown}; the fields are {sorted(known)}")
+        wm_known = {f.name for f in fields(WorldModelEntry)}
+        for w in raw.get("world_models", []):
+            bad = sorted(set(w) - wm_known)
+            if bad:
+                raise ValueError(
+                    f"--config {path}: world_models entry has unknown field(s) {bad}; use {sorted(wm_known)}"
+                )
+        return cls(**raw)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# -- planning ------------------------------------------------------------------------------------------------------
+def _key(row: dict) -> tuple:
+    return (row["env"], row["policy"], row["task"], int(row["seed"]))
+
+
+def plan(cfg: LeaderboardConfig, done: set[tuple]) -> list[dict]:
+    """The units still to run: each a dict the worker understands (plain data, so any backend can ship it)."""
+    units = []
+    for task in cfg.tasks:
+        for policy in cfg.policies:
+            for k in range(cfg.twin_episodes):
+                if ("twin", policy, task, cfg.seed + k) not in done:
+                    units.append({"env": "twin", "specs": [(policy, task, cfg.seed + k)]})
+        for wm in cfg.world_models:
+            todo = [
+                (p, task, cfg.seed + k)
+                for k in range(cfg.episodes)
+                for p in cfg.policies
+                if (wm.id, p, task, cfg.seed + k) not in done
+            ]
+            for b in range(0, len(todo), cfg.batch):
+                units.append({"env": wm.id, "wm": asdict(wm), "specs": todo[b : b + cfg.batch]})
+    return units
+
+
+# -- the worker ----------------------------------------------------------------------------------------------------
+_CACHE: dict[str, object] = {}
+
+
+def _world_env(entry: dict, steps: int, sampler: str):
+    from echoarena.arena import WorldModelEnvironment
+
+    key = f"wm:{entry['id']}"
+    if key not in _CACHE:
+        if entry.get("url"):
+            from api.client import ArenaClient, HTTPEnvironment
+
+            api_key = os.environ.get(entry.get("api_key_env") or "ECHOARENA_API_KEY")
+            if not api_key:
+                raise ValueError(f"world model {entry['id']}: set ${entry.get('api_key_env')} to the service's API key")
+            _CACHE[key] = HTTPEnvironment(ArenaClient(entry["url"], api_key))
+        else:
+            from echoarena.wm.world_model import WorldModel
+
+            _CACHE[key] = WorldModelEnvironment(WorldModel.from_pretrained(entry.get("path")), steps, sampler)
+    return _CACHE[key]
+
+
+def _judge(path: str | None):
+    if "judge" not in _CACHE:
+        from echoarena.judge import FrameJudge, default_judge_path
+
+        _CACHE["judge"] = FrameJudge.from_pretrained(path or default_judge_path())
+    return _CACHE["judge"]
+
+
+def run_unit(unit: dict, ctx: dict) -> list[dict]:
+    """Run one unit's episodes; write their MCAP files; return one result row per episode."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from echoarena.arena import EpisodeSpec, TwinEnvironment, run_episodes
+    from echoarena.recording import EpisodeRecorder
+    from policies import registry
+
+    t0 = time.perf_counter()
+    specs = [EpisodeSpec(task, seed, policy) for policy, task, seed in unit["specs"]]
+    twin = unit["env"] == "twin"
+    env = TwinEnvironment() if twin else _world_env(unit["wm"], ctx["steps"], ctx["sampler"])
+    recorder = (
+        EpisodeRecorder(
+            Path(ctx["out"]) / "mcap",
+            env.embodiment,
+            configs={"leaderboard": ctx["config"]},
+            extra_meta={"leaderboard": ctx["name"], "world_model": unit["env"]},
+        )
+        if ctx["mcap"]
+        else None
+    )
+    recs = run_episodes(
+        env, specs, lambda s: registry.make(s.policy, s.seed), on_chunk=recorder.on_chunk if recorder else None
+    )
+    verdicts: list[dict | None] = [None] * len(recs)
+    if not twin:
+        judge = _judge(ctx["judge"])
+        live = [i for i, r in enumerate(recs) if r.steps]
+        for i, v in zip(live, judge.judge([(recs[i].frames, recs[i].spec.task) for i in live]), strict=True):
+            verdicts[i] = v
+    paths = recorder.finish(recs, verdicts) if recorder else [None] * len(recs)
+    wall = (time.perf_counter() - t0) / max(len(recs), 1)
+    rows = []
+    for rec, verdict, path in zip(recs, verdicts, paths, strict=True):
+        if twin:
+            success, partial, unsure = bool(rec.outcome["success"]), rec.outcome["partial_credit"], False
+        elif rec.failure and not rec.steps:
+            success, partial, unsure = False, 0.0, False  # the policy failed before acting: a failure, not a judgement
+        else:
+            success, partial, unsure = verdict["success"], verdict["partial_credit"], verdict["unsure"]
+        if rec.failure and success:
+            success = False  # an episode cut short by a policy error is not a success, whatever the frames say
+        rows.append(
+            {
+                "env": unit["env"],
+                "policy": rec.spec.policy,
+                "task": rec.spec.task,
+                "seed": rec.spec.seed,
+                "success": success,
+                "partial_credit": partial,
+                "unsure": unsure,
+                "judge": verdict,
+                "truth": rec.outcome if twin else None,
+                "failure": rec.failure,
+                "steps": rec.steps,
+                "mcap": None if path is None else str(Path(path).relative_to(ctx["out"])),
+                "policy_s": round(rec.timings["policy_s"], 3),
+                "env_s": round(rec.timings["env_s"], 3),
+                "wall_s": round(wall, 3),
+            }
+        )
+    return rows
+
+
+def _inline(units: list[dict], ctx: dict) -> Iterator[list[dict]]:
+    for u in units:
+        yield run_unit(u, ctx)
+
+
+def _pool_worker(args: tuple[dict, dict]) -> list[dict]:
+    return run_unit(*args)
+
+
+def _process_pool(units: list[dict], ctx: dict, workers: int) -> Iterator[list[dict]]:
+    # Each worker loads each world model once and keeps it; torch gets 1 thread per worker so workers don't fight.
+    with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool:
+        yield from pool.imap_unordered(_pool_worker, [(u, ctx) for u in units], chunksize=1)
+
+
+def _init_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def _ray(units: list[dict], ctx: dict, workers: int) -> Iterator[list[dict]]:
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("backend 'ray' needs Ray: pip install 'echoarena[ray]' (or ray)") from None
+    started = not ray.is_initialized()
+    if started:
+        ray.init(
+            address=os.environ.get("RAY_ADDRESS"),
+            num_cpus=None if os.environ.get("RAY_ADDRESS") else workers,
+            include_dashboard=False,
+            log_to_driver=False,
+        )
+    remote = ray.remote(num_cpus=1)(_pool_worker)
+    try:
+        pending = [remote.remote((u, ctx)) for u in units]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(ready[0])
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# -- the job -------------------------------------------------------------------------------------------------------
+def load_rows(out: str | Path) -> list[dict]:
+    path = Path(out) / "episodes.jsonl"
+    if not path.is_file():
+        return []
+    rows = {}
+    for line in path.read_text().splitlines():
+        if line.strip():
+            r = json.loads(line)
+            rows[_key(r)] = r  # the last line of an episode wins (a relabel appends)
+    return list(rows.values())
+
+
+def _model_ids(cfg: LeaderboardConfig) -> dict[str, str]:
+    """A content hash of every model file, so a report names exactly which weights produced it."""
+    from echoarena.judge import default_judge_path
+    from echoarena.wm.world_model import default_model_path
+
+    def digest(folder: Path) -> str:
+        h = hashlib.sha256()
+        for f in sorted(folder.rglob("*.safetensors")):
+            h.update(f.read_bytes())
+        return h.hexdigest()[:16]
+
+    ids = {}
+    for w in cfg.world_models:
+        if w.url:
+            ids[w.id] = w.url
+        else:
+            p = Path(w.path) if w.path else default_model_path()
+            ids[w.id] = f"{p} sha256:{digest(p)}" if p.is_dir() else str(p)
+    j = Path(cfg.judge) if cfg.judge else default_judge_path()
+    ids["judge"] = f"{j} sha256:{digest(j)}" if j.is_dir() else str(j)
+    return ids
+
+
+def run_leaderboard(
+    cfg: LeaderboardConfig, out: str | Path, progress: bool = True, on_rows: Callable[[list[dict]], None] | None = None
+) -> dict:
+    """Run what is missing, then write the report; returns the results (also in ``OUT/results.json``)."""
+    from echoarena.report import write_report
+    from storage import EpisodeIndex
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg_path = out / "config.json"
+    if cfg_path.is_file():
+        old = json.loads(cfg_path.read_text())
+        changed = {k for k in ("seed", "steps", "sampler", "world_models", "judge") if old.get(k) != cfg.to_dict()[k]}
+        if changed:
+            raise ValueError(
+                f"{out} holds a leaderboard run with other {sorted(changed)}; use a new --out "
+                "(finished episodes of another setting would be mixed in)"
+            )
+    cfg_path.write_text(json.dumps(cfg.to_dict(), indent=2))
+    done = {_key(r) for r in load_rows(out)}
+    units = plan(cfg, done)
+    ctx = {
+        "out": str(out),
+        "name": cfg.name,
+        "config": cfg.to_dict(),
+        "steps": cfg.steps,
+        "sampler": cfg.sampler,
+        "judge": cfg.judge,
+        "mcap": cfg.mcap,
+    }
+    index = EpisodeIndex(out / "index.sqlite")
+    total = sum(len(u["specs"]) for u in units)
+    if units and cfg.judge is None:
+        from echoarena.judge import default_judge_path
+
+        if any(u["env"] != "twin" for u in units) and not (default_judge_path() / "config.json").is_file():
+            raise FileNotFoundError(
+                f"no frame judge at {default_judge_path()}: train one (`make twin-judge`) or set judge = PATH"
+            )
+    runner = {
+        "inline": lambda: _inline(units, ctx),
+        "process": lambda: _process_pool(units, ctx, cfg.workers),
+        "ray": lambda: _ray(units, ctx, cfg.workers),
+    }[cfg.backend if units else "inline"]
+    from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    with (
+        tqdm(total=total, disable=not progress, desc=f"leaderboard {cfg.name}", unit="ep") as bar,
+        (out / "episodes.jsonl").open("a") as f,
+    ):
+        for rows in runner():
+            for r in rows:
+                r["episode_id"] = index.add_episode(
+                    owner="leaderboard",
+                    policy=r["policy"],
+                    task=r["task"],
+                    seed=r["seed"],
+                    env=r["env"],
+                    model=r["env"],
+                    path=str(out / r["mcap"]) if r["mcap"] else None,
+                    status="failed" if r["failure"] else "finished",
+                    extra={"leaderboard": cfg.name},
+                )
+                index.update_episode(
+                    r["episode_id"],
+                    steps=r["steps"],
+                    success=None if r["success"] is None else int(r["success"]),
+                    partial_credit=r["partial_credit"],
+                    failure=r["failure"],
+                    judge=r["judge"] or r["truth"],
+                )
+                f.write(json.dumps(r) + "\n")
+            f.flush()
+            bar.update(len(rows))
+            if on_rows:
+                on_rows(rows)
+    results = write_report(
+        out, cfg, load_rows(out), _model_ids(cfg), index=index, wall_s=time.perf_counter() - t0, ran=total
+    )
+    return results
