@@ -192,9 +192,14 @@ _ERRORS = {
 
 
 def create_app(
-    models: dict[str, Any], config: ServiceConfig | None = None, default_model: str | None = None, index=None
+    models: dict[str, Any],
+    config: ServiceConfig | None = None,
+    default_model: str | None = None,
+    index=None,
+    leaderboards: dict[str, Path] | None = None,
 ) -> FastAPI:
-    """``models``: id → loaded ``WorldModel``. ``index``: an ``EpisodeIndex`` (one under ``config.store`` if None)."""
+    """``models``: id → loaded ``WorldModel``. ``index``: an ``EpisodeIndex`` (one under ``config.store`` if None).
+    ``leaderboards``: name → leaderboard output folder, published as pages with annotation (``api/pages.py``)."""
     from echoarena.twin.tasks import TASKS
     from storage import EpisodeIndex
 
@@ -697,6 +702,10 @@ def create_app(
         schema.setdefault("components", {}).setdefault("schemas", {}).update(defs.get("$defs", {}))
         app.openapi_schema = schema
         return schema
+
+    from api.pages import add_pages
+
+    add_pages(app, {k: Path(v) for k, v in (leaderboards or {}).items()}, _owner, ApiError)
 
     app.openapi = openapi
     app.add_middleware(_BodyLimit, limit=cfg.max_body_bytes)

@@ -247,7 +247,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
             print(f"API key for {args.create_key!r} written to {args.key_file}", flush=True)
         else:
             print(f"API key for {args.create_key!r}: {key}", flush=True)
-    app = create_app(models, cfg, index=index)
+    boards = {}
+    for d in args.leaderboard or []:
+        if not (Path(d) / "config.json").is_file():
+            raise ValueError(f"--leaderboard {d}: not a leaderboard output folder (no config.json)")
+        boards[Path(d).resolve().name] = Path(d)
+    app = create_app(models, cfg, index=index, leaderboards=boards)
     print(f"serving {sorted(models)} on http://{args.host}:{args.port} (OpenAPI page: /docs)", flush=True)
     uvicorn.run(app, host=args.host, port=args.port, log_level="warning" if args.quiet else "info")
     return 0
@@ -517,6 +522,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-batch", type=int, default=16, help="sessions batched into one forward (default 16)")
     s.add_argument("--max-wait-ms", type=float, default=20.0, help="longest wait for a batch to fill (default 20)")
     s.add_argument("--session-ttl", type=float, default=900.0, help="seconds an idle session lives (default 900)")
+    s.add_argument("--leaderboard", action="append", help="publish a leaderboard output folder (repeatable)")
     s.add_argument("--create-key", metavar="NAME", help="create an API key for NAME at start and print it")
     s.add_argument("--key-file", help="write the created key to this file (mode 600) instead of printing it")
     s.add_argument("--quiet", action="store_true", help="log warnings only")

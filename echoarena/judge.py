@@ -305,8 +305,8 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True) -> dict:
         opt.step()
         sched.step()
         if step % 50 == 0 or step == cfg.steps - 1:
-            log.append({"step": step, "loss": round(float(loss), 5)})
-            bar.set_postfix(loss=f"{float(loss):.3f}")
+            log.append({"step": step, "loss": round(loss.item(), 5)})
+            bar.set_postfix(loss=f"{loss.item():.3f}")
     net.eval()
     p = _predict(net, val, cfg.num_frames)
     y = np.stack([e["y"] for e in val])

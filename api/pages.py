@@ -1,0 +1,287 @@
+"""Pages the service serves for people: the leaderboards, and the annotation page where a person judges episodes.
+
+``echoarena serve --leaderboard DIR`` (repeatable) publishes leaderboard output folders:
+
+    GET  /leaderboards                                   the list (HTML)
+    GET  /leaderboards/{name}                            its report.html
+    GET  /leaderboards/{name}/annotate                   the annotation page (HTML)
+    GET  /v1/leaderboards/{name}/episodes                episodes to label (JSON; judge verdict, labels)
+    GET  /v1/leaderboards/{name}/episodes/{id}/frames/{camera}/{k}   frame k (0 = initial) as stored (JPEG/PNG)
+    POST /v1/leaderboards/{name}/episodes/{id}/labels    a person's verdict → overrides the judge in the report
+
+The HTML pages carry no data; their scripts fetch the JSON routes with the API key the person types in (kept in
+the browser's localStorage), so every data route is behind a key like the rest of the service. A label stores the
+rubric stage (binary: 0/1; grasp-then-success: 0 / 0.5 / 1; four stages: 0.25 steps) and success, and the report
+is rebuilt at once so the leaderboard reflects it.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from collections.abc import Awaitable, Callable
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+from fastapi import FastAPI, Request
+from fastapi.responses import HTMLResponse, Response
+from pydantic import BaseModel, ConfigDict, Field
+from starlette.concurrency import run_in_threadpool
+
+__all__ = ["add_pages", "LabelRequest"]
+
+RUBRICS = {
+    "binary": [0.0, 1.0],
+    "grasp_success": [0.0, 0.5, 1.0],
+    "franka4": [0.0, 0.25, 0.5, 0.75, 1.0],
+}
+
+
+class LabelRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    rubric: Literal["binary", "grasp_success", "franka4"] = Field(description="which rubric the stage is scored on")
+    stage: float = Field(
+        ge=0, le=1, description="the rubric score (binary 0/1, grasp-then-success 0/0.5/1, four stages 0/0.25/…/1)"
+    )
+    note: str = Field("", max_length=2000)
+
+
+@lru_cache(maxsize=32)
+def _episode(path: str, mtime: float):
+    from storage import read_episode
+
+    return read_episode(path)
+
+
+def add_pages(app: FastAPI, leaderboards: dict[str, Path], owner: Callable[[Request], Awaitable[str]], error) -> None:
+    """Register the routes; ``owner`` checks the request's API key, ``error(status, reason, field)`` builds 4xx."""
+    from echoarena.leaderboard import LeaderboardConfig, load_rows
+    from echoarena.report import write_report
+    from echoarena.twin.tasks import TASKS
+    from storage import EpisodeIndex
+
+    def board(name: str) -> Path:
+        if name not in leaderboards:
+            raise error(
+                404, f"unknown leaderboard {name!r}; GET /leaderboards lists {sorted(leaderboards)}", "path.name"
+            )
+        return leaderboards[name]
+
+    def rows_of(folder: Path) -> dict[str, dict]:
+        return {r["episode_id"]: r for r in load_rows(folder) if r.get("episode_id")}
+
+    @app.get("/leaderboards", response_class=HTMLResponse, tags=["pages"])
+    async def list_page():
+        items = "".join(
+            f"<li><a href='/leaderboards/{html.escape(n)}'>{html.escape(n)}</a> — "
+            f"<a href='/leaderboards/{html.escape(n)}/annotate'>annotate</a></li>"
+            for n in sorted(leaderboards)
+        )
+        return HTMLResponse(
+            f"<!doctype html><meta charset='utf-8'><title>EchoArena leaderboards</title>"
+            f"<h1>Leaderboards</h1><ul>{items or '<li>none published</li>'}</ul>"
+        )
+
+    @app.get("/leaderboards/{name}", response_class=HTMLResponse, tags=["pages"])
+    async def report_page(name: str):
+        f = board(name) / "report.html"
+        if not f.is_file():
+            raise error(404, f"leaderboard {name!r} has no report yet (run `echoarena leaderboard`)", "path.name")
+        return HTMLResponse(f.read_text())
+
+    @app.get("/leaderboards/{name}/annotate", response_class=HTMLResponse, tags=["pages"])
+    async def annotate_page(name: str):
+        board(name)
+        return HTMLResponse(ANNOTATE_HTML.replace("__BOARD__", html.escape(name)))
+
+    @app.get("/v1/leaderboards/{name}/episodes", tags=["pages"])
+    async def episodes(name: str, request: Request) -> list[dict]:
+        await owner(request)
+        folder = board(name)
+        index = EpisodeIndex(folder / "index.sqlite")
+
+        def collect():
+            out = []
+            for ep_id, r in rows_of(folder).items():
+                if not r.get("mcap"):
+                    continue
+                labels = index.labels(ep_id)
+                out.append(
+                    {
+                        "id": ep_id,
+                        "env": r["env"],
+                        "policy": r["policy"],
+                        "task": r["task"],
+                        "seed": r["seed"],
+                        "steps": r["steps"],
+                        "judge": r.get("judge"),
+                        "unsure": r.get("unsure", False),
+                        "success": r.get("success"),
+                        "rubric": TASKS[r["task"]].rubric,
+                        "instruction": TASKS[r["task"]].instruction,
+                        "labels": labels,
+                    }
+                )
+            # what needs a person first: undecided world-model episodes, then the rest of the arena, then the twin
+            out.sort(key=lambda e: (e["env"] == "twin", not e["unsure"], bool(e["labels"]), e["policy"], e["seed"]))
+            return out
+
+        return await run_in_threadpool(collect)
+
+    @app.get("/v1/leaderboards/{name}/episodes/{episode}/frames/{camera}/{k}", tags=["pages"])
+    async def frame(name: str, episode: str, camera: str, k: int, request: Request):
+        await owner(request)
+        folder = board(name)
+        r = rows_of(folder).get(episode)
+        if r is None or not r.get("mcap"):
+            raise error(404, f"unknown episode {episode!r} in leaderboard {name!r}", "path.episode")
+        path = folder / r["mcap"]
+        ep = await run_in_threadpool(_episode, str(path), path.stat().st_mtime)
+        if camera not in ep.cameras:
+            raise error(404, f"camera {camera!r}: this episode has {ep.cameras}", "path.camera")
+        if not 0 <= k <= len(ep.frames[camera]):
+            raise error(404, f"frame {k}: the episode has frames 0…{len(ep.frames[camera])}", "path.k")
+        data = ep.initial_frames[camera] if k == 0 else ep.frames[camera][k - 1]
+        return Response(
+            data,
+            media_type="image/png" if ep.image_format == "png" else "image/jpeg",
+            headers={"Cache-Control": "private, max-age=3600"},
+        )
+
+    @app.post("/v1/leaderboards/{name}/episodes/{episode}/labels", tags=["pages"])
+    async def label(name: str, episode: str, body: LabelRequest, request: Request) -> dict:
+        who = await owner(request)
+        folder = board(name)
+        if episode not in rows_of(folder):
+            raise error(404, f"unknown episode {episode!r} in leaderboard {name!r}", "path.episode")
+        if body.stage not in RUBRICS[body.rubric]:
+            raise error(
+                422,
+                f"stage {body.stage} is not a score of the {body.rubric} rubric; use one of {RUBRICS[body.rubric]}",
+                "body.stage",
+            )
+        index = EpisodeIndex(folder / "index.sqlite")
+        success = body.stage == 1.0
+        label_id = await run_in_threadpool(
+            index.add_label, episode, who, success, body.stage, json.dumps({"rubric": body.rubric, "note": body.note})
+        )
+
+        def rebuild():
+            cfg = LeaderboardConfig(**json.loads((folder / "config.json").read_text()))
+            old = json.loads((folder / "results.json").read_text()) if (folder / "results.json").is_file() else {}
+            write_report(folder, cfg, load_rows(folder), old.get("model_ids", {}), index=index)
+
+        await run_in_threadpool(rebuild)
+        return {"label": label_id, "episode": episode, "success": success, "stage": body.stage, "annotator": who}
+
+
+ANNOTATE_HTML = """<!doctype html>
+<html><head><meta charset="utf-8"><title>Annotate — __BOARD__</title>
+<style>
+body{font-family:system-ui,sans-serif;margin:0;display:flex;height:100vh}
+#list{width:340px;overflow:auto;border-right:1px solid #ccc;font-size:13px}
+#list div{padding:4px 8px;cursor:pointer;border-bottom:1px solid #eee}
+#list div.sel{background:#def}#list .unsure{color:#b50}#list .labelled{color:#070}
+#main{flex:1;padding:12px;overflow:auto}
+.views{display:flex;gap:12px}.views figure{margin:0}.views img{width:288px;height:288px;image-rendering:pixelated;
+border:1px solid #999}
+#scrub{width:600px}#status{color:#555;margin-left:1em}
+</style></head><body>
+<div id="list"><div style="cursor:default"><label>API key <input id="key" type="password" size="18"></label>
+<button id="load">load</button></div></div>
+<div id="main">
+<h2 id="title">Leaderboard __BOARD__ — pick an episode</h2>
+<p id="instruction"></p>
+<div class="views" id="views"></div>
+<p><input id="scrub" type="range" min="0" max="0" value="0"> <span id="frameno">0</span></p>
+<p id="judge"></p>
+<form id="form" onsubmit="return false">
+ <fieldset><legend>Rubric <select id="rubric">
+  <option value="binary">binary (success or not)</option>
+  <option value="grasp_success">grasp then success (0 / 0.5 / 1)</option>
+  <option value="franka4">four stages (0.25 each)</option></select></legend>
+  <div id="stages"></div>
+  <label>note <input id="note" size="50"></label>
+  <button id="save" type="button">save label</button><span id="status"></span>
+ </fieldset>
+</form>
+</div>
+<script>
+const BOARD = "__BOARD__";
+const STAGES = {binary: [["0", "failure"], ["1", "success"]],
+  grasp_success: [["0", "nothing"], ["0.5", "grasped"], ["1", "success"]],
+  franka4: [["0", "nothing"], ["0.25", "reached the source"], ["0.5", "grasped"], ["0.75", "reached the destination"],
+            ["1", "complete"]]};
+let episodes = [], current = null;
+const $ = (id) => document.getElementById(id);
+$("key").value = localStorage.getItem("echoarena-key") || "";
+function headers() { return {"Authorization": "Bearer " + $("key").value, "Content-Type": "application/json"}; }
+function renderStages() {
+  const r = $("rubric").value;
+  $("stages").innerHTML = STAGES[r].map(([v, t]) =>
+    `<label><input type="radio" name="stage" value="${v}"> ${t}</label> `).join("");
+}
+$("rubric").onchange = renderStages;
+async function load() {
+  localStorage.setItem("echoarena-key", $("key").value);
+  const res = await fetch(`/v1/leaderboards/${BOARD}/episodes`, {headers: headers()});
+  if (!res.ok) { $("title").textContent = "error: " + (await res.json()).error.reason; return; }
+  episodes = await res.json();
+  const list = $("list");
+  list.querySelectorAll(".ep").forEach((e) => e.remove());
+  episodes.forEach((e, i) => {
+    const d = document.createElement("div");
+    d.className = "ep" + (e.unsure ? " unsure" : "") + (e.labels.length ? " labelled" : "");
+    d.dataset.index = i;
+    d.textContent = `${e.env} · ${e.policy} · ${e.task} · seed ${e.seed}` + (e.unsure ? " · unsure" : "") +
+      (e.labels.length ? " · labelled" : "");
+    d.onclick = () => select(i);
+    list.appendChild(d);
+  });
+}
+$("load").onclick = load;
+async function frameURL(cam, k) {
+  const res = await fetch(`/v1/leaderboards/${BOARD}/episodes/${current.id}/frames/${cam}/${k}`, {headers: headers()});
+  return URL.createObjectURL(await res.blob());
+}
+async function show(k) {
+  $("frameno").textContent = `${k} / ${current.steps}`;
+  for (const cam of ["side", "wrist"]) {
+    const img = $("img-" + cam);
+    if (!img) continue;
+    const old = img.src;
+    img.src = await frameURL(cam, k);
+    if (old.startsWith("blob:")) URL.revokeObjectURL(old);
+  }
+}
+function select(i) {
+  current = episodes[i];
+  document.querySelectorAll(".ep").forEach((d) => d.classList.toggle("sel", +d.dataset.index === i));
+  $("title").textContent = `${current.policy} on ${current.task}, seed ${current.seed} (${current.env})`;
+  $("instruction").textContent = "Instruction: " + current.instruction;
+  $("views").innerHTML = ["side", "wrist"].map((c) =>
+    `<figure><img id="img-${c}" alt="${c}"><figcaption>${c}</figcaption></figure>`).join("");
+  $("scrub").max = current.steps; $("scrub").value = current.steps;
+  const j = current.judge;
+  $("judge").textContent = j ? (j.judge === "frames" ? `judge: p(success) = ${j.p_success}` +
+    (j.unsure ? " — unsure" : "") : "ground truth: " + (j.success ? "success" : "failure")) : "";
+  $("rubric").value = current.rubric in STAGES ? current.rubric : "franka4"; renderStages();
+  $("status").textContent = current.labels.length ? `${current.labels.length} label(s) so far` : "";
+  show(current.steps);
+}
+$("scrub").oninput = (e) => show(+e.target.value);
+$("save").onclick = async () => {
+  const picked = document.querySelector("input[name=stage]:checked");
+  if (!current || !picked) { $("status").textContent = "pick an episode and a stage first"; return; }
+  const label = {rubric: $("rubric").value, stage: +picked.value, note: $("note").value};
+  const res = await fetch(`/v1/leaderboards/${BOARD}/episodes/${current.id}/labels`,
+    {method: "POST", headers: headers(), body: JSON.stringify(label)});
+  const body = await res.json();
+  $("status").textContent = res.ok ? `saved: ${body.success ? "success" : "not a success"} (stage ${body.stage})`
+                                   : "error: " + body.error.reason;
+  if (res.ok) { current.labels.push(body); }
+};
+renderStages();
+</script></body></html>
+"""
