@@ -1,107 +1,82 @@
 """Twin success rate of every reference policy on every twin task, with Wilson intervals, and episode timings.
 
-    python -m benchmarks.reference_policies --episodes 50 --write BENCHMARKS.md
+    python -m echoarena leaderboard --config echoarena/configs/leaderboard-reference-twin.toml --out runs/headline
+    python -m benchmarks.reference_policies --run runs/headline --write BENCHMARKS.md
 
-Episodes are appended to ``--results`` (JSON lines) as they finish, so an interrupted run resumes where it stopped.
-Scene seeds are ``--seed + k`` for episode k, the same for every policy (paired comparisons).
+The episodes are the headline leaderboard's twin ground truth (the same scene seeds for every policy), so they are
+run once: this command only tabulates a leaderboard output folder. Where the folder also holds world-model episodes,
+their time per episode is tabulated beside the twin's.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import multiprocessing as mp
-import os
-import time
+import statistics
+from collections import defaultdict
 from pathlib import Path
 
 from benchmarks.report import write_section
+from echoarena.leaderboard import load_rows
 from echoarena.metrics import wilson
-from echoarena.twin.tasks import TASKS
 from policies import registry
-
-
-def _run(job: tuple[str, str, int]) -> dict:
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    from echoarena.arena import EpisodeSpec, TwinEnvironment, run_episodes
-
-    policy, task, seed = job
-    t0 = time.perf_counter()
-    rec = run_episodes(TwinEnvironment(), [EpisodeSpec(task, seed, policy)], lambda s: registry.make(s.policy, s.seed))
-    r = rec[0]
-    return {
-        "policy": policy,
-        "task": task,
-        "seed": seed,
-        "success": bool(r.outcome["success"]),
-        "partial_credit": r.outcome["partial_credit"],
-        "failure": r.failure,
-        "wall_s": round(time.perf_counter() - t0, 3),
-        "policy_s": round(r.timings["policy_s"], 3),
-    }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--episodes", type=int, default=50)
-    ap.add_argument("--seed", type=int, default=100_000)
-    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    ap.add_argument("--policies", default="all")
-    ap.add_argument("--tasks", default="all")
-    ap.add_argument("--results", type=Path, default=Path("runs/reference_policies.jsonl"))
+    ap.add_argument("--run", type=Path, default=Path("runs/headline"), help="a leaderboard output folder")
     ap.add_argument("--write", type=Path)
     args = ap.parse_args()
-    pols = registry.names() if args.policies == "all" else args.policies.split(",")
-    tasks = list(TASKS) if args.tasks == "all" else args.tasks.split(",")
-    args.results.parent.mkdir(parents=True, exist_ok=True)
-    done = {}
-    if args.results.is_file():
-        for line in args.results.read_text().splitlines():
-            d = json.loads(line)
-            done[(d["policy"], d["task"], d["seed"])] = d
-    jobs = [
-        (p, t, args.seed + k)
-        for p in pols
-        for t in tasks
-        for k in range(args.episodes)
-        if (p, t, args.seed + k) not in done
-    ]
-    print(f"{len(jobs)} episodes to run ({len(done)} already in {args.results})", flush=True)
-    with mp.get_context("spawn").Pool(args.workers) as pool, args.results.open("a") as f:
-        for i, d in enumerate(pool.imap_unordered(_run, jobs, chunksize=1)):
-            done[(d["policy"], d["task"], d["seed"])] = d
-            f.write(json.dumps(d) + "\n")
-            f.flush()
-            if (i + 1) % 20 == 0:
-                print(f"{i + 1}/{len(jobs)}", flush=True)
+    rows = load_rows(args.run)
+    twin = [r for r in rows if r["env"] == "twin"]
+    if not twin:
+        raise SystemExit(f"{args.run}: no twin episodes (run the leaderboard command in this module's docstring)")
+    pols = [p for p in registry.names() if any(r["policy"] == p for r in twin)]
+    tasks = sorted({r["task"] for r in twin})
+    cell = defaultdict(list)
+    for r in twin:
+        cell[(r["policy"], r["task"])].append(bool(r["success"]))
+    n_min = min(len(v) for v in cell.values())
+    n_max = max(len(v) for v in cell.values())
+    seeds = sorted({r["seed"] for r in twin})
     lines = [
         "## Reference policies in the twin",
         "",
-        f"{args.episodes} episodes per policy and task (scene seeds {args.seed}…{args.seed + args.episodes - 1}, "
-        "the same for every policy); success rate with its 95% Wilson interval.",
+        f"{n_min}{'' if n_min == n_max else f'–{n_max}'} episodes per policy and task (scene seeds {seeds[0]}…"
+        f"{seeds[-1]}, the same for every policy); success rate with its 95% Wilson interval. Episodes from "
+        f"`{args.run}`.",
         "",
-        "| policy | " + " | ".join(tasks) + " | all tasks |",
-        "|---" * (len(tasks) + 2) + "|",
+        "| policy | skill | " + " | ".join(tasks) + " | all tasks |",
+        "|---" * (len(tasks) + 3) + "|",
     ]
-    walls = []
     for p in pols:
         cells, s_all, n_all = [], 0, 0
         for t in tasks:
-            eps = [done[(p, t, args.seed + k)] for k in range(args.episodes) if (p, t, args.seed + k) in done]
-            s, n = sum(e["success"] for e in eps), len(eps)
-            s_all, n_all = s_all + s, n_all + n
-            walls += [e["wall_s"] for e in eps]
-            rate, lo, hi = wilson(s, n)
+            v = cell[(p, t)]
+            s_all, n_all = s_all + sum(v), n_all + len(v)
+            rate, lo, hi = wilson(sum(v), len(v))
             cells.append(f"{rate:.2f} [{lo:.2f}, {hi:.2f}]")
         rate, lo, hi = wilson(s_all, n_all)
-        lines.append(f"| {p} | " + " | ".join(cells) + f" | **{rate:.2f}** [{lo:.2f}, {hi:.2f}] |")
-    walls.sort()
-    if walls:
-        lines += [
-            "",
-            f"Twin episode wall time (one process, rendering both views): median {walls[len(walls) // 2]:.2f} s "
-            f"over {len(walls)} episodes.",
-        ]
+        skill = registry.REFERENCE[p].description.split("(")[-1].rstrip(")")
+        lines.append(f"| {p} | {skill} | " + " | ".join(cells) + f" | **{rate:.2f}** [{lo:.2f}, {hi:.2f}] |")
+    lines += [
+        "",
+        "Time per episode (one worker process; the policy's own share in brackets):",
+        "",
+        "| environment | episodes | median wall s | median policy s |",
+        "|---|---|---|---|",
+    ]
+    for env in sorted({r["env"] for r in rows}, key=lambda e: (e != "twin", e)):
+        eps = [r for r in rows if r["env"] == env and r.get("wall_s")]
+        if eps:
+            lines.append(
+                f"| {env} | {len(eps)} | {statistics.median(r['wall_s'] for r in eps):.2f} | "
+                f"{statistics.median(r['policy_s'] for r in eps):.2f} |"
+            )
+    lines += [
+        "",
+        "World-model episodes are batched (up to 16 stepped together); their wall time is the batch's time "
+        "divided by its episodes.",
+    ]
     body = "\n".join(lines)
     print(body)
     if args.write:
@@ -109,7 +84,7 @@ def main() -> None:
             args.write,
             "reference-policies",
             body,
-            f"python -m benchmarks.reference_policies --episodes {args.episodes} --write {args.write}",
+            f"python -m benchmarks.reference_policies --run {args.run} --write {args.write}",
         )
 
 

@@ -324,6 +324,20 @@ def _model_ids(cfg: LeaderboardConfig) -> dict[str, str]:
     return ids
 
 
+def _check_same_setting(old: dict, new: dict, out: Path) -> None:
+    """Resuming must not mix episodes of two settings. World models may be added (the twin rows stay valid) and
+    policies, tasks or episode counts may change; anything that changes what an existing row means may not."""
+    changed = sorted(k for k in ("seed", "steps", "sampler", "judge") if old.get(k) != new.get(k))
+    old_wm = {w["id"]: w for w in old.get("world_models", [])}
+    new_wm = {w["id"]: w for w in new.get("world_models", [])}
+    changed += [f"world_models[{k}]" for k in old_wm if k in new_wm and old_wm[k] != new_wm[k]]
+    if changed:
+        raise ValueError(
+            f"{out} holds a leaderboard run with other {changed}; use a new --out "
+            "(finished episodes of another setting would be mixed in)"
+        )
+
+
 def run_leaderboard(
     cfg: LeaderboardConfig, out: str | Path, progress: bool = True, on_rows: Callable[[list[dict]], None] | None = None
 ) -> dict:
@@ -335,13 +349,7 @@ def run_leaderboard(
     out.mkdir(parents=True, exist_ok=True)
     cfg_path = out / "config.json"
     if cfg_path.is_file():
-        old = json.loads(cfg_path.read_text())
-        changed = {k for k in ("seed", "steps", "sampler", "world_models", "judge") if old.get(k) != cfg.to_dict()[k]}
-        if changed:
-            raise ValueError(
-                f"{out} holds a leaderboard run with other {sorted(changed)}; use a new --out "
-                "(finished episodes of another setting would be mixed in)"
-            )
+        _check_same_setting(json.loads(cfg_path.read_text()), cfg.to_dict(), out)
     cfg_path.write_text(json.dumps(cfg.to_dict(), indent=2))
     done = {_key(r) for r in load_rows(out)}
     units = plan(cfg, done)

@@ -38,11 +38,11 @@ REFERENCE: dict[str, ReferencePolicy] = {
         _servo("servo-steady", "a little joint jitter", noise=0.006),
         _servo("servo-noservo", "no second look before grasping, small bias", servo=False, bias=0.012),
         _servo("servo-biased", "a systematic 2 cm localisation error", bias=0.02, servo=False),
-        _servo("servo-slow", "moves slowly and may run out of time", slowness=1.7),
-        _servo("servo-shaky", "strong joint jitter", noise=0.03),
+        _servo("servo-slow", "moves slowly and may run out of time", slowness=1.2),
+        _servo("servo-shaky", "strong joint jitter", noise=0.02),
         _servo("servo-confused", "goes for the wrong spot half of the time", confusion=0.5),
         _servo("servo-clumsy", "jitter, bias and no second look", noise=0.025, bias=0.025, servo=False),
-        _servo("servo-lost", "confused and shaky", confusion=0.8, noise=0.04, servo=False),
+        _servo("servo-lost", "goes for the wrong spot most of the time, no second look", confusion=0.85, servo=False),
     )
 }
 
