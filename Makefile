@@ -10,7 +10,8 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test lint setup clean-venv twin-data twin-vae twin-world-model ship-twin-model
+.PHONY: demo test lint setup clean-venv twin-data twin-vae twin-world-model ship-twin-model judge-data twin-judge \
+	ship-twin-judge headline
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -65,3 +66,22 @@ ship-twin-model:
 	mkdir -p echoarena/models
 	cp -r $(RUNS)/twin-$(INTERFACE)/model echoarena/models/twin-$(INTERFACE)
 	cp $(RUNS)/twin-$(INTERFACE)/fidelity.json $(RUNS)/twin-$(INTERFACE)/fidelity.png echoarena/models/twin-$(INTERFACE)/
+
+# The frame judge of world-model episodes (about 15 minutes): more twin task episodes to learn from and to measure
+# agreement on, then training with half the clips through the world model's VAE, then its card.
+judge-data: $(STAMP)
+	$(ECHO) twin generate --task all --episodes 60 --seed 700000 --out $(DATA)/judge_train --quiet
+	$(ECHO) twin generate --task all --episodes 25 --seed 800000 --out $(DATA)/judge_heldout --quiet
+
+twin-judge: judge-data twin-vae
+	test -f $(RUNS)/judge/config.json || $(ECHO) train-judge --data $(DATA)/twin_train $(DATA)/judge_train \
+		--val-data $(DATA)/twin_heldout --vae $(RUNS)/vae --out $(RUNS)/judge --steps 800 --quiet
+	$(ECHO) judge-eval --judge $(RUNS)/judge --data $(DATA)/judge_heldout --card > /dev/null
+
+ship-twin-judge:
+	rm -rf echoarena/models/twin-judge
+	cp -r $(RUNS)/judge echoarena/models/twin-judge
+
+# The headline experiment (EVALUATION.md): twin ground truth + the joint, ee_pose and ee_delta arenas; resumable.
+headline: $(STAMP)
+	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline.toml --out $(RUNS)/headline --quiet

@@ -284,7 +284,7 @@ def cmd_train_judge(args: argparse.Namespace) -> int:
         seed=args.seed,
         target_accuracy=args.target_accuracy,
     )
-    r = train_judge(cfg, progress=not args.quiet)
+    r = train_judge(cfg, progress=not args.quiet, command="echoarena " + shlex.join(sys.argv[1:]))
     print(json.dumps({"out": args.out, "wall_s": r["wall_s"], **r["metrics"]}, indent=2))
     return 0
 
@@ -294,8 +294,14 @@ def cmd_judge_eval(args: argparse.Namespace) -> int:
 
     r = evaluate_judge(FrameJudge.from_pretrained(args.judge), args.data)
     text = json.dumps(r, indent=2)
-    if args.out:
-        Path(args.out).write_text(text + "\n")
+    out = Path(args.out) if args.out else (Path(args.judge) / "judge_eval.json" if args.card else None)
+    if out:
+        out.write_text(text + "\n")
+    if args.card:
+        from echoarena.judge import write_card
+
+        train_cmd = json.loads((Path(args.judge) / "judge.json").read_text()).get("command", "echoarena train-judge")
+        print(f"card: {write_card(args.judge, r, train_cmd)}")
     print(text)
     return 0
 
@@ -320,7 +326,7 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from echoarena.demo import run_demo
 
-    run_demo(Path(args.out), image_size=args.image_size)
+    run_demo(Path(args.out), episodes=args.episodes, task=args.task)
     return 0
 
 
@@ -335,11 +341,13 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser(
         "demo",
         help="run the main job on the embedded default and say where its output went",
-        description="One twin episode per task with the scripted expert: a LeRobot v3.0 dataset, "
-        "contact sheets and a summary in --out.",
+        description="Starts the service with the shipped twin world model, runs a small leaderboard through it in "
+        "closed loop (three reference policies, one task, a few episodes each, twin ground truth beside), prints "
+        "the table and names the report and the MCAP files.",
     )
     s.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
-    s.add_argument("--image-size", type=_size, default=(96, 96), help="HEIGHTxWIDTH per view (default 96x96)")
+    s.add_argument("--episodes", type=int, default=4, help="episodes per policy in each environment (default 4)")
+    s.add_argument("--task", default="push_blue_target", help="twin task (default push_blue_target)")
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser(
@@ -560,6 +568,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--judge", required=True, help="judge folder")
     s.add_argument("--data", nargs="+", required=True, help="held-out twin task datasets")
     s.add_argument("--out", help="write the result JSON here")
+    s.add_argument("--card", action="store_true", help="write JUDGE/judge_eval.json and the model card README.md")
     s.set_defaults(func=cmd_judge_eval)
 
     s = sub.add_parser(

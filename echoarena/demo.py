@@ -1,87 +1,137 @@
-"""``make demo`` at this stage: one twin episode per task with the scripted expert, written where a person can look.
+"""``make demo``: the main job in miniature, on the embedded default, through the service, in a few minutes.
 
-What it writes into the output folder: ``dataset/`` (LeRobot v3.0, one episode per task), ``<task>.png`` (a contact
-sheet of both views every 15 steps — one world-model round), and ``summary.json`` (outcome per task, timings).
-Later issues grow this into the full arena: service, closed loop, leaderboard.
+1. Start the service (``echoarena serve``) with the shipped twin world model, in its own process on loopback, with
+   a fresh API key.
+2. Run a small leaderboard through it in closed loop: three reference policies of different skill on one twin task,
+   a few episodes each — in the world model over HTTP (judged from the generated frames by the shipped frame judge)
+   and in the twin (ground truth), from the same scene seeds.
+3. Print the table and name what it wrote: the report (markdown and HTML), the results, one MCAP file per episode
+   (open them in Foxglove, or ``echoarena inspect``), and the server's own episode store.
 """
 
 from __future__ import annotations
 
-import json
+import os
 import shutil
+import signal
+import socket
+import subprocess
+import sys
 import time
+import urllib.request
 from pathlib import Path
 
-import numpy as np
-from PIL import Image
+__all__ = ["run_demo", "DEMO_POLICIES"]
 
-from echoarena import robots
-from echoarena.data.lerobot_v3 import DatasetWriter, LeRobotV3Dataset
-from echoarena.twin.env import TwinConfig, TwinEnv
-from echoarena.twin.experts import ScriptedExpert, Skill
-from echoarena.twin.record import record_episode
-from echoarena.twin.tasks import TASKS
-
-__all__ = ["run_demo"]
+DEMO_POLICIES = ["servo-expert", "servo-biased", "servo-lost"]
 
 
-def run_demo(out: Path, image_size: tuple[int, int] = (96, 96), seed: int = 0) -> dict:
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _start_service(store: Path, keyfile: Path, port: int) -> subprocess.Popen:
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "echoarena",
+            "serve",
+            "--port",
+            str(port),
+            "--store",
+            str(store),
+            "--create-key",
+            "demo",
+            "--key-file",
+            str(keyfile),
+            "--quiet",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    for _ in range(1200):
+        try:
+            urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=2).read()
+            return proc
+        except OSError:
+            if proc.poll() is not None:
+                raise RuntimeError(f"the service did not start:\n{proc.stdout.read()}") from None
+            time.sleep(0.1)
+    proc.kill()
+    raise RuntimeError("the service did not answer /healthz within 120 s")
+
+
+def run_demo(out: Path, episodes: int = 4, task: str = "push_blue_target", seed: int = 0) -> dict:
+    from echoarena.leaderboard import LeaderboardConfig, WorldModelEntry, run_leaderboard
+
     out = Path(out)
-    if (out / "dataset").exists():
-        if not (out / "summary.json").exists():
-            raise ValueError(f"{out / 'dataset'} exists and was not written by the demo; choose another --out")
-        shutil.rmtree(out / "dataset")  # the demo's own output from an earlier run; nothing else is touched
-    out.mkdir(parents=True, exist_ok=True)
-    emb = robots.get("panda")
-    cfg = TwinConfig(image_size=image_size)
-    writer = DatasetWriter(
-        out / "dataset",
-        fps=int(cfg.control_hz),
-        robot_type="panda",
-        cameras=cfg.cameras,
-        image_size=image_size,
-        state_names=emb.action_names,
-        action_names=emb.action_names,
-    )
-    summary: dict = {"output": str(out.resolve()), "tasks": {}}
-    print(
-        f"EchoArena demo: one scripted-expert episode per twin task ({len(TASKS)} tasks), "
-        f"{image_size[0]}x{image_size[1]} views"
-    )
-    for name, task in TASKS.items():
-        t0 = time.perf_counter()
-        with TwinEnv(task, cfg) as env:
-            episode, outcome = record_episode(env, ScriptedExpert(env, Skill(), seed=seed), seed)
-        seconds = time.perf_counter() - t0
-        episode.extra = {
-            "twin_task": name,
-            "seed": seed,
-            "success": outcome.success,
-            "partial_credit": outcome.partial_credit,
-            "grasped": outcome.stages["grasp"],
-        }
-        writer.add_episode(episode)
-        images = episode.images
-        sheet = np.concatenate(
-            [np.concatenate([images[c][t] for c in cfg.cameras], axis=1) for t in range(0, episode.length, 15)], axis=0
+    if out.exists() and any(out.iterdir()) and not (out / "leaderboard" / "config.json").is_file():
+        raise ValueError(f"{out} exists and was not written by the demo; choose another --out")
+    if out.exists():
+        shutil.rmtree(out)  # the demo's own output from an earlier run; nothing else is touched
+    out.mkdir(parents=True)
+    port = _free_port()
+    url = f"http://127.0.0.1:{port}"
+    t0 = time.perf_counter()
+    print(f"EchoArena demo: starting the service with the shipped twin world model on {url} …", flush=True)
+    proc = _start_service(out / "store", out / "api-key", port)
+    try:
+        os.environ["ECHOARENA_API_KEY"] = (out / "api-key").read_text().strip()
+        cfg = LeaderboardConfig(
+            name="demo",
+            policies=DEMO_POLICIES,
+            tasks=[task],
+            episodes=episodes,
+            twin_episodes=episodes,
+            seed=seed,
+            world_models=[WorldModelEntry("joint", url=url)],
+            backend="inline",
+            bootstrap=500,
         )
-        Image.fromarray(sheet).save(out / f"{name}.png")
-        summary["tasks"][name] = {
-            "instruction": task.instruction,
-            **outcome.to_dict(),
-            "steps": task.episode_steps,
-            "seconds": round(seconds, 2),
-            "contact_sheet": f"{name}.png",
-        }
         print(
-            f"  {name:22s} success={outcome.success!s:5s} partial={outcome.partial_credit:.2f} "
-            f'({task.episode_steps} steps, {seconds:.1f} s)  "{task.instruction}"'
+            f"running {len(DEMO_POLICIES)} policies × {episodes} episodes on {task!r} in the world model (over "
+            "HTTP, judged from frames) and in the twin (ground truth) …",
+            flush=True,
         )
-    ds = LeRobotV3Dataset(out / "dataset")
-    summary["dataset"] = {"path": str((out / "dataset").resolve()), "episodes": len(ds), "frames": ds.num_frames}
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+        res = run_leaderboard(cfg, out / "leaderboard", progress=True)
+    finally:
+        proc.send_signal(signal.SIGINT)  # a clean shutdown closes the server's sessions and their MCAP files
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    lb = out / "leaderboard"
+    print()
+    print("| policy | twin (ground truth) | world model (judged) |")
+    print("|---|---|---|")
+    for p in DEMO_POLICIES:
+        a, b = res["rates"]["twin"][p]["all"], res["rates"]["joint"][p]["all"]
+
+        def cell(v):
+            return "—" if v["rate"] is None else f"{v['rate']:.2f} ({v['successes']}/{v['n']})"
+
+        print(f"| {p} | {cell(a)} | {cell(b)} |")
+    c = res["comparisons"]["joint"]
+    if "pearson" in c:
+        print(
+            f"\narena vs twin: Pearson {c['pearson']:.2f}, Spearman {c['spearman']:.2f}, MMRV {c['mmrv']:.3f}; "
+            f"{c['undecided']} episode(s) the judge left undecided"
+        )
+    mcaps = sorted((lb / "mcap").glob("*.mcap"))
+    print(f"\nwrote {out.resolve()}/ in {time.perf_counter() - t0:.0f} s:")
+    print(f"  report:   {lb / 'report.md'}  and  {lb / 'report.html'}")
+    print(f"  results:  {lb / 'results.json'}  (every episode: {lb / 'episodes.jsonl'})")
     print(
-        f"wrote {out.resolve()}/: dataset/ (LeRobot v3.0, {len(ds)} episodes, {ds.num_frames} frames), "
-        f"one contact sheet per task (*.png), summary.json"
+        f"  episodes: {len(mcaps)} MCAP files in {lb / 'mcap'}/ — open in Foxglove, or "
+        f"`echoarena inspect {mcaps[0] if mcaps else 'FILE.mcap'}`"
     )
-    return summary
+    print(f"  service:  {out / 'store'}/ (the server's own MCAP per session and its SQLite index)")
+    print(
+        f"  browse and annotate: echoarena serve --store {out / 'store'} --leaderboard {lb}, then open "
+        "/leaderboards/demo (key: `echoarena keys create NAME --store …`)"
+    )
+    return res

@@ -104,7 +104,7 @@ class FrameJudge:
             raise FileNotFoundError(
                 f"--judge {path}: no judge there (expected config.json from `echoarena train-judge`)"
             )
-        return cls(JudgeNet.from_pretrained(path), str(path))
+        return cls(JudgeNet.from_pretrained(path, low_cpu_mem_usage=False), str(path))
 
     @property
     def threshold(self) -> float:
@@ -268,7 +268,7 @@ def agreement(verdicts: list[dict], truth: list[bool]) -> dict:
     }
 
 
-def train_judge(cfg: JudgeTrainConfig, progress: bool = True) -> dict:
+def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "") -> dict:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
@@ -323,8 +323,13 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True) -> dict:
     if cfg.vae:
         pr = _predict(net, val, cfg.num_frames, use_roundtrip=True)
         metrics["val_vae_roundtrip"] = agreement([judge._verdict(r) for r in pr], [bool(v) for v in y[:, -1]])
+    from echoarena.wm.train import _git_commit
+
     result = {
         "config": asdict(cfg),
+        "commit": _git_commit(),
+        "command": command,
+        "parameters": sum(p.numel() for p in net.parameters()),
         "train_episodes": len(train),
         "val_episodes": len(val),
         "wall_s": round(time.perf_counter() - t0, 1),
@@ -345,3 +350,56 @@ def evaluate_judge(judge: FrameJudge, datasets: list[str]) -> dict:
         idx = [i for i, e in enumerate(eps) if e["task"] == task]
         per_task[task] = agreement([verdicts[i] for i in idx], [truth[i] for i in idx])
     return {"judge": judge.path, "data": datasets, "overall": agreement(verdicts, truth), "per_task": per_task}
+
+
+def write_card(judge_dir: str | Path, evaluation: dict, command: str) -> Path:
+    """The judge's model card: how it was made (from its judge.json) and its measured agreement with ground truth."""
+    d = Path(judge_dir)
+    train = json.loads((d / "judge.json").read_text())
+    c, m, o = train["config"], train["metrics"], evaluation["overall"]
+
+    def f(x):
+        return "—" if x is None else f"{x:.3f}"
+
+    rows = [
+        f"| all | {o['episodes']} | {f(o['coverage'])} | {f(o['accuracy_confident'])} | "
+        f"{f(o['accuracy_all_forced'])} | {o['false_positive']} | {o['false_negative']} |"
+    ]
+    for t, a in evaluation["per_task"].items():
+        rows.append(
+            f"| {t} | {a['episodes']} | {f(a['coverage'])} | {f(a['accuracy_confident'])} | "
+            f"{f(a['accuracy_all_forced'])} | {a['false_positive']} | {a['false_negative']} |"
+        )
+    text = "\n".join(
+        [
+            "# Twin frame judge",
+            "",
+            f"Reads an episode's frames ({c['num_frames']} of each of the side and wrist views, spread over the "
+            "episode) and predicts the four latched rubric stages. It is confident only when "
+            f"max(p, 1 − p) ≥ {m['threshold']:.2f} for p = p(success), and says `unsure` otherwise; the threshold "
+            f"was calibrated on the validation episodes for {c['target_accuracy']:.0%} accuracy.",
+            "",
+            "## How it was made",
+            "",
+            f"- Command: `{command}`",
+            f"- Training data: {', '.join(c['data'])} ({train['train_episodes']} twin task episodes, stages from "
+            "simulator state); half the clips passed through the VAE " + (f"`{c['vae']}`" if c["vae"] else "(none)"),
+            f"- Validation (threshold calibration): {', '.join(c['val_data'])} ({train['val_episodes']} episodes)",
+            f"- {c['steps']} AdamW steps, batch {c['batch_size']}, lr {c['lr']}, seed {c['seed']}; "
+            f"{train['parameters'] / 1e3:.0f}k parameters; {train['wall_s'] / 60:.1f} min; commit {train['commit']}",
+            "",
+            f"## Agreement with ground truth on held-out twin episodes ({', '.join(evaluation['data'])})",
+            "",
+            "| task | episodes | coverage (confident share) | accuracy when confident | accuracy if forced | "
+            "false successes | missed successes |",
+            "|---|---|---|---|---|---|---|",
+            *rows,
+            "",
+            "Measured by `echoarena judge-eval`; `judge_eval.json` holds the numbers. On world-model frames it can "
+            "only be as right as the video is; the leaderboard report shows the paired twin-vs-arena agreement per "
+            "episode.",
+            "",
+        ]
+    )
+    (d / "README.md").write_text(text)
+    return d / "README.md"
