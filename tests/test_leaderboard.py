@@ -171,3 +171,15 @@ def test_annotation_page_in_headless_chromium_overrides_the_judge(judge_dir, tmp
     assert results["comparisons"]["joint"]["decided_by"].get("human") == 1
     labels = [lab for r in load_rows(out) for lab in EpisodeIndex(out / "index.sqlite").labels(r["episode_id"])]
     assert len(labels) == 1 and labels[0]["annotator"] == "annotator-1" and labels[0]["success"] in (1, True)
+
+
+def test_ray_backend_on_a_local_cluster(judge_dir, tmp_path):
+    pytest.importorskip("ray", reason="Ray is the optional 'ray' extra (make test installs it)")
+    out = tmp_path / "ray"
+    cfg = _cfg(judge_dir, backend="ray", workers=2, episodes=1, twin_episodes=1, policies=POLICIES[:2])
+    run_leaderboard(cfg, out, progress=False)
+    rows = load_rows(out)
+    assert sorted((r["env"], r["policy"]) for r in rows) == sorted(
+        [("twin", p) for p in POLICIES[:2]] + [("joint", p) for p in POLICIES[:2]]
+    )
+    assert all(verify(out / r["mcap"]) == [] for r in rows)
