@@ -151,7 +151,7 @@ class WorldModelEnvironment:
         return firsts
 
     def step(self, indices: list[int], chunks: list[np.ndarray]) -> list[dict[str, np.ndarray]]:
-        res = self.wm.step([self._states[i] for i in indices], chunks, steps=self.steps, sampler=self.sampler)
+        res = self.wm.step([self._states[i] for i in indices], chunks, steps=self.steps, sampler=self.sampler, fk=False)
         return [{c: r.frames[:, v] for v, c in enumerate(self.cameras)} for r in res]
 
     def outcome(self, index: int) -> dict | None:

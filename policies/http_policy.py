@@ -103,7 +103,7 @@ class HTTPPolicyServer:
                             pol = sessions.get(sid)
                         if pol is None:
                             return self._reply(404, f"unknown session {sid!r}; POST /reset first".encode())
-                        obs, _ = _from_wire(unpackb(body), pol.spec)
+                        obs, _ = _from_wire(unpackb(body))
                         actions = np.asarray(pol.infer(obs))
                         return self._reply(200, packb({"actions": actions}), "application/msgpack")
                     return self._reply(404, b"unknown path")

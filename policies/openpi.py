@@ -58,7 +58,7 @@ def _to_wire(obs: PolicyObservation, fmt: str, seed: int) -> dict:
     raise ValueError(f"obs_format {fmt!r} is unknown; choose one of {', '.join(OBS_FORMATS)}")
 
 
-def _from_wire(d: dict, spec: PolicySpec) -> tuple[PolicyObservation, int]:
+def _from_wire(d: dict) -> tuple[PolicyObservation, int]:
     """The server side of the ``echoarena`` layout."""
     try:
         frames = {k: np.asarray(v) for k, v in d["images"].items()}
@@ -158,7 +158,7 @@ class OpenPIServer:
                 t0 = time.perf_counter()
                 if isinstance(msg, str):
                     raise ValueError("expected a binary msgpack frame, got text")
-                obs, seed = _from_wire(unpackb(msg), policy.spec if policy else None)
+                obs, seed = _from_wire(unpackb(msg))
                 if policy is None or obs.instruction != prompt or obs.step == 0:
                     policy = self.make_policy(seed)
                     policy.reset(obs.instruction)

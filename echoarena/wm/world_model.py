@@ -71,7 +71,7 @@ class EpisodeState:
 class RoundResult:
     frames: np.ndarray | None  # uint8 [B, n_decoded, V, H, W, 3] (the last n_decoded of the round's frames)
     latents: torch.Tensor  # [B, 15, V, C, h, w]
-    ee_poses: np.ndarray  # [B, 15, arms, 4, 4] FK of the commanded joints
+    ee_poses: np.ndarray | None  # [H, arms, 4, 4] FK of the commanded joints (None when step(fk=False))
     timings: dict = field(default_factory=dict)
 
 
@@ -190,6 +190,7 @@ class WorldModel:
         steps: int = DEFAULT_STEPS,
         sampler: str | SchedulerMixin = DEFAULT_SAMPLER,
         decode_last: int | None = None,
+        fk: bool = True,
     ) -> list[RoundResult]:
         """Advance each episode by its joint chunk ``[H, A]`` (any H ≥ 1: rounds of 15, the last padded by holding
         the final target and trimmed). Returns per episode the frames for its whole chunk (decoded: all, or only
@@ -241,7 +242,8 @@ class WorldModel:
                 frames = self.codec.decode(lat[H - n :].reshape(n * V, *lat.shape[2:]))
                 frames = frames.reshape(n, V, *frames.shape[1:])
                 t_vae += time.perf_counter() - t0
-            poses = self.interface.kinematics.fk_all(chunks[b], check=False)
+            # (the closed loop computes its own FK for every environment alike and passes fk=False)
+            poses = self.interface.kinematics.fk_all(chunks[b], check=False) if fk else None
             results.append(RoundResult(frames, lat, poses))
         for r_ in results:
             r_.timings = {"dit_s": t_dit, "vae_s": t_vae, "episodes": len(states)}
