@@ -323,6 +323,14 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_evaluation(args: argparse.Namespace) -> int:
+    from echoarena.evaluation import write_evaluation
+
+    write_evaluation(args.run, args.out)
+    print(f"wrote {args.out}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from echoarena.demo import run_demo
 
@@ -585,6 +593,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--judge", help="override the config's frame judge folder")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_leaderboard)
+
+    s = sub.add_parser("evaluation", help="write EVALUATION.md from the headline leaderboard run")
+    s.add_argument("--run", default="runs/headline", help="the headline leaderboard's output folder")
+    s.add_argument("--out", default="EVALUATION.md")
+    s.set_defaults(func=cmd_evaluation)
 
     from storage import inspect as _inspect
 

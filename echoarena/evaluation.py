@@ -1,0 +1,208 @@
+"""``echoarena evaluation``: EVALUATION.md from the headline leaderboard run — the number that decides whether anyone
+should trust EchoArena, with the evidence where it falls short.
+
+Everything is read from files the project's commands wrote: the leaderboard's ``results.json`` and
+``episodes.jsonl`` (``make headline``), each world model's ``fidelity.json`` (``echoarena fidelity``) and the
+judge's ``judge_eval.json`` (``echoarena judge-eval``). Nothing is typed in by hand; rerun to refresh.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from echoarena.leaderboard import LeaderboardConfig, load_rows
+
+__all__ = ["write_evaluation"]
+
+TARGETS = {"pearson": 0.9, "mmrv": 0.05}
+
+
+def _f(x, nd=2) -> str:
+    return "—" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{nd}f}"
+
+
+def _fidelity(cfg: LeaderboardConfig) -> dict[str, dict]:
+    from echoarena.wm.world_model import default_model_path
+
+    out = {}
+    for w in cfg.world_models:
+        if w.url:
+            continue
+        root = Path(w.path) if w.path else default_model_path()
+        for f in (root / "fidelity.json", root / "model" / "fidelity.json", root.parent / "fidelity.json"):
+            if f.is_file():
+                out[w.id] = {"file": str(f), **json.loads(f.read_text())["summary"]}
+                break
+    return out
+
+
+def _episode_confusion(rows: list[dict], env: str) -> dict:
+    """Arena verdict vs twin outcome on the same (policy, task, seed), per task: where the arena is wrong, and how."""
+    twin = {(r["policy"], r["task"], r["seed"]): bool(r["success"]) for r in rows if r["env"] == "twin"}
+    per = defaultdict(lambda: {"both": 0, "neither": 0, "arena_only": 0, "twin_only": 0, "unsure": 0, "failed": 0})
+    for r in rows:
+        if r["env"] != env:
+            continue
+        k = (r["policy"], r["task"], r["seed"])
+        if k not in twin:
+            continue
+        c = per[r["task"]]
+        if r.get("failure"):
+            c["failed"] += 1
+        if r.get("unsure") or r["success"] is None:
+            c["unsure"] += 1
+            continue
+        a, t = bool(r["success"]), twin[k]
+        c["both" if a and t else "neither" if not a and not t else "arena_only" if a else "twin_only"] += 1
+    return dict(per)
+
+
+def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
+    run = Path(run)
+    if not (run / "results.json").is_file():
+        raise FileNotFoundError(f"{run}: no results.json (run `make headline` first)")
+    res = json.loads((run / "results.json").read_text())
+    cfg = LeaderboardConfig(**res["config"])
+    rows = load_rows(run)
+    fid = _fidelity(cfg)
+    wms = [w.id for w in cfg.world_models]
+    twin_rows = [r for r in rows if r["env"] == "twin"]
+    L = [
+        "# Evaluation fidelity: how faithfully the arena ranks policies",
+        "",
+        "Written by `echoarena evaluation --run " + str(run) + "` from the headline leaderboard (`make headline`, "
+        "config `echoarena/configs/leaderboard-headline.toml`); every number below comes from files that run wrote.",
+        "",
+        f"- Policies: {len(cfg.policies)} reference policies ({', '.join(cfg.policies)}), all acting from pixels.",
+        f"- Tasks: {', '.join(cfg.tasks)}.",
+        f"- Ground truth: the MuJoCo twin, {cfg.twin_episodes} episodes per policy and task "
+        f"({len(twin_rows)} episodes in the run so far).",
+        f"- Arenas: {', '.join(wms)}; {cfg.episodes} episodes per policy and task each, from the same scene seeds "
+        f"({cfg.seed}…), sampler {cfg.sampler} × {cfg.steps}; judged from the generated frames by the frame judge.",
+        "",
+        "## Rank agreement with the twin",
+        "",
+        "| arena | policies | trials (twin / arena) | Pearson | Spearman | Kendall | MMRV | bias | "
+        "episode agreement | undecided |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for e in wms:
+        c = res["comparisons"].get(e, {})
+        iv = c.get("intervals", {})
+
+        def cell(k, nd=2, c=c, iv=iv):
+            if c.get(k) is None:
+                return "pending"
+            lo, hi = iv.get(k, (None, None))
+            return f"{_f(c[k], nd)} [{_f(lo, nd)}, {_f(hi, nd)}]"
+
+        L.append(
+            f"| {e} | {c.get('policies', 0)} | {c.get('twin_trials', 0)} / {c.get('arena_trials', 0)}"
+            f" | {cell('pearson')} | {cell('spearman')} | {cell('kendall')} | {cell('mmrv', 3)} | "
+            f"{_f(c.get('bias'), 3)} | {_f(c.get('paired_episode_agreement'))} | {c.get('undecided', 0)} |"
+        )
+    L += [
+        "",
+        "Per-policy success rates are pooled over tasks; intervals are 95% bootstrap over trials within each policy. "
+        "Bias = mean over policies of (arena − twin) success rate. Episode agreement = share of episodes where the "
+        "arena's verdict equals the twin's on the same scene seed. Undecided = judge unsure, no human label.",
+        "",
+        "## Against the targets",
+        "",
+    ]
+    joint = res["comparisons"].get("joint", {})
+    if joint.get("pearson") is None:
+        L.append(
+            "The `joint` arena has no rank-agreement numbers yet: its episodes are still to be run "
+            "(`make headline` resumes)."
+        )
+    else:
+        ok_p, ok_m = joint["pearson"] >= TARGETS["pearson"], joint["mmrv"] <= TARGETS["mmrv"]
+        others = {e: res["comparisons"].get(e, {}) for e in wms if e != "joint"}
+        beats = [
+            e
+            for e, c in others.items()
+            if c.get("pearson") is not None and joint["pearson"] > c["pearson"] and joint["mmrv"] <= c["mmrv"]
+        ]
+        L.append(f"- Pearson ≥ {TARGETS['pearson']}: {'met' if ok_p else 'missed'} ({_f(joint['pearson'])}).")
+        L.append(f"- MMRV ≤ {TARGETS['mmrv']}: {'met' if ok_m else 'missed'} ({_f(joint['mmrv'], 3)}).")
+        pending = [e for e, c in others.items() if c.get("pearson") is None]
+        L.append(
+            f"- Beats the baselines on both metrics: {', '.join(beats) or 'none'}"
+            + (f"; pending: {', '.join(pending)}" if pending else "")
+            + "."
+        )
+    L += [
+        "",
+        "## Evidence",
+        "",
+        "### Open-loop fidelity of each world model (held-out twin episodes)",
+        "",
+        "| arena | PSNR step 15 (model / repeat) | PSNR 3-round rollout (model / repeat) | SSIM rollout | per task "
+        "PSNR rollout | file |",
+        "|---|---|---|---|---|---|",
+    ]
+    for e in wms:
+        s = fid.get(e)
+        if not s:
+            L.append(f"| {e} | — | — | — | — | no fidelity.json yet |")
+            continue
+        pt = "; ".join(f"{t}: {_f(v.get('psnr_model_rollout'), 1)}" for t, v in s.get("per_task", {}).items())
+        L.append(
+            f"| {e} | {_f(s['psnr_model_step15'], 1)} / {_f(s['psnr_repeat_step15'], 1)} | "
+            f"{_f(s['psnr_model_rollout'], 1)} / {_f(s['psnr_repeat_rollout'], 1)} | {_f(s['ssim_model_rollout'])}"
+            f" | {pt} | `{s['file']}` ({s['episodes']} episodes) |"
+        )
+    jq = res.get("judge_quality") or {}
+    o = jq.get("overall") or {}
+    L += [
+        "",
+        "### The judge",
+        "",
+        f"On held-out twin episodes (`{jq.get('file', '—')}`): confident on {_f(o.get('coverage'))} of "
+        f"{o.get('episodes', '—')} episodes, accuracy {_f(o.get('accuracy_confident'))} when confident "
+        f"({o.get('false_positive', '—')} false successes, {o.get('false_negative', '—')} missed successes). "
+        "On arena episodes its verdicts can only be as right as the generated video; the paired table below "
+        "separates what the arena got wrong from what it left undecided.",
+        "",
+    ]
+    for e in wms:
+        conf = _episode_confusion(rows, e)
+        if not conf:
+            continue
+        L += [
+            f"### `{e}`: arena verdict vs twin outcome on the same scenes",
+            "",
+            "| task | both succeed | both fail | arena only | twin only | unsure | policy failures |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for t, c in sorted(conf.items()):
+            L.append(
+                f"| {t} | {c['both']} | {c['neither']} | {c['arena_only']} | {c['twin_only']} | {c['unsure']} | "
+                f"{c['failed']} |"
+            )
+        pt = res["comparisons"].get(e, {}).get("per_task", {})
+        if pt:
+            L += [
+                "",
+                "Per task: "
+                + "; ".join(
+                    f"{t} Pearson {_f(v['pearson'])}, MMRV {_f(v['mmrv'], 3)}, bias {_f(v['bias'], 2)}"
+                    for t, v in pt.items()
+                )
+                + ".",
+            ]
+        L.append("")
+    L += [
+        "Episode MCAP files for every row are under `" + str(run / "mcap") + "/` (open in Foxglove); the "
+        "annotation page (`echoarena serve --leaderboard " + str(run) + "`) lets a person relabel the undecided "
+        "and disputed ones, and the report is rebuilt with their labels.",
+        "",
+    ]
+    text = "\n".join(L)
+    Path(out).write_text(text)
+    return text
