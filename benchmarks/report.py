@@ -46,3 +46,40 @@ def write_section(path: Path, name: str, body: str, command: str) -> None:
     else:
         text = text.rstrip() + "\n\n" + block + "\n"
     path.write_text(text)
+
+
+def with_descendants(pids: list[int]) -> list[int]:
+    """The processes and all their children (a pool's workers must stop too)."""
+    out, todo = [], list(pids)
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        for task in Path(f"/proc/{p}/task").glob("*/children"):
+            todo += [int(c) for c in task.read_text().split()]
+    return out
+
+
+class paused:
+    """``with paused(pids):`` SIGSTOPs other jobs (and their children) while measuring, SIGCONTs them after, so a
+    background training run does not skew numbers measured side by side."""
+
+    def __init__(self, pids: list[int]):
+        self.pids = with_descendants(pids)
+
+    def __enter__(self):
+        import os
+        import signal
+
+        for p in self.pids:
+            os.kill(p, signal.SIGSTOP)
+        return self
+
+    def __exit__(self, *exc):
+        import os
+        import signal
+
+        for p in self.pids:
+            try:
+                os.kill(p, signal.SIGCONT)
+            except ProcessLookupError:
+                pass

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.report import write_section
+from benchmarks.report import paused, write_section
 
 
 def _chunk(k: int) -> np.ndarray:
@@ -73,17 +73,6 @@ def _start_server(store: Path, port: int, max_wait_ms: float) -> tuple[subproces
     raise RuntimeError("the server did not start")
 
 
-def _with_descendants(pids: list[int]) -> list[int]:
-    """The processes and all their children (a pool's workers must stop too)."""
-    out, todo = [], list(pids)
-    while todo:
-        p = todo.pop()
-        out.append(p)
-        for task in Path(f"/proc/{p}/task").glob("*/children"):
-            todo += [int(c) for c in task.read_text().split()]
-    return out
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=15, help="rounds per latency measurement (median)")
@@ -103,10 +92,7 @@ def main() -> None:
     from echoarena.wm.world_model import WorldModel
     from storage import EpisodeLog
 
-    paused = _with_descendants(args.pause)
-    for pid in paused:
-        os.kill(pid, signal.SIGSTOP)
-    try:
+    with paused(args.pause):
         wm = WorldModel.from_pretrained()
         tmp = Path(tempfile.mkdtemp(prefix="echoarena-bench-"))
         with socket.socket() as s:
@@ -119,9 +105,6 @@ def main() -> None:
         finally:
             proc.send_signal(signal.SIGINT)
             proc.wait(timeout=60)
-    finally:
-        for pid in paused:
-            os.kill(pid, signal.SIGCONT)
 
     base = rows["in process + MCAP"]
     lines = [

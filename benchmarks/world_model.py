@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmarks.report import write_section
+from benchmarks.report import paused, write_section
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
 from echoarena.wm.fidelity import FidelityConfig, _summarise, evaluate
 from echoarena.wm.world_model import WorldModel
@@ -50,13 +50,31 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", default=None, help="world model folder (default: the shipped twin model)")
     ap.add_argument("--data", required=True, help="held-out dataset for the fidelity columns")
-    ap.add_argument("--steps", default="50,20,10,5")
+    ap.add_argument("--steps", default="50,20,10,5,2,1")
     ap.add_argument("--batches", default="1,16")
     ap.add_argument("--episodes", type=int, default=12, help="held-out episodes for fidelity")
-    ap.add_argument("--sampler", default="dpmsolver++")
+    ap.add_argument("--sampler", default="ddim")
+    ap.add_argument("--pause", type=int, nargs="*", default=[], help="PIDs to SIGSTOP while measuring")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--write", type=Path, help="write the section into this BENCHMARKS.md")
     args = ap.parse_args()
+    with paused(args.pause):
+        body = _measure(args)
+    print(body)
+    if args.write:
+        cmd = (
+            "python -m benchmarks.world_model "
+            + " ".join(
+                f"--{k.replace('_', '-')} {v}"
+                for k, v in vars(args).items()
+                if v is not None and k not in ("write", "pause")
+            )
+            + f" --write {args.write}"
+        )
+        write_section(args.write, "world-model", body, cmd)
+
+
+def _measure(args) -> str:
     torch.manual_seed(0)
     wm = WorldModel.from_pretrained(args.model)
     dit, cfg = wm.dit, wm.dit.config
@@ -143,15 +161,7 @@ def main() -> None:
         f"{base['psnr_repeat_step15']:.2f} dB at step 15 and {base['psnr_repeat_rollout']:.2f} dB over the "
         f"rollout; the VAE's own reconstruction {base['psnr_vae_rollout']:.2f} dB (the ceiling).",
     ]
-    body = "\n".join(lines)
-    print(body)
-    if args.write:
-        cmd = (
-            "python -m benchmarks.world_model "
-            + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if v is not None and k != "write")
-            + f" --write {args.write}"
-        )
-        write_section(args.write, "world-model", body, cmd)
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
