@@ -358,6 +358,23 @@ def write_card(judge_dir: str | Path, evaluation: dict, command: str) -> Path:
     train = json.loads((d / "judge.json").read_text())
     c, m, o = train["config"], train["metrics"], evaluation["overall"]
 
+    def origin(root: str) -> str:
+        gen = Path(root) / "meta" / "echoarena_generation.json"
+        keys = (
+            [v["key"] for v in json.loads(gen.read_text()).values() if isinstance(v, dict) and "key" in v]
+            if gen.is_file()
+            else []
+        )
+        if not keys:
+            return f"`{root}`"
+        k = keys[0]
+        return (
+            f"`{root}` (`echoarena twin generate --task all --episodes {k['episodes']} --seed {k['seed']}`, "
+            f"{len(keys)} tasks, success ratio {k['success_ratio']})"
+        )
+
+    held_out = "; ".join(origin(x) for x in evaluation["data"])
+
     def f(x):
         return "—" if x is None else f"{x:.3f}"
 
@@ -382,13 +399,17 @@ def write_card(judge_dir: str | Path, evaluation: dict, command: str) -> Path:
             "## How it was made",
             "",
             f"- Command: `{command}`",
-            f"- Training data: {', '.join(c['data'])} ({train['train_episodes']} twin task episodes, stages from "
+            f"- Training data: {'; '.join(origin(d) for d in c['data'])} ({train['train_episodes']} twin task "
+            "episodes, stages from "
             "simulator state); half the clips passed through the VAE " + (f"`{c['vae']}`" if c["vae"] else "(none)"),
-            f"- Validation (threshold calibration): {', '.join(c['val_data'])} ({train['val_episodes']} episodes)",
+            f"- Validation (threshold calibration): {'; '.join(origin(d) for d in c['val_data'])} "
+            f"({train['val_episodes']} episodes)",
             f"- {c['steps']} AdamW steps, batch {c['batch_size']}, lr {c['lr']}, seed {c['seed']}; "
             f"{train['parameters'] / 1e3:.0f}k parameters; {train['wall_s'] / 60:.1f} min; commit {train['commit']}",
             "",
-            f"## Agreement with ground truth on held-out twin episodes ({', '.join(evaluation['data'])})",
+            f"## Agreement with ground truth on held-out twin episodes ({held_out})",
+            "",
+            f"`echoarena judge-eval --judge {d} --data {' '.join(evaluation['data'])} --card`",
             "",
             "| task | episodes | coverage (confident share) | accuracy when confident | accuracy if forced | "
             "false successes | missed successes |",

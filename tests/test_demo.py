@@ -1,0 +1,42 @@
+"""``make demo`` in miniature: the service in its own process, a small leaderboard through it in closed loop, the
+table, the report and the MCAP files — with the shipped world model and the shipped frame judge."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from echoarena.leaderboard import load_rows
+from storage import EpisodeIndex
+from storage.inspect import verify
+
+pytestmark = pytest.mark.slow
+
+
+def test_demo_runs_the_main_job_in_miniature(tmp_path):
+    out = tmp_path / "demo"
+    r = subprocess.run([sys.executable, "-m", "echoarena", "demo", "--out", str(out), "--episodes", "1"],
+                       capture_output=True, text=True, timeout=1200)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    for line in ("| servo-expert |", "report:", "MCAP files"):
+        assert line in r.stdout, r.stdout
+    lb = out / "leaderboard"
+    assert (lb / "report.html").is_file() and (lb / "results.json").is_file()
+    rows = load_rows(lb)
+    assert sorted(r_["env"] for r_ in rows) == ["joint"] * 3 + ["twin"] * 3
+    for row in rows:
+        assert verify(lb / row["mcap"]) == []
+    # the server logged its own side of every world-model episode, and closed them cleanly
+    served = EpisodeIndex(out / "store" / "index.sqlite").list(owner="demo")
+    assert len(served) == 3 and all(e["status"] == "finished" and e["steps"] == 60 for e in served)
+    assert all(verify(e["path"]) == [] for e in served)
+
+
+def test_demo_refuses_a_folder_it_did_not_write(tmp_path):
+    (tmp_path / "precious.txt").write_text("keep me")
+    r = subprocess.run([sys.executable, "-m", "echoarena", "demo", "--out", str(tmp_path)], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 2 and "choose another --out" in r.stderr
+    assert (tmp_path / "precious.txt").read_text() == "keep me"
