@@ -58,7 +58,7 @@ twin-world-model: twin-vae
 		--val-data $(DATA)/twin_heldout --vae $(RUNS)/vae --init $(RUNS)/twin-$(INTERFACE)-pretrain \
 		--out $(RUNS)/twin-$(INTERFACE) --quiet
 	$(ECHO) fidelity --model $(RUNS)/twin-$(INTERFACE) --data $(DATA)/twin_heldout \
-		--out $(RUNS)/twin-$(INTERFACE)/fidelity.json --card --quiet
+		--out $(RUNS)/twin-$(INTERFACE)/fidelity.json --card --summary-only --quiet
 
 # Copy a trained twin model (with its card and fidelity report) into the package as the shipped default.
 ship-twin-model:

@@ -117,9 +117,13 @@ def run_demo(out: Path, episodes: int = 4, task: str = "push_blue_target", seed:
         print(f"| {p} | {cell(a)} | {cell(b)} |")
     c = res["comparisons"]["joint"]
     if "pearson" in c:
+
+        def num(x, nd=2):
+            return "undefined (one side's rates are all equal)" if x != x else f"{x:.{nd}f}"
+
         print(
-            f"\narena vs twin: Pearson {c['pearson']:.2f}, Spearman {c['spearman']:.2f}, MMRV {c['mmrv']:.3f}; "
-            f"{c['undecided']} episode(s) the judge left undecided"
+            f"\narena vs twin: Pearson {num(c['pearson'])}, Spearman {num(c['spearman'])}, MMRV "
+            f"{num(c['mmrv'], 3)}; {c['undecided']} episode(s) the judge left undecided"
         )
     mcaps = sorted((lb / "mcap").glob("*.mcap"))
     print(f"\nwrote {out.resolve()}/ in {time.perf_counter() - t0:.0f} s:")

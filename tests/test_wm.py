@@ -354,3 +354,22 @@ def test_shipped_model_beats_repeating_the_first_frame(tmp_path):
     cfg = FidelityConfig(data=str(data), out="", rounds=1, steps=1, sampler="ddim")
     s = _summarise(evaluate(wm, LeRobotV3Dataset(data), cfg, progress=False)["rows"], wm.cameras, 15, 1)
     assert s["psnr_model_step15"] > s["psnr_repeat_step15"] + 2.0, s
+
+
+def test_object_iou_sees_what_psnr_misses():
+    """A frame with the cube blurred away keeps most of its PSNR but loses all of its object IoU."""
+    from echoarena.wm.metrics_image import object_iou, psnr
+
+    table = np.full((2, 32, 32, 3), (200, 160, 110), np.uint8)  # tan, no object colour
+    gt = table.copy()
+    gt[:, 10:16, 10:16] = (30, 40, 220)  # a blue cube
+    blurred = table.copy()
+    moved = table.copy()
+    moved[:, 13:19, 10:16] = (30, 40, 220)  # half overlapping
+    iou = object_iou(np.stack([gt, blurred, moved]), np.stack([gt, gt, gt]))
+    assert iou.shape == (3, 2)
+    np.testing.assert_allclose(iou[0], 1.0)
+    np.testing.assert_allclose(iou[1], 0.0)
+    np.testing.assert_allclose(iou[2], 18 / 54)  # 3 shared rows of 6 px over 9 rows
+    assert psnr(blurred, gt).mean() > 20  # PSNR still looks fine
+    assert np.isnan(object_iou(table, table)).all()

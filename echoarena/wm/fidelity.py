@@ -20,7 +20,7 @@ import numpy as np
 from tqdm import tqdm
 
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
-from echoarena.wm.metrics_image import psnr, ssim
+from echoarena.wm.metrics_image import object_iou, psnr, ssim
 from echoarena.wm.world_model import WorldModel
 
 __all__ = ["FidelityConfig", "run_fidelity"]
@@ -37,6 +37,7 @@ class FidelityConfig:
     steps: int = 1
     seed: int = 0
     batch_size: int = 8
+    summary_only: bool = False  # leave the per-episode rows out of the JSON (what a shipped card keeps)
 
 
 def _mean(x: list[float]) -> float:
@@ -87,6 +88,7 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
             for name, pred in (("model", res.frames), ("repeat", rep), ("vae", rec)):
                 row[f"psnr_{name}"] = psnr(pred, target).tolist()  # [T][V]
                 row[f"ssim_{name}"] = ssim(np.ascontiguousarray(pred), target).tolist()
+                row[f"objects_{name}"] = object_iou(np.asarray(pred), target).tolist()
             rows.append(row)
         bar.update(len(batch))
     bar.close()
@@ -96,16 +98,20 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
 def _summarise(rows: list[dict], cameras: list[str], R: int, rounds: int) -> dict:
     T = R * rounds
     out: dict = {"episodes": len(rows), "views": cameras, "round_len": R, "rounds": rounds}
-    for metric in ("psnr", "ssim"):
+    for metric in ("psnr", "ssim", "objects"):
         for name in ("model", "repeat", "vae"):
-            a = np.array([r[f"{metric}_{name}"] for r in rows])  # [N, T, V]
-            out[f"{metric}_{name}_per_step"] = [round(float(v), 3) for v in a.mean(axis=(0, 2))]
-            out[f"{metric}_{name}_step{R}"] = round(float(a[:, R - 1].mean()), 3)
-            out[f"{metric}_{name}_rollout"] = round(float(a.mean()), 3)  # every frame of all rounds
-            out[f"{metric}_{name}_step{T}"] = round(float(a[:, T - 1].mean()), 3)
-            out[f"{metric}_{name}_per_view_rollout"] = {
-                c: round(float(a[:, :, v].mean()), 3) for v, c in enumerate(cameras)
-            }
+            if any(f"{metric}_{name}" not in r for r in rows):
+                continue  # rows from before the metric existed
+            a = np.array([r[f"{metric}_{name}"] for r in rows], dtype=np.float64)  # [N, T, V]; objects: NaN = none
+
+            def m(x):
+                return round(float(np.nanmean(x)), 3) if np.isfinite(x).any() else None
+
+            out[f"{metric}_{name}_per_step"] = [m(a[:, t]) for t in range(a.shape[1])]
+            out[f"{metric}_{name}_step{R}"] = m(a[:, R - 1])
+            out[f"{metric}_{name}_rollout"] = m(a)  # every frame of all rounds
+            out[f"{metric}_{name}_step{T}"] = m(a[:, T - 1])
+            out[f"{metric}_{name}_per_view_rollout"] = {c: m(a[:, :, v]) for v, c in enumerate(cameras)}
     tasks = sorted({r["task"] for r in rows})
     out["per_task"] = {
         t: {
@@ -170,8 +176,14 @@ def update_card(model_dir: Path, summary: dict, cfg: FidelityConfig, command: st
                     ("psnr", f"step{T}", f"PSNR at step {T} (dB)"),
                     ("ssim", f"step{R}", f"SSIM at step {R}"),
                     ("ssim", "rollout", "SSIM over the rollout"),
+                    ("objects", f"step{R}", f"object IoU at step {R}"),
+                    ("objects", "rollout", "object IoU over the rollout"),
                 )
+                if summary.get(f"{m}_model_{k}") is not None
             ],
+            "",
+            "Object IoU: overlap of each task object's colour mask (the reference policies' own segmentation) between "
+            "the frame and ground truth — whether the cubes and target are where they are, which PSNR barely sees.",
         ]
     )
     text = card.read_text()
@@ -199,7 +211,9 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True, update_card_: bool 
     summary["wall_s"] = round(time.time() - t0, 1)
     out = Path(cfg.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    report = {"config": asdict(cfg), "command": command, "summary": summary, "episodes": ev["rows"]}
+    report = {"config": asdict(cfg), "command": command, "summary": summary}
+    if not cfg.summary_only:
+        report["episodes"] = ev["rows"]
     out.write_text(json.dumps(report, indent=1))
     _plot(summary, out.with_suffix(".png"), f"{wm.path} — {wm.interface_name}, {cfg.sampler} {cfg.steps} steps")
     if update_card_:

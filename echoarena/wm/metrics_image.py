@@ -48,3 +48,33 @@ def ssim(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
     sxx, syy, sxy = filt(x * x) - mx**2, filt(y * y) - my**2, filt(x * y) - mx * my
     s = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx**2 + my**2 + c1) * (sxx + syy + c2))
     return s.mean(dim=(1, 2, 3)).numpy().reshape(lead)
+
+
+OBJECTS = ("red_cube", "yellow_cube", "green_cube", "blue_cube", "target")
+
+
+def object_iou(pred: np.ndarray, target: np.ndarray, min_pixels: int = 4) -> np.ndarray:
+    """Do the task's objects appear where they are? Mean IoU of each object's colour mask (the same segmentation
+    the reference policies use) between prediction and ground truth, over the objects visible in the ground truth.
+
+    PSNR is dominated by table and arm pixels, so a model that blurs the 4–8 px cubes away still scores well on it;
+    this measures what a judge or a policy needs. uint8 [..., H, W, 3] → [...] (NaN where no object is visible).
+    """
+    from policies.vision import colour_mask
+
+    if pred.shape != target.shape:
+        raise ValueError(f"object_iou: shapes differ, {pred.shape} vs {target.shape}")
+    total = np.zeros(target.shape[:-3])
+    count = np.zeros(target.shape[:-3])
+    for name in OBJECTS:
+        g = colour_mask(target, name)
+        present = g.sum(axis=(-1, -2)) >= min_pixels
+        if not present.any():
+            continue
+        p = colour_mask(pred, name)
+        inter = (g & p).sum(axis=(-1, -2))
+        union = (g | p).sum(axis=(-1, -2))
+        total += np.where(present, inter / np.maximum(union, 1), 0.0)
+        count += present
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
