@@ -143,11 +143,21 @@ class EpisodeIndex:
             conn.close()
 
     def _init_schema(self) -> None:
-        conn = self._connect()
-        try:
-            conn.execute("PRAGMA journal_mode = WAL")  # persistent: stored in the database file
-        finally:
-            conn.close()
+        # Switching a new file to WAL can fail with "database is locked" at once, without the busy handler, when
+        # another process is switching it at the same moment (seen with 2 processes + 8 threads on a loaded
+        # 2-core machine); the switch is idempotent, so retry it for as long as the busy timeout.
+        deadline = time.monotonic() + BUSY_TIMEOUT_S
+        while True:
+            conn = self._connect()
+            try:
+                conn.execute("PRAGMA journal_mode = WAL")  # persistent: stored in the database file
+                break
+            except sqlite3.OperationalError as e:
+                if "locked" not in str(e) and "busy" not in str(e) or time.monotonic() > deadline:
+                    raise
+                time.sleep(0.02)
+            finally:
+                conn.close()
         with self._write() as conn:
             for statement in _SCHEMA.split(";"):
                 if statement.strip():

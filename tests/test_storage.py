@@ -438,6 +438,17 @@ def _index_worker(db: str, owner: str, n: int, barrier=None) -> None:
         index.update_episode(episode_id, status="finished", steps=45, rounds=3, **result)
 
 
+def _index_process(db: str, owner: str, n: int, barrier, err: str) -> None:
+    """A spawned writer that leaves its traceback behind, so a failure says why instead of 'exit code 1'."""
+    import traceback
+
+    try:
+        _index_worker(db, owner, n, barrier)
+    except BaseException:
+        Path(err).write_text(traceback.format_exc())
+        raise
+
+
 def test_index_concurrent_writers(tmp_path):
     """10 writers start together on a database none of them has created yet: no "database is locked"."""
     db = str(tmp_path / "index.sqlite")
@@ -451,14 +462,15 @@ def test_index_concurrent_writers(tmp_path):
         except BaseException as e:  # surfaced below, e.g. "database is locked"
             errors.append(e)
 
-    procs = [ctx.Process(target=_index_worker, args=(db, f"proc{i}", 25, barrier)) for i in range(2)]
+    errs = [str(tmp_path / f"proc{i}.err") for i in range(2)]
+    procs = [ctx.Process(target=_index_process, args=(db, f"proc{i}", 25, barrier, errs[i])) for i in range(2)]
     threads = [threading.Thread(target=guarded, args=(f"thread{i}",)) for i in range(8)]
     for worker in procs + threads:
         worker.start()
     for worker in threads + procs:
         worker.join(timeout=120)
     assert not errors, errors
-    assert [p.exitcode for p in procs] == [0, 0]
+    assert [p.exitcode for p in procs] == [0, 0], [Path(e).read_text() for e in errs if Path(e).exists()]
     index = EpisodeIndex(db)
     rows = index.list()
     assert len(rows) == 250 and len({r["id"] for r in rows}) == 250
