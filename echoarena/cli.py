@@ -110,7 +110,12 @@ def cmd_train_vae(args: argparse.Namespace) -> int:
     from echoarena.wm.vae import TwinVAEConfig, train_vae
 
     cfg = TwinVAEConfig(
-        steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed, max_minutes=args.max_minutes
+        steps=args.steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        seed=args.seed,
+        max_minutes=args.max_minutes,
+        object_weight=args.object_weight,
     )
     metrics = train_vae(args.data, args.out, cfg, progress=not args.quiet)
     print(json.dumps(metrics, indent=1))
@@ -428,6 +433,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--lr", type=float, default=1e-3, help="peak learning rate (one-cycle; default 1e-3)")
     s.add_argument("--seed", type=int, default=3407, help="seed (default 3407)")
     s.add_argument("--max-minutes", type=float, help="stop early after this many minutes")
+    s.add_argument("--object-weight", type=float, default=0.0, help="extra loss weight on task-object pixels")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_train_vae)
 

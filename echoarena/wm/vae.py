@@ -123,6 +123,23 @@ class TwinVAEConfig:
     seed: int = 3407
     val_fraction: float = 0.05
     max_minutes: float | None = None
+    # Extra loss weight on pixels of the task objects (found by colour in the target frame, 1 px dilated). The cubes
+    # are 4–8 px of a 96×96 view; with a plain per-pixel loss the codec learns the table and arm and drops them
+    # (object IoU of the unweighted twin VAE's reconstructions: 0.02 — BENCHMARKS / the model card).
+    object_weight: float = 0.0
+
+
+def _object_weights(x: torch.Tensor, weight: float) -> torch.Tensor:
+    """Per-pixel loss weights [B, 1, H, W]: 1 + ``weight`` on (dilated) task-object pixels of the target frames."""
+    from echoarena.wm.metrics_image import OBJECTS
+    from policies.vision import colour_mask
+
+    img = ((x.detach().permute(0, 2, 3, 1) + 1) * 127.5).clamp(0, 255).round().to(torch.uint8).numpy()
+    m = np.zeros(img.shape[:3], bool)
+    for name in OBJECTS:
+        m |= colour_mask(img, name)
+    mask = F.max_pool2d(torch.from_numpy(m).float()[:, None], 3, stride=1, padding=1)
+    return 1.0 + weight * mask
 
 
 def _psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -156,7 +173,12 @@ def train_vae(datasets: list[str | Path], out: str | Path, cfg: TwinVAEConfig, p
             x = x.flip(-1)
         dist = vae.encode(x).latent_dist
         rec = vae.decode(dist.sample()).sample
-        rec_loss = F.l1_loss(rec, x) + F.mse_loss(rec, x)
+        if cfg.object_weight > 0:
+            w = _object_weights(x, cfg.object_weight)
+            err = (rec - x).abs() + (rec - x) ** 2
+            rec_loss = (w * err).sum() / (w.sum() * x.shape[1])
+        else:
+            rec_loss = F.l1_loss(rec, x) + F.mse_loss(rec, x)
         loss = rec_loss + cfg.kl_weight * dist.kl().mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -174,8 +196,11 @@ def train_vae(datasets: list[str | Path], out: str | Path, cfg: TwinVAEConfig, p
     scaling = float(1.0 / lat.std())
     vae.register_to_config(scaling_factor=scaling)
     rec = FrameCodec(vae).decode(FrameCodec(vae).encode(val))
+    from echoarena.wm.metrics_image import object_iou
+
     metrics = {
         "val_psnr_db": round(_psnr(rec, val), 2),
+        "val_object_iou": round(float(np.nanmean(object_iou(rec, val))), 3),
         "val_frames": int(len(val)),
         "train_frames": int(len(train)),
         "steps": done,
