@@ -19,10 +19,8 @@ import signal
 import socket
 import statistics
 import subprocess
-import sys
 import tempfile
 import time
-import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -40,37 +38,10 @@ def _chunk(k: int) -> np.ndarray:
 
 
 def _start_server(store: Path, port: int, max_wait_ms: float) -> tuple[subprocess.Popen, str]:
-    keyfile = store / "key"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "echoarena",
-            "serve",
-            "--port",
-            str(port),
-            "--store",
-            str(store),
-            "--create-key",
-            "bench",
-            "--key-file",
-            str(keyfile),
-            "--quiet",
-            "--max-wait-ms",
-            str(max_wait_ms),
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.STDOUT,
-    )
-    for _ in range(1200):
-        try:
-            urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz").read()
-            return proc, keyfile.read_text().strip()
-        except OSError:
-            if proc.poll() is not None:
-                raise RuntimeError("the server exited at start") from None
-            time.sleep(0.1)
-    raise RuntimeError("the server did not start")
+    from api.local import start_service
+
+    proc = start_service(store, port, "bench", store / "key", "--max-wait-ms", str(max_wait_ms), timeout_s=120)
+    return proc, (store / "key").read_text().strip()
 
 
 def main() -> None:

@@ -14,11 +14,8 @@ from __future__ import annotations
 import os
 import shutil
 import signal
-import socket
 import subprocess
-import sys
 import time
-import urllib.request
 from pathlib import Path
 
 __all__ = ["run_demo", "DEMO_POLICIES"]
@@ -26,46 +23,8 @@ __all__ = ["run_demo", "DEMO_POLICIES"]
 DEMO_POLICIES = ["servo-expert", "servo-biased", "servo-lost"]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _start_service(store: Path, keyfile: Path, port: int) -> subprocess.Popen:
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "echoarena",
-            "serve",
-            "--port",
-            str(port),
-            "--store",
-            str(store),
-            "--create-key",
-            "demo",
-            "--key-file",
-            str(keyfile),
-            "--quiet",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    for _ in range(1200):
-        try:
-            urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=2).read()
-            return proc
-        except OSError:
-            if proc.poll() is not None:
-                raise RuntimeError(f"the service did not start:\n{proc.stdout.read()}") from None
-            time.sleep(0.1)
-    proc.kill()
-    raise RuntimeError("the service did not answer /healthz within 120 s")
-
-
 def run_demo(out: Path, episodes: int = 4, task: str = "push_blue_target", seed: int = 0) -> dict:
+    from api.local import free_port, start_service
     from echoarena.leaderboard import LeaderboardConfig, WorldModelEntry, run_leaderboard
 
     out = Path(out)
@@ -74,11 +33,11 @@ def run_demo(out: Path, episodes: int = 4, task: str = "push_blue_target", seed:
     if out.exists():
         shutil.rmtree(out)  # the demo's own output from an earlier run; nothing else is touched
     out.mkdir(parents=True)
-    port = _free_port()
+    port = free_port()
     url = f"http://127.0.0.1:{port}"
     t0 = time.perf_counter()
     print(f"EchoArena demo: starting the service with the shipped twin world model on {url} …", flush=True)
-    proc = _start_service(out / "store", out / "api-key", port)
+    proc = start_service(out / "store", port, "demo", out / "api-key")
     try:
         os.environ["ECHOARENA_API_KEY"] = (out / "api-key").read_text().strip()
         cfg = LeaderboardConfig(

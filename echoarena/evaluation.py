@@ -12,17 +12,12 @@ import json
 from collections import defaultdict
 from pathlib import Path
 
-import numpy as np
-
 from echoarena.leaderboard import LeaderboardConfig, load_rows
+from echoarena.report import RANK_HEADER, fmt, rank_rows
 
 __all__ = ["write_evaluation"]
 
 TARGETS = {"pearson": 0.9, "mmrv": 0.05}
-
-
-def _f(x, nd=2) -> str:
-    return "—" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{nd}f}"
 
 
 def _fidelity(cfg: LeaderboardConfig) -> dict[str, dict]:
@@ -86,25 +81,9 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         "",
         "## Rank agreement with the twin",
         "",
-        "| arena | policies | trials (twin / arena) | Pearson | Spearman | Kendall | MMRV | bias | "
-        "episode agreement | undecided |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        *RANK_HEADER,
     ]
-    for e in wms:
-        c = res["comparisons"].get(e, {})
-        iv = c.get("intervals", {})
-
-        def cell(k, nd=2, c=c, iv=iv):
-            if c.get(k) is None:
-                return "pending"
-            lo, hi = iv.get(k, (None, None))
-            return f"{_f(c[k], nd)} [{_f(lo, nd)}, {_f(hi, nd)}]"
-
-        L.append(
-            f"| {e} | {c.get('policies', 0)} | {c.get('twin_trials', 0)} / {c.get('arena_trials', 0)}"
-            f" | {cell('pearson')} | {cell('spearman')} | {cell('kendall')} | {cell('mmrv', 3)} | "
-            f"{_f(c.get('bias'), 3)} | {_f(c.get('paired_episode_agreement'))} | {c.get('undecided', 0)} |"
-        )
+    L += rank_rows(res["comparisons"], wms, missing="pending")
     L += [
         "",
         "Per-policy success rates are pooled over tasks; intervals are 95% bootstrap over trials within each policy. "
@@ -128,8 +107,8 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
             for e, c in others.items()
             if c.get("pearson") is not None and joint["pearson"] > c["pearson"] and joint["mmrv"] <= c["mmrv"]
         ]
-        L.append(f"- Pearson ≥ {TARGETS['pearson']}: {'met' if ok_p else 'missed'} ({_f(joint['pearson'])}).")
-        L.append(f"- MMRV ≤ {TARGETS['mmrv']}: {'met' if ok_m else 'missed'} ({_f(joint['mmrv'], 3)}).")
+        L.append(f"- Pearson ≥ {TARGETS['pearson']}: {'met' if ok_p else 'missed'} ({fmt(joint['pearson'])}).")
+        L.append(f"- MMRV ≤ {TARGETS['mmrv']}: {'met' if ok_m else 'missed'} ({fmt(joint['mmrv'], 3)}).")
         pending = [e for e, c in others.items() if c.get("pearson") is None]
         L.append(
             f"- Beats the baselines on both metrics: {', '.join(beats) or 'none'}"
@@ -142,20 +121,21 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         "",
         "### Open-loop fidelity of each world model (held-out twin episodes)",
         "",
-        "| arena | PSNR step 15 (model / repeat) | PSNR 3-round rollout (model / repeat) | SSIM rollout | per task "
-        "PSNR rollout | file |",
-        "|---|---|---|---|---|---|",
+        "| arena | PSNR step 15 (model / repeat) | PSNR 3-round rollout (model / repeat) | SSIM rollout | object IoU "
+        "rollout (model / repeat / VAE) | per task PSNR rollout | file |",
+        "|---|---|---|---|---|---|---|",
     ]
     for e in wms:
         s = fid.get(e)
         if not s:
-            L.append(f"| {e} | — | — | — | — | no fidelity.json yet |")
+            L.append(f"| {e} | — | — | — | — | — | no fidelity.json yet |")
             continue
-        pt = "; ".join(f"{t}: {_f(v.get('psnr_model_rollout'), 1)}" for t, v in s.get("per_task", {}).items())
+        pt = "; ".join(f"{t}: {fmt(v.get('psnr_model_rollout'), 1)}" for t, v in s.get("per_task", {}).items())
         L.append(
-            f"| {e} | {_f(s['psnr_model_step15'], 1)} / {_f(s['psnr_repeat_step15'], 1)} | "
-            f"{_f(s['psnr_model_rollout'], 1)} / {_f(s['psnr_repeat_rollout'], 1)} | {_f(s['ssim_model_rollout'])}"
-            f" | {pt} | `{s['file']}` ({s['episodes']} episodes) |"
+            f"| {e} | {fmt(s['psnr_model_step15'], 1)} / {fmt(s['psnr_repeat_step15'], 1)} | "
+            f"{fmt(s['psnr_model_rollout'], 1)} / {fmt(s['psnr_repeat_rollout'], 1)} | {fmt(s['ssim_model_rollout'])}"
+            f" | {fmt(s.get('objects_model_rollout'))} / {fmt(s.get('objects_repeat_rollout'))} / "
+            f"{fmt(s.get('objects_vae_rollout'))} | {pt} | `{s['file']}` ({s['episodes']} episodes) |"
         )
     jq = res.get("judge_quality") or {}
     o = jq.get("overall") or {}
@@ -163,8 +143,8 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         "",
         "### The judge",
         "",
-        f"On held-out twin episodes (`{jq.get('file', '—')}`): confident on {_f(o.get('coverage'))} of "
-        f"{o.get('episodes', '—')} episodes, accuracy {_f(o.get('accuracy_confident'))} when confident "
+        f"On held-out twin episodes (`{jq.get('file', '—')}`): confident on {fmt(o.get('coverage'))} of "
+        f"{o.get('episodes', '—')} episodes, accuracy {fmt(o.get('accuracy_confident'))} when confident "
         f"({o.get('false_positive', '—')} false successes, {o.get('false_negative', '—')} missed successes). "
         "On arena episodes its verdicts can only be as right as the generated video; the paired table below "
         "separates what the arena got wrong from what it left undecided.",
@@ -191,7 +171,7 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
                 "",
                 "Per task: "
                 + "; ".join(
-                    f"{t} Pearson {_f(v['pearson'])}, MMRV {_f(v['mmrv'], 3)}, bias {_f(v['bias'], 2)}"
+                    f"{t} Pearson {fmt(v['pearson'])}, MMRV {fmt(v['mmrv'], 3)}, bias {fmt(v['bias'], 2)}"
                     for t, v in pt.items()
                 )
                 + ".",

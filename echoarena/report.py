@@ -39,7 +39,7 @@ def _rate(outcomes: list[bool]) -> dict:
     return {"rate": None if not outcomes else r, "lo": lo, "hi": hi, "n": len(outcomes), "successes": sum(outcomes)}
 
 
-def _fmt(x, nd=2) -> str:
+def fmt(x, nd=2) -> str:
     return "—" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{nd}f}"
 
 
@@ -178,7 +178,7 @@ def _plots(cfg, res: dict) -> dict[str, bytes]:
                 )
         ax.plot([0, 1], [0, 1], "k--", lw=0.8, label="identity")
         c = res["comparisons"].get(e, {})
-        ax.set_title(f"{e}: Pearson {_fmt(c.get('pearson'))}, MMRV {_fmt(c.get('mmrv'), 3)}", fontsize=9)
+        ax.set_title(f"{e}: Pearson {fmt(c.get('pearson'))}, MMRV {fmt(c.get('mmrv'), 3)}", fontsize=9)
         ax.set_xlabel("twin success rate (ground truth)")
         ax.set_ylabel(f"arena success rate ({e})")
         ax.set_xlim(-0.03, 1.03)
@@ -214,6 +214,34 @@ def _plots(cfg, res: dict) -> dict[str, bytes]:
     return out
 
 
+RANK_HEADER = [
+    "| world model | policies | trials (twin / arena) | Pearson | Spearman | Kendall | MMRV | bias | "
+    "episode agreement | undecided |",
+    "|---|---|---|---|---|---|---|---|---|---|",
+]
+
+
+def rank_rows(comparisons: dict, wms: list[str], missing: str = "—") -> list[str]:
+    """One table row per world model: the rank metrics with their bootstrap intervals (report and EVALUATION.md)."""
+    out = []
+    for e in wms:
+        c = comparisons.get(e, {})
+        iv = c.get("intervals", {})
+
+        def cell(k, nd=2, c=c, iv=iv):
+            if c.get(k) is None:
+                return missing
+            lo, hi = iv.get(k, (None, None))
+            return f"{fmt(c[k], nd)} [{fmt(lo, nd)}, {fmt(hi, nd)}]"
+
+        out.append(
+            f"| {e} | {c.get('policies', 0)} | {c.get('twin_trials', 0)} / {c.get('arena_trials', 0)} | "
+            f"{cell('pearson')} | {cell('spearman')} | {cell('kendall')} | {cell('mmrv', 3)} | "
+            f"{fmt(c.get('bias'), 3)} | {fmt(c.get('paired_episode_agreement'))} | {c.get('undecided', 0)} |"
+        )
+    return out
+
+
 def _markdown(cfg, res: dict, meta: dict) -> str:
     wms = [w.id for w in cfg.world_models]
     L = [
@@ -227,25 +255,9 @@ def _markdown(cfg, res: dict, meta: dict) -> str:
     L += [
         "## How faithfully each arena ranks the policies",
         "",
-        "| world model | policies | trials (twin / arena) | Pearson | Spearman | Kendall | MMRV | bias | "
-        "episode agreement | undecided |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        *RANK_HEADER,
     ]
-    for e in wms:
-        c = res["comparisons"].get(e, {})
-        iv = c.get("intervals", {})
-
-        def cell(k, nd=2, c=c, iv=iv):
-            if c.get(k) is None:
-                return "—"
-            lo, hi = iv.get(k, (None, None))
-            return f"{_fmt(c[k], nd)} [{_fmt(lo, nd)}, {_fmt(hi, nd)}]"
-
-        L.append(
-            f"| {e} | {c.get('policies', 0)} | {c.get('twin_trials', 0)} / {c.get('arena_trials', 0)} | "
-            f"{cell('pearson')} | {cell('spearman')} | {cell('kendall')} | {cell('mmrv', 3)} | "
-            f"{_fmt(c.get('bias'), 3)} | {_fmt(c.get('paired_episode_agreement'))} | {c.get('undecided', 0)} |"
-        )
+    L += rank_rows(res["comparisons"], wms)
     L += [
         "",
         "Intervals: 95% bootstrap over trials within each policy. MMRV as in SimplerEnv (lower is better); bias "
@@ -257,7 +269,7 @@ def _markdown(cfg, res: dict, meta: dict) -> str:
         jq = meta["judge_quality"].get("overall") or {}
         L += [
             f"Frame judge (`{meta['model_ids'].get('judge')}`): on held-out twin episodes it was confident on "
-            f"{_fmt(jq.get('coverage'))} of them with accuracy {_fmt(jq.get('accuracy_confident'))} "
+            f"{fmt(jq.get('coverage'))} of them with accuracy {fmt(jq.get('accuracy_confident'))} "
             f"({jq.get('episodes')} episodes; from `{meta['judge_quality']['file']}`).",
             "",
         ]
@@ -271,7 +283,7 @@ def _markdown(cfg, res: dict, meta: dict) -> str:
         cells = []
         for e in ["twin", *wms]:
             v = res["rates"][e][p]["all"]
-            cells.append(f"{_fmt(v['rate'])} [{_fmt(v['lo'])}, {_fmt(v['hi'])}] (n={v['n']})")
+            cells.append(f"{fmt(v['rate'])} [{fmt(v['lo'])}, {fmt(v['hi'])}] (n={v['n']})")
         L.append(f"| {p} | " + " | ".join(cells) + " |")
     L += ["", "### Per task", ""]
     for t in cfg.tasks:
@@ -280,7 +292,7 @@ def _markdown(cfg, res: dict, meta: dict) -> str:
             L.append(
                 f"| {p} | "
                 + " | ".join(
-                    f"{_fmt(res['rates'][e][p]['tasks'][t]['rate'])} (n={res['rates'][e][p]['tasks'][t]['n']})"
+                    f"{fmt(res['rates'][e][p]['tasks'][t]['rate'])} (n={res['rates'][e][p]['tasks'][t]['n']})"
                     for e in ["twin", *wms]
                 )
                 + " |"
@@ -298,7 +310,7 @@ def _markdown(cfg, res: dict, meta: dict) -> str:
     for p in cfg.policies:
         L.append(
             f"| {p} | "
-            + " | ".join(_fmt(res["bradley_terry"].get(e, {}).get("strength", {}).get(p)) for e in ["twin", *wms])
+            + " | ".join(fmt(res["bradley_terry"].get(e, {}).get("strength", {}).get(p)) for e in ["twin", *wms])
             + " |"
         )
     L += [
