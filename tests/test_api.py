@@ -337,23 +337,14 @@ def test_idle_sessions_expire(wm, tmp_path):
 
 
 def test_a_server_killed_mid_episode_leaves_every_finished_round(tmp_path):
+    from api.local import start_service
+
     port = _free_port()
     keyfile = tmp_path / "key"
     env = {**os.environ, "MUJOCO_GL": "egl"}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "echoarena", "serve", "--port", str(port), "--store", str(tmp_path / "store"),
-         "--create-key", "t", "--key-file", str(keyfile), "--quiet"],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-    )
+    proc = start_service(tmp_path / "store", port, "t", keyfile)
     try:
         url = f"http://127.0.0.1:{port}"
-        for _ in range(600):
-            try:
-                urllib.request.urlopen(url + "/healthz").read()
-                break
-            except OSError:
-                assert proc.poll() is None, proc.stdout.read().decode()
-                time.sleep(0.1)
         c = ArenaClient(url, keyfile.read_text().strip())
         s = c.create_session(task="pick_place_red", seed=2)
         c.step(s["session"], _chunk(15, 1))
