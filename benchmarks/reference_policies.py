@@ -35,13 +35,13 @@ def main() -> None:
     cell = defaultdict(list)
     for r in twin:
         cell[(r["policy"], r["task"])].append(bool(r["success"]))
-    n_min = min(len(v) for v in cell.values())
+    n_min = min(len(cell[(p, t)]) for p in pols for t in tasks)
     n_max = max(len(v) for v in cell.values())
     seeds = sorted({r["seed"] for r in twin})
     lines = [
         "## Reference policies in the twin",
         "",
-        f"{n_min}{'' if n_min == n_max else f'–{n_max}'} episodes per policy and task (scene seeds {seeds[0]}…"
+        f"{n_min}{'' if n_min == n_max else f'–{n_max}'} episodes per policy and task run so far (scene seeds {seeds[0]}…"
         f"{seeds[-1]}, the same for every policy); success rate with its 95% Wilson interval. Episodes from "
         f"`{args.run}`.",
         "",
@@ -54,7 +54,7 @@ def main() -> None:
             v = cell[(p, t)]
             s_all, n_all = s_all + sum(v), n_all + len(v)
             rate, lo, hi = wilson(sum(v), len(v))
-            cells.append(f"{rate:.2f} [{lo:.2f}, {hi:.2f}]")
+            cells.append(f"{rate:.2f} [{lo:.2f}, {hi:.2f}]" if v else "— (not run yet)")
         rate, lo, hi = wilson(s_all, n_all)
         skill = registry.REFERENCE[p].description.split("(")[-1].rstrip(")")
         lines.append(f"| {p} | {skill} | " + " | ".join(cells) + f" | **{rate:.2f}** [{lo:.2f}, {hi:.2f}] |")
