@@ -41,8 +41,8 @@ def main() -> None:
     lines = [
         "## Reference policies in the twin",
         "",
-        f"{n_min}{'' if n_min == n_max else f'–{n_max}'} episodes per policy and task run so far (scene seeds {seeds[0]}…"
-        f"{seeds[-1]}, the same for every policy); success rate with its 95% Wilson interval. Episodes from "
+        f"{n_min}{'' if n_min == n_max else f'–{n_max}'} episodes per policy and task run so far "
+        f"(scene seeds {seeds[0]}…{seeds[-1]}, the same for every policy); success rate with its 95% Wilson interval. Episodes from "
         f"`{args.run}`.",
         "",
         "| policy | skill | " + " | ".join(tasks) + " | all tasks |",
