@@ -42,8 +42,8 @@ def main() -> None:
         "## Reference policies in the twin",
         "",
         f"{n_min}{'' if n_min == n_max else f'–{n_max}'} episodes per policy and task run so far "
-        f"(scene seeds {seeds[0]}…{seeds[-1]}, the same for every policy); success rate with its 95% Wilson interval. Episodes from "
-        f"`{args.run}`.",
+        f"(scene seeds {seeds[0]}…{seeds[-1]}, the same for every policy); success rate with its 95% Wilson "
+        f"interval. Episodes from `{args.run}`.",
         "",
         "| policy | skill | " + " | ".join(tasks) + " | all tasks |",
         "|---" * (len(tasks) + 3) + "|",
