@@ -47,15 +47,18 @@ twin-data: $(STAMP)
 	$(ECHO) twin generate --task-agnostic --episodes 60 --seed 500000 --out $(DATA)/twin_play --quiet
 	$(ECHO) twin generate --task all --episodes 6 --seed 900000 --out $(DATA)/twin_heldout --quiet
 
+# The codec weights task-object pixels (--object-weight, default 20): without it the cubes vanish in its round
+# trip (object IoU 0.012 vs 0.617 on held-out frames) and no world model on its latents can show them.
+VAE ?= $(RUNS)/vae-obj20
 twin-vae: twin-data
-	test -f $(RUNS)/vae/config.json || $(ECHO) train-vae --data $(DATA)/twin_train --out $(RUNS)/vae \
-		--steps 2000 --batch-size 16
+	test -f $(VAE)/config.json || $(ECHO) train-vae --data $(DATA)/twin_train --out $(VAE) \
+		--steps 2000 --batch-size 16 --object-weight 20
 
 twin-world-model: twin-vae
 	$(ECHO) train --stage pretrain --interface $(INTERFACE) --data $(DATA)/twin_play \
-		--val-data $(DATA)/twin_heldout --vae $(RUNS)/vae --out $(RUNS)/twin-$(INTERFACE)-pretrain --quiet
+		--val-data $(DATA)/twin_heldout --vae $(VAE) --out $(RUNS)/twin-$(INTERFACE)-pretrain --quiet
 	$(ECHO) train --stage finetune --interface $(INTERFACE) --data $(DATA)/twin_train \
-		--val-data $(DATA)/twin_heldout --vae $(RUNS)/vae --init $(RUNS)/twin-$(INTERFACE)-pretrain \
+		--val-data $(DATA)/twin_heldout --vae $(VAE) --init $(RUNS)/twin-$(INTERFACE)-pretrain \
 		--out $(RUNS)/twin-$(INTERFACE) --quiet
 	$(ECHO) fidelity --model $(RUNS)/twin-$(INTERFACE) --data $(DATA)/twin_heldout \
 		--out $(RUNS)/twin-$(INTERFACE)/fidelity.json --card --summary-only --quiet
@@ -75,7 +78,7 @@ judge-data: $(STAMP)
 
 twin-judge: judge-data twin-vae
 	test -f $(RUNS)/judge/config.json || $(ECHO) train-judge --data $(DATA)/twin_train $(DATA)/judge_train \
-		--val-data $(DATA)/twin_heldout --vae $(RUNS)/vae --out $(RUNS)/judge --steps 800 --quiet
+		--val-data $(DATA)/twin_heldout --vae $(VAE) --out $(RUNS)/judge --steps 800 --quiet
 	$(ECHO) judge-eval --judge $(RUNS)/judge --data $(DATA)/judge_heldout --card > /dev/null
 
 ship-twin-judge:

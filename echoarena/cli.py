@@ -433,7 +433,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--lr", type=float, default=1e-3, help="peak learning rate (one-cycle; default 1e-3)")
     s.add_argument("--seed", type=int, default=3407, help="seed (default 3407)")
     s.add_argument("--max-minutes", type=float, help="stop early after this many minutes")
-    s.add_argument("--object-weight", type=float, default=0.0, help="extra loss weight on task-object pixels")
+    s.add_argument(
+        "--object-weight", type=float, default=20.0, help="extra loss weight on object pixels (default 20; 0: none)"
+    )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_train_vae)
 

@@ -126,7 +126,7 @@ class TwinVAEConfig:
     # Extra loss weight on pixels of the task objects (found by colour in the target frame, 1 px dilated). The cubes
     # are 4–8 px of a 96×96 view; with a plain per-pixel loss the codec learns the table and arm and drops them
     # (object IoU of the unweighted twin VAE's reconstructions: 0.02 — BENCHMARKS / the model card).
-    object_weight: float = 0.0
+    object_weight: float = 20.0
 
 
 def _object_weights(x: torch.Tensor, weight: float) -> torch.Tensor:
