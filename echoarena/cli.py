@@ -122,6 +122,14 @@ def cmd_train_vae(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_vae_eval(args: argparse.Namespace) -> int:
+    from echoarena.wm.vae import evaluate_vae
+
+    for vae in args.vae:
+        print(json.dumps(evaluate_vae(vae, args.data, every=args.every)))
+    return 0
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from echoarena.wm.train import TrainConfig, train
 
@@ -438,6 +446,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_train_vae)
+
+    s = sub.add_parser("vae-eval", help="a codec's round trip on held-out frames: PSNR and object IoU")
+    s.add_argument("--vae", nargs="+", required=True, help="VAE folder(s), measured on the same frames")
+    s.add_argument("--data", nargs="+", required=True, help="held-out dataset folder(s)")
+    s.add_argument("--every", type=int, default=5, help="use every k-th frame (default 5)")
+    s.set_defaults(func=cmd_vae_eval)
 
     s = sub.add_parser(
         "train",

@@ -215,3 +215,19 @@ def train_vae(datasets: list[str | Path], out: str | Path, cfg: TwinVAEConfig, p
         json.dumps({"config": asdict(cfg), "data": [str(d) for d in datasets], "metrics": metrics}, indent=1)
     )
     return metrics
+
+
+def evaluate_vae(vae: str | Path, datasets: list[str | Path], every: int = 5) -> dict:
+    """A codec's round trip on held-out frames: PSNR, and object IoU (do the task objects survive the latents?)."""
+    from echoarena.wm.metrics_image import object_iou
+
+    frames = load_frames(datasets, every=every)
+    codec = FrameCodec.from_pretrained(vae)
+    rec = codec.decode(codec.encode(frames))
+    return {
+        "vae": str(vae),
+        "data": [str(d) for d in datasets],
+        "frames": int(len(frames)),
+        "psnr_db": round(_psnr(rec, frames), 2),
+        "object_iou": round(float(np.nanmean(object_iou(rec, frames))), 3),
+    }
