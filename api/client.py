@@ -14,6 +14,7 @@ import http.client
 import io
 import json
 import threading
+import time
 import urllib.parse
 from typing import Any
 
@@ -115,17 +116,32 @@ class ArenaClient:
     def models(self) -> list[dict]:
         return self.request("GET", "/v1/models")
 
-    def rollout(self, frames: dict[str, np.ndarray], actions: np.ndarray, joints=None, seed: int = 0,
-                steps: int | None = None, model: str | None = None) -> dict:
+    def rollout(
+        self,
+        frames: dict[str, np.ndarray],
+        actions: np.ndarray,
+        joints=None,
+        seed: int = 0,
+        steps: int | None = None,
+        model: str | None = None,
+    ) -> dict:
         body = {"frames": _images(frames, self.encoding), "actions": np.asarray(actions, np.float64), "seed": seed}
         body |= {k: v for k, v in (("joints", joints), ("steps", steps), ("model", model)) if v is not None}
         r = self.request("POST", "/v1/rollout", body)
         r["frames"] = _decode_frames(r["frames"])
         return r
 
-    def create_session(self, task: str | None = None, seed: int = 0, policy: str = "client",
-                       frames: dict[str, np.ndarray] | None = None, joints=None, instruction: str | None = None,
-                       model: str | None = None, steps: int | None = None) -> dict:
+    def create_session(
+        self,
+        task: str | None = None,
+        seed: int = 0,
+        policy: str = "client",
+        frames: dict[str, np.ndarray] | None = None,
+        joints=None,
+        instruction: str | None = None,
+        model: str | None = None,
+        steps: int | None = None,
+    ) -> dict:
         body: dict[str, Any] = {"seed": seed, "policy": policy}
         if task is not None:
             body["task"] = task
@@ -197,6 +213,10 @@ class HTTPEnvironment:
         self.embodiment = robots.get(info["embodiment"])
         self.cameras = list(info["cameras"])
         self.episode_ids: list[str | None] = []
+        # Sums over this environment's step requests: the client's wall time and the server's own report (world
+        # model dit_s / vae_s, round_s, MCAP log_s), so a benchmark can split a round into its parts.
+        self.timings: dict[str, float] = {"requests": 0.0, "client_s": 0.0}
+        self._lock = threading.Lock()
         self._sessions: list[str] = []
         self._specs: list = []
         self._pool = cf.ThreadPoolExecutor(max_workers=workers)
@@ -214,9 +234,37 @@ class HTTPEnvironment:
         self.episode_ids = [r["episode"] for r in replies]
         return [r["frames"] for r in replies]
 
-    def step(self, indices: list[int], chunks: list[np.ndarray]) -> list[dict[str, np.ndarray]]:
-        futs = [self._pool.submit(self.client.step, self._sessions[i], c) for i, c in zip(indices, chunks, strict=True)]
-        return [f.result()["frames"] for f in futs]
+    def step(
+        self, indices: list[int], chunks: list[np.ndarray], render: list[np.ndarray] | None = None
+    ) -> list[dict[str, np.ndarray]]:
+        """``render`` masks are honoured by asking only for the chunk's tail from its first wanted frame (the
+        service decodes every frame for its own episode log anyway) and dropping the rest here."""
+
+        def one(i: int, chunk: np.ndarray, mask: np.ndarray | None) -> dict[str, np.ndarray]:
+            t0 = time.perf_counter()
+            if mask is None:
+                reply = self.client.step(self._sessions[i], chunk)
+                self._account(reply["timings"], time.perf_counter() - t0)
+                return reply["frames"]
+            want = np.flatnonzero(mask)
+            tail = len(chunk) - int(want[0]) if len(want) else 0
+            reply = self.client.step(self._sessions[i], chunk, decode_last=tail or None)
+            self._account(reply["timings"], time.perf_counter() - t0)
+            frames = reply["frames"]
+            first = len(chunk) - tail
+            return {c: np.asarray(f)[want - first] if tail else np.asarray(f)[:0] for c, f in frames.items()}
+
+        masks = render if render is not None else [None] * len(chunks)
+        futs = [self._pool.submit(one, i, c, m) for i, c, m in zip(indices, chunks, masks, strict=True)]
+        return [f.result() for f in futs]
+
+    def _account(self, server: dict, client_s: float) -> None:
+        with self._lock:
+            self.timings["requests"] += 1
+            self.timings["client_s"] += client_s
+            for k, v in server.items():
+                if k.endswith("_s"):
+                    self.timings[k] = self.timings.get(k, 0.0) + float(v)
 
     def outcome(self, index: int) -> dict | None:
         return None

@@ -142,7 +142,11 @@ def add_pages(app: FastAPI, leaderboards: dict[str, Path], owner: Callable[[Requ
             raise error(404, f"camera {camera!r}: this episode has {ep.cameras}", "path.camera")
         if not 0 <= k <= len(ep.frames[camera]):
             raise error(404, f"frame {k}: the episode has frames 0…{len(ep.frames[camera])}", "path.k")
-        data = ep.initial_frames[camera] if k == 0 else ep.frames[camera][k - 1]
+        # A sparse log (frame_every > 1) has steps without an image: show the last image before it, as Foxglove does.
+        seq = [ep.initial_frames.get(camera)] + list(ep.frames[camera])
+        data = next((f for f in reversed(seq[: k + 1]) if f is not None), None)
+        if data is None:
+            raise error(404, f"frame {k}: no image logged at or before it", "path.k")
         return Response(
             data,
             media_type="image/png" if ep.image_format == "png" else "image/jpeg",

@@ -582,7 +582,9 @@ def create_app(
             "rounds": s.rounds,
             "timings": {**_timings(res), "round_s": t1 - t0, "log_s": t2 - t1},
         }
-        return await run_in_threadpool(_reply, request, payload, {c: f[-n:] for c, f in frames.items()}, s.image_format)
+        return await run_in_threadpool(
+            _reply, request, payload, {c: f[len(f) - n :] for c, f in frames.items()}, s.image_format
+        )
 
     async def _finish(s: _Session, label: str | None, status: str, failure: str | None = None) -> None:
         sessions.pop(s.id, None)

@@ -60,7 +60,8 @@ class EpisodeRecord:
     env: str  # "twin" or the world model's id
     instruction: str
     cameras: list[str]
-    frames: dict[str, list[np.ndarray]]  # camera → frames [H, W, 3], frame 0 is the initial observation
+    frames: dict[str, list[np.ndarray | None]]  # camera → [H, W, 3] per step, 0 = the initial observation;
+    # None where a frame was not rendered (run_episodes' frame_every)
     commands: list[np.ndarray] = field(default_factory=list)  # joint targets, one per executed step
     ee_poses: list[np.ndarray] = field(default_factory=list)  # [arms, 4, 4] FK of each command
     chunks: list[int] = field(default_factory=list)  # chunk sizes, in order
@@ -84,8 +85,12 @@ class Environment(Protocol):
         """Start the episodes; returns each one's first frame per camera."""
         ...
 
-    def step(self, indices: list[int], chunks: list[np.ndarray]) -> list[dict[str, np.ndarray]]:
-        """Execute ``chunks[k]`` in episode ``indices[k]``; returns per episode {camera: [len(chunk), H, W, 3]}."""
+    def step(
+        self, indices: list[int], chunks: list[np.ndarray], render: list[np.ndarray] | None = None
+    ) -> list[dict[str, np.ndarray]]:
+        """Execute ``chunks[k]`` in episode ``indices[k]``; returns per episode {camera: [n, H, W, 3]}: a frame for
+        every action (n = len(chunk)), or with ``render[k]`` (bool per action) only where it is True — what a
+        frame costs (a MuJoCo render, a VAE decode) is paid only for frames someone looks at."""
         ...
 
     def outcome(self, index: int) -> dict | None:
@@ -114,11 +119,20 @@ class TwinEnvironment:
         self._envs = [TwinEnv(s.task, self.config) for s in specs]
         return [env.reset(s.seed).images for env, s in zip(self._envs, specs, strict=True)]
 
-    def step(self, indices: list[int], chunks: list[np.ndarray]) -> list[dict[str, np.ndarray]]:
+    def step(
+        self, indices: list[int], chunks: list[np.ndarray], render: list[np.ndarray] | None = None
+    ) -> list[dict[str, np.ndarray]]:
         out = []
-        for i, chunk in zip(indices, chunks, strict=True):
-            obs = self._envs[i].step_chunk(chunk)
-            out.append({c: np.stack([o.images[c] for o in obs]) for c in self.cameras})
+        for k, (i, chunk) in enumerate(zip(indices, chunks, strict=True)):
+            obs = self._envs[i].step_chunk(chunk, render=None if render is None else render[k])
+            shots = [o.images for o in obs if o.images]
+            H, W = self.config.image_size
+            out.append(
+                {
+                    c: np.stack([im[c] for im in shots]) if shots else np.zeros((0, H, W, 3), np.uint8)
+                    for c in self.cameras
+                }
+            )
         return out
 
     def outcome(self, index: int) -> dict | None:
@@ -141,6 +155,7 @@ class WorldModelEnvironment:
         self.steps, self.sampler = steps, sampler
         self.twin = twin or TwinConfig(image_size=tuple(world_model.image_size), cameras=tuple(self.cameras))
         self._states: list = []
+        self.timings = {"dit_s": 0.0, "vae_s": 0.0}  # summed over every step, for benchmarks' time splits
 
     def reset(self, specs: list[EpisodeSpec]) -> list[dict[str, np.ndarray]]:
         firsts = []
@@ -150,8 +165,14 @@ class WorldModelEnvironment:
         self._states = self.wm.start(firsts, [START_JOINTS] * len(specs), [s.seed for s in specs])
         return firsts
 
-    def step(self, indices: list[int], chunks: list[np.ndarray]) -> list[dict[str, np.ndarray]]:
-        res = self.wm.step([self._states[i] for i in indices], chunks, steps=self.steps, sampler=self.sampler, fk=False)
+    def step(
+        self, indices: list[int], chunks: list[np.ndarray], render: list[np.ndarray] | None = None
+    ) -> list[dict[str, np.ndarray]]:
+        res = self.wm.step(
+            [self._states[i] for i in indices], chunks, steps=self.steps, sampler=self.sampler, fk=False, decode=render
+        )
+        for k in self.timings:
+            self.timings[k] += res[0].timings[k]
         return [{c: r.frames[:, v] for v, c in enumerate(self.cameras)} for r in res]
 
     def outcome(self, index: int) -> dict | None:
@@ -175,7 +196,7 @@ def _observation(policy: Policy, rec: EpisodeRecord, joints: np.ndarray) -> Poli
     H, W = spec.image_size
     for view in spec.views:
         if view in rec.frames:
-            hist = rec.frames[view][-spec.frames :]
+            hist = rec.frames[view][-spec.frames :]  # always rendered (see _render_mask)
             hist = [hist[0]] * (spec.frames - len(hist)) + hist  # repeat the first frame until history exists
             frames[view] = np.stack([_resize(f, (H, W)) for f in hist])
             mask[view] = True
@@ -195,18 +216,35 @@ def _check_chunk(chunk, emb: robots.Embodiment, horizon: int) -> np.ndarray:
         raise PolicyError(str(e)) from None
 
 
+def _render_mask(n: int, done: int, length: int, history: int, frame_every: int, keep: set[int]) -> np.ndarray:
+    """Which of a chunk's ``n`` frames (steps ``done+1 … done+n``) are rendered: every ``frame_every``-th step, the
+    last ``history`` of the chunk (what the policy sees next; by induction the last ``history`` frames of the
+    episode are then always there), the episode's last step, and the ``keep`` steps (a judge's)."""
+    steps = np.arange(done + 1, done + n + 1)
+    need = (steps % frame_every == 0) | (steps > done + n - history) | (steps == length)
+    return need | np.isin(steps, sorted(keep))
+
+
 def run_episodes(
     env: Environment,
     specs: list[EpisodeSpec],
     make_policy: Callable[[EpisodeSpec], Policy],
     timeout_s: float = 60.0,
     on_chunk: Callable[[int, EpisodeRecord, dict], None] | None = None,
+    frame_every: int = 1,
+    keep_steps: Callable[[EpisodeSpec, int], list[int]] | None = None,
 ) -> list[EpisodeRecord]:
     """Run every episode to its task's fixed length; returns their records in ``specs`` order.
 
     ``make_policy(spec)`` gives each episode its own policy instance (policies keep state between calls).
     ``on_chunk(index, record, frames)`` is called after every executed chunk (the episode logger hooks in here).
+    ``frame_every`` > 1 renders only every k-th frame plus the frames the policy will look at, the last one and
+    ``keep_steps(spec, length)`` (the frames a judge reads); ``record.frames`` holds ``None`` at the others. Nothing
+    the policy, the judge or the simulation sees changes (the world model's noise is drawn per round, not per
+    decoded frame), so results are identical to ``frame_every=1``; only time and the logs' frame rate differ.
     """
+    if frame_every < 1:
+        raise ValueError(f"frame_every must be ≥ 1 (1 = every frame), got {frame_every}")
     emb = env.embodiment
     first = env.reset(specs)
     records = [
@@ -215,6 +253,7 @@ def run_episodes(
     ]
     lengths = [get_task(s.task).episode_steps for s in specs]
     pols = [make_policy(s) for s in specs]
+    keeps = [set(keep_steps(s, n)) if keep_steps else set() for s, n in zip(specs, lengths, strict=True)]
     for pol, rec in zip(pols, records, strict=True):
         try:
             pol.reset(rec.instruction)
@@ -245,19 +284,31 @@ def run_episodes(
                     chunks.append(chunk[: lengths[i] - rec.steps])
             if not idx:
                 continue
+            masks = None
+            if frame_every > 1:
+                masks = [
+                    _render_mask(len(ch), records[i].steps, lengths[i], pols[i].spec.frames, frame_every, keeps[i])
+                    for i, ch in zip(idx, chunks, strict=True)
+                ]
             t0 = time.perf_counter()
-            frames = env.step(idx, chunks)
+            frames = env.step(idx, chunks, masks) if masks is not None else env.step(idx, chunks)
             dt = (time.perf_counter() - t0) / len(idx)
-            for i, chunk, fr in zip(idx, chunks, frames, strict=True):
+            for k, (i, chunk, fr) in enumerate(zip(idx, chunks, frames, strict=True)):
                 rec = records[i]
                 rec.timings["env_s"] += dt
                 rec.chunks.append(len(chunk))
                 poses = robots_fk(emb, chunk)
+                where = np.arange(len(chunk)) if masks is None else np.flatnonzero(masks[k])
+                for c in env.cameras:
+                    if len(fr[c]) != len(where):
+                        raise RuntimeError(f"{env.name} returned {len(fr[c])} {c} frames for {len(where)} asked")
+                slot = np.full(len(chunk), -1)
+                slot[where] = np.arange(len(where))
                 for t in range(len(chunk)):
                     rec.commands.append(chunk[t])
                     rec.ee_poses.append(poses[t])
                     for c in env.cameras:
-                        rec.frames[c].append(fr[c][t])
+                        rec.frames[c].append(fr[c][slot[t]] if slot[t] >= 0 else None)
                 joints[i] = chunk[-1].copy()
                 if on_chunk:
                     on_chunk(i, rec, fr)

@@ -201,6 +201,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
         out=args.out,
         model=args.model,
         steps=args.steps,
+        frame_every=args.frame_every,
         sampler=args.sampler,
         batch=args.batch,
         lerobot=args.lerobot,
@@ -527,6 +528,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sampler", default="ddim", help="world-model sampler (default ddim)")
     s.add_argument("--lerobot", action="store_true", help="also write the episodes as a LeRobot v3.0 dataset")
     s.add_argument("--batch", type=int, default=8, help="episodes stepped together (default 8)")
+    s.add_argument(
+        "--frame-every",
+        type=int,
+        default=1,
+        help="render/decode only every k-th frame (plus those the policy sees) — same results, faster, sparser "
+        "MCAP logs (default 1: every frame)",
+    )
     s.set_defaults(func=cmd_rollout)
 
     s = sub.add_parser(

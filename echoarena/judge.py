@@ -52,6 +52,15 @@ def frame_positions(n_frames: int, k: int) -> np.ndarray:
     return np.clip(np.round(np.linspace(1 / k, 1, k) * (n_frames - 1)).astype(int), 0, n_frames - 1)
 
 
+def _rendered_at(frames, i: int, camera: str) -> np.ndarray:
+    """Frame ``i``, or the last rendered one before it where the closed loop skipped frames (only an episode cut
+    short by a policy failure reaches this: the loop renders the frames ``steps_read`` names)."""
+    for k in range(i, -1, -1):
+        if frames[k] is not None:
+            return frames[k]
+    raise ValueError(f"frames[{camera!r}]: no rendered frame at or before {i}")
+
+
 class JudgeNet(ModelMixin, ConfigMixin):
     @register_to_config
     def __init__(
@@ -110,6 +119,11 @@ class FrameJudge:
     def threshold(self) -> float:
         return float(self.net.config.threshold)
 
+    def steps_read(self, spec, episode_steps: int) -> list[int]:
+        """The frame indices this judge reads of an episode of ``episode_steps`` actions (frame 0 = the first
+        observation): the closed loop renders them even when it skips others."""
+        return frame_positions(episode_steps + 1, self.net.config.num_frames).tolist()
+
     def _clip(self, frames: dict[str, list | np.ndarray], task: str) -> np.ndarray:
         if task not in self.tasks:
             raise ValueError(f"task {task!r}: this judge knows {self.tasks}")
@@ -121,7 +135,7 @@ class FrameJudge:
         H, W = self.net.config.image_size
         views = []
         for c in self.cameras:
-            v = np.stack([np.asarray(frames[c][i]) for i in pos])
+            v = np.stack([np.asarray(_rendered_at(frames[c], i, c)) for i in pos])
             if v.shape[1:] != (H, W, 3):
                 raise ValueError(f"frames[{c!r}] are {v.shape[1:]}; the judge reads {H}x{W} RGB")
             views.append(v)

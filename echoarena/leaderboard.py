@@ -63,6 +63,9 @@ class LeaderboardConfig:
     workers: int = max(1, (os.cpu_count() or 2))
     bootstrap: int = 2000
     mcap: bool = True
+    # Render (twin) / decode (world model) only every k-th frame plus those the policies and the judge read: the
+    # results are identical to 1 (see arena.run_episodes), the MCAP logs' images are at control rate / k.
+    frame_every: int = 3
 
     def __post_init__(self) -> None:
         from policies import registry
@@ -85,7 +88,7 @@ class LeaderboardConfig:
         ids = [w.id for w in self.world_models]
         if len(set(ids)) != len(ids) or "twin" in ids:
             raise ValueError(f"world_models: ids must be unique and not 'twin', got {ids}")
-        for name in ("episodes", "twin_episodes", "batch", "steps"):
+        for name in ("episodes", "twin_episodes", "batch", "steps", "frame_every"):
             if getattr(self, name) < (0 if name in ("episodes", "twin_episodes") else 1):
                 raise ValueError(f"{name} must be {'≥ 0' if 'episodes' in name else '≥ 1'}, got {getattr(self, name)}")
         if self.backend not in ("process", "ray", "inline"):
@@ -200,12 +203,17 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
         if ctx["mcap"]
         else None
     )
+    judge = None if twin else _judge(ctx["judge"])
     recs = run_episodes(
-        env, specs, lambda s: registry.make(s.policy, s.seed), on_chunk=recorder.on_chunk if recorder else None
+        env,
+        specs,
+        lambda s: registry.make(s.policy, s.seed),
+        on_chunk=recorder.on_chunk if recorder else None,
+        frame_every=ctx.get("frame_every", 1),
+        keep_steps=None if judge is None else judge.steps_read,
     )
     verdicts: list[dict | None] = [None] * len(recs)
-    if not twin:
-        judge = _judge(ctx["judge"])
+    if judge is not None:
         live = [i for i, r in enumerate(recs) if r.steps]
         for i, v in zip(live, judge.judge([(recs[i].frames, recs[i].spec.task) for i in live]), strict=True):
             verdicts[i] = v
@@ -361,6 +369,7 @@ def run_leaderboard(
         "sampler": cfg.sampler,
         "judge": cfg.judge,
         "mcap": cfg.mcap,
+        "frame_every": cfg.frame_every,
     }
     index = EpisodeIndex(out / "index.sqlite")
     total = sum(len(u["specs"]) for u in units)

@@ -76,11 +76,12 @@ class EpisodeRecorder:
     def on_chunk(self, index: int, rec: EpisodeRecord, frames: dict[str, np.ndarray]) -> None:
         """``run_episodes``' hook: append the chunk just executed as one durable round."""
         log = self.logs.get(index) or self._open(index, rec)
-        n = len(next(iter(frames.values())))
+        n = rec.chunks[-1]
         commands = np.stack(rec.commands[-n:])
         links = self.kin.link_poses(commands, check=False)
+        # rec.frames holds None for a frame that was not rendered (frame_every > 1): that step logs no image.
         log.write_round(
-            {c: np.asarray(frames[c][:n]) for c in rec.cameras}, commands, np.stack(rec.ee_poses[-n:]), links
+            {c: list(rec.frames[c][-n:]) for c in rec.cameras}, commands, np.stack(rec.ee_poses[-n:]), links
         )
 
     def finish(self, records: list[EpisodeRecord], judged: list[dict | None] | None = None) -> list[Path | None]:

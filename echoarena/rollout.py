@@ -38,6 +38,7 @@ class RolloutConfig:
     sampler: str = "ddim"
     batch: int = 8
     lerobot: bool = False
+    frame_every: int = 1  # > 1: render only every k-th frame (and what the policy sees); MCAP images get sparser
 
     def __post_init__(self) -> None:
         if self.env not in ("twin", "wm"):
@@ -46,6 +47,10 @@ class RolloutConfig:
             raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
         if self.batch < 1:
             raise ValueError(f"--batch must be at least 1, got {self.batch}")
+        if self.frame_every < 1:
+            raise ValueError(f"--frame-every must be at least 1 (1 = every frame), got {self.frame_every}")
+        if self.lerobot and self.frame_every != 1:
+            raise ValueError("--lerobot writes every frame of a dataset: use it with --frame-every 1")
         get_task(self.task)
         registry.make(self.policy)
 
@@ -101,7 +106,11 @@ def rollout(cfg: RolloutConfig):
     for b in range(0, len(specs), cfg.batch):
         recorder = EpisodeRecorder(out / "mcap", emb, configs={"rollout": asdict(cfg)})
         recs = run_episodes(
-            env, specs[b : b + cfg.batch], lambda s: registry.make(s.policy, s.seed), on_chunk=recorder.on_chunk
+            env,
+            specs[b : b + cfg.batch],
+            lambda s: registry.make(s.policy, s.seed),
+            on_chunk=recorder.on_chunk,
+            frame_every=cfg.frame_every,
         )
         paths = recorder.finish(recs)
         for rec, path in zip(recs, paths, strict=True):

@@ -357,11 +357,21 @@ class EpisodeLog:
         self._check_cameras("frames", frames)
         imgs = {}
         for cam in self._cameras:
-            arr = np.asarray(frames[cam])
-            if arr.ndim != 4 or arr.shape[0] != steps:
-                raise ValueError(f"frames[{cam!r}] must be [T={steps}, H, W, 3] like commands, got {list(arr.shape)}")
+            given = frames[cam]
+            if isinstance(given, (list, tuple)) and any(f is None for f in given):
+                # Sparse: a step whose frame was not rendered (``None``) logs no image; the others are checked.
+                if len(given) != steps:
+                    raise ValueError(f"frames[{cam!r}] must hold T={steps} entries like commands, got {len(given)}")
+                arr = [None if f is None else np.asarray(f) for f in given]
+            else:
+                arr = np.asarray(given)
+                if arr.ndim != 4 or arr.shape[0] != steps:
+                    raise ValueError(
+                        f"frames[{cam!r}] must be [T={steps}, H, W, 3] like commands, got {list(arr.shape)}"
+                    )
             for t in range(steps):
-                self._check_image(f"frames[{cam!r}][{t}]", cam, arr[t])
+                if arr[t] is not None:
+                    self._check_image(f"frames[{cam!r}][{t}]", cam, arr[t])
             imgs[cam] = arr
         ee = _as_float_array("ee_poses", ee_poses, "[T, arms, 4, 4]")
         if ee.ndim != 4 or ee.shape[0] != steps or ee.shape[2:] != (4, 4) or ee.shape[1] == 0:
@@ -454,6 +464,8 @@ class EpisodeLog:
     def _write_images(self, k: int, images: Mapping[str, bytes]) -> None:
         t = self._time(k)
         for cam in self._cameras:
+            if images[cam] is None:  # this step's frame was not rendered (a sparse log)
+                continue
             msg = CompressedImage(timestamp=_timestamp(t), frame_id=cam, data=images[cam], format=self._format)
             self._message(self._camera_channels[cam], t, msg.SerializeToString())
 
@@ -509,12 +521,18 @@ class EpisodeLog:
         link_poses: Mapping[str, np.ndarray] | None = None,
         timings: Mapping[str, float] | None = None,
     ) -> None:
-        """Log one round of T steps and make it durable; nothing is written if any argument is invalid."""
+        """Log one round of T steps and make it durable; nothing is written if any argument is invalid.
+
+        ``frames[cam]`` is ``[T, H, W, 3]``, or a list of T frames where ``None`` marks a step that was not
+        rendered (the closed loop's ``frame_every``): that step logs its joints and transforms but no image."""
         self._check_open()
         imgs, cmd, ee, links = self._check_round(frames, commands, ee_poses, link_poses)
         clean_timings = self._check_timings(timings)
         steps = cmd.shape[0]
-        encoded = {cam: [encode_image(imgs[cam][t], self._format) for t in range(steps)] for cam in self._cameras}
+        encoded = {
+            cam: [None if imgs[cam][t] is None else encode_image(imgs[cam][t], self._format) for t in range(steps)]
+            for cam in self._cameras
+        }
         self._write_round_encoded(encoded, cmd, ee, links, clean_timings)
 
     def _write_round_encoded(

@@ -209,6 +209,8 @@ def _check_images(content: EpisodeContent, problems: _Problems) -> None:
         frames = ([content.initial_frames[cam]] if cam in content.initial_frames else []) + content.frames[cam]
         sizes = set()
         for i, data in enumerate(frames):
+            if data is None:  # a step logged without an image (sparse log)
+                continue
             try:
                 with Image.open(io.BytesIO(data)) as img:
                     img.load()
@@ -225,11 +227,15 @@ def _check_steps(raw: RawScan, content: EpisodeContent, problems: _Problems) -> 
     split = split_messages(raw, header)
     n = content.steps
     want = [step_time_ns(content.start_ns, k, content.fps) for k in range(1, n + 1)]
-    topics = [JOINTS_TOPIC, TF_TOPIC] + [f"{CAMERA_TOPIC}{c}" for c in content.cameras]
-    for topic in topics:
+    for topic in (JOINTS_TOPIC, TF_TOPIC):
         times = [m.log_time for m in split.committed if m.topic == topic]
         if times != want:
             problems.add("steps", f"{topic}: {len(times)} messages for {n} steps, or not one per step time")
+    allowed = set(want)
+    for topic in (f"{CAMERA_TOPIC}{c}" for c in content.cameras):  # at most one image per step (sparse logs: fewer)
+        times = [m.log_time for m in split.committed if m.topic == topic]
+        if len(set(times)) != len(times) or not set(times) <= allowed or times != sorted(times):
+            problems.add("steps", f"{topic}: images not at distinct step times in order")
     for cam in content.cameras:
         if len(content.frames[cam]) != n:
             problems.add("steps", f"camera {cam} has {len(content.frames[cam])} frames for {n} commands")
@@ -296,10 +302,22 @@ def verify(path: str | Path) -> list[str]:
 # ---- export -------------------------------------------------------------------------------------------------
 
 
-def _camera_frames(content: EpisodeContent, cam: str) -> tuple[list[np.ndarray], int]:
-    """Decoded frames of a camera and the step number of the first (0 if the initial frame was logged)."""
-    first = [content.initial_frames[cam]] if cam in content.initial_frames else []
-    return first + content.frames[cam], 0 if first else 1
+def _camera_frames(content: EpisodeContent, cam: str) -> list[tuple[int, np.ndarray]]:
+    """(step, decoded frame) of every logged image of a camera; step 0 is the initial observation. A sparse log
+    (the closed loop's ``frame_every``) has steps without an image: they are simply absent here."""
+    pairs = [(0, content.initial_frames[cam])] if cam in content.initial_frames else []
+    return pairs + [(k + 1, f) for k, f in enumerate(content.frames[cam]) if f is not None]
+
+
+def _held(pairs: list[tuple[int, np.ndarray]], last_step: int) -> list[np.ndarray]:
+    """One frame per step from the first logged one to ``last_step``, a step without an image showing the last
+    image before it (as Foxglove does), so a video keeps the episode's clock."""
+    by_step = dict(pairs)
+    out, cur = [], None
+    for k in range(pairs[0][0], last_step + 1):
+        cur = by_step.get(k, cur)
+        out.append(cur)
+    return out
 
 
 def _even(rgb: np.ndarray) -> np.ndarray:
@@ -346,21 +364,21 @@ def export(path: str | Path, out_dir: str | Path, fmt: str = "mp4", frames: bool
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     for cam, target in targets.items():
-        images, first_step = _camera_frames(content, cam)
-        if not images:
+        pairs = _camera_frames(content, cam)
+        if not pairs:
             continue
-        (write_mp4 if fmt == "mp4" else write_gif)(target, images, content.fps)
+        (write_mp4 if fmt == "mp4" else write_gif)(target, _held(pairs, content.steps), content.fps)
         written.append(target)
         if frames:
-            written += _write_pngs(out / cam, images, first_step)
+            written += _write_pngs(out / cam, pairs)
     return written
 
 
-def _write_pngs(folder: Path, images: list[np.ndarray], first_step: int) -> list[Path]:
+def _write_pngs(folder: Path, pairs: list[tuple[int, np.ndarray]]) -> list[Path]:
     folder.mkdir(parents=True)
     paths = []
-    for i, rgb in enumerate(images):
-        p = folder / f"{first_step + i:05d}.png"
+    for step, rgb in pairs:
+        p = folder / f"{step:05d}.png"
         Image.fromarray(rgb).save(p)
         paths.append(p)
     return paths

@@ -90,7 +90,7 @@ class EpisodeContent:
     start_ns: int
     image_format: str
     initial_frames: dict[str, Any]  # camera → encoded bytes, or [H, W, 3] uint8 with decode=True
-    frames: dict[str, list[Any]]  # camera → one entry per step
+    frames: dict[str, list[Any]]  # camera → one entry per step (None: a step logged without an image)
     commands: np.ndarray  # [N, dof]
     ee_poses: np.ndarray  # [N, arms, 4, 4]
     link_poses: dict[str, np.ndarray]  # link → [N, 4, 4]
@@ -322,7 +322,10 @@ def _arrays(committed: list[RawMessage], header: _LogHeader, decode: bool) -> tu
     for m in committed:
         if m.topic.startswith(CAMERA_TOPIC):
             data = CompressedImage.FromString(m.data).data
-            frames.setdefault(m.topic[len(CAMERA_TOPIC) :], []).append(decode_image(data) if decode else data)
+            cam_frames = frames.setdefault(m.topic[len(CAMERA_TOPIC) :], [])
+            # A step's images precede its JointStates; a step without an image (sparse log) reads as None.
+            cam_frames.extend([None] * (len(commands) - len(cam_frames)))
+            cam_frames.append(decode_image(data) if decode else data)
         elif m.topic == JOINTS_TOPIC:
             commands.append([j.position for j in JointStates.FromString(m.data).joints])
         elif m.topic == TF_TOPIC:
@@ -330,6 +333,8 @@ def _arrays(committed: list[RawMessage], header: _LogHeader, decode: bool) -> tu
             ee_poses.append(np.stack([ee[i] for i in sorted(ee)]) if ee else np.zeros((0, 4, 4)))
             for name, pose in links.items():
                 link_poses.setdefault(name, []).append(pose)
+    for cam_frames in frames.values():
+        cam_frames.extend([None] * (len(commands) - len(cam_frames)))
     dof = len(header.joint_names)
     cmd = np.array(commands, dtype=np.float64).reshape(len(commands), dof)
     arms = ee_poses[0].shape[0] if ee_poses else 0

@@ -227,8 +227,11 @@ def test_malformed_requests_are_4xx_naming_the_field(service):
 
     conn = http.client.HTTPConnection("127.0.0.1", int(service.url.rsplit(":", 1)[1]), timeout=30)
     conn.putrequest("POST", "/v1/rollout")
-    for h, v in (("Content-Type", "application/json"), ("Content-Length", str(5 * 2**20)),
-                 ("Authorization", f"Bearer {key}")):
+    for h, v in (
+        ("Content-Type", "application/json"),
+        ("Content-Length", str(5 * 2**20)),
+        ("Authorization", f"Bearer {key}"),
+    ):
         conn.putheader(h, v)
     conn.endheaders()
     resp = conn.getresponse()
@@ -359,6 +362,8 @@ def test_a_server_killed_mid_episode_leaves_every_finished_round(tmp_path):
     assert content.rounds == 2 and len(content.commands) == 30
     out = subprocess.run(
         [sys.executable, "-m", "echoarena", "inspect", str(tmp_path / "recovered.mcap"), "--verify"],
-        env=env, capture_output=True, text=True,
+        env=env,
+        capture_output=True,
+        text=True,
     )
     assert out.returncode == 0, out.stdout + out.stderr

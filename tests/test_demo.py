@@ -17,8 +17,12 @@ pytestmark = pytest.mark.slow
 
 def test_demo_runs_the_main_job_in_miniature(tmp_path):
     out = tmp_path / "demo"
-    r = subprocess.run([sys.executable, "-m", "echoarena", "demo", "--out", str(out), "--episodes", "1"],
-                       capture_output=True, text=True, timeout=1200)
+    r = subprocess.run(
+        [sys.executable, "-m", "echoarena", "demo", "--out", str(out), "--episodes", "1"],
+        capture_output=True,
+        text=True,
+        timeout=1200,
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     for line in ("| servo-expert |", "report:", "MCAP files"):
         assert line in r.stdout, r.stdout
@@ -36,7 +40,8 @@ def test_demo_runs_the_main_job_in_miniature(tmp_path):
 
 def test_demo_refuses_a_folder_it_did_not_write(tmp_path):
     (tmp_path / "precious.txt").write_text("keep me")
-    r = subprocess.run([sys.executable, "-m", "echoarena", "demo", "--out", str(tmp_path)], capture_output=True,
-                       text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "echoarena", "demo", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 2 and "choose another --out" in r.stderr
     assert (tmp_path / "precious.txt").read_text() == "keep me"

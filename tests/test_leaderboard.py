@@ -29,8 +29,9 @@ def judge_dir(tmp_path_factory):
     data = root / "data"
     generate(GenerateConfig(tasks=("push_blue_target",), episodes=6, out=data, workers=1, seed=4242), progress=False)
     out = root / "judge"
-    r = train_judge(JudgeTrainConfig(data=[str(data)], val_data=[str(data)], out=str(out), steps=30, batch_size=8),
-                    progress=False)
+    r = train_judge(
+        JudgeTrainConfig(data=[str(data)], val_data=[str(data)], out=str(out), steps=30, batch_size=8), progress=False
+    )
     assert r["train_episodes"] == 6 and 0.5 <= r["metrics"]["threshold"] <= 0.99
     return out
 
@@ -49,8 +50,18 @@ def test_judge_verdicts_and_evaluation(judge_dir, tmp_path):
 
 
 def _cfg(judge_dir, **kw) -> LeaderboardConfig:
-    base = dict(name="tiny", policies=POLICIES, tasks=["push_blue_target"], episodes=2, twin_episodes=2,
-                seed=300, judge=str(judge_dir), backend="inline", bootstrap=50, batch=8)
+    base = dict(
+        name="tiny",
+        policies=POLICIES,
+        tasks=["push_blue_target"],
+        episodes=2,
+        twin_episodes=2,
+        seed=300,
+        judge=str(judge_dir),
+        backend="inline",
+        bootstrap=50,
+        batch=8,
+    )
     return LeaderboardConfig(**(base | kw))
 
 
@@ -127,8 +138,12 @@ def test_annotation_page_in_headless_chromium_overrides_the_judge(judge_dir, tmp
     store = tmp_path / "store"
     index = EpisodeIndex(store / "index.sqlite")
     key = index.create_key("annotator-1")
-    app = create_app({"joint": WorldModel.from_pretrained()}, ServiceConfig(store=str(store)), index=index,
-                     leaderboards={"tiny": out})
+    app = create_app(
+        {"joint": WorldModel.from_pretrained()},
+        ServiceConfig(store=str(store)),
+        index=index,
+        leaderboards={"tiny": out},
+    )
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -139,9 +154,18 @@ def test_annotation_page_in_headless_chromium_overrides_the_judge(judge_dir, tmp
         time.sleep(0.05)
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=_chromium(), args=[
-                "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-                "--disable-component-update", "--disable-sync"])
+            browser = p.chromium.launch(
+                executable_path=_chromium(),
+                args=[
+                    "--no-sandbox",
+                    "--disable-gpu",
+                    "--disable-quic",
+                    "--no-first-run",
+                    "--disable-background-networking",
+                    "--disable-component-update",
+                    "--disable-sync",
+                ],
+            )
             page = browser.new_page()
             page.goto(f"http://127.0.0.1:{port}/leaderboards/tiny/annotate")
             page.fill("#key", key)

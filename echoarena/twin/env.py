@@ -134,8 +134,9 @@ class TwinEnv:
         self._stages = Outcome(rubric=self.task.rubric)
         return self.observe()
 
-    def step(self, action: np.ndarray) -> Observation:
-        """Apply one action (7 joint targets + gripper value) for one control period and observe."""
+    def step(self, action: np.ndarray, render: bool = True) -> Observation:
+        """Apply one action (7 joint targets + gripper value) for one control period and observe (``render=False``:
+        no images, which is most of a step's cost; the physics and the outcome are the same)."""
         if self.seed is None:
             raise RuntimeError("call reset(seed) before step()")
         a = self.embodiment.check_actions(action, field_name="action")[0]
@@ -149,11 +150,14 @@ class TwinEnv:
         self._ctrl = target
         self.t += 1
         self._update_stages()
-        return self.observe()
+        return self.observe(render)
 
-    def step_chunk(self, actions: np.ndarray) -> list[Observation]:
+    def step_chunk(self, actions: np.ndarray, render: np.ndarray | None = None) -> list[Observation]:
+        """Step through ``actions`` [T, 8]; ``render`` (bool [T]) picks the steps that render images."""
         chunk = self.embodiment.check_actions(actions, field_name="actions")
-        return [self.step(a) for a in chunk]
+        if render is not None and len(render) != len(chunk):
+            raise ValueError(f"render: {len(render)} flags for {len(chunk)} actions")
+        return [self.step(a, True if render is None else bool(render[t])) for t, a in enumerate(chunk)]
 
     @property
     def done(self) -> bool:
@@ -174,8 +178,9 @@ class TwinEnv:
             out[cam] = self._renderer.render().copy()
         return out
 
-    def observe(self) -> Observation:
-        return Observation(self.render(), self.state(), self.task.instruction, self.t, {"outcome": self.outcome()})
+    def observe(self, render: bool = True) -> Observation:
+        images = self.render() if render else {}
+        return Observation(images, self.state(), self.task.instruction, self.t, {"outcome": self.outcome()})
 
     def object_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """Position and 3×3 rotation of an object's body in the robot base (= world) frame."""

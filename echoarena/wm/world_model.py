@@ -191,14 +191,21 @@ class WorldModel:
         sampler: str | SchedulerMixin = DEFAULT_SAMPLER,
         decode_last: int | None = None,
         fk: bool = True,
+        decode: list[np.ndarray] | None = None,
     ) -> list[RoundResult]:
         """Advance each episode by its joint chunk ``[H, A]`` (any H ≥ 1: rounds of 15, the last padded by holding
-        the final target and trimmed). Returns per episode the frames for its whole chunk (decoded: all, or only
-        the last ``decode_last``), its latents and the FK end-effector poses of the commanded joints."""
+        the final target and trimmed). Returns per episode the frames for its whole chunk (decoded: all, only the
+        last ``decode_last``, or where ``decode[b]`` (bool [H]) is True), its latents and the FK end-effector poses
+        of the commanded joints. Decoding is most of a round's cost on a CPU and does not touch the latents, so
+        what is not decoded changes nothing that follows."""
         import time
 
         if len(chunks) != len(states):
             raise ValueError(f"step: {len(chunks)} action chunks for {len(states)} episodes")
+        if decode is not None and (
+            len(decode) != len(chunks) or any(len(m) != len(c) for m, c in zip(decode, chunks, strict=False))
+        ):
+            raise ValueError("step: decode needs one bool mask per episode, as long as its chunk")
         emb = self.embodiment
         chunks = [emb.check_actions(c, f"actions[{i}]") for i, c in enumerate(chunks)]
         R = self.round_len
@@ -234,13 +241,17 @@ class WorldModel:
             H = len(chunks[b])
             lat = torch.cat(lat_out[b])[:H]
             st.joints = chunks[b][-1]
-            n = H if decode_last is None else min(decode_last, H)
+            if decode is not None:
+                pick = torch.from_numpy(np.flatnonzero(decode[b]))
+            else:
+                n = H if decode_last is None else min(decode_last, H)
+                pick = torch.arange(H - n, H)
             frames = None
-            if n > 0:
+            if len(pick) > 0 or decode is not None:
                 t0 = time.perf_counter()
-                V = lat.shape[1]
-                frames = self.codec.decode(lat[H - n :].reshape(n * V, *lat.shape[2:]))
-                frames = frames.reshape(n, V, *frames.shape[1:])
+                V, n = lat.shape[1], len(pick)
+                flat = self.codec.decode(lat[pick].reshape(n * V, *lat.shape[2:])) if n else None
+                frames = flat.reshape(n, V, *flat.shape[1:]) if n else np.zeros((0, V, *self.image_size, 3), np.uint8)
                 t_vae += time.perf_counter() - t0
             # (the closed loop computes its own FK for every environment alike and passes fk=False)
             poses = self.interface.kinematics.fk_all(chunks[b], check=False) if fk else None
