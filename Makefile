@@ -1,6 +1,6 @@
 # Two commands do all of the set-up on a fresh machine:
 #   make demo   - the main job on the embedded default (writes to out/demo and prints what it wrote)
-#   make test   - the whole test suite
+#   make test   - the whole test suite (it also installs the optional LeRobot adapter's packages)
 # Both create .venv on first use and install only what is missing: torch 2.13.0 first (so this machine's CPU wheel
 # is used and the project's torch range pulls nothing bigger), then the project with its test extras.
 
@@ -19,12 +19,19 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --disable-pip-version-check -q -e '.[test]'
 	@touch $(STAMP)
 
+# The optional LeRobot adapter's packages (tests/test_lerobot_policy.py): LeRobot pins an older torch, so it is not a
+# plain extra; the script installs it without replacing anything (see its header).
+LEROBOT_STAMP := $(VENV)/.echoarena-lerobot-installed
+$(LEROBOT_STAMP): $(STAMP) scripts/install-lerobot.sh
+	bash scripts/install-lerobot.sh $(PY)
+	@touch $(LEROBOT_STAMP)
+
 setup: $(STAMP)
 
 demo: $(STAMP)
 	$(PY) -m echoarena demo --out out/demo
 
-test: $(STAMP)
+test: $(STAMP) $(LEROBOT_STAMP)
 	$(PY) -m pytest -q
 
 lint: $(STAMP)
