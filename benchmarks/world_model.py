@@ -101,16 +101,23 @@ def _measure(args) -> str:
         "",
         "### DiT forward",
         "",
-        "| batch | median ms | GFLOP/s | share of fp32 2048³ ceiling |",
-        "|---|---|---|---|",
+        "fp32 eager (the default), fp32 `torch.compile` (`WorldModel.compile()`, inductor; compile time not "
+        "included: it is paid once per batch size), and eager under bf16 autocast (for reference: not used, its "
+        "effect on fidelity is not measured here).",
+        "",
+        "| batch | mode | median ms | GFLOP/s | share of fp32 2048³ ceiling |",
+        "|---|---|---|---|---|",
     ]
+    compiled = torch.compile(dit, dynamic=False)
     for B in (1, 4, 16):
         x = torch.randn(B, cfg.num_frames, cfg.num_views, cfg.in_channels, cfg.latent_height, cfg.latent_width)
         a, t = torch.randn(B, cfg.num_frames - 1, cfg.action_dim), torch.full((B,), 500)
-        with torch.no_grad():
-            med = _median_time(lambda x=x, a=a, t=t: dit(x, t, a), args.repeats)
-        gf = dit.flops_per_sample() * B / med / 1e9
-        lines.append(f"| {B} | {med * 1e3:.0f} | {gf:.1f} | {gf / fp32_peak:.0%} |")
+        for mode in ("fp32 eager", "fp32 compiled", "bf16 autocast eager"):
+            fn = compiled if mode == "fp32 compiled" else dit
+            with torch.inference_mode(), torch.autocast("cpu", torch.bfloat16, enabled=mode.startswith("bf16")):
+                med = _median_time(lambda x=x, a=a, t=t, fn=fn: fn(x, t, a), args.repeats)
+            gf = dit.flops_per_sample() * B / med / 1e9
+            lines.append(f"| {B} | {mode} | {med * 1e3:.0f} | {gf:.1f} | {gf / fp32_peak:.0%} |")
 
     ds = LeRobotV3Dataset(args.data)
     ep = next(e for e in range(len(ds)) if int(ds.episodes[e]["length"]) >= 16)

@@ -66,6 +66,7 @@ class LeaderboardConfig:
     # Render (twin) / decode (world model) only every k-th frame plus those the policies and the judge read: the
     # results are identical to 1 (see arena.run_episodes), the MCAP logs' images are at control rate / k.
     frame_every: int = 3
+    compile: bool = False  # torch.compile the DiT in each worker (~1 min once, then 1.4× faster forwards on a CPU)
 
     def __post_init__(self) -> None:
         from policies import registry
@@ -155,7 +156,7 @@ def plan(cfg: LeaderboardConfig, done: set[tuple]) -> list[dict]:
 _CACHE: dict[str, object] = {}
 
 
-def _world_env(entry: dict, steps: int, sampler: str):
+def _world_env(entry: dict, steps: int, sampler: str, compile_dit: bool = False):
     from echoarena.arena import WorldModelEnvironment
 
     key = f"wm:{entry['id']}"
@@ -170,7 +171,8 @@ def _world_env(entry: dict, steps: int, sampler: str):
         else:
             from echoarena.wm.world_model import WorldModel
 
-            _CACHE[key] = WorldModelEnvironment(WorldModel.from_pretrained(entry.get("path")), steps, sampler)
+            wm = WorldModel.from_pretrained(entry.get("path"))
+            _CACHE[key] = WorldModelEnvironment(wm.compile() if compile_dit else wm, steps, sampler)
     return _CACHE[key]
 
 
@@ -192,7 +194,7 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
     t0 = time.perf_counter()
     specs = [EpisodeSpec(task, seed, policy) for policy, task, seed in unit["specs"]]
     twin = unit["env"] == "twin"
-    env = TwinEnvironment() if twin else _world_env(unit["wm"], ctx["steps"], ctx["sampler"])
+    env = TwinEnvironment() if twin else _world_env(unit["wm"], ctx["steps"], ctx["sampler"], ctx.get("compile", False))
     recorder = (
         EpisodeRecorder(
             Path(ctx["out"]) / "mcap",
@@ -370,6 +372,7 @@ def run_leaderboard(
         "judge": cfg.judge,
         "mcap": cfg.mcap,
         "frame_every": cfg.frame_every,
+        "compile": cfg.compile,
     }
     index = EpisodeIndex(out / "index.sqlite")
     total = sum(len(u["specs"]) for u in units)

@@ -90,6 +90,17 @@ class WorldModel:
         self.train_scheduler = dict(train_scheduler)
         self.round_len = int(meta["num_frames"]) - 1
         self.residual = bool(meta.get("objective", {}).get("residual", False))
+        self._forward = self.dit  # the DiT call the sampler makes; compile() swaps in a compiled one
+
+    def compile(self) -> WorldModel:
+        """Compile the DiT forward with ``torch.compile`` (inductor; a C++ compiler must be installed): on this 2-core
+        CPU 1.4× faster at batch 16 (BENCHMARKS.md), for ~45 s of compiling at the first call and ~20 s at each new
+        batch size. Worth it for a long leaderboard, not for a few rounds. Outputs equal eager ones to ~1e-5."""
+        import torch._dynamo
+
+        torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 32)
+        self._forward = torch.compile(self.dit, dynamic=False)
+        return self
 
     @classmethod
     def from_pretrained(
@@ -176,7 +187,7 @@ class WorldModel:
         x[:, 0] = cond
         a = features.to(dtype)
         for t in sched.timesteps:
-            eps = self.dit(x, t.reshape(1).expand(B), a)
+            eps = self._forward(x, t.reshape(1).expand(B), a)
             # Ancestral (DDPM) steps draw fresh noise: from each episode's own generator, one per batch row.
             x = sched.step(eps, t, x, generator=generators if isinstance(sched, DDPMScheduler) else None).prev_sample
             x[:, 0] = cond  # re-impose the clean conditioning frame after every step
