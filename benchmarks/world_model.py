@@ -112,6 +112,10 @@ def _measure(args) -> str:
     for B in (1, 4, 16):
         x = torch.randn(B, cfg.num_frames, cfg.num_views, cfg.in_channels, cfg.latent_height, cfg.latent_width)
         a, t = torch.randn(B, cfg.num_frames - 1, cfg.action_dim), torch.full((B,), 500)
+        with torch.inference_mode():
+            err = (compiled(x, t, a) - dit(x, t, a)).abs().max().item()
+        if err > 1e-3:
+            raise RuntimeError(f"compiled DiT differs from eager by {err:.2e} at batch {B}")
         for mode in ("fp32 eager", "fp32 compiled", "bf16 autocast eager"):
             fn = compiled if mode == "fp32 compiled" else dit
             with torch.inference_mode(), torch.autocast("cpu", torch.bfloat16, enabled=mode.startswith("bf16")):
