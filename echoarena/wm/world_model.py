@@ -30,8 +30,9 @@ from echoarena.wm.vae import FrameCodec
 __all__ = ["WorldModel", "EpisodeState", "RoundResult", "make_sampler", "SAMPLERS", "default_model_path"]
 
 SAMPLERS = ("ddim", "dpmsolver++", "ddpm")
-# The defaults everywhere (rollouts, the service, fidelity): the shipped twin model's best PSNR was with one DDIM
-# step (its card: 20.7 dB at step 15 vs 18.5 dB with 10 steps); BENCHMARKS.md has the sweep over step counts.
+# The defaults everywhere (rollouts, the service, fidelity): one DDIM step gave the first twin model its best PSNR
+# (20.7 dB at step 15 vs 18.5 dB with 10 steps); `python -m benchmarks.world_model` sweeps the step counts for the
+# shipped model (BENCHMARKS.md).
 DEFAULT_SAMPLER = "ddim"
 DEFAULT_STEPS = 1
 
