@@ -123,10 +123,10 @@ class TwinEnvironment:
         self, indices: list[int], chunks: list[np.ndarray], render: list[np.ndarray] | None = None
     ) -> list[dict[str, np.ndarray]]:
         out = []
+        H, W = self.config.image_size
         for k, (i, chunk) in enumerate(zip(indices, chunks, strict=True)):
             obs = self._envs[i].step_chunk(chunk, render=None if render is None else render[k])
             shots = [o.images for o in obs if o.images]
-            H, W = self.config.image_size
             out.append(
                 {
                     c: np.stack([im[c] for im in shots]) if shots else np.zeros((0, H, W, 3), np.uint8)
