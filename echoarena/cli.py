@@ -147,6 +147,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         lr=args.lr,
         seed=args.seed,
+        object_weight=args.object_weight,
         ckpt_every=args.ckpt_every,
         val_every=args.ckpt_every,
         cache=args.cache,
@@ -478,6 +479,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--batch-size", type=int, help="clips per step (default: the preset's)")
     s.add_argument("--lr", type=float, help="learning rate (default: the preset's for the stage)")
     s.add_argument("--seed", type=int, help="seed (default 3407)")
+    s.add_argument(
+        "--object-weight",
+        type=float,
+        help="extra loss weight on latent cells that hold a task object (default: the preset's; 0: plain MSE)",
+    )
     s.add_argument("--ckpt-every", type=int, default=200, help="checkpoint and validate every N steps (default 200)")
     s.add_argument("--max-minutes", type=float, help="stop cleanly after this many minutes (resume later)")
     s.add_argument("--cache", help="latent cache folder (default ~/.cache/echoarena/latents or $ECHOARENA_CACHE)")

@@ -147,6 +147,61 @@ def test_training_resumes_exactly(tiny):
         train(_cfg(tiny, root / "split", steps=6, lr=1e-2), progress=False)
 
 
+def test_latent_object_mask_marks_the_cells_under_a_cube():
+    from echoarena.wm.latents import latent_object_mask
+
+    frames = np.full((2, 32, 32, 3), (200, 160, 110), np.uint8)  # tan table, no object colour
+    frames[1, 9:14, 17:22] = (220, 20, 20)  # a red cube: rows 9–13, columns 17–21, all inside latent cell (1, 2)
+    m = latent_object_mask(frames, 8)
+    assert m.shape == (2, 4, 4) and m.dtype == torch.bool
+    assert not m[0].any()
+    assert {tuple(ij) for ij in torch.nonzero(m[1]).tolist()} == {(1, 2)}
+
+
+def test_latent_cache_holds_object_masks_and_upgrades_old_files(tiny, tmp_path):
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+    from echoarena.wm.latents import encode_dataset, latent_object_mask
+    from echoarena.wm.vae import FrameCodec
+
+    codec = FrameCodec.from_pretrained(tiny["vae"])
+    ds = encode_dataset(tiny["data"], codec, cache=tmp_path, progress=False)
+    raw = LeRobotV3Dataset(tiny["data"])
+    for e in ds.episodes:
+        want = torch.stack([latent_object_mask(raw.video(e.index, c), 8) for c in ds.cameras], 1)
+        assert e.objects.shape == e.latents.shape[:2] + e.latents.shape[3:]
+        assert torch.equal(e.objects, want)
+    assert any(e.objects.any() for e in ds.episodes)  # the blue cube or the target shows somewhere
+    (path,) = tmp_path.glob("*.pt")  # a cache written before the masks existed: they are added, latents kept
+    blob = torch.load(path, weights_only=False)
+    for e in blob["episodes"]:
+        del e["objects"]
+    torch.save(blob, path)
+    again = encode_dataset(tiny["data"], codec, cache=tmp_path, progress=False)
+    for a, b in zip(ds.episodes, again.episodes, strict=True):
+        assert torch.equal(a.objects, b.objects) and torch.equal(a.latents, b.latents)
+    assert "objects" in torch.load(path, weights_only=False)["episodes"][0]
+
+
+def test_object_weighted_loss_is_a_setting_of_the_run(tiny):
+    root = tiny["root"]
+    plain = train(_cfg(tiny, root / "ow0", steps=2), progress=False)
+    weighted = train(_cfg(tiny, root / "ow5", steps=2, object_weight=5.0), progress=False)
+    assert weighted["loss"] != plain["loss"]  # same seed, clips and noise: only the weighting differs
+    meta = json.loads((root / "ow5" / "model" / "echoarena.json").read_text())
+    assert meta["objective"]["object_weight"] == 5.0 and meta["train"]["config"]["object_weight"] == 5.0
+    assert "object-weighted loss (×6" in (root / "ow5" / "model" / "README.md").read_text()
+    with pytest.raises(ValueError, match="different settings.*object_weight"):
+        train(_cfg(tiny, root / "ow5", steps=4), progress=False)
+    # A run from before the setting (no object_weight in its config) resumes as the plain loss it used.
+    cfg_path = root / "ow0" / "config.json"
+    old = json.loads(cfg_path.read_text())
+    del old["object_weight"]
+    cfg_path.write_text(json.dumps(old))
+    assert train(_cfg(tiny, root / "ow0", steps=4), progress=False)["step"] == 4
+    with pytest.raises(ValueError, match="--object-weight -1: must be a finite number ≥ 0"):
+        train(_cfg(tiny, root / "ow-bad", steps=2, object_weight=-1.0), progress=False)
+
+
 def test_world_model_rounds_are_deterministic_and_batch_independent(tiny):
     run = tiny["root"] / "straight"
     if not (run / "model").is_dir():

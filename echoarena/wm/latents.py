@@ -1,8 +1,9 @@
 """Latent cache: every frame of a dataset encoded once by the VAE, so DiT training never touches pixels.
 
-A cache file holds, per episode, the scaled latent means ``[T, V, C, h, w]`` (fp16), the actions, the measured state
-and the task. Its name is a hash of the dataset's identity (path, episode count, frame count) and of the VAE's
-weights, so a new VAE or a grown dataset gets a new file and a stale one is never read by mistake.
+A cache file holds, per episode, the scaled latent means ``[T, V, C, h, w]`` (fp16), the task objects' footprint on
+the latent grid ``[T, V, h, w]`` (for the DiT's object-weighted loss), the actions, the measured state and the task.
+Its name is a hash of the dataset's identity (path, episode count, frame count) and of the VAE's weights, so a new
+VAE or a grown dataset gets a new file and a stale one is never read by mistake.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from tqdm import tqdm
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
 from echoarena.wm.vae import FrameCodec
 
-__all__ = ["LatentEpisode", "LatentDataset", "cache_dir", "encode_dataset"]
+__all__ = ["LatentEpisode", "LatentDataset", "cache_dir", "encode_dataset", "latent_object_mask"]
 
 
 def cache_dir() -> Path:
@@ -34,6 +35,16 @@ class LatentEpisode:
     state: np.ndarray  # float32 [T, A]
     task: str
     index: int
+    objects: torch.Tensor | None = None  # bool [T, V, h, w]: latent cells that hold task-object pixels
+
+
+def latent_object_mask(frames: np.ndarray, factor: int) -> torch.Tensor:
+    """uint8 frames [T, H, W, 3] → bool [T, H/factor, W/factor]: a latent cell is marked if any of its pixels shows a
+    task object (a cube is 4–8 px wide, so it lands in one or two cells of the twin's 12×12 grid)."""
+    from echoarena.wm.metrics_image import object_mask
+
+    m = torch.from_numpy(object_mask(frames)).float()[:, None]
+    return torch.nn.functional.max_pool2d(m, factor, stride=factor)[:, 0].bool()
 
 
 def _vae_fingerprint(codec: FrameCodec) -> str:
@@ -77,19 +88,30 @@ def encode_dataset(
     robot = ds.info.get("robot_type", "")
     if path.is_file():
         blob = torch.load(path, weights_only=False)
-        return LatentDataset([LatentEpisode(**e) for e in blob["episodes"]], cams, robot, str(root))
+        episodes = [LatentEpisode(**e) for e in blob["episodes"]]
+        if any(e.objects is None for e in episodes):  # a cache from before the object masks: add them once
+            for e in tqdm(episodes, desc=f"objects {Path(root).name}", disable=not progress, dynamic_ncols=True):
+                e.objects = torch.stack([latent_object_mask(ds.video(e.index, c), codec.downsample) for c in cams], 1)
+            _save(path, episodes)
+        return LatentDataset(episodes, cams, robot, str(root))
     episodes = []
     for e in tqdm(range(len(ds)), desc=f"encode {Path(root).name}", disable=not progress, dynamic_ncols=True):
         arrays = ds.arrays(e)
-        lat = torch.stack([codec.encode(ds.video(e, c)) for c in cams], dim=1).to(torch.float16)
+        videos = [ds.video(e, c) for c in cams]
+        lat = torch.stack([codec.encode(v) for v in videos], dim=1).to(torch.float16)
+        objects = torch.stack([latent_object_mask(v, codec.downsample) for v in videos], dim=1)
         a, s = arrays["action"].astype(np.float32), arrays["observation.state"].astype(np.float32)
         for name, v in (("action", a), ("observation.state", s)):
             if not np.isfinite(v).all():
                 t = int(np.argwhere(~np.isfinite(v))[0][0])
                 raise ValueError(f"--data {root}: episode {e} has a non-finite {name} at frame {t}; regenerate it")
-        episodes.append(LatentEpisode(lat, a, s, ds.episodes[e]["tasks"][0], e))
-    cache.mkdir(parents=True, exist_ok=True)
+        episodes.append(LatentEpisode(lat, a, s, ds.episodes[e]["tasks"][0], e, objects))
+    _save(path, episodes)
+    return LatentDataset(episodes, cams, robot, str(root))
+
+
+def _save(path: Path, episodes: list[LatentEpisode]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
     torch.save({"episodes": [e.__dict__ for e in episodes]}, tmp)
     tmp.replace(path)
-    return LatentDataset(episodes, cams, robot, str(root))

@@ -53,6 +53,19 @@ def ssim(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
 OBJECTS = ("red_cube", "yellow_cube", "green_cube", "blue_cube", "target")
 
 
+def object_mask(frames: np.ndarray) -> np.ndarray:
+    """Where any task object shows: the union of the objects' colour masks. uint8 [..., H, W, 3] → bool [..., H, W].
+
+    The one segmentation that the VAE's and the DiT's object-weighted losses and :func:`object_iou` share.
+    """
+    from policies.vision import colour_mask
+
+    m = np.zeros(frames.shape[:-1], bool)
+    for name in OBJECTS:
+        m |= colour_mask(frames, name)
+    return m
+
+
 def object_iou(pred: np.ndarray, target: np.ndarray, min_pixels: int = 4) -> np.ndarray:
     """Do the task's objects appear where they are? Mean IoU of each object's colour mask (the same segmentation
     the reference policies use) between prediction and ground truth, over the objects visible in the ground truth.

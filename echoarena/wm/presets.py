@@ -40,6 +40,9 @@ class Preset:
     vae_downsample: int = 8
     prediction_type: str = "epsilon"  # IRASim's; "v_prediction" keeps early x0 estimates sane on a short budget
     residual: bool = False  # diffuse frames as differences from the conditioning latent (what moves, not the scene)
+    # Extra loss weight on latent cells that hold a task object (in the target frame or the conditioning frame, so
+    # both where an object goes and where it was count). 0 is the paper's plain MSE.
+    object_weight: float = 0.0
 
     @property
     def latent_size(self) -> tuple[int, int]:

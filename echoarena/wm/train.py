@@ -69,6 +69,7 @@ class TrainConfig:
     batch_size: int | None = None
     lr: float | None = None
     seed: int | None = None
+    object_weight: float | None = None  # default: the preset's
     ckpt_every: int = 200
     val_every: int = 200
     val_clips: int = 32
@@ -91,6 +92,7 @@ class TrainConfig:
             batch_size=self.batch_size or p.batch_size,
             lr=lr,
             seed=p.seed if self.seed is None else self.seed,
+            object_weight=p.object_weight if self.object_weight is None else float(self.object_weight),
             embodiment=self.embodiment or p.embodiment,
             data=[str(Path(x).resolve()) for x in self.data],
             val_data=[str(Path(x).resolve()) for x in self.val_data],
@@ -98,6 +100,8 @@ class TrainConfig:
             init=str(Path(self.init).resolve()) if self.init else None,
             objective={"prediction_type": p.prediction_type, "residual": p.residual},
         )
+        if d["object_weight"] < 0 or not np.isfinite(d["object_weight"]):
+            raise ValueError(f"--object-weight {d['object_weight']:g}: must be a finite number ≥ 0 (0 = plain MSE)")
         if d["embodiment"] is None:
             raise ValueError(f"--embodiment is required with the {p.name} preset (a registry name or URDF)")
         return d
@@ -132,17 +136,23 @@ class _ClipBank:
     def __len__(self) -> int:
         return int(self.cum[-1])
 
-    def clip(self, i: int) -> tuple[torch.Tensor, np.ndarray]:
+    def clip(self, i: int) -> tuple[torch.Tensor, np.ndarray, torch.Tensor]:
         k = int(np.searchsorted(self.cum, i, side="right"))
         s = int(i - (self.cum[k - 1] if k else 0))
         e = self.eps[k]
         lat = e.latents[s : s + self.L].float()
         raw = self.it.raw_features(e.actions[s : s + self.L - 1], e.state[s], check=False)
-        return lat, raw
+        if e.objects is not None:
+            obj = e.objects[s : s + self.L]
+        else:
+            obj = torch.zeros(lat.shape[:2] + lat.shape[3:], dtype=torch.bool)
+        return lat, raw, obj
 
-    def batch(self, idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        lats, feats = zip(*(self.clip(int(i)) for i in idx), strict=True)
-        return torch.stack(lats), torch.from_numpy(np.stack([self.it.normalize(f) for f in feats]))
+    def batch(self, idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Latents [B, T, V, C, h, w], normalised features [B, T-1, D], object cells bool [B, T, V, h, w]."""
+        lats, feats, objs = zip(*(self.clip(int(i)) for i in idx), strict=True)
+        feats = torch.from_numpy(np.stack([self.it.normalize(f) for f in feats]))
+        return torch.stack(lats), feats, torch.stack(objs)
 
 
 def _check_data(ds: LatentDataset, preset: Preset, emb: robots.Embodiment, codec: FrameCodec) -> None:
@@ -235,7 +245,12 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
         f"- Seed {cfg['seed']}, {meta['train']['step']}/{cfg['steps']} steps of batch {cfg['batch_size']}, "
         f"lr {cfg['lr']:g}, grad clip {meta['train']['grad_clip']}, EMA {meta['train']['ema_decay']}",
         f"- Objective: DDPM, {meta['objective']['prediction_type']}"
-        + (", residual frames (differences from the conditioning latent)" if meta["objective"]["residual"] else ""),
+        + (", residual frames (differences from the conditioning latent)" if meta["objective"]["residual"] else "")
+        + (
+            f", object-weighted loss (×{1 + meta['objective']['object_weight']:g} on latent cells with a task object)"
+            if meta["objective"].get("object_weight")
+            else ""
+        ),
         f"- Wall time {meta['train']['minutes']:.1f} min on {meta['train']['machine']}",
         "",
         "## Metrics",
@@ -272,7 +287,8 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     ckpt = run / "checkpoint"
     if cfg_path.is_file() and ckpt.is_dir():
         old = json.loads(cfg_path.read_text())
-        diff = {k for k in rc if k != "steps" and old.get(k) != rc[k]}
+        legacy = {"object_weight": 0.0}  # settings added later: what a run from before them used
+        diff = {k for k in rc if k != "steps" and old.get(k, legacy.get(k)) != rc[k]}
         if diff:
             raise ValueError(
                 f"--out {run} holds a run with different settings ({', '.join(sorted(diff))}); "
@@ -358,13 +374,13 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     val = None
     if val_bank:
         vr = np.random.default_rng(12345)
-        vx, va = val_bank.batch(vr.integers(len(val_bank), size=cfg.val_clips))
+        vx, va, vo = val_bank.batch(vr.integers(len(val_bank), size=cfg.val_clips))
         vg = torch.Generator().manual_seed(12345)
         vt = torch.randint(0, 1000, (len(vx),), generator=vg)
         vn = torch.randn(vx.shape, generator=vg)
-        val = (vx, va, vt, vn)
+        val = (vx, va, vo, vt, vn)
 
-    def loss_on(x0, a, t, noise, net) -> torch.Tensor:
+    def loss_on(x0, a, obj, t, noise, net) -> torch.Tensor:
         z = x0.clone()
         if preset.residual:  # predicted frames as differences from the conditioning frame
             z[:, 1:] = x0[:, 1:] - x0[:, :1]
@@ -372,7 +388,14 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         zt[:, 0] = x0[:, 0]  # the conditioning frame stays clean
         pred = net(zt, t, a)
         target = noise if preset.prediction_type == "epsilon" else sched.get_velocity(z, noise, t)
-        return F.mse_loss(pred[:, 1:], target[:, 1:])
+        if rc["object_weight"] <= 0:
+            return F.mse_loss(pred[:, 1:], target[:, 1:])
+        # A cube covers one or two of the 144 cells of a 12×12 latent view: with a plain mean the DiT can smear it
+        # away at almost no cost. Weight the cells where an object is (target frame) or was (conditioning frame).
+        where = (obj[:, 1:] | obj[:, :1]).unsqueeze(3).float()  # [B, T-1, V, 1, h, w]
+        w = 1.0 + rc["object_weight"] * where
+        err = (pred[:, 1:] - target[:, 1:]) ** 2
+        return (w * err).sum() / (w.sum() * err.shape[3])
 
     @torch.no_grad()
     def val_loss() -> float | None:
@@ -382,9 +405,9 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         ema.copy_to(model.parameters())
         model.eval()
         try:
-            vx, va, vt, vn = val
+            vx, va, vo, vt, vn = val
             losses = [
-                float(loss_on(vx[i : i + 8], va[i : i + 8], vt[i : i + 8], vn[i : i + 8], model))
+                float(loss_on(vx[i : i + 8], va[i : i + 8], vo[i : i + 8], vt[i : i + 8], vn[i : i + 8], model))
                 for i in range(0, len(vx), 8)
             ]
         finally:
@@ -400,7 +423,11 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         "image_size": list(preset.image_size),
         "num_frames": L,
         "interface": interface.to_dict(),
-        "objective": {"prediction_type": preset.prediction_type, "residual": preset.residual},
+        "objective": {
+            "prediction_type": preset.prediction_type,
+            "residual": preset.residual,
+            "object_weight": rc["object_weight"],
+        },
         "control_hz": emb.control_hz,
         "train": {},
     }
@@ -448,10 +475,10 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     loss_avg = None
     with log_path.open("a") as log:
         while step < total:
-            x0, a = bank.batch(rng.integers(len(bank), size=rc["batch_size"]))
+            x0, a, obj = bank.batch(rng.integers(len(bank), size=rc["batch_size"]))
             t = torch.randint(0, sched.config.num_train_timesteps, (len(x0),), generator=gen)
             noise = torch.randn(x0.shape, generator=gen)
-            loss = loss_on(x0, a, t, noise, model)
+            loss = loss_on(x0, a, obj, t, noise, model)
             if not torch.isfinite(loss):
                 raise RuntimeError(f"loss became {float(loss)} at step {step}; lower --lr (now {rc['lr']:g})")
             opt.zero_grad(set_to_none=True)

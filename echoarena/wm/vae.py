@@ -131,13 +131,10 @@ class TwinVAEConfig:
 
 def _object_weights(x: torch.Tensor, weight: float) -> torch.Tensor:
     """Per-pixel loss weights [B, 1, H, W]: 1 + ``weight`` on (dilated) task-object pixels of the target frames."""
-    from echoarena.wm.metrics_image import OBJECTS
-    from policies.vision import colour_mask
+    from echoarena.wm.metrics_image import object_mask
 
     img = ((x.detach().permute(0, 2, 3, 1) + 1) * 127.5).clamp(0, 255).round().to(torch.uint8).numpy()
-    m = np.zeros(img.shape[:3], bool)
-    for name in OBJECTS:
-        m |= colour_mask(img, name)
+    m = object_mask(img)
     mask = F.max_pool2d(torch.from_numpy(m).float()[:, None], 3, stride=1, padding=1)
     return 1.0 + weight * mask
 
