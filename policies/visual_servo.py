@@ -108,8 +108,10 @@ class VisualServoPolicy:
             out.append(a)
             if len(out) == self.spec.horizon:
                 break
-        while len(out) < 1:
-            out.append(self.follower.hold())
+        else:  # the plan is done: hold for a whole chunk, as a learned policy would (not one step per call, which
+            # costs a world model a full 15-frame round per action)
+            while len(out) < self.spec.horizon:
+                out.append(self.follower.hold())
         return np.stack(out)
 
     # -- perception ---------------------------------------------------------------------------------------------

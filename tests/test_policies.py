@@ -87,6 +87,24 @@ def test_visual_servo_expert_solves_the_twin_from_pixels():
     assert sum(r.outcome["success"] for r in recs) >= 2, [r.outcome for r in recs]
 
 
+def test_visual_servo_holds_for_a_whole_chunk_once_its_plan_is_done():
+    """A world model pays one 15-frame round per call whatever the chunk's length: a finished plan must not drip
+    single hold actions (one call per step), as the servo policy once did."""
+    from policies.base import PolicyObservation
+
+    pol = registry.make("servo-shaky", seed=3)
+    pol.reset("push the blue cube onto the orange target")
+    frames = {v: np.zeros((1, 96, 96, 3), np.uint8) for v in ("side", "wrist")}
+    obs = PolicyObservation(
+        frames, START_JOINTS, "push the blue cube onto the orange target", 0, {"side": True, "wrist": True}
+    )
+    pol._plan = iter([START_JOINTS.copy() for _ in range(4)])  # four planned actions left
+    assert pol.infer(obs).shape == (15, 8)  # the four, then holds
+    assert pol.infer(obs).shape == (15, 8)  # plan exhausted: a whole chunk of holds
+    pol._plan = iter([START_JOINTS.copy(), None, START_JOINTS.copy()])  # a servo point still ends a chunk early
+    assert pol.infer(obs).shape == (1, 8)
+
+
 def test_openpi_protocol_on_loopback_matches_in_process():
     spec = EpisodeSpec("pick_place_red", 1001, "served")
     env = TwinEnvironment()
