@@ -1,7 +1,10 @@
 """Compact learned policies for the twin — ACT and Diffusion Policy — trained on twin data by the project's command.
 
-Both read pixels (every view, resized to ``image_size``) and the commanded joints, and predict a chunk of ``horizon``
-joint targets; both are diffusers ``ModelMixin``/``ConfigMixin`` models, so a checkpoint is a folder.
+Both read pixels (every view, resized to ``image_size``), the commanded joints and the task, and predict a chunk of
+``horizon`` joint targets; both are diffusers ``ModelMixin``/``ConfigMixin`` models, so a checkpoint is a folder. The
+task enters as a learned embedding of the instruction, one per instruction seen in training (``tasks`` in the config):
+the twin's four tasks share scenes, so a policy without it cannot tell "put the red cube on the plate" from "put the
+red cube and the green cube on the plate" — the compact stand-in for the language encoders of multi-task DP/ACT.
 
 - ``ACTModel`` (Zhao et al. 2023, scaled down): per-view CNN feature maps as tokens plus a state token and a latent
   style token go through a transformer encoder; ``horizon`` learned queries decode the chunk (L1 loss). Training adds
@@ -52,6 +55,12 @@ def _images_in(images: torch.Tensor) -> torch.Tensor:
     return x / 127.5 - 1.0
 
 
+def _task_ids(task: torch.Tensor | None, batch: int) -> torch.Tensor:
+    if task is None:
+        raise ValueError("this policy model is task-conditioned: pass task (indices into its config's tasks)")
+    return task.reshape(batch).long()
+
+
 class ACTModel(ModelMixin, ConfigMixin):
     @register_to_config
     def __init__(
@@ -66,9 +75,11 @@ class ACTModel(ModelMixin, ConfigMixin):
         heads: int = 4,
         latent_dim: int = 16,
         kl_weight: float = 10.0,
+        tasks: list[str] | None = None,
     ):
         super().__init__()
         self.vision = VisionEncoder(hidden)
+        self.task_in = nn.Embedding(len(tasks), hidden) if tasks else None
         g = image_size // 16
         self.view_pos = nn.Parameter(torch.randn(num_views, g * g, hidden) * 0.02)
         self.state_in = nn.Linear(state_dim, hidden)
@@ -87,35 +98,49 @@ class ACTModel(ModelMixin, ConfigMixin):
         self.posterior = nn.TransformerEncoder(post, 2, enable_nested_tensor=False)
         self.to_latent = nn.Linear(hidden, 2 * latent_dim)
 
-    def _obs_tokens(self, images: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+    def _obs_tokens(self, images: torch.Tensor, state: torch.Tensor, task: torch.Tensor | None) -> torch.Tensor:
         B, V = images.shape[:2]
         f = self.vision(_images_in(images[:, :, -1]))  # latest frame of each view: [B·V, C, g, g]
         tok = f.flatten(2).transpose(1, 2).reshape(B, V, -1, f.shape[1]) + self.view_pos
-        return torch.cat([self.state_in(state)[:, None], tok.reshape(B, -1, f.shape[1])], dim=1)
+        state_tok = self.state_in(state)[:, None]
+        if self.task_in is not None:
+            state_tok = state_tok + self.task_in(_task_ids(task, B))[:, None]
+        return torch.cat([state_tok, tok.reshape(B, -1, f.shape[1])], dim=1)
 
-    def forward(self, images: torch.Tensor, state: torch.Tensor, z: torch.Tensor | None = None) -> torch.Tensor:
-        """images uint8 [B, V, f, H, W, 3], state [B, D] (normalised) → normalised actions [B, horizon, A]."""
+    def forward(
+        self,
+        images: torch.Tensor,
+        state: torch.Tensor,
+        z: torch.Tensor | None = None,
+        task: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """images uint8 [B, V, f, H, W, 3], state [B, D] (normalised), task [B] (index into ``tasks``) →
+        normalised actions [B, horizon, A]."""
         B = state.shape[0]
         if z is None:
             z = torch.zeros(B, self.config.latent_dim, device=state.device)
-        tokens = torch.cat([self.latent_in(z)[:, None], self._obs_tokens(images, state)], dim=1)
+        tokens = torch.cat([self.latent_in(z)[:, None], self._obs_tokens(images, state, task)], dim=1)
         memory = self.encoder(tokens)
         out = self.decoder(self.queries.expand(B, -1, -1), memory)
         return self.head(out)
 
-    def loss(self, images: torch.Tensor, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    def loss(
+        self, images: torch.Tensor, state: torch.Tensor, actions: torch.Tensor, task: torch.Tensor | None = None
+    ) -> torch.Tensor:
         B = state.shape[0]
         seq = torch.cat([self.cls.expand(B, -1, -1), self.state_in(state)[:, None], self.action_in(actions)], dim=1)
         h = self.posterior(seq + self.post_pos)[:, 0]
         mu, logvar = self.to_latent(h).chunk(2, dim=-1)
         z = mu + torch.randn_like(mu) * (0.5 * logvar).exp()
-        pred = self.forward(images, state, z)
+        pred = self.forward(images, state, z, task)
         kl = -0.5 * (1 + logvar - mu**2 - logvar.exp()).sum(-1).mean()
         return F.l1_loss(pred, actions) + self.config.kl_weight * kl
 
     @torch.no_grad()
-    def predict(self, images: torch.Tensor, state: torch.Tensor, generator=None) -> torch.Tensor:
-        return self.forward(images, state)
+    def predict(
+        self, images: torch.Tensor, state: torch.Tensor, generator=None, task: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        return self.forward(images, state, task=task)
 
 
 class _FiLMBlock(nn.Module):
@@ -149,9 +174,11 @@ class DPModel(ModelMixin, ConfigMixin):
         cond_dim: int = 256,
         train_steps: int = 100,
         inference_steps: int = 10,
+        tasks: list[str] | None = None,
     ):
         super().__init__()
         self.vision = VisionEncoder(hidden)
+        self.task_in = nn.Embedding(len(tasks), cond_dim) if tasks else None
         g = image_size // 16
         self.obs_proj = nn.Linear(num_views * n_obs * hidden * g * g // 4 + n_obs * state_dim, cond_dim)
         self.pool = nn.AvgPool2d(2) if g >= 2 else nn.Identity()
@@ -173,11 +200,14 @@ class DPModel(ModelMixin, ConfigMixin):
             clip_sample=True,
         )
 
-    def encode(self, images: torch.Tensor, state_hist: torch.Tensor) -> torch.Tensor:
-        """images uint8 [B, V, n_obs, H, W, 3], state_hist [B, n_obs, D] → conditioning [B, cond_dim]."""
+    def encode(self, images: torch.Tensor, state_hist: torch.Tensor, task: torch.Tensor | None = None) -> torch.Tensor:
+        """images uint8 [B, V, n_obs, H, W, 3], state_hist [B, n_obs, D], task [B] → conditioning [B, cond_dim]."""
         B = images.shape[0]
         f = self.pool(self.vision(_images_in(images))).reshape(B, -1)
-        return self.obs_proj(torch.cat([f, state_hist.reshape(B, -1)], dim=1))
+        cond = self.obs_proj(torch.cat([f, state_hist.reshape(B, -1)], dim=1))
+        if self.task_in is not None:
+            cond = cond + self.task_in(_task_ids(task, B))
+        return cond
 
     def denoise(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """x [B, horizon, A] noisy actions → predicted noise."""
@@ -191,15 +221,20 @@ class DPModel(ModelMixin, ConfigMixin):
         u1 = self.up1(torch.cat([u2, h1], 1), c)
         return self.out(u1).transpose(1, 2)
 
-    def loss(self, images: torch.Tensor, state_hist: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    def loss(
+        self, images: torch.Tensor, state_hist: torch.Tensor, actions: torch.Tensor, task: torch.Tensor | None = None
+    ) -> torch.Tensor:
         sched = self.scheduler()
         noise = torch.randn_like(actions)
         t = torch.randint(0, self.config.train_steps, (actions.shape[0],), device=actions.device)
-        return F.mse_loss(self.denoise(sched.add_noise(actions, noise, t), t, self.encode(images, state_hist)), noise)
+        cond = self.encode(images, state_hist, task)
+        return F.mse_loss(self.denoise(sched.add_noise(actions, noise, t), t, cond), noise)
 
     @torch.no_grad()
-    def predict(self, images: torch.Tensor, state_hist: torch.Tensor, generator=None) -> torch.Tensor:
-        cond = self.encode(images, state_hist)
+    def predict(
+        self, images: torch.Tensor, state_hist: torch.Tensor, generator=None, task: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        cond = self.encode(images, state_hist, task)
         sched = DDIMScheduler.from_config(self.scheduler().config)
         sched.set_timesteps(self.config.inference_steps)
         x = torch.randn((cond.shape[0], self.config.horizon, self.config.action_dim), generator=generator)
@@ -236,6 +271,13 @@ class LearnedPolicy:
         self.seed = seed
 
     def reset(self, instruction: str) -> None:
+        tasks = list(self.model.config.tasks or [])
+        if tasks and instruction not in tasks:
+            raise ValueError(
+                f"instruction {instruction!r}: this {self.meta['family']} policy was trained on {tasks}; "
+                "train it on data of this task to use it here"
+            )
+        self.task = torch.tensor([tasks.index(instruction)]) if tasks else None
         self.gen = torch.Generator().manual_seed(self.seed)
         self.history: list = []
 
@@ -247,8 +289,9 @@ class LearnedPolicy:
         imgs = torch.from_numpy(np.stack([obs.frames[v][-self.n_obs :] for v in self.spec.views]))[None]
         with torch.no_grad():
             if self.meta["family"] == "dp":
-                pred = self.model.predict(imgs, torch.from_numpy(np.stack(self.history))[None], self.gen)[0, 1:16]
+                hist = torch.from_numpy(np.stack(self.history))[None]
+                pred = self.model.predict(imgs, hist, self.gen, task=self.task)[0, 1:16]
             else:
-                pred = self.model.predict(imgs, torch.from_numpy(state)[None])[0]
+                pred = self.model.predict(imgs, torch.from_numpy(state)[None], task=self.task)[0]
         chunk = pred.numpy() * self.std + self.mean
         return np.clip(chunk, self.lo, self.hi)

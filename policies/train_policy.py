@@ -61,6 +61,7 @@ class _Samples:
         self.views: list[np.ndarray] = []  # per episode: uint8 [T, V, s, s, 3]
         self.prev_cmd: list[np.ndarray] = []  # per episode: [T, A] the command before each frame
         self.cmds: list[np.ndarray] = []
+        self.task_of: list[str] = []  # per episode: its instruction
         cams = None
         for root in cfg.data:
             ds = LeRobotV3Dataset(root)
@@ -75,10 +76,13 @@ class _Samples:
                     raise ValueError(f"--data {root}: actions have {a.shape[1]} channels; the twin's Panda has 8")
                 self.views.append(np.stack([_resize(ds.video(e, c), cfg.image_size) for c in cams], axis=1))
                 self.cmds.append(a)
+                self.task_of.append(ds.episodes[e]["tasks"][0])
                 self.prev_cmd.append(np.concatenate([START_JOINTS[None].astype(np.float32), a[:-1]]))
         if not self.cmds:
             raise ValueError("--data: no (successful) episodes to learn from; pass --all-episodes to use failures")
         self.cameras = cams
+        self.tasks = sorted(set(self.task_of))
+        self.task_id = np.array([self.tasks.index(t) for t in self.task_of])
         allc = np.concatenate(self.cmds)
         self.mean, self.std = allc.mean(0), np.maximum(allc.std(0), 1e-3)
         self.index = [(e, t) for e, c in enumerate(self.cmds) for t in range(len(c))]
@@ -87,9 +91,10 @@ class _Samples:
         return (x - self.mean) / self.std
 
     def batch(self, rng: np.random.Generator, n: int, family: str, horizon: int):
-        imgs, states, targets = [], [], []
+        imgs, states, targets, tasks = [], [], [], []
         for i in rng.integers(len(self.index), size=n):
             e, t = self.index[i]
+            tasks.append(self.task_id[e])
             T = len(self.cmds[e])
             if family == "dp":
                 obs_t = [max(t - 1, 0), t]
@@ -105,6 +110,7 @@ class _Samples:
             torch.from_numpy(np.stack(imgs)),
             torch.from_numpy(np.stack(states)).float(),
             torch.from_numpy(np.stack(targets)).float(),
+            torch.from_numpy(np.array(tasks)),
         )
 
 
@@ -122,6 +128,7 @@ def _save(model, samples: _Samples, cfg: PolicyTrainConfig, folder: Path, step: 
         "loss": loss,
         "minutes": round(minutes, 1),
         "episodes": len(samples.cmds),
+        "tasks": samples.tasks,
     }
     (folder / "policy.json").write_text(json.dumps(meta, indent=1))
     (folder / "README.md").write_text(
@@ -130,6 +137,7 @@ def _save(model, samples: _Samples, cfg: PolicyTrainConfig, folder: Path, step: 
         f"--steps {cfg.steps}" + (f" --save-at {','.join(map(str, cfg.save_at))}" if cfg.save_at else "") + "`\n"
         f"- Data: {len(samples.cmds)} {'' if cfg.all_episodes else 'successful '}episodes; seed {cfg.seed}; "
         f"batch {cfg.batch_size}, lr {cfg.lr:g}, images {cfg.image_size}²\n"
+        f"- Tasks (one learned embedding each): {'; '.join(samples.tasks)}\n"
         f"- Training loss at this budget: {loss:.4f} ({minutes:.1f} min)\n"
         "- Twin success rates: see BENCHMARKS.md (`python -m benchmarks.reference_policies`)\n"
     )
@@ -141,9 +149,9 @@ def train_policy(cfg: PolicyTrainConfig, progress: bool = True) -> dict:
     samples = _Samples(cfg)
     V = len(samples.cameras)
     if cfg.family == "act":
-        model = ACTModel(num_views=V, image_size=cfg.image_size, hidden=cfg.hidden, horizon=15)
+        model = ACTModel(num_views=V, image_size=cfg.image_size, hidden=cfg.hidden, horizon=15, tasks=samples.tasks)
     else:
-        model = DPModel(num_views=V, image_size=cfg.image_size, hidden=cfg.hidden, horizon=16)
+        model = DPModel(num_views=V, image_size=cfg.image_size, hidden=cfg.hidden, horizon=16, tasks=samples.tasks)
     horizon = model.config.horizon
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=1e-4)
     out = Path(cfg.out)
@@ -151,8 +159,8 @@ def train_policy(cfg: PolicyTrainConfig, progress: bool = True) -> dict:
     t0, avg = time.time(), None
     model.train()
     for step in tqdm(range(1, cfg.steps + 1), desc=f"train-policy {cfg.family}", disable=not progress):
-        imgs, state, target = samples.batch(rng, cfg.batch_size, cfg.family, horizon)
-        loss = model.loss(imgs, state, target)
+        imgs, state, target, task = samples.batch(rng, cfg.batch_size, cfg.family, horizon)
+        loss = model.loss(imgs, state, target, task)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)

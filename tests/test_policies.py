@@ -1,6 +1,8 @@
 """Policies and the closed loop: msgpack-numpy, the openpi protocol on loopback, failure handling, VITA padding."""
 
+import json
 import urllib.request
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,7 +10,7 @@ import pytest
 from echoarena.arena import START_JOINTS, EpisodeSpec, TwinEnvironment, run_episodes
 from echoarena.twin.env import TwinConfig
 from policies import registry
-from policies.base import PolicySpec
+from policies.base import PolicyObservation, PolicySpec
 from policies.msgpack_numpy import packb, unpackb
 from policies.openpi import OpenPIPolicy, OpenPIServer
 from policies.visual_servo import VisualServoPolicy
@@ -90,7 +92,6 @@ def test_visual_servo_expert_solves_the_twin_from_pixels():
 def test_visual_servo_holds_for_a_whole_chunk_once_its_plan_is_done():
     """A world model pays one 15-frame round per call whatever the chunk's length: a finished plan must not drip
     single hold actions (one call per step), as the servo policy once did."""
-    from policies.base import PolicyObservation
 
     pol = registry.make("servo-shaky", seed=3)
     pol.reset("push the blue cube onto the orange target")
@@ -199,7 +200,9 @@ def test_learned_policy_trains_saves_budgets_and_acts_in_the_loop(tmp_path, fami
 
     data = tmp_path / "data"
     generate(
-        GenerateConfig(tasks=("push_blue_target",), episodes=2, out=data, image_size=(32, 32), workers=1),
+        GenerateConfig(
+            tasks=("push_blue_target", "pick_place_red"), episodes=2, out=data, image_size=(32, 32), workers=1
+        ),
         progress=False,
     )
     cfg = PolicyTrainConfig(
@@ -220,5 +223,17 @@ def test_learned_policy_trains_saves_budgets_and_acts_in_the_loop(tmp_path, fami
     env = TwinEnvironment(TwinConfig(image_size=(32, 32)))
     rec = run_episodes(env, [EpisodeSpec("push_blue_target", 5, family)], lambda s: pol)[0]
     assert rec.failure is None and rec.steps == 60
+    # Task-conditioned: one embedding per instruction seen in training; the task changes the chunk; a task it never
+    # saw ends that episode with a recorded failure that names the tasks it knows.
+    tasks = json.loads((Path(out["saved"][-1]) / "policy.json").read_text())["tasks"]
+    assert tasks == sorted(["push the blue cube onto the orange target", "put the red cube on the plate"])
+    obs = PolicyObservation({v: np.zeros((2, 32, 32, 3), np.uint8) for v in pol.spec.views}, START_JOINTS, "", 0)
+    chunks = []
+    for t in tasks:
+        pol.reset(t)
+        chunks.append(pol.infer(obs))
+    assert chunks[0].shape == (15, 8) and not np.allclose(chunks[0], chunks[1])
+    rec = run_episodes(env, [EpisodeSpec("stack_green_yellow", 5, family)], lambda s: pol)[0]
+    assert "stack the green cube" in rec.failure and "was trained on" in rec.failure
     with pytest.raises(FileNotFoundError, match="policy.json"):
         LearnedPolicy(tmp_path)
