@@ -325,7 +325,12 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
     p = _predict(net, val, cfg.num_frames)
     y = np.stack([e["y"] for e in val])
     ps = p[:, STAGES.index("complete")]
-    threshold = _calibrate(ps, y[:, -1], cfg.target_accuracy)
+    calib_p, calib_y = ps, y[:, -1]
+    pr = None
+    if cfg.vae:  # calibrate on the codec's round trip too: world-model frames are decoded latents, never renders
+        pr = _predict(net, val, cfg.num_frames, use_roundtrip=True)
+        calib_p, calib_y = np.r_[ps, pr[:, STAGES.index("complete")]], np.r_[y[:, -1], y[:, -1]]
+    threshold = _calibrate(calib_p, calib_y, cfg.target_accuracy)
     net.register_to_config(threshold=threshold)
     net.save_pretrained(out)
     judge = FrameJudge(net, str(out))
@@ -334,8 +339,7 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
         "val_stage_accuracy": {s: float(((p[:, k] >= 0.5) == (y[:, k] >= 0.5)).mean()) for k, s in enumerate(STAGES)},
         "threshold": threshold,
     }
-    if cfg.vae:
-        pr = _predict(net, val, cfg.num_frames, use_roundtrip=True)
+    if pr is not None:
         metrics["val_vae_roundtrip"] = agreement([judge._verdict(r) for r in pr], [bool(v) for v in y[:, -1]])
     from echoarena.wm.train import _git_commit
 
@@ -408,7 +412,8 @@ def write_card(judge_dir: str | Path, evaluation: dict, command: str) -> Path:
             f"Reads an episode's frames ({c['num_frames']} of each of the side and wrist views, spread over the "
             "episode) and predicts the four latched rubric stages. It is confident only when "
             f"max(p, 1 − p) ≥ {m['threshold']:.2f} for p = p(success), and says `unsure` otherwise; the threshold "
-            f"was calibrated on the validation episodes for {c['target_accuracy']:.0%} accuracy.",
+            f"was calibrated on the validation episodes for {c['target_accuracy']:.0%} accuracy"
+            + (", as rendered and through the VAE's round trip." if c["vae"] else "."),
             "",
             "## How it was made",
             "",

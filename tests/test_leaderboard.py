@@ -11,6 +11,7 @@ import socket
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from echoarena.judge import FrameJudge, JudgeTrainConfig, evaluate_judge, train_judge
@@ -34,6 +35,16 @@ def judge_dir(tmp_path_factory):
     )
     assert r["train_episodes"] == 6 and 0.5 <= r["metrics"]["threshold"] <= 0.99
     return out
+
+
+def test_judge_calibration_picks_the_lowest_threshold_that_reaches_the_target():
+    from echoarena.judge import _calibrate
+
+    y = np.array([1, 1, 1, 0, 0, 0, 1, 0], float)
+    p = np.array([0.95, 0.9, 0.8, 0.1, 0.05, 0.2, 0.375, 0.575])  # the last two are wrong, and unsure-ish
+    assert _calibrate(p, y, 0.95) == 0.63  # both errors (confidence 0.625, 0.575) fall below it
+    assert _calibrate(p, y, 0.75) == 0.5  # 6 of 8 right is enough: confident everywhere
+    assert _calibrate(np.array([0.9, 0.1]), np.array([0.0, 1.0]), 0.95) == 0.99  # never right: most cautious
 
 
 def test_judge_verdicts_and_evaluation(judge_dir, tmp_path):
