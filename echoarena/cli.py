@@ -226,8 +226,10 @@ def cmd_train_policy(args: argparse.Namespace) -> int:
         lr=args.lr,
         seed=args.seed,
         all_episodes=args.all_episodes,
+        hidden=args.hidden,
     )
-    print(json.dumps(train_policy(cfg, progress=not args.quiet), indent=1))
+    command = "echoarena " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    print(json.dumps(train_policy(cfg, progress=not args.quiet, command=command), indent=1))
     return 0
 
 
@@ -558,6 +560,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--lr", type=float, default=3e-4, help="AdamW learning rate (default 3e-4)")
     s.add_argument("--seed", type=int, default=3407, help="seed (default 3407)")
     s.add_argument("--all-episodes", action="store_true", help="learn from failed episodes too")
+    s.add_argument("--hidden", type=int, default=96, help="model width (default 96)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_train_policy)
 

@@ -1,18 +1,24 @@
 """Named reference policies for the twin: a spread of skill, all acting from pixels.
 
-``make(name, seed)`` builds a fresh instance for one episode. The twin success rates these names reach are measured
-by ``python -m benchmarks.reference_policies`` (results in BENCHMARKS.md), never assumed here.
+Two kinds: scripted visual-servo policies with skill knobs, and the learned DP / ACT checkpoints shipped under
+``echoarena/models/policies/<name>/`` (trained by ``make twin-policies``, one folder per training budget, each with
+its card). ``make(name, seed)`` builds a fresh instance for one episode. The twin success rates these names reach are
+measured by ``python -m benchmarks.reference_policies`` (results in BENCHMARKS.md), never assumed here.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 from policies.base import Policy
 from policies.visual_servo import ServoSkill, VisualServoPolicy
 
-__all__ = ["REFERENCE", "ReferencePolicy", "make", "names"]
+__all__ = ["LEARNED_DIR", "REFERENCE", "ReferencePolicy", "learned_policies", "make", "names"]
+
+LEARNED_DIR = Path(__file__).resolve().parent.parent / "echoarena" / "models" / "policies"
 
 
 @dataclass(frozen=True)
@@ -45,6 +51,26 @@ REFERENCE: dict[str, ReferencePolicy] = {
         _servo("servo-lost", "goes for the wrong spot most of the time, no second look", confusion=0.85, servo=False),
     )
 }
+
+
+def learned_policies(root: Path = LEARNED_DIR) -> dict[str, ReferencePolicy]:
+    """Every trained checkpoint folder (with a ``policy.json``) under ``root``, named by its folder."""
+    from policies.learned import LearnedPolicy
+
+    def entry(folder: Path) -> ReferencePolicy:
+        meta = json.loads((folder / "policy.json").read_text())
+        desc = (
+            f"{meta['family'].upper()} trained on {meta['episodes']} twin episodes for {meta['step']} steps "
+            f"(card: {folder / 'README.md'})"
+        )
+        return ReferencePolicy(folder.name, desc, lambda seed: LearnedPolicy(folder, seed=seed, name=folder.name))
+
+    if not root.is_dir():
+        return {}
+    return {f.name: entry(f) for f in sorted(root.iterdir()) if (f / "policy.json").is_file()}
+
+
+REFERENCE.update(learned_policies())
 
 
 def names() -> list[str]:

@@ -114,9 +114,17 @@ class _Samples:
         )
 
 
-def _save(model, samples: _Samples, cfg: PolicyTrainConfig, folder: Path, step: int, loss: float, minutes: float):
+def _save(
+    model, samples: _Samples, cfg: PolicyTrainConfig, folder: Path, step: int, loss: float, minutes: float, command: str
+):
+    import copy
+
+    from echoarena.wm.train import _git_commit
+
     folder.mkdir(parents=True, exist_ok=True)
-    model.save_pretrained(folder, safe_serialization=True)
+    # fp16 on disk (a few MB to ship); the policy computes in fp32 (LearnedPolicy upcasts)
+    copy.deepcopy(model).to(torch.float16).save_pretrained(folder, safe_serialization=True)
+    commit = _git_commit()
     meta = {
         "family": cfg.family,
         "cameras": samples.cameras,
@@ -129,12 +137,14 @@ def _save(model, samples: _Samples, cfg: PolicyTrainConfig, folder: Path, step: 
         "minutes": round(minutes, 1),
         "episodes": len(samples.cmds),
         "tasks": samples.tasks,
+        "commit": commit,
+        "command": command or _command(cfg),
     }
     (folder / "policy.json").write_text(json.dumps(meta, indent=1))
     (folder / "README.md").write_text(
         f"# {cfg.family.upper()} twin policy — {step} steps\n\n"
-        f"- Command: `echoarena train-policy --family {cfg.family} --data {' '.join(cfg.data)} --out {cfg.out} "
-        f"--steps {cfg.steps}" + (f" --save-at {','.join(map(str, cfg.save_at))}" if cfg.save_at else "") + "`\n"
+        f"- Command: `{command or _command(cfg)}`\n"
+        f"- Commit: `{commit}`\n"
         f"- Data: {len(samples.cmds)} {'' if cfg.all_episodes else 'successful '}episodes; seed {cfg.seed}; "
         f"batch {cfg.batch_size}, lr {cfg.lr:g}, images {cfg.image_size}²\n"
         f"- Tasks (one learned embedding each): {'; '.join(samples.tasks)}\n"
@@ -143,7 +153,22 @@ def _save(model, samples: _Samples, cfg: PolicyTrainConfig, folder: Path, step: 
     )
 
 
-def train_policy(cfg: PolicyTrainConfig, progress: bool = True) -> dict:
+def _command(cfg: PolicyTrainConfig) -> str:
+    """The CLI line equivalent to ``cfg`` (for runs started from Python)."""
+    d = PolicyTrainConfig(cfg.family, cfg.data, cfg.out)
+    extra = [
+        f"--{k.replace('_', '-')} {','.join(map(str, v)) if isinstance(v, list) else v}"
+        for k, v in asdict(cfg).items()
+        if k not in ("family", "data", "out", "all_episodes") and v != getattr(d, k)
+    ]
+    return " ".join(
+        ["echoarena train-policy", f"--family {cfg.family}", f"--data {' '.join(cfg.data)}", f"--out {cfg.out}"]
+        + extra
+        + (["--all-episodes"] if cfg.all_episodes else [])
+    )
+
+
+def train_policy(cfg: PolicyTrainConfig, progress: bool = True, command: str = "") -> dict:
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     samples = _Samples(cfg)
@@ -169,6 +194,6 @@ def train_policy(cfg: PolicyTrainConfig, progress: bool = True) -> dict:
         avg = v if avg is None else 0.98 * avg + 0.02 * v
         if step in saves:
             model.eval()
-            _save(model, samples, cfg, out / f"step-{step}", step, avg, (time.time() - t0) / 60)
+            _save(model, samples, cfg, out / f"step-{step}", step, avg, (time.time() - t0) / 60, command)
             model.train()
     return {"saved": [str(out / f"step-{s}") for s in saves], "loss": avg, "minutes": (time.time() - t0) / 60}

@@ -235,5 +235,11 @@ def test_learned_policy_trains_saves_budgets_and_acts_in_the_loop(tmp_path, fami
     assert chunks[0].shape == (15, 8) and not np.allclose(chunks[0], chunks[1])
     rec = run_episodes(env, [EpisodeSpec("stack_green_yellow", 5, family)], lambda s: pol)[0]
     assert "stack the green cube" in rec.failure and "was trained on" in rec.failure
+    # Each budget's folder is a named reference policy once it sits in the registry's folder.
+    found = registry.learned_policies(tmp_path / "pol")
+    assert sorted(found) == ["step-2", "step-4"] and f"{family.upper()} trained on" in found["step-4"].description
+    assert found["step-2"].build(0).spec.family == family
+    card = (tmp_path / "pol" / "step-4" / "README.md").read_text()
+    assert "Command: `echoarena train-policy --family" in card and "Commit: `" in card
     with pytest.raises(FileNotFoundError, match="policy.json"):
         LearnedPolicy(tmp_path)
