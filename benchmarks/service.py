@@ -72,7 +72,9 @@ def main() -> None:
         proc, key = _start_server(tmp / "store", port, 20.0)
         url = f"http://127.0.0.1:{port}"
         try:
-            rows, conc, mcap = _measure(args, wm, url, key, tmp, ArenaClient, EpisodeLog, Kinematics, START_JOINTS)
+            rows, conc, mcap, bound = _measure(
+                args, wm, url, key, tmp, ArenaClient, EpisodeLog, Kinematics, START_JOINTS
+            )
         finally:
             proc.send_signal(signal.SIGINT)
             proc.wait(timeout=60)
@@ -112,6 +114,22 @@ def main() -> None:
     one = conc[min(conc)]["fps"]
     for n, d in conc.items():
         lines.append(f"| {n} | {d['wall']:.1f} | {d['fps']:.1f} | {d['fps'] / one:.2f}× |")
+    b1, bn = bound[1], bound[max(bound)]
+    lines += [
+        "",
+        "What bounds it, measured in the same run: one in-process `WorldModel.step` of a whole batch, per episode "
+        "and round (median of 3):",
+        "",
+        "| batch | s per episode-round | DiT | VAE decode |",
+        "|---|---|---|---|",
+        *(f"| {n} | {d['total']:.3f} | {d['dit']:.3f} | {d['vae']:.3f} |" for n, d in bound.items()),
+        "",
+        f"Batching {max(bound)} episodes into one forward makes an episode-round {b1['total'] / bn['total']:.2f}× "
+        "cheaper, so that is the most any number of sessions can gain over one here: a batch-1 forward already "
+        "keeps both cores busy (BENCHMARKS' world-model section: GFLOP/s at batch 1 vs 16), and VAE decoding is "
+        "per frame whatever the batch. The ≥ 4× target needs hardware where batch 1 leaves the device idle — a GPU, "
+        "where a batch-16 round costs about what a batch-1 round does — or more cores than 2.",
+    ]
     lines += [
         "",
         "MCAP episode log, one round per write (frames encoded, flushed and fsynced):",
@@ -205,6 +223,19 @@ def _measure(args, wm, url, key, tmp, ArenaClient, EpisodeLog, Kinematics, START
             c.close_session(s["session"])
         conc[n] = {"wall": wall, "fps": n * args.rounds * 15 * len(wm.cameras) / wall}
 
+    bound = {}
+    for n in (1, max(conc)):
+        states = wm.start([first] * n, [START_JOINTS] * n, list(range(n)))
+        chunks = [_chunk(7 + k) for k in range(n)]
+        wm.step(states, chunks, steps=1, sampler="ddim")  # warm-up
+        reps = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            r = wm.step(states, chunks, steps=1, sampler="ddim")
+            reps.append((time.perf_counter() - t0, r[0].timings["dit_s"], r[0].timings["vae_s"]))
+        tot, dit, vae = (statistics.median(x[i] for x in reps) / n for i in range(3))
+        bound[n] = {"total": tot, "dit": dit, "vae": vae}
+
     mcap = {}
     st = wm.start([first], [START_JOINTS], [0])
     r = wm.step(st, [_chunk(0)], steps=1, sampler="ddim")[0]
@@ -225,7 +256,7 @@ def _measure(args, wm, url, key, tmp, ArenaClient, EpisodeLog, Kinematics, START
             "frames_s": n * 15 * len(wm.cameras) / dt,
             "mb_s": path.stat().st_size / dt / 1e6,
         }
-    return rows, conc, mcap
+    return rows, conc, mcap, bound
 
 
 if __name__ == "__main__":
