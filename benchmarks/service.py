@@ -126,8 +126,8 @@ def main() -> None:
         "",
         f"Batching {max(bound)} episodes into one forward makes an episode-round {b1['total'] / bn['total']:.2f}× "
         "cheaper, so that is the most any number of sessions can gain over one here: a batch-1 forward already "
-        "keeps both cores busy (BENCHMARKS' world-model section: GFLOP/s at batch 1 vs 16), and VAE decoding is "
-        "per frame whatever the batch. The ≥ 4× target needs hardware where batch 1 leaves the device idle — a GPU, "
+        "keeps both cores busy (the DiT column costs about as much per episode at either batch), and VAE decoding "
+        "is per frame whatever the batch. The ≥ 4× target needs hardware where batch 1 leaves the device idle — a GPU, "
         "where a batch-16 round costs about what a batch-1 round does — or more cores than 2.",
     ]
     lines += [
