@@ -41,7 +41,11 @@ class Preset:
     prediction_type: str = "epsilon"  # IRASim's; "v_prediction" keeps early x0 estimates sane on a short budget
     residual: bool = False  # diffuse frames as differences from the conditioning latent (what moves, not the scene)
     # Extra loss weight on latent cells that hold a task object (in the target frame or the conditioning frame, so
-    # both where an object goes and where it was count). 0 is the paper's plain MSE.
+    # both where an object goes and where it was count). 0 is the paper's plain MSE, and the twin preset's too: an
+    # A/B of the twin pre-training stage (1200 steps each, 6 held-out episodes) with weight 10 raised object IoU only
+    # from 0.33 to 0.36 (step 15) and 0.18 to 0.21 (3-round rollout) but cost 2.2 dB of PSNR (17.7 → 15.5 at step
+    # 15, below the repeat-frame baseline's 15.3) — objects cover 2.5% (side) to 7% (wrist) of the 12×12 cells, so
+    # weight 10 hands the wrist view's loss half to them.
     object_weight: float = 0.0
 
     @property
