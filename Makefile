@@ -11,7 +11,7 @@ STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
 .PHONY: demo test lint setup clean-venv twin-data twin-vae twin-world-model ship-twin-model judge-data twin-judge \
-	ship-twin-judge headline
+	ship-twin-judge twin-policies ship-twin-policies headline
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -91,6 +91,24 @@ twin-judge: judge-data twin-vae
 ship-twin-judge:
 	rm -rf echoarena/models/twin-judge
 	cp -r $(RUNS)/judge echoarena/models/twin-judge
+
+# Learned reference policies: compact DP and ACT by behaviour cloning on the successful twin_train episodes, a
+# checkpoint at each budget (POLICY_BUDGETS, plus the final step); both families train at once, one thread each.
+POLICY_STEPS ?= 6000
+POLICY_BUDGETS ?= 300,1500
+twin-policies: twin-data
+	OMP_NUM_THREADS=1 $(ECHO) train-policy --family dp --data $(DATA)/twin_train --out $(RUNS)/policy-dp \
+		--steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) --quiet > $(RUNS)/policy-dp.json & dp=$$!; \
+	OMP_NUM_THREADS=1 $(ECHO) train-policy --family act --data $(DATA)/twin_train --out $(RUNS)/policy-act \
+		--steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) --quiet > $(RUNS)/policy-act.json & act=$$!; \
+	wait $$dp && wait $$act
+
+# Copy every budget's checkpoint into the package: runs/policy-dp/step-300 → echoarena/models/policies/dp-300.
+ship-twin-policies:
+	mkdir -p echoarena/models/policies
+	for fam in dp act; do for d in $(RUNS)/policy-$$fam/step-*; do \
+		n=$${d##*/step-}; rm -rf echoarena/models/policies/$$fam-$$n; cp -r $$d echoarena/models/policies/$$fam-$$n; \
+	done; done
 
 # The headline experiment (EVALUATION.md): twin ground truth + the joint, ee_pose and ee_delta arenas; resumable.
 headline: $(STAMP)
