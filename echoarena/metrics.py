@@ -35,7 +35,11 @@ def wilson(successes: int, trials: int, z: float = 1.959964) -> tuple[float, flo
     den = 1 + z * z / trials
     centre = (p + z * z / (2 * trials)) / den
     half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / den
-    return p, max(0.0, centre - half), min(1.0, centre + half)
+    # At 0 or n successes the bound is 0 or 1 exactly; floating point would put it a hair inside (1 − 1e-16), and
+    # the rate would fall outside its own interval.
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)
+    hi = 1.0 if successes == trials else min(1.0, centre + half)
+    return p, lo, hi
 
 
 def _pair(real, proxy) -> tuple[np.ndarray, np.ndarray]:

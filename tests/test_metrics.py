@@ -17,6 +17,13 @@ def test_wilson_hand_computed():
     assert math.isnan(wilson(0, 0)[0])
     with pytest.raises(ValueError, match="successes"):
         wilson(5, 3)
+    # The rate always lies inside its own interval, exactly at 0 and n (4/4 once gave hi = 1 − 1e-16, and the
+    # report's error bars then had a negative length).
+    for n in range(1, 60):
+        for k in range(n + 1):
+            p, lo, hi = wilson(k, n)
+            assert lo <= p <= hi, (k, n)
+        assert wilson(n, n)[2] == 1.0 and wilson(0, n)[1] == 0.0
 
 
 def test_correlations_hand_computed():
