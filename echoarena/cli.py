@@ -215,7 +215,12 @@ def cmd_rollout(args: argparse.Namespace) -> int:
 def cmd_train_policy(args: argparse.Namespace) -> int:
     from policies.train_policy import PolicyTrainConfig, train_policy
 
-    save_at = [int(x) for x in args.save_at.split(",")] if args.save_at else []
+    try:
+        save_at = [int(x) for x in args.save_at.split(",")] if args.save_at else []
+    except ValueError:
+        raise ValueError(
+            f"--save-at {args.save_at!r}: give whole step counts separated by commas, e.g. 300,1500"
+        ) from None
     cfg = PolicyTrainConfig(
         family=args.family,
         data=args.data,

@@ -243,3 +243,19 @@ def test_learned_policy_trains_saves_budgets_and_acts_in_the_loop(tmp_path, fami
     assert "Command: `echoarena train-policy --family" in card and "Commit: `" in card
     with pytest.raises(FileNotFoundError, match="policy.json"):
         LearnedPolicy(tmp_path)
+
+
+def test_train_policy_cli_names_a_bad_budget(tmp_path):
+    import subprocess
+    import sys
+
+    r = subprocess.run(
+        [sys.executable, "-m", "echoarena", "train-policy", "--family", "dp", "--data", str(tmp_path)]
+        + ["--out", str(tmp_path / "p"), "--save-at", "300,abc"],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip() == (
+        "echoarena: error: --save-at '300,abc': give whole step counts separated by commas, e.g. 300,1500"
+    )
