@@ -162,8 +162,8 @@ def _plots(cfg, res: dict) -> dict[str, bytes]:
                 ax.errorbar(
                     a["rate"],
                     b["rate"],
-                    xerr=[[max(0.0, a["rate"] - a["lo"])], [max(0.0, a["hi"] - a["rate"])]],
-                    yerr=[[max(0.0, b["rate"] - b["lo"])], [max(0.0, b["hi"] - b["rate"])]],
+                    xerr=[[a["rate"] - a["lo"]], [a["hi"] - a["rate"]]],
+                    yerr=[[b["rate"] - b["lo"]], [b["hi"] - b["rate"]]],
                     fmt="o",
                     ms=4,
                     alpha=0.8,
