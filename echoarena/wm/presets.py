@@ -45,7 +45,8 @@ class Preset:
     # A/B of the twin pre-training stage (1200 steps each, 6 held-out episodes) with weight 10 raised object IoU only
     # from 0.33 to 0.36 (step 15) and 0.18 to 0.21 (3-round rollout) but cost 2.2 dB of PSNR (17.7 → 15.5 at step
     # 15, below the repeat-frame baseline's 15.3) — objects cover 2.5% (side) to 7% (wrist) of the 12×12 cells, so
-    # weight 10 hands the wrist view's loss half to them.
+    # weight 10 hands the wrist view's loss half to them. (`echoarena train --stage pretrain --object-weight 10 …`,
+    # then `echoarena fidelity --model RUN/model --data data/twin_heldout --episodes 6` for each run.)
     object_weight: float = 0.0
 
     @property
