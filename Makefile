@@ -11,7 +11,7 @@ STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
 .PHONY: demo test lint setup clean-venv twin-data twin-vae twin-world-model ship-twin-model judge-data twin-judge \
-	ship-twin-judge twin-policies ship-twin-policies headline
+	ship-twin-judge policy-data twin-policies ship-twin-policies headline
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -92,15 +92,19 @@ ship-twin-judge:
 	rm -rf echoarena/models/twin-judge
 	cp -r $(RUNS)/judge echoarena/models/twin-judge
 
-# Learned reference policies: compact DP and ACT by behaviour cloning on the successful twin_train episodes, a
+# Learned reference policies: compact DP and ACT by behaviour cloning on successful twin episodes (twin_train's 25 per
+# task plus policy_train's 100 per task: 25 demos per task left ACT 2× worse on held-out scenes than on its own), a
 # checkpoint at each budget (POLICY_BUDGETS, plus the final step); both families train at once, one thread each.
 POLICY_STEPS ?= 6000
-POLICY_BUDGETS ?= 300,1500
-twin-policies: twin-data
-	OMP_NUM_THREADS=1 $(ECHO) train-policy --family dp --data $(DATA)/twin_train --out $(RUNS)/policy-dp \
-		--steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) --quiet > $(RUNS)/policy-dp.json & dp=$$!; \
-	OMP_NUM_THREADS=1 $(ECHO) train-policy --family act --data $(DATA)/twin_train --out $(RUNS)/policy-act \
-		--steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) --quiet > $(RUNS)/policy-act.json & act=$$!; \
+POLICY_BUDGETS ?= 500,2000
+policy-data: $(STAMP)
+	$(ECHO) twin generate --task all --episodes 100 --success-ratio 1.0 --seed 300000 --out $(DATA)/policy_train --quiet
+
+twin-policies: twin-data policy-data
+	OMP_NUM_THREADS=1 $(ECHO) train-policy --family dp --data $(DATA)/twin_train $(DATA)/policy_train \
+		--out $(RUNS)/policy-dp --steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) --quiet > $(RUNS)/policy-dp.json & dp=$$!; \
+	OMP_NUM_THREADS=1 $(ECHO) train-policy --family act --data $(DATA)/twin_train $(DATA)/policy_train \
+		--out $(RUNS)/policy-act --steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) --quiet > $(RUNS)/policy-act.json & act=$$!; \
 	wait $$dp && wait $$act
 
 # Copy every budget's checkpoint into the package: runs/policy-dp/step-300 → echoarena/models/policies/dp-300.

@@ -279,19 +279,25 @@ class LearnedPolicy:
             )
         self.task = torch.tensor([tasks.index(instruction)]) if tasks else None
         self.gen = torch.Generator().manual_seed(self.seed)
-        self.history: list = []
+        self.last_chunk: np.ndarray | None = None
+
+    def _state_history(self, state: np.ndarray) -> np.ndarray:
+        """The proprioception of the last ``n_obs`` *control steps* (as in training), not of the last calls: a call
+        comes every chunk, so the earlier steps' commands are the previous chunk's tail (the start pose before any)."""
+        past = [] if self.last_chunk is None else list(self.last_chunk[:-1])
+        steps = ([state] * self.n_obs + past + [state])[-self.n_obs :]
+        return (np.stack(steps) - self.mean) / self.std
 
     def infer(self, obs: PolicyObservation) -> np.ndarray:
-        state = (np.asarray(obs.state, np.float32) - self.mean) / self.std
-        self.history = (self.history + [state])[-self.n_obs :]
-        while len(self.history) < self.n_obs:
-            self.history.insert(0, self.history[0])
+        raw = np.asarray(obs.state, np.float32)
+        hist = self._state_history(raw).astype(np.float32)
+        state = hist[-1]
         imgs = torch.from_numpy(np.stack([obs.frames[v][-self.n_obs :] for v in self.spec.views]))[None]
         with torch.no_grad():
             if self.meta["family"] == "dp":
-                hist = torch.from_numpy(np.stack(self.history))[None]
-                pred = self.model.predict(imgs, hist, self.gen, task=self.task)[0, 1:16]
+                pred = self.model.predict(imgs, torch.from_numpy(hist)[None], self.gen, task=self.task)[0, 1:16]
             else:
                 pred = self.model.predict(imgs, torch.from_numpy(state)[None], task=self.task)[0]
-        chunk = pred.numpy() * self.std + self.mean
-        return np.clip(chunk, self.lo, self.hi)
+        chunk = np.clip(pred.numpy() * self.std + self.mean, self.lo, self.hi)
+        self.last_chunk = chunk
+        return chunk

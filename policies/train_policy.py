@@ -3,7 +3,10 @@
 Samples are (episode, t): the views at t (and t−1 for DP's two observation frames), the *commanded* joints before t
 as proprioception (what the arena gives a policy: its own last command; the home pose at t = 0), and the next
 commands as targets (ACT: ``a[t : t+15]``; DP: ``a[t-1 : t+15]``, of which the arena executes the last 15, as DP's
-executed slice starts at ``n_obs − 1``). Only successful episodes are used unless ``--all-episodes``. Checkpoints are
+executed slice starts at ``n_obs − 1``). Only successful episodes are used unless ``--all-episodes``.
+
+Actions and joints are normalised as each paper does: ACT by mean and standard deviation, DP by min–max to [−1, 1]
+(its sampler clips to that range); DP's checkpoints hold the EMA of its weights, as in its paper. Checkpoints are
 written at each ``--save-at`` budget, so one run yields policies of several skill levels.
 """
 
@@ -16,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from diffusers.training_utils import EMAModel
 from PIL import Image
 from tqdm import tqdm
 
@@ -84,7 +88,13 @@ class _Samples:
         self.tasks = sorted(set(self.task_of))
         self.task_id = np.array([self.tasks.index(t) for t in self.task_of])
         allc = np.concatenate(self.cmds)
-        self.mean, self.std = allc.mean(0), np.maximum(allc.std(0), 1e-3)
+        if cfg.family == "dp":
+            # Diffusion Policy normalises to [-1, 1] by min–max (Chi et al.): its sampler clips x0 to [-1, 1], so a
+            # z-score would clip every joint beyond one standard deviation (open-loop error above "hold still").
+            lo, hi = allc.min(0), allc.max(0)
+            self.mean, self.std = (hi + lo) / 2, np.maximum((hi - lo) / 2, 1e-3)
+        else:  # ACT normalises by mean and standard deviation (Zhao et al.)
+            self.mean, self.std = allc.mean(0), np.maximum(allc.std(0), 1e-3)
         self.index = [(e, t) for e, c in enumerate(self.cmds) for t in range(len(c))]
 
     def norm(self, x: np.ndarray) -> np.ndarray:
@@ -179,6 +189,9 @@ def train_policy(cfg: PolicyTrainConfig, progress: bool = True, command: str = "
         model = DPModel(num_views=V, image_size=cfg.image_size, hidden=cfg.hidden, horizon=16, tasks=samples.tasks)
     horizon = model.config.horizon
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=1e-4)
+    # Diffusion Policy samples from an EMA of its weights (Chi et al.: warm-up power 0.75, decay up to 0.9999);
+    # the raw weights of a short run sample little better than the mean. ACT uses none.
+    ema = EMAModel(model.parameters(), decay=0.9999, use_ema_warmup=True, power=0.75) if cfg.family == "dp" else None
     out = Path(cfg.out)
     saves = sorted(set(cfg.save_at) | {cfg.steps})
     t0, avg = time.time(), None
@@ -190,10 +203,17 @@ def train_policy(cfg: PolicyTrainConfig, progress: bool = True, command: str = "
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
+        if ema is not None:
+            ema.step(model.parameters())
         v = loss.item()
         avg = v if avg is None else 0.98 * avg + 0.02 * v
         if step in saves:
             model.eval()
+            if ema is not None:
+                ema.store(model.parameters())
+                ema.copy_to(model.parameters())
             _save(model, samples, cfg, out / f"step-{step}", step, avg, (time.time() - t0) / 60, command)
+            if ema is not None:
+                ema.restore(model.parameters())
             model.train()
     return {"saved": [str(out / f"step-{s}") for s in saves], "loss": avg, "minutes": (time.time() - t0) / 60}

@@ -233,6 +233,26 @@ def test_learned_policy_trains_saves_budgets_and_acts_in_the_loop(tmp_path, fami
         pol.reset(t)
         chunks.append(pol.infer(obs))
     assert chunks[0].shape == (15, 8) and not np.allclose(chunks[0], chunks[1])
+    # Normalisation as in each paper: DP min–max to [-1, 1] (its sampler clips there), ACT mean/std.
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+    ds = LeRobotV3Dataset(data)
+    acts = np.concatenate([ds.arrays(e)["action"] for e in range(len(ds))])
+    z = (acts - pol.mean) / pol.std
+    if family == "dp":
+        moving = acts.max(0) - acts.min(0) > 2e-3
+        np.testing.assert_allclose(z.max(0)[moving], 1, atol=1e-4)
+        np.testing.assert_allclose(z.min(0)[moving], -1, atol=1e-4)
+    else:
+        np.testing.assert_allclose(z.mean(0), 0, atol=1e-3)
+    # DP's two proprioception steps are consecutive control steps as in training (the command before the last,
+    # then the last), not the states of its last two calls, which lie a whole chunk apart.
+    if family == "dp":
+        last = chunks[-1]
+        hist = pol._state_history(last[-1]) * pol.std + pol.mean
+        np.testing.assert_allclose(hist, last[-2:], atol=1e-5)
+        pol.reset(tasks[0])
+        np.testing.assert_allclose(pol._state_history(START_JOINTS) * pol.std + pol.mean, [START_JOINTS] * 2, atol=1e-5)
     rec = run_episodes(env, [EpisodeSpec("stack_green_yellow", 5, family)], lambda s: pol)[0]
     assert "stack the green cube" in rec.failure and "was trained on" in rec.failure
     # Each budget's folder is a named reference policy once it sits in the registry's folder.

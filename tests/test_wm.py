@@ -137,12 +137,16 @@ def test_training_resumes_exactly(tiny):
     assert last["step"] == 6 and np.isfinite(last["loss"]) and np.isfinite(last["val_loss"])
     train(_cfg(tiny, root / "split", steps=3), progress=False)
     assert json.loads((root / "split" / "model" / "echoarena.json").read_text())["train"]["step"] == 3
+    # a process killed between checkpoints has logged steps past the last checkpoint: the resume drops them
+    with (root / "split" / "log.jsonl").open("a") as f:
+        f.write(json.dumps({"step": 5, "loss": 9.9, "val_loss": 9.9}) + "\n")
     train(_cfg(tiny, root / "split", steps=6), progress=False)  # same command, more steps: resumes at 3
     a, b = _weights(root / "straight"), _weights(root / "split")
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
     log = [json.loads(x) for x in (root / "split" / "log.jsonl").read_text().splitlines()]
     assert [e["step"] for e in log if "val_loss" in e] == [2, 3, 4, 6]
+    assert all(a["step"] < b["step"] for a, b in zip(log, log[1:], strict=False)), "one history, no repeated steps"
     with pytest.raises(ValueError, match="different settings.*lr"):
         train(_cfg(tiny, root / "split", steps=6, lr=1e-2), progress=False)
 

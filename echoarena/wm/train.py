@@ -271,6 +271,16 @@ def _machine() -> str:
     return f"{platform.machine()} {os.cpu_count()} cores, torch {torch.__version__} ({torch.get_num_threads()} threads)"
 
 
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop log entries past the checkpoint being resumed: those steps are run again, so the log stays one history."""
+    if not path.is_file():
+        return
+    keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln).get("step", 0) <= step]
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(ln + "\n" for ln in keep))
+    tmp.replace(path)
+
+
 def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = None, command: str = "") -> dict:
     """Run (or resume) one training stage; returns the last log entry."""
     rc = cfg.resolved()
@@ -368,6 +378,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         bank.it = interface
         if val_bank:
             val_bank.it = interface
+        _truncate_log(run / "log.jsonl", step)
     _write_json_atomic(cfg_path, rc)
 
     # A fixed validation batch: the same clips, timesteps and noise at every evaluation.
