@@ -137,15 +137,19 @@ def test_training_resumes_exactly(tiny):
     assert last["step"] == 6 and np.isfinite(last["loss"]) and np.isfinite(last["val_loss"])
     train(_cfg(tiny, root / "split", steps=3), progress=False)
     assert json.loads((root / "split" / "model" / "echoarena.json").read_text())["train"]["step"] == 3
-    # a process killed between checkpoints has logged steps past the last checkpoint: the resume drops them
-    with (root / "split" / "log.jsonl").open("a") as f:
-        f.write(json.dumps({"step": 5, "loss": 9.9, "val_loss": 9.9}) + "\n")
+    # A process killed between checkpoints has logged steps past the last checkpoint (step 5 after the checkpoint at
+    # 3), and an earlier attempt killed before its first checkpoint left lines that the run then logged again (the
+    # step number goes back): the resume keeps one history, the run's own lines.
+    log_path = root / "split" / "log.jsonl"
+    stale = [json.dumps({"step": s, "loss": 9.9, "val_loss": 9.9}) + "\n" for s in (2, 5)]
+    log_path.write_text("".join(stale) + log_path.read_text() + stale[1])
     train(_cfg(tiny, root / "split", steps=6), progress=False)  # same command, more steps: resumes at 3
     a, b = _weights(root / "straight"), _weights(root / "split")
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
     log = [json.loads(x) for x in (root / "split" / "log.jsonl").read_text().splitlines()]
     assert [e["step"] for e in log if "val_loss" in e] == [2, 3, 4, 6]
+    assert all(e["loss"] != 9.9 for e in log)
     assert all(a["step"] < b["step"] for a, b in zip(log, log[1:], strict=False)), "one history, no repeated steps"
     with pytest.raises(ValueError, match="different settings.*lr"):
         train(_cfg(tiny, root / "split", steps=6, lr=1e-2), progress=False)

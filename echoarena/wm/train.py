@@ -272,12 +272,20 @@ def _machine() -> str:
 
 
 def _truncate_log(path: Path, step: int) -> None:
-    """Drop log entries past the checkpoint being resumed: those steps are run again, so the log stays one history."""
+    """Drop log entries past the checkpoint being resumed: those steps are run again, so the log stays one history.
+    Earlier resumes that left such entries behind (a step number that goes back) are repaired the same way."""
     if not path.is_file():
         return
-    keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln).get("step", 0) <= step]
+    keep: list[tuple[int, str]] = []
+    for ln in path.read_text().splitlines():
+        if not ln.strip():
+            continue
+        s = int(json.loads(ln).get("step", 0))
+        while keep and keep[-1][0] >= s:  # a resume restarted here: the later lines are the run's history
+            keep.pop()
+        keep.append((s, ln))
     tmp = path.with_suffix(".tmp")
-    tmp.write_text("".join(ln + "\n" for ln in keep))
+    tmp.write_text("".join(ln + "\n" for s, ln in keep if s <= step))
     tmp.replace(path)
 
 
