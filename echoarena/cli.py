@@ -232,6 +232,7 @@ def cmd_train_policy(args: argparse.Namespace) -> int:
         seed=args.seed,
         all_episodes=args.all_episodes,
         hidden=args.hidden,
+        shift=args.shift,
     )
     command = "echoarena " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     print(json.dumps(train_policy(cfg, progress=not args.quiet, command=command), indent=1))
@@ -566,6 +567,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=3407, help="seed (default 3407)")
     s.add_argument("--all-episodes", action="store_true", help="learn from failed episodes too")
     s.add_argument("--hidden", type=int, default=96, help="model width (default 96)")
+    s.add_argument("--shift", type=int, default=4, help="random-shift augmentation in pixels (default 4; 0 = off)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_train_policy)
 

@@ -45,12 +45,15 @@ class PolicyTrainConfig:
     seed: int = 3407
     all_episodes: bool = False
     hidden: int = 96
+    shift: int = 4  # random-shift augmentation in pixels (DP's random crop; 0 = off)
 
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:
             raise ValueError(f"--family {self.family!r}: choose dp or act")
         if self.steps < 1:
             raise ValueError(f"--steps must be at least 1, got {self.steps}")
+        if not 0 <= self.shift < self.image_size // 4:
+            raise ValueError(f"--shift {self.shift}: give 0 (off) up to {self.image_size // 4 - 1} pixels")
         bad = [s for s in self.save_at if not 1 <= s <= self.steps]
         if bad:
             raise ValueError(f"--save-at {bad}: budgets must lie in [1, --steps={self.steps}]")
@@ -58,6 +61,20 @@ class PolicyTrainConfig:
 
 def _resize(frames: np.ndarray, s: int) -> np.ndarray:
     return np.stack([np.asarray(Image.fromarray(f).resize((s, s), Image.BILINEAR)) for f in frames])
+
+
+def _random_shift(imgs: np.ndarray, pad: int, rng: np.random.Generator) -> np.ndarray:
+    """uint8 [B, V, f, s, s, 3]: each (sample, view) moved by up to ``pad`` pixels (edge-padded, then cropped back; the
+    same shift for its frames). With a few hundred demonstrations a from-scratch CNN memorises where things sit in
+    the image; DP's random crop and DrQ's shift are the standard cure."""
+    B, V, f, s = imgs.shape[:4]
+    padded = np.pad(imgs, ((0, 0), (0, 0), (0, 0), (pad, pad), (pad, pad), (0, 0)), mode="edge")
+    out = np.empty_like(imgs)
+    dy, dx = rng.integers(0, 2 * pad + 1, size=(2, B, V))
+    for b in range(B):
+        for v in range(V):
+            out[b, v] = padded[b, v, :, dy[b, v] : dy[b, v] + s, dx[b, v] : dx[b, v] + s]
+    return out
 
 
 class _Samples:
@@ -96,6 +113,7 @@ class _Samples:
         else:  # ACT normalises by mean and standard deviation (Zhao et al.)
             self.mean, self.std = allc.mean(0), np.maximum(allc.std(0), 1e-3)
         self.index = [(e, t) for e, c in enumerate(self.cmds) for t in range(len(c))]
+        self.shift = cfg.shift
 
     def norm(self, x: np.ndarray) -> np.ndarray:
         return (x - self.mean) / self.std
@@ -116,8 +134,11 @@ class _Samples:
                 states.append(self.norm(self.prev_cmd[e][t]))
                 idx = np.clip(np.arange(t, t + horizon), 0, T - 1)
             targets.append(self.norm(self.cmds[e][idx]))
+        imgs = np.stack(imgs)
+        if self.shift:
+            imgs = _random_shift(imgs, self.shift, rng)
         return (
-            torch.from_numpy(np.stack(imgs)),
+            torch.from_numpy(imgs),
             torch.from_numpy(np.stack(states)).float(),
             torch.from_numpy(np.stack(targets)).float(),
             torch.from_numpy(np.array(tasks)),
@@ -156,7 +177,7 @@ def _save(
         f"- Command: `{command or _command(cfg)}`\n"
         f"- Commit: `{commit}`\n"
         f"- Data: {len(samples.cmds)} {'' if cfg.all_episodes else 'successful '}episodes; seed {cfg.seed}; "
-        f"batch {cfg.batch_size}, lr {cfg.lr:g}, images {cfg.image_size}²\n"
+        f"batch {cfg.batch_size}, lr {cfg.lr:g}, images {cfg.image_size}², random shift ±{cfg.shift} px\n"
         f"- Tasks (one learned embedding each): {'; '.join(samples.tasks)}\n"
         f"- Training loss at this budget: {loss:.4f} ({minutes:.1f} min)\n"
         "- Twin success rates: see BENCHMARKS.md (`python -m benchmarks.reference_policies`)\n"

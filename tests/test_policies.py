@@ -279,3 +279,21 @@ def test_train_policy_cli_names_a_bad_budget(tmp_path):
     assert r.stderr.strip() == (
         "echoarena: error: --save-at '300,abc': give whole step counts separated by commas, e.g. 300,1500"
     )
+
+
+def test_random_shift_moves_each_view_rigidly_within_the_pad():
+    from policies.train_policy import _random_shift
+
+    imgs = np.zeros((6, 2, 2, 32, 32, 3), np.uint8)
+    imgs[..., 16, 16, :] = 255  # one bright pixel in every frame
+    out = _random_shift(imgs, 3, np.random.default_rng(0))
+    assert out.shape == imgs.shape and out.dtype == np.uint8
+    moves = set()
+    for b in range(6):
+        for v in range(2):
+            where = [tuple(np.argwhere(out[b, v, k, :, :, 0] == 255)[0]) for k in range(2)]
+            assert where[0] == where[1], "the frames of one sample's view move together"
+            dy, dx = where[0][0] - 16, where[0][1] - 16
+            assert max(abs(dy), abs(dx)) <= 3
+            moves.add((dy, dx))
+    assert len(moves) > 3  # a random shift, not a fixed one
