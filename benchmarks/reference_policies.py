@@ -1,11 +1,12 @@
 """Twin success rate of every reference policy on every twin task, with Wilson intervals, and episode timings.
 
     python -m echoarena leaderboard --config echoarena/configs/leaderboard-reference-twin.toml --out runs/headline
-    python -m benchmarks.reference_policies --run runs/headline --write BENCHMARKS.md
+    python -m benchmarks.reference_policies --run runs/headline --write BENCHMARKS.md --cards
 
 The episodes are the headline leaderboard's twin ground truth (the same scene seeds for every policy), so they are
 run once: this command only tabulates a leaderboard output folder. Where the folder also holds world-model episodes,
-their time per episode is tabulated beside the twin's.
+their time per episode is tabulated beside the twin's. ``--cards`` also writes each shipped learned policy's rates
+into its model card (``echoarena/models/policies/NAME/README.md``), so a checkpoint carries its own metrics.
 """
 
 from __future__ import annotations
@@ -25,8 +26,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", type=Path, default=Path("runs/headline"), help="a leaderboard output folder")
     ap.add_argument("--write", type=Path)
+    ap.add_argument("--cards", action="store_true", help="write the rates into the shipped learned policies' cards")
     args = ap.parse_args()
     rows = load_rows(args.run)
+    command = f"python -m benchmarks.reference_policies --run {args.run}" + (
+        f" --write {args.write}" if args.write else ""
+    )
     twin = [r for r in rows if r["env"] == "twin"]
     if not twin:
         raise SystemExit(f"{args.run}: no twin episodes (run the leaderboard command in this module's docstring)")
@@ -56,8 +61,24 @@ def main() -> None:
             rate, lo, hi = wilson(sum(v), len(v))
             cells.append(f"{rate:.2f} [{lo:.2f}, {hi:.2f}]" if v else "— (not run yet)")
         rate, lo, hi = wilson(s_all, n_all)
-        skill = registry.REFERENCE[p].description.split("(")[-1].rstrip(")")
+        skill = registry.REFERENCE[p].skill if p in registry.REFERENCE else "(not in the registry now)"
         lines.append(f"| {p} | {skill} | " + " | ".join(cells) + f" | **{rate:.2f}** [{lo:.2f}, {hi:.2f}] |")
+        if args.cards and (registry.LEARNED_DIR / p / "policy.json").is_file():
+            table = [f"| {t} | {c} |" for t, c in zip(tasks, cells, strict=True)]
+            _write_card_section(
+                registry.LEARNED_DIR / p / "README.md",
+                [
+                    "## Twin success rates",
+                    "",
+                    f"{n_all} twin episodes ({len(cell[(p, tasks[0])])} per task, scene seeds {seeds[0]}…), from "
+                    f"`{args.run}`; 95% Wilson intervals. Written by `{command} --cards`.",
+                    "",
+                    "| task | success [95% CI] |",
+                    "|---|---|",
+                    *table,
+                    f"| all tasks | **{rate:.2f}** [{lo:.2f}, {hi:.2f}] |",
+                ],
+            )
     lines += [
         "",
         "Time per episode (one worker process; the policy's own share in brackets):",
@@ -80,12 +101,16 @@ def main() -> None:
     body = "\n".join(lines)
     print(body)
     if args.write:
-        write_section(
-            args.write,
-            "reference-policies",
-            body,
-            f"python -m benchmarks.reference_policies --run {args.run} --write {args.write}",
-        )
+        write_section(args.write, "reference-policies", body, command + (" --cards" if args.cards else ""))
+
+
+def _write_card_section(card: Path, lines: list[str]) -> None:
+    """Replace (or append) the card's measured section between markers; the rest of the card stays as trained."""
+    begin, end = "<!-- twin-success:begin -->", "<!-- twin-success:end -->"
+    text = card.read_text() if card.is_file() else ""
+    if begin in text and end in text:
+        text = text[: text.index(begin)] + text[text.index(end) + len(end) :].lstrip("\n")
+    card.write_text(text.rstrip("\n") + "\n\n" + "\n".join([begin, *lines, end]) + "\n")
 
 
 if __name__ == "__main__":

@@ -26,15 +26,13 @@ class ReferencePolicy:
     name: str
     description: str
     build: Callable[[int], Policy]
+    skill: str = ""  # what sets its skill, in a few words (the benchmark tables' column)
 
 
 def _servo(name: str, desc: str, **skill) -> ReferencePolicy:
     s = ServoSkill(**skill)
-    return ReferencePolicy(
-        name,
-        f"{desc} ({', '.join(f'{k}={v}' for k, v in skill.items()) or 'clean'})",
-        lambda seed: VisualServoPolicy(s, seed=seed, name=name),
-    )
+    knobs = ", ".join(f"{k}={v}" for k, v in skill.items()) or "clean"
+    return ReferencePolicy(name, f"{desc} ({knobs})", lambda seed: VisualServoPolicy(s, seed=seed, name=name), knobs)
 
 
 REFERENCE: dict[str, ReferencePolicy] = {
@@ -59,11 +57,15 @@ def learned_policies(root: Path = LEARNED_DIR) -> dict[str, ReferencePolicy]:
 
     def entry(folder: Path) -> ReferencePolicy:
         meta = json.loads((folder / "policy.json").read_text())
-        desc = (
-            f"{meta['family'].upper()} trained on {meta['episodes']} twin episodes for {meta['step']} steps "
-            f"(card: {folder / 'README.md'})"
+        skill = f"{meta['family'].upper()}, {meta['step']} steps on {meta['episodes']} demos"
+        desc = f"{meta['family'].upper()} trained on {meta['episodes']} twin episodes for {meta['step']} steps (card: "
+        try:
+            desc += f"{(folder / 'README.md').relative_to(Path.cwd())})"
+        except ValueError:
+            desc += f"{folder / 'README.md'})"
+        return ReferencePolicy(
+            folder.name, desc, lambda seed: LearnedPolicy(folder, seed=seed, name=folder.name), skill
         )
-        return ReferencePolicy(folder.name, desc, lambda seed: LearnedPolicy(folder, seed=seed, name=folder.name))
 
     if not root.is_dir():
         return {}
