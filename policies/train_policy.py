@@ -146,16 +146,21 @@ class _Samples:
 
 
 def _save(
-    model, samples: _Samples, cfg: PolicyTrainConfig, folder: Path, step: int, loss: float, minutes: float, command: str
+    model,
+    samples: _Samples,
+    cfg: PolicyTrainConfig,
+    folder: Path,
+    step: int,
+    loss: float,
+    minutes: float,
+    command: str,
+    commit: str,
 ):
     import copy
-
-    from echoarena.wm.train import _git_commit
 
     folder.mkdir(parents=True, exist_ok=True)
     # fp16 on disk (a few MB to ship); the policy computes in fp32 (LearnedPolicy upcasts)
     copy.deepcopy(model).to(torch.float16).save_pretrained(folder, safe_serialization=True)
-    commit = _git_commit()
     meta = {
         "family": cfg.family,
         "cameras": samples.cameras,
@@ -200,6 +205,9 @@ def _command(cfg: PolicyTrainConfig) -> str:
 
 
 def train_policy(cfg: PolicyTrainConfig, progress: bool = True, command: str = "") -> dict:
+    from echoarena.wm.train import _git_commit
+
+    commit = _git_commit()  # the code this run started from (the tree may change while it trains)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     samples = _Samples(cfg)
@@ -233,7 +241,7 @@ def train_policy(cfg: PolicyTrainConfig, progress: bool = True, command: str = "
             if ema is not None:
                 ema.store(model.parameters())
                 ema.copy_to(model.parameters())
-            _save(model, samples, cfg, out / f"step-{step}", step, avg, (time.time() - t0) / 60, command)
+            _save(model, samples, cfg, out / f"step-{step}", step, avg, (time.time() - t0) / 60, command, commit)
             if ema is not None:
                 ema.restore(model.parameters())
             model.train()

@@ -452,6 +452,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     }
     log_path = run / "log.jsonl"
     last: dict = {}
+    commit = _git_commit()  # the code this (leg of the) run started from: the tree may change while it trains
 
     def save(t_start: float) -> None:
         tmp = run / "checkpoint.tmp"
@@ -477,7 +478,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         meta["train"] = {
             "step": step,
             "minutes": (elapsed + time.time() - t_start) / 60,
-            "commit": _git_commit(),
+            "commit": commit,
             "machine": _machine(),
             "train_clips": len(bank),
             "grad_clip": preset.grad_clip,
