@@ -107,11 +107,13 @@ twin-policies: twin-data policy-data
 		--out $(RUNS)/policy-act --steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) --quiet > $(RUNS)/policy-act.json & act=$$!; \
 	wait $$dp && wait $$act
 
-# Copy every budget's checkpoint into the package: runs/policy-dp/step-300 → echoarena/models/policies/dp-300.
+# Copy the shipped budgets' checkpoints into the package: runs/policy-dp/step-6000 → echoarena/models/policies/dp-6000
+# (POLICY_SHIP: the 500- and 2000-step budgets scored 0/32 in the twin and are left in runs/).
+POLICY_SHIP ?= 6000
 ship-twin-policies:
 	mkdir -p echoarena/models/policies
-	for fam in dp act; do for d in $(RUNS)/policy-$$fam/step-*; do \
-		n=$${d##*/step-}; rm -rf echoarena/models/policies/$$fam-$$n; cp -r $$d echoarena/models/policies/$$fam-$$n; \
+	for fam in dp act; do for n in $(POLICY_SHIP); do \
+		rm -rf echoarena/models/policies/$$fam-$$n; cp -r $(RUNS)/policy-$$fam/step-$$n echoarena/models/policies/$$fam-$$n; \
 	done; done
 
 # The headline experiment (EVALUATION.md): twin ground truth + the joint, ee_pose and ee_delta arenas; resumable.
