@@ -279,6 +279,14 @@ def test_train_policy_cli_names_a_bad_budget(tmp_path):
     assert r.stderr.strip() == (
         "echoarena: error: --save-at '300,abc': give whole step counts separated by commas, e.g. 300,1500"
     )
+    r = subprocess.run(
+        [sys.executable, "-m", "echoarena", "train-policy", "--family", "act", "--data", str(tmp_path)]
+        + ["--out", str(tmp_path / "p"), "--shift", "99"],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2 and r.stderr.strip() == "echoarena: error: --shift 99: give 0 (off) up to 15 pixels"
+    assert not (tmp_path / "p").exists()
 
 
 def test_random_shift_moves_each_view_rigidly_within_the_pad():
