@@ -65,19 +65,23 @@ def main() -> None:
         lines.append(f"| {p} | {skill} | " + " | ".join(cells) + f" | **{rate:.2f}** [{lo:.2f}, {hi:.2f}] |")
         if args.cards and (registry.LEARNED_DIR / p / "policy.json").is_file():
             table = [f"| {t} | {c} |" for t, c in zip(tasks, cells, strict=True)]
-            _write_card_section(
+            write_section(
                 registry.LEARNED_DIR / p / "README.md",
-                [
-                    "## Twin success rates",
-                    "",
-                    f"{n_all} twin episodes ({len(cell[(p, tasks[0])])} per task, scene seeds {seeds[0]}…), from "
-                    f"`{args.run}`; 95% Wilson intervals. Written by `{command} --cards`.",
-                    "",
-                    "| task | success [95% CI] |",
-                    "|---|---|",
-                    *table,
-                    f"| all tasks | **{rate:.2f}** [{lo:.2f}, {hi:.2f}] |",
-                ],
+                "twin-success",
+                "\n".join(
+                    [
+                        "## Twin success rates",
+                        "",
+                        f"{n_all} twin episodes ({len(cell[(p, tasks[0])])} per task, scene seeds {seeds[0]}…), "
+                        f"from `{args.run}`; 95% Wilson intervals.",
+                        "",
+                        "| task | success [95% CI] |",
+                        "|---|---|",
+                        *table,
+                        f"| all tasks | **{rate:.2f}** [{lo:.2f}, {hi:.2f}] |",
+                    ]
+                ),
+                command + " --cards",
             )
     lines += [
         "",
@@ -102,15 +106,6 @@ def main() -> None:
     print(body)
     if args.write:
         write_section(args.write, "reference-policies", body, command + (" --cards" if args.cards else ""))
-
-
-def _write_card_section(card: Path, lines: list[str]) -> None:
-    """Replace (or append) the card's measured section between markers; the rest of the card stays as trained."""
-    begin, end = "<!-- twin-success:begin -->", "<!-- twin-success:end -->"
-    text = card.read_text() if card.is_file() else ""
-    if begin in text and end in text:
-        text = text[: text.index(begin)] + text[text.index(end) + len(end) :].lstrip("\n")
-    card.write_text(text.rstrip("\n") + "\n\n" + "\n".join([begin, *lines, end]) + "\n")
 
 
 if __name__ == "__main__":

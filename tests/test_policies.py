@@ -308,12 +308,12 @@ def test_random_shift_moves_each_view_rigidly_within_the_pad():
 
 
 def test_reference_benchmark_writes_a_learned_policys_rates_into_its_card_once(tmp_path):
-    from benchmarks.reference_policies import _write_card_section
+    from benchmarks.report import write_section
 
     card = tmp_path / "README.md"
     card.write_text("# ACT twin policy\n\n- Command: `echoarena train-policy ...`\n")
-    _write_card_section(card, ["## Twin success rates", "| all tasks | 0.10 |"])
-    _write_card_section(card, ["## Twin success rates", "| all tasks | 0.20 |"])  # a rerun replaces the section
+    write_section(card, "twin-success", "## Twin success rates\n| all tasks | 0.10 |", "python -m benchmarks...")
+    write_section(card, "twin-success", "## Twin success rates\n| all tasks | 0.20 |", "python -m benchmarks...")
     text = card.read_text()
     assert text.startswith("# ACT twin policy\n\n- Command:")
     assert text.count("## Twin success rates") == 1 and "0.20" in text and "0.10" not in text
