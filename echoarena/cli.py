@@ -148,6 +148,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         lr=args.lr,
         seed=args.seed,
         object_weight=args.object_weight,
+        concat_condition=args.concat_condition,
         ckpt_every=args.ckpt_every,
         val_every=args.ckpt_every,
         cache=args.cache,
@@ -491,6 +492,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--object-weight",
         type=float,
         help="extra loss weight on latent cells that hold a task object (default: the preset's; 0: plain MSE)",
+    )
+    s.add_argument(
+        "--concat-condition",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="also concatenate the clean conditioning latent to every frame's channels (SVD-style; default: the "
+        "preset's)",
     )
     s.add_argument("--ckpt-every", type=int, default=200, help="checkpoint and validate every N steps (default 200)")
     s.add_argument("--max-minutes", type=float, help="stop cleanly after this many minutes (resume later)")

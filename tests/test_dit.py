@@ -88,3 +88,27 @@ def test_paper_presets_are_irasim_xl2(name):
     assert 660e6 < n < 700e6, n  # IRASim-XL/2 ≈ 679M
     assert (m.config.hidden_size, m.config.depth, m.config.num_heads, m.config.patch_size) == (1152, 28, 16, 2)
     assert p.lr_finetune == 2.5e-5 and p.grad_clip == 0.1 and p.seed == 3407 and p.batch_size == 2
+
+
+def test_concat_condition_hands_every_frame_the_clean_frame(tmp_path):
+    """With spatial blocks only, frame k's output depends on frame 0 only through the channel concatenation."""
+    x, a, t = torch.randn(1, 5, 2, 4, 4, 6), torch.randn(1, 4, 8), torch.tensor([100])
+    x2 = x.clone()
+    x2[:, 0] += 1.0  # change the conditioning frame only
+    plain = _perturbed(ActionDiT(**dict(SMALL, depth=1))).eval()
+    concat = _perturbed(ActionDiT(**dict(SMALL, depth=1, concat_condition=True))).eval()
+    with torch.no_grad():
+        d_plain = (plain(x2, t, a) - plain(x, t, a))[:, 1:].abs().max()
+        d_concat = (concat(x2, t, a) - concat(x, t, a))[:, 1:].abs().max()
+    assert d_plain == 0 and d_concat > 1e-4
+    assert concat.patch.in_features == 2 * plain.patch.in_features
+    assert concat.flops_per_sample() > plain.flops_per_sample()
+    # A folder saved before the option existed loads as the IRASim conditioning it was trained with.
+    plain.save_pretrained(tmp_path / "dit")
+    cfg = tmp_path / "dit" / "config.json"
+    import json
+
+    d = json.loads(cfg.read_text())
+    d.pop("concat_condition")
+    cfg.write_text(json.dumps(d))
+    assert ActionDiT.from_pretrained(tmp_path / "dit").config.concat_condition is False

@@ -436,3 +436,25 @@ def test_object_iou_sees_what_psnr_misses():
     np.testing.assert_allclose(iou[2], 18 / 54)  # 3 shared rows of 6 px over 9 rows
     assert psnr(blurred, gt).mean() > 20  # PSNR still looks fine
     assert np.isnan(object_iou(table, table)).all()
+
+
+def test_concat_condition_is_a_setting_of_the_run(tiny):
+    root = tiny["root"]
+    train(_cfg(tiny, root / "cc", steps=2, concat_condition=True), progress=False)
+    model = root / "cc" / "model"
+    meta = json.loads((model / "echoarena.json").read_text())
+    assert meta["train"]["config"]["concat_condition"] is True
+    assert json.loads((model / "dit" / "config.json").read_text())["concat_condition"] is True
+    assert "also concatenated to every frame's latent channels" in (model / "README.md").read_text()
+    with pytest.raises(ValueError, match="different settings.*concat_condition"):
+        train(_cfg(tiny, root / "cc", steps=4, concat_condition=False), progress=False)
+    with pytest.raises(ValueError, match="concat_condition=True.*pass --concat-condition"):
+        train(_cfg(tiny, root / "cc-ft", steps=2, init=str(root / "cc"), concat_condition=False), progress=False)
+    # The world model samples with it (its DiT concatenates inside the forward).
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+    wm = WorldModel.from_pretrained(model)
+    ds = LeRobotV3Dataset(tiny["data"])
+    arr = ds.arrays(0)
+    st = wm.start([{c: ds.video(0, c)[0] for c in wm.cameras}], [arr["observation.state"][0]], [0])
+    assert wm.step(st, [arr["action"][:3]], steps=2)[0].frames.shape == (3, 2, 32, 32, 3)

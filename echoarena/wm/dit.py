@@ -9,6 +9,11 @@ views of one frame form that frame's token set. Spatial attention runs over a fr
 other), temporal attention over the frames at one (view, patch) position. Blocks alternate spatial and temporal,
 as in Latte/IRASim. Each frame's action embedding plus the timestep embedding drives the adaLN-Zero modulation of
 that frame's tokens, so the conditioning is per frame, not pooled over the clip ("Video-Ada").
+
+With ``concat_condition`` the conditioning latent is also concatenated channel-wise to every frame's latent before
+patchifying (as Stable Video Diffusion conditions on its image): every token then holds the scene at its own place
+in the clean frame, instead of having to fetch it through temporal attention — what a small model on a short budget
+otherwise learns last, so static objects fade (see ``presets.py``).
 """
 
 from __future__ import annotations
@@ -80,6 +85,7 @@ class ActionDiT(ModelMixin, ConfigMixin):
         mlp_ratio: float = 4.0,
         action_dim: int = 8,
         learn_sigma: bool = False,
+        concat_condition: bool = False,
     ):
         super().__init__()
         if latent_height % patch_size or latent_width % patch_size:
@@ -89,7 +95,7 @@ class ActionDiT(ModelMixin, ConfigMixin):
         p = patch_size
         self.gh, self.gw = latent_height // p, latent_width // p
         self.out_channels = in_channels * (2 if learn_sigma else 1)
-        self.patch = nn.Linear(in_channels * p * p, hidden_size)
+        self.patch = nn.Linear(in_channels * p * p * (2 if concat_condition else 1), hidden_size)
         self.register_buffer("pos_space", _sincos_2d(hidden_size, self.gh, self.gw), persistent=False)
         t_pos = get_1d_sincos_pos_embed_from_grid(hidden_size, torch.arange(num_frames, dtype=torch.float64), "pt")
         self.register_buffer("pos_time", t_pos.float(), persistent=False)
@@ -128,6 +134,9 @@ class ActionDiT(ModelMixin, ConfigMixin):
         if actions.shape != (B, Fr - 1, cfg.action_dim):
             raise ValueError(f"actions: expected [{B}, {Fr - 1}, {cfg.action_dim}], got {list(actions.shape)}")
         p, gh, gw, D = cfg.patch_size, self.gh, self.gw, cfg.hidden_size
+        if cfg.concat_condition:  # every frame also carries the clean conditioning latent: [B, F, V, 2C, h, w]
+            x = torch.cat([x, x[:, :1].expand_as(x)], dim=3)
+            C = 2 * C
         # Patchify: [B, F, V, C, h, w] → tokens [B, F, V*gh*gw, D]
         t = x.reshape(B, Fr, V, C, gh, p, gw, p).permute(0, 1, 2, 4, 6, 3, 5, 7).reshape(B, Fr, V, gh * gw, C * p * p)
         t = self.patch(t) + self.pos_space + self.view_embed[None, None, :, None, :]
@@ -158,4 +167,5 @@ class ActionDiT(ModelMixin, ConfigMixin):
         attn_spatial = 2 * Fr * N * N * D
         attn_temporal = 2 * N * Fr * Fr * D
         per_block_attn = [attn_spatial if i % 2 == 0 else attn_temporal for i in range(cfg.depth)]
-        return 2.0 * (cfg.depth * linear + sum(per_block_attn) + L * D * cfg.in_channels * cfg.patch_size**2 * 2)
+        patch_io = L * D * cfg.in_channels * cfg.patch_size**2 * ((2 if cfg.concat_condition else 1) + 1)
+        return 2.0 * (cfg.depth * linear + sum(per_block_attn) + patch_io)

@@ -70,6 +70,7 @@ class TrainConfig:
     lr: float | None = None
     seed: int | None = None
     object_weight: float | None = None  # default: the preset's
+    concat_condition: bool | None = None  # default: the preset's (ActionDiT's concat_condition)
     ckpt_every: int = 200
     val_every: int = 200
     val_clips: int = 32
@@ -93,6 +94,9 @@ class TrainConfig:
             lr=lr,
             seed=p.seed if self.seed is None else self.seed,
             object_weight=p.object_weight if self.object_weight is None else float(self.object_weight),
+            concat_condition=bool(
+                p.model.get("concat_condition", False) if self.concat_condition is None else self.concat_condition
+            ),
             embodiment=self.embodiment or p.embodiment,
             data=[str(Path(x).resolve()) for x in self.data],
             val_data=[str(Path(x).resolve()) for x in self.val_data],
@@ -251,6 +255,8 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
             if meta["objective"].get("object_weight")
             else ""
         ),
+        "- Conditioning frame: the clip's first frame, clean (IRASim)"
+        + (", also concatenated to every frame's latent channels" if cfg.get("concat_condition") else ""),
         f"- Wall time {meta['train']['minutes']:.1f} min on {meta['train']['machine']}",
         "",
         "## Metrics",
@@ -305,7 +311,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     ckpt = run / "checkpoint"
     if cfg_path.is_file() and ckpt.is_dir():
         old = json.loads(cfg_path.read_text())
-        legacy = {"object_weight": 0.0}  # settings added later: what a run from before them used
+        legacy = {"object_weight": 0.0, "concat_condition": False}  # settings added later: what older runs used
         diff = {k for k in rc if k != "steps" and old.get(k, legacy.get(k)) != rc[k]}
         if diff:
             raise ValueError(
@@ -356,6 +362,12 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         bad = {k: (model.config[k], v) for k, v in want.items() if model.config[k] != v}
         if bad:
             raise ValueError(f"--init {rc['init']}: its DiT does not fit this data: {bad} (model, data)")
+        has = bool(model.config.get("concat_condition", False))
+        if has != rc["concat_condition"]:
+            raise ValueError(
+                f"--init {rc['init']}: its DiT has concat_condition={has}, this run asks for "
+                f"{rc['concat_condition']}; pass --{'' if has else 'no-'}concat-condition to continue from it"
+            )
     else:
         torch.manual_seed(rc["seed"])
         model = ActionDiT(
@@ -365,7 +377,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
             num_views=len(cams),
             num_frames=L,
             action_dim=interface.dim,
-            **preset.model,
+            **dict(preset.model, concat_condition=rc["concat_condition"]),
         )
     model.train()
     ema = EMAModel(model.parameters(), decay=preset.ema_decay, use_ema_warmup=True, inv_gamma=1.0, power=2 / 3)
