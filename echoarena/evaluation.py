@@ -12,6 +12,8 @@ import json
 from collections import defaultdict
 from pathlib import Path
 
+import numpy as np
+
 from echoarena.leaderboard import LeaderboardConfig, load_rows
 from echoarena.report import RANK_HEADER, fmt, rank_rows
 
@@ -54,6 +56,66 @@ def _episode_confusion(rows: list[dict], env: str) -> dict:
         a, t = bool(r["success"]), twin[k]
         c["both" if a and t else "neither" if not a and not t else "arena_only" if a else "twin_only"] += 1
     return dict(per)
+
+
+def _object_pixels(row: dict, run: Path) -> tuple[dict[str, list[int]], bool]:
+    """A row's task-object pixels in each view's first and last frame; for rows written before the leaderboard
+    stored them, counted on its MCAP file's (JPEG) frames. Returns (counts, from_mcap)."""
+    if "object_pixels" in row:
+        return row["object_pixels"], False
+    path = run / row["mcap"] if row.get("mcap") else None
+    if path is None or not path.is_file():
+        return {}, False
+    from echoarena.twin.tasks import get_task
+    from echoarena.wm.metrics_image import object_pixels
+    from storage.recover import decode_image, read_episode
+
+    content = read_episode(path)
+    objs = get_task(row["task"]).objects
+    out = {}
+    for cam in content.cameras:
+        first = content.initial_frames.get(cam)
+        last = next((f for f in reversed(content.frames.get(cam, [])) if f is not None), None)
+        if first is not None and last is not None:
+            out[cam] = [int(object_pixels(decode_image(f), objs)) for f in (first, last)]
+    return out, True
+
+
+def _object_visibility(rows: list[dict], envs: list[str], run: Path, min_pixels: int = 8) -> list[str]:
+    """Closed-loop evidence of the commonest world-model failure: do the task's objects survive to the last frame?"""
+    per: dict[tuple[str, str], list[float]] = defaultdict(list)
+    from_mcap = 0
+    for r in rows:
+        counts, read = _object_pixels(r, run)
+        from_mcap += read
+        for cam, (first, last) in counts.items():
+            if first >= min_pixels:
+                per[r["env"], cam].append(last / first)
+    if not per:
+        return []
+    cams = sorted({c for _, c in per})
+    L = [
+        "",
+        "### Do the task's objects stay in the picture? (closed-loop episodes)",
+        "",
+        "Pixels of the task's coloured objects (the reference policies' colour masks; the white plate is left out, "
+        f"its mask takes in the arm) in each episode's last frame over its first (episodes with ≥ {min_pixels} "
+        "such pixels at the start). In the twin, objects move, stack or hide in the gripper, so its ratio is "
+        "the reference; an arena far below it has lost them, and neither a policy nor the judge can see them."
+        + (f" ({from_mcap} episodes counted on their MCAP files' JPEG frames.)" if from_mcap else ""),
+        "",
+        "| env | " + " | ".join(f"{c}: median last/first | {c}: share < 0.25 | {c}: n" for c in cams) + " |",
+        "|---|" + "---|---|---|" * len(cams),
+    ]
+    for e in envs:
+        cells = []
+        for c in cams:
+            v = np.array(per.get((e, c), []))
+            cells += (
+                [fmt(float(np.median(v)), 2), fmt(float((v < 0.25).mean()), 2), str(len(v))] if len(v) else ["—"] * 3
+            )
+        L.append(f"| {e} | " + " | ".join(cells) + " |")
+    return L
 
 
 def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
@@ -125,10 +187,16 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         "rollout (model / repeat / VAE) | per task PSNR rollout | file |",
         "|---|---|---|---|---|---|---|",
     ]
+    served = {w.id: w.url for w in cfg.world_models if w.url}
     for e in wms:
         s = fid.get(e)
         if not s:
-            L.append(f"| {e} | — | — | — | — | — | no fidelity.json yet |")
+            why = (
+                f"served at {served[e]}: run `echoarena fidelity --model FOLDER` on the folder it serves"
+                if e in served
+                else "no fidelity.json yet"
+            )
+            L.append(f"| {e} | — | — | — | — | — | {why} |")
             continue
         pt = "; ".join(f"{t}: {fmt(v.get('psnr_model_rollout'), 1)}" for t, v in s.get("per_task", {}).items())
         L.append(
@@ -137,6 +205,7 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
             f" | {fmt(s.get('objects_model_rollout'))} / {fmt(s.get('objects_repeat_rollout'))} / "
             f"{fmt(s.get('objects_vae_rollout'))} | {pt} | `{s['file']}` ({s['episodes']} episodes) |"
         )
+    L += _object_visibility(rows, ["twin", *wms], run)
     jq = res.get("judge_quality") or {}
     o = jq.get("overall") or {}
     L += [

@@ -189,6 +189,8 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
     os.environ.setdefault("MUJOCO_GL", "egl")
     from echoarena.arena import EpisodeSpec, TwinEnvironment, run_episodes
     from echoarena.recording import EpisodeRecorder
+    from echoarena.twin.tasks import get_task
+    from echoarena.wm.metrics_image import object_pixels
     from policies import registry
 
     t0 = time.perf_counter()
@@ -220,6 +222,15 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
         for i, v in zip(live, judge.judge([(recs[i].frames, recs[i].spec.task) for i in live]), strict=True):
             verdicts[i] = v
     paths = recorder.finish(recs, verdicts) if recorder else [None] * len(recs)
+
+    def visible(rec) -> dict[str, list[int]]:  # task-object pixels in each view's first and last frame
+        objs = get_task(rec.spec.task).objects
+        return {
+            c: [int(object_pixels(f[0], objs)), int(object_pixels(f[-1], objs))]
+            for c, f in rec.frames.items()
+            if rec.steps and f[0] is not None and f[-1] is not None
+        }
+
     wall = (time.perf_counter() - t0) / max(len(recs), 1)
     rows = []
     for rec, verdict, path in zip(recs, verdicts, paths, strict=True):
@@ -244,6 +255,7 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
                 "truth": rec.outcome if twin else None,
                 "failure": rec.failure,
                 "steps": rec.steps,
+                "object_pixels": visible(rec),
                 "mcap": None if path is None else str(Path(path).relative_to(ctx["out"])),
                 "policy_s": round(rec.timings["policy_s"], 3),
                 "env_s": round(rec.timings["env_s"], 3),

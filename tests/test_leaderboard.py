@@ -87,6 +87,8 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     assert all(r["judge"]["judge"] == "frames" and r["steps"] == 60 for r in arena)
     for r in rows:  # every episode has its MCAP file, intact, with the verdict in its metadata
         assert verify(out / r["mcap"]) == []
+        # the blue cube and the target are in the side view's first frame, counted for the evaluation's evidence
+        assert set(r["object_pixels"]) == {"side", "wrist"} and r["object_pixels"]["side"][0] > 8
     c = res["comparisons"]["joint"]
     assert c["arena_trials"] + c["undecided"] == 6 and c["twin_trials"] == 2 * c["policies"]
     for f in ("results.json", "report.md", "report.html", "scatter.png", "success.png", "config.json"):
@@ -101,6 +103,25 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     assert (out / "episodes.jsonl").read_text() == before and res2["ran"] == 0
     with pytest.raises(ValueError, match="seed"):
         run_leaderboard(_cfg(judge_dir, seed=301), out, progress=False)
+    # the evaluation report is written from the run's files alone
+    from echoarena.evaluation import write_evaluation
+
+    ev = write_evaluation(out, tmp_path / "EVALUATION.md")
+    assert (tmp_path / "EVALUATION.md").read_text() == ev
+    rank = ev.split("## Rank agreement with the twin")[1].split("##")[0]
+    assert f"| joint | {c['policies']} | {c['twin_trials']} / {c['arena_trials']} |" in rank
+    section = ev.split("stay in the picture?")[1].split("###")[0]
+    vis = [ln.split(" | ") for ln in section.splitlines() if ln.startswith("| ")][1:]
+    assert [v[0] for v in vis] == ["| twin", "| joint"]
+    assert all(v[3] == "6" for v in vis)  # side view: every episode starts with its objects in sight
+    # rows written before the leaderboard stored the counts are counted on their MCAP files' frames
+    old = [json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines()]
+    stripped = [{k: v for k, v in r.items() if k != "object_pixels"} for r in old]
+    (out / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in stripped))
+    again = write_evaluation(out, tmp_path / "EVALUATION2.md").split("stay in the picture?")[1].split("###")[0]
+    assert "(12 episodes counted on their MCAP files' JPEG frames.)" in again
+    vis2 = [ln.split(" | ") for ln in again.splitlines() if ln.startswith("| ")][1:]
+    assert [v[3] for v in vis2] == ["6", "6"] and abs(float(vis2[0][1]) - float(vis[0][1])) < 0.15
 
 
 def test_config_errors_name_the_field(tmp_path, judge_dir):

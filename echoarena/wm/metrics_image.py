@@ -66,6 +66,19 @@ def object_mask(frames: np.ndarray) -> np.ndarray:
     return m
 
 
+def object_pixels(frames: np.ndarray, objects: tuple[str, ...] | list[str]) -> np.ndarray:
+    """How many pixels of the given task objects show (their colour masks, :data:`OBJECTS` only: the white plate's
+    mask also takes in the white arm). uint8 [..., H, W, 3] → int [...]. A world model that loses the objects shows
+    it here long before a judge or a policy trips over it."""
+    from policies.vision import colour_mask
+
+    n = np.zeros(frames.shape[:-3], np.int64)
+    for name in objects:
+        if name in OBJECTS:
+            n += colour_mask(frames, name).sum(axis=(-1, -2))
+    return n
+
+
 def object_iou(pred: np.ndarray, target: np.ndarray, min_pixels: int = 4) -> np.ndarray:
     """Do the task's objects appear where they are? Mean IoU of each object's colour mask (the same segmentation
     the reference policies use) between prediction and ground truth, over the objects visible in the ground truth.
