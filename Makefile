@@ -61,21 +61,23 @@ twin-vae: twin-data
 	test -f $(VAE)/config.json || $(ECHO) train-vae --data $(DATA)/twin_train --out $(VAE) \
 		--steps 2000 --batch-size 16 --object-weight 20
 
+# WM_RUN names the fine-tuning run (its pre-training run is WM_RUN-pretrain), so a new recipe can train beside an old one.
+WM_RUN ?= $(RUNS)/twin-$(INTERFACE)
 twin-world-model: twin-vae
 	$(ECHO) train --stage pretrain --interface $(INTERFACE) --data $(DATA)/twin_play \
-		--val-data $(DATA)/twin_heldout --vae $(VAE) --out $(RUNS)/twin-$(INTERFACE)-pretrain --quiet
+		--val-data $(DATA)/twin_heldout --vae $(VAE) --out $(WM_RUN)-pretrain --quiet
 	$(ECHO) train --stage finetune --interface $(INTERFACE) --data $(DATA)/twin_train \
-		--val-data $(DATA)/twin_heldout --vae $(VAE) --init $(RUNS)/twin-$(INTERFACE)-pretrain \
-		--out $(RUNS)/twin-$(INTERFACE) --quiet
-	$(ECHO) fidelity --model $(RUNS)/twin-$(INTERFACE) --data $(DATA)/twin_heldout \
-		--out $(RUNS)/twin-$(INTERFACE)/fidelity.json --card --summary-only --quiet
+		--val-data $(DATA)/twin_heldout --vae $(VAE) --init $(WM_RUN)-pretrain \
+		--out $(WM_RUN) --quiet
+	$(ECHO) fidelity --model $(WM_RUN) --data $(DATA)/twin_heldout \
+		--out $(WM_RUN)/fidelity.json --card --summary-only --quiet
 
 # Copy a trained twin model (with its card and fidelity report) into the package as the shipped default.
 ship-twin-model:
 	rm -rf echoarena/models/twin-$(INTERFACE)
 	mkdir -p echoarena/models
-	cp -r $(RUNS)/twin-$(INTERFACE)/model echoarena/models/twin-$(INTERFACE)
-	cp $(RUNS)/twin-$(INTERFACE)/fidelity.json $(RUNS)/twin-$(INTERFACE)/fidelity.png echoarena/models/twin-$(INTERFACE)/
+	cp -r $(WM_RUN)/model echoarena/models/twin-$(INTERFACE)
+	cp $(WM_RUN)/fidelity.json $(WM_RUN)/fidelity.png echoarena/models/twin-$(INTERFACE)/
 
 # The frame judge of world-model episodes (about 15 minutes): more twin task episodes to learn from and to measure
 # agreement on, then training with half the clips through the world model's VAE, then its card.

@@ -170,6 +170,7 @@ def cmd_fidelity(args: argparse.Namespace) -> int:
         episodes=args.episodes,
         sampler=args.sampler,
         steps=args.steps,
+        strength=args.strength,
         seed=args.seed,
         batch_size=args.batch_size,
         summary_only=args.summary_only,
@@ -519,6 +520,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--episodes", type=int, help="use only the first N episodes")
     s.add_argument("--sampler", default="ddim", help="ddim (default), dpmsolver++ or ddpm")
     s.add_argument("--steps", type=int, default=1, help="sampler steps (default 1: the shipped model's best)")
+    s.add_argument(
+        "--strength",
+        type=float,
+        default=1.0,
+        help="start from the repeat-frame prediction noised to this fraction of the schedule and run the last "
+        "int(steps × strength) steps (default 1: from pure noise)",
+    )
     s.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     s.add_argument("--batch-size", type=int, default=8, help="episodes per world-model batch (default 8)")
     s.add_argument("--card", action="store_true", help="write the result into the model's card (README.md)")

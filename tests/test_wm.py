@@ -458,3 +458,37 @@ def test_concat_condition_is_a_setting_of_the_run(tiny):
     arr = ds.arrays(0)
     st = wm.start([{c: ds.video(0, c)[0] for c in wm.cameras}], [arr["observation.state"][0]], [0])
     assert wm.step(st, [arr["action"][:3]], steps=2)[0].frames.shape == (3, 2, 32, 32, 3)
+
+
+def test_strength_starts_from_the_noised_still_frame(tiny):
+    run = tiny["root"] / "straight"
+    if not (run / "model").is_dir():
+        train(_cfg(tiny, run, steps=6), progress=False)
+    wm = WorldModel.from_pretrained(run)
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+    ds = LeRobotV3Dataset(tiny["data"])
+    arr = ds.arrays(0)
+    first = {c: ds.video(0, c)[0] for c in wm.cameras}
+    chunk = arr["action"][:15]
+
+    def sample(**kw):
+        st = wm.start([first], [arr["observation.state"][0]], [7])
+        cond = st[0].latent.clone()
+        return wm.step(st, [chunk], fk=False, **kw)[0].latents, cond
+
+    a, cond = sample(steps=2, strength=0.5)
+    assert torch.equal(a, sample(steps=2, strength=0.5)[0])  # deterministic for a seed
+    full, _ = sample(steps=2)
+    assert not torch.allclose(a, full)
+    # Near the clean end of the schedule the sample is the conditioning frame, whatever the model says.
+    near, _ = sample(steps=100, strength=0.01)
+    assert (near - cond).abs().mean() < 0.1 < (full - cond).abs().mean()
+    assert sample(steps=4, strength=0.5, sampler="dpmsolver++")[0].shape == a.shape
+    for kw, msg in [
+        (dict(steps=2, strength=0.0), "strength must lie in"),
+        (dict(steps=2, strength=1.5), "strength must lie in"),
+        (dict(steps=2, strength=0.3), "raise steps to at least 4"),
+    ]:
+        with pytest.raises(ValueError, match=msg):
+            sample(**kw)

@@ -35,6 +35,7 @@ class FidelityConfig:
     episodes: int | None = None
     sampler: str = "ddim"
     steps: int = 1
+    strength: float = 1.0  # < 1: start from the noised repeat-frame prediction (WorldModel.sample_latents)
     seed: int = 0
     batch_size: int = 8
     summary_only: bool = False  # leave the per-episode rows out of the JSON (what a shipped card keeps)
@@ -77,7 +78,7 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
             chunks.append(arr["action"][:T])
         t0 = time.perf_counter()
         states = wm.start(firsts, joints, [cfg.seed + e for e in batch])
-        results = wm.step(states, chunks, steps=cfg.steps, sampler=cfg.sampler)
+        results = wm.step(states, chunks, steps=cfg.steps, sampler=cfg.sampler, strength=cfg.strength)
         t_model += time.perf_counter() - t0
         for e, gt, res in zip(batch, gts, results, strict=True):
             target = gt[1:]  # [T, V, H, W, 3]
@@ -162,7 +163,9 @@ def update_card(model_dir: Path, summary: dict, cfg: FidelityConfig, command: st
     R, T = summary["round_len"], summary["round_len"] * summary["rounds"]
     body = "\n".join(
         [
-            f"Fidelity on `{cfg.data}` ({summary['episodes']} held-out episodes, {cfg.sampler} {cfg.steps} steps, "
+            f"Fidelity on `{cfg.data}` ({summary['episodes']} held-out episodes, {cfg.sampler} {cfg.steps} steps"
+            + (f" at strength {cfg.strength:g}" if cfg.strength < 1 else "")
+            + f", "
             f"seed {cfg.seed}), from `{command}`:",
             "",
             "| | world model | repeat first frame | VAE ceiling |",
@@ -206,7 +209,7 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True, update_card_: bool 
     summary = _summarise(ev["rows"], wm.cameras, wm.round_len, cfg.rounds)
     summary["model"] = wm.path
     summary["interface"] = wm.interface_name
-    summary["sampler"], summary["steps"] = cfg.sampler, cfg.steps
+    summary["sampler"], summary["steps"], summary["strength"] = cfg.sampler, cfg.steps, cfg.strength
     summary["generated_view_frames_per_s"] = round(ev["frames"] / ev["model_seconds"], 2)
     summary["wall_s"] = round(time.time() - t0, 1)
     out = Path(cfg.out)

@@ -174,20 +174,42 @@ class WorldModel:
         generators: list[torch.Generator],
         steps: int = DEFAULT_STEPS,
         sampler: str | SchedulerMixin = DEFAULT_SAMPLER,
+        strength: float = 1.0,
     ) -> torch.Tensor:
-        """``cond`` [B, V, C, h, w], ``features`` [B, F-1, dim] → sampled latents [B, F-1, V, C, h, w]."""
+        """``cond`` [B, V, C, h, w], ``features`` [B, F-1, dim] → sampled latents [B, F-1, V, C, h, w].
+
+        ``strength`` < 1 starts from the "nothing moves" prediction (every frame = the conditioning frame) noised to
+        that fraction of the schedule instead of from pure noise, and runs the last ``int(steps * strength)`` of the
+        ``steps`` solver steps — diffusers' img2img convention (SDEdit). Where the model is unsure, a sample then
+        stays near the conditioning frame instead of its blurred mean."""
         if steps < 1:
             raise ValueError(f"steps must be at least 1, got {steps}")
+        if not 0.0 < strength <= 1.0:
+            raise ValueError(f"strength must lie in (0, 1] (1 = from pure noise), got {strength:g}")
         sched = make_sampler(sampler, self.train_scheduler)
         sched.set_timesteps(steps)
+        timesteps = sched.timesteps
+        if strength < 1.0:
+            run = int(steps * strength)
+            if run < 1:
+                raise ValueError(
+                    f"strength {strength:g} × steps {steps} leaves no solver step: raise steps to at least "
+                    f"{int(np.ceil(1 / strength))}"
+                )
+            timesteps = timesteps[steps - run :]
+            if hasattr(sched, "set_begin_index"):
+                sched.set_begin_index(steps - run)
         B, Fm1 = features.shape[:2]
         shape = (Fm1 + 1, *cond.shape[1:])
         dtype = self.dit.dtype
         x = torch.stack([torch.randn(shape, generator=g) for g in generators]).to(dtype)
         cond = cond.to(dtype)
+        if strength < 1.0:  # the repeat-the-conditioning-frame prediction (zero in residual space), noised
+            still = torch.zeros_like(x) if self.residual else cond[:, None].expand_as(x).clone()
+            x = sched.add_noise(still, x, timesteps[:1].expand(B))
         x[:, 0] = cond
         a = features.to(dtype)
-        for t in sched.timesteps:
+        for t in timesteps:
             eps = self._forward(x, t.reshape(1).expand(B), a)
             # Ancestral (DDPM) steps draw fresh noise: from each episode's own generator, one per batch row.
             x = sched.step(eps, t, x, generator=generators if isinstance(sched, DDPMScheduler) else None).prev_sample
@@ -204,6 +226,7 @@ class WorldModel:
         decode_last: int | None = None,
         fk: bool = True,
         decode: list[np.ndarray] | None = None,
+        strength: float = 1.0,
     ) -> list[RoundResult]:
         """Advance each episode by its joint chunk ``[H, A]`` (any H ≥ 1: rounds of 15, the last padded by holding
         the final target and trimmed). Returns per episode the frames for its whole chunk (decoded: all, only the
@@ -241,6 +264,7 @@ class WorldModel:
                 [states[b].generator for b in live],
                 steps,
                 sampler,
+                strength,
             )
             t_dit += time.perf_counter() - t0
             for i, b in enumerate(live):
