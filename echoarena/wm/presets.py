@@ -48,6 +48,13 @@ class Preset:
     # weight 10 hands the wrist view's loss half to them. (`echoarena train --stage pretrain --object-weight 10 …`,
     # then `echoarena fidelity --model RUN/model --data data/twin_heldout --episodes 6` for each run.)
     object_weight: float = 0.0
+    # ``model`` may also set ActionDiT's ``concat_condition`` (the clean conditioning latent concatenated to every
+    # frame's channels, as SVD does); the twin preset leaves it off. A/B on the twin pre-training stage (1200 steps
+    # each, the same data, seed and validation clips; `echoarena train --stage pretrain --concat-condition …` →
+    # runs/twin-joint-cc-pretrain, fidelity on 6 held-out episodes → runs/ab/pretrain-cc.json vs pretrain-ow0.json):
+    # validation loss 0.246 vs 0.269 and PSNR step 15 / rollout / step 45 20.36 / 20.14 / 18.60 vs 17.66 / 18.14 /
+    # 16.67 dB — the arm is drawn far better — but object IoU 0.20 / 0.13 / 0.00 vs 0.33 / 0.18 / 0.00: the cubes
+    # fade sooner, and the objects are what a judge and a policy need.
 
     @property
     def latent_size(self) -> tuple[int, int]:
