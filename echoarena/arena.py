@@ -241,7 +241,9 @@ def run_episodes(
     ``frame_every`` > 1 renders only every k-th frame plus the frames the policy will look at, the last one and
     ``keep_steps(spec, length)`` (the frames a judge reads); ``record.frames`` holds ``None`` at the others. Nothing
     the policy, the judge or the simulation sees changes (the world model's noise is drawn per round, not per
-    decoded frame), so results are identical to ``frame_every=1``; only time and the logs' frame rate differ.
+    decoded frame; its latents are the same), so results equal ``frame_every=1``'s; only time and the logs' frame
+    rate differ — except that a world model's VAE, decoding another batch of latents, may round a few pixels ±1
+    (CPU kernels sum in an order that follows the batch shape).
     """
     if frame_every < 1:
         raise ValueError(f"frame_every must be ≥ 1 (1 = every frame), got {frame_every}")

@@ -1,8 +1,10 @@
 """``frame_every``: render (twin) / decode (world model) only the frames someone reads — and change nothing else.
 
-The same episodes run with every frame and with every third: commands, outcomes and every frame that both runs have
-must be identical, the policy's and the judge's frames must always be there, and the sparse MCAP log must verify,
-read back with ``None`` at the skipped steps, export a video at the episode's clock, and open in the annotation page.
+The same episodes run with every frame and with every third: commands and outcomes must be identical, and every frame
+that both runs have too (world-model frames up to ±1 in a few pixels: the VAE decodes a different batch of latents,
+and the CPU kernels' summation order follows the batch shape), the policy's and the judge's frames must always be
+there, and the sparse MCAP log must verify, read back with ``None`` at the skipped steps, export a video at the
+episode's clock, and open in the annotation page.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ def _run(env, specs, every, keep=None, recorder=None):
     )
 
 
-def _same_except_skipped(dense, sparse, keep_steps):
+def _same_except_skipped(dense, sparse, keep_steps, lsb: int = 0):
     for a, b in zip(dense, sparse, strict=True):
         assert b.failure is None and a.steps == b.steps
         np.testing.assert_array_equal(np.stack(a.commands), np.stack(b.commands))
@@ -49,7 +51,8 @@ def _same_except_skipped(dense, sparse, keep_steps):
             assert len(b.frames[cam]) == len(a.frames[cam]) and 0 < len(got) < len(a.frames[cam])
             assert set(keep_steps) <= set(got) and a.steps in got
             for k in got:
-                np.testing.assert_array_equal(a.frames[cam][k], b.frames[cam][k])
+                d = np.abs(a.frames[cam][k].astype(int) - b.frames[cam][k])
+                assert d.max() <= lsb and (d > 0).mean() < 0.001, (cam, k, d.max(), (d > 0).mean())
 
 
 def test_twin_sparse_rendering_changes_nothing_and_logs_a_sparse_mcap(tmp_path):
@@ -78,4 +81,4 @@ def test_world_model_sparse_decoding_changes_nothing():
     specs = [EpisodeSpec("push_blue_target", 3, "servo-expert"), EpisodeSpec("push_blue_target", 4, "servo-slow")]
     dense = _run(WorldModelEnvironment(wm), specs, 1)
     sparse = _run(WorldModelEnvironment(wm), specs, 3, keep=lambda s, n: [1, 29, 50])
-    _same_except_skipped(dense, sparse, [1, 29, 50])
+    _same_except_skipped(dense, sparse, [1, 29, 50], lsb=1)
