@@ -67,18 +67,17 @@ def _object_pixels(row: dict, run: Path) -> tuple[dict[str, list[int]], bool]:
     if path is None or not path.is_file():
         return {}, False
     from echoarena.twin.tasks import get_task
-    from echoarena.wm.metrics_image import object_pixels
+    from echoarena.wm.metrics_image import first_last_object_pixels
     from storage.recover import decode_image, read_episode
 
     content = read_episode(path)
-    objs = get_task(row["task"]).objects
-    out = {}
+    views = {}
     for cam in content.cameras:
         first = content.initial_frames.get(cam)
         last = next((f for f in reversed(content.frames.get(cam, [])) if f is not None), None)
         if first is not None and last is not None:
-            out[cam] = [int(object_pixels(decode_image(f), objs)) for f in (first, last)]
-    return out, True
+            views[cam] = (decode_image(first), decode_image(last))
+    return first_last_object_pixels(views, get_task(row["task"]).objects), True
 
 
 def _object_visibility(rows: list[dict], envs: list[str], run: Path, min_pixels: int = 8) -> list[str]:

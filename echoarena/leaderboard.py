@@ -190,7 +190,7 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
     from echoarena.arena import EpisodeSpec, TwinEnvironment, run_episodes
     from echoarena.recording import EpisodeRecorder
     from echoarena.twin.tasks import get_task
-    from echoarena.wm.metrics_image import object_pixels
+    from echoarena.wm.metrics_image import first_last_object_pixels
     from policies import registry
 
     t0 = time.perf_counter()
@@ -223,13 +223,9 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
             verdicts[i] = v
     paths = recorder.finish(recs, verdicts) if recorder else [None] * len(recs)
 
-    def visible(rec) -> dict[str, list[int]]:  # task-object pixels in each view's first and last frame
-        objs = get_task(rec.spec.task).objects
-        return {
-            c: [int(object_pixels(f[0], objs)), int(object_pixels(f[-1], objs))]
-            for c, f in rec.frames.items()
-            if rec.steps and f[0] is not None and f[-1] is not None
-        }
+    def visible(rec) -> dict[str, list[int]]:
+        views = {c: (f[0], f[-1]) for c, f in rec.frames.items() if f[0] is not None and f[-1] is not None}
+        return first_last_object_pixels(views, get_task(rec.spec.task).objects) if rec.steps else {}
 
     wall = (time.perf_counter() - t0) / max(len(recs), 1)
     rows = []

@@ -79,6 +79,14 @@ def object_pixels(frames: np.ndarray, objects: tuple[str, ...] | list[str]) -> n
     return n
 
 
+def first_last_object_pixels(
+    views: dict[str, tuple[np.ndarray, np.ndarray]], objects: tuple[str, ...] | list[str]
+) -> dict[str, list[int]]:
+    """{view: (first frame, last frame)} → {view: [object pixels in the first, in the last]}: do the objects survive
+    the episode? (the leaderboard stores it per episode; the evaluation report compares arenas with the twin)."""
+    return {v: [int(object_pixels(a, objects)), int(object_pixels(b, objects))] for v, (a, b) in views.items()}
+
+
 def object_iou(pred: np.ndarray, target: np.ndarray, min_pixels: int = 4) -> np.ndarray:
     """Do the task's objects appear where they are? Mean IoU of each object's colour mask (the same segmentation
     the reference policies use) between prediction and ground truth, over the objects visible in the ground truth.
