@@ -210,16 +210,20 @@ def test_object_weighted_loss_is_a_setting_of_the_run(tiny):
         train(_cfg(tiny, root / "ow-bad", steps=2, object_weight=-1.0), progress=False)
 
 
-def test_world_model_rounds_are_deterministic_and_batch_independent(tiny):
+def _straight_model(tiny):
+    """A tiny model trained for a few steps (shared by the sampling tests), episode 0's arrays and first frames."""
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
     run = tiny["root"] / "straight"
     if not (run / "model").is_dir():
         train(_cfg(tiny, run, steps=6), progress=False)
     wm = WorldModel.from_pretrained(run)
-    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
-
     ds = LeRobotV3Dataset(tiny["data"])
-    arr = ds.arrays(0)
-    first = {c: ds.video(0, c)[0] for c in wm.cameras}
+    return wm, ds.arrays(0), {c: ds.video(0, c)[0] for c in wm.cameras}
+
+
+def test_world_model_rounds_are_deterministic_and_batch_independent(tiny):
+    wm, arr, first = _straight_model(tiny)
     chunk = arr["action"][:20]  # 2 rounds, the second padded and trimmed
     out = []
     for seeds in ([5], [5, 6]):
@@ -246,7 +250,7 @@ def test_world_model_rounds_are_deterministic_and_batch_independent(tiny):
     ]
     np.testing.assert_array_equal(ddpm[0].frames, ddpm[1].frames)  # ancestral noise comes from the episode's seed
     with pytest.raises(ValueError, match="'joint' model.*'ee_delta'"):
-        WorldModel.from_pretrained(run, interface="ee_delta")
+        WorldModel.from_pretrained(tiny["root"] / "straight", interface="ee_delta")
     with pytest.raises(ValueError, match="missing view"):
         wm.start([{"side": first["side"]}], [arr["observation.state"][0]], [0])
 
@@ -461,15 +465,7 @@ def test_concat_condition_is_a_setting_of_the_run(tiny):
 
 
 def test_strength_starts_from_the_noised_still_frame(tiny):
-    run = tiny["root"] / "straight"
-    if not (run / "model").is_dir():
-        train(_cfg(tiny, run, steps=6), progress=False)
-    wm = WorldModel.from_pretrained(run)
-    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
-
-    ds = LeRobotV3Dataset(tiny["data"])
-    arr = ds.arrays(0)
-    first = {c: ds.video(0, c)[0] for c in wm.cameras}
+    wm, arr, first = _straight_model(tiny)
     chunk = arr["action"][:15]
 
     def sample(**kw):
