@@ -81,10 +81,14 @@ def _object_pixels(row: dict, run: Path) -> tuple[dict[str, list[int]], bool]:
 
 
 def _object_visibility(rows: list[dict], envs: list[str], run: Path, min_pixels: int = 8) -> list[str]:
-    """Closed-loop evidence of the commonest world-model failure: do the task's objects survive to the last frame?"""
+    """Closed-loop evidence of the commonest world-model failure: do the task's objects survive to the last frame?
+    The twin's episodes are those of the arenas' scenes (same policy, task and seed), so the rows pair up."""
     per: dict[tuple[str, str], list[float]] = defaultdict(list)
     from_mcap = 0
+    arena = {(r["policy"], r["task"], r["seed"]) for r in rows if r["env"] != "twin"}
     for r in rows:
+        if r["env"] == "twin" and arena and (r["policy"], r["task"], r["seed"]) not in arena:
+            continue
         counts, read = _object_pixels(r, run)
         from_mcap += read
         for cam, (first, last) in counts.items():
@@ -99,8 +103,9 @@ def _object_visibility(rows: list[dict], envs: list[str], run: Path, min_pixels:
         "",
         "Pixels of the task's coloured objects (the reference policies' colour masks; the white plate is left out, "
         f"its mask takes in the arm) in each episode's last frame over its first (episodes with ≥ {min_pixels} "
-        "such pixels at the start). In the twin, objects move, stack or hide in the gripper, so its ratio is "
-        "the reference; an arena far below it has lost them, and neither a policy nor the judge can see them."
+        "such pixels at the start). In the twin (the same scenes as the arenas' episodes) objects move, stack or "
+        "hide in the gripper, so its ratio is the reference; an arena far below it has lost them, and neither a "
+        "policy nor the judge can see them."
         + (f" ({from_mcap} episodes counted on their MCAP files' JPEG frames.)" if from_mcap else ""),
         "",
         "| env | " + " | ".join(f"{c}: median last/first | {c}: share < 0.25 | {c}: n" for c in cams) + " |",
@@ -204,7 +209,7 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
             f" | {fmt(s.get('objects_model_rollout'))} / {fmt(s.get('objects_repeat_rollout'))} / "
             f"{fmt(s.get('objects_vae_rollout'))} | {pt} | `{s['file']}` ({s['episodes']} episodes) |"
         )
-    L += _object_visibility(rows, ["twin", *wms], run)
+    L += _object_visibility([r for r in rows if r["policy"] in cfg.policies], ["twin", *wms], run)
     jq = res.get("judge_quality") or {}
     o = jq.get("overall") or {}
     L += [
