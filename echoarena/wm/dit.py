@@ -12,8 +12,8 @@ that frame's tokens, so the conditioning is per frame, not pooled over the clip 
 
 With ``concat_condition`` the conditioning latent is also concatenated channel-wise to every frame's latent before
 patchifying (as Stable Video Diffusion conditions on its image): every token then holds the scene at its own place
-in the clean frame, instead of having to fetch it through temporal attention — what a small model on a short budget
-otherwise learns last, so static objects fade (see ``presets.py``).
+in the clean frame, instead of having to fetch it through temporal attention. Measured on the twin (``presets.py``):
+a better-drawn arm (+2.7 dB PSNR), but the small cubes faded sooner, so the twin preset leaves it off.
 """
 
 from __future__ import annotations
