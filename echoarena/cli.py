@@ -309,6 +309,7 @@ def cmd_train_judge(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         seed=args.seed,
         target_accuracy=args.target_accuracy,
+        world_model=args.world_model,
     )
     r = train_judge(cfg, progress=not args.quiet, command="echoarena " + shlex.join(sys.argv[1:]))
     print(json.dumps({"out": args.out, "wall_s": r["wall_s"], **r["metrics"]}, indent=2))
@@ -318,7 +319,7 @@ def cmd_train_judge(args: argparse.Namespace) -> int:
 def cmd_judge_eval(args: argparse.Namespace) -> int:
     from echoarena.judge import FrameJudge, evaluate_judge
 
-    r = evaluate_judge(FrameJudge.from_pretrained(args.judge), args.data)
+    r = evaluate_judge(FrameJudge.from_pretrained(args.judge), args.data, args.world_model)
     text = json.dumps(r, indent=2)
     out = Path(args.out) if args.out else (Path(args.judge) / "judge_eval.json" if args.card else None)
     if out:
@@ -628,6 +629,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--data", nargs="+", required=True, help="twin task datasets to learn from")
     s.add_argument("--val-data", nargs="+", required=True, help="twin task datasets to calibrate on")
     s.add_argument("--vae", help="the world model's VAE folder: half the training clips pass through it")
+    s.add_argument(
+        "--world-model",
+        help="a world model folder: half the training clips are its open-loop replays of the training episodes "
+        "(labelled with the twin's outcome), the frames an arena shows the judge",
+    )
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--steps", type=int, default=800, help="optimiser steps (default 800)")
     s.add_argument("--batch-size", type=int, default=32)
@@ -639,6 +645,12 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("judge-eval", help="measure the judge's agreement with ground truth on held-out twin episodes")
     s.add_argument("--judge", required=True, help="judge folder")
     s.add_argument("--data", nargs="+", required=True, help="held-out twin task datasets")
+    s.add_argument(
+        "--world-model",
+        nargs="+",
+        default=[],
+        help="also score the judge on each world model's open-loop replay of those episodes",
+    )
     s.add_argument("--out", help="write the result JSON here")
     s.add_argument("--card", action="store_true", help="write JUDGE/judge_eval.json and the model card README.md")
     s.set_defaults(func=cmd_judge_eval)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from echoarena.leaderboard import LeaderboardConfig, load_rows
-from echoarena.report import RANK_HEADER, fmt, rank_rows
+from echoarena.report import RANK_HEADER, fmt, judge_quality_of, rank_rows
 
 __all__ = ["write_evaluation"]
 
@@ -35,6 +35,42 @@ def _fidelity(cfg: LeaderboardConfig) -> dict[str, dict]:
                 out[w.id] = {"file": str(f), **json.loads(f.read_text())["summary"]}
                 break
     return out
+
+
+def _judge_on_generated(jq: dict, cfg: LeaderboardConfig) -> list[str]:
+    """The judge's agreement with the twin on each arena's open-loop replays of held-out twin episodes (from
+    ``echoarena judge-eval --world-model``): how right it is on generated frames where ground truth exists."""
+    from echoarena.wm.world_model import default_model_path
+
+    gen = {str(Path(k).resolve()): v for k, v in (jq.get("generated") or {}).items()}
+    lines = []
+    for w in cfg.world_models:
+        if w.url:
+            continue
+        root = Path(w.path) if w.path else default_model_path()
+        ev = gen.get(str(root.resolve())) or gen.get(str((root / "model").resolve()))
+        if ev:
+            o = ev["overall"]
+            lines.append(
+                f"| {w.id} | {o['episodes']} | {fmt(o['coverage'])} | {fmt(o['accuracy_confident'])} | "
+                f"{fmt(o['accuracy_all_forced'])} | {o['false_positive']} | {o['false_negative']} |"
+            )
+    if not lines:
+        return [
+            "The judge has not been scored on world-model frames yet: `echoarena judge-eval --judge JUDGE --data "
+            "HELD_OUT --world-model MODEL … --card` replays the held-out episodes through each model.",
+            "",
+        ]
+    return [
+        "On the same held-out episodes replayed open loop through each world model (the twin's outcome as truth; "
+        "`echoarena judge-eval --world-model`):",
+        "",
+        "| world model | episodes | confident share | accuracy when confident | accuracy if forced | false successes "
+        "| missed successes |",
+        "|---|---|---|---|---|---|---|",
+        *lines,
+        "",
+    ]
 
 
 def _episode_confusion(rows: list[dict], env: str) -> dict:
@@ -210,7 +246,8 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
             f"{fmt(s.get('objects_vae_rollout'))} | {pt} | `{s['file']}` ({s['episodes']} episodes) |"
         )
     L += _object_visibility([r for r in rows if r["policy"] in cfg.policies], ["twin", *wms], run)
-    jq = res.get("judge_quality") or {}
+    # read the judge folder now (a later `judge-eval` may have added scores); the run's copy if it is gone
+    jq = judge_quality_of(cfg.judge) or res.get("judge_quality") or {}
     o = jq.get("overall") or {}
     L += [
         "",
@@ -223,6 +260,7 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         "separates what the arena got wrong from what it left undecided.",
         "",
     ]
+    L += _judge_on_generated(jq, cfg)
     for e in wms:
         conf = _episode_confusion(rows, e)
         if not conf:

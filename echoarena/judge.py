@@ -7,7 +7,9 @@ episode (stages latch, so a grasp seen mid-episode counts even if the cube is la
 small shared CNN, pools over time, and predicts the four latched stages of the twin rubric (reach the source, grasp,
 reach the destination, complete) for the episode's task. It is trained on twin episodes whose stages come from
 simulator state; half of the training frames are passed through the world model's own VAE first, so the judge has
-seen the blur it will meet in generated frames.
+seen the blur it will meet in generated frames. With ``--world-model`` it also learns from generated frames
+themselves: each training episode's recorded joint targets replayed open loop through that world model from its first
+frame, labelled with what the twin says happened (``replay_through``) — the frames the judge will actually read.
 
 It abstains: ``unsure`` when the success probability is inside the band calibrated on held-out episodes so that
 the confident verdicts reach ``target_accuracy``. Its agreement with ground truth and its coverage are measured on
@@ -182,6 +184,8 @@ class JudgeTrainConfig:
     width: int = 16
     seed: int = 0
     roundtrip_p: float = 0.5
+    world_model: str | None = None  # a world model folder: training clips also replayed open loop through it
+    generated_p: float = 0.5  # share of training clips that are those generated frames (when world_model is set)
     target_accuracy: float = 0.95  # of the confident verdicts on the validation episodes
     jitter: int = 3  # frames a sampled position may move in training
     extra: dict = field(default_factory=dict)
@@ -206,6 +210,8 @@ def _load(datasets: list[str], cameras: tuple[str, ...]) -> list[dict]:
                     "task": task,
                     "y": np.array([float(stages[s]) for s in STAGES], np.float32),
                     "source": f"{root}#{i}",
+                    "action": np.asarray(e.action, np.float32),
+                    "state0": np.asarray(e.state[0], np.float32),
                 }
             )
     if not eps:
@@ -225,7 +231,49 @@ def _roundtrip(eps: list[dict], vae: str, k: int) -> None:
         e["roundtrip"] = codec.decode(codec.encode(flat)).reshape(clip.shape)
 
 
-def _sample(e: dict, k: int, jitter: int, rng: np.random.Generator, roundtrip_p: float) -> np.ndarray:
+def _world_model(path: str | Path):
+    """The world model whose replays the judge learns from or is scored on, refused early and by its flag's name."""
+    from echoarena.wm.world_model import WorldModel
+
+    try:
+        wm = WorldModel.from_pretrained(path)
+    except FileNotFoundError as err:
+        raise FileNotFoundError(str(err).replace("--model", "--world-model", 1)) from None
+    if tuple(wm.cameras) != ("side", "wrist"):
+        raise ValueError(f"--world-model {path}: renders {list(wm.cameras)}; the judge reads ['side', 'wrist']")
+    return wm
+
+
+def replay_through(eps: list[dict], world_model, k: int, seed: int = 0, batch: int = 16) -> None:
+    """Each episode's recorded joint targets replayed open loop through ``world_model`` from its recorded first
+    frame and joints, decoding only the ``k`` frames the judge reads (``e["generated"]``, [k, V, H, W, 3]).
+
+    The twin's verdict on those actions is the label: where the generated video loses what happened (a cube that
+    fades, a grasp that is not drawn), a judge trained on it learns to be unsure there instead of guessing from the
+    blur. Open loop is the closest thing to a closed-loop arena episode that has ground truth."""
+    wm = _world_model(world_model) if isinstance(world_model, (str, Path)) else world_model
+    for b in range(0, len(eps), batch):
+        part = eps[b : b + batch]
+        states = wm.start(
+            [e["frames"][0] for e in part], [e["state0"] for e in part], [seed + b + i for i in range(len(part))]
+        )
+        chunks, masks = [], []
+        for e in part:
+            n = len(e["frames"])
+            chunk = e["action"][: n - 1]  # frame i + 1 is the observation after action i
+            mask = np.zeros(len(chunk), bool)
+            mask[frame_positions(n, k) - 1] = True
+            chunks.append(chunk)
+            masks.append(mask)
+        for e, res in zip(part, wm.step(states, chunks, decode=masks, fk=False), strict=True):
+            e["generated"] = np.asarray(res.frames)  # frames at the judge's positions, in order
+
+
+def _sample(
+    e: dict, k: int, jitter: int, rng: np.random.Generator, roundtrip_p: float, generated_p: float = 0.0
+) -> np.ndarray:
+    if "generated" in e and rng.random() < generated_p:
+        return e["generated"]
     if "roundtrip" in e and rng.random() < roundtrip_p:
         return e["roundtrip"]
     n = len(e["frames"])
@@ -234,14 +282,15 @@ def _sample(e: dict, k: int, jitter: int, rng: np.random.Generator, roundtrip_p:
     return e["frames"][np.sort(pos)]
 
 
-def _predict(net: JudgeNet, eps: list[dict], k: int, use_roundtrip: bool = False) -> np.ndarray:
+def _predict(net: JudgeNet, eps: list[dict], k: int, source: str = "frames") -> np.ndarray:
+    """p(stage) per episode from its rendered ``frames``, their VAE ``roundtrip`` or the world model's ``generated``."""
     tasks = list(net.config.tasks)
     with torch.no_grad():
         out = []
         for b in range(0, len(eps), 32):
             part = eps[b : b + 32]
             x = np.stack(
-                [e["roundtrip"] if use_roundtrip else e["frames"][frame_positions(len(e["frames"]), k)] for e in part]
+                [e[source] if source != "frames" else e["frames"][frame_positions(len(e["frames"]), k)] for e in part]
             )
             t = torch.tensor([tasks.index(e["task"]) for e in part])
             out.append(torch.sigmoid(net(torch.from_numpy(x), t)).numpy())
@@ -289,10 +338,13 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
     rng = np.random.default_rng(cfg.seed)
     cams = ("side", "wrist")
     t0 = time.perf_counter()
+    wm = _world_model(cfg.world_model) if cfg.world_model else None
     train, val = _load(cfg.data, cams), _load(cfg.val_data, cams)
     H, W = train[0]["frames"].shape[2:4]
     if cfg.vae:
         _roundtrip(train + val, cfg.vae, cfg.num_frames)
+    if cfg.world_model:
+        replay_through(train + val, wm, cfg.num_frames, seed=cfg.seed)
     net = JudgeNet(num_views=len(cams), num_frames=cfg.num_frames, width=cfg.width, image_size=(H, W), cameras=cams)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s / cfg.steps, 1))))
@@ -308,7 +360,9 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
     bar = tqdm(range(cfg.steps), disable=not progress, desc="judge")
     for step in bar:
         idx = np.r_[rng.choice(succ, cfg.batch_size // 2), rng.choice(fail, cfg.batch_size - cfg.batch_size // 2)]
-        x = np.stack([_sample(train[i], cfg.num_frames, cfg.jitter, rng, cfg.roundtrip_p) for i in idx])
+        x = np.stack(
+            [_sample(train[i], cfg.num_frames, cfg.jitter, rng, cfg.roundtrip_p, cfg.generated_p) for i in idx]
+        )
         x = torch.from_numpy(x).float().div(255)
         x = (x * torch.empty(len(idx), 1, 1, 1, 1, 1).uniform_(0.85, 1.15)).clamp(0, 1)  # lighting jitter
         y = torch.from_numpy(np.stack([train[i]["y"] for i in idx]))
@@ -324,23 +378,26 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
     net.eval()
     p = _predict(net, val, cfg.num_frames)
     y = np.stack([e["y"] for e in val])
-    ps = p[:, STAGES.index("complete")]
-    calib_p, calib_y = ps, y[:, -1]
-    pr = None
-    if cfg.vae:  # calibrate on the codec's round trip too: world-model frames are decoded latents, never renders
-        pr = _predict(net, val, cfg.num_frames, use_roundtrip=True)
-        calib_p, calib_y = np.r_[ps, pr[:, STAGES.index("complete")]], np.r_[y[:, -1], y[:, -1]]
+    # Calibrate on every kind of frame the judge was trained for: world-model frames are decoded latents, never
+    # renders, and (with a world model) its own generations are what the arena shows the judge.
+    sources = ["frames"] + (["roundtrip"] if cfg.vae else []) + (["generated"] if cfg.world_model else [])
+    pred = {src: p if src == "frames" else _predict(net, val, cfg.num_frames, src) for src in sources}
+    calib_p = np.concatenate([pred[src][:, STAGES.index("complete")] for src in sources])
+    calib_y = np.concatenate([y[:, -1]] * len(sources))
     threshold = _calibrate(calib_p, calib_y, cfg.target_accuracy)
     net.register_to_config(threshold=threshold)
     net.save_pretrained(out)
     judge = FrameJudge(net, str(out))
+    truth = [bool(v) for v in y[:, -1]]
     metrics = {
-        "val_raw": agreement([judge._verdict(r) for r in p], [bool(v) for v in y[:, -1]]),
+        "val_raw": agreement([judge._verdict(r) for r in p], truth),
         "val_stage_accuracy": {s: float(((p[:, k] >= 0.5) == (y[:, k] >= 0.5)).mean()) for k, s in enumerate(STAGES)},
         "threshold": threshold,
     }
-    if pr is not None:
-        metrics["val_vae_roundtrip"] = agreement([judge._verdict(r) for r in pr], [bool(v) for v in y[:, -1]])
+    if cfg.vae:
+        metrics["val_vae_roundtrip"] = agreement([judge._verdict(r) for r in pred["roundtrip"]], truth)
+    if cfg.world_model:
+        metrics["val_generated"] = agreement([judge._verdict(r) for r in pred["generated"]], truth)
     from echoarena.wm.train import _git_commit
 
     result = {
@@ -358,23 +415,46 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
     return result
 
 
-def evaluate_judge(judge: FrameJudge, datasets: list[str]) -> dict:
-    """Agreement with simulator ground truth on twin episodes the judge never saw, overall and per task."""
+def evaluate_judge(judge: FrameJudge, datasets: list[str], world_models: list[str] | None = None) -> dict:
+    """Agreement with simulator ground truth on twin episodes the judge never saw, overall and per task — on the
+    rendered frames, and (``world_models``) on each model's open-loop replay of the same episodes, the frames an
+    arena shows the judge."""
     eps = _load(datasets, tuple(judge.cameras))
-    verdicts = judge.judge([({c: e["frames"][:, v] for v, c in enumerate(judge.cameras)}, e["task"]) for e in eps])
     truth = [bool(e["y"][-1]) for e in eps]
-    per_task = {}
-    for task in sorted({e["task"] for e in eps}):
-        idx = [i for i, e in enumerate(eps) if e["task"] == task]
-        per_task[task] = agreement([verdicts[i] for i in idx], [truth[i] for i in idx])
-    return {"judge": judge.path, "data": datasets, "overall": agreement(verdicts, truth), "per_task": per_task}
+
+    def scored(clips: list[dict]) -> dict:
+        verdicts = judge.judge([(c, e["task"]) for c, e in zip(clips, eps, strict=True)])
+        per_task = {}
+        for task in sorted({e["task"] for e in eps}):
+            idx = [i for i, e in enumerate(eps) if e["task"] == task]
+            per_task[task] = agreement([verdicts[i] for i in idx], [truth[i] for i in idx])
+        return {"overall": agreement(verdicts, truth), "per_task": per_task}
+
+    out = {"judge": judge.path, "data": datasets}
+    out.update(scored([{c: e["frames"][:, v] for v, c in enumerate(judge.cameras)} for e in eps]))
+    k = judge.net.config.num_frames
+    models = {w: _world_model(w) for w in world_models or []}  # all refused before any replay runs
+    for wm, model in models.items():
+        replay_through(eps, model, k)
+        # the judge's clip of an n-frame episode reads frame_positions(n, k); a clip of k + 1 frames whose first is
+        # the recorded one and whose others are the generated frames at those positions reads exactly those
+        clips = []
+        for e in eps:
+            gen = e.pop("generated")
+            full = [None] * len(e["frames"])
+            full[0] = e["frames"][0]
+            for j, pos in enumerate(frame_positions(len(e["frames"]), k)):
+                full[pos] = gen[j]
+            clips.append({c: [None if f is None else f[v] for f in full] for v, c in enumerate(judge.cameras)})
+        out.setdefault("generated", {})[wm] = scored(clips)
+    return out
 
 
 def write_card(judge_dir: str | Path, evaluation: dict, command: str) -> Path:
     """The judge's model card: how it was made (from its judge.json) and its measured agreement with ground truth."""
     d = Path(judge_dir)
     train = json.loads((d / "judge.json").read_text())
-    c, m, o = train["config"], train["metrics"], evaluation["overall"]
+    c, m = train["config"], train["metrics"]
 
     def origin(root: str) -> str:
         gen = Path(root) / "meta" / "echoarena_generation.json"
@@ -396,15 +476,41 @@ def write_card(judge_dir: str | Path, evaluation: dict, command: str) -> Path:
     def f(x):
         return "—" if x is None else f"{x:.3f}"
 
-    rows = [
-        f"| all | {o['episodes']} | {f(o['coverage'])} | {f(o['accuracy_confident'])} | "
-        f"{f(o['accuracy_all_forced'])} | {o['false_positive']} | {o['false_negative']} |"
-    ]
-    for t, a in evaluation["per_task"].items():
-        rows.append(
+    def table(ev: dict) -> list[str]:
+        header = [
+            "| task | episodes | coverage (confident share) | accuracy when confident | accuracy if forced | "
+            "false successes | missed successes |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        return header + [
             f"| {t} | {a['episodes']} | {f(a['coverage'])} | {f(a['accuracy_confident'])} | "
             f"{f(a['accuracy_all_forced'])} | {a['false_positive']} | {a['false_negative']} |"
-        )
+            for t, a in [("all", ev["overall"]), *ev["per_task"].items()]
+        ]
+
+    generated = []
+    for wm, ev in (evaluation.get("generated") or {}).items():
+        generated += [
+            "",
+            f"### The same episodes replayed open loop through the world model `{wm}`",
+            "",
+            "Each episode's recorded joint targets, from its first frame, generated by the world model; the twin's "
+            "outcome is the truth. These are the frames an arena shows the judge.",
+            "",
+            *table(ev),
+        ]
+    gp = c.get("generated_p", 0.0) if c.get("world_model") else 0.0
+    mix = (
+        f"{gp:.0%} of the training clips generated by the world model `{c['world_model']}` (open-loop replays of "
+        "the episodes' joint targets), "
+        if gp
+        else ""
+    ) + (
+        f"{(1 - gp) * c['roundtrip_p']:.0%} passed through the VAE `{c['vae']}`, the rest as rendered"
+        if c["vae"]
+        else "the rest as rendered"
+    )
+    wm_eval = " ".join(f"--world-model {w}" for w in evaluation.get("generated") or {})
     text = "\n".join(
         [
             "# Twin frame judge",
@@ -413,14 +519,18 @@ def write_card(judge_dir: str | Path, evaluation: dict, command: str) -> Path:
             "episode) and predicts the four latched rubric stages. It is confident only when "
             f"max(p, 1 − p) ≥ {m['threshold']:.2f} for p = p(success), and says `unsure` otherwise; the threshold "
             f"was calibrated on the validation episodes for {c['target_accuracy']:.0%} accuracy"
-            + (", as rendered and through the VAE's round trip." if c["vae"] else "."),
+            + (
+                ", as rendered"
+                + (", through the VAE's round trip" if c["vae"] else "")
+                + (" and as generated by the world model." if c.get("world_model") else ".")
+            ),
             "",
             "## How it was made",
             "",
             f"- Command: `{command}`",
             f"- Training data: {'; '.join(origin(d) for d in c['data'])} ({train['train_episodes']} twin task "
             "episodes, stages from "
-            "simulator state); half the clips passed through the VAE " + (f"`{c['vae']}`" if c["vae"] else "(none)"),
+            f"simulator state); {mix}",
             f"- Validation (threshold calibration): {'; '.join(origin(d) for d in c['val_data'])} "
             f"({train['val_episodes']} episodes)",
             f"- {c['steps']} AdamW steps, batch {c['batch_size']}, lr {c['lr']}, seed {c['seed']}; "
@@ -428,12 +538,14 @@ def write_card(judge_dir: str | Path, evaluation: dict, command: str) -> Path:
             "",
             f"## Agreement with ground truth on held-out twin episodes ({held_out})",
             "",
-            f"`echoarena judge-eval --judge {d} --data {' '.join(evaluation['data'])} --card`",
+            f"`echoarena judge-eval --judge {d} --data {' '.join(evaluation['data'])}"
+            + (f" {wm_eval}" if wm_eval else "")
+            + " --card`",
             "",
-            "| task | episodes | coverage (confident share) | accuracy when confident | accuracy if forced | "
-            "false successes | missed successes |",
-            "|---|---|---|---|---|---|---|",
-            *rows,
+            "### Rendered frames",
+            "",
+            *table(evaluation),
+            *generated,
             "",
             "Measured by `echoarena judge-eval`; `judge_eval.json` holds the numbers. On world-model frames it can "
             "only be as right as the video is; the leaderboard report shows the paired twin-vs-arena agreement per "

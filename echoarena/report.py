@@ -43,7 +43,7 @@ def fmt(x, nd=2) -> str:
     return "—" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{nd}f}"
 
 
-def _judge_quality(judge_dir: str | None) -> dict | None:
+def judge_quality_of(judge_dir: str | None) -> dict | None:
     from echoarena.judge import default_judge_path
 
     d = Path(judge_dir) if judge_dir else default_judge_path()
@@ -55,6 +55,7 @@ def _judge_quality(judge_dir: str | None) -> dict | None:
                 "file": str(f),
                 "overall": data.get("overall") or data.get("metrics", {}).get("val_raw"),
                 "per_task": data.get("per_task"),
+                "generated": data.get("generated") or {},  # world model folder → agreement on its replays
             }
     return None
 
@@ -383,7 +384,7 @@ def write_report(
     res = compute(cfg, rows, labels)
     meta = {
         "model_ids": model_ids,
-        "judge_quality": _judge_quality(cfg.judge),
+        "judge_quality": judge_quality_of(cfg.judge),
         "ran": ran,
         "wall_s": wall_s,
         "rows": len(rows),
