@@ -309,7 +309,8 @@ def cmd_train_judge(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         seed=args.seed,
         target_accuracy=args.target_accuracy,
-        world_model=args.world_model,
+        world_models=args.world_model,
+        replay_data=args.replay_data,
     )
     r = train_judge(cfg, progress=not args.quiet, command="echoarena " + shlex.join(sys.argv[1:]))
     print(json.dumps({"out": args.out, "wall_s": r["wall_s"], **r["metrics"]}, indent=2))
@@ -631,8 +632,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--vae", help="the world model's VAE folder: half the training clips pass through it")
     s.add_argument(
         "--world-model",
-        help="a world model folder: half the training clips are its open-loop replays of the training episodes "
-        "(labelled with the twin's outcome), the frames an arena shows the judge",
+        nargs="+",
+        default=[],
+        help="world model folders: half the training clips are their open-loop replays of the training episodes "
+        "(each episode through one model in turn, labelled with the twin's outcome), the frames an arena shows",
+    )
+    s.add_argument(
+        "--replay-data",
+        nargs="+",
+        help="the --data datasets whose episodes are replayed (default: all); leave out the world models' own "
+        "training data",
     )
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--steps", type=int, default=800, help="optimiser steps (default 800)")
