@@ -85,14 +85,20 @@ judge-data: $(STAMP)
 	$(ECHO) twin generate --task all --episodes 60 --seed 700000 --out $(DATA)/judge_train --quiet
 	$(ECHO) twin generate --task all --episodes 25 --seed 800000 --out $(DATA)/judge_heldout --quiet
 
+# The judge also learns from the arenas' own frames: judge_train's episodes (no world model was trained on them) and
+# the validation episodes replayed open loop through each of the headline's world models in turn, labelled with the
+# twin's outcome; judge-eval scores it on the held-out episodes as rendered and as each model replays them.
+JUDGE_RUN ?= $(RUNS)/judge
+JUDGE_WMS ?= echoarena/models/twin-joint $(RUNS)/twin-ee_pose $(RUNS)/twin-ee_delta
 twin-judge: judge-data twin-vae
-	test -f $(RUNS)/judge/config.json || $(ECHO) train-judge --data $(DATA)/twin_train $(DATA)/judge_train \
-		--val-data $(DATA)/twin_heldout --vae $(VAE) --out $(RUNS)/judge --steps 800 --quiet
-	$(ECHO) judge-eval --judge $(RUNS)/judge --data $(DATA)/judge_heldout --card > /dev/null
+	test -f $(JUDGE_RUN)/config.json || $(ECHO) train-judge --data $(DATA)/twin_train $(DATA)/judge_train \
+		--val-data $(DATA)/twin_heldout --vae $(VAE) --world-model $(JUDGE_WMS) --replay-data $(DATA)/judge_train \
+		--out $(JUDGE_RUN) --steps 800 --quiet
+	$(ECHO) judge-eval --judge $(JUDGE_RUN) --data $(DATA)/judge_heldout --world-model $(JUDGE_WMS) --card > /dev/null
 
 ship-twin-judge:
 	rm -rf echoarena/models/twin-judge
-	cp -r $(RUNS)/judge echoarena/models/twin-judge
+	cp -r $(JUDGE_RUN) echoarena/models/twin-judge
 
 # Learned reference policies: compact DP and ACT by behaviour cloning on successful twin episodes (twin_train's 25 per
 # task plus policy_train's 100 per task: 25 demos per task left ACT 2× worse on held-out scenes than on its own), a
