@@ -528,7 +528,7 @@ def write_card(judge_dir: str | Path, evaluation: dict, command: str) -> Path:
         if c["vae"]
         else "all as rendered"
     )
-    wm_eval = " ".join(f"--world-model {w}" for w in evaluation.get("generated") or {})
+    wm_eval = "--world-model " + " ".join(evaluation["generated"]) if evaluation.get("generated") else ""
     text = "\n".join(
         [
             "# Twin frame judge",
