@@ -37,24 +37,29 @@ def _fidelity(cfg: LeaderboardConfig) -> dict[str, dict]:
     return out
 
 
-def _judge_on_generated(jq: dict, cfg: LeaderboardConfig) -> list[str]:
-    """The judge's agreement with the twin on each arena's open-loop replays of held-out twin episodes (from
-    ``echoarena judge-eval --world-model``): how right it is on generated frames where ground truth exists."""
+def _generated_agreement(jq: dict, cfg: LeaderboardConfig) -> dict[str, dict]:
+    """Arena id → the judge's overall agreement with the twin on that world model's open-loop replays of held-out
+    twin episodes (``echoarena judge-eval --world-model``): how right it is on generated frames where truth exists."""
     from echoarena.wm.world_model import default_model_path
 
     gen = {str(Path(k).resolve()): v for k, v in (jq.get("generated") or {}).items()}
-    lines = []
+    out = {}
     for w in cfg.world_models:
         if w.url:
             continue
         root = Path(w.path) if w.path else default_model_path()
         ev = gen.get(str(root.resolve())) or gen.get(str((root / "model").resolve()))
         if ev:
-            o = ev["overall"]
-            lines.append(
-                f"| {w.id} | {o['episodes']} | {fmt(o['coverage'])} | {fmt(o['accuracy_confident'])} | "
-                f"{fmt(o['accuracy_all_forced'])} | {o['false_positive']} | {o['false_negative']} |"
-            )
+            out[w.id] = ev["overall"]
+    return out
+
+
+def _judge_on_generated(agreement: dict[str, dict]) -> list[str]:
+    lines = [
+        f"| {e} | {o['episodes']} | {fmt(o['coverage'])} | {fmt(o['accuracy_confident'])} | "
+        f"{fmt(o['accuracy_all_forced'])} | {o['false_positive']} | {o['false_negative']} |"
+        for e, o in agreement.items()
+    ]
     if not lines:
         return [
             "The judge has not been scored on world-model frames yet: `echoarena judge-eval --judge JUDGE --data "
@@ -71,6 +76,61 @@ def _judge_on_generated(jq: dict, cfg: LeaderboardConfig) -> list[str]:
         *lines,
         "",
     ]
+
+
+def _what_bounds_it(
+    comparisons: dict, wms: list[str], ratios: dict, agreement: dict[str, dict], fid: dict[str, dict]
+) -> list[str]:
+    """Each arena's shortfall read off the evidence sections below, in numbers: whether its objects survive closed
+    loop, how right the judge is on its frames, and how much it left undecided."""
+
+    def lost(env: str, cam: str = "side") -> float | None:
+        v = np.array(ratios.get((env, cam), []))
+        return float((v < 0.25).mean()) if len(v) else None
+
+    L = ["", "## What bounds it", ""]
+    twin_lost = lost("twin")
+    for e in wms:
+        c = comparisons.get(e, {})
+        if c.get("pearson") is None:
+            continue
+        parts = []
+        if lost(e) is not None:
+            parts.append(
+                f"the task's objects are gone (under a quarter of their first-frame pixels) from the last side-view "
+                f"frame of {fmt(100 * lost(e), 0)}% of its closed-loop episodes (the twin, same scenes: "
+                f"{fmt(100 * twin_lost, 0) if twin_lost is not None else '—'}%)"
+            )
+        if e in fid and fid[e].get("objects_model_rollout") is not None:
+            m, r = fid[e]["objects_model_rollout"], fid[e].get("objects_repeat_rollout")
+            how = "less well than" if r is not None and m < r else "at least as well as"
+            parts.append(
+                f"open loop it keeps them {how} repeating the first frame does (object IoU over a 3-round rollout "
+                f"{fmt(m)} vs {fmt(r)})"
+            )
+        if e in agreement:
+            a = agreement[e]
+            parts.append(
+                f"on its open-loop replays of held-out twin episodes the judge is confident on "
+                f"{fmt(a['coverage'])} and right on {fmt(a['accuracy_confident'])} of those"
+            )
+        decided = c.get("arena_trials", 0)
+        parts.append(
+            f"it left {c.get('undecided', 0)} of {decided + c.get('undecided', 0)} episodes undecided, and on the "
+            f"rest its verdict equals the twin's on {fmt(c.get('paired_episode_agreement'))} of the same scenes"
+        )
+        L.append(f"- `{e}` (Pearson {fmt(c['pearson'])}, MMRV {fmt(c.get('mmrv'), 3)}): " + "; ".join(parts) + ".")
+    gone = [e for e in wms if (lost(e) or 0) >= 0.5]
+    if gone:
+        L += [
+            "",
+            f"In {', '.join(f'`{e}`' for e in gone)} the policies, which find the objects by colour, act on frames "
+            "where the objects have faded, and the judge reads an outcome that the video no longer shows; the "
+            "arena's rates then follow how the arm moves rather than what happened to the objects. What would move "
+            "it is a world model that keeps the objects in closed loop (its object IoU near the VAE's ceiling); "
+            "until then a better judge has nothing to read.",
+        ]
+    return L
 
 
 def _episode_confusion(rows: list[dict], env: str) -> dict:
@@ -116,9 +176,12 @@ def _object_pixels(row: dict, run: Path) -> tuple[dict[str, list[int]], bool]:
     return first_last_object_pixels(views, get_task(row["task"]).objects), True
 
 
-def _object_visibility(rows: list[dict], envs: list[str], run: Path, min_pixels: int = 8) -> list[str]:
-    """Closed-loop evidence of the commonest world-model failure: do the task's objects survive to the last frame?
-    The twin's episodes are those of the arenas' scenes (same policy, task and seed), so the rows pair up."""
+MIN_OBJECT_PIXELS = 8
+
+
+def _object_ratios(rows: list[dict], run: Path) -> tuple[dict[tuple[str, str], list[float]], int]:
+    """(env, camera) → each episode's task-object pixels in its last frame over its first, and how many episodes were
+    counted on MCAP frames. The twin's episodes are those of the arenas' scenes (same policy, task, seed)."""
     per: dict[tuple[str, str], list[float]] = defaultdict(list)
     from_mcap = 0
     arena = {(r["policy"], r["task"], r["seed"]) for r in rows if r["env"] != "twin"}
@@ -128,8 +191,14 @@ def _object_visibility(rows: list[dict], envs: list[str], run: Path, min_pixels:
         counts, read = _object_pixels(r, run)
         from_mcap += read
         for cam, (first, last) in counts.items():
-            if first >= min_pixels:
+            if first >= MIN_OBJECT_PIXELS:
                 per[r["env"], cam].append(last / first)
+    return per, from_mcap
+
+
+def _object_visibility(per: dict[tuple[str, str], list[float]], from_mcap: int, envs: list[str]) -> list[str]:
+    """Closed-loop evidence of the commonest world-model failure: do the task's objects survive to the last frame?"""
+    min_pixels = MIN_OBJECT_PIXELS
     if not per:
         return []
     cams = sorted({c for _, c in per})
@@ -217,6 +286,7 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
             + (f"; pending: {', '.join(pending)}" if pending else "")
             + "."
         )
+    why_at = len(L)  # "what bounds it" goes here once the evidence below is counted
     L += [
         "",
         "## Evidence",
@@ -245,7 +315,8 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
             f" | {fmt(s.get('objects_model_rollout'))} / {fmt(s.get('objects_repeat_rollout'))} / "
             f"{fmt(s.get('objects_vae_rollout'))} | {pt} | `{s['file']}` ({s['episodes']} episodes) |"
         )
-    L += _object_visibility([r for r in rows if r["policy"] in cfg.policies], ["twin", *wms], run)
+    ratios, from_mcap = _object_ratios([r for r in rows if r["policy"] in cfg.policies], run)
+    L += _object_visibility(ratios, from_mcap, ["twin", *wms])
     # read the judge folder now (a later `judge-eval` may have added scores); the run's copy if it is gone
     jq = judge_quality_of(cfg.judge) or res.get("judge_quality") or {}
     o = jq.get("overall") or {}
@@ -260,7 +331,8 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         "separates what the arena got wrong from what it left undecided.",
         "",
     ]
-    L += _judge_on_generated(jq, cfg)
+    gen_agreement = _generated_agreement(jq, cfg)
+    L += _judge_on_generated(gen_agreement)
     for e in wms:
         conf = _episode_confusion(rows, e)
         if not conf:
@@ -294,6 +366,7 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         "and disputed ones, and the report is rebuilt with their labels.",
         "",
     ]
+    L[why_at:why_at] = _what_bounds_it(res["comparisons"], wms, ratios, gen_agreement, fid)
     text = "\n".join(L)
     Path(out).write_text(text)
     return text

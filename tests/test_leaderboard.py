@@ -153,6 +153,13 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     vis = [ln.split(" | ") for ln in section.splitlines() if ln.startswith("| ")][1:]
     assert [v[0] for v in vis] == ["| twin", "| joint"]
     assert all(v[3] == "6" for v in vis)  # side view: every episode starts with its objects in sight
+    # "what bounds it" restates the evidence's own numbers for each arena that has rank-agreement numbers
+    bounds = ev.split("## What bounds it")[1].split("## Evidence")[0]
+    if c.get("pearson") is not None:
+        assert f"last side-view frame of {100 * float(vis[1][2]):.0f}% of its closed-loop episodes" in bounds
+        assert f"it left {c['undecided']} of {c['arena_trials'] + c['undecided']} episodes undecided" in bounds
+    else:
+        assert "`joint` (Pearson" not in bounds
     # rows written before the leaderboard stored the counts are counted on their MCAP files' frames
     old = [json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines()]
     stripped = [{k: v for k, v in r.items() if k != "object_pixels"} for r in old]
