@@ -15,24 +15,26 @@ from pathlib import Path
 import numpy as np
 
 from echoarena.leaderboard import LeaderboardConfig, load_rows
-from echoarena.report import RANK_HEADER, fmt, judge_quality_of, rank_rows
+from echoarena.report import RANK_HEADER, fmt, rank_rows
 
 __all__ = ["write_evaluation"]
 
 TARGETS = {"pearson": 0.9, "mmrv": 0.05}
 
 
-def _fidelity(cfg: LeaderboardConfig) -> dict[str, dict]:
+def _local_models(cfg: LeaderboardConfig) -> dict[str, Path]:
+    """Arena id → the folder of each world model run in process (served ones have no folder here)."""
     from echoarena.wm.world_model import default_model_path
 
+    return {w.id: Path(w.path) if w.path else default_model_path() for w in cfg.world_models if not w.url}
+
+
+def _fidelity(cfg: LeaderboardConfig) -> dict[str, dict]:
     out = {}
-    for w in cfg.world_models:
-        if w.url:
-            continue
-        root = Path(w.path) if w.path else default_model_path()
+    for wid, root in _local_models(cfg).items():
         for f in (root / "fidelity.json", root / "model" / "fidelity.json", root.parent / "fidelity.json"):
             if f.is_file():
-                out[w.id] = {"file": str(f), **json.loads(f.read_text())["summary"]}
+                out[wid] = {"file": str(f), **json.loads(f.read_text())["summary"]}
                 break
     return out
 
@@ -40,17 +42,12 @@ def _fidelity(cfg: LeaderboardConfig) -> dict[str, dict]:
 def _generated_agreement(jq: dict, cfg: LeaderboardConfig) -> dict[str, dict]:
     """Arena id → the judge's overall agreement with the twin on that world model's open-loop replays of held-out
     twin episodes (``echoarena judge-eval --world-model``): how right it is on generated frames where truth exists."""
-    from echoarena.wm.world_model import default_model_path
-
     gen = {str(Path(k).resolve()): v for k, v in (jq.get("generated") or {}).items()}
     out = {}
-    for w in cfg.world_models:
-        if w.url:
-            continue
-        root = Path(w.path) if w.path else default_model_path()
+    for wid, root in _local_models(cfg).items():
         ev = gen.get(str(root.resolve())) or gen.get(str((root / "model").resolve()))
         if ev:
-            out[w.id] = ev["overall"]
+            out[wid] = ev["overall"]
     return out
 
 
@@ -198,7 +195,6 @@ def _object_ratios(rows: list[dict], run: Path) -> tuple[dict[tuple[str, str], l
 
 def _object_visibility(per: dict[tuple[str, str], list[float]], from_mcap: int, envs: list[str]) -> list[str]:
     """Closed-loop evidence of the commonest world-model failure: do the task's objects survive to the last frame?"""
-    min_pixels = MIN_OBJECT_PIXELS
     if not per:
         return []
     cams = sorted({c for _, c in per})
@@ -207,7 +203,7 @@ def _object_visibility(per: dict[tuple[str, str], list[float]], from_mcap: int, 
         "### Do the task's objects stay in the picture? (closed-loop episodes)",
         "",
         "Pixels of the task's coloured objects (the reference policies' colour masks; the white plate is left out, "
-        f"its mask takes in the arm) in each episode's last frame over its first (episodes with ≥ {min_pixels} "
+        f"its mask takes in the arm) in each episode's last frame over its first (episodes with ≥ {MIN_OBJECT_PIXELS} "
         "such pixels at the start). In the twin (the same scenes as the arenas' episodes) objects move, stack or "
         "hide in the gripper, so its ratio is the reference; an arena far below it has lost them, and neither a "
         "policy nor the judge can see them."
@@ -317,8 +313,7 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         )
     ratios, from_mcap = _object_ratios([r for r in rows if r["policy"] in cfg.policies], run)
     L += _object_visibility(ratios, from_mcap, ["twin", *wms])
-    # read the judge folder now (a later `judge-eval` may have added scores); the run's copy if it is gone
-    jq = judge_quality_of(cfg.judge) or res.get("judge_quality") or {}
+    jq = res.get("judge_quality") or {}  # as the run recorded it: the judge that gave its verdicts
     o = jq.get("overall") or {}
     L += [
         "",
