@@ -85,7 +85,7 @@ def main() -> None:
             )
     lines += [
         "",
-        "Time per episode (one worker process; the policy's own share in brackets):",
+        "Time per episode (one worker process), and the policy's own share of it:",
         "",
         "| environment | episodes | median wall s | median policy s |",
         "|---|---|---|---|",
