@@ -431,33 +431,25 @@ def evaluate_judge(judge: FrameJudge, datasets: list[str], world_models: list[st
     rendered frames, and (``world_models``) on each model's open-loop replay of the same episodes, the frames an
     arena shows the judge."""
     eps = _load(datasets, tuple(judge.cameras))
+    unknown = sorted({e["task"] for e in eps} - set(judge.tasks))
+    if unknown:
+        raise ValueError(f"--data {datasets}: tasks {unknown} are not this judge's ({judge.tasks})")
     truth = [bool(e["y"][-1]) for e in eps]
+    k = judge.net.config.num_frames
 
-    def scored(clips: list[dict]) -> dict:
-        verdicts = judge.judge([(c, e["task"]) for c, e in zip(clips, eps, strict=True)])
+    def scored(source: str) -> dict:
+        verdicts = [judge._verdict(p) for p in _predict(judge.net, eps, k, source)]
         per_task = {}
         for task in sorted({e["task"] for e in eps}):
             idx = [i for i, e in enumerate(eps) if e["task"] == task]
             per_task[task] = agreement([verdicts[i] for i in idx], [truth[i] for i in idx])
         return {"overall": agreement(verdicts, truth), "per_task": per_task}
 
-    out = {"judge": judge.path, "data": datasets}
-    out.update(scored([{c: e["frames"][:, v] for v, c in enumerate(judge.cameras)} for e in eps]))
-    k = judge.net.config.num_frames
+    out = {"judge": judge.path, "data": datasets, **scored("frames")}
     models = {w: _world_model(w) for w in world_models or []}  # all refused before any replay runs
     for wm, model in models.items():
         replay_through(eps, model, k)
-        # the judge's clip of an n-frame episode reads frame_positions(n, k); a clip of k + 1 frames whose first is
-        # the recorded one and whose others are the generated frames at those positions reads exactly those
-        clips = []
-        for e in eps:
-            gen = e.pop("generated")
-            full = [None] * len(e["frames"])
-            full[0] = e["frames"][0]
-            for j, pos in enumerate(frame_positions(len(e["frames"]), k)):
-                full[pos] = gen[j]
-            clips.append({c: [None if f is None else f[v] for f in full] for v, c in enumerate(judge.cameras)})
-        out.setdefault("generated", {})[wm] = scored(clips)
+        out.setdefault("generated", {})[wm] = scored("generated")
     return out
 
 
