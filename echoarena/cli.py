@@ -149,6 +149,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         seed=args.seed,
         object_weight=args.object_weight,
         concat_condition=args.concat_condition,
+        patch_size=args.patch_size,
         ckpt_every=args.ckpt_every,
         val_every=args.ckpt_every,
         cache=args.cache,
@@ -502,6 +503,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="also concatenate the clean conditioning latent to every frame's channels (SVD-style; default: the "
         "preset's)",
+    )
+    s.add_argument(
+        "--patch-size",
+        type=int,
+        help="latent cells per DiT token side (default: the preset's; 1 gives 4x the tokens of 2 and finer detail)",
     )
     s.add_argument("--ckpt-every", type=int, default=200, help="checkpoint and validate every N steps (default 200)")
     s.add_argument("--max-minutes", type=float, help="stop cleanly after this many minutes (resume later)")

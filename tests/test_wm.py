@@ -464,6 +464,30 @@ def test_concat_condition_is_a_setting_of_the_run(tiny):
     assert wm.step(st, [arr["action"][:3]], steps=2)[0].frames.shape == (3, 2, 32, 32, 3)
 
 
+def test_patch_size_is_a_setting_of_the_run(tiny):
+    """--patch-size overrides the preset's, is checked on resume and --init, and the model samples with it."""
+    root = tiny["root"]
+    train(_cfg(tiny, root / "p1", steps=2, patch_size=1), progress=False)
+    model = root / "p1" / "model"
+    assert json.loads((model / "dit" / "config.json").read_text())["patch_size"] == 1
+    assert "patch size 1" in (model / "README.md").read_text()
+    with pytest.raises(ValueError, match="different settings.*patch_size"):
+        train(_cfg(tiny, root / "p1", steps=4), progress=False)  # the preset's is 2
+    with pytest.raises(ValueError, match="patch size 1, this run asks for 2; pass --patch-size 1"):
+        train(_cfg(tiny, root / "p1-ft", steps=2, init=str(root / "p1")), progress=False)
+    with pytest.raises(ValueError, match="--patch-size 3: the VAE's latents are 4x4"):
+        train(_cfg(tiny, root / "p3", steps=2, patch_size=3), progress=False)
+    with pytest.raises(ValueError, match="--patch-size 0: must be a whole number"):
+        train(_cfg(tiny, root / "p0", steps=2, patch_size=0), progress=False)
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+    wm = WorldModel.from_pretrained(model)
+    ds = LeRobotV3Dataset(tiny["data"])
+    arr = ds.arrays(0)
+    st = wm.start([{c: ds.video(0, c)[0] for c in wm.cameras}], [arr["observation.state"][0]], [0])
+    assert wm.step(st, [arr["action"][:3]], steps=2)[0].frames.shape == (3, 2, 32, 32, 3)
+
+
 def test_strength_starts_from_the_noised_still_frame(tiny):
     wm, arr, first = _straight_model(tiny)
     chunk = arr["action"][:15]

@@ -71,6 +71,7 @@ class TrainConfig:
     seed: int | None = None
     object_weight: float | None = None  # default: the preset's
     concat_condition: bool | None = None  # default: the preset's (ActionDiT's concat_condition)
+    patch_size: int | None = None  # default: the preset's (latent cells per token side)
     ckpt_every: int = 200
     val_every: int = 200
     val_clips: int = 32
@@ -97,6 +98,7 @@ class TrainConfig:
             concat_condition=bool(
                 p.model.get("concat_condition", False) if self.concat_condition is None else self.concat_condition
             ),
+            patch_size=int(p.model["patch_size"] if self.patch_size is None else self.patch_size),
             embodiment=self.embodiment or p.embodiment,
             data=[str(Path(x).resolve()) for x in self.data],
             val_data=[str(Path(x).resolve()) for x in self.val_data],
@@ -106,9 +108,19 @@ class TrainConfig:
         )
         if d["object_weight"] < 0 or not np.isfinite(d["object_weight"]):
             raise ValueError(f"--object-weight {d['object_weight']:g}: must be a finite number ≥ 0 (0 = plain MSE)")
+        if d["patch_size"] < 1:
+            raise ValueError(f"--patch-size {d['patch_size']}: must be a whole number ≥ 1 (latent cells per token side)")
         if d["embodiment"] is None:
             raise ValueError(f"--embodiment is required with the {p.name} preset (a registry name or URDF)")
         return d
+
+
+def _preset_patch(name: str | None) -> int | None:
+    """The patch size a run of preset ``name`` had before it was a run setting (the preset's)."""
+    try:
+        return int(get_preset(name).model["patch_size"])
+    except (KeyError, ValueError, TypeError):
+        return None
 
 
 def _git_commit() -> str:
@@ -257,6 +269,7 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
         ),
         "- Conditioning frame: the clip's first frame, clean (IRASim)"
         + (", also concatenated to every frame's latent channels" if cfg.get("concat_condition") else ""),
+        *([f"- DiT tokens: patch size {cfg['patch_size']} (latent cells per token side)"] if "patch_size" in cfg else []),
         f"- Wall time {meta['train']['minutes']:.1f} min on {meta['train']['machine']}",
         "",
         "## Metrics",
@@ -311,7 +324,8 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     ckpt = run / "checkpoint"
     if cfg_path.is_file() and ckpt.is_dir():
         old = json.loads(cfg_path.read_text())
-        legacy = {"object_weight": 0.0, "concat_condition": False}  # settings added later: what older runs used
+        # settings added later: what older runs used
+        legacy = {"object_weight": 0.0, "concat_condition": False, "patch_size": _preset_patch(old.get("preset"))}
         diff = {k for k in rc if k != "steps" and old.get(k, legacy.get(k)) != rc[k]}
         if diff:
             raise ValueError(
@@ -356,6 +370,11 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     val_bank = _ClipBank(val_sets, interface, L) if val_sets else None
 
     lat_h, lat_w = train_sets[0].episodes[0].latents.shape[-2:]
+    if lat_h % rc["patch_size"] or lat_w % rc["patch_size"]:
+        raise ValueError(
+            f"--patch-size {rc['patch_size']}: the VAE's latents are {lat_h}x{lat_w}, which it does not divide; "
+            "pick a divisor of both"
+        )
     if init_meta:
         model = ActionDiT.from_pretrained(init_dir / "dit", torch_dtype=torch.float32, low_cpu_mem_usage=False)
         want = {"num_views": len(cams), "latent_height": lat_h, "latent_width": lat_w, "action_dim": interface.dim}
@@ -368,6 +387,11 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
                 f"--init {rc['init']}: its DiT has concat_condition={has}, this run asks for "
                 f"{rc['concat_condition']}; pass --{'' if has else 'no-'}concat-condition to continue from it"
             )
+        if model.config["patch_size"] != rc["patch_size"]:
+            raise ValueError(
+                f"--init {rc['init']}: its DiT has patch size {model.config['patch_size']}, this run asks for "
+                f"{rc['patch_size']}; pass --patch-size {model.config['patch_size']} to continue from it"
+            )
     else:
         torch.manual_seed(rc["seed"])
         model = ActionDiT(
@@ -377,7 +401,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
             num_views=len(cams),
             num_frames=L,
             action_dim=interface.dim,
-            **dict(preset.model, concat_condition=rc["concat_condition"]),
+            **dict(preset.model, concat_condition=rc["concat_condition"], patch_size=rc["patch_size"]),
         )
     model.train()
     ema = EMAModel(model.parameters(), decay=preset.ema_decay, use_ema_warmup=True, inv_gamma=1.0, power=2 / 3)
