@@ -109,7 +109,7 @@ class TrainConfig:
         if d["object_weight"] < 0 or not np.isfinite(d["object_weight"]):
             raise ValueError(f"--object-weight {d['object_weight']:g}: must be a finite number ≥ 0 (0 = plain MSE)")
         if d["patch_size"] < 1:
-            raise ValueError(f"--patch-size {d['patch_size']}: must be a whole number ≥ 1 (latent cells per token side)")
+            raise ValueError(f"--patch-size {d['patch_size']}: must be a whole number ≥ 1 (latent cells a token spans)")
         if d["embodiment"] is None:
             raise ValueError(f"--embodiment is required with the {p.name} preset (a registry name or URDF)")
         return d
@@ -269,7 +269,11 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
         ),
         "- Conditioning frame: the clip's first frame, clean (IRASim)"
         + (", also concatenated to every frame's latent channels" if cfg.get("concat_condition") else ""),
-        *([f"- DiT tokens: patch size {cfg['patch_size']} (latent cells per token side)"] if "patch_size" in cfg else []),
+        *(
+            [f"- DiT tokens: patch size {cfg['patch_size']} (latent cells a token spans a side)"]
+            if "patch_size" in cfg
+            else []
+        ),
         f"- Wall time {meta['train']['minutes']:.1f} min on {meta['train']['machine']}",
         "",
         "## Metrics",
