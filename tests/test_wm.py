@@ -135,6 +135,9 @@ def test_training_resumes_exactly(tiny):
     root = tiny["root"]
     last = train(_cfg(tiny, root / "straight", steps=6), progress=False)
     assert last["step"] == 6 and np.isfinite(last["loss"]) and np.isfinite(last["val_loss"])
+    # The object cells' own MSE is logged beside it (the tiny twin scenes have cubes in view) and carded.
+    assert np.isfinite(last["val_object_loss"]) and last["val_object_loss"] != last["val_loss"]
+    assert f"task object: {last['val_object_loss']}" in (root / "straight" / "model" / "README.md").read_text()
     train(_cfg(tiny, root / "split", steps=3), progress=False)
     assert json.loads((root / "split" / "model" / "echoarena.json").read_text())["train"]["step"] == 3
     # A process killed between checkpoints has logged steps past the last checkpoint (step 5 after the checkpoint at

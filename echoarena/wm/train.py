@@ -277,7 +277,12 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
         f"- Wall time {meta['train']['minutes']:.1f} min on {meta['train']['machine']}",
         "",
         "## Metrics",
-        f"- Validation loss (EMA weights, epsilon MSE on predicted frames): {log_tail.get('val_loss', 'n/a')}",
+        f"- Validation loss (EMA weights, the training loss on predicted frames): {log_tail.get('val_loss', 'n/a')}",
+        *(
+            [f"- Validation MSE on the latent cells that hold a task object: {log_tail['val_object_loss']}"]
+            if "val_object_loss" in log_tail
+            else []
+        ),
         "",
         "<!-- fidelity:begin -->",
         "Fidelity: not measured yet (`echoarena fidelity --model THIS_FOLDER --data HELD_OUT --out f.json --card`).",
@@ -439,7 +444,8 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         vn = torch.randn(vx.shape, generator=vg)
         val = (vx, va, vo, vt, vn)
 
-    def loss_on(x0, a, obj, t, noise, net) -> torch.Tensor:
+    def pred_target(x0, a, t, noise, net) -> tuple[torch.Tensor, torch.Tensor]:
+        """The DiT's prediction and its target for the predicted frames (the conditioning frame is not scored)."""
         z = x0.clone()
         if preset.residual:  # predicted frames as differences from the conditioning frame
             z[:, 1:] = x0[:, 1:] - x0[:, :1]
@@ -447,32 +453,50 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         zt[:, 0] = x0[:, 0]  # the conditioning frame stays clean
         pred = net(zt, t, a)
         target = noise if preset.prediction_type == "epsilon" else sched.get_velocity(z, noise, t)
+        return pred[:, 1:], target[:, 1:]
+
+    def object_cells(obj) -> torch.Tensor:
+        """Latent cells where a task object is (target frame) or was (conditioning frame): [B, T-1, V, 1, h, w]."""
+        return (obj[:, 1:] | obj[:, :1]).unsqueeze(3).float()
+
+    def weighted(pred, target, obj) -> torch.Tensor:
         if rc["object_weight"] <= 0:
-            return F.mse_loss(pred[:, 1:], target[:, 1:])
+            return F.mse_loss(pred, target)
         # A cube covers one or two of the 144 cells of a 12×12 latent view: with a plain mean the DiT can smear it
         # away at almost no cost. Weight the cells where an object is (target frame) or was (conditioning frame).
-        where = (obj[:, 1:] | obj[:, :1]).unsqueeze(3).float()  # [B, T-1, V, 1, h, w]
-        w = 1.0 + rc["object_weight"] * where
-        err = (pred[:, 1:] - target[:, 1:]) ** 2
+        w = 1.0 + rc["object_weight"] * object_cells(obj)
+        err = (pred - target) ** 2
         return (w * err).sum() / (w.sum() * err.shape[3])
 
+    def loss_on(x0, a, obj, t, noise, net) -> torch.Tensor:
+        return weighted(*pred_target(x0, a, t, noise, net), obj)
+
     @torch.no_grad()
-    def val_loss() -> float | None:
+    def val_metrics() -> dict:
+        """The training loss on the fixed validation batch, and the plain MSE on its object cells alone — the
+        cells a 12×12 latent gives a cube are too few to move the first, so the second says whether it is kept."""
         if val is None:
-            return None
+            return {"val_loss": None}
         ema.store(model.parameters())
         ema.copy_to(model.parameters())
         model.eval()
         try:
             vx, va, vo, vt, vn = val
-            losses = [
-                float(loss_on(vx[i : i + 8], va[i : i + 8], vo[i : i + 8], vt[i : i + 8], vn[i : i + 8], model))
-                for i in range(0, len(vx), 8)
-            ]
+            losses, obj_err, obj_n = [], 0.0, 0.0
+            for i in range(0, len(vx), 8):
+                sl = slice(i, i + 8)
+                pred, target = pred_target(vx[sl], va[sl], vt[sl], vn[sl], model)
+                losses.append(float(weighted(pred, target, vo[sl])))
+                cells = object_cells(vo[sl])
+                obj_err += float((((pred - target) ** 2) * cells).sum())
+                obj_n += float(cells.sum()) * pred.shape[3]
         finally:
             ema.restore(model.parameters())
             model.train()
-        return round(float(np.mean(losses)), 5)
+        out = {"val_loss": round(float(np.mean(losses)), 5)}
+        if obj_n:
+            out["val_object_loss"] = round(obj_err / obj_n, 5)
+        return out
 
     meta = {
         "format": MODEL_FORMAT,
@@ -525,6 +549,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
             "ema_decay": preset.ema_decay,
             "config": rc,
             "val_loss": last.get("val_loss"),
+            "val_object_loss": last.get("val_object_loss"),
             "command": command,
         }
         export_model(run, model, ema, codec_dir, meta, _model_card(meta, rc, last, command, init_meta))
@@ -558,7 +583,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
                 "time_s": round(elapsed + time.time() - t0, 1),
             }
             if step % cfg.val_every == 0 or step == total:
-                entry["val_loss"] = val_loss()
+                entry.update(val_metrics())
             last.update(entry)
             if step % 10 == 0 or "val_loss" in entry:
                 log.write(json.dumps(entry) + "\n")
@@ -566,7 +591,8 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
             out_of_time = max_minutes is not None and time.time() - t0 > max_minutes * 60
             if step % cfg.ckpt_every == 0 or step == total or out_of_time:
                 if "val_loss" not in entry:
-                    last["val_loss"] = entry["val_loss"] = val_loss()
+                    entry.update(val_metrics())
+                    last.update(entry)
                 save(t0)
             if out_of_time:
                 print(
