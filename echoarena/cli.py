@@ -236,6 +236,8 @@ def cmd_train_policy(args: argparse.Namespace) -> int:
         all_episodes=args.all_episodes,
         hidden=args.hidden,
         shift=args.shift,
+        pool=args.pool,
+        downsample=args.downsample,
     )
     command = "echoarena " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     print(json.dumps(train_policy(cfg, progress=not args.quiet, command=command), indent=1))
@@ -592,6 +594,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--all-episodes", action="store_true", help="learn from failed episodes too")
     s.add_argument("--hidden", type=int, default=96, help="model width (default 96)")
     s.add_argument("--shift", type=int, default=4, help="random-shift augmentation in pixels (default 4; 0 = off)")
+    s.add_argument(
+        "--pool",
+        choices=["spatial_softmax", "avg"],
+        help="DP: image features as spatial-softmax keypoints (default, Chi et al.) or the pooled map",
+    )
+    s.add_argument("--downsample", type=int, choices=[8, 16], help="DP: vision encoder stride (default 8)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_train_policy)
 

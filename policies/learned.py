@@ -9,9 +9,11 @@ red cube and the green cube on the plate" — the compact stand-in for the langu
 - ``ACTModel`` (Zhao et al. 2023, scaled down): per-view CNN feature maps as tokens plus a state token and a latent
   style token go through a transformer encoder; ``horizon`` learned queries decode the chunk (L1 loss). Training adds
   ACT's CVAE encoder over the true chunk (KL weight 10); inference uses z = 0.
-- ``DPModel`` (Chi et al. 2023, scaled down): the observation (``n_obs`` frames per view + joints) is encoded to one
-  conditioning vector that FiLM-modulates a 1-D temporal U-Net denoising the action chunk; DDPM with 100 squared-cosine
-  steps in training, DDIM with 10 steps at inference.
+- ``DPModel`` (Chi et al. 2023, scaled down): the observation (``n_obs`` frames per view + joints) is encoded — each
+  image to spatial-softmax keypoints, as in the paper (``pool="spatial_softmax"``; the first twin DP pooled its map
+  instead, ``pool="avg"``, which is what a checkpoint without the setting loads as) — to one conditioning vector
+  that FiLM-modulates a 1-D temporal U-Net denoising the action chunk; DDPM with 100 squared-cosine steps in
+  training, DDIM with 10 steps at inference.
 """
 
 from __future__ import annotations
@@ -34,19 +36,47 @@ __all__ = ["ACTModel", "DPModel", "LearnedPolicy", "VisionEncoder"]
 
 
 class VisionEncoder(nn.Module):
-    """A small CNN: [N, 3, S, S] in [-1, 1] → [N, C, S/16, S/16] features (GroupNorm, no pretrained weights)."""
+    """A small CNN: [N, 3, S, S] in [-1, 1] → [N, C, S/d, S/d] features, d = ``downsample`` (16 or 8; GroupNorm, no
+    pretrained weights). At 64 px, d = 16 leaves a 4×4 map in which a 4–8 px cube is a fraction of one cell."""
 
-    def __init__(self, channels: int = 128):
+    def __init__(self, channels: int = 128, downsample: int = 16):
         super().__init__()
+        if downsample not in (8, 16):
+            raise ValueError(f"downsample {downsample}: the vision encoder downsamples by 8 or 16")
         chans = (32, 64, 128, channels)
+        strides = (2, 2, 2, 2 if downsample == 16 else 1)
         layers, c_in = [], 3
-        for c in chans:
-            layers += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), nn.GroupNorm(8, c), nn.SiLU()]
+        for c, st in zip(chans, strides, strict=True):
+            layers += [nn.Conv2d(c_in, c, 3, stride=st, padding=1), nn.GroupNorm(8, c), nn.SiLU()]
             c_in = c
         self.net = nn.Sequential(*layers)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)
+
+
+class SpatialSoftmax(nn.Module):
+    """Feature map → K keypoints, each the softmax-weighted mean image position of one learned map (Levine et al.
+    2016; Diffusion Policy's replacement for global average pooling). [N, C, h, w] → [N, 2K] in [-1, 1]: where a
+    thing is survives, at sub-cell precision, which pooling a coarse map throws away."""
+
+    def __init__(self, channels: int, keypoints: int = 32):
+        super().__init__()
+        self.maps = nn.Conv2d(channels, keypoints, 1)
+        self.log_temperature = nn.Parameter(torch.zeros(()))
+
+    def forward(self, f: torch.Tensor) -> torch.Tensor:
+        N, _, h, w = f.shape
+        logits = self.maps(f).flatten(2) / self.log_temperature.exp()  # [N, K, h·w]
+        attn = logits.softmax(-1)
+        ys, xs = torch.meshgrid(
+            torch.linspace(-1, 1, h, device=f.device, dtype=f.dtype),
+            torch.linspace(-1, 1, w, device=f.device, dtype=f.dtype),
+            indexing="ij",
+        )
+        kx = (attn * xs.reshape(1, 1, -1)).sum(-1)
+        ky = (attn * ys.reshape(1, 1, -1)).sum(-1)
+        return torch.stack([kx, ky], -1).reshape(N, -1)
 
 
 def _images_in(images: torch.Tensor) -> torch.Tensor:
@@ -175,13 +205,23 @@ class DPModel(ModelMixin, ConfigMixin):
         train_steps: int = 100,
         inference_steps: int = 10,
         tasks: list[str] | None = None,
+        pool: str = "avg",
+        keypoints: int = 32,
+        downsample: int = 16,
     ):
         super().__init__()
-        self.vision = VisionEncoder(hidden)
+        if pool not in ("avg", "spatial_softmax"):
+            raise ValueError(f"pool {pool!r}: choose avg or spatial_softmax")
+        self.vision = VisionEncoder(hidden, downsample)
         self.task_in = nn.Embedding(len(tasks), cond_dim) if tasks else None
-        g = image_size // 16
-        self.obs_proj = nn.Linear(num_views * n_obs * hidden * g * g // 4 + n_obs * state_dim, cond_dim)
-        self.pool = nn.AvgPool2d(2) if g >= 2 else nn.Identity()
+        g = image_size // downsample
+        if pool == "spatial_softmax":  # Chi et al.: keypoints per view and frame
+            self.image_pool = SpatialSoftmax(hidden, keypoints)
+            per_image = 2 * keypoints
+        else:  # the first twin DP: 2×2 average pooling of the map, flattened
+            self.image_pool = nn.AvgPool2d(2) if g >= 2 else nn.Identity()
+            per_image = hidden * g * g // 4
+        self.obs_proj = nn.Linear(num_views * n_obs * per_image + n_obs * state_dim, cond_dim)
         self.t_proj = Timesteps(64, flip_sin_to_cos=True, downscale_freq_shift=0)
         self.t_mlp = nn.Sequential(nn.Linear(64, cond_dim), nn.Mish(), nn.Linear(cond_dim, cond_dim))
         c = cond_dim
@@ -203,7 +243,7 @@ class DPModel(ModelMixin, ConfigMixin):
     def encode(self, images: torch.Tensor, state_hist: torch.Tensor, task: torch.Tensor | None = None) -> torch.Tensor:
         """images uint8 [B, V, n_obs, H, W, 3], state_hist [B, n_obs, D], task [B] → conditioning [B, cond_dim]."""
         B = images.shape[0]
-        f = self.pool(self.vision(_images_in(images))).reshape(B, -1)
+        f = self.image_pool(self.vision(_images_in(images))).reshape(B, -1)
         cond = self.obs_proj(torch.cat([f, state_hist.reshape(B, -1)], dim=1))
         if self.task_in is not None:
             cond = cond + self.task_in(_task_ids(task, B))

@@ -46,6 +46,8 @@ class PolicyTrainConfig:
     all_episodes: bool = False
     hidden: int = 96
     shift: int = 4  # random-shift augmentation in pixels (DP's random crop; 0 = off)
+    pool: str | None = None  # DP only: how an image's feature map becomes features (default spatial_softmax)
+    downsample: int | None = None  # DP only: the vision encoder's stride (default 8: an 8×8 map at 64 px)
 
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:
@@ -54,6 +56,15 @@ class PolicyTrainConfig:
             raise ValueError(f"--steps must be at least 1, got {self.steps}")
         if not 0 <= self.shift < self.image_size // 4:
             raise ValueError(f"--shift {self.shift}: give 0 (off) up to {self.image_size // 4 - 1} pixels")
+        if self.family == "act" and (self.pool is not None or self.downsample is not None):
+            raise ValueError("--pool/--downsample set DP's image encoder; ACT reads its 16× feature map as tokens")
+        if self.family == "dp":
+            self.pool = self.pool or "spatial_softmax"
+            self.downsample = self.downsample or 8
+            if self.pool not in ("avg", "spatial_softmax"):
+                raise ValueError(f"--pool {self.pool!r}: choose spatial_softmax (Chi et al.) or avg")
+            if self.downsample not in (8, 16) or self.image_size % self.downsample:
+                raise ValueError(f"--downsample {self.downsample}: choose 8 or 16, a divisor of --image-size")
         bad = [s for s in self.save_at if not 1 <= s <= self.steps]
         if bad:
             raise ValueError(f"--save-at {bad}: budgets must lie in [1, --steps={self.steps}]")
@@ -182,7 +193,9 @@ def _save(
         f"- Command: `{command or _command(cfg)}`\n"
         f"- Commit: `{commit}`\n"
         f"- Data: {len(samples.cmds)} {'' if cfg.all_episodes else 'successful '}episodes; seed {cfg.seed}; "
-        f"batch {cfg.batch_size}, lr {cfg.lr:g}, images {cfg.image_size}², random shift ±{cfg.shift} px\n"
+        f"batch {cfg.batch_size}, lr {cfg.lr:g}, images {cfg.image_size}², random shift ±{cfg.shift} px"
+        + (f"; image features: {cfg.pool}, encoder stride {cfg.downsample}" if cfg.family == "dp" else "")
+        + "\n"
         f"- Tasks (one learned embedding each): {'; '.join(samples.tasks)}\n"
         f"- Training loss at this budget: {loss:.4f} ({minutes:.1f} min)\n"
         "- Twin success rates: see BENCHMARKS.md (`python -m benchmarks.reference_policies`)\n"
@@ -215,7 +228,15 @@ def train_policy(cfg: PolicyTrainConfig, progress: bool = True, command: str = "
     if cfg.family == "act":
         model = ACTModel(num_views=V, image_size=cfg.image_size, hidden=cfg.hidden, horizon=15, tasks=samples.tasks)
     else:
-        model = DPModel(num_views=V, image_size=cfg.image_size, hidden=cfg.hidden, horizon=16, tasks=samples.tasks)
+        model = DPModel(
+            num_views=V,
+            image_size=cfg.image_size,
+            hidden=cfg.hidden,
+            horizon=16,
+            tasks=samples.tasks,
+            pool=cfg.pool,
+            downsample=cfg.downsample,
+        )
     horizon = model.config.horizon
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=1e-4)
     # Diffusion Policy samples from an EMA of its weights (Chi et al.: warm-up power 0.75, decay up to 0.9999);

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from echoarena.arena import START_JOINTS, EpisodeSpec, TwinEnvironment, run_episodes
 from echoarena.twin.env import TwinConfig
@@ -261,6 +262,7 @@ def test_learned_policy_trains_saves_budgets_and_acts_in_the_loop(tmp_path, fami
     assert found["step-2"].build(0).spec.family == family
     card = (tmp_path / "pol" / "step-4" / "README.md").read_text()
     assert "Command: `echoarena train-policy --family" in card and "Commit: `" in card
+    assert ("image features: spatial_softmax, encoder stride 8" in card) == (family == "dp")
     with pytest.raises(FileNotFoundError, match="policy.json"):
         LearnedPolicy(tmp_path)
 
@@ -286,7 +288,51 @@ def test_train_policy_cli_names_a_bad_budget(tmp_path):
         text=True,
     )
     assert r.returncode == 2 and r.stderr.strip() == "echoarena: error: --shift 99: give 0 (off) up to 15 pixels"
+    r = subprocess.run(
+        [sys.executable, "-m", "echoarena", "train-policy", "--family", "act", "--data", str(tmp_path)]
+        + ["--out", str(tmp_path / "p"), "--pool", "avg"],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2 and "--pool/--downsample set DP's image encoder" in r.stderr
     assert not (tmp_path / "p").exists()
+
+
+def test_spatial_softmax_finds_the_hot_cell():
+    """A keypoint is the softmax-weighted mean position of its map: one hot cell gives that cell's coordinates."""
+    from policies.learned import SpatialSoftmax
+
+    ss = SpatialSoftmax(channels=2, keypoints=2)
+    with torch.no_grad():
+        ss.maps.weight.copy_(torch.eye(2)[:, :, None, None])
+        ss.maps.bias.zero_()
+        ss.log_temperature.fill_(np.log(0.05))  # sharp
+    f = torch.zeros(1, 2, 8, 8)
+    f[0, 0, 2, 6] = 1.0  # row 2, column 6
+    f[0, 1, 7, 0] = 1.0
+    kp = ss(f).detach().reshape(2, 2).numpy()  # (x, y) per keypoint, in [-1, 1]
+    grid = np.linspace(-1, 1, 8)
+    np.testing.assert_allclose(kp[0], [grid[6], grid[2]], atol=1e-3)
+    np.testing.assert_allclose(kp[1], [grid[0], grid[7]], atol=1e-3)
+
+
+def test_dp_checkpoint_without_the_pool_setting_loads_as_the_first_twin_dp(tmp_path):
+    """The first shipped DP predates ``pool``: its config loads as the pooled-map encoder it was trained with."""
+    from policies.learned import DPModel
+
+    old = DPModel(num_views=1, image_size=32, hidden=32, tasks=["t"]).eval()
+    old.save_pretrained(tmp_path)
+    cfg = json.loads((tmp_path / "config.json").read_text())
+    for k in ("pool", "keypoints", "downsample"):
+        cfg.pop(k)
+    (tmp_path / "config.json").write_text(json.dumps(cfg))
+    back = DPModel.from_pretrained(tmp_path, low_cpu_mem_usage=False).eval()
+    assert back.config.pool == "avg" and back.config.downsample == 16
+    imgs = torch.zeros(1, 1, 2, 32, 32, 3, dtype=torch.uint8)
+    st, task = torch.zeros(1, 2, 8), torch.zeros(1, dtype=torch.long)
+    torch.testing.assert_close(back.encode(imgs, st, task), old.encode(imgs, st, task))
+    new = DPModel(num_views=1, image_size=32, hidden=32, tasks=["t"], pool="spatial_softmax", downsample=8)
+    assert new.encode(imgs, st, task).shape == (1, 256)
 
 
 def test_random_shift_moves_each_view_rigidly_within_the_pad():
