@@ -339,7 +339,36 @@ def _model_ids(cfg: LeaderboardConfig) -> dict[str, str]:
             ids[w.id] = f"{p} sha256:{digest(p)}" if p.is_dir() else str(p)
     j = Path(cfg.judge) if cfg.judge else default_judge_path()
     ids["judge"] = f"{j} sha256:{digest(j)}" if j.is_dir() else str(j)
+    from policies import registry
+
+    for name in cfg.policies:
+        folder = registry.REFERENCE[name].folder
+        if folder is not None:
+            ids[f"policy {name}"] = f"{folder} sha256:{digest(folder)}"
     return ids
+
+
+def _check_same_models(out: Path, ids: dict[str, str]) -> dict[str, str]:
+    """A finished episode is never run again, so its row must still mean what it says: refuse to resume when a
+    world model, the judge or a learned policy now has other weights under the same name (a retrained checkpoint
+    copied over the old one), and record the ids of whatever is new."""
+    path = out / "model_ids.json"
+    old = json.loads(path.read_text()) if path.is_file() else {}
+    changed = sorted(k for k in ids if k in old and _sha(old[k]) != _sha(ids[k]))
+    if changed:
+        lines = "; ".join(f"{k}: {old[k]} → {ids[k]}" for k in changed)
+        raise ValueError(
+            f"{out} holds episodes made with other weights ({lines}); use a new --out, or give the new weights a "
+            "new name (a world model id, a policy folder name) so both can be ranked"
+        )
+    merged = {**old, **ids}
+    path.write_text(json.dumps(merged, indent=1))
+    return merged
+
+
+def _sha(model_id: str) -> str:
+    """The content hash of a model id (``PATH sha256:HASH``); the whole id where there is none (a URL)."""
+    return model_id.rsplit(" sha256:", 1)[-1]
 
 
 def _check_same_setting(old: dict, new: dict, out: Path) -> None:
@@ -368,6 +397,7 @@ def run_leaderboard(
     cfg_path = out / "config.json"
     if cfg_path.is_file():
         _check_same_setting(json.loads(cfg_path.read_text()), cfg.to_dict(), out)
+    ids = _check_same_models(out, _model_ids(cfg))
     cfg_path.write_text(json.dumps(cfg.to_dict(), indent=2))
     done = {_key(r) for r in load_rows(out)}
     units = plan(cfg, done)
@@ -429,7 +459,5 @@ def run_leaderboard(
             bar.update(len(rows))
             if on_rows:
                 on_rows(rows)
-    results = write_report(
-        out, cfg, load_rows(out), _model_ids(cfg), index=index, wall_s=time.perf_counter() - t0, ran=total
-    )
+    results = write_report(out, cfg, load_rows(out), ids, index=index, wall_s=time.perf_counter() - t0, ran=total)
     return results

@@ -27,6 +27,7 @@ class ReferencePolicy:
     description: str
     build: Callable[[int], Policy]
     skill: str = ""  # what sets its skill, in a few words (the benchmark tables' column)
+    folder: Path | None = None  # a learned policy's checkpoint folder (its weights name the policy's version)
 
 
 def _servo(name: str, desc: str, **skill) -> ReferencePolicy:
@@ -64,7 +65,7 @@ def learned_policies(root: Path = LEARNED_DIR) -> dict[str, ReferencePolicy]:
         except ValueError:
             desc += f"{folder / 'README.md'})"
         return ReferencePolicy(
-            folder.name, desc, lambda seed: LearnedPolicy(folder, seed=seed, name=folder.name), skill
+            folder.name, desc, lambda seed: LearnedPolicy(folder, seed=seed, name=folder.name), skill, folder
         )
 
     if not root.is_dir():

@@ -142,6 +142,15 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     assert (out / "episodes.jsonl").read_text() == before and res2["ran"] == 0
     with pytest.raises(ValueError, match="seed"):
         run_leaderboard(_cfg(judge_dir, seed=301), out, progress=False)
+    # ... and so is other weights under a name whose episodes are already there (a judge retrained in place)
+    ids_path = out / "model_ids.json"
+    ids = json.loads(ids_path.read_text())
+    assert set(ids) >= {"joint", "judge"} and ids == res["model_ids"]
+    ids_path.write_text(json.dumps(dict(ids, judge=ids["judge"].rsplit(":", 1)[0] + ":0123456789abcdef")))
+    with pytest.raises(ValueError, match=r"other weights \(judge: .*sha256:0123456789abcdef → .*; use a new --out"):
+        run_leaderboard(_cfg(judge_dir), out, progress=False)
+    assert (out / "episodes.jsonl").read_text() == before
+    ids_path.write_text(json.dumps(ids))
     # the evaluation report is written from the run's files alone
     from echoarena.evaluation import write_evaluation
 

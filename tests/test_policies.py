@@ -260,6 +260,7 @@ def test_learned_policy_trains_saves_budgets_and_acts_in_the_loop(tmp_path, fami
     found = registry.learned_policies(tmp_path / "pol")
     assert sorted(found) == ["step-2", "step-4"] and f"{family.upper()} trained on" in found["step-4"].description
     assert found["step-2"].build(0).spec.family == family
+    assert found["step-2"].folder == tmp_path / "pol" / "step-2"  # its weights are its version in a leaderboard
     card = (tmp_path / "pol" / "step-4" / "README.md").read_text()
     assert "Command: `echoarena train-policy --family" in card and "Commit: `" in card
     assert ("image features: spatial_softmax, encoder stride 8" in card) == (family == "dp")
