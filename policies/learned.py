@@ -208,10 +208,17 @@ class DPModel(ModelMixin, ConfigMixin):
         pool: str = "avg",
         keypoints: int = 32,
         downsample: int = 16,
+        state_steps: int | None = None,
     ):
         super().__init__()
         if pool not in ("avg", "spatial_softmax"):
             raise ValueError(f"pool {pool!r}: choose avg or spatial_softmax")
+        # How many of the n_obs proprioception steps the policy sees (default all, as in the paper). Two steps give
+        # it the arm's velocity, from which a chunk can be extrapolated without looking: behaviour cloning's
+        # "copycat" shortcut (Wen et al. 2020). 1 = the last command only; 0 = none.
+        self.n_state = n_obs if state_steps is None else state_steps
+        if not 0 <= self.n_state <= n_obs:
+            raise ValueError(f"state_steps {state_steps}: give 0 … n_obs={n_obs}")
         self.vision = VisionEncoder(hidden, downsample)
         self.task_in = nn.Embedding(len(tasks), cond_dim) if tasks else None
         g = image_size // downsample
@@ -221,7 +228,7 @@ class DPModel(ModelMixin, ConfigMixin):
         else:  # the first twin DP: 2×2 average pooling of the map, flattened
             self.image_pool = nn.AvgPool2d(2) if g >= 2 else nn.Identity()
             per_image = hidden * g * g // 4
-        self.obs_proj = nn.Linear(num_views * n_obs * per_image + n_obs * state_dim, cond_dim)
+        self.obs_proj = nn.Linear(num_views * n_obs * per_image + self.n_state * state_dim, cond_dim)
         self.t_proj = Timesteps(64, flip_sin_to_cos=True, downscale_freq_shift=0)
         self.t_mlp = nn.Sequential(nn.Linear(64, cond_dim), nn.Mish(), nn.Linear(cond_dim, cond_dim))
         c = cond_dim
@@ -244,7 +251,8 @@ class DPModel(ModelMixin, ConfigMixin):
         """images uint8 [B, V, n_obs, H, W, 3], state_hist [B, n_obs, D], task [B] → conditioning [B, cond_dim]."""
         B = images.shape[0]
         f = self.image_pool(self.vision(_images_in(images))).reshape(B, -1)
-        cond = self.obs_proj(torch.cat([f, state_hist.reshape(B, -1)], dim=1))
+        seen = state_hist[:, state_hist.shape[1] - self.n_state :]
+        cond = self.obs_proj(torch.cat([f, seen.reshape(B, -1)], dim=1))
         if self.task_in is not None:
             cond = cond + self.task_in(_task_ids(task, B))
         return cond

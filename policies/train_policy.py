@@ -48,6 +48,7 @@ class PolicyTrainConfig:
     shift: int = 4  # random-shift augmentation in pixels (DP's random crop; 0 = off)
     pool: str | None = None  # DP only: how an image's feature map becomes features (default spatial_softmax)
     downsample: int | None = None  # DP only: the vision encoder's stride (default 8: an 8×8 map at 64 px)
+    state_steps: int | None = None  # DP only: proprioception steps it sees, of its 2 (default 2, as in the paper)
 
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:
@@ -56,8 +57,11 @@ class PolicyTrainConfig:
             raise ValueError(f"--steps must be at least 1, got {self.steps}")
         if not 0 <= self.shift < self.image_size // 4:
             raise ValueError(f"--shift {self.shift}: give 0 (off) up to {self.image_size // 4 - 1} pixels")
-        if self.family == "act" and (self.pool is not None or self.downsample is not None):
-            raise ValueError("--pool/--downsample set DP's image encoder; ACT reads its 16× feature map as tokens")
+        if self.family == "act" and (self.pool, self.downsample, self.state_steps) != (None, None, None):
+            raise ValueError(
+                "--pool/--downsample/--state-steps set DP's observation encoder; ACT reads its 16× feature map as "
+                "tokens and the last command"
+            )
         if self.family == "dp":
             self.pool = self.pool or "spatial_softmax"
             self.downsample = self.downsample or 8
@@ -65,6 +69,9 @@ class PolicyTrainConfig:
                 raise ValueError(f"--pool {self.pool!r}: choose spatial_softmax (Chi et al.) or avg")
             if self.downsample not in (8, 16) or self.image_size % self.downsample:
                 raise ValueError(f"--downsample {self.downsample}: choose 8 or 16, a divisor of --image-size")
+            self.state_steps = 2 if self.state_steps is None else self.state_steps
+            if not 0 <= self.state_steps <= 2:
+                raise ValueError(f"--state-steps {self.state_steps}: give 0 (no proprioception), 1 or 2")
         bad = [s for s in self.save_at if not 1 <= s <= self.steps]
         if bad:
             raise ValueError(f"--save-at {bad}: budgets must lie in [1, --steps={self.steps}]")
@@ -194,7 +201,11 @@ def _save(
         f"- Commit: `{commit}`\n"
         f"- Data: {len(samples.cmds)} {'' if cfg.all_episodes else 'successful '}episodes; seed {cfg.seed}; "
         f"batch {cfg.batch_size}, lr {cfg.lr:g}, images {cfg.image_size}², random shift ±{cfg.shift} px"
-        + (f"; image features: {cfg.pool}, encoder stride {cfg.downsample}" if cfg.family == "dp" else "")
+        + (
+            f"; image features: {cfg.pool}, encoder stride {cfg.downsample}; proprioception steps {cfg.state_steps}"
+            if cfg.family == "dp"
+            else ""
+        )
         + "\n"
         f"- Tasks (one learned embedding each): {'; '.join(samples.tasks)}\n"
         f"- Training loss at this budget: {loss:.4f} ({minutes:.1f} min)\n"
@@ -236,6 +247,7 @@ def train_policy(cfg: PolicyTrainConfig, progress: bool = True, command: str = "
             tasks=samples.tasks,
             pool=cfg.pool,
             downsample=cfg.downsample,
+            state_steps=cfg.state_steps,
         )
     horizon = model.config.horizon
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=1e-4)

@@ -263,7 +263,7 @@ def test_learned_policy_trains_saves_budgets_and_acts_in_the_loop(tmp_path, fami
     assert found["step-2"].folder == tmp_path / "pol" / "step-2"  # its weights are its version in a leaderboard
     card = (tmp_path / "pol" / "step-4" / "README.md").read_text()
     assert "Command: `echoarena train-policy --family" in card and "Commit: `" in card
-    assert ("image features: spatial_softmax, encoder stride 8" in card) == (family == "dp")
+    assert ("image features: spatial_softmax, encoder stride 8; proprioception steps 2" in card) == (family == "dp")
     with pytest.raises(FileNotFoundError, match="policy.json"):
         LearnedPolicy(tmp_path)
 
@@ -295,7 +295,7 @@ def test_train_policy_cli_names_a_bad_budget(tmp_path):
         capture_output=True,
         text=True,
     )
-    assert r.returncode == 2 and "--pool/--downsample set DP's image encoder" in r.stderr
+    assert r.returncode == 2 and "--pool/--downsample/--state-steps set DP's observation encoder" in r.stderr
     assert not (tmp_path / "p").exists()
 
 
@@ -334,6 +334,13 @@ def test_dp_checkpoint_without_the_pool_setting_loads_as_the_first_twin_dp(tmp_p
     torch.testing.assert_close(back.encode(imgs, st, task), old.encode(imgs, st, task))
     new = DPModel(num_views=1, image_size=32, hidden=32, tasks=["t"], pool="spatial_softmax", downsample=8)
     assert new.encode(imgs, st, task).shape == (1, 256)
+    # state_steps = 1 sees only the last command: the one before it cannot change the conditioning
+    one = DPModel(num_views=1, image_size=32, hidden=32, tasks=["t"], state_steps=1).eval()
+    st2 = st.clone()
+    st2[:, 0] = 5.0
+    torch.testing.assert_close(one.encode(imgs, st2, task), one.encode(imgs, st, task))
+    st2[:, 1] = 5.0
+    assert not torch.allclose(one.encode(imgs, st2, task), one.encode(imgs, st, task))
 
 
 def test_random_shift_moves_each_view_rigidly_within_the_pad():
