@@ -103,14 +103,18 @@ ship-twin-judge:
 # Learned reference policies: compact DP and ACT by behaviour cloning on successful twin episodes (twin_train's 25 per
 # task plus policy_train's 100 per task: 25 demos per task left ACT 2× worse on held-out scenes than on its own), a
 # checkpoint at each budget (POLICY_BUDGETS, plus the final step); both families train at once, one thread each.
+# DP_ENCODER: the shipped dp-6000's observation encoder (the pooled 4×4 map), which predates the paper's
+# spatial-softmax default; empty trains the default.
 POLICY_STEPS ?= 6000
+DP_ENCODER ?= --pool avg --downsample 16
 POLICY_BUDGETS ?= 500,2000
 policy-data: $(STAMP)
 	$(ECHO) twin generate --task all --episodes 100 --success-ratio 1.0 --seed 300000 --out $(DATA)/policy_train --quiet
 
 twin-policies: twin-data policy-data
 	OMP_NUM_THREADS=1 $(ECHO) train-policy --family dp --data $(DATA)/twin_train $(DATA)/policy_train \
-		--out $(RUNS)/policy-dp --steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) --quiet > $(RUNS)/policy-dp.json & dp=$$!; \
+		--out $(RUNS)/policy-dp --steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) $(DP_ENCODER) --quiet \
+		> $(RUNS)/policy-dp.json & dp=$$!; \
 	OMP_NUM_THREADS=1 $(ECHO) train-policy --family act --data $(DATA)/twin_train $(DATA)/policy_train \
 		--out $(RUNS)/policy-act --steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) --quiet > $(RUNS)/policy-act.json & act=$$!; \
 	wait $$dp && wait $$act
