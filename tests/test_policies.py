@@ -371,3 +371,16 @@ def test_reference_benchmark_writes_a_learned_policys_rates_into_its_card_once(t
     text = card.read_text()
     assert text.startswith("# ACT twin policy\n\n- Command:")
     assert text.count("## Twin success rates") == 1 and "0.20" in text and "0.10" not in text
+
+
+def test_policy_looks_measures_where_the_gripper_closes():
+    """The benchmark's reach point is where the gripper is first commanded to close (or the first half's lowest
+    point), and a scripted policy that locates the cube by colour closes on it in every scene."""
+    from benchmarks.policy_looks import measure, reach_point
+
+    ee = np.array([[0, 0, 0.3], [0.1, 0, 0.2], [0.2, 0.1, 0.05], [0.3, 0, 0.01], [0.4, 0, 0.3], [0.5, 0, 0.0]])
+    np.testing.assert_allclose(reach_point(ee, np.array([1, 1, 0.6, 0.4, 0, 0])), [0.3, 0.0])
+    np.testing.assert_allclose(reach_point(ee, np.ones(6)), [0.2, 0.1])  # never closes: the first half's lowest
+    m = measure("servo-expert", "pick_place_red", 3)
+    assert m["distance_cm"] < 2.0 and m["object_spread_cm"] > 3.0
+    assert abs(m["reach_spread_cm"] - m["object_spread_cm"]) < 2.0  # it follows the cube
