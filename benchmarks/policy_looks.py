@@ -8,8 +8,9 @@ the task (scene seeds 100000…, the headline's), the first source object's posi
 and the end effector of the policy's commands (forward kinematics). The *reach point* is the end effector where the
 gripper is first commanded to close (below half open; the lowest point of the episode's first half if it never
 closes). Reported per policy: the median horizontal distance from reach point to object, and the spread of the reach
-points over the scenes (root-mean-square distance from their mean) beside the objects' own spread. A spread near
-zero with a large distance is a policy that does not look.
+points over the scenes (root-mean-square distance from their mean) beside the objects' own spread, and how far the
+reach points follow the objects (Pearson r of reach point and object position, the mean over x and y). A policy
+that does not look has r near 0 and a distance near the spreads', whatever its own spread.
 """
 
 from __future__ import annotations
@@ -67,7 +68,9 @@ def measure(policy: str, task: str, episodes: int, seed: int = 100000) -> dict:
         ee = np.array([p[0][:3, 3] for p in r.ee_poses])
         reach.append(reach_point(ee, np.array([c[-1] for c in r.commands])))
     reach, objects = np.array(reach), np.array(objects)
+    follows = [float(np.corrcoef(reach[:, i], objects[:, i])[0, 1]) for i in range(2)]
     return {
+        "follows": float(np.mean(follows)),
         "distance_cm": 100 * float(np.median(np.linalg.norm(reach - objects, axis=1))),
         "reach_spread_cm": 100 * _spread(reach),
         "object_spread_cm": 100 * _spread(objects),
@@ -104,15 +107,16 @@ def main() -> None:
         "",
         f"`{args.task}`, {args.episodes} scenes per policy (seeds 100000…); reach point = the end effector where the "
         "gripper is first commanded to close. Distance: median, reach point to the object's starting position; "
-        "spread: RMS distance of the reach points (or objects) from their mean.",
+        "spread: RMS distance of the reach points (or objects) from their mean; follows: Pearson r of reach point and "
+        "object position (mean of x and y).",
         "",
-        "| policy | distance to object (cm) | reach spread (cm) | object spread (cm) | success |",
-        "|---|---|---|---|---|",
+        "| policy | distance to object (cm) | follows (r) | reach spread (cm) | object spread (cm) | success |",
+        "|---|---|---|---|---|---|",
     ]
     for p in pols:
         m = measure(p, args.task, args.episodes)
         lines.append(
-            f"| {p} | {m['distance_cm']:.1f} | {m['reach_spread_cm']:.1f} | {m['object_spread_cm']:.1f} | "
+            f"| {p} | {m['distance_cm']:.1f} | {m['follows']:.2f} | {m['reach_spread_cm']:.1f} | {m['object_spread_cm']:.1f} | "
             f"{m['success']}/{m['episodes']} |"
         )
         print(lines[-1], flush=True)

@@ -383,4 +383,4 @@ def test_policy_looks_measures_where_the_gripper_closes():
     np.testing.assert_allclose(reach_point(ee, np.ones(6)), [0.2, 0.1])  # never closes: the first half's lowest
     m = measure("servo-expert", "pick_place_red", 3)
     assert m["distance_cm"] < 2.0 and m["object_spread_cm"] > 3.0
-    assert abs(m["reach_spread_cm"] - m["object_spread_cm"]) < 2.0  # it follows the cube
+    assert abs(m["reach_spread_cm"] - m["object_spread_cm"]) < 2.0 and m["follows"] > 0.9  # it follows the cube
