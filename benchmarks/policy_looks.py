@@ -116,10 +116,16 @@ def main() -> None:
     for p in pols:
         m = measure(p, args.task, args.episodes)
         lines.append(
-            f"| {p} | {m['distance_cm']:.1f} | {m['follows']:.2f} | {m['reach_spread_cm']:.1f} | {m['object_spread_cm']:.1f} | "
-            f"{m['success']}/{m['episodes']} |"
+            f"| {p} | {m['distance_cm']:.1f} | {m['follows']:.2f} | {m['reach_spread_cm']:.1f} | "
+            f"{m['object_spread_cm']:.1f} | {m['success']}/{m['episodes']} |"
         )
         print(lines[-1], flush=True)
+    folders = [p for p in pols if (Path(p) / "policy.json").is_file()]
+    if folders:
+        import json
+
+        lines += ["", "Checkpoint folders, as their cards say they were made:", ""]
+        lines += [f"- `{p}`: `{json.loads((Path(p) / 'policy.json').read_text())['command']}`" for p in folders]
     if args.write:
         cmd = f"python -m benchmarks.policy_looks --task {args.task} --episodes {args.episodes}"
         if args.policies:
