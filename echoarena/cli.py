@@ -239,6 +239,7 @@ def cmd_train_policy(args: argparse.Namespace) -> int:
         pool=args.pool,
         downsample=args.downsample,
         state_steps=args.state_steps,
+        backbone=args.backbone,
     )
     command = "echoarena " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     print(json.dumps(train_policy(cfg, progress=not args.quiet, command=command), indent=1))
@@ -601,6 +602,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="DP: image features as spatial-softmax keypoints (default, Chi et al.) or the pooled map",
     )
     s.add_argument("--downsample", type=int, choices=[8, 16], help="DP: vision encoder stride (default 8)")
+    s.add_argument(
+        "--backbone",
+        choices=["unet", "transformer"],
+        help="DP: the denoiser, a FiLM U-Net (DP-C, default) or a transformer over observation tokens (DP-T)",
+    )
     s.add_argument(
         "--state-steps", type=int, help="DP: proprioception steps it sees, 0-2 (default 2; 2 gives it velocity)"
     )

@@ -209,10 +209,15 @@ class DPModel(ModelMixin, ConfigMixin):
         keypoints: int = 32,
         downsample: int = 16,
         state_steps: int | None = None,
+        backbone: str = "unet",
+        layers: int = 4,
+        heads: int = 4,
     ):
         super().__init__()
         if pool not in ("avg", "spatial_softmax"):
             raise ValueError(f"pool {pool!r}: choose avg or spatial_softmax")
+        if backbone not in ("unet", "transformer"):
+            raise ValueError(f"backbone {backbone!r}: choose unet (DP-C) or transformer (DP-T)")
         # How many of the n_obs proprioception steps the policy sees (default all, as in the paper). Two steps give
         # it the arm's velocity, from which a chunk can be extrapolated without looking: behaviour cloning's
         # "copycat" shortcut (Wen et al. 2020). 1 = the last command only; 0 = none.
@@ -220,8 +225,11 @@ class DPModel(ModelMixin, ConfigMixin):
         if not 0 <= self.n_state <= n_obs:
             raise ValueError(f"state_steps {state_steps}: give 0 … n_obs={n_obs}")
         self.vision = VisionEncoder(hidden, downsample)
-        self.task_in = nn.Embedding(len(tasks), cond_dim) if tasks else None
         g = image_size // downsample
+        if backbone == "transformer":
+            self._init_transformer(g)
+            return
+        self.task_in = nn.Embedding(len(tasks), cond_dim) if tasks else None
         if pool == "spatial_softmax":  # Chi et al.: keypoints per view and frame
             self.image_pool = SpatialSoftmax(hidden, keypoints)
             per_image = 2 * keypoints
@@ -239,6 +247,43 @@ class DPModel(ModelMixin, ConfigMixin):
         self.up1 = _FiLMBlock(2 * hidden, hidden, c)
         self.out = nn.Conv1d(hidden, action_dim, 1)
 
+    def _init_transformer(self, g: int) -> None:
+        """DP-T (Chi et al.'s transformer backbone): the noisy chunk's tokens cross-attend to observation tokens — every
+        cell of every view's feature map at each observation step, the proprioception steps, the task and the
+        diffusion step — the way ACT reads the scene, where the U-Net sees one vector through FiLM."""
+        c = self.config
+        d = c.hidden
+        self.view_pos = nn.Parameter(torch.randn(c.num_views, c.n_obs, g * g, d) * 0.02)
+        self.state_in = nn.Linear(c.state_dim, d)
+        self.state_pos = nn.Parameter(torch.randn(max(self.n_state, 1), d) * 0.02)
+        self.task_in = nn.Embedding(len(c.tasks), d) if c.tasks else None
+        self.t_proj = Timesteps(64, flip_sin_to_cos=True, downscale_freq_shift=0)
+        self.t_mlp = nn.Sequential(nn.Linear(64, d), nn.Mish(), nn.Linear(d, d))
+        enc = nn.TransformerEncoderLayer(d, c.heads, 4 * d, dropout=0.1, batch_first=True, norm_first=True)
+        self.obs_encoder = nn.TransformerEncoder(enc, 2, enable_nested_tensor=False)
+        self.action_in = nn.Linear(c.action_dim, d)
+        self.action_pos = nn.Parameter(torch.randn(c.horizon, d) * 0.02)
+        dec = nn.TransformerDecoderLayer(d, c.heads, 4 * d, dropout=0.1, batch_first=True, norm_first=True)
+        self.decoder = nn.TransformerDecoder(dec, c.layers)
+        self.head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, c.action_dim))
+
+    def _encode_tokens(self, images: torch.Tensor, state_hist: torch.Tensor, task: torch.Tensor | None):
+        B, V, f = images.shape[:3]
+        m = self.vision(_images_in(images))  # [B·V·f, C, g, g]
+        tok = m.flatten(2).transpose(1, 2).reshape(B, V, f, -1, m.shape[1]) + self.view_pos
+        parts = [tok.reshape(B, -1, m.shape[1])]
+        if self.n_state:
+            seen = state_hist[:, state_hist.shape[1] - self.n_state :]
+            parts.append(self.state_in(seen) + self.state_pos)
+        if self.task_in is not None:
+            parts.append(self.task_in(_task_ids(task, B))[:, None])
+        return self.obs_encoder(torch.cat(parts, dim=1))
+
+    def _denoise_tokens(self, x: torch.Tensor, t: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
+        t_tok = self.t_mlp(self.t_proj(t.reshape(-1).expand(x.shape[0])).to(x.dtype))[:, None]
+        h = self.decoder(self.action_in(x) + self.action_pos, torch.cat([t_tok, memory], dim=1))
+        return self.head(h)
+
     def scheduler(self) -> DDPMScheduler:
         return DDPMScheduler(
             num_train_timesteps=self.config.train_steps,
@@ -248,7 +293,10 @@ class DPModel(ModelMixin, ConfigMixin):
         )
 
     def encode(self, images: torch.Tensor, state_hist: torch.Tensor, task: torch.Tensor | None = None) -> torch.Tensor:
-        """images uint8 [B, V, n_obs, H, W, 3], state_hist [B, n_obs, D], task [B] → conditioning [B, cond_dim]."""
+        """images uint8 [B, V, n_obs, H, W, 3], state_hist [B, n_obs, D], task [B] → conditioning [B, cond_dim]
+        (U-Net) or observation tokens [B, N, hidden] (transformer)."""
+        if self.config.backbone == "transformer":
+            return self._encode_tokens(images, state_hist, task)
         B = images.shape[0]
         f = self.image_pool(self.vision(_images_in(images))).reshape(B, -1)
         seen = state_hist[:, state_hist.shape[1] - self.n_state :]
@@ -259,6 +307,8 @@ class DPModel(ModelMixin, ConfigMixin):
 
     def denoise(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """x [B, horizon, A] noisy actions → predicted noise."""
+        if self.config.backbone == "transformer":
+            return self._denoise_tokens(x, t, cond)
         c = cond + self.t_mlp(self.t_proj(t.reshape(-1).expand(x.shape[0])).to(x.dtype))
         h0 = x.transpose(1, 2)
         h1 = self.down1(h0, c)

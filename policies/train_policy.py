@@ -49,6 +49,7 @@ class PolicyTrainConfig:
     pool: str | None = None  # DP only: how an image's feature map becomes features (default spatial_softmax)
     downsample: int | None = None  # DP only: the vision encoder's stride (default 8: an 8×8 map at 64 px)
     state_steps: int | None = None  # DP only: proprioception steps it sees, of its 2 (default 2, as in the paper)
+    backbone: str | None = None  # DP only: unet (DP-C, default) or transformer (DP-T, reads observation tokens)
 
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:
@@ -57,14 +58,19 @@ class PolicyTrainConfig:
             raise ValueError(f"--steps must be at least 1, got {self.steps}")
         if not 0 <= self.shift < self.image_size // 4:
             raise ValueError(f"--shift {self.shift}: give 0 (off) up to {self.image_size // 4 - 1} pixels")
-        if self.family == "act" and (self.pool, self.downsample, self.state_steps) != (None, None, None):
+        if self.family == "act" and (self.pool, self.downsample, self.state_steps, self.backbone) != (None,) * 4:
             raise ValueError(
-                "--pool/--downsample/--state-steps set DP's observation encoder; ACT reads its 16× feature map as "
-                "tokens and the last command"
+                "--pool/--downsample/--state-steps/--backbone set DP's observation encoder; ACT reads its 16× "
+                "feature map as tokens and the last command"
             )
         if self.family == "dp":
-            self.pool = self.pool or "spatial_softmax"
-            self.downsample = self.downsample or 8
+            self.backbone = self.backbone or "unet"
+            if self.backbone not in ("unet", "transformer"):
+                raise ValueError(f"--backbone {self.backbone!r}: choose unet (DP-C) or transformer (DP-T)")
+            if self.backbone == "transformer" and self.pool is not None:
+                raise ValueError("--pool: DP-T reads every cell of the feature map as a token; leave --pool out")
+            self.pool = self.pool or ("spatial_softmax" if self.backbone == "unet" else "avg")
+            self.downsample = self.downsample or (8 if self.backbone == "unet" else 16)
             if self.pool not in ("avg", "spatial_softmax"):
                 raise ValueError(f"--pool {self.pool!r}: choose spatial_softmax (Chi et al.) or avg")
             if self.downsample not in (8, 16) or self.image_size % self.downsample:
@@ -202,7 +208,11 @@ def _save(
         f"- Data: {len(samples.cmds)} {'' if cfg.all_episodes else 'successful '}episodes; seed {cfg.seed}; "
         f"batch {cfg.batch_size}, lr {cfg.lr:g}, images {cfg.image_size}², random shift ±{cfg.shift} px"
         + (
-            f"; image features: {cfg.pool}, encoder stride {cfg.downsample}; proprioception steps {cfg.state_steps}"
+            (
+                f"; backbone {cfg.backbone}"
+                + (f", image features: {cfg.pool}" if cfg.backbone == "unet" else ", feature-map tokens")
+                + f", encoder stride {cfg.downsample}; proprioception steps {cfg.state_steps}"
+            )
             if cfg.family == "dp"
             else ""
         )
@@ -248,6 +258,7 @@ def train_policy(cfg: PolicyTrainConfig, progress: bool = True, command: str = "
             pool=cfg.pool,
             downsample=cfg.downsample,
             state_steps=cfg.state_steps,
+            backbone=cfg.backbone,
         )
     horizon = model.config.horizon
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=1e-4)

@@ -263,7 +263,8 @@ def test_learned_policy_trains_saves_budgets_and_acts_in_the_loop(tmp_path, fami
     assert found["step-2"].folder == tmp_path / "pol" / "step-2"  # its weights are its version in a leaderboard
     card = (tmp_path / "pol" / "step-4" / "README.md").read_text()
     assert "Command: `echoarena train-policy --family" in card and "Commit: `" in card
-    assert ("image features: spatial_softmax, encoder stride 8; proprioception steps 2" in card) == (family == "dp")
+    dp_line = "backbone unet, image features: spatial_softmax, encoder stride 8; proprioception steps 2"
+    assert (dp_line in card) == (family == "dp")
     with pytest.raises(FileNotFoundError, match="policy.json"):
         LearnedPolicy(tmp_path)
 
@@ -295,7 +296,7 @@ def test_train_policy_cli_names_a_bad_budget(tmp_path):
         capture_output=True,
         text=True,
     )
-    assert r.returncode == 2 and "--pool/--downsample/--state-steps set DP's observation encoder" in r.stderr
+    assert r.returncode == 2 and "--pool/--downsample/--state-steps/--backbone set DP's observation encoder" in r.stderr
     assert not (tmp_path / "p").exists()
 
 
@@ -334,6 +335,16 @@ def test_dp_checkpoint_without_the_pool_setting_loads_as_the_first_twin_dp(tmp_p
     torch.testing.assert_close(back.encode(imgs, st, task), old.encode(imgs, st, task))
     new = DPModel(num_views=1, image_size=32, hidden=32, tasks=["t"], pool="spatial_softmax", downsample=8)
     assert new.encode(imgs, st, task).shape == (1, 256)
+    # DP-T: the chunk attends to feature-map tokens; the scene changes its noise prediction, and it saves and loads
+    dpt = DPModel(num_views=1, image_size=32, hidden=32, tasks=["t"], backbone="transformer", layers=1).eval()
+    mem = dpt.encode(imgs, st, task)
+    assert mem.shape == (1, 2 * 4 + 2 + 1, 32)  # 2 frames × 2×2 cells, 2 state steps, the task
+    x, t = torch.randn(1, 16, 8), torch.tensor([50])
+    bright = torch.full_like(imgs, 200)
+    assert not torch.allclose(dpt.denoise(x, t, mem), dpt.denoise(x, t, dpt.encode(bright, st, task)))
+    dpt.save_pretrained(tmp_path / "dpt")
+    back = DPModel.from_pretrained(tmp_path / "dpt", low_cpu_mem_usage=False).eval()
+    torch.testing.assert_close(back.denoise(x, t, back.encode(imgs, st, task)), dpt.denoise(x, t, mem))
     # state_steps = 1 sees only the last command: the one before it cannot change the conditioning
     one = DPModel(num_views=1, image_size=32, hidden=32, tasks=["t"], state_steps=1).eval()
     st2 = st.clone()
