@@ -240,9 +240,11 @@ def cmd_train_policy(args: argparse.Namespace) -> int:
         downsample=args.downsample,
         state_steps=args.state_steps,
         backbone=args.backbone,
+        ckpt_every=args.ckpt_every,
     )
     command = "echoarena " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    print(json.dumps(train_policy(cfg, progress=not args.quiet, command=command), indent=1))
+    out = train_policy(cfg, progress=not args.quiet, command=command, max_minutes=args.max_minutes)
+    print(json.dumps(out, indent=1))
     return 0
 
 
@@ -602,6 +604,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="DP: image features as spatial-softmax keypoints (default, Chi et al.) or the pooled map",
     )
     s.add_argument("--downsample", type=int, choices=[8, 16], help="DP: vision encoder stride (default 8)")
+    s.add_argument("--ckpt-every", type=int, default=500, help="save the resumable state every N steps (default 500)")
+    s.add_argument("--max-minutes", type=float, help="stop cleanly after this many minutes (the same command resumes)")
     s.add_argument(
         "--backbone",
         choices=["unet", "transformer"],

@@ -7,12 +7,14 @@ executed slice starts at ``n_obs − 1``). Only successful episodes are used unl
 
 Actions and joints are normalised as each paper does: ACT by mean and standard deviation, DP by min–max to [−1, 1]
 (its sampler clips to that range); DP's checkpoints hold the EMA of its weights, as in its paper. Checkpoints are
-written at each ``--save-at`` budget, so one run yields policies of several skill levels.
+written at each ``--save-at`` budget, so one run yields policies of several skill levels; the run's state is saved
+every ``--ckpt-every`` steps, and the same command resumes it (with more ``--steps`` if asked).
 """
 
 from __future__ import annotations
 
 import json
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -50,12 +52,15 @@ class PolicyTrainConfig:
     downsample: int | None = None  # DP only: the vision encoder's stride (default 8: an 8×8 map at 64 px)
     state_steps: int | None = None  # DP only: proprioception steps it sees, of its 2 (default 2, as in the paper)
     backbone: str | None = None  # DP only: unet (DP-C, default) or transformer (DP-T, reads observation tokens)
+    ckpt_every: int = 500  # resumable state every N steps (and at each budget); the same command resumes
 
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:
             raise ValueError(f"--family {self.family!r}: choose dp or act")
         if self.steps < 1:
             raise ValueError(f"--steps must be at least 1, got {self.steps}")
+        if self.ckpt_every < 1:
+            raise ValueError(f"--ckpt-every must be at least 1, got {self.ckpt_every}")
         if not 0 <= self.shift < self.image_size // 4:
             raise ValueError(f"--shift {self.shift}: give 0 (off) up to {self.image_size // 4 - 1} pixels")
         if self.family == "act" and (self.pool, self.downsample, self.state_steps, self.backbone) != (None,) * 4:
@@ -238,7 +243,20 @@ def _command(cfg: PolicyTrainConfig) -> str:
     )
 
 
-def train_policy(cfg: PolicyTrainConfig, progress: bool = True, command: str = "") -> dict:
+# Settings that may differ between the legs of one run: how long it goes and how often it saves.
+_LEG_SETTINGS = ("steps", "save_at", "ckpt_every")
+
+
+def _settings(cfg: PolicyTrainConfig) -> dict:
+    return {k: v for k, v in asdict(cfg).items() if k not in _LEG_SETTINGS}
+
+
+def train_policy(
+    cfg: PolicyTrainConfig, progress: bool = True, command: str = "", max_minutes: float | None = None
+) -> dict:
+    """Train, or resume the run in ``cfg.out`` where its last checkpoint left it (the same settings; more steps may
+    be asked for). Each budget's folder is written once; resumed steps continue the same random streams, so a run
+    split into legs gives the weights of one straight run."""
     from echoarena.wm.train import _git_commit
 
     commit = _git_commit()  # the code this run started from (the tree may change while it trains)
@@ -267,9 +285,53 @@ def train_policy(cfg: PolicyTrainConfig, progress: bool = True, command: str = "
     ema = EMAModel(model.parameters(), decay=0.9999, use_ema_warmup=True, power=0.75) if cfg.family == "dp" else None
     out = Path(cfg.out)
     saves = sorted(set(cfg.save_at) | {cfg.steps})
-    t0, avg = time.time(), None
+    state_path, cfg_path = out / "train_state.pt", out / "train_config.json"
+    start, avg, elapsed = 0, None, 0.0
+    if state_path.is_file():
+        old = json.loads(cfg_path.read_text())
+        diff = sorted(k for k, v in _settings(cfg).items() if old.get(k) != v)
+        if diff:
+            raise ValueError(
+                f"--out {out} holds a run with other settings ({', '.join(diff)}); resume it with the same "
+                "arguments (only --steps, --save-at and --ckpt-every may change) or pass a new --out"
+            )
+        st = torch.load(state_path, weights_only=False)
+        if st["step"] >= cfg.steps:
+            raise ValueError(f"--steps {cfg.steps}: {out} is already at step {st['step']}; ask for more steps")
+        model.load_state_dict(st["model"])
+        opt.load_state_dict(st["optim"])
+        if ema is not None:
+            ema.load_state_dict(st["ema"])
+        rng.bit_generator.state = st["numpy_rng"]
+        torch.set_rng_state(st["torch_rng"])
+        start, avg, elapsed = st["step"], st["avg"], st["elapsed"]
+        commit = st["commit"] if st["commit"] == commit else f"{st['commit']} (resumed at step {start} from {commit})"
+    out.mkdir(parents=True, exist_ok=True)
+    cfg_path.write_text(json.dumps(_settings(cfg), indent=1))
+
+    def checkpoint(step: int) -> None:
+        tmp = state_path.with_suffix(".tmp")
+        torch.save(
+            {
+                "step": step,
+                "avg": avg,
+                "elapsed": elapsed + time.time() - t0,
+                "commit": commit,
+                "model": model.state_dict(),
+                "optim": opt.state_dict(),
+                "ema": ema.state_dict() if ema is not None else None,
+                "numpy_rng": rng.bit_generator.state,
+                "torch_rng": torch.get_rng_state(),
+            },
+            tmp,
+        )
+        tmp.replace(state_path)
+
+    t0 = time.time()
     model.train()
-    for step in tqdm(range(1, cfg.steps + 1), desc=f"train-policy {cfg.family}", disable=not progress):
+    step = start
+    bar = tqdm(range(start + 1, cfg.steps + 1), desc=f"train-policy {cfg.family}", disable=not progress)
+    for step in bar:
         imgs, state, target, task = samples.batch(rng, cfg.batch_size, cfg.family, horizon)
         loss = model.loss(imgs, state, target, task)
         opt.zero_grad(set_to_none=True)
@@ -285,8 +347,24 @@ def train_policy(cfg: PolicyTrainConfig, progress: bool = True, command: str = "
             if ema is not None:
                 ema.store(model.parameters())
                 ema.copy_to(model.parameters())
-            _save(model, samples, cfg, out / f"step-{step}", step, avg, (time.time() - t0) / 60, command, commit)
+            minutes = (elapsed + time.time() - t0) / 60
+            _save(model, samples, cfg, out / f"step-{step}", step, avg, minutes, command, commit)
             if ema is not None:
                 ema.restore(model.parameters())
             model.train()
-    return {"saved": [str(out / f"step-{s}") for s in saves], "loss": avg, "minutes": (time.time() - t0) / 60}
+        out_of_time = max_minutes is not None and time.time() - t0 > max_minutes * 60
+        if step % cfg.ckpt_every == 0 or step in saves or out_of_time:
+            checkpoint(step)
+        if out_of_time and step < cfg.steps:
+            print(
+                f"stopped at step {step}/{cfg.steps} after {max_minutes:g} min; the same command resumes",
+                file=sys.stderr,
+            )
+            break
+    done = [s for s in saves if s <= step]
+    return {
+        "saved": [str(out / f"step-{s}") for s in done],
+        "step": step,
+        "loss": avg,
+        "minutes": (elapsed + time.time() - t0) / 60,
+    }

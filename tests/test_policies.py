@@ -395,3 +395,36 @@ def test_policy_looks_measures_where_the_gripper_closes():
     m = measure("servo-expert", "pick_place_red", 3)
     assert m["distance_cm"] < 2.0 and m["object_spread_cm"] > 3.0
     assert abs(m["reach_spread_cm"] - m["object_spread_cm"]) < 2.0 and m["follows"] > 0.9  # it follows the cube
+
+
+def test_train_policy_resumes_exactly(tmp_path):
+    """A run split into legs (stopped, then the same command with more steps) gives the weights of a straight run;
+    a resume with other settings is refused by name."""
+    from safetensors.torch import load_file
+
+    from echoarena.twin.generate import GenerateConfig, generate
+    from policies.train_policy import PolicyTrainConfig, train_policy
+
+    data = tmp_path / "data"
+    generate(
+        GenerateConfig(tasks=("push_blue_target",), episodes=2, out=data, image_size=(32, 32), workers=1),
+        progress=False,
+    )
+
+    def cfg(out, steps, **kw):
+        kw = dict(family="dp", data=[str(data)], out=str(out), steps=steps, batch_size=4, image_size=32) | kw
+        return PolicyTrainConfig(all_episodes=True, hidden=32, ckpt_every=2, **kw)
+
+    straight = train_policy(cfg(tmp_path / "a", 5), progress=False)
+    first = train_policy(cfg(tmp_path / "b", 3), progress=False)
+    assert first["step"] == 3 and first["saved"] == [str(tmp_path / "b" / "step-3")]
+    legs = train_policy(cfg(tmp_path / "b", 5), progress=False)
+    assert legs["loss"] == straight["loss"]
+    a = load_file(tmp_path / "a" / "step-5" / "diffusion_pytorch_model.safetensors")
+    b = load_file(tmp_path / "b" / "step-5" / "diffusion_pytorch_model.safetensors")
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    with pytest.raises(ValueError, match=r"other settings \(lr\)"):
+        train_policy(cfg(tmp_path / "b", 7, lr=1e-3), progress=False)
+    with pytest.raises(ValueError, match="already at step 5; ask for more steps"):
+        train_policy(cfg(tmp_path / "b", 5), progress=False)
