@@ -55,6 +55,14 @@ class Preset:
     # validation loss 0.246 vs 0.269 and PSNR step 15 / rollout / step 45 20.36 / 20.14 / 18.60 vs 17.66 / 18.14 /
     # 16.67 dB — the arm is drawn far better — but object IoU 0.20 / 0.13 / 0.00 vs 0.33 / 0.18 / 0.00: the cubes
     # fade sooner, and the objects are what a judge and a policy need.
+    # ``patch_size`` (also `echoarena train --patch-size`): 1 gives every 12×12 latent cell its own token, so a cube
+    # is no longer a corner of a 2×2 token. A/B on the pre-training stage at 400 steps each (`echoarena train --stage
+    # pretrain --data data/twin_play --val-data data/twin_heldout --vae runs/vae-obj20 --steps 400 --patch-size P
+    # --out runs/ab/pP-pretrain`, then `echoarena fidelity --model runs/ab/pP-pretrain/model --data
+    # data/twin_heldout --episodes 6 --summary-only --out runs/ab/pretrain-pP-400.json`): patch 1 vs 2, validation
+    # loss 0.3164 vs 0.3167, MSE on object cells 0.922 vs 0.908, PSNR step 15 / rollout 15.44 / 16.13 vs 15.43 /
+    # 16.11 dB, object IoU 0.342 / 0.212 vs 0.345 / 0.214 — no difference, at 4.9× the time per training step. The
+    # token grid is not what loses the cubes.
 
     @property
     def latent_size(self) -> tuple[int, int]:
