@@ -260,6 +260,20 @@ def train_policy(
     from echoarena.wm.train import _git_commit
 
     commit = _git_commit()  # the code this run started from (the tree may change while it trains)
+    out = Path(cfg.out)
+    state_path, cfg_path = out / "train_state.pt", out / "train_config.json"
+    st = None
+    if state_path.is_file():  # a resume: refuse other settings before the minutes of loading the data
+        old = json.loads(cfg_path.read_text())
+        diff = sorted(k for k, v in _settings(cfg).items() if old.get(k) != v)
+        if diff:
+            raise ValueError(
+                f"--out {out} holds a run with other settings ({', '.join(diff)}); resume it with the same "
+                "arguments (only --steps, --save-at and --ckpt-every may change) or pass a new --out"
+            )
+        st = torch.load(state_path, weights_only=False)
+        if st["step"] >= cfg.steps:
+            raise ValueError(f"--steps {cfg.steps}: {out} is already at step {st['step']}; ask for more steps")
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     samples = _Samples(cfg)
@@ -283,21 +297,9 @@ def train_policy(
     # Diffusion Policy samples from an EMA of its weights (Chi et al.: warm-up power 0.75, decay up to 0.9999);
     # the raw weights of a short run sample little better than the mean. ACT uses none.
     ema = EMAModel(model.parameters(), decay=0.9999, use_ema_warmup=True, power=0.75) if cfg.family == "dp" else None
-    out = Path(cfg.out)
     saves = sorted(set(cfg.save_at) | {cfg.steps})
-    state_path, cfg_path = out / "train_state.pt", out / "train_config.json"
     start, avg, elapsed = 0, None, 0.0
-    if state_path.is_file():
-        old = json.loads(cfg_path.read_text())
-        diff = sorted(k for k, v in _settings(cfg).items() if old.get(k) != v)
-        if diff:
-            raise ValueError(
-                f"--out {out} holds a run with other settings ({', '.join(diff)}); resume it with the same "
-                "arguments (only --steps, --save-at and --ckpt-every may change) or pass a new --out"
-            )
-        st = torch.load(state_path, weights_only=False)
-        if st["step"] >= cfg.steps:
-            raise ValueError(f"--steps {cfg.steps}: {out} is already at step {st['step']}; ask for more steps")
+    if st is not None:
         model.load_state_dict(st["model"])
         opt.load_state_dict(st["optim"])
         if ema is not None:
