@@ -255,7 +255,7 @@ class DPModel(ModelMixin, ConfigMixin):
         d = c.hidden
         self.view_pos = nn.Parameter(torch.randn(c.num_views, c.n_obs, g * g, d) * 0.02)
         self.state_in = nn.Linear(c.state_dim, d)
-        self.state_pos = nn.Parameter(torch.randn(max(self.n_state, 1), d) * 0.02)
+        self.state_pos = nn.Parameter(torch.randn(self.n_state, d) * 0.02) if self.n_state else None
         self.task_in = nn.Embedding(len(c.tasks), d) if c.tasks else None
         self.t_proj = Timesteps(64, flip_sin_to_cos=True, downscale_freq_shift=0)
         self.t_mlp = nn.Sequential(nn.Linear(64, d), nn.Mish(), nn.Linear(d, d))

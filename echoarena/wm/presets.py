@@ -61,8 +61,9 @@ class Preset:
     # --out runs/ab/pP-pretrain`, then `echoarena fidelity --model runs/ab/pP-pretrain/model --data
     # data/twin_heldout --episodes 6 --summary-only --out runs/ab/pretrain-pP-400.json`): patch 1 vs 2, validation
     # loss 0.3164 vs 0.3167, MSE on object cells 0.922 vs 0.908, PSNR step 15 / rollout 15.44 / 16.13 vs 15.43 /
-    # 16.11 dB, object IoU 0.342 / 0.212 vs 0.345 / 0.214 — no difference, at 3.5× the time per training step. The
-    # token grid is not what loses the cubes.
+    # 16.11 dB, object IoU 0.342 / 0.212 vs 0.345 / 0.214 — no difference, at 3.5× the time per training step (the
+    # runs' log.jsonl time_s where each ran alone: patch 1 steps 350–390, 6.35 s/step; runs/twin-joint-pretrain
+    # steps 1010–1190, 1.80 s/step). The token grid is not what loses the cubes.
 
     @property
     def latent_size(self) -> tuple[int, int]:
