@@ -129,5 +129,11 @@ ship-twin-policies:
 	done; done
 
 # The headline experiment (EVALUATION.md): twin ground truth + the joint, ee_pose and ee_delta arenas; resumable.
+# On a fresh machine it first trains the two baselines its config names (runs/twin-ee_pose, runs/twin-ee_delta: about
+# two hours each on 2 CPU cores) on the shipped joint model's codec, so all three arenas see the same latents; a
+# baseline already trained (its fidelity report written) is kept.
+BASELINE_VAE ?= echoarena/models/twin-joint/vae
 headline: $(STAMP)
+	for i in ee_pose ee_delta; do test -f $(RUNS)/twin-$$i/fidelity.json \
+		|| $(MAKE) twin-world-model INTERFACE=$$i VAE=$(BASELINE_VAE) || exit 1; done
 	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline.toml --out $(RUNS)/headline --quiet

@@ -319,16 +319,25 @@ def load_rows(out: str | Path) -> list[dict]:
     return list(rows.values())
 
 
+# Files in a model folder that report on the model rather than define it: rewritten by later commands (a card's
+# metrics, a fidelity or judge-agreement report), so they must not change the model's id.
+REPORT_FILES = frozenset({"README.md", "fidelity.json", "fidelity.png", "judge_eval.json"})
+
+
+def model_digest(folder: Path) -> str:
+    """A content hash of everything that defines a model folder's behaviour: the weights and the configs beside them
+    (a policy's normalisation statistics, a scheduler, a world model's interface), each under its relative path."""
+    h = hashlib.sha256()
+    for f in sorted(p for p in folder.rglob("*") if p.is_file() and p.name not in REPORT_FILES):
+        h.update(f.relative_to(folder).as_posix().encode() + b"\0")
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def _model_ids(cfg: LeaderboardConfig) -> dict[str, str]:
-    """A content hash of every model file, so a report names exactly which weights produced it."""
+    """A content hash of every model, so a report names exactly which weights produced it."""
     from echoarena.judge import default_judge_path
     from echoarena.wm.world_model import default_model_path
-
-    def digest(folder: Path) -> str:
-        h = hashlib.sha256()
-        for f in sorted(folder.rglob("*.safetensors")):
-            h.update(f.read_bytes())
-        return h.hexdigest()[:16]
 
     ids = {}
     for w in cfg.world_models:
@@ -336,15 +345,17 @@ def _model_ids(cfg: LeaderboardConfig) -> dict[str, str]:
             ids[w.id] = w.url
         else:
             p = Path(w.path) if w.path else default_model_path()
-            ids[w.id] = f"{p} sha256:{digest(p)}" if p.is_dir() else str(p)
+            if (p / "model" / "echoarena.json").is_file():  # a training run folder: its model, not its checkpoints
+                p = p / "model"
+            ids[w.id] = f"{p} sha256:{model_digest(p)}" if p.is_dir() else str(p)
     j = Path(cfg.judge) if cfg.judge else default_judge_path()
-    ids["judge"] = f"{j} sha256:{digest(j)}" if j.is_dir() else str(j)
+    ids["judge"] = f"{j} sha256:{model_digest(j)}" if j.is_dir() else str(j)
     from policies import registry
 
     for name in cfg.policies:
         folder = registry.REFERENCE[name].folder
         if folder is not None:
-            ids[f"policy {name}"] = f"{folder} sha256:{digest(folder)}"
+            ids[f"policy {name}"] = f"{folder} sha256:{model_digest(folder)}"
     return ids
 
 

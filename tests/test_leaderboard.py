@@ -294,3 +294,25 @@ def test_ray_backend_on_a_local_cluster(judge_dir, tmp_path):
         [("twin", p) for p in POLICIES[:2]] + [("joint", p) for p in POLICIES[:2]]
     )
     assert all(verify(out / r["mcap"]) == [] for r in rows)
+
+
+def test_model_digest_covers_what_defines_a_model_not_its_reports(tmp_path):
+    """A policy's normalisation statistics change what it does, so they change its id; a card rewritten with new
+    metrics (``--cards``) or a fresh fidelity report does not."""
+    import shutil
+
+    from echoarena.leaderboard import model_digest
+    from policies import registry
+
+    src = registry.REFERENCE["act-6000"].folder
+    folder = tmp_path / "act"
+    shutil.copytree(src, folder)
+    before = model_digest(folder)
+    assert before == model_digest(src)
+    (folder / "README.md").write_text("rates rewritten\n")
+    (folder / "fidelity.json").write_text("{}")
+    assert model_digest(folder) == before
+    meta = json.loads((folder / "policy.json").read_text())
+    meta["action_std"][0] *= 2
+    (folder / "policy.json").write_text(json.dumps(meta))
+    assert model_digest(folder) != before
