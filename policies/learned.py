@@ -85,6 +85,14 @@ def _images_in(images: torch.Tensor) -> torch.Tensor:
     return x / 127.5 - 1.0
 
 
+def _view_tokens(vision: nn.Module, images: torch.Tensor) -> torch.Tensor:
+    """uint8 [B, V, f, H, W, 3] → one token per cell of each frame's feature map, [B, V, f, g·g, C]: ACT and the
+    transformer DP attend over them, so they can find where in the frame an object is (a pooled vector loses that)."""
+    B, V, f = images.shape[:3]
+    m = vision(_images_in(images))  # [B·V·f, C, g, g]
+    return m.flatten(2).transpose(1, 2).reshape(B, V, f, -1, m.shape[1])
+
+
 def _task_ids(task: torch.Tensor | None, batch: int) -> torch.Tensor:
     if task is None:
         raise ValueError("this policy model is task-conditioned: pass task (indices into its config's tasks)")
@@ -129,13 +137,12 @@ class ACTModel(ModelMixin, ConfigMixin):
         self.to_latent = nn.Linear(hidden, 2 * latent_dim)
 
     def _obs_tokens(self, images: torch.Tensor, state: torch.Tensor, task: torch.Tensor | None) -> torch.Tensor:
-        B, V = images.shape[:2]
-        f = self.vision(_images_in(images[:, :, -1]))  # latest frame of each view: [B·V, C, g, g]
-        tok = f.flatten(2).transpose(1, 2).reshape(B, V, -1, f.shape[1]) + self.view_pos
+        B = images.shape[0]
+        tok = _view_tokens(self.vision, images[:, :, -1:])[:, :, 0] + self.view_pos  # latest frame: [B, V, g·g, C]
         state_tok = self.state_in(state)[:, None]
         if self.task_in is not None:
             state_tok = state_tok + self.task_in(_task_ids(task, B))[:, None]
-        return torch.cat([state_tok, tok.reshape(B, -1, f.shape[1])], dim=1)
+        return torch.cat([state_tok, tok.reshape(B, -1, tok.shape[-1])], dim=1)
 
     def forward(
         self,
@@ -268,10 +275,9 @@ class DPModel(ModelMixin, ConfigMixin):
         self.head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, c.action_dim))
 
     def _encode_tokens(self, images: torch.Tensor, state_hist: torch.Tensor, task: torch.Tensor | None):
-        B, V, f = images.shape[:3]
-        m = self.vision(_images_in(images))  # [B·V·f, C, g, g]
-        tok = m.flatten(2).transpose(1, 2).reshape(B, V, f, -1, m.shape[1]) + self.view_pos
-        parts = [tok.reshape(B, -1, m.shape[1])]
+        B = images.shape[0]
+        tok = _view_tokens(self.vision, images) + self.view_pos  # [B, V, f, g·g, C]
+        parts = [tok.reshape(B, -1, tok.shape[-1])]
         if self.n_state:
             seen = state_hist[:, state_hist.shape[1] - self.n_state :]
             parts.append(self.state_in(seen) + self.state_pos)
