@@ -583,7 +583,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Closed-loop episodes: the policy sees frames, returns joint chunks, the environment (the twin's "
         "ground truth, or the world model starting from the twin's first frame) renders what follows.",
     )
-    s.add_argument("--policy", required=True, help="reference policy name (see `echoarena policies`)")
+    s.add_argument(
+        "--policy",
+        required=True,
+        help="reference policy name (see `echoarena policies`), or a train-policy checkpoint folder",
+    )
     s.add_argument("--task", required=True, help="twin task (see `echoarena twin tasks`)")
     s.add_argument("--env", default="twin", choices=["twin", "wm"], help="twin (ground truth) or wm (world model)")
     s.add_argument("--episodes", type=int, default=4, help="episodes (default 4)")

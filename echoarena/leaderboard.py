@@ -78,8 +78,10 @@ class LeaderboardConfig:
         if isinstance(self.policies, str) or isinstance(self.tasks, str):
             raise ValueError('policies and tasks are lists of names, or "all"')
         for p in self.policies:
-            if p not in registry.REFERENCE:
-                raise ValueError(f"policies: {p!r} is unknown; `echoarena policies` lists {registry.names()}")
+            try:
+                registry.get(p)
+            except ValueError as e:
+                raise ValueError(f"policies: {e}") from None
         for t in self.tasks:
             if t not in TASKS:
                 raise ValueError(f"tasks: {t!r} is unknown; the twin tasks are {sorted(TASKS)}")
@@ -353,7 +355,7 @@ def _model_ids(cfg: LeaderboardConfig) -> dict[str, str]:
     from policies import registry
 
     for name in cfg.policies:
-        folder = registry.REFERENCE[name].folder
+        folder = registry.get(name).folder
         if folder is not None:
             ids[f"policy {name}"] = f"{folder} sha256:{model_digest(folder)}"
     return ids

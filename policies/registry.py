@@ -16,7 +16,7 @@ from pathlib import Path
 from policies.base import Policy
 from policies.visual_servo import ServoSkill, VisualServoPolicy
 
-__all__ = ["LEARNED_DIR", "REFERENCE", "ReferencePolicy", "learned_policies", "make", "names"]
+__all__ = ["LEARNED_DIR", "REFERENCE", "ReferencePolicy", "get", "learned_policies", "make", "names"]
 
 LEARNED_DIR = Path(__file__).resolve().parent.parent / "echoarena" / "models" / "policies"
 
@@ -52,25 +52,29 @@ REFERENCE: dict[str, ReferencePolicy] = {
 }
 
 
-def learned_policies(root: Path = LEARNED_DIR) -> dict[str, ReferencePolicy]:
-    """Every trained checkpoint folder (with a ``policy.json``) under ``root``, named by its folder."""
+def _learned(folder: Path, name: str) -> ReferencePolicy:
     from policies.learned import LearnedPolicy
 
-    def entry(folder: Path) -> ReferencePolicy:
-        meta = json.loads((folder / "policy.json").read_text())
-        skill = f"{meta['family'].upper()}, {meta['step']} steps on {meta['episodes']} demos"
-        desc = f"{meta['family'].upper()} trained on {meta['episodes']} twin episodes for {meta['step']} steps (card: "
-        try:
-            desc += f"{(folder / 'README.md').relative_to(Path.cwd())})"
-        except ValueError:
-            desc += f"{folder / 'README.md'})"
-        return ReferencePolicy(
-            folder.name, desc, lambda seed: LearnedPolicy(folder, seed=seed, name=folder.name), skill, folder
-        )
+    meta = json.loads((folder / "policy.json").read_text())
+    family = meta["family"].upper()
+    if meta.get("train", {}).get("backbone") == "transformer":
+        family += "-T"  # the transformer-backbone DP: the same family, another denoiser
+    skill = f"{family}, {meta['step']} steps on {meta['episodes']} demos"
+    if meta.get("train", {}).get("vision_init"):
+        skill += f", vision from {Path(meta['train']['vision_init']).name}"
+    desc = f"{family} trained on {meta['episodes']} twin episodes for {meta['step']} steps (card: "
+    try:
+        desc += f"{(folder / 'README.md').relative_to(Path.cwd())})"
+    except ValueError:
+        desc += f"{folder / 'README.md'})"
+    return ReferencePolicy(name, desc, lambda seed: LearnedPolicy(folder, seed=seed, name=name), skill, folder)
 
+
+def learned_policies(root: Path = LEARNED_DIR) -> dict[str, ReferencePolicy]:
+    """Every trained checkpoint folder (with a ``policy.json``) under ``root``, named by its folder."""
     if not root.is_dir():
         return {}
-    return {f.name: entry(f) for f in sorted(root.iterdir()) if (f / "policy.json").is_file()}
+    return {f.name: _learned(f, f.name) for f in sorted(root.iterdir()) if (f / "policy.json").is_file()}
 
 
 REFERENCE.update(learned_policies())
@@ -80,7 +84,20 @@ def names() -> list[str]:
     return list(REFERENCE)
 
 
+def get(name: str) -> ReferencePolicy:
+    """A reference policy by name, or a checkpoint folder of `echoarena train-policy` (``OUT/step-N``) by its path, so
+    a policy being trained can be rolled out and ranked before it is shipped under a name."""
+    if name in REFERENCE:
+        return REFERENCE[name]
+    folder = Path(name)
+    if (folder / "policy.json").is_file():
+        return _learned(folder, name)
+    hint = " (that folder holds no policy.json: pass a train-policy checkpoint, OUT/step-N)" if folder.is_dir() else ""
+    raise ValueError(
+        f"policy {name!r} is unknown{hint}; name one `echoarena policies` lists ({', '.join(REFERENCE)}) "
+        "or a checkpoint folder written by `echoarena train-policy`"
+    )
+
+
 def make(name: str, seed: int = 0) -> Policy:
-    if name not in REFERENCE:
-        raise ValueError(f"policy {name!r} is unknown; `echoarena policies` lists them: {', '.join(REFERENCE)}")
-    return REFERENCE[name].build(seed)
+    return get(name).build(seed)

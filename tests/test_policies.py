@@ -267,6 +267,19 @@ def test_learned_policy_trains_saves_budgets_and_acts_in_the_loop(tmp_path, fami
     assert (dp_line in card) == (family == "dp")
     with pytest.raises(FileNotFoundError, match="policy.json"):
         LearnedPolicy(tmp_path)
+    # A checkpoint folder not (yet) shipped under a name is rolled out by its path, named by it in the summary.
+    from echoarena.cli import main
+
+    ckpt = out["saved"][0]
+    assert registry.get(ckpt).folder == Path(ckpt) and registry.get(ckpt).build(0).spec.family == family
+    args = ["rollout", "--policy", ckpt, "--task", "push_blue_target", "--episodes", "1", "--out", str(tmp_path / "ro")]
+    assert main(args) == 0
+    line = json.loads((tmp_path / "ro" / "summary.jsonl").read_text())
+    assert line["policy"] == ckpt and line["failure"] is None and (tmp_path / "ro" / line["mcap"]).is_file()
+    with pytest.raises(ValueError, match=r"holds no policy.json.*train-policy"):
+        registry.get(str(tmp_path))
+    with pytest.raises(ValueError, match="unknown.*servo-expert"):
+        registry.make("no-such-policy")
 
 
 def test_train_policy_cli_names_a_bad_budget(tmp_path):
