@@ -11,7 +11,7 @@ STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
 .PHONY: demo test lint setup clean-venv twin-data twin-vae twin-world-model ship-twin-model judge-data twin-judge \
-	ship-twin-judge policy-data twin-policies ship-twin-policies headline
+	ship-twin-judge policy-data twin-policies ship-twin-policies twin-policy-dpt ship-twin-policy-dpt headline
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -127,6 +127,21 @@ ship-twin-policies:
 	for fam in dp act; do for n in $(POLICY_SHIP); do \
 		rm -rf echoarena/models/policies/$$fam-$$n; cp -r $(RUNS)/policy-$$fam/step-$$n echoarena/models/policies/$$fam-$$n; \
 	done; done
+
+# DP-T: the transformer-denoiser DP over the observation tokens, its vision CNN started from act-6000's
+# (`--vision-init`): trained from scratch, DP never learns to look at the cube (BENCHMARKS.md, "Does a policy look?").
+# About an hour on one core; resumable. ship-twin-policy-dpt copies the DPT_SHIP budget into the package.
+DPT_RUN ?= $(RUNS)/policy-dpt-actvis
+DPT_STEPS ?= 10000
+DPT_SHIP ?= 10000
+twin-policy-dpt: twin-data policy-data
+	OMP_NUM_THREADS=1 $(ECHO) train-policy --family dp --backbone transformer \
+		--vision-init echoarena/models/policies/act-6000 --data $(DATA)/twin_train $(DATA)/policy_train \
+		--out $(DPT_RUN) --steps $(DPT_STEPS) --save-at 4000,6000,8000 --quiet
+
+ship-twin-policy-dpt:
+	rm -rf echoarena/models/policies/dpt-$(DPT_SHIP)
+	cp -r $(DPT_RUN)/step-$(DPT_SHIP) echoarena/models/policies/dpt-$(DPT_SHIP)
 
 # The headline experiment (EVALUATION.md): twin ground truth + the joint, ee_pose and ee_delta arenas; resumable.
 # On a fresh machine it first trains the two baselines its config names (runs/twin-ee_pose, runs/twin-ee_delta: about
