@@ -339,16 +339,14 @@ def model_digest(folder: Path) -> str:
 def _model_ids(cfg: LeaderboardConfig) -> dict[str, str]:
     """A content hash of every model, so a report names exactly which weights produced it."""
     from echoarena.judge import default_judge_path
-    from echoarena.wm.world_model import default_model_path
+    from echoarena.wm.world_model import model_folder
 
     ids = {}
     for w in cfg.world_models:
         if w.url:
             ids[w.id] = w.url
         else:
-            p = Path(w.path) if w.path else default_model_path()
-            if (p / "model" / "echoarena.json").is_file():  # a training run folder: its model, not its checkpoints
-                p = p / "model"
+            p = model_folder(w.path)
             ids[w.id] = f"{p} sha256:{model_digest(p)}" if p.is_dir() else str(p)
     j = Path(cfg.judge) if cfg.judge else default_judge_path()
     ids["judge"] = f"{j} sha256:{model_digest(j)}" if j.is_dir() else str(j)

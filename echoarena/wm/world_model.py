@@ -42,6 +42,12 @@ def default_model_path() -> Path:
     return Path(__file__).resolve().parent.parent / "models" / "twin-joint"
 
 
+def model_folder(path: str | Path | None = None) -> Path:
+    """The exported model a path names: the folder itself, or a run folder's ``model/`` (not its checkpoints)."""
+    path = Path(path) if path else default_model_path()
+    return path / "model" if (path / "model" / "echoarena.json").is_file() else path
+
+
 def make_sampler(name: str | SchedulerMixin, train_config: dict) -> SchedulerMixin:
     """A solver for the model's DDPM: by name, or any diffusers scheduler (reconfigured to the training betas)."""
     if isinstance(name, SchedulerMixin):
@@ -108,9 +114,7 @@ class WorldModel:
         cls, path: str | Path | None = None, dtype: torch.dtype = torch.float32, interface: str | None = None
     ) -> WorldModel:
         """Load an exported model (or a run folder's ``model/``); ``interface`` refuses a model of another one."""
-        path = Path(path) if path else default_model_path()
-        if (path / "model" / "echoarena.json").is_file():  # a training run folder
-            path = path / "model"
+        path = model_folder(path)
         if not (path / "echoarena.json").is_file():
             raise FileNotFoundError(
                 f"--model {path}: no world model there (expected echoarena.json); "
