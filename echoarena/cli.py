@@ -151,6 +151,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         concat_condition=args.concat_condition,
         patch_size=args.patch_size,
         cond_noise=args.cond_noise,
+        anchor=args.anchor,
+        pushforward=args.pushforward,
         ckpt_every=args.ckpt_every,
         val_every=args.ckpt_every,
         cache=args.cache,
@@ -524,6 +526,19 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         help="noise augmentation of the conditioning frame: largest std of the noise added to its latent, the DiT "
         "told the level (GameNGen, against closed-loop drift; default: the preset's, 0 = off)",
+    )
+    s.add_argument(
+        "--anchor",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="give the DiT the episode's first latent beside every frame, a one-frame memory of the scene (added "
+        "with zero weights to an --init model that lacks it; default: the preset's)",
+    )
+    s.add_argument(
+        "--pushforward",
+        type=int,
+        help="train on conditioning frames the model generated itself over up to K closed-loop rounds (0–4; "
+        "default: the preset's, 0 = the true frame)",
     )
     s.add_argument("--ckpt-every", type=int, default=200, help="checkpoint and validate every N steps (default 200)")
     s.add_argument("--max-minutes", type=float, help="stop cleanly after this many minutes (resume later)")

@@ -142,3 +142,39 @@ def test_a_dit_grown_a_level_input_predicts_what_it_did():
     x, a, t = torch.randn(2, 5, 2, 4, 4, 6), torch.randn(2, 4, 8), torch.tensor([100])
     with torch.no_grad():
         torch.testing.assert_close(grown(x, t, a, cond_level=torch.tensor([0.0, 0.7])), plain(x, t, a))
+
+
+def test_the_anchor_reaches_every_frame_and_is_required_where_built():
+    """With spatial blocks only, the anchor latent changes every frame's output (it sits in each token's channels); a
+    DiT built with it refuses a call without it, and one without refuses an anchor rather than ignoring it."""
+    x, a, t = torch.randn(2, 5, 2, 4, 4, 6), torch.randn(2, 4, 8), torch.tensor([100])
+    anchor = torch.randn(2, 2, 4, 4, 6)
+    m = _perturbed(ActionDiT(**dict(SMALL, depth=1, anchor_condition=True))).eval()
+    with torch.no_grad():
+        base = m(x, t, a, anchor=anchor)
+        moved = m(x, t, a, anchor=anchor + torch.tensor([1.0, 0.0]).view(2, 1, 1, 1, 1))
+    assert all((moved[0, f] - base[0, f]).abs().max() > 1e-4 for f in range(5))
+    torch.testing.assert_close(moved[1], base[1])  # row 1's anchor did not change: neither did its output
+    assert m.patch.in_features == 2 * ActionDiT(**SMALL).patch.in_features
+    with pytest.raises(ValueError, match="anchor_condition=True and needs"):
+        m(x, t, a)
+    with pytest.raises(ValueError, match=r"anchor: expected \[2, 2, 4, 4, 6\]"):
+        m(x, t, a, anchor=anchor[:, :1])
+    with pytest.raises(ValueError, match="has no anchor input"):
+        ActionDiT(**SMALL)(x, t, a, anchor=anchor)
+
+
+def test_a_dit_grown_an_anchor_predicts_what_it_did_until_trained():
+    """`grown(anchor_condition=True)` zero-pads the patch layer's new columns: the same prediction for any anchor,
+    and the anchor starts to matter once those weights move."""
+    plain = _perturbed(ActionDiT(**dict(SMALL, concat_condition=True))).eval()
+    grown = plain.grown(anchor_condition=True, cond_noise_conditioning=True).eval()
+    assert grown.config.anchor_condition and grown.config.concat_condition and grown.config.cond_noise_conditioning
+    x, a, t = torch.randn(2, 5, 2, 4, 4, 6), torch.randn(2, 4, 8), torch.tensor([100])
+    anchor = torch.randn(2, 2, 4, 4, 6)
+    with torch.no_grad():
+        torch.testing.assert_close(grown(x, t, a, anchor=anchor, cond_level=torch.zeros(2)), plain(x, t, a))
+        grown.patch.weight[:, -1] += 0.5 * torch.randn(grown.patch.weight.shape[0])  # (a constant: LayerNorm)
+        assert (grown(x, t, a, anchor=anchor) - plain(x, t, a)).abs().max() > 1e-4
+    with pytest.raises(ValueError, match="only"):
+        plain.grown(concat_condition=False)

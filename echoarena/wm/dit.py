@@ -19,6 +19,12 @@ With ``cond_noise_conditioning`` the model is also told how much Gaussian noise 
 (GameNGen's noise augmentation against autoregressive drift): in closed loop the conditioning frame is the model's own
 last frame, with its errors, and a model trained on corrupted contexts, told their noise level, learns to repair them
 instead of copying them into the next round. The level's embedding is added to every frame's conditioning vector.
+
+With ``anchor_condition`` the latent of the episode's *first* observation — the one real frame a closed-loop episode
+has — is concatenated channel-wise to every frame as well (a one-frame memory, as Ctrl-World keeps history frames in
+its context). The conditioning frame of a later round is the model's own output; where it has let an object the arm
+never touched fade, the anchor still holds it in place, at that token's position. ``grown`` adds such inputs to a
+trained model with zero weights, so the grown model starts out predicting exactly what the trained one did.
 """
 
 from __future__ import annotations
@@ -92,6 +98,7 @@ class ActionDiT(ModelMixin, ConfigMixin):
         learn_sigma: bool = False,
         concat_condition: bool = False,
         cond_noise_conditioning: bool = False,
+        anchor_condition: bool = False,
     ):
         super().__init__()
         if latent_height % patch_size or latent_width % patch_size:
@@ -101,7 +108,7 @@ class ActionDiT(ModelMixin, ConfigMixin):
         p = patch_size
         self.gh, self.gw = latent_height // p, latent_width // p
         self.out_channels = in_channels * (2 if learn_sigma else 1)
-        self.patch = nn.Linear(in_channels * p * p * (2 if concat_condition else 1), hidden_size)
+        self.patch = nn.Linear(in_channels * p * p * self.input_groups, hidden_size)
         self.register_buffer("pos_space", _sincos_2d(hidden_size, self.gh, self.gw), persistent=False)
         t_pos = get_1d_sincos_pos_embed_from_grid(hidden_size, torch.arange(num_frames, dtype=torch.float64), "pt")
         self.register_buffer("pos_time", t_pos.float(), persistent=False)
@@ -125,6 +132,30 @@ class ActionDiT(ModelMixin, ConfigMixin):
             nn.init.zeros_(m.weight)
             nn.init.zeros_(m.bias)
 
+    @property
+    def input_groups(self) -> int:
+        """Latents a token is patchified from: the frame itself, then the conditioning latent, then the anchor."""
+        return 1 + int(self.config.concat_condition) + int(self.config.get("anchor_condition", False))
+
+    def grown(self, **flags: bool) -> ActionDiT:
+        """A copy with extra conditioning inputs switched on (``anchor_condition=True``, ``cond_noise_conditioning=
+        True``) whose new weights are zero: it predicts exactly what this model does until it is trained further."""
+        allowed = {"anchor_condition", "cond_noise_conditioning"}
+        if set(flags) - allowed:
+            raise ValueError(f"grown: only {sorted(allowed)} can be added to a trained DiT, got {sorted(flags)}")
+        kw = {k: v for k, v in self.config.items() if not k.startswith("_")}
+        new = ActionDiT(**dict(kw, **flags))
+        state = dict(self.state_dict())
+        old_w, new_w = state["patch.weight"], new.patch.weight
+        if old_w.shape != new_w.shape:  # the new latent group's columns come last in the patch layer: zeros
+            w = torch.zeros_like(new_w)
+            w[:, : old_w.shape[1]] = old_w
+            state["patch.weight"] = w
+        missing, unexpected = new.load_state_dict(state, strict=False)
+        if unexpected or any(not k.startswith("cond_level_embed.") for k in missing):
+            raise RuntimeError(f"grown: unexpected state mismatch (missing {missing}, unexpected {unexpected})")
+        return new if self.dtype == new.dtype else new.to(self.dtype)
+
     def frame_conditioning(
         self, timestep: torch.Tensor, actions: torch.Tensor, cond_level: torch.Tensor | None = None
     ) -> torch.Tensor:
@@ -140,11 +171,25 @@ class ActionDiT(ModelMixin, ConfigMixin):
         return frame + t[:, None, :]
 
     def forward(
-        self, x: torch.Tensor, timestep: torch.Tensor, actions: torch.Tensor, cond_level: torch.Tensor | None = None
+        self,
+        x: torch.Tensor,
+        timestep: torch.Tensor,
+        actions: torch.Tensor,
+        cond_level: torch.Tensor | None = None,
+        anchor: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``cond_level`` [B] or scalar: the std of the noise added to the conditioning latent (frame 0); only a
-        model built with ``cond_noise_conditioning`` takes one that is not zero."""
+        model built with ``cond_noise_conditioning`` takes one that is not zero. ``anchor`` [B, V, C, h, w]: the
+        episode's first latent, required by (and only by) a model built with ``anchor_condition``."""
         cfg = self.config
+        has_anchor = bool(cfg.get("anchor_condition", False))
+        if has_anchor != (anchor is not None):
+            raise ValueError(
+                "anchor: this DiT was built with anchor_condition=True and needs the episode's first latent "
+                "[B, V, C, h, w]"
+                if has_anchor
+                else "anchor: this DiT has no anchor input (anchor_condition=False); pass none"
+            )
         if cond_level is not None and not cfg.cond_noise_conditioning and bool((cond_level != 0).any()):
             raise ValueError(
                 "cond_level: this DiT was not trained on noised conditioning frames (cond_noise_conditioning=False); "
@@ -159,9 +204,16 @@ class ActionDiT(ModelMixin, ConfigMixin):
         if actions.shape != (B, Fr - 1, cfg.action_dim):
             raise ValueError(f"actions: expected [{B}, {Fr - 1}, {cfg.action_dim}], got {list(actions.shape)}")
         p, gh, gw, D = cfg.patch_size, self.gh, self.gw, cfg.hidden_size
-        if cfg.concat_condition:  # every frame also carries the clean conditioning latent: [B, F, V, 2C, h, w]
-            x = torch.cat([x, x[:, :1].expand_as(x)], dim=3)
-            C = 2 * C
+        if anchor is not None and anchor.shape != (B, V, C, h, w):
+            raise ValueError(f"anchor: expected [{B}, {V}, {C}, {h}, {w}], got {list(anchor.shape)}")
+        groups = [x]
+        if cfg.concat_condition:  # every frame also carries the clean conditioning latent
+            groups.append(x[:, :1].expand_as(x))
+        if anchor is not None:  # … and the episode's first latent
+            groups.append(anchor[:, None].to(x.dtype).expand_as(x))
+        if len(groups) > 1:  # [B, F, V, groups*C, h, w]
+            x = torch.cat(groups, dim=3)
+            C = len(groups) * C
         # Patchify: [B, F, V, C, h, w] → tokens [B, F, V*gh*gw, D]
         t = x.reshape(B, Fr, V, C, gh, p, gw, p).permute(0, 1, 2, 4, 6, 3, 5, 7).reshape(B, Fr, V, gh * gw, C * p * p)
         t = self.patch(t) + self.pos_space + self.view_embed[None, None, :, None, :]
@@ -192,5 +244,5 @@ class ActionDiT(ModelMixin, ConfigMixin):
         attn_spatial = 2 * Fr * N * N * D
         attn_temporal = 2 * N * Fr * Fr * D
         per_block_attn = [attn_spatial if i % 2 == 0 else attn_temporal for i in range(cfg.depth)]
-        patch_io = L * D * cfg.in_channels * cfg.patch_size**2 * ((2 if cfg.concat_condition else 1) + 1)
+        patch_io = L * D * cfg.in_channels * cfg.patch_size**2 * (self.input_groups + 1)
         return 2.0 * (cfg.depth * linear + sum(per_block_attn) + patch_io)

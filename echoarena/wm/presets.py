@@ -59,6 +59,11 @@ class Preset:
     # 0.237, validation loss 0.196 vs 0.190. The control run, 600 plain steps more, kept more objects than the shipped
     # model (rollout object IoU 0.237 vs 0.203): what it lacks is training, not this.
     cond_noise: float = 0.0
+    # Most closed-loop rounds the model generates itself, in training, before a clip's conditioning frame (0: the true
+    # frame, IRASim's; ``echoarena train --pushforward K``): the remedy for drift that trains on the model's own errors
+    # rather than on Gaussian noise. ``model`` may set ``anchor_condition`` (the episode's first latent beside every
+    # frame, ``--anchor``), which gives such a model something to repair a faded object from.
+    pushforward: int = 0
     # ``model`` may also set ActionDiT's ``concat_condition`` (the clean conditioning latent concatenated to every
     # frame's channels, as SVD does); the twin preset leaves it off. A/B on the twin pre-training stage (1200 steps
     # each, the same data, seed and validation clips; `echoarena train --stage pretrain --concat-condition …` →

@@ -33,9 +33,10 @@ from echoarena.wm.dit import ActionDiT
 from echoarena.wm.interfaces import ActionInterface
 from echoarena.wm.latents import LatentDataset, encode_dataset
 from echoarena.wm.presets import Preset, get_preset
+from echoarena.wm.sampling import DEFAULT_SAMPLER, DEFAULT_STEPS, denoise, make_sampler
 from echoarena.wm.vae import FrameCodec
 
-__all__ = ["TrainConfig", "train", "training_scheduler", "MODEL_FORMAT"]
+__all__ = ["TrainConfig", "train", "training_scheduler", "pushed_conditioning", "MODEL_FORMAT"]
 
 MODEL_FORMAT = "echoarena-world-model/1"
 STAGES = ("pretrain", "finetune")
@@ -73,6 +74,8 @@ class TrainConfig:
     concat_condition: bool | None = None  # default: the preset's (ActionDiT's concat_condition)
     patch_size: int | None = None  # default: the preset's (latent cells per token side)
     cond_noise: float | None = None  # default: the preset's (max std of the noise added to the conditioning latent)
+    anchor: bool | None = None  # default: the preset's (ActionDiT's anchor_condition: the episode's first latent)
+    pushforward: int | None = None  # default: the preset's (most model-made rounds before a clip's conditioning frame)
     ckpt_every: int = 200
     val_every: int = 200
     val_clips: int = 32
@@ -101,6 +104,8 @@ class TrainConfig:
             ),
             patch_size=int(p.model["patch_size"] if self.patch_size is None else self.patch_size),
             cond_noise=float(p.cond_noise if self.cond_noise is None else self.cond_noise),
+            anchor=bool(p.model.get("anchor_condition", False) if self.anchor is None else self.anchor),
+            pushforward=int(p.pushforward if self.pushforward is None else self.pushforward),
             embodiment=self.embodiment or p.embodiment,
             data=[str(Path(x).resolve()) for x in self.data],
             val_data=[str(Path(x).resolve()) for x in self.val_data],
@@ -114,6 +119,11 @@ class TrainConfig:
             raise ValueError(
                 f"--cond-noise {d['cond_noise']:g}: give the largest std of the noise added to the conditioning "
                 "latent, between 0 (off) and 2 (the latents have unit std; GameNGen used up to 0.7)"
+            )
+        if not 0 <= d["pushforward"] <= 4:
+            raise ValueError(
+                f"--pushforward {d['pushforward']}: give how many rounds (0–4) the model may generate before a "
+                "training clip's conditioning frame (0: off, the true frame as in IRASim)"
             )
         if d["patch_size"] < 1:
             raise ValueError(f"--patch-size {d['patch_size']}: must be a whole number ≥ 1 (latent cells a token spans)")
@@ -159,9 +169,19 @@ class _ClipBank:
     def __len__(self) -> int:
         return int(self.cum[-1])
 
-    def clip(self, i: int) -> tuple[torch.Tensor, np.ndarray, torch.Tensor]:
+    def locate(self, i: int) -> tuple[int, int]:
+        """(episode, first frame) of window ``i``."""
         k = int(np.searchsorted(self.cum, i, side="right"))
-        s = int(i - (self.cum[k - 1] if k else 0))
+        return k, int(i - (self.cum[k - 1] if k else 0))
+
+    def window(self, k: int, s: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Episode ``k``'s window from frame ``s``: its first latent [V, C, h, w] and normalised features [L-1, D]."""
+        e = self.eps[k]
+        raw = self.it.raw_features(e.actions[s : s + self.L - 1], e.state[s], check=False)
+        return e.latents[s].float(), torch.from_numpy(self.it.normalize(raw))
+
+    def clip(self, i: int) -> tuple[torch.Tensor, np.ndarray, torch.Tensor]:
+        k, s = self.locate(i)
         e = self.eps[k]
         lat = e.latents[s : s + self.L].float()
         raw = self.it.raw_features(e.actions[s : s + self.L - 1], e.state[s], check=False)
@@ -176,6 +196,50 @@ class _ClipBank:
         lats, feats, objs = zip(*(self.clip(int(i)) for i in idx), strict=True)
         feats = torch.from_numpy(np.stack([self.it.normalize(f) for f in feats]))
         return torch.stack(lats), feats, torch.stack(objs)
+
+    def anchors(self, idx: np.ndarray) -> torch.Tensor:
+        """The first latent of each window's episode [B, V, C, h, w] (what the arena has: the first observation)."""
+        return torch.stack([self.eps[self.locate(int(i))[0]].latents[0].float() for i in idx])
+
+
+@torch.no_grad()
+def pushed_conditioning(
+    model: ActionDiT,
+    bank: _ClipBank,
+    idx: np.ndarray,
+    x0: torch.Tensor,
+    anchor: torch.Tensor | None,
+    max_rounds: int,
+    rng: np.random.Generator,
+    gen: torch.Generator,
+    sampler,
+    residual: bool,
+) -> tuple[torch.Tensor, list[int]]:
+    """``--pushforward K``: the conditioning latents [B, 1, V, C, h, w] of the clips ``idx`` (latents ``x0``) as the
+    model itself predicts them, and each clip's number of rounds k.
+
+    Each clip draws k in 0..K (at most the whole rounds before its first frame) and its conditioning latent becomes
+    what the model predicts for that frame after k closed-loop rounds from the true frame k rounds earlier — with the
+    arena's sampler and the episode's actions, each round conditioned on the last one's final frame, exactly as
+    ``WorldModel.step`` chains them. The loss still scores the true frames: the model learns to pull its own drifted
+    context back to the data (the pushforward trick of neural PDE solvers; Diffusion Forcing's motivation)."""
+    L, R = bank.L, bank.L - 1
+    locs = [bank.locate(int(i)) for i in idx]
+    draws = rng.integers(0, max_rounds + 1, size=len(idx))
+    ks = [min(int(d), s // R) for d, (_, s) in zip(draws, locs, strict=True)]
+    cond = x0[:, 0].clone()
+    was_training = model.training
+    model.eval()
+    for m in range(1, max(ks) + 1):  # round m of every clip that has at least m
+        rows = [b for b, k in enumerate(ks) if k >= m]
+        wins = [bank.window(locs[b][0], locs[b][1] - R * (ks[b] - m + 1)) for b in rows]
+        c_in = torch.stack([w[0] if m == 1 else cond[b] for b, w in zip(rows, wins, strict=True)])
+        feats = torch.stack([w[1] for w in wins])
+        x = torch.randn((len(rows), L, *c_in.shape[1:]), generator=gen)
+        x = denoise(model, sampler, sampler.timesteps, x, c_in, feats, anchor=None if anchor is None else anchor[rows])
+        cond[rows] = x[:, -1] + c_in if residual else x[:, -1]
+    model.train(was_training)
+    return cond[:, None], ks
 
 
 def _check_data(ds: LatentDataset, preset: Preset, emb: robots.Embodiment, codec: FrameCodec) -> None:
@@ -280,7 +344,18 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
             if cfg.get("cond_noise")
             else "clean (IRASim)"
         )
-        + (", also concatenated to every frame's latent channels" if cfg.get("concat_condition") else ""),
+        + (", also concatenated to every frame's latent channels" if cfg.get("concat_condition") else "")
+        + (
+            f"; in training, the model's own prediction of it after up to {cfg['pushforward']} closed-loop rounds "
+            "(pushforward)"
+            if cfg.get("pushforward")
+            else ""
+        ),
+        *(
+            ["- Anchor: the episode's first latent concatenated to every frame's channels (a one-frame memory)"]
+            if cfg.get("anchor")
+            else []
+        ),
         *(
             [f"- DiT tokens: patch size {cfg['patch_size']} (latent cells a token spans a side)"]
             if "patch_size" in cfg
@@ -351,6 +426,8 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
             "concat_condition": False,
             "patch_size": _preset_patch(old.get("preset")),
             "cond_noise": 0.0,
+            "anchor": False,
+            "pushforward": 0,
         }
         diff = {k for k in rc if k != "steps" and old.get(k, legacy.get(k)) != rc[k]}
         if diff:
@@ -419,13 +496,17 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
                 f"--init {rc['init']}: its DiT was trained on noised conditioning frames; pass --cond-noise S > 0 "
                 "to continue from it"
             )
-        if rc["cond_noise"] > 0 and not has_level:  # add the level input; at level 0 the model is unchanged
+        has_anchor = bool(model.config.get("anchor_condition", False))
+        if has_anchor and not rc["anchor"]:
+            raise ValueError(f"--init {rc['init']}: its DiT reads an anchor frame; pass --anchor to continue from it")
+        grow = {}  # inputs this run adds, with zero weights: the grown model starts as the one it grows from
+        if rc["cond_noise"] > 0 and not has_level:
+            grow["cond_noise_conditioning"] = True
+        if rc["anchor"] and not has_anchor:
+            grow["anchor_condition"] = True
+        if grow:
             torch.manual_seed(rc["seed"])
-            kw = {k: v for k, v in model.config.items() if not k.startswith("_")}
-            grown = ActionDiT(**dict(kw, cond_noise_conditioning=True))
-            missing, unexpected = grown.load_state_dict(model.state_dict(), strict=False)
-            assert not unexpected and all(k.startswith("cond_level_embed.") for k in missing), (missing, unexpected)
-            model = grown
+            model = model.grown(**grow)
         if model.config["patch_size"] != rc["patch_size"]:
             raise ValueError(
                 f"--init {rc['init']}: its DiT has patch size {model.config['patch_size']}, this run asks for "
@@ -445,6 +526,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
                 concat_condition=rc["concat_condition"],
                 patch_size=rc["patch_size"],
                 cond_noise_conditioning=rc["cond_noise"] > 0,
+                anchor_condition=rc["anchor"],
             ),
         )
     model.train()
@@ -473,19 +555,24 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     val = None
     if val_bank:
         vr = np.random.default_rng(12345)
-        vx, va, vo = val_bank.batch(vr.integers(len(val_bank), size=cfg.val_clips))
+        vidx = vr.integers(len(val_bank), size=cfg.val_clips)
+        vx, va, vo = val_bank.batch(vidx)
         vg = torch.Generator().manual_seed(12345)
         vt = torch.randint(0, 1000, (len(vx),), generator=vg)
         vn = torch.randn(vx.shape, generator=vg)
-        val = (vx, va, vo, vt, vn)
+        val = (vx, va, vo, vt, vn, val_bank.anchors(vidx) if rc["anchor"] else None)
 
-    def pred_target(x0, a, t, noise, net, noisy_cond: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    def pred_target(
+        x0, a, t, noise, net, noisy_cond: bool = False, anchor=None, cond=None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """The DiT's prediction and its target for the predicted frames (the conditioning frame is not scored).
 
         ``noisy_cond`` (training with --cond-noise S): each clip's conditioning latent gets Gaussian noise of a std
-        drawn from U[0, S] and the model is told that std. Residual targets are taken from the latent it was given,
-        so what it learns is to repair the context's errors, not to carry them on. Validation keeps it clean."""
-        cond, level = x0[:, :1], None
+        drawn from U[0, S] and the model is told that std. ``cond`` [B, 1, V, C, h, w] (training with --pushforward)
+        replaces the clip's true first latent with the model's own prediction of it. Either way residual targets are
+        taken from the latent it was given, so what it learns is to repair the context's errors, not to carry them
+        on. Validation keeps it clean."""
+        cond, level = (x0[:, :1] if cond is None else cond), None
         if noisy_cond:
             level = torch.rand(len(x0), generator=gen) * rc["cond_noise"]
             shape = (len(x0), 1, *x0.shape[2:])
@@ -495,7 +582,8 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
             z[:, 1:] = x0[:, 1:] - cond
         zt = sched.add_noise(z, noise, t)
         zt[:, 0] = cond[:, 0]  # the conditioning frame is not diffused
-        pred = net(zt, t, a) if level is None else net(zt, t, a, cond_level=level)
+        kw = {} if anchor is None else {"anchor": anchor}
+        pred = net(zt, t, a, **kw) if level is None else net(zt, t, a, cond_level=level, **kw)
         target = noise if preset.prediction_type == "epsilon" else sched.get_velocity(z, noise, t)
         return pred[:, 1:], target[:, 1:]
 
@@ -512,8 +600,13 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         err = (pred - target) ** 2
         return (w * err).sum() / (w.sum() * err.shape[3])
 
-    def loss_on(x0, a, obj, t, noise, net) -> torch.Tensor:
-        return weighted(*pred_target(x0, a, t, noise, net, noisy_cond=rc["cond_noise"] > 0), obj)
+    def loss_on(x0, a, obj, t, noise, net, anchor=None, cond=None) -> torch.Tensor:
+        return weighted(
+            *pred_target(x0, a, t, noise, net, noisy_cond=rc["cond_noise"] > 0, anchor=anchor, cond=cond), obj
+        )
+
+    pf_sched = make_sampler(DEFAULT_SAMPLER, dict(sched.config))
+    pf_sched.set_timesteps(DEFAULT_STEPS)
 
     @torch.no_grad()
     def val_metrics() -> dict:
@@ -525,11 +618,13 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         ema.copy_to(model.parameters())
         model.eval()
         try:
-            vx, va, vo, vt, vn = val
+            vx, va, vo, vt, vn, vanc = val
             losses, obj_err, obj_n = [], 0.0, 0.0
             for i in range(0, len(vx), 8):
                 sl = slice(i, i + 8)
-                pred, target = pred_target(vx[sl], va[sl], vt[sl], vn[sl], model)
+                pred, target = pred_target(
+                    vx[sl], va[sl], vt[sl], vn[sl], model, anchor=None if vanc is None else vanc[sl]
+                )
                 losses.append(float(weighted(pred, target, vo[sl])))
                 cells = object_cells(vo[sl])
                 obj_err += float((((pred - target) ** 2) * cells).sum())
@@ -555,6 +650,8 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
             "residual": preset.residual,
             "object_weight": rc["object_weight"],
             "cond_noise": rc["cond_noise"],
+            "anchor": rc["anchor"],
+            "pushforward": rc["pushforward"],
         },
         "control_hz": emb.control_hz,
         "train": {},
@@ -605,10 +702,17 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     loss_avg = None
     with log_path.open("a") as log:
         while step < total:
-            x0, a, obj = bank.batch(rng.integers(len(bank), size=rc["batch_size"]))
+            idx = rng.integers(len(bank), size=rc["batch_size"])
+            x0, a, obj = bank.batch(idx)
+            anchor = bank.anchors(idx) if rc["anchor"] else None
+            cond = None
+            if rc["pushforward"]:
+                cond = pushed_conditioning(
+                    model, bank, idx, x0, anchor, rc["pushforward"], rng, gen, pf_sched, preset.residual
+                )[0]
             t = torch.randint(0, sched.config.num_train_timesteps, (len(x0),), generator=gen)
             noise = torch.randn(x0.shape, generator=gen)
-            loss = loss_on(x0, a, obj, t, noise, model)
+            loss = loss_on(x0, a, obj, t, noise, model, anchor=anchor, cond=cond)
             if not torch.isfinite(loss):
                 raise RuntimeError(f"loss became {float(loss)} at step {step}; lower --lr (now {rc['lr']:g})")
             opt.zero_grad(set_to_none=True)

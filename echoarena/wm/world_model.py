@@ -19,22 +19,16 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler, SchedulerMixin
+from diffusers import DDPMScheduler, SchedulerMixin
 
 from echoarena import robots
 from echoarena.wm.dit import ActionDiT
 from echoarena.wm.interfaces import ActionInterface
+from echoarena.wm.sampling import DEFAULT_SAMPLER, DEFAULT_STEPS, SAMPLERS, denoise, make_sampler
 from echoarena.wm.train import MODEL_FORMAT
 from echoarena.wm.vae import FrameCodec
 
 __all__ = ["WorldModel", "EpisodeState", "RoundResult", "make_sampler", "SAMPLERS", "default_model_path"]
-
-SAMPLERS = ("ddim", "dpmsolver++", "ddpm")
-# The defaults everywhere (rollouts, the service, fidelity): one DDIM step gave the first twin model its best PSNR
-# (20.7 dB at step 15 vs 18.5 dB with 10 steps); `python -m benchmarks.world_model` sweeps the step counts for the
-# shipped model (BENCHMARKS.md).
-DEFAULT_SAMPLER = "ddim"
-DEFAULT_STEPS = 1
 
 
 def default_model_path() -> Path:
@@ -48,22 +42,6 @@ def model_folder(path: str | Path | None = None) -> Path:
     return path / "model" if (path / "model" / "echoarena.json").is_file() else path
 
 
-def make_sampler(name: str | SchedulerMixin, train_config: dict) -> SchedulerMixin:
-    """A solver for the model's DDPM: by name, or any diffusers scheduler (reconfigured to the training betas)."""
-    if isinstance(name, SchedulerMixin):
-        return type(name).from_config(train_config)
-    key = name.lower()
-    if key == "ddim":
-        return DDIMScheduler.from_config(train_config, timestep_spacing="trailing", set_alpha_to_one=False)
-    if key in ("dpmsolver++", "dpm++", "dpm-solver++"):
-        return DPMSolverMultistepScheduler.from_config(
-            train_config, algorithm_type="dpmsolver++", solver_order=2, timestep_spacing="trailing"
-        )
-    if key == "ddpm":
-        return DDPMScheduler.from_config(train_config)
-    raise ValueError(f"--sampler {name!r} is unknown; choose one of {', '.join(SAMPLERS)}")
-
-
 @dataclass
 class EpisodeState:
     """What the world model carries between rounds of one episode."""
@@ -72,6 +50,7 @@ class EpisodeState:
     joints: np.ndarray  # [A] the joint targets the next chunk starts from
     generator: torch.Generator
     rounds: int = 0
+    anchor: torch.Tensor | None = None  # [V, C, h, w] the first observation's latent (models with an anchor input)
 
 
 @dataclass
@@ -163,8 +142,14 @@ class WorldModel:
         states = []
         for b in range(B):
             j = self.embodiment.check_actions(joints[b], f"joints[{b}]")[0]
-            states.append(EpisodeState(lat[b], j, torch.Generator().manual_seed(int(seeds[b]))))
+            anchor = lat[b].clone() if self.has_anchor else None
+            states.append(EpisodeState(lat[b], j, torch.Generator().manual_seed(int(seeds[b])), anchor=anchor))
         return states
+
+    @property
+    def has_anchor(self) -> bool:
+        """Whether the DiT reads the episode's first latent beside its conditioning frame (``anchor_condition``)."""
+        return bool(self.dit.config.get("anchor_condition", False))
 
     def _latent_shape(self) -> tuple[int, int, int]:
         c = self.dit.config
@@ -180,8 +165,10 @@ class WorldModel:
         sampler: str | SchedulerMixin = DEFAULT_SAMPLER,
         strength: float = 1.0,
         cond_noise_level: float = 0.0,
+        anchor: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """``cond`` [B, V, C, h, w], ``features`` [B, F-1, dim] → sampled latents [B, F-1, V, C, h, w].
+        """``cond`` [B, V, C, h, w], ``features`` [B, F-1, dim] → sampled latents [B, F-1, V, C, h, w]; ``anchor``
+        [B, V, C, h, w], the episodes' first latents, for a model with an anchor input (``has_anchor``).
 
         ``cond_noise_level`` > 0 (a model trained with ``--cond-noise``): noise of that std is added to the
         conditioning latent and the DiT is told so — it then treats the context as something to repair.
@@ -227,14 +214,19 @@ class WorldModel:
         if strength < 1.0:  # the repeat-the-conditioning-frame prediction (zero in residual space), noised
             still = torch.zeros_like(x) if self.residual else cond[:, None].expand_as(x).clone()
             x = sched.add_noise(still, x, timesteps[:1].expand(B))
-        x[:, 0] = cond
-        a = features.to(dtype)
-        for t in timesteps:
-            tb = t.reshape(1).expand(B)
-            eps = self._forward(x, tb, a) if level is None else self._forward(x, tb, a, level)
-            # Ancestral (DDPM) steps draw fresh noise: from each episode's own generator, one per batch row.
-            x = sched.step(eps, t, x, generator=generators if isinstance(sched, DDPMScheduler) else None).prev_sample
-            x[:, 0] = cond  # re-impose the conditioning frame after every step (noised with a level, as in training)
+        if self.has_anchor and anchor is None:
+            raise ValueError(f"{self.path or 'this model'} reads the episode's first latent: pass anchor")
+        x = denoise(
+            self._forward,
+            sched,
+            timesteps,
+            x,
+            cond,
+            features.to(dtype),
+            level,
+            anchor.to(dtype) if self.has_anchor else None,
+            generators,
+        )
         out = x[:, 1:].float()
         return out + cond[:, None].float() if self.residual else out
 
@@ -271,7 +263,7 @@ class WorldModel:
         t_dit = 0.0
         for r in range(max(n_rounds)):
             live = [b for b in range(len(states)) if r < n_rounds[b]]
-            feats, conds = [], []
+            feats, conds, anchors = [], [], []
             for b in live:
                 part = chunks[b][r * R : (r + 1) * R]
                 if len(part) < R:
@@ -279,6 +271,7 @@ class WorldModel:
                 start = states[b].joints if r == 0 else chunks[b][r * R - 1]
                 feats.append(self.interface.features(part, start, check=False))
                 conds.append(states[b].latent)
+                anchors.append(states[b].anchor)
             t0 = time.perf_counter()
             lat = self.sample_latents(
                 torch.stack(conds),
@@ -288,6 +281,7 @@ class WorldModel:
                 sampler,
                 strength,
                 cond_noise_level,
+                torch.stack(anchors) if self.has_anchor else None,
             )
             t_dit += time.perf_counter() - t0
             for i, b in enumerate(live):
