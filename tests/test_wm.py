@@ -558,3 +558,105 @@ def test_cond_noise_is_a_setting_of_the_run(tiny):
     st = plain.start([{c: ds.video(0, c)[0] for c in plain.cameras}], [arr["observation.state"][0]], [0])
     with pytest.raises(ValueError, match="not trained on noised conditioning frames.*--cond-noise"):
         plain.step(st, [arr["action"][:3]], steps=1, cond_noise_level=0.3)
+
+
+def test_anchor_and_pushforward_are_settings_of_the_run(tiny):
+    """--anchor gives the DiT the episode's first latent (recorded, checked on resume and --init, grown onto a plain
+    model); --pushforward K trains on conditioning latents the model generated itself and still resumes exactly."""
+    root = tiny["root"]
+    kw = dict(anchor=True, pushforward=2)
+    train(_cfg(tiny, root / "pf-straight", steps=4, **kw), progress=False)
+    train(_cfg(tiny, root / "pf-split", steps=2, **kw), progress=False)
+    train(_cfg(tiny, root / "pf-split", steps=4, **kw), progress=False)
+    a, b = _weights(root / "pf-straight"), _weights(root / "pf-split")
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    model = root / "pf-straight" / "model"
+    meta = json.loads((model / "echoarena.json").read_text())
+    assert meta["objective"]["anchor"] is True and meta["objective"]["pushforward"] == 2
+    assert json.loads((model / "dit" / "config.json").read_text())["anchor_condition"] is True
+    card = (model / "README.md").read_text()
+    assert "after up to 2 closed-loop rounds (pushforward)" in card and "first latent concatenated" in card
+    with pytest.raises(ValueError, match="different settings.*pushforward"):
+        train(_cfg(tiny, root / "pf-split", steps=6, anchor=True), progress=False)
+    with pytest.raises(ValueError, match="reads an anchor frame; pass --anchor"):
+        train(_cfg(tiny, root / "pf-ft", steps=2, init=str(root / "pf-straight")), progress=False)
+    with pytest.raises(ValueError, match="--pushforward 7: give how many rounds"):
+        train(_cfg(tiny, root / "pf-bad", steps=2, pushforward=7), progress=False)
+    _straight_model(tiny)
+    train(_cfg(tiny, root / "anchor-grow", steps=2, init=str(root / "straight"), anchor=True), progress=False)
+    assert json.loads((root / "anchor-grow" / "model" / "dit" / "config.json").read_text())["anchor_condition"]
+
+
+def test_pushed_conditioning_is_the_models_own_chained_rounds(tiny):
+    """A clip that starts before its first whole round keeps its true conditioning latent; one with k rounds gets the
+    model's k-th chained prediction — the same as running the rounds by hand with `denoise`."""
+    from echoarena.wm.dit import ActionDiT
+    from echoarena.wm.latents import encode_dataset
+    from echoarena.wm.sampling import denoise, make_sampler
+    from echoarena.wm.train import _ClipBank, pushed_conditioning, training_scheduler
+    from echoarena.wm.vae import FrameCodec
+
+    _straight_model(tiny)
+    run = tiny["root"] / "straight" / "model"
+    dit = ActionDiT.from_pretrained(run / "dit", torch_dtype=torch.float32, low_cpu_mem_usage=False)
+    meta = json.loads((run / "echoarena.json").read_text())
+    codec = FrameCodec.from_pretrained(run / "vae")
+    ds = encode_dataset(tiny["data"], codec, meta["cameras"], tiny["cache"], progress=False)
+    it = ActionInterface.from_dict(meta["interface"], robots.get("panda"))
+    bank = _ClipBank([ds], it, 16)
+    idx = np.array([3, 40, 40])  # episode 0 from frame 3 (no whole round before it), and from frame 40 twice
+    x0 = bank.batch(idx)[0]
+    sampler = make_sampler("ddim", dict(training_scheduler("v_prediction").config))
+    sampler.set_timesteps(1)
+    rng = np.random.default_rng(0)
+    draws = np.random.default_rng(0).integers(0, 3, size=3)
+    cond, ks = pushed_conditioning(dit, bank, idx, x0, None, 2, rng, torch.Generator().manual_seed(1), sampler, True)
+    assert ks == [0, int(draws[1]), int(draws[2])] and cond.shape == x0[:, :1].shape
+    torch.testing.assert_close(cond[0, 0], x0[0, 0])
+    gen = torch.Generator().manual_seed(1)
+    for b in (1, 2):
+        if ks[b] == 0:
+            torch.testing.assert_close(cond[b, 0], x0[b, 0])
+    # By hand, for the rows in the same order as the function draws their noise (round by round).
+    hand = x0[:, 0].clone()
+    for m in range(1, max(ks) + 1):
+        rows = [b for b in range(3) if ks[b] >= m]
+        wins = [bank.window(0, 40 - 15 * (ks[b] - m + 1)) for b in rows]
+        c_in = torch.stack([w[0] if m == 1 else hand[b] for b, w in zip(rows, wins, strict=True)])
+        x = torch.randn((len(rows), 16, *c_in.shape[1:]), generator=gen)
+        x = denoise(dit, sampler, sampler.timesteps, x, c_in, torch.stack([w[1] for w in wins]))
+        hand[rows] = x[:, -1] + c_in
+    torch.testing.assert_close(cond[:, 0], hand)
+    if max(ks):
+        assert (cond[:, 0] - x0[:, 0]).abs().max() > 1e-3  # a model-made context is not the true frame
+
+
+def test_an_anchored_model_carries_the_first_latent_through_the_closed_loop(tiny):
+    """The world model stores each episode's first latent and hands it to every round; a different anchor changes
+    the rounds that follow, so it is really read."""
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+    root = tiny["root"]
+    if not (root / "pf-straight" / "model").is_dir():
+        train(_cfg(tiny, root / "pf-straight", steps=4, anchor=True, pushforward=2), progress=False)
+    wm = WorldModel.from_pretrained(root / "pf-straight")
+    assert wm.has_anchor and not _straight_model(tiny)[0].has_anchor
+    with torch.no_grad():  # training 4 steps barely moves the new weights: make the anchor's influence visible
+        wm.dit.patch.weight[:, -wm.dit.patch.weight.shape[1] // 2 :] += 0.3 * torch.randn(
+            wm.dit.patch.weight.shape[0], wm.dit.patch.weight.shape[1] // 2
+        )
+    ds = LeRobotV3Dataset(tiny["data"])
+    arr = ds.arrays(0)
+    first = {c: ds.video(0, c)[0] for c in wm.cameras}
+    st = wm.start([first], [arr["observation.state"][0]], [0])
+    anchor = st[0].anchor.clone()
+    torch.testing.assert_close(anchor, st[0].latent)
+    out = wm.step(st, [arr["action"][:30]], steps=1)[0].latents
+    torch.testing.assert_close(st[0].anchor, anchor)  # two rounds later: still the first observation's latent
+    st2 = wm.start([first], [arr["observation.state"][0]], [0])
+    st2[0].anchor = torch.zeros_like(anchor)
+    other = wm.step(st2, [arr["action"][:30]], steps=1)[0].latents
+    assert (other - out).abs().max() > 1e-3
+    with pytest.raises(ValueError, match="pass anchor"):
+        wm.sample_latents(st[0].latent[None], torch.zeros(1, 15, wm.dit.config.action_dim), [torch.Generator()])
