@@ -205,6 +205,7 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
             env.embodiment,
             configs={"leaderboard": ctx["config"]},
             extra_meta={"leaderboard": ctx["name"], "world_model": unit["env"]},
+            env_name="twin" if twin else f"wm:{unit['env']}",  # by the config's id: one file per world model
         )
         if ctx["mcap"]
         else None

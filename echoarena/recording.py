@@ -34,8 +34,12 @@ class EpisodeRecorder:
         configs: dict[str, dict] | None = None,
         image_format: str = "jpeg",
         extra_meta: dict | None = None,
+        env_name: str | None = None,
     ):
+        """``env_name`` names the files' environment instead of the episodes' own ``env`` (``wm:INTERFACE:PATH``): a
+        leaderboard passes ``wm:ID``, so two world models of one interface never share a file name."""
         self.out = Path(out_dir)
+        self.env_name = env_name
         self.emb = embodiment
         self.kin = Kinematics(embodiment)
         self.out.mkdir(parents=True, exist_ok=True)
@@ -46,7 +50,7 @@ class EpisodeRecorder:
         self.paths: dict[int, Path] = {}
 
     def path_for(self, rec: EpisodeRecord) -> Path:
-        return self.out / episode_filename(rec.spec.policy, rec.spec.task, rec.spec.seed, rec.env)
+        return self.out / episode_filename(rec.spec.policy, rec.spec.task, rec.spec.seed, self.env_name or rec.env)
 
     def _open(self, index: int, rec: EpisodeRecord) -> EpisodeLog:
         path = self.path_for(rec)

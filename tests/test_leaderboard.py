@@ -179,6 +179,25 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     assert [v[3] for v in vis2] == ["6", "6"] and abs(float(vis2[0][1]) - float(vis[0][1])) < 0.15
 
 
+
+def test_two_world_models_of_one_interface_keep_their_own_episode_files(judge_dir, tmp_path):
+    """Checkpoints of one interface side by side (the A/B a lab runs): each world model's episodes are written to
+    files named by its id, not by the interface they share, so neither overwrites the other's."""
+    from echoarena.wm.world_model import default_model_path
+    from storage.recover import read_episode
+
+    out = tmp_path / "ab"
+    wms = [WorldModelEntry("joint"), WorldModelEntry("joint-copy", path=str(default_model_path()))]
+    run_leaderboard(
+        _cfg(judge_dir, policies=POLICIES[:2], episodes=1, twin_episodes=1, world_models=wms), out, progress=False
+    )
+    rows = [r for r in load_rows(out) if r["env"] != "twin"]
+    assert sorted(r["env"] for r in rows) == ["joint", "joint", "joint-copy", "joint-copy"]
+    assert len({r["mcap"] for r in rows}) == 4 and not list((out / "mcap").glob("*.interrupted"))
+    for r in rows:
+        assert r["mcap"].endswith(f"__wm-{r['env']}.mcap") and verify(out / r["mcap"]) == []
+        assert read_episode(out / r["mcap"]).meta["world_model"] == r["env"]
+
 def test_config_errors_name_the_field(tmp_path, judge_dir):
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "x"\npolicy = ["servo-expert"]\n')

@@ -5,7 +5,8 @@ interface). A *round* takes the current conditioning latent of each episode and 
 new latent frames with a few-step solver (DDIM or DPM-Solver++, built from the training DDPM's config — any diffusers
 scheduler class can be passed instead); the conditioning frame is re-imposed after every solver step. The last
 generated latent conditions the next round, so rounds chain without a decode/encode trip. Frames are decoded only
-where asked (all of them for logging, or only the last few that a policy looks at).
+where asked (all of them for logging, or only the last few that a policy looks at). A model trained with
+``--anchor`` also reads each episode's first latent, kept in its ``EpisodeState`` from ``start`` to the end.
 
 Every episode owns its noise generator, so an episode's frames depend on its seed, not on which other episodes
 share its batch.
