@@ -179,7 +179,6 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     assert [v[3] for v in vis2] == ["6", "6"] and abs(float(vis2[0][1]) - float(vis[0][1])) < 0.15
 
 
-
 def test_two_world_models_of_one_interface_keep_their_own_episode_files(judge_dir, tmp_path):
     """Checkpoints of one interface side by side (the A/B a lab runs): each world model's episodes are written to
     files named by its id, not by the interface they share, so neither overwrites the other's."""
@@ -197,6 +196,7 @@ def test_two_world_models_of_one_interface_keep_their_own_episode_files(judge_di
     for r in rows:
         assert r["mcap"].endswith(f"__wm-{r['env']}.mcap") and verify(out / r["mcap"]) == []
         assert read_episode(out / r["mcap"]).meta["world_model"] == r["env"]
+
 
 def test_config_errors_name_the_field(tmp_path, judge_dir):
     bad = tmp_path / "bad.toml"

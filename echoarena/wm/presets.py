@@ -62,7 +62,18 @@ class Preset:
     # Most closed-loop rounds the model generates itself, in training, before a clip's conditioning frame (0: the true
     # frame, IRASim's; ``echoarena train --pushforward K``): the remedy for drift that trains on the model's own errors
     # rather than on Gaussian noise. ``model`` may set ``anchor_condition`` (the episode's first latent beside every
-    # frame, ``--anchor``), which gives such a model something to repair a faded object from.
+    # frame, ``--anchor``), which gives such a model something to repair a faded object from. Off in the twin preset:
+    # 1000 more fine-tuning steps from the shipped joint model (`echoarena train --stage finetune --interface joint
+    # --data data/twin_train --val-data data/twin_heldout --vae echoarena/models/twin-joint/vae --init
+    # echoarena/models/twin-joint --pushforward 2 [--anchor] --steps 1000 --max-minutes 55 --out runs/ab/pf2[-anchor]`,
+    # both at once with OMP_NUM_THREADS=1: 994 / 997 steps), fidelity as for --cond-noise (12 held-out episodes of
+    # pick_place_red and stack_green_yellow, `--still`): object IoU step 15 / rollout / step 45 0.378 / 0.207 / 0.071
+    # without the anchor, 0.382 / 0.211 / 0.072 with it, vs 0.349 / 0.199 / 0.021 after 1399 plain steps, but 0.336 /
+    # 0.339 vs 0.407 at step 45 with the arm held still. Closed loop (the headline config limited to the shipped joint
+    # model plus both runs as further world models, `echoarena leaderboard --out` a copy of the headline run so that
+    # its twin and joint episodes are reused): Pearson 0.47 / 0.46 vs 0.49, Spearman 0.67 / 0.72 vs 0.53, MMRV 0.370 /
+    # 0.335 vs 0.471 with overlapping intervals, and the objects still gone from the last side-view frame of 95% of
+    # the episodes (shipped 97%). The anchor's patch weights grew to 4% of the frame's in 1000 steps: barely used.
     pushforward: int = 0
     # ``model`` may also set ActionDiT's ``concat_condition`` (the clean conditioning latent concatenated to every
     # frame's channels, as SVD does); the twin preset leaves it off. A/B on the twin pre-training stage (1200 steps
