@@ -223,6 +223,72 @@ def _object_visibility(per: dict[tuple[str, str], list[float]], from_mcap: int, 
     return L
 
 
+STRIP_FRAMES = 8  # evenly spaced frames after the first, per episode row
+
+
+def _episode_strips(rows: list[dict], run: Path, envs: list[str], png: Path) -> list[str]:
+    """The same scene in the twin and in every arena, side view, frame by frame: for each task, the episode of the
+    policy with the highest twin success rate on the first scene seed that every env ran. Written from the MCAP files
+    (what Foxglove shows) to ``png``; returns the section that names its rows."""
+    from PIL import Image
+
+    from storage.recover import decode_image, read_episode
+
+    by = {(r["env"], r["policy"], r["task"], r["seed"]): r for r in rows if r.get("mcap")}
+    rate: dict[tuple[str, str], list[bool]] = defaultdict(list)
+    for r in rows:
+        if r["env"] == "twin":
+            rate[(r["task"], r["policy"])].append(bool(r["success"]))
+    blocks, names = [], []
+    for task in sorted({t for t, _ in rate}):
+        pols = sorted((p for t, p in rate if t == task), key=lambda p: (-np.mean(rate[(task, p)]), p))
+        pick = next(
+            (
+                (p, sd)
+                for p in pols
+                for sd in sorted({k[3] for k in by if k[1] == p and k[2] == task})
+                if all((e, p, task, sd) in by for e in envs)
+            ),
+            None,
+        )
+        if pick is None:
+            continue
+        strips = []
+        for e in envs:
+            path = run / by[(e, pick[0], task, pick[1])]["mcap"]
+            if not path.is_file():
+                break
+            c = read_episode(path)
+            frames = [f for f in c.frames.get("side", []) if f is not None]
+            if not frames or "side" not in c.initial_frames:
+                break
+            take = np.linspace(0, len(frames) - 1, STRIP_FRAMES).round().astype(int)
+            strips.append(
+                np.concatenate([decode_image(c.initial_frames["side"])] + [decode_image(frames[i]) for i in take], 1)
+            )
+        else:
+            blocks.append(np.concatenate(strips, 0))
+            names.append(f"{task} (`{pick[0]}`, seed {pick[1]})")
+    if not blocks:
+        return []
+    w = max(b.shape[1] for b in blocks)
+    gap = np.full((4, w, 3), 255, np.uint8)
+    img = np.concatenate([x for b in blocks for x in (np.pad(b, ((0, 0), (0, w - b.shape[1]), (0, 0))), gap)][:-1], 0)
+    Image.fromarray(img).save(png, quality=90)
+    return [
+        "",
+        "### What the episodes look like (closed loop, side view)",
+        "",
+        f"![the same scenes in the twin and in each arena]({png.name})",
+        "",
+        f"`{png.name}`, from the MCAP files: one block per task — "
+        + "; ".join(names)
+        + f" — with one row per env ({', '.join(envs)}), the first frame and then {STRIP_FRAMES} evenly spaced "
+        "frames of the episode. Each block shows the policy with the highest twin success rate on that task, on "
+        "the first scene seed every env ran.",
+    ]
+
+
 def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
     run = Path(run)
     if not (run / "results.json").is_file():
@@ -313,6 +379,7 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         )
     ratios, from_mcap = _object_ratios([r for r in rows if r["policy"] in cfg.policies], run)
     L += _object_visibility(ratios, from_mcap, ["twin", *wms])
+    L += _episode_strips(rows, run, ["twin", *wms], Path(out).with_name(Path(out).stem + "-frames.jpg"))
     jq = res.get("judge_quality") or {}  # as the run recorded it: the judge that gave its verdicts
     o = jq.get("overall") or {}
     L += [

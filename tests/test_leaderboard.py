@@ -156,6 +156,14 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
 
     ev = write_evaluation(out, tmp_path / "EVALUATION.md")
     assert (tmp_path / "EVALUATION.md").read_text() == ev
+    # the same scene in the twin and the arena, frame by frame, drawn from the MCAP files and named in the text
+    from PIL import Image
+
+    with Image.open(tmp_path / "EVALUATION-frames.jpg") as strip:
+        assert strip.size == (9 * 96, 2 * 96)  # first frame + 8, one row per env (twin, joint)
+    assert "![the same scenes in the twin and in each arena](EVALUATION-frames.jpg)" in ev
+    best = min(POLICIES, key=lambda p: (-np.mean([r["success"] for r in twin if r["policy"] == p]), p))
+    assert f"push_blue_target (`{best}`, seed 300)" in ev
     rank = ev.split("## Rank agreement with the twin")[1].split("##")[0]
     assert f"| joint | {c['policies']} | {c['twin_trials']} / {c['arena_trials']} |" in rank
     section = ev.split("stay in the picture?")[1].split("###")[0]
