@@ -76,7 +76,12 @@ def _judge_on_generated(agreement: dict[str, dict]) -> list[str]:
 
 
 def _what_bounds_it(
-    comparisons: dict, wms: list[str], ratios: dict, agreement: dict[str, dict], fid: dict[str, dict]
+    comparisons: dict,
+    wms: list[str],
+    ratios: dict,
+    agreement: dict[str, dict],
+    fid: dict[str, dict],
+    detail: dict[str, list[float]] | None = None,
 ) -> list[str]:
     """Each arena's shortfall read off the evidence sections below, in numbers: whether its objects survive closed
     loop, how right the judge is on its frames, and how much it left undecided."""
@@ -104,6 +109,11 @@ def _what_bounds_it(
             parts.append(
                 f"open loop it keeps them {how} repeating the first frame does (object IoU over a 3-round rollout "
                 f"{fmt(m)} vs {fmt(r)})"
+            )
+        if detail and detail.get(e) and detail.get("twin"):
+            parts.append(
+                f"its last side-view frame keeps a median {fmt(float(np.median(detail[e])), 2)} of its first frame's "
+                f"fine detail (the twin: {fmt(float(np.median(detail['twin'])), 2)})"
             )
         if e in agreement:
             a = agreement[e]
@@ -219,6 +229,56 @@ def _object_visibility(per: dict[tuple[str, str], list[float]], from_mcap: int, 
             cells += (
                 [fmt(float(np.median(v)), 2), fmt(float((v < 0.25).mean()), 2), str(len(v))] if len(v) else ["—"] * 3
             )
+        L.append(f"| {e} | " + " | ".join(cells) + " |")
+    return L
+
+
+def _detail(img: np.ndarray) -> float:
+    """Mean squared Laplacian of the grey image: the fine detail (edges, the table's texture, the cubes' outlines)
+    that a blurred frame has lost."""
+    g = img.astype(np.float32).mean(axis=2)
+    lap = 4 * g[1:-1, 1:-1] - g[:-2, 1:-1] - g[2:, 1:-1] - g[1:-1, :-2] - g[1:-1, 2:]
+    return float((lap**2).mean())
+
+
+def _detail_ratios(rows: list[dict], run: Path, cam: str = "side") -> dict[str, list[float]]:
+    """Per env: each episode's fine detail in its last ``cam`` frame over its first, read from its MCAP file (the
+    twin's ratio is the reference: its frames stay sharp whatever the arm does)."""
+    from storage.recover import decode_image, read_episode
+
+    out: dict[str, list[float]] = defaultdict(list)
+    for r in rows:
+        path = run / r["mcap"] if r.get("mcap") else None
+        if path is None or not path.is_file():
+            continue
+        c = read_episode(path)
+        first = c.initial_frames.get(cam)
+        last = next((f for f in reversed(c.frames.get(cam, [])) if f is not None), None)
+        if first is None or last is None:
+            continue
+        d0 = _detail(decode_image(first))
+        if d0 > 0:
+            out[r["env"]].append(_detail(decode_image(last)) / d0)
+    return out
+
+
+def _sharpness(per: dict[str, list[float]], envs: list[str]) -> list[str]:
+    if not per:
+        return []
+    L = [
+        "",
+        "### Does the picture stay sharp? (closed-loop episodes)",
+        "",
+        "Fine detail (mean squared Laplacian of the grey side view) in each episode's last frame over its first, both "
+        "as logged in its MCAP file. The twin's frames keep their detail whatever the arm does; an arena whose "
+        "ratio falls far below it blurs round after round, and a cube a few pixels wide blurs away with it.",
+        "",
+        "| env | side: median detail last/first | side: share < 0.5 | episodes |",
+        "|---|---|---|---|",
+    ]
+    for e in envs:
+        v = np.array(per.get(e, []))
+        cells = [fmt(float(np.median(v)), 2), fmt(float((v < 0.5).mean()), 2), str(len(v))] if len(v) else ["—"] * 3
         L.append(f"| {e} | " + " | ".join(cells) + " |")
     return L
 
@@ -379,6 +439,8 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         )
     ratios, from_mcap = _object_ratios([r for r in rows if r["policy"] in cfg.policies], run)
     L += _object_visibility(ratios, from_mcap, ["twin", *wms])
+    detail = _detail_ratios([r for r in rows if r["policy"] in cfg.policies], run)
+    L += _sharpness(detail, ["twin", *wms])
     L += _episode_strips(rows, run, ["twin", *wms], Path(out).with_name(Path(out).stem + "-frames.jpg"))
     jq = res.get("judge_quality") or {}  # as the run recorded it: the judge that gave its verdicts
     o = jq.get("overall") or {}
@@ -428,7 +490,7 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         "and disputed ones, and the report is rebuilt with their labels.",
         "",
     ]
-    L[why_at:why_at] = _what_bounds_it(res["comparisons"], wms, ratios, gen_agreement, fid)
+    L[why_at:why_at] = _what_bounds_it(res["comparisons"], wms, ratios, gen_agreement, fid, detail)
     text = "\n".join(L)
     Path(out).write_text(text)
     return text
