@@ -180,6 +180,8 @@ class WorldModel:
         stays near the conditioning frame instead of its blurred mean."""
         if steps < 1:
             raise ValueError(f"steps must be at least 1, got {steps}")
+        if self.has_anchor and anchor is None:  # (before any noise is drawn from the episodes' generators)
+            raise ValueError(f"{self.path or 'this model'} reads the episode's first latent: pass anchor")
         if not 0.0 < strength <= 1.0:
             raise ValueError(f"strength must lie in (0, 1] (1 = from pure noise), got {strength:g}")
         sched = make_sampler(sampler, self.train_scheduler)
@@ -215,8 +217,6 @@ class WorldModel:
         if strength < 1.0:  # the repeat-the-conditioning-frame prediction (zero in residual space), noised
             still = torch.zeros_like(x) if self.residual else cond[:, None].expand_as(x).clone()
             x = sched.add_noise(still, x, timesteps[:1].expand(B))
-        if self.has_anchor and anchor is None:
-            raise ValueError(f"{self.path or 'this model'} reads the episode's first latent: pass anchor")
         x = denoise(
             self._forward,
             sched,
