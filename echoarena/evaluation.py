@@ -81,7 +81,7 @@ def _what_bounds_it(
     ratios: dict,
     agreement: dict[str, dict],
     fid: dict[str, dict],
-    detail: dict[str, list[float]] | None = None,
+    detail: dict[str, dict[str, list[float]]] | None = None,
 ) -> list[str]:
     """Each arena's shortfall read off the evidence sections below, in numbers: whether its objects survive closed
     loop, how right the judge is on its frames, and how much it left undecided."""
@@ -110,10 +110,13 @@ def _what_bounds_it(
                 f"open loop it keeps them {how} repeating the first frame does (object IoU over a 3-round rollout "
                 f"{fmt(m)} vs {fmt(r)})"
             )
-        if detail and detail.get(e) and detail.get("twin"):
+        d = (detail or {}).get(e, {})
+        if d.get("last") and d.get("codec"):
+            last, step1, codec = (float(np.median(d[k])) for k in ("last", "step1", "codec"))
+            where = "to its codec, not over the rounds" if last >= 0.75 * codec else "over the rounds, beyond its codec"
             parts.append(
-                f"its last side-view frame keeps a median {fmt(float(np.median(detail[e])), 2)} of its first frame's "
-                f"fine detail (the twin: {fmt(float(np.median(detail['twin'])), 2)})"
+                f"its pictures lose their fine detail {where} (last frame {fmt(last, 2)}, first step {fmt(step1, 2)}, "
+                f"the codec's round trip {fmt(codec, 2)} of the first observation's)"
             )
         if e in agreement:
             a = agreement[e]
@@ -241,45 +244,74 @@ def _detail(img: np.ndarray) -> float:
     return float((lap**2).mean())
 
 
-def _detail_ratios(rows: list[dict], run: Path, cam: str = "side") -> dict[str, list[float]]:
-    """Per env: each episode's fine detail in its last ``cam`` frame over its first, read from its MCAP file (the
-    twin's ratio is the reference: its frames stay sharp whatever the arm does)."""
+def _detail_ratios(
+    rows: list[dict], run: Path, codecs: dict[str, object], cam: str = "side", codec_sample: int = 64
+) -> dict[str, dict[str, list[float]]]:
+    """Per env: fine detail over the episode's first observation's, read from its MCAP file — in its first logged
+    step, in its last frame and (for an arena with a codec here, on up to ``codec_sample`` episodes) in the codec's
+    round trip of that observation. The twin's ratios are the reference (its frames stay sharp whatever the arm does);
+    the codec's is the most an arena can keep; last against first step is what the rounds lose on top."""
     from storage.recover import decode_image, read_episode
 
-    out: dict[str, list[float]] = defaultdict(list)
+    out: dict[str, dict[str, list[float]]] = defaultdict(lambda: {"codec": [], "step1": [], "last": []})
     for r in rows:
         path = run / r["mcap"] if r.get("mcap") else None
         if path is None or not path.is_file():
             continue
         c = read_episode(path)
         first = c.initial_frames.get(cam)
-        last = next((f for f in reversed(c.frames.get(cam, [])) if f is not None), None)
-        if first is None or last is None:
+        logged = [f for f in c.frames.get(cam, []) if f is not None]
+        if first is None or not logged:
             continue
-        d0 = _detail(decode_image(first))
-        if d0 > 0:
-            out[r["env"]].append(_detail(decode_image(last)) / d0)
+        img = decode_image(first)
+        d0, d = _detail(img), out[r["env"]]
+        if d0 <= 0:
+            continue
+        d["step1"].append(_detail(decode_image(logged[0])) / d0)
+        d["last"].append(_detail(decode_image(logged[-1])) / d0)
+        codec = codecs.get(r["env"])
+        if codec is not None and len(d["codec"]) < codec_sample:
+            d["codec"].append(_detail(codec.decode(codec.encode(np.array(img)[None]))[0]) / d0)
     return out
 
 
-def _sharpness(per: dict[str, list[float]], envs: list[str]) -> list[str]:
+def _codecs(cfg: LeaderboardConfig) -> dict[str, object]:
+    """Each local arena's frame codec (the VAE its world model draws through)."""
+    from echoarena.wm.vae import FrameCodec
+    from echoarena.wm.world_model import model_folder
+
+    out = {}
+    for e, folder in _local_models(cfg).items():
+        vae = model_folder(folder) / "vae"
+        if (vae / "config.json").is_file():
+            out[e] = FrameCodec.from_pretrained(vae)
+    return out
+
+
+def _sharpness(per: dict[str, dict[str, list[float]]], envs: list[str]) -> list[str]:
     if not per:
         return []
     L = [
         "",
         "### Does the picture stay sharp? (closed-loop episodes)",
         "",
-        "Fine detail (mean squared Laplacian of the grey side view) in each episode's last frame over its first, both "
-        "as logged in its MCAP file. The twin's frames keep their detail whatever the arm does; an arena whose "
-        "ratio falls far below it blurs round after round, and a cube a few pixels wide blurs away with it.",
+        "Fine detail (mean squared Laplacian of the grey side view) over the episode's first observation's: in the "
+        "arena's codec round trip of that observation (the most its frames can keep), in the episode's first logged "
+        "step and in its last frame, as logged in its MCAP file. The twin's frames keep their detail whatever the arm "
+        "does; an arena's last frame far below its first step has blurred over the rounds.",
         "",
-        "| env | side: median detail last/first | side: share < 0.5 | episodes |",
-        "|---|---|---|---|",
+        "| env | side: codec round trip (median) | side: first step (median) | side: last frame (median) | "
+        "side: last < 0.5 | episodes |",
+        "|---|---|---|---|---|---|",
     ]
     for e in envs:
-        v = np.array(per.get(e, []))
-        cells = [fmt(float(np.median(v)), 2), fmt(float((v < 0.5).mean()), 2), str(len(v))] if len(v) else ["—"] * 3
-        L.append(f"| {e} | " + " | ".join(cells) + " |")
+        d = per.get(e)
+        if not d or not d["last"]:
+            L.append(f"| {e} | — | — | — | — | — |")
+            continue
+        med = [fmt(float(np.median(d[k])), 2) if d[k] else "—" for k in ("codec", "step1", "last")]
+        share = fmt(float((np.array(d["last"]) < 0.5).mean()), 2)
+        L.append(f"| {e} | " + " | ".join(med) + f" | {share} | {len(d['last'])} |")
     return L
 
 
@@ -439,7 +471,7 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         )
     ratios, from_mcap = _object_ratios([r for r in rows if r["policy"] in cfg.policies], run)
     L += _object_visibility(ratios, from_mcap, ["twin", *wms])
-    detail = _detail_ratios([r for r in rows if r["policy"] in cfg.policies], run)
+    detail = _detail_ratios([r for r in rows if r["policy"] in cfg.policies], run, _codecs(cfg))
     L += _sharpness(detail, ["twin", *wms])
     L += _episode_strips(rows, run, ["twin", *wms], Path(out).with_name(Path(out).stem + "-frames.jpg"))
     jq = res.get("judge_quality") or {}  # as the run recorded it: the judge that gave its verdicts

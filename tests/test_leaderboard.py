@@ -170,20 +170,21 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     vis = [ln.split(" | ") for ln in section.splitlines() if ln.startswith("| ")][1:]
     assert [v[0] for v in vis] == ["| twin", "| joint"]
     assert all(v[3] == "6" for v in vis)  # side view: every episode starts with its objects in sight
-    # fine detail in the last frame over the first, from the MCAP files: the twin stays sharp, the arena blurs
+    # fine detail over the first observation's, from the MCAP files (and the arena's codec): the twin stays sharp,
+    # the arena's frames hold no more than its codec's round trip does
     sharp = ev.split("stay sharp?")[1].split("###")[0]
     det = {v[0]: v for v in (ln.split(" | ") for ln in sharp.splitlines() if ln.startswith("| ")) if v[0] != "| env"}
-    assert set(det) == {"| twin", "| joint"} and all(v[3].rstrip(" |") == "6" for v in det.values())
-    assert float(det["| twin"][1]) > 0.8 > float(det["| joint"][1])
+    assert set(det) == {"| twin", "| joint"} and all(v[5].rstrip(" |") == "6" for v in det.values())
+    assert det["| twin"][1] == "—" and float(det["| twin"][3]) > 0.8
+    codec, last = float(det["| joint"][1]), float(det["| joint"][3])
+    assert 0 < codec < 0.8 and last < 0.8
     # "what bounds it" restates the evidence's own numbers for each arena that has rank-agreement numbers
     bounds = ev.split("## What bounds it")[1].split("## Evidence")[0]
     if c.get("pearson") is not None:
         assert f"last side-view frame of {100 * float(vis[1][2]):.0f}% of its closed-loop episodes" in bounds
         assert f"it left {c['undecided']} of {c['arena_trials'] + c['undecided']} episodes undecided" in bounds
-        assert (
-            f"keeps a median {det['| joint'][1]} of its first frame's fine detail (the twin: {det['| twin'][1]})"
-            in bounds
-        )
+        j = det["| joint"]
+        assert f"(last frame {j[3]}, first step {j[2]}, the codec's round trip {j[1]} of the first" in bounds
     else:
         assert "`joint` (Pearson" not in bounds
     # rows written before the leaderboard stored the counts are counted on their MCAP files' frames
