@@ -318,10 +318,10 @@ def _sharpness(per: dict[str, dict[str, list[float]]], envs: list[str]) -> list[
 STRIP_FRAMES = 8  # evenly spaced frames after the first, per episode row
 
 
-def _episode_strips(rows: list[dict], run: Path, envs: list[str], png: Path) -> list[str]:
+def _episode_strips(rows: list[dict], run: Path, envs: list[str], image: Path) -> list[str]:
     """The same scene in the twin and in every arena, side view, frame by frame: for each task, the episode of the
     policy with the highest twin success rate on the first scene seed that every env ran. Written from the MCAP files
-    (what Foxglove shows) to ``png``; returns the section that names its rows."""
+    (what Foxglove shows) to ``image`` (a JPEG); returns the section that names its rows."""
     from PIL import Image
 
     from storage.recover import decode_image, read_episode
@@ -366,14 +366,14 @@ def _episode_strips(rows: list[dict], run: Path, envs: list[str], png: Path) -> 
     w = max(b.shape[1] for b in blocks)
     gap = np.full((4, w, 3), 255, np.uint8)
     img = np.concatenate([x for b in blocks for x in (np.pad(b, ((0, 0), (0, w - b.shape[1]), (0, 0))), gap)][:-1], 0)
-    Image.fromarray(img).save(png, quality=90)
+    Image.fromarray(img).save(image, quality=90)
     return [
         "",
         "### What the episodes look like (closed loop, side view)",
         "",
-        f"![the same scenes in the twin and in each arena]({png.name})",
+        f"![the same scenes in the twin and in each arena]({image.name})",
         "",
-        f"`{png.name}`, from the MCAP files: one block per task — "
+        f"`{image.name}`, from the MCAP files: one block per task — "
         + "; ".join(names)
         + f" — with one row per env ({', '.join(envs)}), the first frame and then {STRIP_FRAMES} evenly spaced "
         "frames of the episode. Each block shows the policy with the highest twin success rate on that task, on "

@@ -176,15 +176,18 @@ class _ClipBank:
 
     def window(self, k: int, s: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Episode ``k``'s window from frame ``s``: its first latent [V, C, h, w] and normalised features [L-1, D]."""
+        return self.eps[k].latents[s].float(), torch.from_numpy(self.it.normalize(self._raw(k, s)))
+
+    def _raw(self, k: int, s: int) -> np.ndarray:
+        """Episode ``k``'s actions from frame ``s`` as the interface's raw features [L-1, D] (from the state at s)."""
         e = self.eps[k]
-        raw = self.it.raw_features(e.actions[s : s + self.L - 1], e.state[s], check=False)
-        return e.latents[s].float(), torch.from_numpy(self.it.normalize(raw))
+        return self.it.raw_features(e.actions[s : s + self.L - 1], e.state[s], check=False)
 
     def clip(self, i: int) -> tuple[torch.Tensor, np.ndarray, torch.Tensor]:
         k, s = self.locate(i)
         e = self.eps[k]
         lat = e.latents[s : s + self.L].float()
-        raw = self.it.raw_features(e.actions[s : s + self.L - 1], e.state[s], check=False)
+        raw = self._raw(k, s)
         if e.objects is not None:
             obj = e.objects[s : s + self.L]
         else:
