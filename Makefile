@@ -89,7 +89,7 @@ judge-data: $(STAMP)
 # the validation episodes replayed open loop through each of the headline's world models in turn, labelled with the
 # twin's outcome; judge-eval scores it on the held-out episodes as rendered and as each model replays them.
 JUDGE_RUN ?= $(RUNS)/judge
-JUDGE_WMS ?= echoarena/models/twin-joint $(RUNS)/twin-ee_pose $(RUNS)/twin-ee_delta
+JUDGE_WMS ?= echoarena/models/twin-joint echoarena/models/twin-ee_pose echoarena/models/twin-ee_delta
 twin-judge: judge-data twin-vae
 	test -f $(JUDGE_RUN)/config.json || $(ECHO) train-judge --data $(DATA)/twin_train $(DATA)/judge_train \
 		--val-data $(DATA)/twin_heldout --vae $(VAE) --world-model $(JUDGE_WMS) --replay-data $(DATA)/judge_train \
@@ -144,11 +144,11 @@ ship-twin-policy-dpt:
 	cp -r $(DPT_RUN)/step-$(DPT_SHIP) echoarena/models/policies/dpt-$(DPT_SHIP)
 
 # The headline experiment (EVALUATION.md): twin ground truth + the joint, ee_pose and ee_delta arenas; resumable.
-# On a fresh machine it first trains the two baselines its config names (runs/twin-ee_pose, runs/twin-ee_delta: about
-# two hours each on 2 CPU cores) on the shipped joint model's codec, so all three arenas see the same latents; a
-# baseline already trained (its fidelity report written) is kept.
+# The two baselines are shipped beside the joint model (echoarena/models/twin-ee_pose, twin-ee_delta), trained on its
+# codec so all three arenas see the same latents; one missing there is trained first (about two hours on 2 CPU cores)
+# and shipped.
 BASELINE_VAE ?= echoarena/models/twin-joint/vae
 headline: $(STAMP)
-	for i in ee_pose ee_delta; do test -f $(RUNS)/twin-$$i/fidelity.json \
-		|| $(MAKE) twin-world-model INTERFACE=$$i VAE=$(BASELINE_VAE) || exit 1; done
+	for i in ee_pose ee_delta; do test -f echoarena/models/twin-$$i/echoarena.json || { \
+		$(MAKE) twin-world-model INTERFACE=$$i VAE=$(BASELINE_VAE) && $(MAKE) ship-twin-model INTERFACE=$$i; } || exit 1; done
 	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline.toml --out $(RUNS)/headline --quiet

@@ -86,6 +86,16 @@ def rollout(cfg: RolloutConfig):
         for line in summary_path.read_text().splitlines():
             d = json.loads(line)
             done.add((d["policy"], d["task"], d["seed"], d["env"]))
+    # Episode files are named by interface (``wm-joint``): a second world model of that interface in the same folder
+    # would take the first one's file names, so one --out holds the twin and at most one world model.
+    others = sorted(
+        {d[3] for d in done if d[3] not in ("twin", env.name) and d[3].split(":")[:2] == env.name.split(":")[:2]}
+    )
+    if others:
+        raise ValueError(
+            f"--out {cfg.out}: already holds episodes of another world model ({others[0]}); "
+            f"write {env.name} to a fresh --out"
+        )
     specs = [EpisodeSpec(cfg.task, cfg.seed + k, cfg.policy) for k in range(cfg.episodes)]
     specs = [s for s in specs if (s.policy, s.task, s.seed, env.name) not in done]
     emb = env.embodiment

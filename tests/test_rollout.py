@@ -53,3 +53,13 @@ def test_rollout_writes_mcap_and_resumes(tmp_path, env, capsys):
     assert main(args) == 0  # the same command again: nothing to run
     assert capsys.readouterr().out == ""
     assert len((out / "summary.jsonl").read_text().splitlines()) == 2
+    if env == "wm":  # a second joint model into the same folder would take these episodes' file names: refused
+        import shutil
+
+        from echoarena.wm.world_model import default_model_path
+
+        other = shutil.copytree(default_model_path(), tmp_path / "other-joint")
+        assert main([*args, "--model", str(other)]) != 0
+        err = capsys.readouterr().err
+        assert "--out" in err and "another world model" in err and "fresh --out" in err and "Traceback" not in err
+        assert len((out / "summary.jsonl").read_text().splitlines()) == 2 and len(list((out / "mcap").glob("*"))) == 2

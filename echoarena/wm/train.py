@@ -32,13 +32,13 @@ from echoarena import robots
 from echoarena.wm.dit import ActionDiT
 from echoarena.wm.interfaces import ActionInterface
 from echoarena.wm.latents import LatentDataset, encode_dataset
+from echoarena.wm.model_files import MODEL_FORMAT, model_folder
 from echoarena.wm.presets import Preset, get_preset
 from echoarena.wm.sampling import DEFAULT_SAMPLER, DEFAULT_STEPS, denoise, make_sampler
 from echoarena.wm.vae import FrameCodec
 
 __all__ = ["TrainConfig", "train", "training_scheduler", "pushed_conditioning", "MODEL_FORMAT"]
 
-MODEL_FORMAT = "echoarena-world-model/1"
 STAGES = ("pretrain", "finetune")
 
 
@@ -269,8 +269,7 @@ def _check_data(ds: LatentDataset, preset: Preset, emb: robots.Embodiment, codec
 
 
 def _load_init(init: str) -> tuple[Path, dict]:
-    p = Path(init)
-    model = p / "model" if (p / "model" / "echoarena.json").is_file() else p
+    model = model_folder(init)
     if not (model / "echoarena.json").is_file():
         raise FileNotFoundError(
             f"--init {init}: no world model there (expected echoarena.json or model/echoarena.json)"

@@ -25,22 +25,11 @@ from diffusers import DDPMScheduler, SchedulerMixin
 from echoarena import robots
 from echoarena.wm.dit import ActionDiT
 from echoarena.wm.interfaces import ActionInterface
+from echoarena.wm.model_files import MODEL_FORMAT, default_model_path, model_folder
 from echoarena.wm.sampling import DEFAULT_SAMPLER, DEFAULT_STEPS, SAMPLERS, denoise, make_sampler
-from echoarena.wm.train import MODEL_FORMAT
 from echoarena.wm.vae import FrameCodec
 
 __all__ = ["WorldModel", "EpisodeState", "RoundResult", "make_sampler", "SAMPLERS", "default_model_path"]
-
-
-def default_model_path() -> Path:
-    """The shipped twin world model (``joint`` interface)."""
-    return Path(__file__).resolve().parent.parent / "models" / "twin-joint"
-
-
-def model_folder(path: str | Path | None = None) -> Path:
-    """The exported model a path names: the folder itself, or a run folder's ``model/`` (not its checkpoints)."""
-    path = Path(path) if path else default_model_path()
-    return path / "model" if (path / "model" / "echoarena.json").is_file() else path
 
 
 @dataclass
