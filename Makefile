@@ -11,7 +11,7 @@ STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
 .PHONY: demo test lint setup clean-venv twin-data twin-vae twin-world-model ship-twin-model judge-data twin-judge \
-	ship-twin-judge policy-data twin-policies ship-twin-policies twin-policy-dpt ship-twin-policy-dpt headline
+	ship-twin-judge policy-data twin-policies ship-twin-policies twin-policy-dpt ship-twin-policy-dpt headline evaluation
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -152,3 +152,12 @@ headline: $(STAMP)
 	for i in ee_pose ee_delta; do test -f echoarena/models/twin-$$i/echoarena.json || { \
 		$(MAKE) twin-world-model INTERFACE=$$i VAE=$(BASELINE_VAE) && $(MAKE) ship-twin-model INTERFACE=$$i; } || exit 1; done
 	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline.toml --out $(RUNS)/headline --quiet
+	$(MAKE) evaluation
+
+# EVALUATION.md from the headline run: the shipped judge scored again on the held-out judge episodes as rendered and
+# as each of the three arenas replays them (its agreement, in the report), then the report and its frame strips.
+JUDGE ?= echoarena/models/twin-judge
+evaluation: $(STAMP)
+	$(ECHO) twin generate --task all --episodes 25 --seed 800000 --out $(DATA)/judge_heldout --quiet
+	$(ECHO) judge-eval --judge $(JUDGE) --data $(DATA)/judge_heldout --world-model $(JUDGE_WMS) --card > /dev/null
+	$(ECHO) evaluation --run $(RUNS)/headline --out EVALUATION.md
