@@ -17,7 +17,7 @@ import numpy as np
 
 from echoarena.arena import EpisodeRecord, EpisodeSpec, TwinEnvironment, WorldModelEnvironment, run_episodes
 from echoarena.data.lerobot_v3 import DatasetWriter, EpisodeData
-from echoarena.recording import EpisodeRecorder
+from echoarena.recording import EpisodeRecorder, episode_filename
 from echoarena.twin.env import TwinConfig
 from echoarena.twin.tasks import get_task
 from policies import registry
@@ -86,11 +86,13 @@ def rollout(cfg: RolloutConfig):
         for line in summary_path.read_text().splitlines():
             d = json.loads(line)
             done.add((d["policy"], d["task"], d["seed"], d["env"]))
-    # Episode files are named by interface (``wm-joint``): a second world model of that interface in the same folder
-    # would take the first one's file names, so one --out holds the twin and at most one world model.
-    others = sorted(
-        {d[3] for d in done if d[3] not in ("twin", env.name) and d[3].split(":")[:2] == env.name.split(":")[:2]}
-    )
+
+    # Episode files are named by interface (``wm-joint``), not by model: a second world model whose episodes would
+    # take the same file names as those already here is refused (one --out: the twin and at most one such model).
+    def same_files(e: str) -> bool:
+        return episode_filename("p", "t", 0, e) == episode_filename("p", "t", 0, env.name)
+
+    others = sorted({d[3] for d in done if d[3] != env.name and same_files(d[3])})
     if others:
         raise ValueError(
             f"--out {cfg.out}: already holds episodes of another world model ({others[0]}); "
