@@ -51,6 +51,20 @@ def _generated_agreement(jq: dict, cfg: LeaderboardConfig) -> dict[str, dict]:
     return out
 
 
+def _judge_quality_of_run(res: dict) -> dict:
+    """The agreement of the judge that gave the run's verdicts. Its folder's report when that folder still holds the
+    same weights (a later ``judge-eval`` of them, say on world models the run added, as ``make headline`` does after
+    its leaderboard); otherwise what the run recorded when it wrote its report."""
+    from echoarena.leaderboard import model_digest
+    from echoarena.report import _judge_quality
+
+    jid = (res.get("model_ids") or {}).get("judge", "")
+    folder, _, sha = jid.rpartition(" sha256:")
+    if sha and Path(folder).is_dir() and model_digest(Path(folder)) == sha:
+        return _judge_quality(folder) or res.get("judge_quality") or {}
+    return res.get("judge_quality") or {}
+
+
 def _judge_on_generated(agreement: dict[str, dict]) -> list[str]:
     lines = [
         f"| {e} | {o['episodes']} | {fmt(o['coverage'])} | {fmt(o['accuracy_confident'])} | "
@@ -474,7 +488,7 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
     detail = _detail_ratios([r for r in rows if r["policy"] in cfg.policies], run, _codecs(cfg))
     L += _sharpness(detail, ["twin", *wms])
     L += _episode_strips(rows, run, ["twin", *wms], Path(out).with_name(Path(out).stem + "-frames.jpg"))
-    jq = res.get("judge_quality") or {}  # as the run recorded it: the judge that gave its verdicts
+    jq = _judge_quality_of_run(res)
     o = jq.get("overall") or {}
     L += [
         "",

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -458,6 +459,7 @@ def write_card(judge_dir: str | Path, evaluation: dict, command: str) -> Path:
     d = Path(judge_dir)
     train = json.loads((d / "judge.json").read_text())
     c, m = train["config"], train["metrics"]
+    old_card = (d / "README.md").read_text() if (d / "README.md").is_file() else ""
 
     def origin(root: str) -> str:
         gen = Path(root) / "meta" / "echoarena_generation.json"
@@ -466,8 +468,9 @@ def write_card(judge_dir: str | Path, evaluation: dict, command: str) -> Path:
             if gen.is_file()
             else []
         )
-        if not keys:
-            return f"`{root}`"
+        if not keys:  # the folder is gone (a later checkout re-scoring the judge): keep how the card described it
+            said = re.search(rf"`{re.escape(root)}` \(`echoarena twin generate [^`]*`[^)]*\)", old_card)
+            return said.group(0) if said else f"`{root}`"
         k = keys[0]
         return (
             f"`{root}` (`echoarena twin generate --task all --episodes {k['episodes']} --seed {k['seed']}`, "
