@@ -22,6 +22,15 @@ __all__ = ["write_evaluation"]
 TARGETS = {"pearson": 0.9, "mmrv": 0.05}
 
 
+def _shown(path: str) -> str:
+    """A path as the report prints it: relative to where it is written from when inside it, so the committed report
+    names the repository's files rather than one checkout's absolute paths."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd()))
+    except ValueError:
+        return path
+
+
 def _local_models(cfg: LeaderboardConfig) -> dict[str, Path]:
     """Arena id → the folder of each world model run in process (served ones have no folder here)."""
     from echoarena.wm.world_model import default_model_path
@@ -481,7 +490,7 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
             f"| {e} | {fmt(s['psnr_model_step15'], 1)} / {fmt(s['psnr_repeat_step15'], 1)} | "
             f"{fmt(s['psnr_model_rollout'], 1)} / {fmt(s['psnr_repeat_rollout'], 1)} | {fmt(s['ssim_model_rollout'])}"
             f" | {fmt(s.get('objects_model_rollout'))} / {fmt(s.get('objects_repeat_rollout'))} / "
-            f"{fmt(s.get('objects_vae_rollout'))} | {pt} | `{s['file']}` ({s['episodes']} episodes) |"
+            f"{fmt(s.get('objects_vae_rollout'))} | {pt} | `{_shown(s['file'])}` ({s['episodes']} episodes) |"
         )
     ratios, from_mcap = _object_ratios([r for r in rows if r["policy"] in cfg.policies], run)
     L += _object_visibility(ratios, from_mcap, ["twin", *wms])
@@ -494,7 +503,7 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         "",
         "### The judge",
         "",
-        f"On held-out twin episodes (`{jq.get('file', '—')}`): confident on {fmt(o.get('coverage'))} of "
+        f"On held-out twin episodes (`{_shown(jq.get('file', '—'))}`): confident on {fmt(o.get('coverage'))} of "
         f"{o.get('episodes', '—')} episodes, accuracy {fmt(o.get('accuracy_confident'))} when confident "
         f"({o.get('false_positive', '—')} false successes, {o.get('false_negative', '—')} missed successes). "
         "On arena episodes its verdicts can only be as right as the generated video; the paired table below "
