@@ -8,10 +8,8 @@ session per episode, and each round's chunks sent concurrently so the server bat
 
 from __future__ import annotations
 
-import base64
 import concurrent.futures as cf
 import http.client
-import io
 import json
 import threading
 import time
@@ -20,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from api.schemas import decode_image
 from policies.msgpack_numpy import packb, unpackb
 
 __all__ = ["ArenaClient", "ArenaError", "HTTPEnvironment"]
@@ -37,16 +36,14 @@ class ArenaError(RuntimeError):
 
 def _decode_frames(frames: dict) -> dict[str, np.ndarray]:
     """Reply frames → camera: uint8 [T, H, W, 3] (msgpack arrays as they are; JSON images decoded)."""
-    from PIL import Image
-
     out = {}
     for cam, v in frames.items():
         if isinstance(v, np.ndarray):
             out[cam] = v
+        elif isinstance(v, list):  # each image's header is checked before it is decoded (api.schemas)
+            out[cam] = np.stack([decode_image(im) for im in v])
         else:
-            out[cam] = np.stack(
-                [np.asarray(Image.open(io.BytesIO(base64.b64decode(im["data"]))).convert("RGB")) for im in v]
-            )
+            raise ValueError(f"reply frames[{cam!r}] is {type(v).__name__}, not a list of images or an array")
     return out
 
 

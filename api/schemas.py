@@ -14,7 +14,7 @@ import io
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer, WithJsonSchema
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSerializer, ValidationInfo, WithJsonSchema
 
 __all__ = [
     "ImagePayload",
@@ -32,6 +32,7 @@ __all__ = [
     "EpisodeInfo",
     "ModelInfo",
     "encode_image",
+    "decode_image",
 ]
 
 MAX_IMAGE_BYTES = 8 * 2**20
@@ -44,17 +45,43 @@ class ImagePayload(BaseModel):
     data: str = Field(description="the encoded file, base64")
 
 
-def _decode_image(value: Any) -> np.ndarray:
+MAX_IMAGE_PIXELS = 2048 * 2048  # one decoded image, whatever the model
+MAX_REQUEST_PIXELS = 16 * 2**20  # all images of one request together (≈ 48 MiB of RGB)
+
+
+def _context(info: ValidationInfo | None) -> dict:
+    return (info.context or {}) if info is not None else {}
+
+
+def _check_size(h: int, w: int, ctx: dict) -> None:
+    """Refuse an image of the wrong size or one over the pixel budgets — from its header, before decoding it."""
+    want = ctx.get("image_size")
+    if want is not None and (h, w) != tuple(want):
+        raise ValueError(f"image is {h}×{w} (height×width); the model takes {want[0]}×{want[1]}: resize it first")
+    if h * w > MAX_IMAGE_PIXELS:
+        raise ValueError(f"image is {h}×{w}, more than {MAX_IMAGE_PIXELS} pixels; send the model's image size")
+    budget = ctx.get("pixel_budget")  # a one-item list shared by every image of the request
+    if budget is not None:
+        budget[0] -= h * w
+        if budget[0] < 0:
+            raise ValueError(f"the request's images hold more than {MAX_REQUEST_PIXELS} pixels in all; send fewer")
+
+
+def _decode_image(value: Any, info: ValidationInfo | None) -> np.ndarray:
     """JSON ``ImagePayload`` (or a bare base64 string) or a msgpack uint8 array → uint8 [H, W, 3]."""
+    ctx = _context(info)
     if isinstance(value, np.ndarray):
         if value.dtype != np.uint8 or value.ndim != 3 or value.shape[2] != 3:
             raise ValueError(f"an image array must be uint8 [H, W, 3], got {value.dtype} {list(value.shape)}")
+        _check_size(value.shape[0], value.shape[1], ctx)
         return value
     if isinstance(value, str):
         value = {"data": value}
     if not isinstance(value, dict):
         raise ValueError('an image is {"format": "png"|"jpeg", "data": "<base64>"} (or a uint8 array in msgpack)')
     p = ImagePayload.model_validate(value)
+    if len(p.data) > MAX_IMAGE_BYTES * 4 // 3 + 4:
+        raise ValueError(f"image is over {MAX_IMAGE_BYTES} bytes; the limit is {MAX_IMAGE_BYTES}")
     try:
         raw = base64.b64decode(p.data, validate=True)
     except (binascii.Error, ValueError):
@@ -64,15 +91,24 @@ def _decode_image(value: Any) -> np.ndarray:
     from PIL import Image as PILImage
 
     try:
-        with PILImage.open(io.BytesIO(raw)) as im:
-            if im.format is None or im.format.lower() not in ("png", "jpeg"):
-                raise ValueError(f"image is {im.format}, not PNG or JPEG")
+        with PILImage.open(io.BytesIO(raw), formats=("PNG", "JPEG")) as im:  # reads the header only
+            w, h = im.size
+            _check_size(h, w, ctx)
             arr = np.asarray(im.convert("RGB"))
     except ValueError:
         raise
-    except Exception as e:  # PIL raises many types for a corrupt file
-        raise ValueError(f"image could not be decoded as {p.format}: {type(e).__name__}") from None
+    except Exception as e:  # PIL raises many types for a corrupt or unknown file
+        raise ValueError(f"image could not be decoded as PNG or JPEG ({p.format}): {type(e).__name__}") from None
     return arr
+
+
+def decode_image(value: Any, image_size: tuple[int, int] | None = None) -> np.ndarray:
+    """One image from the wire (``ImagePayload`` dict, base64 string or uint8 array), checked before decoding."""
+
+    class _Info:  # the two things the validator reads from pydantic's ValidationInfo
+        context = {"image_size": image_size}
+
+    return _decode_image(value, _Info())  # type: ignore[arg-type]
 
 
 def encode_image(img: np.ndarray, fmt: str = "png", quality: int = 90) -> dict:
@@ -93,13 +129,13 @@ Image = Annotated[
 ]
 
 
-def _decode_frames(value: Any) -> list[np.ndarray]:
+def _decode_frames(value: Any, info: ValidationInfo | None) -> list[np.ndarray]:
     """A view's frames: a list of images, or (msgpack) one uint8 array [T, H, W, 3]."""
     if isinstance(value, np.ndarray) and value.ndim == 4:
-        return [_decode_image(v) for v in value]
+        return [_decode_image(v, info) for v in value]
     if not isinstance(value, list | tuple):
         raise ValueError("a view's frames are a list of images (or a uint8 array [T, H, W, 3] in msgpack)")
-    return [_decode_image(v) for v in value]
+    return [_decode_image(v, info) for v in value]
 
 
 Frames = Annotated[

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import json
 import logging
 import secrets
@@ -38,7 +39,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from api import schemas as S
 from api.batcher import RoundBatcher
-from policies.msgpack_numpy import packb, unpackb
+from policies.msgpack_numpy import WireFormatError, packb, unpackb
 
 __all__ = ["ServiceConfig", "create_app", "ApiError"]
 
@@ -135,7 +136,12 @@ class _Metrics:
 
 
 class _BodyLimit:
-    """ASGI middleware: an oversized body is a 413 before it is read into memory (with or without Content-Length)."""
+    """ASGI middleware: an oversized body is a 413 before it is read into memory (with or without Content-Length).
+
+    A body streamed without a length is counted as it arrives; once it passes the limit the 413 is sent from here,
+    the application is told the client went away (so it stops reading) and whatever it does next is dropped — no
+    exception crosses the application's middleware, where it would surface as a 500.
+    """
 
     def __init__(self, app, limit: int):
         self.app, self.limit = app, limit
@@ -150,18 +156,34 @@ class _BodyLimit:
             declared = 0
         if declared > self.limit:
             return await _send_error(send, 413, f"body is {declared} bytes; the limit is {self.limit}", "body")
-        seen = 0
+        seen, refused, started = 0, False, False
 
         async def limited():
-            nonlocal seen
+            nonlocal seen, refused
+            if refused:
+                return {"type": "http.disconnect"}
             msg = await receive()
             if msg["type"] == "http.request":
                 seen += len(msg.get("body", b""))
                 if seen > self.limit:
-                    raise ApiError(413, f"body exceeds the limit of {self.limit} bytes", "body")
+                    refused = True
+                    if not started:
+                        await _send_error(send, 413, f"body exceeds the limit of {self.limit} bytes", "body")
+                    return {"type": "http.disconnect"}
             return msg
 
-        await self.app(scope, limited, send)
+        async def guarded(message):
+            nonlocal started
+            if refused:
+                return  # the 413 went out; the application's own reply is dropped
+            started = True
+            await send(message)
+
+        try:
+            await self.app(scope, limited, guarded)
+        except Exception:
+            if not refused:
+                raise  # the application's own failure, not ours to hide
 
 
 async def _send_error(send, status: int, reason: str, field: str | None) -> None:
@@ -255,14 +277,23 @@ def create_app(
                 )
         except ApiError:
             raise
+        except WireFormatError as e:
+            raise ApiError(400, f"body is not valid msgpack-numpy: {e.reason}", ".".join(("body", *e.path))) from None
         except Exception as e:
             raise ApiError(
                 400, f"body is not valid {'msgpack' if 'msgpack' in ctype else 'JSON'}: {e}", "body"
             ) from None
         if not isinstance(obj, dict):
             raise ApiError(422, f"body must be an object with the fields of {model.__name__}", "body")
+        # Images are checked from their headers against the model's size and one pixel budget per request, before
+        # any is decoded (a small PNG can hold a huge picture).
+        target = models.get(obj.get("model") or default_model) if isinstance(obj.get("model"), str | None) else None
+        context = {
+            "image_size": tuple(target.image_size) if target is not None else None,
+            "pixel_budget": [S.MAX_REQUEST_PIXELS],
+        }
         try:
-            return await run_in_threadpool(model.model_validate, obj)
+            return await run_in_threadpool(functools.partial(model.model_validate, obj, context=context))
         except ValidationError as e:
             raise RequestValidationError([{**err, "loc": ("body", *err["loc"])} for err in e.errors()]) from None
 
@@ -379,10 +410,7 @@ def create_app(
     @app.middleware("http")
     async def _count(request: Request, call_next):
         t0 = time.perf_counter()
-        try:
-            resp = await call_next(request)
-        except ApiError as e:  # raised by the body limit while the route read the body
-            resp = JSONResponse({"error": {"field": e.field, "reason": e.reason}}, status_code=e.status)
+        resp = await call_next(request)
         route = request.scope.get("route")
         path = getattr(route, "path", "unmatched")
         metrics.requests[(request.method, path, resp.status_code)] += 1

@@ -49,6 +49,14 @@ def cmd_twin_tasks(args: argparse.Namespace) -> int:
 
     for t in TASKS.values():
         print(f"{t.name}\t{t.instruction}\t({t.episode_steps} steps, rubric {t.rubric})")
+    if args.sizes:
+        from echoarena.twin.object_sizes import measure_object_sizes
+
+        sizes = measure_object_sizes(list(TASKS), list(range(args.sizes)))
+        print(f"\nobject span in pixels (shorter side of its mask's bounding box) over seeds 0…{args.sizes - 1}:")
+        print("task\tcamera\tobject\tmin\tmedian\tat the frame's edge")
+        for o in sizes:
+            print(f"{o.task}\t{o.camera}\t{o.obj}\t{o.min}\t{o.median:g}\t{o.edge_share:.0%}")
     return 0
 
 
@@ -417,6 +425,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="list the twin's tasks (name first, then the instruction)",
         description="One line per task: name, instruction, episode length and rubric.",
     )
+    s.add_argument(
+        "--sizes",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also measure how many pixels each task object spans in the side view (scenes of seeds 0…N-1, at "
+        "the start) and the wrist view (as the expert's tool approaches it)",
+    )
     s.set_defaults(func=cmd_twin_tasks)
     s = tsub.add_parser(
         "generate",
@@ -440,7 +456,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="base seed: attempt k uses layout seed SEED+k")
     s.add_argument("--out", required=True, help="dataset folder (created, or resumed if it holds this plan)")
     s.add_argument("--workers", type=int, default=0, help="worker processes (default: one per CPU core)")
-    s.add_argument("--image-size", type=_size, default=(96, 96), help="HEIGHTxWIDTH per view (default 96x96)")
+    s.add_argument("--image-size", type=_size, default=(128, 128), help="HEIGHTxWIDTH per view (default 128x128)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_twin_generate)
 

@@ -21,7 +21,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 import numpy as np
 
 from policies.base import Policy, PolicyError, PolicyObservation, PolicySpec
-from policies.msgpack_numpy import packb, unpackb
+from policies.msgpack_numpy import WireFormatError, packb, unpackb
 from policies.openpi import _from_wire, _to_wire
 
 __all__ = ["HTTPPolicy", "HTTPPolicyServer"]
@@ -51,11 +51,13 @@ class HTTPPolicy:
     def infer(self, obs: PolicyObservation) -> np.ndarray:
         if self.session is None:
             raise PolicyError("infer() before reset()")
-        out = unpackb(
-            self._post(
-                f"/infer?session={self.session}", packb(_to_wire(obs, "echoarena", self.seed)), "application/msgpack"
-            )
+        reply = self._post(
+            f"/infer?session={self.session}", packb(_to_wire(obs, "echoarena", self.seed)), "application/msgpack"
         )
+        try:
+            out = unpackb(reply)
+        except WireFormatError as e:
+            raise PolicyError(f"the policy server's reply is not valid msgpack-numpy: {e}") from None
         if not isinstance(out, dict) or "actions" not in out:
             raise PolicyError("the policy server's reply has no 'actions'")
         return np.array(out["actions"], dtype=np.float64)

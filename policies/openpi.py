@@ -29,7 +29,7 @@ from websockets.sync.client import connect
 from websockets.sync.server import ServerConnection, serve
 
 from policies.base import Policy, PolicyError, PolicyObservation, PolicySpec
-from policies.msgpack_numpy import packb, unpackb
+from policies.msgpack_numpy import WireFormatError, packb, unpackb
 
 __all__ = ["OpenPIPolicy", "OpenPIServer", "OBS_FORMATS"]
 
@@ -96,6 +96,8 @@ class OpenPIPolicy:
             self.metadata = unpackb(self._ws.recv(timeout=self.timeout))
         except (OSError, TimeoutError, ConnectionClosed) as e:
             raise PolicyError(f"cannot reach the openpi server at {self.uri}: {e}") from None
+        except WireFormatError as e:
+            raise PolicyError(f"the openpi server's metadata is not valid msgpack-numpy: {e}") from None
 
     def infer(self, obs: PolicyObservation) -> np.ndarray:
         if self._ws is None:
@@ -109,7 +111,10 @@ class OpenPIPolicy:
             raise PolicyError(f"the openpi server closed the connection: {e}") from None
         if isinstance(reply, str):  # the protocol's error frame: the server's traceback
             raise PolicyError("the openpi server failed: " + reply.strip().splitlines()[-1])
-        out = unpackb(reply)
+        try:
+            out = unpackb(reply)
+        except WireFormatError as e:
+            raise PolicyError(f"the openpi server's reply is not valid msgpack-numpy: {e}") from None
         if not isinstance(out, dict) or "actions" not in out:
             raise PolicyError(f"the openpi server's reply has no 'actions' (keys: {list(out)[:5]})")
         actions = np.array(out["actions"], dtype=np.float64)

@@ -23,7 +23,7 @@ import numpy as np
 
 from echoarena import robots
 from echoarena.kinematics import Kinematics
-from echoarena.twin.experts import ABOVE_Z, CARRY_Z, GRASP_Z, Skill, _Segment, _WaypointFollower
+from echoarena.twin.experts import ABOVE_Z, CARRY_Z, GRASP_Z, PUSH_Z, Skill, _Segment, _WaypointFollower
 from echoarena.twin.scene import CUBE_HALF
 from echoarena.twin.tasks import TASKS, WORKSPACE
 from policies.base import PolicyObservation, PolicySpec
@@ -71,7 +71,7 @@ class VisualServoPolicy:
             horizon=horizon,
             frames=1,
             views=("side", "wrist"),
-            image_size=(96, 96),
+            image_size=(128, 128),
             description=f"visual-servo reference policy {name}",
         )
         self.seed = seed
@@ -210,7 +210,7 @@ class VisualServoPolicy:
         end = dst[:2] - u * (CUBE_HALF + 0.008)
         n_push = int(np.ceil(np.linalg.norm(end - start) / 0.012))
         yield from self._steps(_Segment(np.r_[start, ABOVE_Z], yaw, 0.0, 8))
-        yield from self._steps(_Segment(np.r_[start, 0.022], yaw, 0.0, 8))
-        yield from self._steps(_Segment(np.r_[end, 0.022], yaw, 0.0, n_push))
+        yield from self._steps(_Segment(np.r_[start, PUSH_Z], yaw, 0.0, 8))
+        yield from self._steps(_Segment(np.r_[end, PUSH_Z], yaw, 0.0, n_push))
         yield from self._steps(_Segment(np.r_[end - u * 0.03, ABOVE_Z], yaw, 0.0, 6))
         del f

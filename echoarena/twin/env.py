@@ -34,7 +34,7 @@ FINGER_OPEN = 0.04  # metres per finger at gripper value 1
 
 @dataclass(frozen=True)
 class TwinConfig:
-    image_size: tuple[int, int] = (96, 96)  # (height, width) per view: small, so that CPU training is possible
+    image_size: tuple[int, int] = (128, 128)  # (height, width) per view: small, so that CPU training is possible
     control_hz: float = 10.0
     physics_dt: float = 0.002
     cameras: tuple[str, ...] = ("side", "wrist")

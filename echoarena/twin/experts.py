@@ -20,7 +20,8 @@ from echoarena.twin.tasks import WORKSPACE
 __all__ = ["Skill", "ScriptedExpert", "RandomMotionExpert", "FAILURE_MODES", "sample_skill"]
 
 DOWN = np.diag([1.0, -1.0, -1.0])  # tool z pointing at the table, fingers closing along world y (yaw 0)
-GRASP_Z = 0.025  # tool-centre height when grasping a cube resting on the table
+GRASP_Z = CUBE_HALF + 0.005  # tool-centre height when grasping a cube resting on the table
+PUSH_Z = CUBE_HALF + 0.002  # tool-centre height when pushing a cube
 CARRY_Z = 0.15
 ABOVE_Z = 0.12
 
@@ -196,8 +197,8 @@ class ScriptedExpert:
         end = dst[:2] - u * (CUBE_HALF + 0.008) + self._offset(sk.place_offset)[:2]
         n_push = int(np.ceil(np.linalg.norm(end - start) / 0.012))
         yield from f.steps(_Segment(np.r_[start, ABOVE_Z], yaw, 0.0, 14))
-        yield from f.steps(_Segment(np.r_[start, 0.022], yaw, 0.0, 8))
-        yield from f.steps(_Segment(np.r_[end, 0.022], yaw, 0.0, n_push, drop_midway=False))
+        yield from f.steps(_Segment(np.r_[start, PUSH_Z], yaw, 0.0, 8))
+        yield from f.steps(_Segment(np.r_[end, PUSH_Z], yaw, 0.0, n_push, drop_midway=False))
         yield from f.steps(_Segment(np.r_[end - u * 0.03, ABOVE_Z], yaw, 0.0, 6))
 
 

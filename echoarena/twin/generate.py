@@ -37,7 +37,7 @@ class GenerateConfig:
     success_ratio: float | None = 0.5  # None: keep whatever the experts produce
     seed: int = 0
     workers: int = 0  # 0: one per CPU core
-    image_size: tuple[int, int] = (96, 96)
+    image_size: tuple[int, int] = (128, 128)
     task_agnostic: bool = False
     max_attempts_factor: int = 6
 

@@ -18,9 +18,9 @@ import numpy as np
 from echoarena import robots
 from echoarena.urdf import mujoco_spec
 
-__all__ = ["ObjectSpec", "OBJECTS", "build_scene", "SceneConfig", "CUBE_HALF"]
+__all__ = ["ObjectSpec", "OBJECTS", "build_scene", "SceneConfig", "CUBE_HALF", "SIDE_CAMERA"]
 
-CUBE_HALF = 0.02  # metres: 4 cm cubes
+CUBE_HALF = 0.025  # metres: 5 cm cubes, at least 12 px across in the 128-px side view (`echoarena twin tasks --sizes`)
 PLATE_RADIUS = 0.075
 TARGET_HALF = 0.05
 
@@ -41,6 +41,9 @@ OBJECTS: dict[str, ObjectSpec] = {
     # The distractor's colour is re-drawn per episode (see tasks.py); this is only its compile-time default.
     "distractor": ObjectSpec("cylinder", (0.6, 0.3, 0.7, 1)),
 }
+
+# Where the third-person camera sits and what it looks at (robot base frame, metres; field of view in degrees).
+SIDE_CAMERA = {"pos": (0.88, 0.0, 0.54), "target": (0.5, 0.0, 0.03), "fovy": 44.0}
 
 ARM_KP = (4500.0, 4500.0, 3500.0, 3500.0, 2000.0, 2000.0, 2000.0)  # as in MuJoCo Menagerie's Panda
 ARM_FORCE = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
@@ -79,7 +82,9 @@ def _add_object(spec: mujoco.MjSpec, name: str, obj: ObjectSpec) -> None:
             name=f"{name}_geom", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[PLATE_RADIUS, 0.006], mass=0.4, **common
         )
     elif obj.kind == "cylinder":
-        body.add_geom(name=f"{name}_geom", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.022, 0.03], mass=0.08, **common)
+        body.add_geom(
+            name=f"{name}_geom", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[CUBE_HALF, 0.03], mass=0.08, **common
+        )
     else:
         raise ValueError(f"unknown object kind {obj.kind!r} for {name!r}")
 
@@ -190,15 +195,17 @@ def build_scene(cfg: SceneConfig) -> mujoco.MjModel:
         contype=0,
         conaffinity=0,
     )
-    # Third-person camera on the robot's left, looking across the workspace (Franka-Real's "left side" view).
+    # The third-person camera (named "side", as Franka-Real's), framed like a real evaluation view: across the table
+    # from the robot, 0.6–0.7 m from the workspace and looking down at it, so the task objects span 13–30 px at 128²
+    # rather than 4–6 px at 96² from the old 1.2 m corner view; the arm enters the frame as it reaches.
     wb.add_camera(
         name="side",
-        pos=[1.2, 0.72, 0.72],
-        fovy=42.0,
+        pos=list(SIDE_CAMERA["pos"]),
+        fovy=SIDE_CAMERA["fovy"],
         mode=mujoco.mjtCamLight.mjCAMLIGHT_TARGETBODY,
         targetbody="side_target",
     )
-    wb.add_body(name="side_target", pos=[0.45, 0.0, 0.19])
+    wb.add_body(name="side_target", pos=list(SIDE_CAMERA["target"]))
 
     for name in cfg.objects:
         if name not in OBJECTS:

@@ -17,7 +17,7 @@ from echoarena.twin.scene import CUBE_HALF, PLATE_RADIUS, TARGET_HALF
 __all__ = ["Task", "TASKS", "get_task", "Outcome", "RUBRICS", "WORKSPACE", "DISTRACTOR_COLOURS"]
 
 # Reachable, camera-visible table area in the robot base frame (metres).
-WORKSPACE = {"x": (0.36, 0.64), "y": (-0.24, 0.24)}
+WORKSPACE = {"x": (0.38, 0.62), "y": (-0.18, 0.18)}
 DISTRACTOR_COLOURS = {
     "purple": (0.6, 0.3, 0.7, 1.0),
     "cyan": (0.1, 0.75, 0.8, 1.0),
@@ -47,7 +47,8 @@ class Task:
     def sample_layout(self, rng: np.random.Generator) -> dict:
         """Object poses ``{name: (x, y, yaw)}`` and the distractor's colour, all drawn from ``rng``."""
         names = list(self.objects)
-        radius = {n: (PLATE_RADIUS if n == "plate" else TARGET_HALF * 1.2 if n == "target" else 0.03) for n in names}
+        small = 1.5 * CUBE_HALF  # cubes and the distractor
+        radius = {n: (PLATE_RADIUS if n == "plate" else TARGET_HALF * 1.2 if n == "target" else small) for n in names}
         for _ in range(1000):
             poses: dict[str, tuple[float, float, float]] = {}
             ok = True
@@ -141,7 +142,7 @@ def source_on_destination(task: Task, src_pos: np.ndarray, dst_pos: np.ndarray) 
     if task.kind == "place":
         return dxy < PLATE_RADIUS - 0.01 and abs(src_pos[2] - (0.012 + CUBE_HALF)) < 0.012
     if task.kind == "stack":
-        return dxy < 0.022 and abs(src_pos[2] - (dst_pos[2] + 2 * CUBE_HALF)) < 0.012
+        return dxy < 1.1 * CUBE_HALF and abs(src_pos[2] - (dst_pos[2] + 2 * CUBE_HALF)) < 0.012
     if task.kind == "push":
         inside = abs(src_pos[0] - dst_pos[0]) < TARGET_HALF and abs(src_pos[1] - dst_pos[1]) < TARGET_HALF
         return inside and src_pos[2] < CUBE_HALF + 0.01
