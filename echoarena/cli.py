@@ -124,6 +124,11 @@ def cmd_train_vae(args: argparse.Namespace) -> int:
         seed=args.seed,
         max_minutes=args.max_minutes,
         object_weight=args.object_weight,
+        **{
+            k: getattr(args, k)
+            for k in ("downsample", "latent_channels", "width", "layers_per_block")
+            if getattr(args, k) is not None  # the codec's shape: TwinVAEConfig's defaults unless given
+        },
     )
     metrics = train_vae(args.data, args.out, cfg, progress=not args.quiet)
     print(json.dumps(metrics, indent=1))
@@ -487,6 +492,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--object-weight", type=float, default=20.0, help="extra loss weight on object pixels (default 20; 0: none)"
     )
+    s.add_argument(
+        "--downsample", type=int, choices=[2, 4, 8, 16], help="spatial downsampling of the latents (TwinVAEConfig)"
+    )
+    s.add_argument("--latent-channels", type=int, help="latent channels (TwinVAEConfig)")
+    s.add_argument("--width", type=int, help="codec channels at full resolution, doubling per level (TwinVAEConfig)")
+    s.add_argument("--layers-per-block", type=int, help="resnet layers per resolution level (TwinVAEConfig)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_train_vae)
 

@@ -20,6 +20,9 @@ With ``cond_noise_conditioning`` the model is also told how much Gaussian noise 
 last frame, with its errors, and a model trained on corrupted contexts, told their noise level, learns to repair them
 instead of copying them into the next round. The level's embedding is added to every frame's conditioning vector.
 
+``mlp_activation``: DiT's tanh-approximated GELU (the default, so checkpoints saved without the key keep it) or
+the exact one, which PyTorch's CPU kernels evaluate about 1.5× faster (``benchmarks.dit_vs_irasim``).
+
 With ``anchor_condition`` the latent of the episode's *first* observation — the one real frame a closed-loop episode
 has — is concatenated channel-wise to every frame as well (a one-frame memory, as Ctrl-World keeps history frames in
 its context). The conditioning frame of a later round is the model's own output; where it has let an object the arm
@@ -30,7 +33,6 @@ trained model with zero weights, so the grown model starts out predicting exactl
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from diffusers import ConfigMixin, ModelMixin
 from diffusers.configuration_utils import register_to_config
 from diffusers.models.embeddings import TimestepEmbedding, Timesteps, get_1d_sincos_pos_embed_from_grid
@@ -51,10 +53,17 @@ def _modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torc
     return x * (1 + scale) + shift
 
 
+def _attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Softmax attention written out: for the short sequences here (a frame's tokens, a position's 16 frames) two
+    batched matmuls beat PyTorch's fused CPU kernel (1.5–2.5× in ``benchmarks.dit_vs_irasim``'s config)."""
+    w = torch.matmul(q, k.transpose(-2, -1)).mul_(q.shape[-1] ** -0.5)
+    return torch.matmul(w.softmax(dim=-1), v)
+
+
 class _Block(nn.Module):
     """One transformer block with adaLN-Zero; attends over axis ``-2`` of its [..., L, D] input."""
 
-    def __init__(self, dim: int, heads: int, mlp_ratio: float):
+    def __init__(self, dim: int, heads: int, mlp_ratio: float, activation: str = "gelu_tanh"):
         super().__init__()
         self.heads = heads
         self.norm1 = nn.LayerNorm(dim, elementwise_affine=False, eps=1e-6)
@@ -62,18 +71,22 @@ class _Block(nn.Module):
         self.proj = nn.Linear(dim, dim)
         self.norm2 = nn.LayerNorm(dim, elementwise_affine=False, eps=1e-6)
         hidden = int(dim * mlp_ratio)
-        self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(approximate="tanh"), nn.Linear(hidden, dim))
+        act = nn.GELU(approximate="tanh" if activation == "gelu_tanh" else "none")
+        self.mlp = nn.Sequential(nn.Linear(dim, hidden), act, nn.Linear(hidden, dim))
         self.ada = nn.Sequential(nn.SiLU(), nn.Linear(dim, 6 * dim))
         nn.init.zeros_(self.ada[1].weight)  # adaLN-Zero: every block starts as the identity
         nn.init.zeros_(self.ada[1].bias)
 
     def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        """``x`` [N, L, D] sequences; ``c`` [N, 1, D] or [N, L, D] conditioning (broadcast over what it lacks)."""
+        """``x`` [..., L, D]: sequences of L tokens, attended over L; ``c`` conditioning that broadcasts against
+        ``x`` ([..., 1, D] per sequence, or with size-1 leading axes where it is shared). The modulation is computed
+        on ``c`` as it is, then broadcast: per frame in the temporal blocks, not once per token."""
         s1, sc1, g1, s2, sc2, g2 = self.ada(c).chunk(6, dim=-1)
         h = _modulate(self.norm1(x), s1, sc1)
-        n, L, d = h.shape
+        *lead, L, d = h.shape
+        n = h.numel() // (L * d)
         q, k, v = self.qkv(h).view(n, L, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
-        a = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(n, L, d)
+        a = _attention(q, k, v).transpose(1, 2).reshape(*lead, L, d)
         x = x + g1 * self.proj(a)
         return x + g2 * self.mlp(_modulate(self.norm2(x), s2, sc2))
 
@@ -99,8 +112,11 @@ class ActionDiT(ModelMixin, ConfigMixin):
         concat_condition: bool = False,
         cond_noise_conditioning: bool = False,
         anchor_condition: bool = False,
+        mlp_activation: str = "gelu_tanh",
     ):
         super().__init__()
+        if mlp_activation not in ("gelu_tanh", "gelu"):
+            raise ValueError(f"mlp_activation {mlp_activation!r}: choose 'gelu_tanh' (DiT's, the default) or 'gelu'")
         if latent_height % patch_size or latent_width % patch_size:
             raise ValueError(f"latent size {latent_height}x{latent_width} is not divisible by patch {patch_size}")
         if hidden_size % num_heads or hidden_size % 4:
@@ -124,7 +140,9 @@ class ActionDiT(ModelMixin, ConfigMixin):
             self.cond_level_embed = TimestepEmbedding(256, hidden_size)
             nn.init.zeros_(self.cond_level_embed.linear_2.weight)  # starts as no input: a DiT grown from one
             nn.init.zeros_(self.cond_level_embed.linear_2.bias)  # without it predicts what that one did
-        self.blocks = nn.ModuleList([_Block(hidden_size, num_heads, mlp_ratio) for _ in range(depth)])
+        self.blocks = nn.ModuleList(
+            [_Block(hidden_size, num_heads, mlp_ratio, mlp_activation) for _ in range(depth)]
+        )
         self.final_norm = nn.LayerNorm(hidden_size, elementwise_affine=False, eps=1e-6)
         self.final_ada = nn.Sequential(nn.SiLU(), nn.Linear(hidden_size, 2 * hidden_size))
         self.final = nn.Linear(hidden_size, p * p * self.out_channels)
@@ -222,12 +240,10 @@ class ActionDiT(ModelMixin, ConfigMixin):
         t = t.reshape(B, Fr, N, D)
         c = self.frame_conditioning(timestep, actions, cond_level)  # [B, F, D]
         for i, blk in enumerate(self.blocks):
-            if i % 2 == 0:  # spatial: sequences are frames, conditioning is that frame's
-                t = blk(t.reshape(B * Fr, N, D), c.reshape(B * Fr, 1, D)).reshape(B, Fr, N, D)
-            else:  # temporal: sequences are token positions across frames, conditioning per frame
-                tt = t.permute(0, 2, 1, 3).reshape(B * N, Fr, D)
-                cc = c[:, None].expand(B, N, Fr, D).reshape(B * N, Fr, D)
-                t = blk(tt, cc).reshape(B, N, Fr, D).permute(0, 2, 1, 3)
+            if i % 2 == 0:  # spatial: sequences are frames [B, F, N, D], conditioning is that frame's [B, F, 1, D]
+                t = blk(t, c[:, :, None])
+            else:  # temporal: sequences are token positions across frames [B, N, F, D], conditioning [B, 1, F, D]
+                t = blk(t.transpose(1, 2), c[:, None]).transpose(1, 2)
         shift, scale = self.final_ada(c).chunk(2, dim=-1)
         t = self.final(_modulate(self.final_norm(t), shift[:, :, None], scale[:, :, None]))
         out = t.reshape(B, Fr, V, gh, gw, self.out_channels, p, p).permute(0, 1, 2, 5, 3, 6, 4, 7)

@@ -133,14 +133,14 @@ PRESETS: dict[str, Preset] = {
         ),
         Preset(
             "twin",
-            "MuJoCo twin (CPU-sized): 2 views 96×96, Panda 7 joints + gripper; depth 8, hidden 160 — "
+            "MuJoCo twin (CPU-sized): 2 views 128×128, Panda 7 joints + gripper; depth 8, hidden 160 — "
             "lr 4e-4 / 2e-4, EMA 0.999, v-prediction and residual frames because the whole budget is a few "
             "thousand steps",
             num_views=2,
-            image_size=(96, 96),
+            image_size=(128, 128),
             action_dim=8,
             embodiment="panda",
-            model={"hidden_size": 160, "depth": 8, "num_heads": 4, "patch_size": 2},
+            model={"hidden_size": 160, "depth": 8, "num_heads": 4, "patch_size": 2, "mlp_activation": "gelu"},
             lr_pretrain=4e-4,
             lr_finetune=2e-4,
             steps_pretrain=1200,

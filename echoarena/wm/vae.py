@@ -26,16 +26,23 @@ from echoarena.data.lerobot_v3 import LeRobotV3Dataset
 __all__ = ["FrameCodec", "TwinVAEConfig", "train_vae", "twin_vae", "load_frames"]
 
 
-def twin_vae(sample_size: int = 96) -> AutoencoderKL:
-    """The small twin VAE (≈0.7M parameters, downsampling 8, 4 latent channels; ~20 ms per 96×96 frame to decode)."""
+def twin_vae(
+    sample_size: int = 128, downsample: int = 8, latent_channels: int = 4, width: int = 8, layers_per_block: int = 1
+) -> AutoencoderKL:
+    """The small twin VAE: one resolution level per factor of 2 of ``downsample`` (plus the full-resolution one),
+    ``width`` channels at full resolution doubling per level. The defaults (≈0.7M parameters, 8×, 4 channels) are
+    the first shipped codec's; ``TwinVAEConfig`` holds the current recipe."""
+    levels = int(math.log2(downsample)) + 1
+    if 2 ** (levels - 1) != downsample or not 2 <= downsample <= 16:
+        raise ValueError(f"downsample {downsample}: choose 2, 4, 8 or 16")
     return AutoencoderKL(
         in_channels=3,
         out_channels=3,
-        down_block_types=("DownEncoderBlock2D",) * 4,
-        up_block_types=("UpDecoderBlock2D",) * 4,
-        block_out_channels=(8, 16, 32, 64),
-        layers_per_block=1,
-        latent_channels=4,
+        down_block_types=("DownEncoderBlock2D",) * levels,
+        up_block_types=("UpDecoderBlock2D",) * levels,
+        block_out_channels=tuple(width * 2**i for i in range(levels)),
+        layers_per_block=layers_per_block,
+        latent_channels=latent_channels,
         norm_num_groups=4,
         sample_size=sample_size,
         scaling_factor=1.0,  # replaced by the measured value after training
@@ -127,6 +134,11 @@ class TwinVAEConfig:
     # are 4–8 px of a 96×96 view; with a plain per-pixel loss the codec learns the table and arm and drops them
     # (object IoU of the unweighted twin VAE's reconstructions: 0.02 — BENCHMARKS / the model card).
     object_weight: float = 20.0
+    # The codec's shape (``twin_vae``): spatial downsampling, latent channels, channels at full resolution.
+    downsample: int = 8
+    latent_channels: int = 4
+    width: int = 8
+    layers_per_block: int = 1
 
 
 def _object_weights(x: torch.Tensor, weight: float) -> torch.Tensor:
@@ -151,12 +163,15 @@ def train_vae(datasets: list[str | Path], out: str | Path, cfg: TwinVAEConfig, p
     rng = np.random.default_rng(cfg.seed)
     frames = load_frames(datasets)
     H, W = frames.shape[1:3]
-    if H % 8 or W % 8:
-        raise ValueError(f"frames are {H}x{W}; the VAE needs sizes divisible by 8 (regenerate with --image-size)")
+    if H % cfg.downsample or W % cfg.downsample:
+        raise ValueError(
+            f"frames are {H}x{W}; a VAE with downsampling {cfg.downsample} needs sizes divisible by it "
+            "(regenerate with --image-size, or pick another --downsample)"
+        )
     perm = rng.permutation(len(frames))
     n_val = max(1, int(len(frames) * cfg.val_fraction))
     val, train = frames[perm[:n_val]], frames[perm[n_val:]]
-    vae = twin_vae(sample_size=H)
+    vae = twin_vae(H, cfg.downsample, cfg.latent_channels, cfg.width, cfg.layers_per_block)
     opt = torch.optim.AdamW(vae.parameters(), lr=cfg.lr, weight_decay=0.0)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps, pct_start=0.05)
     t0 = time.time()

@@ -1,0 +1,207 @@
+"""ActionDiT against IRASim's own model class, side by side in one process, at one config.
+
+    git --git-dir=<IRASim mirror> archive c72b6da models/irasim.py | tar -x -C /tmp/irasim
+    python -m benchmarks.dit_vs_irasim --irasim /tmp/irasim --write BENCHMARKS.md
+
+The config (1 view, 4×16×16 latents, 16 frames, hidden 256, depth 8, 4 heads, patch 2, 7-d actions, fp32, 2 threads)
+is the one both models can express; IRASim is its Frame-Ada variant (``extras=3``, the ``rt1`` 7-d action layout),
+the one ActionDiT follows. IRASim imports two layers from timm, which pulls torchvision (it does not import beside
+this machine's CPU torch); they are given here as timm defines them (``Mlp``: fc1 → GELU → fc2; ``PatchEmbed``: a
+stride-p convolution, flattened), so IRASim's own code runs unchanged. Runs alternate between the two models so
+that machine noise hits both alike; medians and their ratio are reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import statistics
+import sys
+import time
+import types
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from benchmarks.report import paused, write_section
+from echoarena.wm.dit import ActionDiT
+
+CFG = {"views": 1, "channels": 4, "size": 16, "frames": 16, "hidden": 256, "depth": 8, "heads": 4, "patch": 2}
+ACTION_DIM = 7
+
+
+def _timm_shim() -> None:
+    """``timm.models.vision_transformer.{Mlp, PatchEmbed}`` as timm writes them, for IRASim's import."""
+
+    class Mlp(nn.Module):
+        def __init__(self, in_features, hidden_features=None, out_features=None, act_layer=nn.GELU, drop=0.0):
+            super().__init__()
+            hidden_features, out_features = hidden_features or in_features, out_features or in_features
+            self.fc1, self.act, self.drop1 = nn.Linear(in_features, hidden_features), act_layer(), nn.Dropout(drop)
+            self.fc2, self.drop2 = nn.Linear(hidden_features, out_features), nn.Dropout(drop)
+
+        def forward(self, x):
+            return self.drop2(self.fc2(self.drop1(self.act(self.fc1(x)))))
+
+    class PatchEmbed(nn.Module):
+        def __init__(self, img_size=224, patch_size=16, in_chans=3, embed_dim=768, bias=True):
+            super().__init__()
+            self.img_size, self.patch_size = (img_size, img_size), (patch_size, patch_size)
+            self.grid_size = (img_size // patch_size, img_size // patch_size)
+            self.num_patches = self.grid_size[0] * self.grid_size[1]
+            self.proj = nn.Conv2d(in_chans, embed_dim, kernel_size=patch_size, stride=patch_size, bias=bias)
+
+        def forward(self, x):
+            return self.proj(x).flatten(2).transpose(1, 2)
+
+    vt = types.ModuleType("timm.models.vision_transformer")
+    vt.Mlp, vt.PatchEmbed = Mlp, PatchEmbed
+    models = types.ModuleType("timm.models")
+    models.vision_transformer = vt
+    timm = types.ModuleType("timm")
+    timm.models = models
+    sys.modules.update({"timm": timm, "timm.models": models, "timm.models.vision_transformer": vt})
+
+
+def load_irasim(folder: Path):
+    src = folder / "models" / "irasim.py"
+    if not src.is_file():
+        raise SystemExit(f"--irasim {folder}: no models/irasim.py there (a checkout of bytedance/IRASim)")
+    if "timm" not in sys.modules:
+        try:
+            import timm.models.vision_transformer  # noqa: F401
+        except Exception:
+            _timm_shim()
+    spec = importlib.util.spec_from_file_location("irasim_models", src)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    c = CFG
+    args = types.SimpleNamespace(dataset="rt1", final_frame_ada=True)
+    return mod.IRASim(
+        input_size=c["size"],
+        patch_size=c["patch"],
+        in_channels=c["channels"],
+        hidden_size=c["hidden"],
+        depth=c["depth"],
+        num_heads=c["heads"],
+        num_frames=c["frames"],
+        learn_sigma=False,
+        extras=3,
+        args=args,
+    )
+
+
+def ours() -> ActionDiT:
+    """At the benchmark's config, with the twin preset's choices of what the config leaves open (the activation)."""
+    from echoarena.wm.presets import get_preset
+
+    c = CFG
+    return ActionDiT(
+        mlp_activation=get_preset("twin").model.get("mlp_activation", "gelu_tanh"),
+        in_channels=c["channels"],
+        latent_height=c["size"],
+        latent_width=c["size"],
+        num_views=c["views"],
+        num_frames=c["frames"],
+        patch_size=c["patch"],
+        hidden_size=c["hidden"],
+        depth=c["depth"],
+        num_heads=c["heads"],
+        action_dim=ACTION_DIM,
+    )
+
+
+def _calls(model, kind: str, batch: int):
+    c = CFG
+    F, C, S = c["frames"], c["channels"], c["size"]
+    t = torch.full((batch,), 500)
+    a = torch.randn(batch, F - 1, ACTION_DIM)  # action i conditions frame i + 1 in both
+    # ActionDiT's latents carry a view axis: [B, F, V, C, h, w]; IRASim's are [B, F, C, h, w]
+    x = torch.randn(batch, F, 1, C, S, S) if isinstance(model, ActionDiT) else torch.randn(batch, F, C, S, S)
+
+    def fwd():
+        return model(x, t, a)
+
+    if kind == "forward":
+
+        def run():
+            with torch.no_grad():
+                fwd()
+    else:
+
+        def run():
+            model.zero_grad(set_to_none=True)
+            fwd().square().mean().backward()
+
+    return run
+
+
+def measure(irasim_folder: Path, repeats: int) -> list[dict]:
+    torch.manual_seed(0)
+    theirs = load_irasim(irasim_folder)
+    mine = ours()
+    rows = []
+    for kind, batch in (("forward", 1), ("forward", 16), ("forward+backward", 8)):
+        for m in (mine, theirs):
+            m.eval()  # no dropout either side; IRASim's training-time random action masking is not timed
+        runs = {"ActionDiT": _calls(mine, kind, batch), "IRASim": _calls(theirs, kind, batch)}
+        times: dict[str, list[float]] = {k: [] for k in runs}
+        for fn in runs.values():
+            fn()  # warm-up
+        for _ in range(repeats):
+            for name, fn in runs.items():  # alternate, so noise hits both alike
+                s = time.perf_counter()
+                fn()
+                times[name].append(time.perf_counter() - s)
+        med = {k: statistics.median(v) for k, v in times.items()}
+        rows.append(
+            {
+                "kind": kind,
+                "batch": batch,
+                "actiondit_ms": med["ActionDiT"] * 1e3,
+                "irasim_ms": med["IRASim"] * 1e3,
+                "speedup": med["IRASim"] / med["ActionDiT"],
+            }
+        )
+    params = (sum(p.numel() for p in mine.parameters()), sum(p.numel() for p in theirs.parameters()))
+    for r in rows:
+        r["params"] = params
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--irasim", type=Path, required=True, help="a folder holding IRASim's models/irasim.py")
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--pause", type=int, nargs="*", default=[], help="PIDs to SIGSTOP while measuring")
+    ap.add_argument("--write", type=Path, help="write the section into this markdown file (BENCHMARKS.md)")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    with paused(args.pause):
+        rows = measure(args.irasim, args.repeats)
+    p_ours, p_theirs = rows[0]["params"]
+    lines = [
+        "## ActionDiT vs IRASim's model class (same config, side by side)",
+        "",
+        f"1 view, 4×16×16 latents, 16 frames, hidden 256, depth 8, 4 heads, patch 2, 7-d actions, fp32, "
+        f"{args.threads} threads; IRASim `models/irasim.py` at c72b6da, Frame-Ada (`extras=3`). Parameters: "
+        f"ActionDiT {p_ours / 1e6:.2f}M, IRASim {p_theirs / 1e6:.2f}M. Medians of {args.repeats} alternating runs.",
+        "",
+        "| pass | batch | ActionDiT (ms) | IRASim (ms) | ActionDiT speed ÷ IRASim's |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['kind']} | {r['batch']} | {r['actiondit_ms']:.0f} | {r['irasim_ms']:.0f} | {r['speedup']:.2f}× |"
+        )
+    body = "\n".join(lines)
+    print(body)
+    if args.write:
+        cmd = f"python -m benchmarks.dit_vs_irasim --irasim {args.irasim} --repeats {args.repeats}"
+        write_section(args.write, "dit-vs-irasim", body, cmd)
+
+
+if __name__ == "__main__":
+    main()
