@@ -290,7 +290,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
         max_wait_s=args.max_wait_ms / 1000,
         session_ttl_s=args.session_ttl,
     )
+    from storage.reconcile import StoreLock, reconcile
+
+    lock = StoreLock(args.store)  # one service per store, for the process's lifetime (the kernel drops it at exit)
     index = EpisodeIndex(Path(args.store) / "index.sqlite")
+    for r in reconcile(index):  # episodes a killed server left "running": made true to their files
+        print(f"reconciled episode {r['id']}: {r['status']} ({r.get('reason') or str(r.get('rounds')) + ' rounds'})")
     if args.create_key:
         key = index.create_key(args.create_key)
         if args.key_file:
@@ -307,6 +312,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     app = create_app(models, cfg, index=index, leaderboards=boards)
     print(f"serving {sorted(models)} on http://{args.host}:{args.port} (OpenAPI page: /docs)", flush=True)
     uvicorn.run(app, host=args.host, port=args.port, log_level="warning" if args.quiet else "info")
+    lock.release()
     return 0
 
 

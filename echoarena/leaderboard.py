@@ -275,14 +275,32 @@ def _pool_worker(args: tuple[dict, dict]) -> list[dict]:
 
 def _process_pool(units: list[dict], ctx: dict, workers: int) -> Iterator[list[dict]]:
     # Each worker loads each world model once and keeps it; torch gets 1 thread per worker so workers don't fight.
-    with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool:
+    with mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(os.getpid(),)) as pool:
         yield from pool.imap_unordered(_pool_worker, [(u, ctx) for u in units], chunksize=1)
 
 
-def _init_worker() -> None:
+def _init_worker(parent_pid: int) -> None:
+    """A worker dies with the job that started it: Linux sends it SIGKILL when its parent goes (however the parent
+    dies, kill -9 included), so an orphan never goes on writing episode files a rerun will write again."""
     import torch
 
     torch.set_num_threads(1)
+    die_with_parent(parent_pid)
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """``prctl(PR_SET_PDEATHSIG, SIGKILL)`` on Linux (elsewhere nothing); exits at once if the parent is gone."""
+    import signal
+    import sys
+
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent_pid:  # the parent died before the signal was armed
+        os._exit(1)
 
 
 def _ray(units: list[dict], ctx: dict, workers: int) -> Iterator[list[dict]]:
@@ -401,11 +419,22 @@ def run_leaderboard(
     cfg: LeaderboardConfig, out: str | Path, progress: bool = True, on_rows: Callable[[list[dict]], None] | None = None
 ) -> dict:
     """Run what is missing, then write the report; returns the results (also in ``OUT/results.json``)."""
-    from echoarena.report import write_report
-    from storage import EpisodeIndex
+    from storage.reconcile import StoreLock
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    # One job per run folder: a second `leaderboard --out` on a folder in use would race the first on its files.
+    lock = StoreLock(out, "leaderboard run folder")
+    try:
+        return _run_locked(cfg, out, progress, on_rows)
+    finally:
+        lock.release()
+
+
+def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows) -> dict:
+    from echoarena.report import write_report
+    from storage import EpisodeIndex
+
     cfg_path = out / "config.json"
     if cfg_path.is_file():
         _check_same_setting(json.loads(cfg_path.read_text()), cfg.to_dict(), out)

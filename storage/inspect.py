@@ -406,6 +406,29 @@ def _print(args: argparse.Namespace, data: dict[str, Any], text: str) -> None:
     print(json.dumps(data, indent=2, default=str) if args.json else text)
 
 
+def _update_index(src: Path, out: Path, content) -> str | None:
+    """If ``src`` is an episode of a service's store (``STORE/episodes/ID.mcap`` beside ``STORE/index.sqlite``) that
+    the index still calls running, point the index at the recovered file — unless a service holds the store."""
+    from storage.index import EpisodeIndex
+    from storage.reconcile import StoreInUseError, StoreLock, record_recovery
+
+    store = src.resolve().parent.parent
+    if src.resolve().parent.name != "episodes" or not (store / "index.sqlite").is_file():
+        return None
+    index = EpisodeIndex(store / "index.sqlite")
+    row = index.get(src.stem)
+    if row is None or not row.get("path") or Path(row["path"]).resolve() != src.resolve():
+        return None
+    if row["status"] != "running":
+        return f"index: episode {src.stem} is {row['status']} there; left as it is"
+    try:
+        with StoreLock(store):
+            record_recovery(index, src.stem, out.resolve(), content.rounds, content.steps)
+    except StoreInUseError as e:
+        return f"index not updated: {e} (the service reconciles it when it starts)"
+    return f"index: episode {src.stem} is now recovered, at {out.resolve()}"
+
+
 def _run_recover(args: argparse.Namespace) -> int:
     content = recover(args.path, args.recover)
     problems = verify(args.recover)
@@ -420,6 +443,10 @@ def _run_recover(args: argparse.Namespace) -> int:
     text = f"recovered {content.rounds} rounds, {content.steps} steps into {args.recover}"
     if content.dropped_messages:
         text += f" (dropped {content.dropped_messages} messages of a half-written round)"
+    if not problems:
+        data["index"] = _update_index(Path(args.path), Path(args.recover), content)
+        if data["index"]:
+            text += f"\n  {data['index']}"
     text += "".join(f"\n  problem: {p}" for p in problems)
     _print(args, data, text)
     return 1 if problems else 0

@@ -345,17 +345,28 @@ def test_a_server_killed_mid_episode_leaves_every_finished_round(tmp_path):
     port = _free_port()
     keyfile = tmp_path / "key"
     env = {**os.environ, "MUJOCO_GL": "egl"}
-    proc = start_service(tmp_path / "store", port, "t", keyfile)
+    store = tmp_path / "store"
+    proc = start_service(store, port, "t", keyfile)
     try:
         url = f"http://127.0.0.1:{port}"
         c = ArenaClient(url, keyfile.read_text().strip())
         s = c.create_session(task="pick_place_red", seed=2)
         c.step(s["session"], _chunk(15, 1))
         c.step(s["session"], _chunk(15, 2))
+        s2 = c.create_session(task="pick_place_red", seed=3)  # cut before its first round
+        # one service per store: a second one on the same store is refused while the first lives
+        second = subprocess.run(
+            [sys.executable, "-m", "echoarena", "serve", "--store", str(store), "--port", str(_free_port())],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert second.returncode != 0 and "in use" in second.stderr, second.stderr[-2000:]
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
-    path = tmp_path / "store" / "episodes" / f"{s['episode']}.mcap"
+    path = store / "episodes" / f"{s['episode']}.mcap"
     from storage import recover
 
     content = recover(path, tmp_path / "recovered.mcap")
@@ -367,3 +378,48 @@ def test_a_server_killed_mid_episode_leaves_every_finished_round(tmp_path):
         text=True,
     )
     assert out.returncode == 0, out.stdout + out.stderr
+
+    # the restarted service reconciles its index with the files: true counts, downloadable, the cut file kept
+    index = EpisodeIndex(store / "index.sqlite")
+    assert index.get(s["episode"])["status"] == "running"  # what the killed server left
+    port = _free_port()
+    proc = start_service(store, port, "t2", tmp_path / "key2")
+    try:
+        row = index.get(s["episode"])
+        assert (row["status"], row["steps"], row["rounds"]) == ("recovered", 30, 2), row
+        assert index.get(s2["episode"])["status"] == "failed"
+        c = ArenaClient(f"http://127.0.0.1:{port}", keyfile.read_text().strip())
+        c.download_mcap(s["episode"], tmp_path / "down.mcap")
+        got = read_episode(tmp_path / "down.mcap")
+        assert got.complete and len(got.commands) == 30
+        assert (store / "episodes" / f"{s['episode']}.mcap.cut").is_file()
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+
+
+def test_inspect_recover_updates_the_index_of_a_store_it_belongs_to(tmp_path):
+    """A cut file of a store, recovered by hand while no service runs: the index follows."""
+    from api.local import start_service
+
+    port = _free_port()
+    store = tmp_path / "store"
+    proc = start_service(store, port, "t", tmp_path / "key")
+    try:
+        c = ArenaClient(f"http://127.0.0.1:{port}", (tmp_path / "key").read_text().strip())
+        s = c.create_session(task="push_blue_target", seed=4)
+        c.step(s["session"], _chunk(15, 3))
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    cut = store / "episodes" / f"{s['episode']}.mcap"
+    out = subprocess.run(
+        [sys.executable, "-m", "echoarena", "inspect", str(cut), "--recover", str(tmp_path / "fixed.mcap")],
+        env={**os.environ, "MUJOCO_GL": "egl"},
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 0 and "now recovered" in out.stdout, out.stdout + out.stderr
+    row = EpisodeIndex(store / "index.sqlite").get(s["episode"])
+    assert row["status"] == "recovered" and row["steps"] == 15 and row["rounds"] == 1
+    assert Path(row["path"]) == (tmp_path / "fixed.mcap").resolve()

@@ -10,6 +10,7 @@ import shutil
 import socket
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -381,3 +382,69 @@ def test_model_digest_covers_what_defines_a_model_not_its_reports(tmp_path):
     meta["action_std"][0] *= 2
     (folder / "policy.json").write_text(json.dumps(meta))
     assert model_digest(folder) != before
+
+
+def _alive(pid: int) -> bool:
+    """Any thread of the process still running (a leader that exited shows Z while its other threads run on)."""
+    try:
+        states = [t.read_text().rsplit(")", 1)[1].split()[0] for t in Path(f"/proc/{pid}/task").glob("*/stat")]
+    except OSError:
+        return False
+    return any(st not in ("Z", "X") for st in states)
+
+
+def test_a_pool_worker_dies_with_its_killed_parent(tmp_path):
+    """What the leaderboard's pool workers arm at start (``die_with_parent``): kill -9 of the job takes them along,
+    so no orphan goes on writing episode files that a rerun writes again."""
+    import signal
+    import subprocess
+    import sys
+
+    pidfile = tmp_path / "worker.pid"
+    parent = (
+        "import multiprocessing as mp, os, time\n"
+        "def work(ppid, path):\n"
+        "    from echoarena.leaderboard import die_with_parent\n"
+        "    die_with_parent(ppid)\n"
+        "    open(path, 'w').write(str(os.getpid()))\n"
+        "    time.sleep(120)\n"
+        "if __name__ == '__main__':\n"
+        f"    p = mp.get_context('spawn').Process(target=work, args=(os.getpid(), {str(pidfile)!r}))\n"
+        "    p.start()\n"
+        "    time.sleep(120)\n"
+    )
+    script = tmp_path / "parent.py"
+    script.write_text(parent)
+    proc = subprocess.Popen([sys.executable, str(script)], cwd=Path(__file__).resolve().parents[1])
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not (pidfile.is_file() and pidfile.read_text()):
+            time.sleep(0.1)
+        worker = int(pidfile.read_text())
+        assert _alive(worker)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and _alive(worker):
+        time.sleep(0.1)
+    assert not _alive(worker), "the worker outlived its killed parent"
+
+
+def test_a_run_folder_in_use_is_refused_with_a_message(judge_dir, tmp_path):
+    import subprocess
+    import sys
+
+    from storage.reconcile import StoreLock
+
+    cfg = tmp_path / "lb.toml"
+    cfg.write_text('policies = ["servo-expert", "servo-slow"]\ntasks = ["push_blue_target"]\nworld_models = []\n')
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "echoarena", "leaderboard", "--config", str(cfg), "--out", str(out), "--quiet"]
+    with StoreLock(out, "leaderboard run folder"):  # as a live job holds it
+        busy = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert busy.returncode != 0 and "in use by pid" in busy.stderr and "choose another folder" in busy.stderr, (
+        busy.stderr[-2000:]
+    )
+    assert not (out / "config.json").exists()  # refused before it touched anything
+    StoreLock(out).release()  # and free again once the holder let go
