@@ -3,8 +3,8 @@
 A CPU (or GPU) does far more frames per second at batch 16 than at batch 1, but every policy client sends its chunk
 on its own. ``RoundBatcher`` is the meeting point: requests queue up, a single worker thread takes the first one,
 waits at most ``max_wait_s`` for others (up to ``max_batch``), and runs them through one ``WorldModel.step``. The
-wait is bounded, and skipped once every session that could join (``peers()``, the open sessions) is in the batch,
-so a lone client pays nothing for the chance of company.
+wait is bounded, and skipped once every session that could join (``peers()``: the open sessions that are stepping
+or stepped lately) is in the batch, so a lone client pays nothing for the chance of company.
 """
 
 from __future__ import annotations
@@ -50,6 +50,7 @@ class RoundBatcher:
         self.batch_sizes: Counter[int] = Counter()
         self.busy_s = 0.0
         self.queue_wait_s = 0.0
+        self.last_round_s = 0.0  # how long the latest forward took (the service's idea of "a round's time")
         self._thread = threading.Thread(target=self._run, name="round-batcher", daemon=True)
         self._thread.start()
 
@@ -101,7 +102,8 @@ class RoundBatcher:
                     j.future.set_exception(e)
                 continue
             finally:
-                self.busy_s += time.perf_counter() - t0
+                self.last_round_s = time.perf_counter() - t0
+                self.busy_s += self.last_round_s
             self.batch_sizes[len(batch)] += 1
             for j, r in zip(batch, results, strict=True):
                 j.future.set_result(r)

@@ -60,6 +60,10 @@ class ServiceConfig:
     max_sessions_per_key: int = 64
     max_batch: int = 16
     max_wait_s: float = 0.02
+    # A session counts as a batch peer (one whose next round the batcher waits for) only while it is stepping or
+    # has stepped within this many seconds — or three of the model's latest rounds, if those take longer — so a
+    # client that walked away without closing does not hold back everyone else's rounds until it expires.
+    peer_idle_s: float = 5.0
     image_format: str = "jpeg"  # how episode frames are stored in MCAP
 
 
@@ -239,7 +243,14 @@ def create_app(
 
     def _peers(model_id: str) -> int:
         # list() copies the dict in one step under the GIL: safe against the event loop adding sessions meanwhile
-        return sum(s.model_id == model_id for s in list(sessions.values())) + inflight[model_id]
+        now = time.monotonic()
+        window = max(cfg.peer_idle_s, 3 * batchers[model_id].last_round_s)
+        live = [
+            s
+            for s in list(sessions.values())
+            if s.model_id == model_id and (s.lock.locked() or now - s.last_used < window)
+        ]
+        return len(live) + inflight[model_id]
 
     batchers = {
         k: RoundBatcher(m, cfg.max_batch, cfg.max_wait_s, peers=lambda k=k: _peers(k)) for k, m in models.items()

@@ -423,3 +423,27 @@ def test_inspect_recover_updates_the_index_of_a_store_it_belongs_to(tmp_path):
     row = EpisodeIndex(store / "index.sqlite").get(s["episode"])
     assert row["status"] == "recovered" and row["steps"] == 15 and row["rounds"] == 1
     assert Path(row["path"]) == (tmp_path / "fixed.mcap").resolve()
+
+
+def test_an_abandoned_session_does_not_hold_back_other_sessions_rounds(wm, tmp_path):
+    """The batcher waits for open sessions to join a round; one that stopped stepping (its client walked away
+    without closing) stops counting once it has been idle for the peer window."""
+    index = EpisodeIndex(tmp_path / "index.sqlite")
+    cfg = ServiceConfig(store=str(tmp_path), max_wait_s=3.0, peer_idle_s=0.5, session_ttl_s=600)
+    app = create_app({"m": wm}, cfg, index=index)
+    srv = _Server(app)
+    try:
+        c = ArenaClient(srv.url, index.create_key("k"))
+        gone = c.create_session(task="pick_place_red", seed=1)  # never steps
+        live = c.create_session(task="pick_place_red", seed=2)
+        batcher = app.state.batchers["m"]
+        c.step(live["session"], _chunk(15))  # one round, to know a round's time
+        time.sleep(3 * batcher.last_round_s + 0.5)  # the peer window: three rounds' time, at least 0.5 s
+        waited0 = batcher.queue_wait_s
+        c.step(live["session"], _chunk(15, 1))
+        c.step(live["session"], _chunk(15, 2))
+        assert batcher.queue_wait_s - waited0 < 1.0, "the live session's rounds waited for the abandoned one"
+        c.close_session(live["session"])
+        c.close_session(gone["session"])
+    finally:
+        srv.stop()
