@@ -146,10 +146,26 @@ Frames = Annotated[
 
 
 def _to_grid(value: Any, what: str) -> np.ndarray:
+    if isinstance(value, list | tuple):
+        rows = [r for r in value if isinstance(r, list | tuple)]
+        if rows and len(rows) == len(value) and len({len(r) for r in rows}) > 1:
+            lens = [len(r) for r in rows]
+            k = next(i for i, n in enumerate(lens) if n != lens[0])
+            raise ValueError(
+                f"{what} rows have different lengths (row 0 has {lens[0]}, row {k} has {lens[k]}); "
+                "every row holds one number per joint"
+            )
+        flat = [(i, j, x) for i, r in enumerate(rows) for j, x in enumerate(r)] if rows else []
+        flat += [(i, None, x) for i, x in enumerate(value) if not isinstance(x, list | tuple)]
+        for i, j, x in flat:
+            if x is None or isinstance(x, bool) or not isinstance(x, int | float):
+                at = f"[{i}]" if j is None else f"[{i}][{j}]"
+                got = "null" if x is None else type(x).__name__
+                raise ValueError(f"{what}{at} is {got}; send numbers")
     try:
         a = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f"{what} must be numbers") from None
+        raise ValueError(f"{what} must be numbers (a list of rows of numbers, or a numeric array)") from None
     if not np.isfinite(a).all():
         bad = np.argwhere(~np.isfinite(a))[0].tolist()
         raise ValueError(f"{what} contains NaN or inf (first at index {bad}); send finite numbers")
@@ -178,8 +194,10 @@ Actions = Annotated[
     WithJsonSchema(
         {
             "type": "array",
-            "items": {"type": "array", "items": {"type": "number"}},
-            "description": "a joint chunk [H, dof] (absolute joint targets; gripper last, 1 = open)",
+            "minItems": 1,
+            "items": {"type": "array", "minItems": 1, "items": {"type": "number"}},
+            "description": "a joint chunk [H, dof], H ≥ 1 rows of the model's dof numbers each (absolute joint "
+            "targets; gripper last, 1 = open)",
         }
     ),
 ]
@@ -229,7 +247,14 @@ class RolloutResponse(BaseModel):
 
 
 class SessionCreate(_Strict):
-    """A closed-loop episode: start from a twin task's scene, or from an observation the client uploads."""
+    """A closed-loop episode: start from a twin task's scene, or from an observation the client uploads — one of
+    ``task`` and ``frames``, not both."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        arbitrary_types_allowed=True,
+        json_schema_extra={"oneOf": [{"required": ["task"]}, {"required": ["frames"]}]},
+    )
 
     task: str | None = Field(None, description="a twin task (GET /v1/models lists them); the scene comes from seed")
     seed: int = Field(0, ge=0, le=2**31 - 1, description="scene seed (twin task) and noise seed")

@@ -31,7 +31,7 @@ import numpy as np
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
-from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, Response
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, PlainTextResponse, Response
 from pydantic import BaseModel, ValidationError
 from pydantic.json_schema import models_json_schema
 from starlette.concurrency import run_in_threadpool
@@ -210,11 +210,19 @@ def _body_doc(model: type[BaseModel]) -> dict:
 
 
 _ERRORS = {
+    400: {"model": S.ErrorBody, "description": "the body is not valid JSON or msgpack-numpy (the reason says where)"},
     401: {"model": S.ErrorBody, "description": "missing or unknown API key"},
     404: {"model": S.ErrorBody, "description": "unknown session, episode or model"},
+    410: {"model": S.ErrorBody, "description": "the session expired (idle too long); start a new one"},
     413: {"model": S.ErrorBody, "description": "body too large"},
+    415: {"model": S.ErrorBody, "description": "Content-Type is neither application/json nor application/msgpack"},
     422: {"model": S.ErrorBody, "description": "a field is invalid; the body names it"},
+    429: {"model": S.ErrorBody, "description": "this key holds too many open sessions; close some"},
 }
+# Routes anyone may read: liveness, the API's own documentation, and the leaderboards an operator published with
+# `serve --leaderboard` (their HTML shells and reports; the episodes and labels behind them need a key).
+PUBLIC_PATHS = ("/healthz", "/docs", "/docs/oauth2-redirect", "/redoc", "/openapi.json")
+PUBLIC_PREFIXES = ("/leaderboards",)
 
 
 def create_app(
@@ -398,6 +406,8 @@ def create_app(
     # -- errors -------------------------------------------------------------------------------------------------
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, e: ApiError):
+        if request.url.path.startswith(PUBLIC_PREFIXES):  # a page: answer as a page
+            return HTMLResponse(_error_page(e.status, e.reason), status_code=e.status)
         return JSONResponse({"error": {"field": e.field, "reason": e.reason}}, status_code=e.status)
 
     @app.exception_handler(RequestValidationError)
@@ -416,7 +426,12 @@ def create_app(
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, e: StarletteHTTPException):
-        return JSONResponse({"error": {"field": None, "reason": str(e.detail)}}, status_code=e.status_code)
+        headers = getattr(e, "headers", None)  # e.g. a 405's Allow
+        if request.url.path.startswith(PUBLIC_PREFIXES):
+            return HTMLResponse(_error_page(e.status_code, str(e.detail)), status_code=e.status_code, headers=headers)
+        return JSONResponse(
+            {"error": {"field": None, "reason": str(e.detail)}}, status_code=e.status_code, headers=headers
+        )
 
     @app.middleware("http")
     async def _count(request: Request, call_next):
@@ -741,6 +756,19 @@ def create_app(
         bodies = [S.RolloutRequest, S.SessionCreate, S.StepRequest, S.CloseRequest]
         _, defs = models_json_schema([(m, "validation") for m in bodies], ref_template="#/components/schemas/{model}")
         schema.setdefault("components", {}).setdefault("schemas", {}).update(defs.get("$defs", {}))
+        # Every route needs a key (either header) but the public ones, which say so with an empty requirement.
+        schema["components"]["securitySchemes"] = {
+            "ApiKeyHeader": {"type": "apiKey", "in": "header", "name": "X-API-Key"},
+            "Bearer": {"type": "http", "scheme": "bearer", "description": "Authorization: Bearer <key>"},
+        }
+        schema["security"] = [{"ApiKeyHeader": []}, {"Bearer": []}]
+        for path, ops in schema.get("paths", {}).items():
+            public = path in PUBLIC_PATHS or path.startswith(PUBLIC_PREFIXES)
+            for op in ops.values():
+                if public:
+                    op["security"] = []
+                    for code in ("400", "401", "410", "413", "415", "429"):
+                        op.get("responses", {}).pop(code, None)
         app.openapi_schema = schema
         return schema
 
@@ -751,6 +779,15 @@ def create_app(
     app.openapi = openapi
     app.add_middleware(_BodyLimit, limit=cfg.max_body_bytes)
     return app
+
+
+def _error_page(status: int, reason: str) -> str:
+    import html
+
+    return (
+        f"<!doctype html><meta charset='utf-8'><title>{status}</title>"
+        f"<h1>{status}</h1><p>{html.escape(reason)}</p><p><a href='/leaderboards'>leaderboards</a></p>"
+    )
 
 
 def _timings(res) -> dict[str, float]:

@@ -15,6 +15,7 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -198,7 +199,8 @@ def test_malformed_requests_are_4xx_naming_the_field(service):
         ("/v1/sessions/{sid}/step", {"actions": [ok[0]] * 61}, 422, "body.actions"),  # oversized chunk
         ("/v1/sessions/{sid}/step", {"actions": []}, 422, "body.actions"),
         ("/v1/sessions/{sid}/step", {"actions": "fast"}, 422, "body.actions"),
-        ("/v1/sessions/{sid}/step", {"actions": [[0.1, 0.2], [0.3]]}, 422, "body.actions"),
+        ("/v1/sessions/{sid}/step", {"actions": [[0.1, 0.2], [0.3]]}, 422, "body.actions", "different lengths"),
+        ("/v1/sessions/{sid}/step", {"actions": [[None] * 8] * 15}, 422, "body.actions", "[0][0] is null"),
         ("/v1/sessions/{sid}/step", {"actions": ok, "colour": 1}, 422, "body.colour"),
         ("/v1/sessions/{sid}/step", {}, 422, "body.actions"),
         ("/v1/sessions/s_nope/step", {"actions": ok}, 404, "path.session"),
@@ -212,11 +214,11 @@ def test_malformed_requests_are_4xx_naming_the_field(service):
         ("/v1/rollout", {"frames": {"side": img, "wrist": img}, "actions": ok, "steps": 0}, 422, "body.steps"),
         ("/v1/rollout", {"frames": {"side": img, "wrist": img}, "actions": ok, "joints": [1.0]}, 422, "body.joints"),
     ]
-    for path, body, status, field in cases:
+    for path, body, status, field, *says in cases:
         code, reply = _raw(service.url, path.format(sid=sid), json.dumps(body).encode(), key)
         assert code == status, (path, body if len(str(body)) < 200 else field, reply)
         assert reply["error"]["field"].startswith(field), (field, reply)
-        assert reply["error"]["reason"]
+        assert reply["error"]["reason"] and all(w in reply["error"]["reason"] for w in says), reply
     # transport-level mistakes
     assert _raw(service.url, f"/v1/sessions/{sid}/step", b"{not json", key)[0] == 400
     assert _raw(service.url, f"/v1/sessions/{sid}/step", b"\xc1\xc1", key, "application/msgpack")[0] == 400
@@ -319,6 +321,23 @@ def test_openapi_documents_every_body(service):
     assert set(step["requestBody"]["content"]) == {"application/json", "application/msgpack"}
     with urllib.request.urlopen(service.url + "/docs") as r:
         assert b"swagger" in r.read().lower()
+    # what the schema promises: keys, the error replies, the chunk's shape, task xor frames
+    assert set(spec["components"]["securitySchemes"]) == {"ApiKeyHeader", "Bearer"} and spec["security"]
+    assert spec["paths"]["/healthz"]["get"]["security"] == []
+    assert "security" not in step  # the global requirement: a key
+    assert {"400", "401", "404", "410", "413", "415", "422", "429"} <= set(step["responses"])
+    actions = spec["components"]["schemas"]["StepRequest"]["properties"]["actions"]
+    assert actions["minItems"] == 1 and actions["items"]["minItems"] == 1
+    assert spec["components"]["schemas"]["SessionCreate"]["oneOf"] == [{"required": ["task"]}, {"required": ["frames"]}]
+    # a wrong method names the allowed ones; a page answers a missing board as a page
+    req = urllib.request.Request(service.url + "/v1/rollout", method="GET", headers={"X-API-Key": service.keys["bob"]})
+    with pytest.raises(urllib.error.HTTPError) as e:
+        urllib.request.urlopen(req)
+    assert e.value.code == 405 and "POST" in e.value.headers["Allow"]
+    with pytest.raises(urllib.error.HTTPError) as e:
+        urllib.request.urlopen(service.url + "/leaderboards/nope")
+    assert e.value.code == 404 and e.value.headers["Content-Type"].startswith("text/html")
+    assert b"unknown leaderboard" in e.value.read()
 
 
 def test_idle_sessions_expire(wm, tmp_path):
