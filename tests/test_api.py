@@ -466,3 +466,36 @@ def test_an_abandoned_session_does_not_hold_back_other_sessions_rounds(wm, tmp_p
         c.close_session(gone["session"])
     finally:
         srv.stop()
+
+
+def test_schema_fuzz_finds_no_5xx_and_replies_conform(service):
+    """Property-based requests generated from /openapi.json (schemathesis, bounded): no 5xx, and every reply
+    matches what the schema documents for its status."""
+    import schemathesis
+    from hypothesis import HealthCheck, given, settings
+
+    ch = schemathesis.checks
+    schema = schemathesis.openapi.from_url(service.url + "/openapi.json")
+    headers = {"X-API-Key": service.keys["alice"]}
+    checked = 0
+
+    def fuzz(op) -> None:
+        @settings(max_examples=12, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+        @given(case=op.as_strategy())
+        def run(case):
+            resp = case.call(headers=headers, timeout=120)
+            assert resp.status_code < 500, (op.method, op.path, resp.status_code, resp.text[:500])
+            checks = [ch.not_a_server_error, ch.status_code_conformance, ch.response_schema_conformance]
+            case.validate_response(resp, checks=checks)
+            if resp.status_code >= 400:
+                assert resp.json()["error"]["reason"], resp.text[:500]
+
+        run()
+
+    for result in schema.get_all_operations():
+        op = result.ok()
+        if op.path.endswith("/mcap") or op.path == "/metrics" or op.path.startswith("/leaderboards"):
+            continue  # binary, plain-text and HTML replies; their errors are covered above
+        fuzz(op)
+        checked += 1
+    assert checked >= 8
