@@ -114,3 +114,19 @@ def test_bad_input_is_refused_clearly():
     with pytest.raises(ValueError, match="panda_joint4"):
         env.step(np.r_[HOME_Q[:3], 0.5, HOME_Q[4:], 1.0])
     assert env.t == 0  # refused actions did not advance the episode
+
+
+def test_the_side_view_frames_the_task_objects_large_enough_to_keep():
+    """The re-framed twin's claim, checked: every task object spans ≥ 12 px in the side view at the default
+    resolution, and the wrist view sees the object the tool approaches (``echoarena twin tasks --sizes``)."""
+    from echoarena.twin.object_sizes import measure_object_sizes, object_span
+
+    assert object_span(np.zeros((4, 4), bool)) == (0, False)
+    m = np.zeros((10, 10), bool)
+    m[0:3, 2:9] = True
+    assert object_span(m) == (3, True)
+    sizes = measure_object_sizes(list(TASKS), [0, 1])
+    cams = {(o.task, o.camera) for o in sizes}
+    assert cams == {(t, c) for t in TASKS for c in ("side", "wrist")}
+    for o in sizes:
+        assert o.min >= 12, o.to_dict()
