@@ -472,8 +472,12 @@ def write_card(judge_dir: str | Path, evaluation: dict, command: str) -> Path:
             said = re.search(rf"`{re.escape(root)}` \(`echoarena twin generate [^`]*`[^)]*\)", old_card)
             return said.group(0) if said else f"`{root}`"
         k = keys[0]
+        from echoarena.twin.generate import GenerateConfig
+
+        size = k.get("image_size")
+        flag = "" if size is None or tuple(size) == GenerateConfig.image_size else f" --image-size {size[0]}x{size[1]}"
         return (
-            f"`{root}` (`echoarena twin generate --task all --episodes {k['episodes']} --seed {k['seed']}`, "
+            f"`{root}` (`echoarena twin generate --task all --episodes {k['episodes']} --seed {k['seed']}{flag}`, "
             f"{len(keys)} tasks, success ratio {k['success_ratio']})"
         )
 

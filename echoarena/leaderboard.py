@@ -198,7 +198,13 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
     t0 = time.perf_counter()
     specs = [EpisodeSpec(task, seed, policy) for policy, task, seed in unit["specs"]]
     twin = unit["env"] == "twin"
-    env = TwinEnvironment() if twin else _world_env(unit["wm"], ctx["steps"], ctx["sampler"], ctx.get("compile", False))
+    if twin:
+        from echoarena.twin.env import TwinConfig
+
+        size = ctx.get("twin_image_size")
+        env = TwinEnvironment(TwinConfig(image_size=tuple(size)) if size else None)
+    else:
+        env = _world_env(unit["wm"], ctx["steps"], ctx["sampler"], ctx.get("compile", False))
     recorder = (
         EpisodeRecorder(
             Path(ctx["out"]) / "mcap",
@@ -378,6 +384,19 @@ def _model_ids(cfg: LeaderboardConfig) -> dict[str, str]:
     return ids
 
 
+def twin_image_size(cfg: LeaderboardConfig) -> list[int] | None:
+    """The image size the ground-truth twin renders at: that of the run's world models, where the local ones agree
+    (so a policy sees the same resolution in the twin and in each arena), else the twin's default."""
+    from echoarena.wm.world_model import model_folder
+
+    sizes = set()
+    for w in cfg.world_models:
+        meta = model_folder(w.path) / "echoarena.json" if not w.url else None
+        if meta is not None and meta.is_file():
+            sizes.add(tuple(json.loads(meta.read_text())["image_size"]))
+    return list(sizes.pop()) if len(sizes) == 1 else None
+
+
 def _check_same_models(out: Path, ids: dict[str, str]) -> dict[str, str]:
     """A finished episode is never run again, so its row must still mean what it says: refuse to resume when a
     world model, the judge or a learned policy now has other weights under the same name (a retrained checkpoint
@@ -452,6 +471,7 @@ def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows) -> d
         "mcap": cfg.mcap,
         "frame_every": cfg.frame_every,
         "compile": cfg.compile,
+        "twin_image_size": twin_image_size(cfg),
     }
     index = EpisodeIndex(out / "index.sqlite")
     total = sum(len(u["specs"]) for u in units)
