@@ -124,16 +124,19 @@ def test_images_are_refused_from_their_header_before_they_are_decoded(server):
     b64 = base64.b64encode(bomb).decode()
     good = base64.b64encode(_png(h, w)).decode()
     peak0 = _server_rss_mb(server)
-    t0 = time.perf_counter()
+    took = []
     for _ in range(5):
+        t0 = time.perf_counter()
         status, reply = _post(
             server,
             "/v1/sessions",
             json.dumps({"frames": {"side": {"data": b64}, "wrist": {"data": good}}}).encode(),
         )
+        took.append(time.perf_counter() - t0)
         assert status == 422 and reply["error"]["field"].startswith("body.frames.side"), reply
         assert "8000×8000" in reply["error"]["reason"] and f"{h}×{w}" in reply["error"]["reason"], reply
-    assert time.perf_counter() - t0 < 5 * 1.0 + 5, "each refusal should not take a decode's time"
+    # decoding one such picture takes 1–2 s and 192 MB here; reading its header takes milliseconds
+    assert sorted(took)[2] < 0.4, f"a refusal took {sorted(took)[2]:.2f} s (median): the picture was decoded"
     assert _server_rss_mb(server) - peak0 < 100, "an 8000×8000 picture was decoded"
     # the same size in a msgpack array is refused on its shape alone
     arr = np.zeros((h + 1, w, 3), np.uint8)
