@@ -49,10 +49,6 @@ MAX_IMAGE_PIXELS = 2048 * 2048  # one decoded image, whatever the model
 MAX_REQUEST_PIXELS = 16 * 2**20  # all images of one request together (≈ 48 MiB of RGB)
 
 
-def _context(info: ValidationInfo | None) -> dict:
-    return (info.context or {}) if info is not None else {}
-
-
 def _check_size(h: int, w: int, ctx: dict) -> None:
     """Refuse an image of the wrong size or one over the pixel budgets — from its header, before decoding it."""
     want = ctx.get("image_size")
@@ -67,9 +63,11 @@ def _check_size(h: int, w: int, ctx: dict) -> None:
             raise ValueError(f"the request's images hold more than {MAX_REQUEST_PIXELS} pixels in all; send fewer")
 
 
-def _decode_image(value: Any, info: ValidationInfo | None) -> np.ndarray:
-    """JSON ``ImagePayload`` (or a bare base64 string) or a msgpack uint8 array → uint8 [H, W, 3]."""
-    ctx = _context(info)
+def decode_image(value: Any, ctx: dict | None = None) -> np.ndarray:
+    """One image from the wire — a JSON ``ImagePayload`` (or a bare base64 string) or a msgpack uint8 array — as
+    uint8 [H, W, 3], its size checked from the header before it is decoded. ``ctx``: ``image_size`` (the size it
+    must have) and ``pixel_budget`` (a one-item list every image of a request draws from), both optional."""
+    ctx = ctx or {}
     if isinstance(value, np.ndarray):
         if value.dtype != np.uint8 or value.ndim != 3 or value.shape[2] != 3:
             raise ValueError(f"an image array must be uint8 [H, W, 3], got {value.dtype} {list(value.shape)}")
@@ -102,13 +100,8 @@ def _decode_image(value: Any, info: ValidationInfo | None) -> np.ndarray:
     return arr
 
 
-def decode_image(value: Any, image_size: tuple[int, int] | None = None) -> np.ndarray:
-    """One image from the wire (``ImagePayload`` dict, base64 string or uint8 array), checked before decoding."""
-
-    class _Info:  # the two things the validator reads from pydantic's ValidationInfo
-        context = {"image_size": image_size}
-
-    return _decode_image(value, _Info())  # type: ignore[arg-type]
+def _validate_image(value: Any, info: ValidationInfo) -> np.ndarray:
+    return decode_image(value, info.context)
 
 
 def encode_image(img: np.ndarray, fmt: str = "png", quality: int = 90) -> dict:
@@ -124,18 +117,18 @@ _IMAGE_SCHEMA.pop("title", None)
 
 Image = Annotated[
     Any,
-    BeforeValidator(_decode_image),
+    BeforeValidator(_validate_image),
     WithJsonSchema({**_IMAGE_SCHEMA, "description": "an image: PNG/JPEG base64 in JSON, uint8 [H, W, 3] in msgpack"}),
 ]
 
 
-def _decode_frames(value: Any, info: ValidationInfo | None) -> list[np.ndarray]:
+def _decode_frames(value: Any, info: ValidationInfo) -> list[np.ndarray]:
     """A view's frames: a list of images, or (msgpack) one uint8 array [T, H, W, 3]."""
     if isinstance(value, np.ndarray) and value.ndim == 4:
-        return [_decode_image(v, info) for v in value]
+        return [decode_image(v, info.context) for v in value]
     if not isinstance(value, list | tuple):
         raise ValueError("a view's frames are a list of images (or a uint8 array [T, H, W, 3] in msgpack)")
-    return [_decode_image(v, info) for v in value]
+    return [decode_image(v, info.context) for v in value]
 
 
 Frames = Annotated[

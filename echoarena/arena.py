@@ -42,6 +42,7 @@ __all__ = [
     "TwinEnvironment",
     "WorldModelEnvironment",
     "run_episodes",
+    "resize_frame",
 ]
 
 
@@ -182,7 +183,8 @@ class WorldModelEnvironment:
         self._states = []
 
 
-def _resize(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+def resize_frame(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """uint8 [H, W, 3] at ``size`` (height, width), bilinear; the frame itself when it has that size already."""
     if img.shape[:2] == tuple(size):
         return img
     from PIL import Image
@@ -198,7 +200,7 @@ def _observation(policy: Policy, rec: EpisodeRecord, joints: np.ndarray) -> Poli
         if view in rec.frames:
             hist = rec.frames[view][-spec.frames :]  # always rendered (see _render_mask)
             hist = [hist[0]] * (spec.frames - len(hist)) + hist  # repeat the first frame until history exists
-            frames[view] = np.stack([_resize(f, (H, W)) for f in hist])
+            frames[view] = np.stack([resize_frame(f, (H, W)) for f in hist])
             mask[view] = True
         else:  # VITA: a view the embodiment lacks is zero-padded and masked
             frames[view] = np.zeros((spec.frames, H, W, 3), np.uint8)

@@ -347,6 +347,7 @@ def _episode_strips(rows: list[dict], run: Path, envs: list[str], image: Path) -
     (what Foxglove shows) to ``image`` (a JPEG); returns the section that names its rows."""
     from PIL import Image
 
+    from echoarena.arena import resize_frame
     from storage.recover import decode_image, read_episode
 
     by = {(r["env"], r["policy"], r["task"], r["seed"]): r for r in rows if r.get("mcap")}
@@ -380,7 +381,7 @@ def _episode_strips(rows: list[dict], run: Path, envs: list[str], image: Path) -
             take = np.linspace(0, len(frames) - 1, STRIP_FRAMES).round().astype(int)
             shots = [decode_image(c.initial_frames["side"])] + [decode_image(frames[i]) for i in take]
             size = strips[0].shape[0] if strips else shots[0].shape[0]  # one row height per block (the twin's)
-            strips.append(np.concatenate([_fit(im, size) for im in shots], 1))
+            strips.append(np.concatenate([resize_frame(im, (size, size)) for im in shots], 1))
         else:
             blocks.append(np.concatenate(strips, 0))
             names.append(f"{task} (`{pick[0]}`, seed {pick[1]})")
@@ -402,15 +403,6 @@ def _episode_strips(rows: list[dict], run: Path, envs: list[str], image: Path) -
         "frames of the episode. Each block shows the policy with the highest twin success rate on that task, on "
         "the first scene seed every env ran.",
     ]
-
-
-def _fit(img: np.ndarray, size: int) -> np.ndarray:
-    """A square frame at ``size`` px (an arena may generate at another resolution than the twin renders)."""
-    if img.shape[0] == size and img.shape[1] == size:
-        return img
-    from PIL import Image
-
-    return np.asarray(Image.fromarray(img).resize((size, size), Image.BILINEAR))
 
 
 def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:

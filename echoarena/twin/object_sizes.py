@@ -60,13 +60,12 @@ def measure_object_sizes(
     tasks: list[str], seeds: list[int], image_size: tuple[int, int] | None = None
 ) -> list[ObjectSize]:
     """Spans of every task object (the distractor left out) in the side view at the start of each seed's scene,
-    and of each source in the wrist view at the expert's hover above it."""
-    import mujoco  # noqa: I001
-
-    from echoarena.twin.env import TwinConfig, TwinEnv  # first: it picks the offscreen GL backend
+    and of each source in the wrist view as the expert's tool comes within ``APPROACH_M`` of it."""
+    from echoarena.twin.env import TwinConfig, TwinEnv  # before mujoco: it picks the offscreen GL backend
     from echoarena.twin.experts import ScriptedExpert, Skill
 
     cfg = TwinConfig() if image_size is None else TwinConfig(image_size=tuple(image_size))
+    import mujoco
     out: list[ObjectSize] = []
     for task in tasks:
         with TwinEnv(task, cfg) as env:

@@ -32,9 +32,9 @@ def twin_vae(
     """The small twin VAE: one resolution level per factor of 2 of ``downsample`` (plus the full-resolution one),
     ``width`` channels at full resolution doubling per level. The defaults (≈0.7M parameters, 8×, 4 channels) are
     the first shipped codec's; ``TwinVAEConfig`` holds the current recipe."""
-    levels = int(math.log2(downsample)) + 1
-    if 2 ** (levels - 1) != downsample or not 2 <= downsample <= 16:
+    if downsample not in (2, 4, 8, 16):
         raise ValueError(f"downsample {downsample}: choose 2, 4, 8 or 16")
+    levels = int(math.log2(downsample)) + 1
     return AutoencoderKL(
         in_channels=3,
         out_channels=3,
