@@ -111,7 +111,7 @@ def _measure(args) -> str:
     compiled = torch.compile(dit, dynamic=False)
     for B in (1, 4, 16):
         x = torch.randn(B, cfg.num_frames, cfg.num_views, cfg.in_channels, cfg.latent_height, cfg.latent_width)
-        a, t = torch.randn(B, cfg.num_frames - 1, cfg.action_dim), torch.full((B,), 500)
+        a, t = torch.randn(B, cfg.num_frames - cfg.get("context_frames", 1), cfg.action_dim), torch.full((B,), 500)
         with torch.inference_mode():
             err = (compiled(x, t, a) - dit(x, t, a)).abs().max().item()
         if err > 1e-3:

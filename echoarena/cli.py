@@ -117,6 +117,11 @@ def cmd_data_info(args: argparse.Namespace) -> int:
 def cmd_train_vae(args: argparse.Namespace) -> int:
     from echoarena.wm.vae import TwinVAEConfig, train_vae
 
+    shape = [k for k in ("downsample", "latent_channels", "width", "layers_per_block") if getattr(args, k) is not None]
+    if args.init and shape:
+        raise ValueError(f"--{shape[0].replace('_', '-')}: the --init VAE fixes the codec's shape; drop one of the two")
+    if args.decoder_only and not args.init:
+        raise ValueError("--decoder-only: needs --init (the VAE whose encoder stays as it is)")
     cfg = TwinVAEConfig(
         steps=args.steps,
         batch_size=args.batch_size,
@@ -124,6 +129,9 @@ def cmd_train_vae(args: argparse.Namespace) -> int:
         seed=args.seed,
         max_minutes=args.max_minutes,
         object_weight=args.object_weight,
+        init=args.init,
+        decoder_only=args.decoder_only,
+        latent_noise=args.latent_noise,
         **{
             k: getattr(args, k)
             for k in ("downsample", "latent_channels", "width", "layers_per_block")
@@ -166,6 +174,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         cond_noise=args.cond_noise,
         anchor=args.anchor,
         pushforward=args.pushforward,
+        prediction_type=args.prediction_type,
+        residual=args.residual,
+        context_frames=args.context_frames,
         ckpt_every=args.ckpt_every,
         val_every=args.ckpt_every,
         cache=args.cache,
@@ -504,6 +515,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--latent-channels", type=int, help="latent channels (TwinVAEConfig)")
     s.add_argument("--width", type=int, help="codec channels at full resolution, doubling per level (TwinVAEConfig)")
     s.add_argument("--layers-per-block", type=int, help="resnet layers per resolution level (TwinVAEConfig)")
+    s.add_argument("--init", help="continue from this diffusers VAE folder (its shape replaces the shape flags)")
+    s.add_argument(
+        "--decoder-only", action="store_true", help="train only the decoder: the latents stay valid for a world model"
+    )
+    s.add_argument(
+        "--latent-noise",
+        type=float,
+        default=0.0,
+        help="largest std of noise added to the scaled latents before decoding (robust decoder; default 0)",
+    )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_train_vae)
 
@@ -572,6 +593,23 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         help="train on conditioning frames the model generated itself over up to K closed-loop rounds (0–4; "
         "default: the preset's, 0 = the true frame)",
+    )
+    s.add_argument(
+        "--prediction-type",
+        choices=["epsilon", "v_prediction", "sample"],
+        help="what the DiT predicts: the noise (IRASim), the velocity, or the clean frames (sample: x-prediction, "
+        "JiT); default: the preset's",
+    )
+    s.add_argument(
+        "--residual",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="diffuse each frame's difference from the last conditioning latent (default: the preset's)",
+    )
+    s.add_argument(
+        "--context-frames",
+        type=int,
+        help="clean frames that condition a round: the last K frames (1–4; IRASim 1, DIAMOND 4; default: the preset's)",
     )
     s.add_argument("--ckpt-every", type=int, default=200, help="checkpoint and validate every N steps (default 200)")
     s.add_argument("--max-minutes", type=float, help="stop cleanly after this many minutes (resume later)")

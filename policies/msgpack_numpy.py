@@ -36,9 +36,7 @@ class WireFormatError(ValueError):
 
 def _pack_array(obj):
     if isinstance(obj, np.ndarray | np.generic) and obj.dtype.kind not in ALLOWED_KINDS:
-        raise ValueError(
-            f"unsupported dtype {obj.dtype} for msgpack-numpy: only bool, integer and float arrays travel"
-        )
+        raise ValueError(f"unsupported dtype {obj.dtype} for msgpack-numpy: only bool, integer and float arrays travel")
     if isinstance(obj, np.ndarray):
         return {
             b"__ndarray__": True,
@@ -80,9 +78,7 @@ def _unpack_array(obj):
             raise WireFormatError("array data must be raw bytes (msgpack bin)")
         want = math.prod(shape) * dt.itemsize
         if len(data) != want:
-            raise WireFormatError(
-                f"array data is {len(data)} bytes; shape {list(shape)} of {dt.str} needs {want}"
-            )
+            raise WireFormatError(f"array data is {len(data)} bytes; shape {list(shape)} of {dt.str} needs {want}")
         return np.frombuffer(data, dtype=dt).reshape(shape)
     if b"__npgeneric__" in obj:
         dt, data = _dtype(obj.get(b"dtype")), obj.get(b"data")

@@ -95,9 +95,7 @@ def reconcile(index: EpisodeIndex) -> list[dict[str, Any]]:
             done.append({"id": row["id"], "status": "failed", "reason": str(e)})
             continue
         if content.complete:  # closed cleanly, only the index write was lost
-            index.update_episode(
-                row["id"], status="finished", steps=len(content.commands), rounds=content.rounds
-            )
+            index.update_episode(row["id"], status="finished", steps=len(content.commands), rounds=content.rounds)
             done.append({"id": row["id"], "status": "finished", "rounds": content.rounds})
             continue
         if content.rounds == 0:

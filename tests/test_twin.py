@@ -130,3 +130,41 @@ def test_the_side_view_frames_the_task_objects_large_enough_to_keep():
     assert cams == {(t, c) for t in TASKS for c in ("side", "wrist")}
     for o in sizes:
         assert o.min >= 12, o.to_dict()
+
+
+def test_side_camera_calibration_projects_objects_onto_their_pixels(tmp_path):
+    """The calibrated side camera (end-effector maps use it) puts each object's centre within 1.5 px of the centre
+    of its pixels in MuJoCo's own segmentation render, and reads back the twin's calibration for twin data."""
+    import mujoco
+
+    from echoarena.twin.calibration import dataset_calibration, project, twin_calibration
+    from echoarena.twin.env import TwinConfig, TwinEnv
+
+    cal = twin_calibration((128, 128))
+    assert list(cal) == ["side"]
+    with TwinEnv("pick_place_red", TwinConfig()) as env:
+        seg = mujoco.Renderer(env.model, 128, 128)
+        seg.enable_segmentation_rendering()
+        for seed in (0, 1):
+            env.reset(seed)
+            seg.update_scene(env.data, camera="side")
+            ids = seg.render()
+            for name in ("red_cube", "distractor"):
+                gid = env.model.geom(f"{name}_geom").id
+                ys, xs = np.nonzero((ids[..., 0] == gid) & (ids[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)))
+                uv, front = project(cal["side"], np.asarray(env.object_pose(name)[0])[None])
+                u, v = uv[0]
+                assert front[0] and abs(u - (xs.mean() + 0.5)) < 1.5 and abs(v - (ys.mean() + 0.5)) < 1.5
+        seg.close()
+    import json
+
+    (tmp_path / "meta").mkdir()
+    assert dataset_calibration(tmp_path, (128, 128)) == {}  # not the twin's, no calibration file: none
+    (tmp_path / "meta" / "echoarena_generation.json").write_text("{}")
+    assert dataset_calibration(tmp_path, (128, 128)) == cal
+    own = {"corner": {"K": np.eye(3).tolist(), "T_cam_base": np.eye(4).tolist()}}
+    (tmp_path / "meta" / "camera_calibration.json").write_text(json.dumps(own))
+    assert dataset_calibration(tmp_path, (128, 128)) == own  # a dataset's own calibration comes first
+    (tmp_path / "meta" / "camera_calibration.json").write_text(json.dumps({"corner": {"K": [1, 2]}}))
+    with pytest.raises(ValueError, match="'corner' needs 'K'"):
+        dataset_calibration(tmp_path, (128, 128))

@@ -7,6 +7,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+from diffusers import DDPMScheduler
 
 from echoarena import robots
 from echoarena.geometry import compose_deltas, pos_rot6d_to_pose
@@ -669,3 +670,129 @@ def test_an_anchored_model_carries_the_first_latent_through_the_closed_loop(tiny
     assert (other - out).abs().max() > 1e-3
     with pytest.raises(ValueError, match="pass anchor"):
         wm.sample_latents(st[0].latent[None], torch.zeros(1, 15, wm.dit.config.action_dim), [torch.Generator()])
+
+
+def test_x_prediction_is_a_setting_of_the_run(tiny):
+    """--prediction-type sample (x-prediction): the scheduler the model ships with predicts samples, and the loss
+    target is the clean (residual) clip, which a DiT that outputs it exactly would score 0 on."""
+    root = tiny["root"]
+    train(_cfg(tiny, root / "xpred", steps=2, prediction_type="sample", residual=False), progress=False)
+    model = root / "xpred" / "model"
+    meta = json.loads((model / "echoarena.json").read_text())
+    assert meta["objective"]["prediction_type"] == "sample" and meta["objective"]["residual"] is False
+    assert json.loads((model / "scheduler" / "scheduler_config.json").read_text())["prediction_type"] == "sample"
+    assert "DDPM, sample" in (model / "README.md").read_text()
+    with pytest.raises(ValueError, match="different settings.*objective"):
+        train(_cfg(tiny, root / "xpred", steps=4, prediction_type="v_prediction", residual=False), progress=False)
+    with pytest.raises(ValueError, match="--prediction-type 'x0'.*sample"):
+        _cfg(tiny, root / "bad", prediction_type="x0").resolved()
+    # With x-prediction and one DDIM step the sample is the network's output, up to DDIM's last-step remix with
+    # the implied noise (alpha_cumprod[0] = 1 - 1e-4 with set_alpha_to_one=False): what the arena gets at 1 step.
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+    wm = WorldModel.from_pretrained(model)
+    ds = LeRobotV3Dataset(tiny["data"])
+    arr = ds.arrays(0)
+    st = wm.start([{c: ds.video(0, c)[0] for c in wm.cameras}], [arr["observation.state"][0]], [3])
+    cond = st[0].latent[None].clone()
+    feats = torch.from_numpy(wm.interface.features(arr["action"][:15], arr["observation.state"][0])[None])
+    g = torch.Generator().manual_seed(3)
+    lat = wm.sample_latents(cond, feats, [g], steps=1)
+    x = torch.randn((16, *cond.shape[1:]), generator=torch.Generator().manual_seed(3))[None]
+    x[:, 0] = cond
+    t = wm.train_scheduler["num_train_timesteps"] - 1
+    with torch.no_grad():
+        x0 = wm.dit(x, torch.tensor([t]), feats.float())[:, 1:]
+    ac = DDPMScheduler.from_config(wm.train_scheduler).alphas_cumprod
+    eps = (x[:, 1:] - ac[t].sqrt() * x0) / (1 - ac[t]).sqrt()
+    torch.testing.assert_close(lat, ac[0].sqrt() * x0 + (1 - ac[0]).sqrt() * eps, atol=1e-5, rtol=1e-4)
+    assert float((lat - x0).abs().max()) < 0.05 * float(x.abs().max())
+
+
+def test_context_frames_condition_a_round_on_the_last_k_latents(tiny):
+    """--context-frames 2: clips are 2 clean frames + 15 predicted; the closed loop hands each round the last two
+    latents (the first one repeated at the start), across rounds and a partial last round."""
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+    root = tiny["root"]
+    train(_cfg(tiny, root / "ctx2", steps=2, context_frames=2), progress=False)
+    model = root / "ctx2" / "model"
+    meta = json.loads((model / "echoarena.json").read_text())
+    assert meta["context_frames"] == 2 and meta["num_frames"] == 17
+    assert json.loads((model / "dit" / "config.json").read_text())["context_frames"] == 2
+    assert "the last 2 frames condition each round" in (model / "README.md").read_text()
+    with pytest.raises(ValueError, match="different settings.*context_frames"):
+        train(_cfg(tiny, root / "ctx2", steps=4, context_frames=1), progress=False)
+    with pytest.raises(ValueError, match="reads 2 context frame.*--context-frames 2"):
+        train(_cfg(tiny, root / "ctx2-ft", steps=2, init=str(root / "ctx2")), progress=False)
+    with pytest.raises(ValueError, match="--context-frames 9"):
+        _cfg(tiny, root / "bad", context_frames=9).resolved()
+    with pytest.raises(ValueError, match="--pushforward.*one context frame"):
+        _cfg(tiny, root / "bad", context_frames=2, pushforward=1).resolved()
+
+    wm = WorldModel.from_pretrained(model)
+    assert wm.round_len == 15 and wm.context_frames == 2
+    ds = LeRobotV3Dataset(tiny["data"])
+    arr = ds.arrays(0)
+    first = {c: ds.video(0, c)[0] for c in wm.cameras}
+    st = wm.start([first], [arr["observation.state"][0]], [4])
+    torch.testing.assert_close(st[0].context(), st[0].latent[None].repeat(2, 1, 1, 1, 1))
+    res = wm.step(st, [arr["action"][:20]], steps=1)[0]  # a whole round, then 5 steps of a padded one
+    assert res.frames.shape == (20, 2, 32, 32, 3) and st[0].rounds == 2
+    torch.testing.assert_close(st[0].latent, res.latents[19])
+    torch.testing.assert_close(st[0].history[0], res.latents[18])
+    # The same chunk in two calls gives the same frames: the history crosses step() calls as it crosses rounds.
+    st2 = wm.start([first], [arr["observation.state"][0]], [4])
+    a = wm.step(st2, [arr["action"][:15]], steps=1)[0]
+    torch.testing.assert_close(st2[0].history[0], a.latents[13])
+    b = wm.step(st2, [arr["action"][15:20]], steps=1)[0]
+    torch.testing.assert_close(torch.cat([a.latents, b.latents]), res.latents)
+    with pytest.raises(ValueError, match="reads 2 context latent"):
+        wm.sample_latents(st[0].latent[None], torch.zeros(1, 15, wm.dit.config.action_dim), [torch.Generator()])
+
+
+def test_ee_maps_are_a_setting_of_the_run(tiny):
+    """--ee-maps: the DiT reads the commanded tool-centre point drawn into the calibrated side view; the twin's
+    calibration comes with its data, the wrist view (on the hand) gets none, and the closed loop makes the maps."""
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+    from echoarena.wm.ee_maps import CHANNELS, EEMapper
+
+    root = tiny["root"]
+    train(_cfg(tiny, root / "maps", steps=2, ee_maps=True), progress=False)
+    model = root / "maps" / "model"
+    meta = json.loads((model / "echoarena.json").read_text())
+    assert list(meta["ee_maps"]["calibration"]) == ["side"] and meta["ee_maps"]["channels"] == CHANNELS
+    assert json.loads((model / "dit" / "config.json").read_text())["map_channels"] == CHANNELS
+    assert "End-effector maps" in (model / "README.md").read_text()
+    with pytest.raises(ValueError, match="different settings.*ee_maps"):
+        train(_cfg(tiny, root / "maps", steps=4, ee_maps=False), progress=False)
+    with pytest.raises(ValueError, match="reads end-effector maps; pass --ee-maps"):
+        train(_cfg(tiny, root / "maps-ft", steps=2, init=str(root / "maps")), progress=False)
+    with pytest.raises(ValueError, match="--pushforward.*--ee-maps"):
+        _cfg(tiny, root / "bad", ee_maps=True, pushforward=1).resolved()
+
+    wm = WorldModel.from_pretrained(model)
+    ds = LeRobotV3Dataset(tiny["data"])
+    arr = ds.arrays(0)
+    st = wm.start([{c: ds.video(0, c)[0] for c in wm.cameras}], [arr["observation.state"][0]], [2])
+    assert wm.step(st, [arr["action"][:20]], steps=1)[0].frames.shape == (20, 2, 32, 32, 3)
+    with pytest.raises(ValueError, match="reads end-effector maps: pass maps"):
+        wm.sample_latents(st[0].latent[None], torch.zeros(1, 15, wm.dit.config.action_dim), [torch.Generator()])
+
+    # The maps put the blob where the tool-centre point projects: over the episode the arm comes into the side view.
+    mapper = EEMapper(wm.embodiment, meta["ee_maps"]["calibration"], wm.cameras, (32, 32), (16, 16))
+    m = mapper.maps(arr["action"])
+    assert m.shape == (len(arr["action"]), 2, CHANNELS, 16, 16)
+    assert float(np.abs(m[:, 1]).max()) == 0.0  # the wrist view has no fixed calibration
+    seen = m[:, 0, 0].reshape(len(m), -1).max(1) > 0.5
+    assert seen.any()
+    t = int(np.flatnonzero(seen)[-1])
+    from echoarena.kinematics import Kinematics
+    from echoarena.twin.calibration import project
+
+    tcp = Kinematics(wm.embodiment).fk_all(arr["action"][t : t + 1], check=False)[0, 0, :3, 3]
+    u, v = project(meta["ee_maps"]["calibration"]["side"], tcp[None])[0][0]
+    peak = np.unravel_index(np.argmax(m[t, 0, 0]), (16, 16))
+    assert abs(peak[0] + 0.5 - v / 2) <= 0.5 and abs(peak[1] + 0.5 - u / 2) <= 0.5
+    grip = np.clip(arr["action"][t, -1], 0, 1)
+    np.testing.assert_allclose(m[t, 0, 2], grip * m[t, 0, 0], atol=1e-6)

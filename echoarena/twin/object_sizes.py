@@ -66,6 +66,7 @@ def measure_object_sizes(
 
     cfg = TwinConfig() if image_size is None else TwinConfig(image_size=tuple(image_size))
     import mujoco
+
     out: list[ObjectSize] = []
     for task in tasks:
         with TwinEnv(task, cfg) as env:
@@ -96,7 +97,5 @@ def measure_object_sizes(
                         shot("wrist", [pending.pop(0)])
             seg.close()
         for (camera, n), spans in found.items():
-            out.append(
-                ObjectSize(task, camera, n, tuple(s for s, _ in spans), float(np.mean([e for _, e in spans])))
-            )
+            out.append(ObjectSize(task, camera, n, tuple(s for s, _ in spans), float(np.mean([e for _, e in spans]))))
     return out

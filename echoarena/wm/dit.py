@@ -1,8 +1,10 @@
 """IRASim-style latent video diffusion transformer with frame-level action conditioning ("Frame-Ada").
 
 Shapes: latents ``x`` are ``[B, F, V, C, h, w]`` (frames, views, latent channels, latent height/width); actions are
-``[B, F-1, action_dim]`` — action ``i`` conditions frame ``i + 1``; frame 0 is the clean conditioning frame and gets
-a learned *mask embedding* instead of an action.
+``[B, F-k, action_dim]`` — action ``i`` conditions frame ``i + k``; frames ``0..k-1`` (``k = context_frames``, 1 in
+IRASim) are the clean conditioning frames and get a learned *mask embedding* instead of an action. More than one
+context frame (DIAMOND stacks 4, GameNGen gains 1 dB from 1 → 2) lets the model read motion, and lets an object the
+last frame blurred be re-read from the one before.
 
 How views are combined: each view is patchified on its own and gets a learned view embedding; the tokens of all
 views of one frame form that frame's token set. Spatial attention runs over a frame's tokens (so views see each
@@ -28,6 +30,10 @@ has — is concatenated channel-wise to every frame as well (a one-frame memory,
 its context). The conditioning frame of a later round is the model's own output; where it has let an object the arm
 never touched fade, the anchor still holds it in place, at that token's position. ``grown`` adds such inputs to a
 trained model with zero weights, so the grown model starts out predicting exactly what the trained one did.
+
+With ``map_channels`` > 0 every frame also carries end-effector maps (``echoarena.wm.ee_maps``: the commanded
+tool-centre point drawn into each calibrated view, EnerVerse-AC's action maps), concatenated to its latent channels:
+the action then reaches the tokens where the arm will be, rather than only through the per-frame adaLN vector.
 """
 
 from __future__ import annotations
@@ -113,8 +119,12 @@ class ActionDiT(ModelMixin, ConfigMixin):
         cond_noise_conditioning: bool = False,
         anchor_condition: bool = False,
         mlp_activation: str = "gelu_tanh",
+        context_frames: int = 1,
+        map_channels: int = 0,
     ):
         super().__init__()
+        if not 1 <= context_frames < num_frames:
+            raise ValueError(f"context_frames {context_frames}: must be at least 1 and below num_frames {num_frames}")
         if mlp_activation not in ("gelu_tanh", "gelu"):
             raise ValueError(f"mlp_activation {mlp_activation!r}: choose 'gelu_tanh' (DiT's, the default) or 'gelu'")
         if latent_height % patch_size or latent_width % patch_size:
@@ -124,7 +134,7 @@ class ActionDiT(ModelMixin, ConfigMixin):
         p = patch_size
         self.gh, self.gw = latent_height // p, latent_width // p
         self.out_channels = in_channels * (2 if learn_sigma else 1)
-        self.patch = nn.Linear(in_channels * p * p * self.input_groups, hidden_size)
+        self.patch = nn.Linear((in_channels * self.input_groups + map_channels) * p * p, hidden_size)
         self.register_buffer("pos_space", _sincos_2d(hidden_size, self.gh, self.gw), persistent=False)
         t_pos = get_1d_sincos_pos_embed_from_grid(hidden_size, torch.arange(num_frames, dtype=torch.float64), "pt")
         self.register_buffer("pos_time", t_pos.float(), persistent=False)
@@ -140,15 +150,23 @@ class ActionDiT(ModelMixin, ConfigMixin):
             self.cond_level_embed = TimestepEmbedding(256, hidden_size)
             nn.init.zeros_(self.cond_level_embed.linear_2.weight)  # starts as no input: a DiT grown from one
             nn.init.zeros_(self.cond_level_embed.linear_2.bias)  # without it predicts what that one did
-        self.blocks = nn.ModuleList(
-            [_Block(hidden_size, num_heads, mlp_ratio, mlp_activation) for _ in range(depth)]
-        )
+        self.blocks = nn.ModuleList([_Block(hidden_size, num_heads, mlp_ratio, mlp_activation) for _ in range(depth)])
         self.final_norm = nn.LayerNorm(hidden_size, elementwise_affine=False, eps=1e-6)
         self.final_ada = nn.Sequential(nn.SiLU(), nn.Linear(hidden_size, 2 * hidden_size))
         self.final = nn.Linear(hidden_size, p * p * self.out_channels)
         for m in (self.final_ada[1], self.final):
             nn.init.zeros_(m.weight)
             nn.init.zeros_(m.bias)
+
+    @property
+    def context_frames(self) -> int:
+        """Clean conditioning frames at the start of every clip (1 for checkpoints saved without the key)."""
+        return int(self.config.get("context_frames", 1))
+
+    @property
+    def map_channels(self) -> int:
+        """Channels of per-frame end-effector maps each token also reads (0: none; ``echoarena.wm.ee_maps``)."""
+        return int(self.config.get("map_channels", 0))
 
     @property
     def input_groups(self) -> int:
@@ -158,9 +176,11 @@ class ActionDiT(ModelMixin, ConfigMixin):
     def grown(self, **flags: bool) -> ActionDiT:
         """A copy with extra conditioning inputs switched on (``anchor_condition=True``, ``cond_noise_conditioning=
         True``) whose new weights are zero: it predicts exactly what this model does until it is trained further."""
-        allowed = {"anchor_condition", "cond_noise_conditioning"}
+        allowed = {"anchor_condition", "cond_noise_conditioning", "map_channels"}
         if set(flags) - allowed:
             raise ValueError(f"grown: only {sorted(allowed)} can be added to a trained DiT, got {sorted(flags)}")
+        if self.map_channels and flags.get("anchor_condition"):
+            raise ValueError("grown: add the anchor before the end-effector maps (their patch columns come last)")
         kw = {k: v for k, v in self.config.items() if not k.startswith("_")}
         new = ActionDiT(**dict(kw, **flags))
         state = dict(self.state_dict())
@@ -177,15 +197,16 @@ class ActionDiT(ModelMixin, ConfigMixin):
     def frame_conditioning(
         self, timestep: torch.Tensor, actions: torch.Tensor, cond_level: torch.Tensor | None = None
     ) -> torch.Tensor:
-        """[B, F, D]: timestep embedding + (mask embedding for frame 0, action embedding for frames 1..F-1), plus the
-        conditioning latent's noise-level embedding when the model has one (level 0 when none is given)."""
+        """[B, F, D]: timestep embedding + (mask embedding for the k context frames, action embedding for the others),
+        plus the conditioning latent's noise-level embedding when the model has one (level 0 when none is given)."""
         B = actions.shape[0]
         t = self.t_embed(self.t_proj(timestep.reshape(-1).expand(B)).to(actions.dtype))
         if self.config.cond_noise_conditioning:
             level = torch.zeros(B, device=actions.device) if cond_level is None else cond_level.reshape(-1).expand(B)
             t = t + self.cond_level_embed(self.t_proj(level.float() * 1000).to(actions.dtype))
         a = self.action_embed(actions)
-        frame = torch.cat([self.mask_embed.expand(B, 1, -1).to(a.dtype), a], dim=1)
+        k = self.context_frames
+        frame = torch.cat([self.mask_embed.expand(B, k, -1).to(a.dtype), a], dim=1)
         return frame + t[:, None, :]
 
     def forward(
@@ -195,10 +216,12 @@ class ActionDiT(ModelMixin, ConfigMixin):
         actions: torch.Tensor,
         cond_level: torch.Tensor | None = None,
         anchor: torch.Tensor | None = None,
+        maps: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """``cond_level`` [B] or scalar: the std of the noise added to the conditioning latent (frame 0); only a
-        model built with ``cond_noise_conditioning`` takes one that is not zero. ``anchor`` [B, V, C, h, w]: the
-        episode's first latent, required by (and only by) a model built with ``anchor_condition``."""
+        """``cond_level`` [B] or scalar: the std of the noise added to the conditioning latent(s); only a model built
+        with ``cond_noise_conditioning`` takes one that is not zero. ``anchor`` [B, V, C, h, w]: the episode's first
+        latent, required by (and only by) a model built with ``anchor_condition``. ``maps`` [B, F, V, map_channels,
+        h, w]: every frame's end-effector maps, required by (and only by) a model built with ``map_channels`` > 0."""
         cfg = self.config
         has_anchor = bool(cfg.get("anchor_condition", False))
         if has_anchor != (anchor is not None):
@@ -219,19 +242,34 @@ class ActionDiT(ModelMixin, ConfigMixin):
                 f"latents: expected [B, ≤{cfg.num_frames}, {cfg.num_views}, {cfg.in_channels}, {cfg.latent_height}, "
                 f"{cfg.latent_width}], got {list(x.shape)}"
             )
-        if actions.shape != (B, Fr - 1, cfg.action_dim):
-            raise ValueError(f"actions: expected [{B}, {Fr - 1}, {cfg.action_dim}], got {list(actions.shape)}")
+        k = self.context_frames
+        if Fr <= k:
+            raise ValueError(f"latents: {Fr} frames; this DiT reads {k} context frame(s) and predicts the ones after")
+        if actions.shape != (B, Fr - k, cfg.action_dim):
+            raise ValueError(f"actions: expected [{B}, {Fr - k}, {cfg.action_dim}], got {list(actions.shape)}")
         p, gh, gw, D = cfg.patch_size, self.gh, self.gw, cfg.hidden_size
         if anchor is not None and anchor.shape != (B, V, C, h, w):
             raise ValueError(f"anchor: expected [{B}, {V}, {C}, {h}, {w}], got {list(anchor.shape)}")
+        M = self.map_channels
+        if (M > 0) != (maps is not None):
+            raise ValueError(
+                f"maps: this DiT reads {M} end-effector map channels per frame; pass maps [B, F, V, {M}, h, w]"
+                if M
+                else "maps: this DiT has no end-effector map input (map_channels=0); pass none"
+            )
+        if maps is not None and maps.shape != (B, Fr, V, M, h, w):
+            raise ValueError(f"maps: expected [{B}, {Fr}, {V}, {M}, {h}, {w}], got {list(maps.shape)}")
         groups = [x]
-        if cfg.concat_condition:  # every frame also carries the clean conditioning latent
-            groups.append(x[:, :1].expand_as(x))
+        if cfg.concat_condition:  # every frame also carries the (last) clean conditioning latent
+            groups.append(x[:, k - 1 : k].expand_as(x))
         if anchor is not None:  # … and the episode's first latent
             groups.append(anchor[:, None].to(x.dtype).expand_as(x))
-        if len(groups) > 1:  # [B, F, V, groups*C, h, w]
+        C = len(groups) * C
+        if maps is not None:  # … and the end-effector maps (their patch columns come last)
+            groups.append(maps.to(x.dtype))
+            C += M
+        if len(groups) > 1:  # [B, F, V, groups*C (+ maps), h, w]
             x = torch.cat(groups, dim=3)
-            C = len(groups) * C
         # Patchify: [B, F, V, C, h, w] → tokens [B, F, V*gh*gw, D]
         t = x.reshape(B, Fr, V, C, gh, p, gw, p).permute(0, 1, 2, 4, 6, 3, 5, 7).reshape(B, Fr, V, gh * gw, C * p * p)
         t = self.patch(t) + self.pos_space + self.view_embed[None, None, :, None, :]
@@ -260,5 +298,5 @@ class ActionDiT(ModelMixin, ConfigMixin):
         attn_spatial = 2 * Fr * N * N * D
         attn_temporal = 2 * N * Fr * Fr * D
         per_block_attn = [attn_spatial if i % 2 == 0 else attn_temporal for i in range(cfg.depth)]
-        patch_io = L * D * cfg.in_channels * cfg.patch_size**2 * (self.input_groups + 1)
+        patch_io = L * D * cfg.patch_size**2 * (cfg.in_channels * (self.input_groups + 1) + self.map_channels)
         return 2.0 * (cfg.depth * linear + sum(per_block_attn) + patch_io)

@@ -40,6 +40,8 @@ class Preset:
     vae_downsample: int = 8
     prediction_type: str = "epsilon"  # IRASim's; "v_prediction" keeps early x0 estimates sane on a short budget
     residual: bool = False  # diffuse frames as differences from the conditioning latent (what moves, not the scene)
+    context_frames: int = 1  # clean frames that condition a round (IRASim: 1; DIAMOND stacks 4)
+    ee_maps: bool = False  # end-effector maps in the calibrated views as a per-frame input (EnerVerse-AC)
     # Extra loss weight on latent cells that hold a task object (in the target frame or the conditioning frame, so
     # both where an object goes and where it was count). 0 is the paper's plain MSE, and the twin preset's too: an
     # A/B of the twin pre-training stage (1200 steps each, 6 held-out episodes) with weight 10 raised object IoU only

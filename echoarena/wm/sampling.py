@@ -48,19 +48,26 @@ def denoise(
     level: torch.Tensor | None = None,
     anchor: torch.Tensor | None = None,
     generators: list[torch.Generator] | None = None,
+    maps: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Run ``sched`` over ``timesteps`` from ``x`` [B, F, V, C, h, w]; frame 0 is ``cond`` [B, V, C, h, w], re-imposed
-    after every step as in training. Returns the last iterate (all frames, the residual space if the model's is)."""
+    """Run ``sched`` over ``timesteps`` from ``x`` [B, F, V, C, h, w]; the first frame(s) are ``cond`` ([B, V, C, h, w],
+    or [B, k, V, C, h, w] for a model with k context frames), re-imposed after every step as in training. Returns the
+    last iterate (all frames, the residual space if the model's is)."""
     B = x.shape[0]
+    if cond.dim() == x.dim() - 1:
+        cond = cond[:, None]
+    k = cond.shape[1]
     kw = {}
     if level is not None:
         kw["cond_level"] = level
     if anchor is not None:
         kw["anchor"] = anchor
-    x[:, 0] = cond
+    if maps is not None:  # [B, F, V, M, h, w] end-effector maps of every frame
+        kw["maps"] = maps
+    x[:, :k] = cond
     for t in timesteps:
         out = forward(x, t.reshape(1).expand(B), actions, **kw)
         # Ancestral (DDPM) steps draw fresh noise: from each episode's own generator, one per batch row.
         x = sched.step(out, t, x, generator=generators if isinstance(sched, DDPMScheduler) else None).prev_sample
-        x[:, 0] = cond
+        x[:, :k] = cond
     return x

@@ -30,6 +30,7 @@ from tqdm import tqdm
 
 from echoarena import robots
 from echoarena.wm.dit import ActionDiT
+from echoarena.wm.ee_maps import CHANNELS as EE_MAP_CHANNELS
 from echoarena.wm.interfaces import ActionInterface
 from echoarena.wm.latents import LatentDataset, encode_dataset
 from echoarena.wm.model_files import MODEL_FORMAT, model_folder
@@ -40,6 +41,7 @@ from echoarena.wm.vae import FrameCodec
 __all__ = ["TrainConfig", "train", "training_scheduler", "pushed_conditioning", "MODEL_FORMAT"]
 
 STAGES = ("pretrain", "finetune")
+PREDICTION_TYPES = ("epsilon", "v_prediction", "sample")
 
 
 def training_scheduler(prediction_type: str = "epsilon") -> DDPMScheduler:
@@ -76,6 +78,10 @@ class TrainConfig:
     cond_noise: float | None = None  # default: the preset's (max std of the noise added to the conditioning latent)
     anchor: bool | None = None  # default: the preset's (ActionDiT's anchor_condition: the episode's first latent)
     pushforward: int | None = None  # default: the preset's (most model-made rounds before a clip's conditioning frame)
+    prediction_type: str | None = None  # default: the preset's (epsilon, v_prediction, or sample: x-prediction)
+    residual: bool | None = None  # default: the preset's (diffuse frames as differences from the conditioning latent)
+    context_frames: int | None = None  # default: the preset's (clean frames a round is conditioned on; IRASim: 1)
+    ee_maps: bool | None = None  # default: the preset's (end-effector maps in each calibrated view as DiT input)
     ckpt_every: int = 200
     val_every: int = 200
     val_clips: int = 32
@@ -111,8 +117,27 @@ class TrainConfig:
             val_data=[str(Path(x).resolve()) for x in self.val_data],
             vae=str(Path(self.vae).resolve()),
             init=str(Path(self.init).resolve()) if self.init else None,
-            objective={"prediction_type": p.prediction_type, "residual": p.residual},
+            objective={
+                "prediction_type": self.prediction_type or p.prediction_type,
+                "residual": bool(p.residual if self.residual is None else self.residual),
+            },
+            context_frames=int(p.context_frames if self.context_frames is None else self.context_frames),
+            ee_maps=bool(p.ee_maps if self.ee_maps is None else self.ee_maps),
         )
+        if d["objective"]["prediction_type"] not in PREDICTION_TYPES:
+            raise ValueError(
+                f"--prediction-type {d['objective']['prediction_type']!r}: choose one of {', '.join(PREDICTION_TYPES)}"
+                " (sample = x-prediction: the DiT predicts the clean frames)"
+            )
+        if not 1 <= d["context_frames"] <= 4:
+            raise ValueError(
+                f"--context-frames {d['context_frames']}: give how many clean frames condition a round, 1–4 "
+                "(1: IRASim's single conditioning frame)"
+            )
+        if d["ee_maps"] and d["pushforward"]:
+            raise ValueError("--pushforward: not available with --ee-maps yet; drop one of the two")
+        if d["context_frames"] > 1 and d["pushforward"]:
+            raise ValueError("--pushforward: works with one context frame only; pass --context-frames 1 or drop it")
         if d["object_weight"] < 0 or not np.isfinite(d["object_weight"]):
             raise ValueError(f"--object-weight {d['object_weight']:g}: must be a finite number ≥ 0 (0 = plain MSE)")
         if not (np.isfinite(d["cond_noise"]) and 0.0 <= d["cond_noise"] <= 2.0):
@@ -158,13 +183,14 @@ def _git_commit() -> str:
 class _ClipBank:
     """Uniform random 16-frame windows over latent episodes, with their conditioning features."""
 
-    def __init__(self, datasets: list[LatentDataset], interface: ActionInterface, clip_len: int):
+    def __init__(self, datasets: list[LatentDataset], interface: ActionInterface, clip_len: int, context: int = 1):
         self.eps = [e for d in datasets for e in d.episodes if e.latents.shape[0] >= clip_len]
         if not self.eps:
             raise ValueError(f"no episode is at least {clip_len} frames long")
         self.windows = np.array([e.latents.shape[0] - clip_len + 1 for e in self.eps])
         self.cum = np.cumsum(self.windows)
-        self.it, self.L = interface, clip_len
+        self.it, self.L, self.k = interface, clip_len, context
+        self.mapper = None  # an EEMapper: batches then carry end-effector maps
 
     def __len__(self) -> int:
         return int(self.cum[-1])
@@ -179,9 +205,10 @@ class _ClipBank:
         return self.eps[k].latents[s].float(), torch.from_numpy(self.it.normalize(self._raw(k, s)))
 
     def _raw(self, k: int, s: int) -> np.ndarray:
-        """Episode ``k``'s actions from frame ``s`` as the interface's raw features [L-1, D] (from the state at s)."""
-        e = self.eps[k]
-        return self.it.raw_features(e.actions[s : s + self.L - 1], e.state[s], check=False)
+        """The actions of episode ``k``'s window from frame ``s`` that move it past its context frames, as the
+        interface's raw features [L-context, D] (from the state at the last context frame)."""
+        e, c = self.eps[k], s + self.k - 1
+        return self.it.raw_features(e.actions[c : s + self.L - 1], e.state[c], check=False)
 
     def clip(self, i: int) -> tuple[torch.Tensor, np.ndarray, torch.Tensor]:
         k, s = self.locate(i)
@@ -195,10 +222,22 @@ class _ClipBank:
         return lat, raw, obj
 
     def batch(self, idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Latents [B, T, V, C, h, w], normalised features [B, T-1, D], object cells bool [B, T, V, h, w]."""
+        """Latents [B, T, V, C, h, w], normalised features [B, T-context, D], object cells bool [B, T, V, h, w]."""
         lats, feats, objs = zip(*(self.clip(int(i)) for i in idx), strict=True)
         feats = torch.from_numpy(np.stack([self.it.normalize(f) for f in feats]))
         return torch.stack(lats), feats, torch.stack(objs)
+
+    def maps(self, idx: np.ndarray) -> torch.Tensor | None:
+        """End-effector maps [B, T, V, M, h, w] of the windows (zero on the context frames, which show the arm)."""
+        if self.mapper is None:
+            return None
+        out = []
+        for i in idx:
+            k, s = self.locate(int(i))
+            targets = self.eps[k].actions[s + self.k - 1 : s + self.L - 1]
+            m = self.mapper.maps(targets)
+            out.append(np.concatenate([np.zeros((self.k, *m.shape[1:]), m.dtype), m]))
+        return torch.from_numpy(np.stack(out))
 
     def anchors(self, idx: np.ndarray) -> torch.Tensor:
         """The first latent of each window's episode [B, V, C, h, w] (what the arena has: the first observation)."""
@@ -359,6 +398,23 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
             else []
         ),
         *(
+            [
+                f"- Context: the last {cfg['context_frames']} frames condition each round (the first one repeated "
+                "at the start)"
+            ]
+            if cfg.get("context_frames", 1) > 1
+            else []
+        ),
+        *(
+            [
+                "- End-effector maps: the commanded tool-centre point (and its point on the table, and the gripper "
+                f"opening) drawn into the calibrated view(s) {', '.join(meta['ee_maps']['calibration'])} of every "
+                "predicted frame, concatenated to its latent (EnerVerse-AC)"
+            ]
+            if meta.get("ee_maps")
+            else []
+        ),
+        *(
             [f"- DiT tokens: patch size {cfg['patch_size']} (latent cells a token spans a side)"]
             if "patch_size" in cfg
             else []
@@ -430,6 +486,8 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
             "cond_noise": 0.0,
             "anchor": False,
             "pushforward": 0,
+            "context_frames": 1,
+            "ee_maps": False,
         }
         diff = {k for k in rc if k != "steps" and old.get(k, legacy.get(k)) != rc[k]}
         if diff:
@@ -467,14 +525,31 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     interface = ActionInterface(rc["interface"], emb)
     if init_meta:
         interface = ActionInterface.from_dict(init_meta["interface"], emb)
-    L = preset.num_frames
-    bank = _ClipBank(train_sets, interface, L)
+    K = rc["context_frames"]
+    L = preset.num_frames + K - 1  # K clean frames, then a round of num_frames - 1 predicted ones
+    bank = _ClipBank(train_sets, interface, L, K)
     if interface.mean is None:
         fit_rng = np.random.default_rng(rc["seed"])
         interface.fit(np.concatenate([bank.clip(int(i))[1] for i in fit_rng.integers(len(bank), size=512)]))
-    val_bank = _ClipBank(val_sets, interface, L) if val_sets else None
+    val_bank = _ClipBank(val_sets, interface, L, K) if val_sets else None
 
     lat_h, lat_w = train_sets[0].episodes[0].latents.shape[-2:]
+    mapper = None
+    if rc["ee_maps"]:
+        from echoarena.twin.calibration import dataset_calibration
+        from echoarena.wm.ee_maps import EEMapper
+
+        if init_meta and init_meta.get("ee_maps"):
+            calib = init_meta["ee_maps"]["calibration"]
+        else:
+            calibs = [dataset_calibration(d, tuple(preset.image_size)) for d in rc["data"]]
+            if any(c != calibs[0] for c in calibs[1:]):
+                raise ValueError("--ee-maps: the --data sets carry different camera calibrations; train on one rig")
+            calib = calibs[0]
+        mapper = EEMapper(emb, calib, cams, tuple(preset.image_size), (lat_h, lat_w))
+        bank.mapper = mapper
+        if val_bank:
+            val_bank.mapper = mapper
     if lat_h % rc["patch_size"] or lat_w % rc["patch_size"]:
         raise ValueError(
             f"--patch-size {rc['patch_size']}: the VAE's latents are {lat_h}x{lat_w}, which it does not divide; "
@@ -506,9 +581,21 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
             grow["cond_noise_conditioning"] = True
         if rc["anchor"] and not has_anchor:
             grow["anchor_condition"] = True
+        has_maps = int(model.config.get("map_channels", 0)) > 0
+        if has_maps and not rc["ee_maps"]:
+            raise ValueError(
+                f"--init {rc['init']}: its DiT reads end-effector maps; pass --ee-maps to continue from it"
+            )
+        if rc["ee_maps"] and not has_maps:
+            grow["map_channels"] = EE_MAP_CHANNELS
         if grow:
             torch.manual_seed(rc["seed"])
             model = model.grown(**grow)
+        if int(model.config.get("context_frames", 1)) != K:
+            raise ValueError(
+                f"--init {rc['init']}: its DiT reads {model.config.get('context_frames', 1)} context frame(s), this "
+                f"run asks for {K}; pass --context-frames {model.config.get('context_frames', 1)} to continue from it"
+            )
         if model.config["patch_size"] != rc["patch_size"]:
             raise ValueError(
                 f"--init {rc['init']}: its DiT has patch size {model.config['patch_size']}, this run asks for "
@@ -529,12 +616,15 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
                 patch_size=rc["patch_size"],
                 cond_noise_conditioning=rc["cond_noise"] > 0,
                 anchor_condition=rc["anchor"],
+                context_frames=K,
+                map_channels=EE_MAP_CHANNELS if rc["ee_maps"] else 0,
             ),
         )
     model.train()
     ema = EMAModel(model.parameters(), decay=preset.ema_decay, use_ema_warmup=True, inv_gamma=1.0, power=2 / 3)
     opt = torch.optim.AdamW(model.parameters(), lr=rc["lr"], weight_decay=0.0)
-    sched = training_scheduler(preset.prediction_type)
+    prediction_type, residual = rc["objective"]["prediction_type"], rc["objective"]["residual"]
+    sched = training_scheduler(prediction_type)
     rng = np.random.default_rng(rc["seed"])
     gen = torch.Generator().manual_seed(rc["seed"])
     step, elapsed = 0, 0.0
@@ -562,10 +652,10 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         vg = torch.Generator().manual_seed(12345)
         vt = torch.randint(0, 1000, (len(vx),), generator=vg)
         vn = torch.randn(vx.shape, generator=vg)
-        val = (vx, va, vo, vt, vn, val_bank.anchors(vidx) if rc["anchor"] else None)
+        val = (vx, va, vo, vt, vn, val_bank.anchors(vidx) if rc["anchor"] else None, val_bank.maps(vidx))
 
     def pred_target(
-        x0, a, t, noise, net, noisy_cond: bool = False, anchor=None, cond=None
+        x0, a, t, noise, net, noisy_cond: bool = False, anchor=None, cond=None, maps=None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The DiT's prediction and its target for the predicted frames (the conditioning frame is not scored).
 
@@ -574,24 +664,31 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         replaces the clip's true first latent with the model's own prediction of it. Either way residual targets are
         taken from the latent it was given, so what it learns is to repair the context's errors, not to carry them
         on. Validation keeps it clean."""
-        cond, level = (x0[:, :1] if cond is None else cond), None
+        cond, level = (x0[:, :K] if cond is None else cond), None
         if noisy_cond:
             level = torch.rand(len(x0), generator=gen) * rc["cond_noise"]
-            shape = (len(x0), 1, *x0.shape[2:])
+            shape = (len(x0), K, *x0.shape[2:])
             cond = cond + level.view(-1, 1, 1, 1, 1, 1) * torch.randn(shape, generator=gen)
         z = x0.clone()
-        if preset.residual:  # predicted frames as differences from the conditioning frame
-            z[:, 1:] = x0[:, 1:] - cond
+        if residual:  # predicted frames as differences from the last conditioning frame
+            z[:, K:] = x0[:, K:] - cond[:, -1:]
         zt = sched.add_noise(z, noise, t)
-        zt[:, 0] = cond[:, 0]  # the conditioning frame is not diffused
+        zt[:, :K] = cond  # the conditioning frames are not diffused
         kw = {} if anchor is None else {"anchor": anchor}
+        if maps is not None:
+            kw["maps"] = maps
         pred = net(zt, t, a, **kw) if level is None else net(zt, t, a, cond_level=level, **kw)
-        target = noise if preset.prediction_type == "epsilon" else sched.get_velocity(z, noise, t)
-        return pred[:, 1:], target[:, 1:]
+        if prediction_type == "epsilon":
+            target = noise
+        elif prediction_type == "sample":  # x-prediction (JiT): the clean (residual) frames themselves
+            target = z
+        else:
+            target = sched.get_velocity(z, noise, t)
+        return pred[:, K:], target[:, K:]
 
     def object_cells(obj) -> torch.Tensor:
-        """Latent cells where a task object is (target frame) or was (conditioning frame): [B, T-1, V, 1, h, w]."""
-        return (obj[:, 1:] | obj[:, :1]).unsqueeze(3).float()
+        """Latent cells where a task object is (target frame) or was (last conditioning frame): [B, T-K, V, 1, h, w]."""
+        return (obj[:, K:] | obj[:, K - 1 : K]).unsqueeze(3).float()
 
     def weighted(pred, target, obj) -> torch.Tensor:
         if rc["object_weight"] <= 0:
@@ -602,9 +699,10 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         err = (pred - target) ** 2
         return (w * err).sum() / (w.sum() * err.shape[3])
 
-    def loss_on(x0, a, obj, t, noise, net, anchor=None, cond=None) -> torch.Tensor:
+    def loss_on(x0, a, obj, t, noise, net, anchor=None, cond=None, maps=None) -> torch.Tensor:
         return weighted(
-            *pred_target(x0, a, t, noise, net, noisy_cond=rc["cond_noise"] > 0, anchor=anchor, cond=cond), obj
+            *pred_target(x0, a, t, noise, net, noisy_cond=rc["cond_noise"] > 0, anchor=anchor, cond=cond, maps=maps),
+            obj,
         )
 
     pf_sched = make_sampler(DEFAULT_SAMPLER, dict(sched.config))
@@ -620,12 +718,18 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         ema.copy_to(model.parameters())
         model.eval()
         try:
-            vx, va, vo, vt, vn, vanc = val
+            vx, va, vo, vt, vn, vanc, vmaps = val
             losses, obj_err, obj_n = [], 0.0, 0.0
             for i in range(0, len(vx), 8):
                 sl = slice(i, i + 8)
                 pred, target = pred_target(
-                    vx[sl], va[sl], vt[sl], vn[sl], model, anchor=None if vanc is None else vanc[sl]
+                    vx[sl],
+                    va[sl],
+                    vt[sl],
+                    vn[sl],
+                    model,
+                    anchor=None if vanc is None else vanc[sl],
+                    maps=None if vmaps is None else vmaps[sl],
                 )
                 losses.append(float(weighted(pred, target, vo[sl])))
                 cells = object_cells(vo[sl])
@@ -646,10 +750,12 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         "cameras": cams,
         "image_size": list(preset.image_size),
         "num_frames": L,
+        "context_frames": K,
+        "ee_maps": mapper.to_dict() if mapper else None,
         "interface": interface.to_dict(),
         "objective": {
-            "prediction_type": preset.prediction_type,
-            "residual": preset.residual,
+            "prediction_type": prediction_type,
+            "residual": residual,
             "object_weight": rc["object_weight"],
             "cond_noise": rc["cond_noise"],
             "anchor": rc["anchor"],
@@ -710,11 +816,11 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
             cond = None
             if rc["pushforward"]:
                 cond = pushed_conditioning(
-                    model, bank, idx, x0, anchor, rc["pushforward"], rng, gen, pf_sched, preset.residual
+                    model, bank, idx, x0, anchor, rc["pushforward"], rng, gen, pf_sched, residual
                 )[0]
             t = torch.randint(0, sched.config.num_train_timesteps, (len(x0),), generator=gen)
             noise = torch.randn(x0.shape, generator=gen)
-            loss = loss_on(x0, a, obj, t, noise, model, anchor=anchor, cond=cond)
+            loss = loss_on(x0, a, obj, t, noise, model, anchor=anchor, cond=cond, maps=bank.maps(idx))
             if not torch.isfinite(loss):
                 raise RuntimeError(f"loss became {float(loss)} at step {step}; lower --lr (now {rc['lr']:g})")
             opt.zero_grad(set_to_none=True)

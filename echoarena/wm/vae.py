@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -139,6 +139,14 @@ class TwinVAEConfig:
     latent_channels: int = 4
     width: int = 8
     layers_per_block: int = 1
+    # Continue from this diffusers VAE folder (its shape replaces the four fields above): a longer run in stages, or
+    # a decoder fine-tune of a codec whose latents a world model was already trained on.
+    init: str | None = None
+    # Train only the decoder (the encoder, hence the latents, stay as they are): GameNGen's decoder fine-tune.
+    decoder_only: bool = False
+    # Largest std of Gaussian noise added to the (scaled) latents before decoding, drawn per frame from [0, this]:
+    # a decoder that has seen imperfect latents draws clean objects from a world model's slightly-off samples.
+    latent_noise: float = 0.0
 
 
 def _object_weights(x: torch.Tensor, weight: float) -> torch.Tensor:
@@ -161,6 +169,17 @@ def train_vae(datasets: list[str | Path], out: str | Path, cfg: TwinVAEConfig, p
     out = Path(out)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
+    init_vae = None
+    if cfg.init:  # the shape is the initial VAE's
+        init_vae = FrameCodec.from_pretrained(cfg.init).vae.float().train().requires_grad_(True)
+        c = init_vae.config
+        cfg = replace(
+            cfg,
+            downsample=2 ** (len(c.block_out_channels) - 1),
+            latent_channels=int(c.latent_channels),
+            width=int(c.block_out_channels[0]),
+            layers_per_block=int(c.layers_per_block),
+        )
     frames = load_frames(datasets)
     H, W = frames.shape[1:3]
     if H % cfg.downsample or W % cfg.downsample:
@@ -171,8 +190,17 @@ def train_vae(datasets: list[str | Path], out: str | Path, cfg: TwinVAEConfig, p
     perm = rng.permutation(len(frames))
     n_val = max(1, int(len(frames) * cfg.val_fraction))
     val, train = frames[perm[:n_val]], frames[perm[n_val:]]
-    vae = twin_vae(H, cfg.downsample, cfg.latent_channels, cfg.width, cfg.layers_per_block)
-    opt = torch.optim.AdamW(vae.parameters(), lr=cfg.lr, weight_decay=0.0)
+    if init_vae is not None:
+        vae = init_vae
+    else:
+        vae = twin_vae(H, cfg.downsample, cfg.latent_channels, cfg.width, cfg.layers_per_block)
+    if cfg.decoder_only:
+        for m in (vae.encoder, vae.quant_conv):
+            if m is not None:
+                m.requires_grad_(False)
+    scale = float(vae.config.scaling_factor) if cfg.init else 1.0  # latent noise is in the DiT's (scaled) units
+    params = [p for p in vae.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=0.0)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps, pct_start=0.05)
     t0 = time.time()
     bar = tqdm(range(cfg.steps), desc="train-vae", disable=not progress, dynamic_ncols=True)
@@ -184,7 +212,11 @@ def train_vae(datasets: list[str | Path], out: str | Path, cfg: TwinVAEConfig, p
         if rng.random() < 0.5:  # the twin's scenes are not mirror-symmetric, but the codec should not care
             x = x.flip(-1)
         dist = vae.encode(x).latent_dist
-        rec = vae.decode(dist.sample()).sample
+        z = dist.sample()
+        if cfg.latent_noise > 0:
+            sigma = torch.rand(len(z), 1, 1, 1) * cfg.latent_noise
+            z = z + sigma * torch.randn_like(z) / scale
+        rec = vae.decode(z).sample
         if cfg.object_weight > 0:
             w = _object_weights(x, cfg.object_weight)
             err = (rec - x).abs() + (rec - x) ** 2
@@ -194,7 +226,7 @@ def train_vae(datasets: list[str | Path], out: str | Path, cfg: TwinVAEConfig, p
         loss = rec_loss + cfg.kl_weight * dist.kl().mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(vae.parameters(), 1.0)
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
         sched.step()
         rec_f = rec_loss.item()
@@ -203,9 +235,12 @@ def train_vae(datasets: list[str | Path], out: str | Path, cfg: TwinVAEConfig, p
         done += 1
         if cfg.max_minutes and time.time() - t0 > cfg.max_minutes * 60:
             break
-    codec = FrameCodec(vae)
-    lat = codec.encode(train[rng.integers(len(train), size=min(2048, len(train)))])
-    scaling = float(1.0 / lat.std())
+    if cfg.decoder_only:  # same encoder, same latents: a world model trained on them keeps its scale
+        scaling = scale
+    else:
+        vae.register_to_config(scaling_factor=1.0)
+        lat = FrameCodec(vae).encode(train[rng.integers(len(train), size=min(2048, len(train)))])
+        scaling = float(1.0 / lat.std())
     vae.register_to_config(scaling_factor=scaling)
     rec = FrameCodec(vae).decode(FrameCodec(vae).encode(val))
     from echoarena.wm.metrics_image import object_iou

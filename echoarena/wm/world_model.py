@@ -41,6 +41,13 @@ class EpisodeState:
     generator: torch.Generator
     rounds: int = 0
     anchor: torch.Tensor | None = None  # [V, C, h, w] the first observation's latent (models with an anchor input)
+    # [k-1, V, C, h, w] the latents before ``latent`` (oldest first) for a model with k > 1 context frames; an episode
+    # starts with its first latent repeated, as it knows nothing earlier
+    history: torch.Tensor | None = None
+
+    def context(self) -> torch.Tensor:
+        """The next round's conditioning latents [k, V, C, h, w] (k = 1 without history)."""
+        return self.latent[None] if self.history is None else torch.cat([self.history, self.latent[None]])
 
 
 @dataclass
@@ -64,8 +71,21 @@ class WorldModel:
         self.image_size = tuple(meta["image_size"])
         self.interface = ActionInterface.from_dict(meta["interface"], self.embodiment)
         self.train_scheduler = dict(train_scheduler)
-        self.round_len = int(meta["num_frames"]) - 1
+        self.context_frames = int(self.dit.config.get("context_frames", 1))
+        self.round_len = int(meta["num_frames"]) - self.context_frames
         self.residual = bool(meta.get("objective", {}).get("residual", False))
+        self.mapper = None  # end-effector maps of the commanded joints, for a model that reads them
+        if int(self.dit.config.get("map_channels", 0)):
+            from echoarena.wm.ee_maps import EEMapper
+
+            c = self.dit.config
+            self.mapper = EEMapper(
+                self.embodiment,
+                meta["ee_maps"]["calibration"],
+                self.cameras,
+                self.image_size,
+                (c.latent_height, c.latent_width),
+            )
         self._forward = self.dit  # the DiT call the sampler makes; compile() swaps in a compiled one
 
     def compile(self) -> WorldModel:
@@ -133,7 +153,10 @@ class WorldModel:
         for b in range(B):
             j = self.embodiment.check_actions(joints[b], f"joints[{b}]")[0]
             anchor = lat[b].clone() if self.has_anchor else None
-            states.append(EpisodeState(lat[b], j, torch.Generator().manual_seed(int(seeds[b])), anchor=anchor))
+            k = self.context_frames
+            history = lat[b][None].repeat(k - 1, 1, 1, 1, 1) if k > 1 else None
+            gen = torch.Generator().manual_seed(int(seeds[b]))
+            states.append(EpisodeState(lat[b], j, gen, anchor=anchor, history=history))
         return states
 
     @property
@@ -156,9 +179,12 @@ class WorldModel:
         strength: float = 1.0,
         cond_noise_level: float = 0.0,
         anchor: torch.Tensor | None = None,
+        maps: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """``cond`` [B, V, C, h, w], ``features`` [B, F-1, dim] → sampled latents [B, F-1, V, C, h, w]; ``anchor``
-        [B, V, C, h, w], the episodes' first latents, for a model with an anchor input (``has_anchor``).
+        """``cond`` [B, V, C, h, w] (or [B, k, V, C, h, w], the last k latents, for a model with k context frames),
+        ``features`` [B, R, dim] → sampled latents [B, R, V, C, h, w] (R = ``round_len``); ``anchor`` [B, V, C, h, w],
+        the episodes' first latents, for a model with an anchor input (``has_anchor``); ``maps`` [B, R, V, M, h, w],
+        the end-effector maps of the round's commanded joints, for a model that reads them (``mapper``).
 
         ``cond_noise_level`` > 0 (a model trained with ``--cond-noise``): noise of that std is added to the
         conditioning latent and the DiT is told so — it then treats the context as something to repair.
@@ -171,6 +197,12 @@ class WorldModel:
             raise ValueError(f"steps must be at least 1, got {steps}")
         if self.has_anchor and anchor is None:  # (before any noise is drawn from the episodes' generators)
             raise ValueError(f"{self.path or 'this model'} reads the episode's first latent: pass anchor")
+        if (self.mapper is not None) != (maps is not None):
+            raise ValueError(
+                f"{self.path or 'this model'} reads end-effector maps: pass maps (WorldModel.step makes them)"
+                if self.mapper is not None
+                else "maps: this model has no end-effector map input"
+            )
         if not 0.0 < strength <= 1.0:
             raise ValueError(f"strength must lie in (0, 1] (1 = from pure noise), got {strength:g}")
         sched = make_sampler(sampler, self.train_scheduler)
@@ -193,8 +225,13 @@ class WorldModel:
             )
         if not (np.isfinite(cond_noise_level) and cond_noise_level >= 0):
             raise ValueError(f"cond_noise_level must be a finite std ≥ 0, got {cond_noise_level:g}")
-        B, Fm1 = features.shape[:2]
-        shape = (Fm1 + 1, *cond.shape[1:])
+        if cond.dim() == 5:
+            cond = cond[:, None]
+        k = self.context_frames
+        if cond.shape[1] != k:
+            raise ValueError(f"cond: this model reads {k} context latent(s) per episode, got {cond.shape[1]}")
+        B, R = features.shape[:2]
+        shape = (R + k, *cond.shape[2:])
         dtype = self.dit.dtype
         x = torch.stack([torch.randn(shape, generator=g) for g in generators]).to(dtype)
         cond = cond.to(dtype)
@@ -204,8 +241,10 @@ class WorldModel:
             cond = cond + cond_noise_level * noise
             level = torch.full((B,), float(cond_noise_level))
         if strength < 1.0:  # the repeat-the-conditioning-frame prediction (zero in residual space), noised
-            still = torch.zeros_like(x) if self.residual else cond[:, None].expand_as(x).clone()
+            still = torch.zeros_like(x) if self.residual else cond[:, -1:].expand_as(x).clone()
             x = sched.add_noise(still, x, timesteps[:1].expand(B))
+        if maps is not None:  # the context frames get none (they show the arm already), as in training
+            maps = torch.cat([torch.zeros((B, k, *maps.shape[2:]), dtype=dtype), maps.to(dtype)], dim=1)
         x = denoise(
             self._forward,
             sched,
@@ -216,9 +255,10 @@ class WorldModel:
             level,
             anchor.to(dtype) if self.has_anchor else None,
             generators,
+            maps,
         )
-        out = x[:, 1:].float()
-        return out + cond[:, None].float() if self.residual else out
+        out = x[:, k:].float()
+        return out + cond[:, -1:].float() if self.residual else out
 
     def step(
         self,
@@ -253,14 +293,16 @@ class WorldModel:
         t_dit = 0.0
         for r in range(max(n_rounds)):
             live = [b for b in range(len(states)) if r < n_rounds[b]]
-            feats, conds, anchors = [], [], []
+            feats, conds, anchors, maps = [], [], [], []
             for b in live:
                 part = chunks[b][r * R : (r + 1) * R]
                 if len(part) < R:
                     part = np.concatenate([part, np.repeat(part[-1:], R - len(part), 0)])
                 start = states[b].joints if r == 0 else chunks[b][r * R - 1]
                 feats.append(self.interface.features(part, start, check=False))
-                conds.append(states[b].latent)
+                if self.mapper is not None:
+                    maps.append(self.mapper.maps(part))
+                conds.append(states[b].context())
                 anchors.append(states[b].anchor)
             t0 = time.perf_counter()
             lat = self.sample_latents(
@@ -272,12 +314,18 @@ class WorldModel:
                 strength,
                 cond_noise_level,
                 torch.stack(anchors) if self.has_anchor else None,
+                torch.from_numpy(np.stack(maps)) if maps else None,
             )
             t_dit += time.perf_counter() - t0
             for i, b in enumerate(live):
                 lat_out[b].append(lat[i])
-                states[b].latent = lat[i, -1] if (r + 1) * R <= len(chunks[b]) else lat[i, len(chunks[b]) - r * R - 1]
-                states[b].rounds += 1
+                used = R if (r + 1) * R <= len(chunks[b]) else len(chunks[b]) - r * R  # frames this round keeps
+                st = states[b]
+                if st.history is not None:  # the k-1 latents before the new last one, across the round boundary
+                    seq = torch.cat([st.context(), lat[i, :used]])
+                    st.history = seq[-len(st.history) - 1 : -1].clone()
+                st.latent = lat[i, used - 1]
+                st.rounds += 1
         results = []
         t_vae = 0.0
         for b, st in enumerate(states):
