@@ -48,17 +48,123 @@ def test_mmrv_uses_the_real_gap_and_its_argument_order():
     assert mmrv(real, real) == 0.0
 
 
-def test_rank_agreement_bootstrap_brackets_the_point():
+def test_rank_agreement_reports_points_counts_nan_share_and_noise_floor():
     rng = np.random.default_rng(0)
     rates = [0.1, 0.3, 0.5, 0.7, 0.9]
     real = [rng.random(50) < p for p in rates]
     proxy = [rng.random(12) < p for p in rates]
     ra = rank_agreement(real, proxy, n_boot=300)
     assert ra.policies == 5 and ra.trials_real == 250 and ra.trials_proxy == 60
-    lo, hi = ra.intervals["pearson"]
-    assert lo <= ra.pearson <= hi and 0 <= ra.mmrv <= 1
-    with pytest.raises(ValueError, match="no trials"):
-        rank_agreement([[1, 0], []], [[1], [0]])
+    r, s = [np.mean(x) for x in real], [np.mean(x) for x in proxy]
+    assert ra.pearson == pytest.approx(pearson(r, s)) and ra.mmrv == pytest.approx(mmrv(r, s))
+    assert ra.nan_fraction == {"pearson": 0.0, "spearman": 0.0, "kendall": 0.0, "mmrv": 0.0}
+    floor = ra.noise_floor
+    assert set(floor) == {"pearson", "mmrv"}
+    assert floor["pearson"]["lo"] <= floor["pearson"]["median"] <= floor["pearson"]["hi"] <= 1
+    assert 0 <= floor["mmrv"]["lo"] <= floor["mmrv"]["median"] <= floor["mmrv"]["hi"]
+    d = ra.to_dict()
+    assert d["interval_method"] == "basic" and d["noise_floor"] == floor and d["bootstrap"] == 300
+    with pytest.raises(ValueError, match=r"proxy_outcomes\[1\]: policy 1 has no trials"):
+        rank_agreement([[1, 0], [0, 1]], [[1], []])
+    with pytest.raises(ValueError, match=r"real_outcomes\[0\]\[1\]: .*stratum 1"):
+        rank_agreement([[[1, 0], []], [[1], [0]]], [[1], [0]])
+    with pytest.raises(ValueError, match="method 'bca'"):
+        rank_agreement(real, proxy, method="bca")
+
+
+def test_batched_metrics_equal_the_scalar_ones():
+    from echoarena.metrics import batched_metrics
+
+    rng = np.random.default_rng(1)
+    r, s = rng.integers(0, 5, (300, 6)) / 4, rng.integers(0, 5, (300, 6)) / 4  # many ties
+    r[:3], s[3:6] = 0.5, 0.1  # constant rows: the correlations are undefined there
+    m = batched_metrics(r, s)
+    for name, f in {"pearson": pearson, "spearman": spearman, "kendall": kendall, "mmrv": mmrv}.items():
+        ref = np.array([f(a, b) for a, b in zip(r, s, strict=True)])
+        assert np.array_equal(np.isnan(ref), np.isnan(m[name])), name
+        np.testing.assert_allclose(m[name][~np.isnan(ref)], ref[~np.isnan(ref)], atol=1e-12, err_msg=name)
+    assert np.isnan(m["pearson"]).any()  # the constant rows are there and undefined
+
+
+def test_strata_are_weighted_equally():
+    # task A: 8 trials, all successes; task B: 2 trials, none. Equal weight → 0.5, not the pooled 0.8.
+    ra = rank_agreement(
+        [[[1] * 8, [0] * 2], [[0] * 4, [0] * 4], [[1] * 4, [1] * 4]],
+        [[[1] * 8, [0] * 2], [[0] * 4, [0] * 4], [[1] * 4, [1] * 4]],
+        n_boot=50,
+    )
+    assert ra.pearson == pytest.approx(1.0) and ra.trials_real == 26
+
+
+def test_nan_resamples_are_counted_and_an_interval_they_could_move_is_undefined():
+    # policy 0 has two arena trials (0 and 1): a quarter of resamples make all arena rates 0, where Pearson is undefined
+    real = [[1, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]]
+    proxy = [[0, 1], [0], [0]]
+    ra = rank_agreement(real, proxy, n_boot=2000, noise_floor_sims=0)
+    assert not math.isnan(ra.pearson)
+    assert ra.nan_fraction["pearson"] == pytest.approx(0.25, abs=0.04)
+    assert all(math.isnan(x) for x in ra.intervals["pearson"])  # > 2.5% NaN: either tail could hide in it
+    assert ra.nan_fraction["mmrv"] == 0 and not math.isnan(ra.intervals["mmrv"][0])  # MMRV is always defined
+
+
+# A known arena: 12 policies, its rates a distorted copy of the twin's, 48 twin and 28 arena trials per policy (the
+# headline's counts).
+TRUE_REAL = np.array([0.02, 0.05, 0.08, 0.1, 0.15, 0.25, 0.35, 0.45, 0.6, 0.7, 0.8, 0.9])
+TRUE_PROXY = np.clip(
+    0.7 * TRUE_REAL + 0.08 + np.array([0.05, -0.02, 0.1, -0.05, 0.08, -0.1, 0.1, -0.05, 0.0, 0.1, -0.1, 0.05]), 0, 1
+)
+
+
+def _coverage(method: str, runs: int, n_boot: int, seed: int = 7) -> dict[str, float]:
+    truth = {"pearson": pearson(TRUE_REAL, TRUE_PROXY), "mmrv": mmrv(TRUE_REAL, TRUE_PROXY)}
+    rng = np.random.default_rng(seed)
+    hits = {k: 0 for k in truth}
+    for run in range(runs):
+        real = [rng.random(48) < p for p in TRUE_REAL]
+        proxy = [rng.random(28) < p for p in TRUE_PROXY]
+        ra = rank_agreement(real, proxy, n_boot=n_boot, seed=run, method=method, noise_floor_sims=0)
+        for k, t in truth.items():
+            lo, hi = ra.intervals[k]
+            hits[k] += lo <= t <= hi
+    return {k: v / runs for k, v in hits.items()}
+
+
+def test_interval_coverage_by_simulation_is_near_nominal():
+    """400 simulated runs of a known arena: the basic interval covers the true Pearson near 95% of the time (binomial
+    sd at 400 runs ≈ 0.011); the percentile interval it replaced misses most of the time (measured 0.32 / 0.48) —
+    so this test fails if the interval regresses to it. MMRV's estimator jumps where two arena rates cross, and no
+    bootstrap interval tried reached nominal on it (measured 0.86 here; the slower ``double`` 0.88), so its band is
+    wider."""
+    cov = _coverage("basic", runs=400, n_boot=400)
+    assert 0.88 <= cov["pearson"] <= 0.99, cov
+    assert 0.80 <= cov["mmrv"] <= 0.99, cov
+    old = _coverage("percentile", runs=100, n_boot=400)
+    assert old["pearson"] < 0.6 and old["mmrv"] < 0.7, old
+
+
+def test_noise_floor_is_what_a_perfect_arena_scores():
+    """Perfect arenas (arena rates = twin rates) simulated directly: their Pearson and MMRV fall in the noise floor's
+    range as often as it claims, and its median is theirs."""
+    from echoarena.metrics import noise_floor
+
+    rng = np.random.default_rng(3)
+    draws = [([rng.random(48) < p for p in TRUE_REAL], [rng.random(28) < p for p in TRUE_REAL]) for _ in range(300)]
+    scores = np.array(
+        [
+            (pearson([x.mean() for x in a], [x.mean() for x in b]), mmrv([x.mean() for x in a], [x.mean() for x in b]))
+            for a, b in draws
+        ]
+    )
+    floors = [noise_floor(a, [28] * 12, sims=400, seed=i) for i, (a, _) in enumerate(draws[:60])]
+    for j, k in enumerate(("pearson", "mmrv")):
+        med = np.median([f[k]["median"] for f in floors])
+        assert abs(med - np.median(scores[:, j])) < (0.03 if k == "pearson" else 0.02), (k, med)
+        inside = np.mean([f[k]["lo"] <= s <= f[k]["hi"] for f, s in zip(floors, scores[:60, j], strict=True)])
+        assert inside >= 0.85, (k, inside)
+    # not a perfect score: with these counts sampling alone costs Pearson and MMRV something
+    assert np.median(scores[:, 0]) < 0.99 and np.median(scores[:, 1]) > 0.005
+    with pytest.raises(ValueError, match="proxy_trials"):
+        noise_floor([[1, 0], [0, 1]], [3])
 
 
 def test_bradley_terry_matches_hand_computed_strengths():
