@@ -5,9 +5,14 @@
     GET  /leaderboards                                   the list (HTML)
     GET  /leaderboards/{name}                            its report.html
     GET  /leaderboards/{name}/annotate                   the annotation page (HTML)
-    GET  /v1/leaderboards/{name}/episodes                episodes to label (JSON; judge verdict, labels)
+    GET  /v1/leaderboards/{name}/episodes                world-model episodes to label, blind (JSON: task, frames)
     GET  /v1/leaderboards/{name}/episodes/{id}/frames/{camera}/{k}   frame k (0 = initial) as stored (JPEG/PNG)
     POST /v1/leaderboards/{name}/episodes/{id}/labels    a person's verdict → overrides the judge in the report
+
+Annotators rate blind, as RoboArena's evaluators do: the page shows an episode's frames and its task, never the
+policy, the world model, the seed or the judge's verdict, in a shuffled order that does not group a policy's
+episodes. Only world-model episodes are listed and take labels: a twin episode is ground truth (its label route
+answers 422, its frames 404).
 
 The HTML pages carry no data; their scripts fetch the JSON routes with the API key the person types in (kept in
 the browser's localStorage), so every data route is behind a key like the rest of the service. A label stores the
@@ -17,6 +22,7 @@ is rebuilt at once so the leaderboard reflects it.
 
 from __future__ import annotations
 
+import hashlib
 import html
 import json
 from collections.abc import Awaitable, Callable
@@ -29,7 +35,7 @@ from fastapi.responses import HTMLResponse, Response
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.concurrency import run_in_threadpool
 
-__all__ = ["add_pages", "LabelRequest"]
+__all__ = ["add_pages", "LabelRequest", "blind_order"]
 
 RUBRICS = {
     "binary": [0.0, 1.0],
@@ -52,6 +58,17 @@ def _episode(path: str, mtime: float):
     from storage import read_episode
 
     return read_episode(path)
+
+
+def blind_order(board: str, episodes: list[dict]) -> list[dict]:
+    """Episodes that need a person (the judge abstained, nobody labelled) first, then the rest; within each, a
+    shuffle fixed by the board's name and the episode's id (SHA-256), so the list is the same on every load but does
+    not follow the run's policy × task × seed order."""
+
+    def key(e: dict) -> tuple[bool, str]:
+        return (not e.get("_needs_label", False), hashlib.sha256(f"{board}:{e['id']}".encode()).hexdigest())
+
+    return sorted(episodes, key=key)
 
 
 def add_pages(app: FastAPI, leaderboards: dict[str, Path], owner: Callable[[Request], Awaitable[str]], error) -> None:
@@ -97,6 +114,9 @@ def add_pages(app: FastAPI, leaderboards: dict[str, Path], owner: Callable[[Requ
 
     @app.get("/v1/leaderboards/{name}/episodes", tags=["pages"])
     async def episodes(name: str, request: Request) -> list[dict]:
+        """The world-model episodes to label, blind: an opaque id, the task and its rubric, how many frames and how
+        many labels it has — not the policy, the world model or the seed, nor the judge's verdict — in an order that
+        does not group a policy's episodes (``blind_order``). Twin episodes are ground truth and are not listed."""
         await owner(request)
         folder = board(name)
         index = EpisodeIndex(folder / "index.sqlite")
@@ -104,28 +124,21 @@ def add_pages(app: FastAPI, leaderboards: dict[str, Path], owner: Callable[[Requ
         def collect():
             out = []
             for ep_id, r in rows_of(folder).items():
-                if not r.get("mcap"):
+                if not r.get("mcap") or r["env"] == "twin":
                     continue
                 labels = index.labels(ep_id)
                 out.append(
                     {
                         "id": ep_id,
-                        "env": r["env"],
-                        "policy": r["policy"],
                         "task": r["task"],
-                        "seed": r["seed"],
                         "steps": r["steps"],
-                        "judge": r.get("judge"),
-                        "unsure": r.get("unsure", False),
-                        "success": r.get("success"),
                         "rubric": TASKS[r["task"]].rubric,
                         "instruction": TASKS[r["task"]].instruction,
-                        "labels": labels,
+                        "labels": len(labels),
+                        "_needs_label": bool(r.get("unsure") or r.get("success") is None) and not labels,
                     }
                 )
-            # what needs a person first: undecided world-model episodes, then the rest of the arena, then the twin
-            out.sort(key=lambda e: (e["env"] == "twin", not e["unsure"], bool(e["labels"]), e["policy"], e["seed"]))
-            return out
+            return [{k: v for k, v in e.items() if k != "_needs_label"} for e in blind_order(name, out)]
 
         return await run_in_threadpool(collect)
 
@@ -134,7 +147,7 @@ def add_pages(app: FastAPI, leaderboards: dict[str, Path], owner: Callable[[Requ
         await owner(request)
         folder = board(name)
         r = rows_of(folder).get(episode)
-        if r is None or not r.get("mcap"):
+        if r is None or not r.get("mcap") or r["env"] == "twin":  # the page is blind to ground truth
             raise error(404, f"unknown episode {episode!r} in leaderboard {name!r}", "path.episode")
         path = folder / r["mcap"]
         ep = await run_in_threadpool(_episode, str(path), path.stat().st_mtime)
@@ -157,8 +170,16 @@ def add_pages(app: FastAPI, leaderboards: dict[str, Path], owner: Callable[[Requ
     async def label(name: str, episode: str, body: LabelRequest, request: Request) -> dict:
         who = await owner(request)
         folder = board(name)
-        if episode not in rows_of(folder):
+        row = rows_of(folder).get(episode)
+        if row is None:
             raise error(404, f"unknown episode {episode!r} in leaderboard {name!r}", "path.episode")
+        if row["env"] == "twin":
+            raise error(
+                422,
+                f"episode {episode!r} is a twin (ground-truth) episode: its outcome is what the simulator measured and "
+                "takes no human label; label world-model episodes only",
+                "path.episode",
+            )
         if body.stage not in RUBRICS[body.rubric]:
             raise error(
                 422,
@@ -186,7 +207,7 @@ ANNOTATE_HTML = """<!doctype html>
 body{font-family:system-ui,sans-serif;margin:0;display:flex;height:100vh}
 #list{width:340px;overflow:auto;border-right:1px solid #ccc;font-size:13px}
 #list div{padding:4px 8px;cursor:pointer;border-bottom:1px solid #eee}
-#list div.sel{background:#def}#list .unsure{color:#b50}#list .labelled{color:#070}
+#list div.sel{background:#def}#list .labelled{color:#070}
 #main{flex:1;padding:12px;overflow:auto}
 .views{display:flex;gap:12px}.views figure{margin:0}.views img{width:288px;height:288px;image-rendering:pixelated;
 border:1px solid #999}
@@ -199,7 +220,6 @@ border:1px solid #999}
 <p id="instruction"></p>
 <div class="views" id="views"></div>
 <p><input id="scrub" type="range" min="0" max="0" value="0"> <span id="frameno">0</span></p>
-<p id="judge"></p>
 <form id="form" onsubmit="return false">
  <fieldset><legend>Rubric <select id="rubric">
   <option value="binary">binary (success or not)</option>
@@ -236,10 +256,9 @@ async function load() {
   list.querySelectorAll(".ep").forEach((e) => e.remove());
   episodes.forEach((e, i) => {
     const d = document.createElement("div");
-    d.className = "ep" + (e.unsure ? " unsure" : "") + (e.labels.length ? " labelled" : "");
+    d.className = "ep" + (e.labels ? " labelled" : "");
     d.dataset.index = i;
-    d.textContent = `${e.env} · ${e.policy} · ${e.task} · seed ${e.seed}` + (e.unsure ? " · unsure" : "") +
-      (e.labels.length ? " · labelled" : "");
+    d.textContent = `episode ${i + 1} · ${e.task}` + (e.labels ? " · labelled" : "");
     d.onclick = () => select(i);
     list.appendChild(d);
   });
@@ -262,16 +281,13 @@ async function show(k) {
 function select(i) {
   current = episodes[i];
   document.querySelectorAll(".ep").forEach((d) => d.classList.toggle("sel", +d.dataset.index === i));
-  $("title").textContent = `${current.policy} on ${current.task}, seed ${current.seed} (${current.env})`;
+  $("title").textContent = `Episode ${i + 1}: ${current.task}`;
   $("instruction").textContent = "Instruction: " + current.instruction;
   $("views").innerHTML = ["side", "wrist"].map((c) =>
     `<figure><img id="img-${c}" alt="${c}"><figcaption>${c}</figcaption></figure>`).join("");
   $("scrub").max = current.steps; $("scrub").value = current.steps;
-  const j = current.judge;
-  $("judge").textContent = j ? (j.judge === "frames" ? `judge: p(success) = ${j.p_success}` +
-    (j.unsure ? " — unsure" : "") : "ground truth: " + (j.success ? "success" : "failure")) : "";
   $("rubric").value = current.rubric in STAGES ? current.rubric : "franka4"; renderStages();
-  $("status").textContent = current.labels.length ? `${current.labels.length} label(s) so far` : "";
+  $("status").textContent = current.labels ? `${current.labels} label(s) so far` : "";
   show(current.steps);
 }
 $("scrub").oninput = (e) => show(+e.target.value);
@@ -284,7 +300,7 @@ $("save").onclick = async () => {
   const body = await res.json();
   $("status").textContent = res.ok ? `saved: ${body.success ? "success" : "not a success"} (stage ${body.stage})`
                                    : "error: " + body.error.reason;
-  if (res.ok) { current.labels.push(body); }
+  if (res.ok) { current.labels += 1; }
 };
 renderStages();
 </script></body></html>

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from echoarena.leaderboard import LeaderboardConfig, load_rows
-from echoarena.report import RANK_HEADER, fmt, rank_rows
+from echoarena.report import BOUNDS_HEADER, INTERVALS_NOTE, RANK_HEADER, bounds_rows, fmt, rank_rows
 
 __all__ = ["write_evaluation"]
 
@@ -405,6 +405,15 @@ def _episode_strips(rows: list[dict], run: Path, envs: list[str], image: Path) -
     ]
 
 
+def _labels_line(res: dict) -> str:
+    """How many human labels the run's report used (world-model episodes only; ground truth takes none)."""
+    n, eps = res.get("human_labels", 0), res.get("labelled_episodes")
+    line = f"Human labels used: {n}" + (f" on {eps} world-model episode(s)" if eps else "") + "."
+    if res.get("twin_labels_ignored"):
+        line += f" {res['twin_labels_ignored']} label(s) on twin episodes were ignored: ground truth takes none."
+    return line
+
+
 def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
     run = Path(run)
     if not (run / "results.json").is_file():
@@ -418,8 +427,9 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
     L = [
         "# Evaluation fidelity: how faithfully the arena ranks policies",
         "",
-        "Written by `echoarena evaluation --run " + str(run) + "` from the headline leaderboard (`make headline`, "
-        "config `echoarena/configs/leaderboard-headline.toml`); every number below comes from files that run wrote.",
+        f"Written by `echoarena evaluation --run {_shown(str(run))} --out {_shown(str(out))}` from the leaderboard "
+        f"run in `{_shown(str(run))}` (its settings: `{_shown(str(run / 'config.json'))}`); every number below comes "
+        "from files that run wrote.",
         "",
         f"- Policies: {len(cfg.policies)} reference policies ({', '.join(cfg.policies)}), all acting from pixels.",
         f"- Tasks: {', '.join(cfg.tasks)}.",
@@ -435,9 +445,16 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
     L += rank_rows(res["comparisons"], wms, missing="pending")
     L += [
         "",
-        "Per-policy success rates are pooled over tasks; intervals are 95% bootstrap over trials within each policy. "
-        "Bias = mean over policies of (arena − twin) success rate. Episode agreement = share of episodes where the "
-        "arena's verdict equals the twin's on the same scene seed. Undecided = judge unsure, no human label.",
+        INTERVALS_NOTE + " Bias = mean over policies of (arena − twin) success rate. Episode agreement = share of "
+        "episodes where the arena's verdict equals the twin's on the same scene seed. Undecided = judge unsure, no "
+        "human label.",
+        "",
+        "With the undecided episodes counted all-fail and all-succeed instead of left out:",
+        "",
+        *BOUNDS_HEADER,
+        *bounds_rows(res["comparisons"], wms, missing="pending"),
+        "",
+        _labels_line(res),
         "",
         "## Against the targets",
         "",
@@ -458,6 +475,13 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         ]
         L.append(f"- Pearson ≥ {TARGETS['pearson']}: {'met' if ok_p else 'missed'} ({fmt(joint['pearson'])}).")
         L.append(f"- MMRV ≤ {TARGETS['mmrv']}: {'met' if ok_m else 'missed'} ({fmt(joint['mmrv'], 3)}).")
+        nf = joint.get("noise_floor") or {}
+        if nf.get("pearson"):
+            L.append(
+                f"- With these trial counts a perfect arena would score Pearson {fmt(nf['pearson']['median'])} and "
+                f"MMRV {fmt(nf['mmrv']['median'], 3)} (the noise floor): of the gap to the targets, that much is "
+                "sampling."
+            )
         pending = [e for e, c in others.items() if c.get("pearson") is None]
         L.append(
             f"- Beats the baselines on both metrics: {', '.join(beats) or 'none'}"

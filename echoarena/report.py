@@ -2,8 +2,10 @@
 
 From the episode rows alone (``OUT/episodes.jsonl``) — so the report is rebuilt, never edited — this writes
 ``results.json`` (every number), ``report.md`` and ``report.html`` (tables, the arena-vs-ground-truth scatter with
-the identity line, per-policy success with Wilson intervals). Human labels in the store override the frame judge;
-episodes the judge was unsure about and nobody labelled are left out of the world model's rates and counted.
+the identity line, per-policy success with Wilson intervals). Human labels in the store override the frame judge on
+world-model episodes (never on the twin's ground truth); episodes the judge was unsure about and nobody labelled are
+left out of the world model's decided-only rates, counted, and bound the rates both ways (all fail / all succeed).
+Every rate weighs the tasks equally.
 """
 
 from __future__ import annotations
@@ -17,18 +19,29 @@ from pathlib import Path
 
 import numpy as np
 
-from echoarena.metrics import bradley_terry, paired_wins, rank_agreement, wilson
+from echoarena.metrics import bradley_terry, mmrv, paired_wins, pearson, rank_agreement, wilson
 
-__all__ = ["write_report", "effective_outcome"]
+__all__ = ["write_report", "effective_outcome", "pooled", "LabelError"]
+
+
+class LabelError(ValueError):
+    """A human label where none may go (on ground truth); the service answers it with a 4xx."""
 
 
 def effective_outcome(row: dict, labels: list[dict] | None = None) -> tuple[bool | None, str]:
-    """(success or None if undecided, who decided): the latest human label, else the judge / the twin."""
+    """(success or None if undecided, who decided). A twin episode's outcome is what the simulator measured and
+    takes no label (``LabelError`` names the field); an arena episode takes its latest human label, else the judge's
+    verdict, else it is undecided."""
+    if row["env"] == "twin":
+        if labels:
+            raise LabelError(
+                f"labels: episode {row.get('episode_id', '?')} is a twin (ground-truth) episode; its outcome is the "
+                "simulator's and takes no human label: label world-model episodes only"
+            )
+        return bool(row["success"]), "simulator"
     if labels:
         lab = max(labels, key=lambda x: x.get("created", 0))
         return bool(lab["success"]), "human"
-    if row["env"] == "twin":
-        return bool(row["success"]), "simulator"
     if row.get("unsure"):
         return None, "unsure"
     return (None if row["success"] is None else bool(row["success"])), "judge"
@@ -37,6 +50,40 @@ def effective_outcome(row: dict, labels: list[dict] | None = None) -> tuple[bool
 def _rate(outcomes: list[bool]) -> dict:
     r, lo, hi = wilson(sum(outcomes), len(outcomes))
     return {"rate": None if not outcomes else r, "lo": lo, "hi": hi, "n": len(outcomes), "successes": sum(outcomes)}
+
+
+def _wilson_eff(p: float, n_eff: float, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson's interval for a rate estimated with the precision of ``n_eff`` trials (a stratified mean)."""
+    den = 1 + z * z / n_eff
+    centre = (p + z * z / (2 * n_eff)) / den
+    half = z * np.sqrt(p * (1 - p) / n_eff + z * z / (4 * n_eff * n_eff)) / den
+    return (0.0 if p == 0 else max(0.0, centre - half)), (1.0 if p == 1 else min(1.0, centre + half))
+
+
+def pooled(cells: dict[str, list[bool | None]], tasks: list[str]) -> dict:
+    """A policy's rate over ``tasks`` with each task weighted equally, from its outcomes per task (None =
+    undecided), beside the bounds with the undecided counted all-fail and all-succeed.
+
+    The decided-only rate needs a decided episode in every task: dropping undecided episodes must not change the task
+    mix (the judge would choose the sample), so a task with none leaves the rate undefined (None) rather than
+    letting the other tasks stand in for it. Its interval is Wilson's at the stratified mean's effective trial count
+    T² / Σ 1/n_t (the plain Wilson interval when every task has the same count)."""
+    per = {t: cells.get(t, []) for t in tasks}
+    dec = {t: [v for v in o if v is not None] for t, o in per.items()}
+    n, und = sum(len(v) for v in dec.values()), sum(len(o) - len(dec[t]) for t, o in per.items())
+    out: dict = {"n": n, "successes": int(sum(sum(v) for v in dec.values())), "undecided": und}
+    if tasks and all(dec.values()):
+        rate = float(np.mean([np.mean(v) for v in dec.values()]))
+        lo, hi = _wilson_eff(rate, len(tasks) ** 2 / sum(1 / len(v) for v in dec.values()))
+        out |= {"rate": rate, "lo": lo, "hi": hi}
+    else:
+        out |= {"rate": None, "lo": 0.0, "hi": 1.0}
+    if tasks and all(per.values()):
+        out["rate_undecided_fail"] = float(np.mean([np.mean([bool(v) for v in o]) for o in per.values()]))
+        out["rate_undecided_success"] = float(np.mean([np.mean([v is not False for v in o]) for o in per.values()]))
+    else:
+        out["rate_undecided_fail"] = out["rate_undecided_success"] = None
+    return out
 
 
 def fmt(x, nd=2) -> str:
@@ -60,9 +107,36 @@ def _judge_quality(judge_dir: str | None) -> dict | None:
     return None
 
 
+# How the undecided arena episodes enter a comparison: left out (the headline), or counted as failures / successes.
+UNDECIDED_RULES = {"decided": None, "undecided_fail": False, "undecided_success": True}
+
+
+def _strata(cells: dict[str, list[bool | None]], tasks: list[str], rule: str) -> list[np.ndarray] | None:
+    """One array of outcomes per task under an undecided rule, or None when a task has no trial under it."""
+    fill = UNDECIDED_RULES[rule]
+    out = []
+    for t in tasks:
+        o = [v if v is not None else fill for v in cells.get(t, [])]
+        o = [v for v in o if v is not None]
+        if not o:
+            return None
+        out.append(np.array(o, float))
+    return out
+
+
 def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
+    """Every number of the report from the episode rows and the arena episodes' human labels.
+
+    Rates weigh each task equally on both sides, so the judge's abstentions cannot change the task mix; the rank
+    metrics come with their bootstrap intervals (``echoarena.metrics.rank_agreement``), the noise floor (a perfect
+    arena with the same trial counts), and the same metrics with the undecided episodes counted all-fail and
+    all-succeed."""
     envs = ["twin"] + [w.id for w in cfg.world_models]
+    tasks = list(cfg.tasks)
     outcome: dict[str, dict[str, dict[tuple, bool]]] = {e: defaultdict(dict) for e in envs}
+    cells: dict[str, dict[str, dict[str, list[bool | None]]]] = {
+        e: defaultdict(lambda: defaultdict(list)) for e in envs
+    }
     undecided: dict[str, int] = defaultdict(int)
     decided_by: dict[str, dict[str, int]] = {e: defaultdict(int) for e in envs}
     failures: dict[str, dict[str, int]] = {e: defaultdict(int) for e in envs}
@@ -73,6 +147,7 @@ def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
         decided_by[r["env"]][who] += 1
         if r.get("failure"):
             failures[r["env"]][r["failure"].split(":")[0]] += 1
+        cells[r["env"]][r["policy"]][r["task"]].append(s)
         if s is None:
             undecided[r["env"]] += 1
             continue
@@ -82,26 +157,33 @@ def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
     for e in envs:
         rates[e] = {}
         for p in cfg.policies:
-            per_task = {t: _rate([v for (tt, _), v in outcome[e][p].items() if tt == t]) for t in cfg.tasks}
-            rates[e][p] = {"all": _rate(list(outcome[e][p].values())), "tasks": per_task}
+            per_task = {t: _rate([v for (tt, _), v in outcome[e][p].items() if tt == t]) for t in tasks}
+            for t in tasks:
+                per_task[t]["undecided"] = sum(v is None for v in cells[e][p].get(t, []))
+            pooled_all = pooled(cells[e][p], tasks)
+            pooled_all["rate_unweighted"] = _rate(list(outcome[e][p].values()))["rate"]
+            rates[e][p] = {"all": pooled_all, "tasks": per_task}
 
     comparisons = {}
-    twin_pol = [p for p in cfg.policies if outcome["twin"][p]]
+    twin_cells = {p: _strata(cells["twin"][p], tasks, "decided") for p in cfg.policies}
     for e in envs[1:]:
-        pols = [p for p in twin_pol if outcome[e][p]]
+        arena_cells = {rule: {p: _strata(cells[e][p], tasks, rule) for p in cfg.policies} for rule in UNDECIDED_RULES}
+        pols = [p for p in cfg.policies if twin_cells[p] is not None and arena_cells["decided"][p] is not None]
         comp: dict = {
             "policies": len(pols),
+            "policies_without_rate": [
+                p for p in cfg.policies if twin_cells[p] is not None and arena_cells["decided"][p] is None
+            ],
             "twin_trials": sum(len(outcome["twin"][p]) for p in pols),
             "arena_trials": sum(len(outcome[e][p]) for p in pols),
             "undecided": undecided[e],
             "decided_by": dict(decided_by[e]),
             "policy_failures": dict(failures[e]),
+            "pooling": "each task weighted equally on both sides",
         }
         if len(pols) >= 3:
             ra = rank_agreement(
-                [np.array(list(outcome["twin"][p].values()), float) for p in pols],
-                [np.array(list(outcome[e][p].values()), float) for p in pols],
-                n_boot=cfg.bootstrap,
+                [twin_cells[p] for p in pols], [arena_cells["decided"][p] for p in pols], n_boot=cfg.bootstrap
             )
             comp |= {
                 "pearson": ra.pearson,
@@ -109,9 +191,28 @@ def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
                 "kendall": ra.kendall,
                 "mmrv": ra.mmrv,
                 "intervals": ra.intervals,
+                "interval_method": ra.method,
+                "bootstrap_nan_fraction": ra.nan_fraction,
+                "noise_floor": ra.noise_floor,
             }
-            real = np.array([np.mean(list(outcome["twin"][p].values())) for p in pols])
-            proxy = np.array([np.mean(list(outcome[e][p].values())) for p in pols])
+            bounds = {}
+            for rule in ("undecided_fail", "undecided_success"):
+                bp = [p for p in cfg.policies if twin_cells[p] is not None and arena_cells[rule][p] is not None]
+                if len(bp) < 3:
+                    continue
+                rb = rank_agreement(
+                    [twin_cells[p] for p in bp], [arena_cells[rule][p] for p in bp], n_boot=cfg.bootstrap
+                )
+                bounds[rule] = {
+                    "policies": len(bp),
+                    "pearson": rb.pearson,
+                    "mmrv": rb.mmrv,
+                    "intervals": {k: rb.intervals[k] for k in ("pearson", "mmrv")},
+                    "noise_floor": rb.noise_floor,
+                }
+            comp["undecided_bounds"] = bounds
+            real = np.array([rates["twin"][p]["all"]["rate"] for p in pols])
+            proxy = np.array([rates[e][p]["all"]["rate"] for p in pols])
             comp["bias"] = float((proxy - real).mean())
             comp["mean_abs_error"] = float(np.abs(proxy - real).mean())
             # episode by episode, on the scenes both ran: does the arena's verdict match the twin's?
@@ -121,13 +222,11 @@ def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
             comp["paired_episode_agreement"] = float(np.mean([a == b for a, b in pairs])) if pairs else None
             comp["paired_episodes"] = len(pairs)
             per_task = {}
-            for t in cfg.tasks:
+            for t in tasks:
                 r_t = [rates["twin"][p]["tasks"][t]["rate"] for p in pols]
                 s_t = [rates[e][p]["tasks"][t]["rate"] for p in pols]
                 ok = [(a, b) for a, b in zip(r_t, s_t, strict=True) if a is not None and b is not None]
                 if len(ok) >= 3:
-                    from echoarena.metrics import mmrv, pearson
-
                     a, b = np.array(ok).T
                     per_task[t] = {"pearson": pearson(a, b), "mmrv": mmrv(a, b), "bias": float((b - a).mean())}
             comp["per_task"] = per_task
@@ -216,14 +315,26 @@ def _plots(cfg, res: dict) -> dict[str, bytes]:
 
 
 RANK_HEADER = [
-    "| world model | policies | trials (twin / arena) | Pearson | Spearman | Kendall | MMRV | bias | "
-    "episode agreement | undecided |",
-    "|---|---|---|---|---|---|---|---|---|---|",
+    "| world model | policies | trials (twin / arena) | Pearson | Spearman | Kendall | MMRV | noise floor: Pearson / "
+    "MMRV | bias | episode agreement | undecided |",
+    "|---|---|---|---|---|---|---|---|---|---|---|",
 ]
 
 
+def floor_cell(floor: dict | None, missing: str = "—") -> str:
+    """A perfect arena's median Pearson / MMRV with these trial counts, and their central 95% ranges."""
+    if not floor or "pearson" not in floor:
+        return missing
+    p, m = floor["pearson"], floor["mmrv"]
+    return (
+        f"{fmt(p['median'])} [{fmt(p['lo'])}, {fmt(p['hi'])}] / "
+        f"{fmt(m['median'], 3)} [{fmt(m['lo'], 3)}, {fmt(m['hi'], 3)}]"
+    )
+
+
 def rank_rows(comparisons: dict, wms: list[str], missing: str = "—") -> list[str]:
-    """One table row per world model: the rank metrics with their bootstrap intervals (report and EVALUATION.md)."""
+    """One table row per world model: the rank metrics with their bootstrap intervals and the noise floor beside
+    them (report and EVALUATION.md)."""
     out = []
     for e in wms:
         c = comparisons.get(e, {})
@@ -238,9 +349,53 @@ def rank_rows(comparisons: dict, wms: list[str], missing: str = "—") -> list[s
         out.append(
             f"| {e} | {c.get('policies', 0)} | {c.get('twin_trials', 0)} / {c.get('arena_trials', 0)} | "
             f"{cell('pearson')} | {cell('spearman')} | {cell('kendall')} | {cell('mmrv', 3)} | "
+            f"{floor_cell(c.get('noise_floor'), missing)} | "
             f"{fmt(c.get('bias'), 3)} | {fmt(c.get('paired_episode_agreement'))} | {c.get('undecided', 0)} |"
         )
     return out
+
+
+BOUNDS_HEADER = [
+    "| world model | undecided | undecided counted as | policies | Pearson | MMRV | noise floor: Pearson / MMRV |",
+    "|---|---|---|---|---|---|---|",
+]
+
+
+def bounds_rows(comparisons: dict, wms: list[str], missing: str = "—") -> list[str]:
+    """Per world model, Pearson and MMRV with the undecided episodes left out (the headline) and counted all-fail
+    and all-succeed: how much the judge's abstentions can move the ranking."""
+    out = []
+    for e in wms:
+        c = comparisons.get(e, {})
+        if c.get("pearson") is None:
+            continue
+        variants = [("left out", c)] + [
+            (name, c.get("undecided_bounds", {}).get(rule))
+            for rule, name in (("undecided_fail", "failures"), ("undecided_success", "successes"))
+        ]
+        for name, v in variants:
+            if not v:
+                out.append(f"| {e} | {c.get('undecided', 0)} | {name} | — | {missing} | {missing} | {missing} |")
+                continue
+            iv = v.get("intervals", {})
+            pi, mi = iv.get("pearson", (None, None)), iv.get("mmrv", (None, None))
+            out.append(
+                f"| {e} | {c.get('undecided', 0)} | {name} | {v.get('policies', c.get('policies'))} | "
+                f"{fmt(v['pearson'])} [{fmt(pi[0])}, {fmt(pi[1])}] | {fmt(v['mmrv'], 3)} [{fmt(mi[0], 3)}, "
+                f"{fmt(mi[1], 3)}] | {floor_cell(v.get('noise_floor'), missing)} |"
+            )
+    return out
+
+
+INTERVALS_NOTE = (
+    "Intervals: 95% basic bootstrap (the resamples' spread reflected about the estimate, which undoes the bias a "
+    "percentile interval inherits from resampling already-noisy trials), resampling trials within each policy and "
+    "task on both sides; resamples where a metric is undefined are counted (results.json: bootstrap_nan_fraction) and "
+    "left out, and an interval is shown as — when more than 2.5% of them were. Noise floor: the median and central "
+    "95% range a perfect arena (its rates equal to the twin's) would score with the same trial counts, simulated from "
+    "the twin's outcomes — the part of the gap to Pearson 1 / MMRV 0 that is sampling alone. Success rates weigh "
+    "each task equally on both sides, so episodes the judge left undecided cannot change the task mix."
+)
 
 
 def _markdown(cfg, res: dict, meta: dict) -> str:
@@ -261,9 +416,22 @@ def _markdown(cfg, res: dict, meta: dict) -> str:
     L += rank_rows(res["comparisons"], wms)
     L += [
         "",
-        "Intervals: 95% bootstrap over trials within each policy. MMRV as in SimplerEnv (lower is better); bias "
-        "= mean(arena − twin) success rate; episode agreement = share of paired episodes (same scene seed) where the "
-        "arena's verdict equals the twin's; undecided = episodes the judge was unsure about and no person labelled.",
+        INTERVALS_NOTE + " MMRV as in SimplerEnv (lower is better); bias = mean(arena − twin) success rate; episode "
+        "agreement = share of paired episodes (same scene seed) where the arena's verdict equals the twin's; "
+        "undecided = episodes the judge was unsure about and no person labelled.",
+        "",
+        "### The undecided episodes, bounded both ways",
+        "",
+        *BOUNDS_HEADER,
+        *bounds_rows(res["comparisons"], wms),
+        "",
+        f"Human labels used: {meta.get('human_labels', 0)} (on world-model episodes only; a twin episode's outcome "
+        "is the simulator's)."
+        + (
+            f" {meta['twin_labels_ignored']} label(s) found on twin episodes were ignored."
+            if meta.get("twin_labels_ignored")
+            else ""
+        ),
         "",
     ]
     if meta.get("judge_quality"):
@@ -277,6 +445,9 @@ def _markdown(cfg, res: dict, meta: dict) -> str:
     L += [
         "## Success rates (95% Wilson intervals)",
         "",
+        "Each task weighted equally; in a world model, the rate of its decided episodes, then how many were "
+        "undecided and the rate with them counted all-fail – all-succeed.",
+        "",
         "| policy | " + " | ".join(["twin", *wms]) + " |",
         "|---" * (len(wms) + 2) + "|",
     ]
@@ -284,7 +455,13 @@ def _markdown(cfg, res: dict, meta: dict) -> str:
         cells = []
         for e in ["twin", *wms]:
             v = res["rates"][e][p]["all"]
-            cells.append(f"{fmt(v['rate'])} [{fmt(v['lo'])}, {fmt(v['hi'])}] (n={v['n']})")
+            cell = f"{fmt(v['rate'])} [{fmt(v['lo'])}, {fmt(v['hi'])}] (n={v['n']})"
+            if e != "twin" and v.get("undecided"):
+                cell += (
+                    f"; {v['undecided']} undecided: {fmt(v.get('rate_undecided_fail'))}–"
+                    f"{fmt(v.get('rate_undecided_success'))}"
+                )
+            cells.append(cell)
         L.append(f"| {p} | " + " | ".join(cells) + " |")
     L += ["", "### Per task", ""]
     for t in cfg.tasks:
@@ -374,13 +551,16 @@ def _img(png: bytes, alt: str) -> str:
 def write_report(
     out: Path, cfg, rows: list[dict], model_ids: dict, index=None, wall_s: float = 0.0, ran: int = 0
 ) -> dict:
-    labels = {}
+    labels, twin_labels = {}, 0
     if index is not None:
         for r in rows:
-            if r.get("episode_id") and r["env"] != "twin":
-                lab = index.labels(r["episode_id"])
-                if lab:
-                    labels[r["episode_id"]] = lab
+            if not r.get("episode_id"):
+                continue
+            lab = index.labels(r["episode_id"])
+            if r["env"] == "twin":  # ground truth takes no label; one stored before the service refused them is shown
+                twin_labels += len(lab)
+            elif lab:
+                labels[r["episode_id"]] = lab
     res = compute(cfg, rows, labels)
     meta = {
         "model_ids": model_ids,
@@ -389,6 +569,8 @@ def write_report(
         "wall_s": wall_s,
         "rows": len(rows),
         "human_labels": sum(len(v) for v in labels.values()),
+        "labelled_episodes": len(labels),
+        "twin_labels_ignored": twin_labels,
     }
     results = {"config": cfg.to_dict(), **meta, **res}
     (out / "results.json").write_text(json.dumps(results, indent=2, default=float))

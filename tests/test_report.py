@@ -1,0 +1,219 @@
+"""The leaderboard report on hand-made episode rows: tasks weighted equally whatever the judge left undecided, the
+undecided bounded both ways, labels only on world-model episodes, and Pearson/MMRV recomputed from episodes.jsonl
+without the project's metrics code."""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+from pathlib import Path
+
+import pytest
+
+from echoarena.leaderboard import LeaderboardConfig, load_rows
+from echoarena.report import LabelError, compute, effective_outcome, pooled, write_report
+from storage import EpisodeIndex
+
+POLICIES = ["servo-expert", "servo-steady", "servo-biased", "servo-lost"]
+TASKS = ["pick_place_red", "push_blue_target"]
+
+
+def _mmrv(real: list[float], proxy: list[float]) -> float:
+    """SimplerEnv's mean maximum rank violation, written afresh: a mis-ordered pair costs its gap in real rates."""
+    n = len(real)
+    worst = [
+        max(
+            [abs(real[i] - real[j]) for j in range(n) if j != i and (proxy[i] > proxy[j]) != (real[i] > real[j])] or [0]
+        )
+        for i in range(n)
+    ]
+    return sum(worst) / n
+
+
+def _pearson(a: list[float], b: list[float]) -> float:
+    try:
+        return statistics.correlation(a, b)
+    except statistics.StatisticsError:  # a constant side
+        return math.nan
+
+
+def recompute_rank_metrics(out: Path, labels: dict[str, bool] | None = None) -> dict[str, dict]:
+    """Per world model, Pearson and MMRV of the equal-task-weight rates straight from ``OUT/episodes.jsonl`` and
+    ``OUT/config.json`` (the last line of an episode wins), undecided episodes left out / all fail / all succeed;
+    None where fewer than three policies have a rate."""
+    cfg = json.loads((out / "config.json").read_text())
+    rows: dict[tuple, dict] = {}
+    for line in (out / "episodes.jsonl").read_text().splitlines():
+        r = json.loads(line)
+        rows[(r["env"], r["policy"], r["task"], r["seed"])] = r
+    labels = labels or {}
+
+    def verdict(r: dict) -> bool | None:
+        if r["env"] == "twin":
+            return bool(r["success"])
+        if r.get("episode_id") in labels:
+            return labels[r["episode_id"]]
+        return None if r.get("unsure") or r["success"] is None else bool(r["success"])
+
+    def rate(env: str, policy: str, fill: bool | None) -> float | None:
+        per_task = []
+        for t in cfg["tasks"]:
+            v = [verdict(r) for (e, p, tt, _), r in rows.items() if (e, p, tt) == (env, policy, t)]
+            v = [fill if x is None else x for x in v]
+            v = [x for x in v if x is not None]
+            if not v:
+                return None
+            per_task.append(sum(v) / len(v))
+        return sum(per_task) / len(per_task)
+
+    out_metrics: dict[str, dict] = {}
+    for wm in [w["id"] for w in cfg["world_models"]]:
+        res = {}
+        for rule, fill in (("decided", None), ("undecided_fail", False), ("undecided_success", True)):
+            pairs = [(rate("twin", p, None), rate(wm, p, fill)) for p in cfg["policies"]]
+            pairs = [(a, b) for a, b in pairs if a is not None and b is not None]
+            if len(pairs) < 3:
+                res[rule] = None
+                continue
+            real, proxy = [a for a, _ in pairs], [b for _, b in pairs]
+            res[rule] = {"pearson": _pearson(real, proxy), "mmrv": _mmrv(real, proxy), "policies": len(pairs)}
+        out_metrics[wm] = res
+    return out_metrics
+
+
+def assert_report_matches_episodes(out: Path, labels: dict[str, bool] | None = None) -> dict:
+    """results.json's Pearson/MMRV (the headline and both bounds) equal those recomputed from episodes.jsonl."""
+    res = json.loads((out / "results.json").read_text())
+    for wm, ref in recompute_rank_metrics(out, labels).items():
+        c = res["comparisons"][wm]
+        if ref["decided"] is None:
+            assert c.get("pearson") is None, (wm, c)
+            continue
+        got = {"decided": c} | c["undecided_bounds"]
+        for rule, r in ref.items():
+            if r is None:
+                assert rule not in c["undecided_bounds"], (wm, rule)
+                continue
+            for k in ("pearson", "mmrv"):
+                if math.isnan(r[k]):
+                    assert got[rule][k] is None or math.isnan(got[rule][k]), (wm, rule, k)
+                else:
+                    assert got[rule][k] == pytest.approx(r[k], abs=1e-12), (wm, rule, k)
+    return res
+
+
+def _rows() -> list[dict]:
+    """Twin: each policy's skill differs by task. Arena: the judge abstains mostly on the harder task, unevenly."""
+    twin_rate = {
+        "servo-expert": (1.0, 5 / 6),
+        "servo-steady": (5 / 6, 0.5),
+        "servo-biased": (0.5, 1 / 6),
+        "servo-lost": (1 / 6, 0.0),
+    }
+    rows, k = [], 0
+    for p in POLICIES:
+        for ti, t in enumerate(TASKS):
+            for seed in range(6):
+                k += 1
+                ok = seed < round(6 * twin_rate[p][ti])
+                rows.append({"env": "twin", "policy": p, "task": t, "seed": seed, "success": ok, "episode_id": f"t{k}"})
+                # the arena gets the order right but abstains on 5 of 6 push_blue_target episodes of servo-expert
+                unsure = p == "servo-expert" and ti == 1 and seed < 5
+                arena_ok = None if unsure else ok
+                rows.append(
+                    {
+                        "env": "joint",
+                        "policy": p,
+                        "task": t,
+                        "seed": seed,
+                        "success": arena_ok,
+                        "unsure": unsure,
+                        "episode_id": f"a{k}",
+                    }
+                )
+    return rows
+
+
+def _cfg(**kw) -> LeaderboardConfig:
+    return LeaderboardConfig(
+        **({"policies": POLICIES, "tasks": TASKS, "episodes": 6, "twin_episodes": 6, "bootstrap": 200} | kw)
+    )
+
+
+def test_pooled_rate_weighs_tasks_equally_and_bounds_the_undecided():
+    cells = {"a": [True] * 6, "b": [False] + [None] * 5}
+    p = pooled(cells, ["a", "b"])
+    # decided only: (6/6 + 0/1) / 2, not the 6/7 the pooled count would give
+    assert p["rate"] == pytest.approx(0.5) and p["n"] == 7 and p["undecided"] == 5 and p["successes"] == 6
+    assert p["rate_undecided_fail"] == pytest.approx(0.5)
+    assert p["rate_undecided_success"] == pytest.approx((1 + 5 / 6) / 2)
+    assert p["lo"] < 0.5 < p["hi"]
+    # a task with nothing decided leaves the rate undefined instead of letting the other task stand in for it
+    q = pooled({"a": [True] * 6, "b": [None] * 3}, ["a", "b"])
+    assert q["rate"] is None and q["rate_undecided_fail"] == pytest.approx(0.5) and q["rate_undecided_success"] == 1
+
+
+def test_report_pools_tasks_equally_and_matches_an_independent_recomputation(tmp_path):
+    rows = _rows()
+    res = compute(_cfg(), rows, {})
+    expert = res["rates"]["joint"]["servo-expert"]["all"]
+    # decided: pick_place_red 6/6, push_blue_target 1/1 (its one decided episode is seed 5, a failure in the twin)
+    assert expert["rate"] == pytest.approx((1 + 0) / 2) and expert["undecided"] == 5
+    assert expert["rate_unweighted"] == pytest.approx(6 / 7)
+    assert res["rates"]["twin"]["servo-expert"]["all"]["rate"] == pytest.approx((1 + 5 / 6) / 2)
+    c = res["comparisons"]["joint"]
+    assert (
+        c["policies"] == 4
+        and c["undecided"] == 5
+        and set(c["undecided_bounds"]) == {"undecided_fail", "undecided_success"}
+    )
+    assert set(c["noise_floor"]) == {"pearson", "mmrv"} and c["noise_floor"]["pearson"]["median"] <= 1
+    # all-success is the twin's order exactly here; all-fail is not
+    assert c["undecided_bounds"]["undecided_success"]["mmrv"] == 0
+    # the same numbers from the files alone
+    out = tmp_path / "lb"
+    out.mkdir()
+    (out / "config.json").write_text(json.dumps(_cfg().to_dict()))
+    (out / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    write_report(out, _cfg(), load_rows(out), {})
+    assert_report_matches_episodes(out)
+    md = (out / "report.md").read_text()
+    assert "noise floor: Pearson / MMRV" in md and "The undecided episodes, bounded both ways" in md
+    assert "5 undecided: " in md and "Human labels used: 0" in md
+
+
+def test_labels_apply_to_world_model_episodes_only(tmp_path):
+    twin = {"env": "twin", "success": False, "episode_id": "t1"}
+    with pytest.raises(LabelError, match=r"labels: episode t1 is a twin \(ground-truth\) episode"):
+        effective_outcome(twin, [{"success": True, "created": 1}])
+    assert effective_outcome(twin) == (False, "simulator")
+    arena = {"env": "joint", "success": None, "unsure": True}
+    assert effective_outcome(arena) == (None, "unsure")
+    assert effective_outcome(arena, [{"success": 0, "created": 1}, {"success": 1, "created": 2}]) == (True, "human")
+    with pytest.raises(LabelError):
+        compute(_cfg(), _rows(), {"t1": [{"success": True, "created": 1}]})
+
+    # through the store: a label on an undecided arena episode is used and counted; one on a twin episode (written
+    # before the service refused them) changes nothing and is reported as ignored
+    rows = _rows()
+    out = tmp_path / "lb"
+    out.mkdir()
+    index = EpisodeIndex(out / "index.sqlite")
+    for r in rows:
+        r["episode_id"] = index.add_episode(
+            owner="leaderboard", policy=r["policy"], task=r["task"], seed=r["seed"], env=r["env"], status="finished"
+        )
+    (out / "config.json").write_text(json.dumps(_cfg().to_dict()))
+    (out / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    before = write_report(out, _cfg(), load_rows(out), {}, index=index)
+    undecided = next(r for r in rows if r.get("unsure"))
+    index.add_label(undecided["episode_id"], "annotator", True)
+    twin_row = next(r for r in rows if r["env"] == "twin" and not r["success"])
+    index.add_label(twin_row["episode_id"], "annotator", True)
+    res = write_report(out, _cfg(), load_rows(out), {}, index=index)
+    assert res["human_labels"] == 1 and res["twin_labels_ignored"] == 1
+    assert res["comparisons"]["joint"]["decided_by"]["human"] == 1 and res["comparisons"]["joint"]["undecided"] == 4
+    assert res["rates"]["twin"] == before["rates"]["twin"]  # ground truth untouched
+    assert_report_matches_episodes(out, labels={undecided["episode_id"]: True})
+    assert "Human labels used: 1" in (out / "report.md").read_text()
