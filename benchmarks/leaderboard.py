@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import subprocess
 import sys
 import time
@@ -23,6 +24,14 @@ from pathlib import Path
 from benchmarks.report import paused, write_section
 
 DEFAULT = "echoarena/configs/leaderboard-default.toml"
+
+
+def command(config: str, out: Path, write: Path) -> str:
+    """The command line that reproduces the section: the config and the folder its text cites (``--pause`` only
+    keeps other jobs off the CPU while measuring, so it is left out)."""
+    return shlex.join(
+        ["python", "-m", "benchmarks.leaderboard", "--config", str(config), "--out", str(out), "--write", str(write)]
+    )
 
 
 def main() -> None:
@@ -85,7 +94,7 @@ def main() -> None:
     body = "\n".join(lines)
     print(body)
     if args.write:
-        write_section(args.write, "leaderboard", body, "python -m benchmarks.leaderboard --write " + str(args.write))
+        write_section(args.write, "leaderboard", body, command(args.config, args.out, args.write))
 
 
 if __name__ == "__main__":
