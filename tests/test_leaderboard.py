@@ -75,11 +75,23 @@ def test_judge_learns_from_and_is_scored_on_world_model_replays(judge_dir, tmp_p
     replay_through(eps, wm, k=6)
     first = [e.pop("generated") for e in eps]
     replay_through(eps, wm, k=6)
+    model_db, repeat_db, flat_db = [], [], []
     for e, gen in zip(eps, first, strict=True):
         real = e["frames"][frame_positions(len(e["frames"]), 6)]
         assert gen.shape == real.shape and gen.dtype == np.uint8
         assert np.array_equal(gen, e["generated"])  # deterministic for the seed
-        assert not np.array_equal(gen, real) and float(np.mean(psnr(gen, real))) > 14  # generated, of this scene
+        repeat = np.repeat(e["frames"][:1], len(real), 0)  # the baseline: the first frame, unchanged
+        assert float(np.abs(gen.astype(int) - repeat).mean()) > 5.0  # drew something, not a copy (measured 28)
+        model_db.append(float(np.mean(psnr(gen, real))))
+        repeat_db.append(float(np.mean(psnr(repeat, real))))
+        flat_db.append(float(np.mean(psnr(np.full_like(real, int(real.mean())), real))))  # one colour: no scene
+    # Baselines measured here, on these episodes. The shipped model predates the re-framed twin and only matches
+    # repeating the first frame on it (measured 14.6 vs 14.8 dB on these two; tests/test_wm.py holds the gap to a
+    # retrained model as a strict xfail), so what this guards is the pipeline: frames of this scene, aligned with
+    # its actions. Noise scores ~8.5 dB here, a flat frame of the scene's mean colour ~12.6 dB, another episode's
+    # frames ~1 dB below the model's.
+    assert np.mean(model_db) >= np.mean(repeat_db) - 1.0, (model_db, repeat_db)
+    assert np.mean(model_db) >= np.mean(flat_db) + 1.5, (model_db, flat_db)
 
     out = tmp_path / "judge-wm"
     r = train_judge(
@@ -145,6 +157,10 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
         assert set(r["object_pixels"]) == {"side", "wrist"} and r["object_pixels"]["side"][0] > 8
     c = res["comparisons"]["joint"]
     assert c["arena_trials"] + c["undecided"] == 6 and c["twin_trials"] == 2 * c["policies"]
+    # every Pearson/MMRV in results.json, recomputed from episodes.jsonl alone (not the project's metrics code)
+    from test_report import assert_report_matches_episodes
+
+    assert_report_matches_episodes(out)
     for f in ("results.json", "report.md", "report.html", "scatter.png", "success.png", "config.json"):
         assert (out / f).is_file(), f
     md = (out / "report.md").read_text()
@@ -329,9 +345,14 @@ def test_annotation_page_in_headless_chromium_overrides_the_judge(judge_dir, tmp
             page.fill("#key", key)
             page.click("#load")
             page.wait_for_selector(".ep")
+            listed = page.locator(".ep").all_inner_texts()
+            # blind: world-model episodes only (the run has 2 twin + 2 arena), by number and task, no policy or seed
+            assert len(listed) == 2 and all(t.startswith("episode ") and "push_blue_target" in t for t in listed)
+            assert not any(p in t for t in listed for p in [*POLICIES, "joint", "twin", "seed"])
             first = page.locator(".ep").first
-            assert first.inner_text().startswith("joint")  # world-model episodes come first
             first.click()
+            title = page.inner_text("#title")
+            assert title.startswith("Episode 1: push_blue_target") and "servo" not in page.inner_text("#main")
             page.wait_for_function("document.getElementById('img-side').naturalWidth > 0")
             assert page.eval_on_selector("#img-side", "i => i.naturalWidth") == 96
             page.fill("#scrub", "0")
