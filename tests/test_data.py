@@ -256,7 +256,7 @@ try:  # this project's venv keeps LeRobot's torchvision in a folder of its own (
 except ImportError:
     pass
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-ds = LeRobotDataset("local/echoarena", root=sys.argv[1], video_backend="pyav")
+ds = LeRobotDataset("local/echoarena", root=sys.argv[1], video_backend=sys.argv[2])
 out = {"len": len(ds), "episodes": ds.meta.total_episodes}
 last = ds[len(ds) - 1]
 out["task"] = last["task"]
@@ -268,27 +268,32 @@ print(json.dumps(out))
 """
 
 
+FFMPEG_HINT = (
+    "torchcodec (LeRobot's default video backend) needs the system's FFmpeg libraries: on Debian 12 `apt-get install "
+    "libavcodec59 libavformat59 libavutil57 libswscale6 libswresample4 libavdevice59 libavfilter8` (.ci/run does)"
+)
+
+
 @pytest.mark.skipif(
     _lerobot_python() is None, reason="lerobot is not installed (set ECHOARENA_LEROBOT_PYTHON to a python that has it)"
 )
 def test_dataset_loads_in_lerobot(tmp_path):
+    """LeRobot itself reads a dataset we wrote, through its default video backend (torchcodec): frames, state, task
+    and the success column. Under CI=true a skip here fails the run (tests/conftest.py)."""
     out = tmp_path / "ds"
     generate(
         GenerateConfig(tasks=("stack_green_yellow",), episodes=2, out=out, workers=1, image_size=(32, 48)),
         progress=False,
     )
     r = subprocess.run(
-        [_lerobot_python(), "-c", LOAD_WITH_LEROBOT, str(out)],
+        [_lerobot_python(), "-c", LOAD_WITH_LEROBOT, str(out), "torchcodec"],
         capture_output=True,
         text=True,
         env=dict(os.environ, HF_HUB_OFFLINE="1"),
         timeout=600,
     )
-    if "torchvision.io' has no attribute 'VideoReader'" in r.stderr:
-        # LeRobot 0.4.4's pyav backend decodes through torchvision.io.VideoReader, which torchvision 0.28 (the only
-        # release for torch 2.13, installed by scripts/install-lerobot.sh) no longer has: LeRobot itself cannot read
-        # videos in this environment, whatever the dataset. Point ECHOARENA_LEROBOT_PYTHON at an older stack to run it.
-        pytest.skip("this LeRobot + torchvision pair cannot decode videos (torchvision.io.VideoReader is gone)")
+    if "Could not load libtorchcodec" in r.stderr or "No module named 'torchcodec'" in r.stderr:
+        pytest.skip(f"LeRobot cannot decode videos here: {FFMPEG_HINT}; torchcodec: {r.stderr.strip()[-300:]}")
     assert r.returncode == 0, r.stderr[-3000:]
     got = json.loads(r.stdout.strip().splitlines()[-1])
     ours = LeRobotV3Dataset(out)
