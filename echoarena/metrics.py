@@ -331,9 +331,10 @@ def rank_agreement(
 
     Intervals: trials are resampled within each (policy, stratum) on both sides. The percentile interval of those
     resamples sits off-centre (resampling adds a second round of trial noise, which pulls Pearson down and pushes
-    MMRV up: in simulation it covered the true Pearson 32% of the time and MMRV 48% at 95% nominal), so the default
-    ``basic`` interval reflects the resamples about the estimate (2θ̂ − q), which undoes that bias (simulated
-    coverage 0.92–1.0 for Pearson; 0.76–0.94 for MMRV, whose estimator jumps where two arena rates cross).
+    MMRV up: in a simulated 12-policy arena it covered the true Pearson 32% of the time and MMRV 50% at 95%
+    nominal), so the default ``basic`` interval reflects the resamples about the estimate (2θ̂ − q), which undoes
+    that bias (simulated coverage 0.89–1.0 for Pearson over four arenas; 0.73–0.95 for MMRV, whose estimator jumps
+    where two arena rates cross, so no bootstrap interval tried held it at nominal).
     ``double`` calibrates the basic interval's tail levels with a second bootstrap level (``inner`` resamples of each
     resample; ~10× slower, MMRV coverage 0.83 → 0.88 in the 12-policy simulation). ``tests/test_metrics.py`` checks
     coverage by simulation. NaN resamples (a side whose resampled rates are all equal has no correlation) are counted
