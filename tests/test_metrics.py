@@ -68,6 +68,11 @@ def test_rank_agreement_reports_points_counts_nan_share_and_noise_floor():
         rank_agreement([[1, 0], [0, 1]], [[1], []])
     with pytest.raises(ValueError, match=r"real_outcomes\[0\]\[1\]: .*stratum 1"):
         rank_agreement([[[1, 0], []], [[1], [0]]], [[1], [0]])
+    dbl = rank_agreement(real, proxy, n_boot=200, method="double", inner=50, noise_floor_sims=0)
+    for k in ("pearson", "mmrv"):  # the calibrated interval exists (on MMRV's few values it may equal the basic one)
+        lo, hi = dbl.intervals[k]
+        assert -1 <= lo < hi <= 1
+    assert dbl.intervals["pearson"] != ra.intervals["pearson"]  # calibrated tail levels move the bounds
     with pytest.raises(ValueError, match="method 'bca'"):
         rank_agreement(real, proxy, method="bca")
 
