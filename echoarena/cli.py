@@ -128,6 +128,7 @@ def cmd_train_vae(args: argparse.Namespace) -> int:
         lr=args.lr,
         seed=args.seed,
         max_minutes=args.max_minutes,
+        stop_after=args.stop_after,
         object_weight=args.object_weight,
         init=args.init,
         decoder_only=args.decoder_only,
@@ -506,6 +507,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--lr", type=float, default=1e-3, help="peak learning rate (one-cycle; default 1e-3)")
     s.add_argument("--seed", type=int, default=3407, help="seed (default 3407)")
     s.add_argument("--max-minutes", type=float, help="stop early after this many minutes")
+    s.add_argument(
+        "--stop-after",
+        type=int,
+        help="stop after this many steps of the --steps schedule (replays a run that --max-minutes cut short)",
+    )
     s.add_argument(
         "--object-weight", type=float, default=20.0, help="extra loss weight on object pixels (default 20; 0: none)"
     )

@@ -132,6 +132,56 @@ def test_vae_folder_is_a_diffusers_autoencoder(tiny):
     assert tiny["vae_metrics"]["image_size"] == [32, 32]
 
 
+def test_codec_continues_and_fine_tunes_its_decoder_only(tiny, tmp_path):
+    """train-vae --init continues a codec in its own shape; --decoder-only leaves the encoder — so the latents a
+    world model was trained on, and their scale — exactly as they were, with --latent-noise robustness training."""
+    from diffusers import AutoencoderKL
+
+    base = AutoencoderKL.from_pretrained(tiny["vae"], low_cpu_mem_usage=False)
+    cont = tmp_path / "cont"
+    m = train_vae(
+        [tiny["data"]], cont, TwinVAEConfig(steps=4, batch_size=4, init=str(tiny["vae"]), stop_after=2), False
+    )
+    assert m["steps"] == 2
+    cfg = json.loads((cont / "training.json").read_text())["config"]
+    assert (cfg["downsample"], cfg["latent_channels"]) == (8, 4)  # the shape is the initial codec's
+    dec = tmp_path / "dec"
+    train_vae(
+        [tiny["data"]],
+        dec,
+        TwinVAEConfig(steps=2, batch_size=4, init=str(tiny["vae"]), decoder_only=True, latent_noise=0.3),
+        False,
+    )
+    tuned = AutoencoderKL.from_pretrained(dec, low_cpu_mem_usage=False)
+    assert tuned.config.scaling_factor == base.config.scaling_factor
+    enc = {k: v for k, v in tuned.state_dict().items() if k.startswith(("encoder.", "quant_conv."))}
+    assert enc and all(torch.equal(v, base.state_dict()[k]) for k, v in enc.items())
+    assert any(
+        not torch.equal(v, base.state_dict()[k]) for k, v in tuned.state_dict().items() if k.startswith("decoder.")
+    )
+    with pytest.raises(ValueError, match="--stop-after 9"):
+        train_vae([tiny["data"]], tmp_path / "bad", TwinVAEConfig(steps=4, stop_after=9), False)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "echoarena",
+            "train-vae",
+            "--data",
+            str(tiny["data"]),
+            "--out",
+            str(tmp_path / "x"),
+            "--init",
+            str(tiny["vae"]),
+            "--downsample",
+            "4",
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2 and "--downsample: the --init VAE fixes the codec's shape" in r.stderr
+
+
 def test_training_resumes_exactly(tiny):
     root = tiny["root"]
     last = train(_cfg(tiny, root / "straight", steps=6), progress=False)

@@ -130,6 +130,7 @@ class TwinVAEConfig:
     seed: int = 3407
     val_fraction: float = 0.05
     max_minutes: float | None = None
+    stop_after: int | None = None  # stop after this many steps of the ``steps``-long schedule (replays a cut run)
     # Extra loss weight on pixels of the task objects (found by colour in the target frame, 1 px dilated). The cubes
     # are 4–8 px of a 96×96 view; with a plain per-pixel loss the codec learns the table and arm and drops them
     # (object IoU of the unweighted twin VAE's reconstructions: 0.02 — BENCHMARKS / the model card).
@@ -169,6 +170,10 @@ def train_vae(datasets: list[str | Path], out: str | Path, cfg: TwinVAEConfig, p
     out = Path(out)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
+    if cfg.stop_after is not None and not 1 <= cfg.stop_after <= cfg.steps:
+        raise ValueError(f"--stop-after {cfg.stop_after}: give a step count between 1 and --steps ({cfg.steps})")
+    if cfg.latent_noise < 0 or not math.isfinite(cfg.latent_noise):
+        raise ValueError(f"--latent-noise {cfg.latent_noise:g}: give a finite std ≥ 0 (0 = off)")
     init_vae = None
     if cfg.init:  # the shape is the initial VAE's
         init_vae = FrameCodec.from_pretrained(cfg.init).vae.float().train().requires_grad_(True)
@@ -234,6 +239,8 @@ def train_vae(datasets: list[str | Path], out: str | Path, cfg: TwinVAEConfig, p
         bar.set_postfix(rec=f"{loss_ema:.4f}")
         done += 1
         if cfg.max_minutes and time.time() - t0 > cfg.max_minutes * 60:
+            break
+        if cfg.stop_after and done >= cfg.stop_after:
             break
     if cfg.decoder_only:  # same encoder, same latents: a world model trained on them keeps its scale
         scaling = scale
