@@ -139,16 +139,20 @@ def cmd_train_vae(args: argparse.Namespace) -> int:
             if getattr(args, k) is not None  # the codec's shape: TwinVAEConfig's defaults unless given
         },
     )
-    metrics = train_vae(args.data, args.out, cfg, progress=not args.quiet)
+    command = "echoarena " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    metrics = train_vae(args.data, args.out, cfg, progress=not args.quiet, command=command)
     print(json.dumps(metrics, indent=1))
     return 0
 
 
 def cmd_vae_eval(args: argparse.Namespace) -> int:
-    from echoarena.wm.vae import evaluate_vae
+    from echoarena.wm.vae import codec_card, evaluate_vae
 
     for vae in args.vae:
-        print(json.dumps(evaluate_vae(vae, args.data, every=args.every)))
+        result = evaluate_vae(vae, args.data, every=args.every)
+        print(json.dumps(result))
+        if args.card:
+            (Path(vae) / "README.md").write_text(codec_card(vae, result))
     return 0
 
 
@@ -538,6 +542,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--vae", nargs="+", required=True, help="VAE folder(s), measured on the same frames")
     s.add_argument("--data", nargs="+", required=True, help="held-out dataset folder(s)")
     s.add_argument("--every", type=int, default=5, help="use every k-th frame (default 5)")
+    s.add_argument("--card", action="store_true", help="write each VAE's model card (README.md) with the result")
     s.set_defaults(func=cmd_vae_eval)
 
     s = sub.add_parser(

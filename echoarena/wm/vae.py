@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
 
-__all__ = ["FrameCodec", "TwinVAEConfig", "train_vae", "twin_vae", "load_frames"]
+__all__ = ["FrameCodec", "TwinVAEConfig", "train_vae", "twin_vae", "load_frames", "evaluate_vae", "codec_card"]
 
 
 def twin_vae(
@@ -165,8 +165,14 @@ def _psnr(a: np.ndarray, b: np.ndarray) -> float:
     return float("inf") if mse == 0 else 10 * math.log10(255.0**2 / mse)
 
 
-def train_vae(datasets: list[str | Path], out: str | Path, cfg: TwinVAEConfig, progress: bool = True) -> dict:
-    """Train the twin VAE on every frame of ``datasets``; write a diffusers folder with its measured scaling factor."""
+def train_vae(
+    datasets: list[str | Path], out: str | Path, cfg: TwinVAEConfig, progress: bool = True, command: str = ""
+) -> dict:
+    """Train the twin VAE on every frame of ``datasets``; write a diffusers folder with its measured scaling factor
+    and ``training.json`` (config, data, metrics, the commit the run started from, machine and command)."""
+    from echoarena.wm.train import _git_commit
+
+    commit = _git_commit()
     out = Path(out)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
@@ -265,9 +271,17 @@ def train_vae(datasets: list[str | Path], out: str | Path, cfg: TwinVAEConfig, p
     }
     out.mkdir(parents=True, exist_ok=True)
     vae.half().save_pretrained(out, safe_serialization=True)
-    (out / "training.json").write_text(
-        json.dumps({"config": asdict(cfg), "data": [str(d) for d in datasets], "metrics": metrics}, indent=1)
-    )
+    from echoarena.wm.train import _machine
+
+    record = {
+        "config": asdict(cfg),
+        "data": [str(d) for d in datasets],
+        "metrics": metrics,
+        "commit": commit,
+        "machine": _machine(),
+        "command": command,
+    }
+    (out / "training.json").write_text(json.dumps(record, indent=1))
     return metrics
 
 
@@ -285,3 +299,50 @@ def evaluate_vae(vae: str | Path, datasets: list[str | Path], every: int = 5) ->
         "psnr_db": round(_psnr(rec, frames), 2),
         "object_iou": round(float(np.nanmean(object_iou(rec, frames))), 3),
     }
+
+
+def codec_card(vae: str | Path, held_out: dict | None = None) -> str:
+    """The codec's model card (README.md) from its ``training.json`` — and, through ``config.init``, each earlier
+    stage's that is still on disk — plus a held-out round trip from ``evaluate_vae``."""
+    vae = Path(vae)
+    stages = []
+    here: Path | None = vae
+    while here is not None and (here / "training.json").is_file():
+        rec = json.loads((here / "training.json").read_text())
+        stages.append((here, rec))
+        init = rec["config"].get("init")
+        here = Path(init) if init else None
+    c = stages[0][1]["config"]
+    lines = [
+        "# EchoArena frame codec (diffusers AutoencoderKL)",
+        "",
+        f"{c['downsample']}× spatial downsampling, {c['latent_channels']} latent channels, width {c['width']}; "
+        f"frames {stages[0][1]['metrics']['image_size'][0]}×{stages[0][1]['metrics']['image_size'][1]}, "
+        f"{stages[0][1]['metrics']['params']:,} parameters, scaling factor "
+        f"{stages[0][1]['metrics']['scaling_factor']:.4f}. Load with `AutoencoderKL.from_pretrained(THIS_FOLDER)` "
+        "or pass it as `--vae` to `echoarena train`.",
+        "",
+        "## How it was made (latest stage first)",
+    ]
+    for i, (path, rec) in enumerate(stages):
+        cfg, m = rec["config"], rec["metrics"]
+        what = "decoder only" if cfg.get("decoder_only") else "encoder and decoder"
+        lines += [
+            f"{i + 1}. `{path}`: {m['steps']} of {cfg['steps']} steps of batch {cfg['batch_size']}, lr {cfg['lr']:g} "
+            f"(one-cycle), seed {cfg['seed']}, object weight {cfg['object_weight']:g}, {what}"
+            + (f", latent noise up to {cfg['latent_noise']:g}" if cfg.get("latent_noise") else "")
+            + f"; {m['minutes']:.1f} min",
+            f"   - Command: `{rec.get('command') or 'not recorded'}`",
+            f"   - Commit: `{rec.get('commit') or 'not recorded'}`; machine: {rec.get('machine') or 'not recorded'}",
+            f"   - Data: {', '.join(f'`{d}`' for d in rec['data'])} ({m['train_frames']} training frames)",
+            f"   - Validation ({m['val_frames']} frames held out of those datasets): PSNR {m['val_psnr_db']} dB, "
+            f"object IoU {m['val_object_iou']}",
+        ]
+    if held_out:
+        lines += [
+            "",
+            "## Held-out round trip",
+            f"`echoarena vae-eval --vae THIS_FOLDER --data {' '.join(held_out['data'])}` ({held_out['frames']} "
+            f"frames): PSNR {held_out['psnr_db']} dB, object IoU {held_out['object_iou']}.",
+        ]
+    return "\n".join(lines) + "\n"
