@@ -10,7 +10,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test lint setup clean-venv twin-data twin-vae twin-world-model ship-twin-model judge-data twin-judge \
+.PHONY: demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
 	ship-twin-judge policy-data twin-policies ship-twin-policies twin-policy-dpt ship-twin-policy-dpt headline evaluation
 
 $(STAMP): pyproject.toml
@@ -60,6 +60,21 @@ VAE ?= $(RUNS)/vae-obj20
 twin-vae: twin-data
 	test -f $(VAE)/config.json || $(ECHO) train-vae --data $(DATA)/twin_train --out $(VAE) \
 		--steps 2000 --batch-size 16 --object-weight 20
+
+# The re-framed twin's codec (README, "On the re-framed twin"): 4x downsampling, 8 latent channels, in the stages it
+# was trained in (the second stage was cut at step 975 of its 2000-step schedule, which --stop-after replays), then
+# its decoder alone fine-tuned on noised latents; its card measures it on the held-out episodes.
+CODEC ?= $(RUNS)/codec
+twin-codec: twin-data
+	test -f $(CODEC)/ds4-c8-w8/config.json || $(ECHO) train-vae --data $(DATA)/twin_train --out $(CODEC)/ds4-c8-w8 \
+		--steps 1000 --batch-size 16 --object-weight 20 --downsample 4 --latent-channels 8 --width 8 --quiet
+	test -f $(CODEC)/ds4-c8-w8-3k/config.json || $(ECHO) train-vae --data $(DATA)/twin_train \
+		--out $(CODEC)/ds4-c8-w8-3k --init $(CODEC)/ds4-c8-w8 --steps 2000 --lr 5e-4 --batch-size 16 \
+		--object-weight 20 --stop-after 975 --quiet
+	test -f $(CODEC)/ds4-c8-w8-dec/config.json || $(ECHO) train-vae --data $(DATA)/twin_train \
+		--out $(CODEC)/ds4-c8-w8-dec --init $(CODEC)/ds4-c8-w8-3k --decoder-only --latent-noise 0.25 --steps 600 \
+		--lr 3e-4 --batch-size 16 --object-weight 20 --quiet
+	$(ECHO) vae-eval --vae $(CODEC)/ds4-c8-w8-3k $(CODEC)/ds4-c8-w8-dec --data $(DATA)/twin_heldout --card
 
 # WM_RUN names the fine-tuning run (its pre-training run is WM_RUN-pretrain), so a new recipe can train beside an old one.
 WM_RUN ?= $(RUNS)/twin-$(INTERFACE)
