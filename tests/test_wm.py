@@ -159,6 +159,11 @@ def test_codec_continues_and_fine_tunes_its_decoder_only(tiny, tmp_path):
     assert any(
         not torch.equal(v, base.state_dict()[k]) for k, v in tuned.state_dict().items() if k.startswith("decoder.")
     )
+    from echoarena.wm.vae import codec_card, evaluate_vae
+
+    card = codec_card(dec, evaluate_vae(dec, [tiny["data"]]))
+    assert f"1. `{dec}`: 2 of 2 steps" in card and "decoder only, latent noise up to 0.3" in card
+    assert f"2. `{tiny['vae']}`: 3 of 3 steps" in card and "Held-out round trip" in card
     with pytest.raises(ValueError, match="--stop-after 9"):
         train_vae([tiny["data"]], tmp_path / "bad", TwinVAEConfig(steps=4, stop_after=9), False)
     r = subprocess.run(

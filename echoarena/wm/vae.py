@@ -338,6 +338,12 @@ def codec_card(vae: str | Path, held_out: dict | None = None) -> str:
             f"   - Validation ({m['val_frames']} frames held out of those datasets): PSNR {m['val_psnr_db']} dB, "
             f"object IoU {m['val_object_iou']}",
         ]
+    if any(not rec.get("command") for _, rec in stages):
+        lines += [
+            "",
+            "Stages without a recorded command predate `train-vae` recording it; for the twin's codec, `make "
+            "twin-codec` (Makefile) replays every stage with the commands it was trained with.",
+        ]
     if held_out:
         lines += [
             "",
