@@ -182,6 +182,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         prediction_type=args.prediction_type,
         residual=args.residual,
         context_frames=args.context_frames,
+        ee_maps=args.ee_maps,
         ckpt_every=args.ckpt_every,
         val_every=args.ckpt_every,
         cache=args.cache,
@@ -621,6 +622,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--context-frames",
         type=int,
         help="clean frames that condition a round: the last K frames (1–4; IRASim 1, DIAMOND 4; default: the preset's)",
+    )
+    s.add_argument(
+        "--ee-maps",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="draw the commanded tool-centre point into each calibrated view as a per-frame DiT input (EnerVerse-AC; "
+        "the twin's calibration, or the dataset's meta/camera_calibration.json; default: the preset's)",
     )
     s.add_argument("--ckpt-every", type=int, default=200, help="checkpoint and validate every N steps (default 200)")
     s.add_argument("--max-minutes", type=float, help="stop cleanly after this many minutes (resume later)")

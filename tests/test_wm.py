@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -851,3 +852,41 @@ def test_ee_maps_are_a_setting_of_the_run(tiny):
     assert abs(peak[0] + 0.5 - v / 2) <= 0.5 and abs(peak[1] + 0.5 - u / 2) <= 0.5
     grip = np.clip(arr["action"][t, -1], 0, 1)
     np.testing.assert_allclose(m[t, 0, 2], grip * m[t, 0, 0], atol=1e-6)
+
+
+def test_shipped_codec_keeps_the_objects_of_the_reframed_twin():
+    """The shipped codec (echoarena/models/twin-codec, card: held-out object IoU 0.854) round-trips fresh twin scenes
+    with their objects: measured on 4 scenes of seeds it never saw, one per task."""
+    from echoarena.twin.env import TwinConfig, TwinEnv
+    from echoarena.wm.metrics_image import object_iou
+    from echoarena.wm.vae import FrameCodec, _psnr
+
+    codec = FrameCodec.from_pretrained(Path(__import__("echoarena").__file__).parent / "models" / "twin-codec")
+    frames = []
+    for i, task in enumerate(("pick_place_red", "stack_green_yellow", "push_blue_target", "both_cubes_plate")):
+        with TwinEnv(task, TwinConfig()) as env:
+            obs = env.reset(950000 + i)
+            frames += [obs.images["side"], obs.images["wrist"]]
+    frames = np.stack(frames)
+    rec = codec.decode(codec.encode(frames))
+    assert _psnr(rec, frames) > 26.0
+    assert float(np.nanmean(object_iou(rec, frames))) > 0.75
+
+
+def test_recipe_options_reach_the_run_from_the_command_line(tiny, tmp_path):
+    """The recipe's options as `echoarena train` flags end up in the run's settings (what resuming compares)."""
+    out = tmp_path / "cli-run"
+    r = subprocess.run(
+        [
+            sys.executable, "-m", "echoarena", "train", "--preset", "tiny", "--stage", "pretrain",
+            "--data", str(tiny["data"]), "--vae", str(tiny["vae"]), "--out", str(out), "--cache", str(tiny["cache"]),
+            "--steps", "1", "--quiet", "--prediction-type", "sample", "--no-residual", "--context-frames", "2",
+            "--ee-maps",
+        ],
+        capture_output=True,
+        text=True,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["objective"] == {"prediction_type": "sample", "residual": False}
+    assert cfg["context_frames"] == 2 and cfg["ee_maps"] is True
