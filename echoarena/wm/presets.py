@@ -40,6 +40,12 @@ class Preset:
     vae_downsample: int = 8
     prediction_type: str = "epsilon"  # IRASim's; "v_prediction" keeps early x0 estimates sane on a short budget
     residual: bool = False  # diffuse frames as differences from the conditioning latent (what moves, not the scene)
+    # The levers of the re-framed twin's recipe A/B (`bash scripts/recipe-ab.sh`; its table, written by `python -m
+    # benchmarks.recipe_ab --write README.md`, is README's "The recipe, arm by arm" — the numbers live there, not
+    # here): ``prediction_type`` "sample" is x-prediction (JiT; with ``residual`` the clean difference from the last
+    # conditioning latent); ``context_frames`` K > 1 conditions each round on the last K latents (DIAMOND stacks 4,
+    # GameNGen gains 1 dB from 1 → 2), the first repeated at an episode's start; ``ee_maps`` draws the commanded
+    # tool-centre point into each calibrated view as a per-frame DiT input (EnerVerse-AC, ``echoarena.wm.ee_maps``).
     context_frames: int = 1  # clean frames that condition a round (IRASim: 1; DIAMOND stacks 4)
     ee_maps: bool = False  # end-effector maps in the calibrated views as a per-frame input (EnerVerse-AC)
     # Extra loss weight on latent cells that hold a task object (in the target frame or the conditioning frame, so
