@@ -264,8 +264,14 @@ class EpisodeIndex:
         if not annotator:
             raise ValueError("add_label: annotator must be a non-empty name")
         with self._write() as conn:
-            if conn.execute("SELECT 1 FROM episodes WHERE id = ?", (episode_id,)).fetchone() is None:
+            row = conn.execute("SELECT env FROM episodes WHERE id = ?", (episode_id,)).fetchone()
+            if row is None:
                 raise KeyError(f"no episode {episode_id!r}")
+            if row[0] == "twin":  # the simulator measured it: ground truth takes no human labels
+                raise ValueError(
+                    f"add_label: episode {episode_id!r} is a twin episode, whose outcome is ground truth; "
+                    "label world-model episodes only"
+                )
             cursor = conn.execute(
                 "INSERT INTO labels (episode_id, annotator, success, stage, note, created) VALUES (?, ?, ?, ?, ?, ?)",
                 (episode_id, annotator, _encode("success", success), stage, note, time.time()),

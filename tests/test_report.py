@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import sqlite3
 import statistics
 from pathlib import Path
 
@@ -210,7 +211,13 @@ def test_labels_apply_to_world_model_episodes_only(tmp_path):
     undecided = next(r for r in rows if r.get("unsure"))
     index.add_label(undecided["episode_id"], "annotator", True)
     twin_row = next(r for r in rows if r["env"] == "twin" and not r["success"])
-    index.add_label(twin_row["episode_id"], "annotator", True)
+    with pytest.raises(ValueError, match="twin episode.*ground truth"):
+        index.add_label(twin_row["episode_id"], "annotator", True)
+    with sqlite3.connect(out / "index.sqlite") as conn:  # a label a store took before that was refused
+        conn.execute(
+            "INSERT INTO labels (episode_id, annotator, success, stage, note, created) VALUES (?, ?, ?, ?, ?, ?)",
+            (twin_row["episode_id"], "annotator", 1, None, "", 0.0),
+        )
     res = write_report(out, _cfg(), load_rows(out), {}, index=index)
     assert res["human_labels"] == 1 and res["twin_labels_ignored"] == 1
     assert res["comparisons"]["joint"]["decided_by"]["human"] == 1 and res["comparisons"]["joint"]["undecided"] == 4

@@ -510,6 +510,10 @@ def test_index_owner_isolation_filters_and_labels(tmp_path):
     assert [(lab["annotator"], lab["success"]) for lab in index.labels(b)] == [("carol", True), ("dave", False)]
     with pytest.raises(KeyError):
         index.add_label("nope", "carol", success=True)
+    twin = index.add_episode(owner="bob", policy="dp", task="pick", seed=3, env="twin")
+    with pytest.raises(ValueError, match="twin episode.*ground truth"):
+        index.add_label(twin, "carol", success=True)
+    assert index.labels(twin) == []
 
 
 def test_index_api_keys(tmp_path):
