@@ -84,6 +84,21 @@ def test_psnr_and_ssim():
     np.testing.assert_allclose(ssim(noise, a), ssim(a, noise), atol=1e-12)
     smooth = np.repeat(np.repeat(a[:, ::4, ::4], 4, 1), 4, 2)
     assert np.all(ssim(smooth, smooth) > ssim(smooth, noise))
+    # The separable filter equals SSIM's definition with the full 11×11 Gaussian window, computed directly.
+    g = np.exp(-((np.arange(11) - 5.0) ** 2) / (2 * 1.5**2))
+    win = np.outer(g, g) / np.outer(g, g).sum()
+    x, y = smooth[0].astype(np.float64), noise[0].astype(np.float64)
+    c1, c2 = (0.01 * 255) ** 2, (0.03 * 255) ** 2
+    vals = []
+    for c in range(3):
+        for i in range(32 - 10):
+            for j in range(32 - 10):
+                px, py = x[i : i + 11, j : j + 11, c], y[i : i + 11, j : j + 11, c]
+                mx, my = (win * px).sum(), (win * py).sum()
+                vx, vy = (win * px * px).sum() - mx**2, (win * py * py).sum() - my**2
+                cxy = (win * px * py).sum() - mx * my
+                vals.append(((2 * mx * my + c1) * (2 * cxy + c2)) / ((mx**2 + my**2 + c1) * (vx + vy + c2)))
+    np.testing.assert_allclose(ssim(smooth[:1], noise[:1])[0], np.mean(vals), rtol=1e-10)
 
 
 # -- training, sampling, fidelity (tiny models on a tiny twin dataset) -------------------------------------------
