@@ -45,9 +45,10 @@ def _fmt(x: float | None, nd: int = 2) -> str:
 def table(runs: Path) -> str:
     lines = [
         f"From `{runs}` (`python -m benchmarks.recipe_ab --runs {runs}`); fidelity on the 24 held-out episodes, "
-        "3 rounds of 15 frames, DDIM at the steps shown; model / repeat-the-first-frame (codec ceiling for IoU).",
+        "3 rounds of 15 frames, DDIM at the steps shown; each cell is model / repeat-the-first-frame, and for object "
+        "IoU (the codec's ceiling) after it. s/step: the training log's, one thread, beside other jobs on 2 cores.",
         "",
-        "| arm | steps | s/step (1 thread) | sampler steps | PSNR step 15 (dB) | PSNR rollout | PSNR step 45 "
+        "| arm | steps | s/step | sampler steps | PSNR step 15 (dB) | PSNR rollout | PSNR step 45 "
         "| object IoU step 15 | IoU rollout | IoU step 45 |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -62,14 +63,15 @@ def table(runs: Path) -> str:
             s = json.loads(rep.read_text())["summary"]
             R, T = s["round_len"], s["round_len"] * s["rounds"]
 
-            def pair(metric: str, key: str, base: str = "repeat", _s=s) -> str:
-                return f"{_fmt(_s.get(f'{metric}_model_{key}'))} / {_fmt(_s.get(f'{metric}_{base}_{key}'))}"
+            def pair(metric: str, key: str, ceiling: bool = False, _s=s) -> str:
+                out = f"{_fmt(_s.get(f'{metric}_model_{key}'))} / {_fmt(_s.get(f'{metric}_repeat_{key}'))}"
+                return out + (f" ({_fmt(_s.get(f'{metric}_vae_{key}'))})" if ceiling else "")
 
             lines.append(
                 f"| {what} | {meta['train']['step']} | {_fmt(sps, 1)} | {s['steps']} | "
                 f"{pair('psnr', f'step{R}')} | {pair('psnr', 'rollout')} | {pair('psnr', f'step{T}')} | "
-                f"{pair('objects', f'step{R}', 'vae')} | {pair('objects', 'rollout', 'vae')} | "
-                f"{pair('objects', f'step{T}', 'vae')} |"
+                f"{pair('objects', f'step{R}', True)} | {pair('objects', 'rollout', True)} | "
+                f"{pair('objects', f'step{T}', True)} |"
             )
     return "\n".join(lines)
 
