@@ -35,6 +35,7 @@ class EEMapper:
         cameras: list[str],
         image_size: tuple[int, int],
         latent_size: tuple[int, int],
+        kinematics: Kinematics | None = None,
     ):
         if not any(c in calibration for c in cameras):
             raise ValueError(
@@ -42,7 +43,7 @@ class EEMapper:
                 f"{sorted(calibration) or 'none'}); end-effector maps need at least one fixed, calibrated camera"
             )
         self.embodiment, self.calibration, self.cameras = embodiment, calibration, list(cameras)
-        self.kin = Kinematics(embodiment)
+        self.kin = kinematics or Kinematics(embodiment)  # the caller's cached one where it has it
         H, W = image_size
         h, w = latent_size
         self.scale = np.array([w / W, h / H])  # pixels → latent cells

@@ -546,7 +546,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
             if any(c != calibs[0] for c in calibs[1:]):
                 raise ValueError("--ee-maps: the --data sets carry different camera calibrations; train on one rig")
             calib = calibs[0]
-        mapper = EEMapper(emb, calib, cams, tuple(preset.image_size), (lat_h, lat_w))
+        mapper = EEMapper(emb, calib, cams, tuple(preset.image_size), (lat_h, lat_w), interface.kinematics)
         bank.mapper = mapper
         if val_bank:
             val_bank.mapper = mapper

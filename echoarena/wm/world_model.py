@@ -85,6 +85,7 @@ class WorldModel:
                 self.cameras,
                 self.image_size,
                 (c.latent_height, c.latent_width),
+                self.interface.kinematics,
             )
         self._forward = self.dit  # the DiT call the sampler makes; compile() swaps in a compiled one
 
