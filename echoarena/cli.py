@@ -186,6 +186,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         ckpt_every=args.ckpt_every,
         val_every=args.ckpt_every,
         cache=args.cache,
+        resume_from=args.resume_from,
     )
     command = "echoarena " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     last = train(cfg, progress=not args.quiet, max_minutes=args.max_minutes, command=command)
@@ -632,6 +633,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--ckpt-every", type=int, default=200, help="checkpoint and validate every N steps (default 200)")
     s.add_argument("--max-minutes", type=float, help="stop cleanly after this many minutes (resume later)")
+    s.add_argument(
+        "--resume-from",
+        metavar="MODEL",
+        help="when OUT has no checkpoint (a new machine), continue this run from a model it exported (e.g. the "
+        "committed fp16 one): its step count, EMA weights and normalisation, with a fresh optimiser",
+    )
     s.add_argument("--cache", help="latent cache folder (default ~/.cache/echoarena/latents or $ECHOARENA_CACHE)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_train)

@@ -230,6 +230,66 @@ def test_training_resumes_exactly(tiny):
         train(_cfg(tiny, root / "split", steps=6, lr=1e-2), progress=False)
 
 
+def test_a_new_machine_resumes_from_the_committed_fp16_export(tiny):
+    """`--resume-from MODEL`: with no run folder (a fresh checkout), the run continues from its own fp16 export — the
+    step count, the EMA weights and the action normalisation — on a machine whose paths differ; an export of other
+    settings, another codec, or one already past --steps is refused by name."""
+    import shutil
+
+    from echoarena.wm.dit import ActionDiT
+
+    root = tiny["root"] / "resume-fp16"
+    train(_cfg(tiny, root / "first", steps=3), progress=False)
+    committed = root / "committed"
+    shutil.copytree(root / "first" / "model", committed)  # what a session commits: no checkpoint, no optimiser
+    assert not list(committed.rglob("trainer.pt"))
+    other = root / "machine2"  # same folder names, other paths
+    shutil.copytree(tiny["data"], other / "data")
+    shutil.copytree(tiny["vae"], other / "vae")
+    cfg = dict(
+        data=[str(other / "data")],
+        vae=str(other / "vae"),
+        preset="tiny",
+        cache=str(tiny["cache"]),
+        ckpt_every=1,
+        val_every=1,
+        val_clips=4,
+    )
+    last = train(TrainConfig(out=str(other / "run"), steps=5, resume_from=str(committed), **cfg), progress=False)
+    assert last["step"] == 5 and np.isfinite(last["val_loss"])
+    log = [json.loads(x) for x in (other / "run" / "log.jsonl").read_text().splitlines()]
+    assert log[0]["step"] == 3 and log[0]["resumed_from"] == str(committed)
+    assert [e["step"] for e in log if "val_loss" in e] == [4, 5]
+    meta = json.loads((other / "run" / "model" / "echoarena.json").read_text())
+    assert meta["train"]["step"] == 5 and meta["train"]["resumed_from"][0]["step"] == 3
+    assert meta["interface"] == json.loads((committed / "echoarena.json").read_text())["interface"]
+    assert "Resumed at step 3 from the fp16 export" in (other / "run" / "model" / "README.md").read_text()
+    # The live weights start at the export's: one warm-up step (lr / 100) later they are still within a hair of it.
+    start = ActionDiT.from_pretrained(committed / "dit", torch_dtype=torch.float32, low_cpu_mem_usage=False)
+    train(TrainConfig(out=str(other / "run4"), steps=4, resume_from=str(committed), **cfg), progress=False)
+    after = _weights(other / "run4")
+    fresh = ActionDiT.from_config(start.config).state_dict()
+    moved = max(float((v - fresh[k]).abs().max()) for k, v in start.state_dict().items())
+    assert moved > 1e-3, "the export is a trained model, not its initialisation"
+    assert max(float((v - after[k]).abs().max()) for k, v in start.state_dict().items()) < 2e-4
+    # The resumed run resumes from its own checkpoint afterwards, exactly as any run (the export is then ignored).
+    train(TrainConfig(out=str(other / "run4"), steps=5, resume_from=str(committed), **cfg), progress=False)
+    a, b = _weights(other / "run"), _weights(other / "run4")
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    with pytest.raises(ValueError, match="other settings.*lr"):
+        train(TrainConfig(out=str(root / "x1"), steps=5, lr=1e-2, resume_from=str(committed), **cfg), progress=False)
+    with pytest.raises(ValueError, match="already has 3 steps; pass --steps above 3"):
+        train(TrainConfig(out=str(root / "x2"), steps=3, resume_from=str(committed), **cfg), progress=False)
+    codec2 = root / "codec2" / "vae"
+    train_vae([tiny["data"]], codec2, TwinVAEConfig(steps=2, batch_size=4, seed=11), progress=False)
+    with pytest.raises(ValueError, match="is not the codec that model was trained on"):
+        train(
+            TrainConfig(**dict(cfg, vae=str(codec2)), out=str(root / "x3"), steps=5, resume_from=str(committed)),
+            progress=False,
+        )
+
+
 def test_latent_object_mask_marks_the_cells_under_a_cube():
     from echoarena.wm.latents import latent_object_mask
 

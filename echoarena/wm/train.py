@@ -86,6 +86,9 @@ class TrainConfig:
     val_every: int = 200
     val_clips: int = 32
     cache: str | None = None
+    # A world model this very run exported (fp16 EMA DiT), to continue from when OUT has no checkpoint: a fresh
+    # machine resumes a long recipe from the small committed export instead of the run folder it no longer has.
+    resume_from: str | None = None
 
     def resolved(self) -> dict:
         """Everything that decides the run's result (what a resumed run must share)."""
@@ -99,6 +102,7 @@ class TrainConfig:
                 raise ValueError(f"--stage pretrain: the {p.name} preset has no pre-training stage (Table 1)")
         d = asdict(self)
         d.pop("cache")
+        d.pop("resume_from")
         d.update(
             steps=self.steps or (p.steps_pretrain if self.stage == "pretrain" else p.steps_finetune),
             batch_size=self.batch_size or p.batch_size,
@@ -316,6 +320,52 @@ def _load_init(init: str) -> tuple[Path, dict]:
     return model, json.loads((model / "echoarena.json").read_text())
 
 
+RESUME_WARMUP = 100  # optimiser steps over which the lr ramps back up after a resume from an fp16 export
+_PATH_SETTINGS = ("data", "val_data", "vae", "init")  # compared by folder name: a new machine has other paths
+
+
+def _file_digest(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _check_resumable(export: Path, meta: dict, rc: dict) -> None:
+    """Refuse to continue from an export that another recipe, data or codec made: the resumed run must be the same
+    run. Paths are compared by their folder names (the export was made on another machine); the codec by its bytes."""
+    old = dict(meta.get("train", {}).get("config") or {})
+    if not old:
+        raise ValueError(f"--resume-from {export}: its echoarena.json records no training config; use --init instead")
+
+    def names(v):
+        if v is None:
+            return None
+        return [Path(x).name for x in v] if isinstance(v, list) else Path(v).name
+
+    diff = sorted(
+        k
+        for k in rc
+        if k not in ("steps", "out", "ckpt_every", "val_every")  # cadence, not the result
+        and (names(old.get(k)) != names(rc[k]) if k in _PATH_SETTINGS else old.get(k) != rc[k])
+    )
+    if diff:
+        raise ValueError(
+            f"--resume-from {export}: that model was trained with other settings ({', '.join(diff)}); resume with "
+            "the command in its README.md (paths may differ) or start it with --init as a new stage"
+        )
+    ours = Path(rc["vae"]) / "diffusion_pytorch_model.safetensors"
+    theirs = export / "vae" / "diffusion_pytorch_model.safetensors"
+    if ours.is_file() and theirs.is_file() and _file_digest(ours) != _file_digest(theirs):
+        raise ValueError(f"--resume-from {export}: --vae {rc['vae']} is not the codec that model was trained on")
+    step = int(meta["train"].get("step", 0))
+    if step >= rc["steps"]:
+        raise ValueError(f"--resume-from {export}: it already has {step} steps; pass --steps above {step}")
+
+
 def _write_json_atomic(path: Path, obj: dict) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(obj, indent=1))
@@ -368,6 +418,12 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
             ]
             if init_meta
             else []
+        ),
+        *(
+            f"- Resumed at step {leg['step']} from the fp16 export `{leg['from']}` (its EMA weights; a fresh "
+            f"optimiser with {RESUME_WARMUP} steps of lr warm-up); that leg: `{leg.get('command') or ''}` at commit "
+            f"`{leg.get('commit') or '?'}`"
+            for leg in (meta["train"].get("resumed_from") or [])
         ),
         f"- Data: {', '.join(f'`{d}`' for d in cfg['data'])} ({meta['train']['train_clips']} clip windows)",
         f"- Seed {cfg['seed']}, {meta['train']['step']}/{cfg['steps']} steps of batch {cfg['batch_size']}, "
@@ -628,6 +684,8 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     rng = np.random.default_rng(rc["seed"])
     gen = torch.Generator().manual_seed(rc["seed"])
     step, elapsed = 0, 0.0
+    warm_from: int | None = None  # the step a resume from an fp16 export started at (lr warm-up from there)
+    legs: list | None = None  # earlier legs of this run that reached us only as exports
     if ckpt.is_dir():
         state = torch.load(ckpt / "trainer.pt", weights_only=False)
         model.load_state_dict(ActionDiT.from_pretrained(ckpt / "dit", low_cpu_mem_usage=False).state_dict())
@@ -641,6 +699,50 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
         if val_bank:
             val_bank.it = interface
         _truncate_log(run / "log.jsonl", step)
+        warm_from, legs = state.get("warmup_from"), state.get("resumed_from")
+    elif cfg.resume_from:
+        export = model_folder(cfg.resume_from)
+        if not (export / "echoarena.json").is_file():
+            raise FileNotFoundError(f"--resume-from {cfg.resume_from}: no exported world model there")
+        exp_meta = json.loads((export / "echoarena.json").read_text())
+        _check_resumable(export, exp_meta, rc)
+        saved = ActionDiT.from_pretrained(export / "dit", torch_dtype=torch.float32, low_cpu_mem_usage=False)
+        want = {k: v for k, v in model.config.items() if not k.startswith("_")}
+        got = {k: saved.config.get(k) for k in want}
+        if got != want:
+            bad = sorted(k for k in want if got[k] != want[k])
+            raise ValueError(f"--resume-from {cfg.resume_from}: its DiT differs from this run's in {', '.join(bad)}")
+        model.load_state_dict(saved.state_dict())
+        # The export holds the EMA weights only: they become both the live and the averaged weights; the optimiser
+        # starts afresh (its state is never committed), with RESUME_WARMUP steps of lr warm-up so Adam's first,
+        # full-size updates do not throw the weights off; the EMA's decay continues where the run left it.
+        ema = EMAModel(model.parameters(), decay=preset.ema_decay, use_ema_warmup=True, inv_gamma=1.0, power=2 / 3)
+        opt = torch.optim.AdamW(model.parameters(), lr=rc["lr"], weight_decay=0.0)
+        step = int(exp_meta["train"]["step"])
+        elapsed = float(exp_meta["train"].get("minutes", 0.0)) * 60
+        ema.optimization_step = step
+        rng = np.random.default_rng([rc["seed"], step])  # a resumed leg draws its own, reproducible batches
+        gen = torch.Generator().manual_seed(rc["seed"] * 1_000_003 + step)
+        interface = ActionInterface.from_dict(exp_meta["interface"], emb)
+        bank.it = interface
+        if val_bank:
+            val_bank.it = interface
+        warm_from = step
+        legs = [
+            {
+                "from": str(cfg.resume_from),
+                "step": step,
+                "minutes": exp_meta["train"].get("minutes"),
+                "commit": exp_meta["train"].get("commit"),
+                "command": exp_meta["train"].get("command"),
+            },
+            *(exp_meta["train"].get("resumed_from") or []),
+        ]
+        _truncate_log(run / "log.jsonl", step)
+        with (run / "log.jsonl").open("a") as f:
+            f.write(
+                json.dumps({"step": step, "resumed_from": str(cfg.resume_from), "time_s": round(elapsed, 1)}) + "\n"
+            )
     _write_json_atomic(cfg_path, rc)
 
     # A fixed validation batch: the same clips, timesteps and noise at every evaluation.
@@ -781,6 +883,8 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
                 "numpy_rng": rng.bit_generator.state,
                 "torch_rng": gen.get_state(),
                 "interface": interface.to_dict(),
+                "warmup_from": warm_from,
+                "resumed_from": legs,
             },
             tmp / "trainer.pt",
         )
@@ -801,6 +905,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
             "val_loss": last.get("val_loss"),
             "val_object_loss": last.get("val_object_loss"),
             "command": command,
+            "resumed_from": legs,
         }
         export_model(run, model, ema, codec_dir, meta, _model_card(meta, rc, last, command, init_meta))
 
@@ -823,6 +928,9 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
             loss = loss_on(x0, a, obj, t, noise, model, anchor=anchor, cond=cond, maps=bank.maps(idx))
             if not torch.isfinite(loss):
                 raise RuntimeError(f"loss became {float(loss)} at step {step}; lower --lr (now {rc['lr']:g})")
+            if warm_from is not None:  # after a resume from an export: ramp the lr back up
+                for g in opt.param_groups:
+                    g["lr"] = rc["lr"] * min(1.0, (step - warm_from + 1) / RESUME_WARMUP)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), preset.grad_clip)
