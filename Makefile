@@ -10,7 +10,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
+.PHONY: twin-world-model-long ship-twin-pretrain demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
 	ship-twin-judge policy-data twin-policies ship-twin-policies twin-policy-dpt ship-twin-policy-dpt headline evaluation
 
 $(STAMP): pyproject.toml
@@ -86,6 +86,26 @@ twin-world-model: twin-vae
 		--out $(WM_RUN) --quiet
 	$(ECHO) fidelity --model $(WM_RUN) --data $(DATA)/twin_heldout \
 		--out $(WM_RUN)/fidelity.json --card --summary-only --quiet
+
+# The re-framed twin's long world-model pre-training, in legs of LONG_MINUTES (the recipe A/B's end-effector-map
+# arm on the shipped codec). The same command resumes the run in LONG_RUN; on a new machine, where LONG_RUN is gone,
+# it continues from the committed fp16 export (echoarena/models/twin-joint-pretrain, `make ship-twin-pretrain`)
+# with a fresh optimiser. The first leg encodes the datasets' latents (about 25 minutes on 2 cores).
+LONG_RUN ?= $(RUNS)/wm-long/pretrain
+LONG_STEPS ?= 20000
+LONG_MINUTES ?= 140
+LONG_EXPORT := echoarena/models/twin-joint-pretrain
+twin-world-model-long: twin-data
+	$(ECHO) train --stage pretrain --data $(DATA)/twin_play $(DATA)/twin_train --val-data $(DATA)/twin_heldout \
+		--vae echoarena/models/twin-codec --patch-size 4 --ee-maps --steps $(LONG_STEPS) --ckpt-every 100 \
+		--max-minutes $(LONG_MINUTES) --quiet --out $(LONG_RUN) \
+		$(if $(wildcard $(LONG_EXPORT)/echoarena.json),--resume-from $(LONG_EXPORT))
+
+# Commit point of the long run: its latest export (EMA DiT in fp16, codec, card; no optimiser state).
+ship-twin-pretrain:
+	test -f $(LONG_RUN)/model/echoarena.json
+	rm -rf $(LONG_EXPORT)
+	cp -r $(LONG_RUN)/model $(LONG_EXPORT)
 
 # Copy a trained twin model (with its card and fidelity report) into the package as the shipped default.
 ship-twin-model:

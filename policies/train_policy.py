@@ -27,11 +27,11 @@ from tqdm import tqdm
 
 from echoarena.arena import START_JOINTS
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
-from policies.learned import ACTModel, DPModel
+from policies.act import ACTModel, check_act_options
+from policies.diffusion import DPModel, resolve_dp_options
+from policies.learned import MODEL_CLASSES
 
 __all__ = ["PolicyTrainConfig", "train_policy"]
-
-FAMILIES = {"act": ACTModel, "dp": DPModel}
 
 
 @dataclass
@@ -56,7 +56,7 @@ class PolicyTrainConfig:
     vision_init: str | None = None  # a trained policy folder whose vision encoder this one starts from
 
     def __post_init__(self) -> None:
-        if self.family not in FAMILIES:
+        if self.family not in MODEL_CLASSES:
             raise ValueError(f"--family {self.family!r}: choose dp or act")
         if self.steps < 1:
             raise ValueError(f"--steps must be at least 1, got {self.steps}")
@@ -64,26 +64,12 @@ class PolicyTrainConfig:
             raise ValueError(f"--ckpt-every must be at least 1, got {self.ckpt_every}")
         if not 0 <= self.shift < self.image_size // 4:
             raise ValueError(f"--shift {self.shift}: give 0 (off) up to {self.image_size // 4 - 1} pixels")
-        if self.family == "act" and (self.pool, self.downsample, self.state_steps, self.backbone) != (None,) * 4:
-            raise ValueError(
-                "--pool/--downsample/--state-steps/--backbone set DP's observation encoder; ACT reads its 16× "
-                "feature map as tokens and the last command"
-            )
+        if self.family == "act":
+            check_act_options(self.pool, self.downsample, self.state_steps, self.backbone)
         if self.family == "dp":
-            self.backbone = self.backbone or "unet"
-            if self.backbone not in ("unet", "transformer"):
-                raise ValueError(f"--backbone {self.backbone!r}: choose unet (DP-C) or transformer (DP-T)")
-            if self.backbone == "transformer" and self.pool is not None:
-                raise ValueError("--pool: DP-T reads every cell of the feature map as a token; leave --pool out")
-            self.pool = self.pool or ("spatial_softmax" if self.backbone == "unet" else "avg")
-            self.downsample = self.downsample or (8 if self.backbone == "unet" else 16)
-            if self.pool not in ("avg", "spatial_softmax"):
-                raise ValueError(f"--pool {self.pool!r}: choose spatial_softmax (Chi et al.) or avg")
-            if self.downsample not in (8, 16) or self.image_size % self.downsample:
-                raise ValueError(f"--downsample {self.downsample}: choose 8 or 16, a divisor of --image-size")
-            self.state_steps = 2 if self.state_steps is None else self.state_steps
-            if not 0 <= self.state_steps <= 2:
-                raise ValueError(f"--state-steps {self.state_steps}: give 0 (no proprioception), 1 or 2")
+            self.backbone, self.pool, self.downsample, self.state_steps = resolve_dp_options(
+                self.backbone, self.pool, self.downsample, self.state_steps, self.image_size
+            )
         if self.vision_init is not None:
             self.vision_init = str(Path(self.vision_init))
             if not (Path(self.vision_init) / "policy.json").is_file():
@@ -258,7 +244,7 @@ def _init_vision(model, folder: Path) -> None:
     thousand steps here (BENCHMARKS.md "Does a policy look?"), where ACT, same data and CNN, follows it. Started
     from ACT-6000's, DP-T follows the cube after 4000 steps (README, "Learned policies")."""
     meta = json.loads((folder / "policy.json").read_text())
-    src = FAMILIES[meta["family"]].from_pretrained(folder, torch_dtype=torch.float32, low_cpu_mem_usage=False)
+    src = MODEL_CLASSES[meta["family"]].from_pretrained(folder, torch_dtype=torch.float32, low_cpu_mem_usage=False)
     theirs, ours = src.vision.state_dict(), model.vision.state_dict()
     c = src.config
     stride = (c.get("downsample", 16), model.config.get("downsample", 16))  # ACT's is always 16

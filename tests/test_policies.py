@@ -315,7 +315,7 @@ def test_train_policy_cli_names_a_bad_budget(tmp_path):
 
 def test_spatial_softmax_finds_the_hot_cell():
     """A keypoint is the softmax-weighted mean position of its map: one hot cell gives that cell's coordinates."""
-    from policies.learned import SpatialSoftmax
+    from policies.encoders import SpatialSoftmax
 
     ss = SpatialSoftmax(channels=2, keypoints=2)
     with torch.no_grad():
@@ -333,7 +333,7 @@ def test_spatial_softmax_finds_the_hot_cell():
 
 def test_dp_checkpoint_without_the_pool_setting_loads_as_the_first_twin_dp(tmp_path):
     """The first shipped DP predates ``pool``: its config loads as the pooled-map encoder it was trained with."""
-    from policies.learned import DPModel
+    from policies.diffusion import DPModel
 
     old = DPModel(num_views=1, image_size=32, hidden=32, tasks=["t"]).eval()
     old.save_pretrained(tmp_path)
