@@ -22,7 +22,7 @@ import torch
 
 from benchmarks.report import paused, write_section
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
-from echoarena.wm.fidelity import FidelityConfig, _summarise, evaluate
+from echoarena.wm.fidelity import FidelityConfig, evaluate, summarise
 from echoarena.wm.world_model import WorldModel
 
 
@@ -159,7 +159,7 @@ def _measure(args) -> str:
             steps=steps,
             batch_size=8,
         )
-        s = _summarise(evaluate(wm, ds, fc, progress=False)["rows"], wm.cameras, wm.round_len, 3)
+        s = summarise(evaluate(wm, ds, fc, progress=False)["rows"], wm.cameras, wm.round_len, 3)
         base = base or s
         lines.append(
             f"| {steps} | "

@@ -271,9 +271,9 @@ def train_policy(
     """Train, or resume the run in ``cfg.out`` where its last checkpoint left it (the same settings; more steps may
     be asked for). Each budget's folder is written once; resumed steps continue the same random streams, so a run
     split into legs gives the weights of one straight run."""
-    from echoarena.wm.train import _git_commit
+    from echoarena.provenance import git_commit
 
-    commit = _git_commit()  # the code this run started from (the tree may change while it trains)
+    commit = git_commit()  # the code this run started from (the tree may change while it trains)
     out = Path(cfg.out)
     state_path, cfg_path = out / "train_state.pt", out / "train_config.json"
     st = None

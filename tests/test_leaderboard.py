@@ -41,13 +41,13 @@ def judge_dir(tmp_path_factory):
 
 
 def test_judge_calibration_picks_the_lowest_threshold_that_reaches_the_target():
-    from echoarena.judge import _calibrate
+    from echoarena.judge import calibrate_threshold
 
     y = np.array([1, 1, 1, 0, 0, 0, 1, 0], float)
     p = np.array([0.95, 0.9, 0.8, 0.1, 0.05, 0.2, 0.375, 0.575])  # the last two are wrong, and unsure-ish
-    assert _calibrate(p, y, 0.95) == 0.63  # both errors (confidence 0.625, 0.575) fall below it
-    assert _calibrate(p, y, 0.75) == 0.5  # 6 of 8 right is enough: confident everywhere
-    assert _calibrate(np.array([0.9, 0.1]), np.array([0.0, 1.0]), 0.95) == 0.99  # never right: most cautious
+    assert calibrate_threshold(p, y, 0.95) == 0.63  # both errors (confidence 0.625, 0.575) fall below it
+    assert calibrate_threshold(p, y, 0.75) == 0.5  # 6 of 8 right is enough: confident everywhere
+    assert calibrate_threshold(np.array([0.9, 0.1]), np.array([0.0, 1.0]), 0.95) == 0.99  # never right: most cautious
 
 
 def test_judge_verdicts_and_evaluation(judge_dir, tmp_path):
@@ -66,12 +66,12 @@ def test_judge_verdicts_and_evaluation(judge_dir, tmp_path):
 def test_judge_learns_from_and_is_scored_on_world_model_replays(judge_dir, tmp_path):
     """Open-loop replays of twin episodes through the shipped world model — the frames an arena shows the judge,
     labelled with the twin's outcome — for training, calibration and the judge's agreement on generated frames."""
-    from echoarena.judge import _load, frame_positions, replay_through, write_card
+    from echoarena.judge import frame_positions, load_episodes, replay_through, write_card
     from echoarena.wm.metrics_image import psnr
     from echoarena.wm.world_model import default_model_path
 
     data, wm = str(judge_dir.parent / "data"), str(default_model_path())
-    eps = _load([data], ("side", "wrist"))[:2]
+    eps = load_episodes([data], ("side", "wrist"))[:2]
     replay_through(eps, wm, k=6)
     first = [e.pop("generated") for e in eps]
     replay_through(eps, wm, k=6)

@@ -556,7 +556,7 @@ def test_non_finite_actions_in_data_are_refused(tiny):
 def test_shipped_model_beats_repeating_the_first_frame(tmp_path):
     """The default twin model, on twin episodes it never saw, predicts better than "nothing moves"."""
     from echoarena.data.lerobot_v3 import LeRobotV3Dataset
-    from echoarena.wm.fidelity import _summarise, evaluate
+    from echoarena.wm.fidelity import evaluate, summarise
     from echoarena.wm.world_model import default_model_path
 
     assert (default_model_path() / "echoarena.json").is_file(), "the shipped twin model is missing"
@@ -567,7 +567,7 @@ def test_shipped_model_beats_repeating_the_first_frame(tmp_path):
     )
     generate(gen, progress=False)
     cfg = FidelityConfig(data=str(data), out="", rounds=1, steps=1, sampler="ddim")
-    s = _summarise(evaluate(wm, LeRobotV3Dataset(data), cfg, progress=False)["rows"], wm.cameras, 15, 1)
+    s = summarise(evaluate(wm, LeRobotV3Dataset(data), cfg, progress=False)["rows"], wm.cameras, 15, 1)
     assert s["psnr_model_step15"] > s["psnr_repeat_step15"] + 2.0, s
 
 
@@ -933,8 +933,8 @@ def test_shipped_codec_keeps_the_objects_of_the_reframed_twin():
     """The shipped codec (echoarena/models/twin-codec, card: held-out object IoU 0.854) round-trips fresh twin scenes
     with their objects: measured on 4 scenes of seeds it never saw, one per task."""
     from echoarena.twin.env import TwinConfig, TwinEnv
-    from echoarena.wm.metrics_image import object_iou
-    from echoarena.wm.vae import FrameCodec, _psnr
+    from echoarena.wm.metrics_image import object_iou, pooled_psnr
+    from echoarena.wm.vae import FrameCodec
 
     codec = FrameCodec.from_pretrained(Path(__import__("echoarena").__file__).parent / "models" / "twin-codec")
     frames = []
@@ -944,7 +944,7 @@ def test_shipped_codec_keeps_the_objects_of_the_reframed_twin():
             frames += [obs.images["side"], obs.images["wrist"]]
     frames = np.stack(frames)
     rec = codec.decode(codec.encode(frames))
-    assert _psnr(rec, frames) > 26.0
+    assert pooled_psnr(rec, frames) > 26.0
     assert float(np.nanmean(object_iou(rec, frames))) > 0.75
 
 

@@ -123,7 +123,7 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
     return {"rows": rows, "model_seconds": t_model, "frames": len(eligible) * T * len(wm.cameras)}
 
 
-def _summarise(rows: list[dict], cameras: list[str], R: int, rounds: int) -> dict:
+def summarise(rows: list[dict], cameras: list[str], R: int, rounds: int) -> dict:
     T = R * rounds
     out: dict = {"episodes": len(rows), "views": cameras, "round_len": R, "rounds": rounds}
     for metric in ("psnr", "ssim", "objects"):
@@ -244,7 +244,7 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True, update_card_: bool 
     ds = LeRobotV3Dataset(cfg.data)
     t0 = time.time()
     ev = evaluate(wm, ds, cfg, progress)
-    summary = _summarise(ev["rows"], wm.cameras, wm.round_len, cfg.rounds)
+    summary = summarise(ev["rows"], wm.cameras, wm.round_len, cfg.rounds)
     summary["model"] = wm.path
     summary["interface"] = wm.interface_name
     summary["sampler"], summary["steps"], summary["strength"] = cfg.sampler, cfg.steps, cfg.strength

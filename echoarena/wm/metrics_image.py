@@ -10,7 +10,14 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-__all__ = ["psnr", "ssim"]
+__all__ = ["pooled_psnr", "psnr", "ssim"]
+
+
+def pooled_psnr(pred: np.ndarray, target: np.ndarray) -> float:
+    """PSNR in dB of the mean squared error over *all* frames (a codec's round trip on a held-out set; ``psnr`` is the
+    per-frame one that fidelity averages). Identical sets give +inf."""
+    mse = float(np.mean((pred.astype(np.float64) - target.astype(np.float64)) ** 2))
+    return float("inf") if mse == 0 else float(10 * np.log10(255.0**2 / mse))
 
 
 def psnr(pred: np.ndarray, target: np.ndarray) -> np.ndarray:

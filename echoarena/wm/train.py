@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -29,6 +28,7 @@ from diffusers.training_utils import EMAModel
 from tqdm import tqdm
 
 from echoarena import robots
+from echoarena.provenance import git_commit, machine
 from echoarena.wm.dit import ActionDiT
 from echoarena.wm.ee_maps import CHANNELS as EE_MAP_CHANNELS
 from echoarena.wm.interfaces import ActionInterface
@@ -167,21 +167,6 @@ def _preset_patch(name: str | None) -> int | None:
         return int(get_preset(name).model["patch_size"])
     except (KeyError, ValueError, TypeError):
         return None
-
-
-def _git_commit() -> str:
-    try:
-        root = Path(__file__).resolve().parents[2]
-        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
-        dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=5,
-        ).stdout.strip()
-        return out.stdout.strip() + ("-dirty" if dirty else "") if out.returncode == 0 else "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 class _ClipBank:
@@ -491,13 +476,6 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
         "",
     ]
     return "\n".join(lines)
-
-
-def _machine() -> str:
-    import os
-    import platform
-
-    return f"{platform.machine()} {os.cpu_count()} cores, torch {torch.__version__} ({torch.get_num_threads()} threads)"
 
 
 def _truncate_log(path: Path, step: int) -> None:
@@ -868,7 +846,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     }
     log_path = run / "log.jsonl"
     last: dict = {}
-    commit = _git_commit()  # the code this (leg of the) run started from: the tree may change while it trains
+    commit = git_commit()  # the code this (leg of the) run started from: the tree may change while it trains
 
     def save(t_start: float) -> None:
         tmp = run / "checkpoint.tmp"
@@ -897,7 +875,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
             "step": step,
             "minutes": (elapsed + time.time() - t_start) / 60,
             "commit": commit,
-            "machine": _machine(),
+            "machine": machine(),
             "train_clips": len(bank),
             "grad_clip": preset.grad_clip,
             "ema_decay": preset.ema_decay,

@@ -1,0 +1,59 @@
+"""How far the judge agrees with simulator ground truth: on rendered frames and on world-model replays of held-out
+twin episodes, overall and per task."""
+
+from __future__ import annotations
+
+from echoarena.judge.episodes import judge_world_model, load_episodes, replay_through
+from echoarena.judge.inference import FrameJudge, predict_stages
+
+__all__ = ["agreement", "evaluate_judge"]
+
+
+def agreement(verdicts: list[dict], truth: list[bool]) -> dict:
+    """How the judge's verdicts compare with ground truth: accuracy of confident ones, coverage, confusions."""
+    conf = [(v["success"], t) for v, t in zip(verdicts, truth, strict=True) if not v["unsure"]]
+    n = len(truth)
+    tp = sum(p and t for p, t in conf)
+    tn = sum((not p) and (not t) for p, t in conf)
+    fp = sum(p and not t for p, t in conf)
+    fn = sum((not p) and t for p, t in conf)
+    return {
+        "episodes": n,
+        "confident": len(conf),
+        "coverage": len(conf) / n if n else None,
+        "accuracy_confident": (tp + tn) / len(conf) if conf else None,
+        "accuracy_all_forced": sum((v["p_success"] >= 0.5) == t for v, t in zip(verdicts, truth, strict=True)) / n
+        if n
+        else None,
+        "true_positive": tp,
+        "true_negative": tn,
+        "false_positive": fp,
+        "false_negative": fn,
+    }
+
+
+def evaluate_judge(judge: FrameJudge, datasets: list[str], world_models: list[str] | None = None) -> dict:
+    """Agreement with simulator ground truth on twin episodes the judge never saw, overall and per task — on the
+    rendered frames, and (``world_models``) on each model's open-loop replay of the same episodes, the frames an
+    arena shows the judge."""
+    eps = load_episodes(datasets, tuple(judge.cameras))
+    unknown = sorted({e["task"] for e in eps} - set(judge.tasks))
+    if unknown:
+        raise ValueError(f"--data {datasets}: tasks {unknown} are not this judge's ({judge.tasks})")
+    truth = [bool(e["y"][-1]) for e in eps]
+    k = judge.net.config.num_frames
+
+    def scored(source: str) -> dict:
+        verdicts = [judge.verdict(p) for p in predict_stages(judge.net, eps, k, source)]
+        per_task = {}
+        for task in sorted({e["task"] for e in eps}):
+            idx = [i for i, e in enumerate(eps) if e["task"] == task]
+            per_task[task] = agreement([verdicts[i] for i in idx], [truth[i] for i in idx])
+        return {"overall": agreement(verdicts, truth), "per_task": per_task}
+
+    out = {"judge": judge.path, "data": datasets, **scored("frames")}
+    models = {w: judge_world_model(w) for w in world_models or []}  # all refused before any replay runs
+    for wm, model in models.items():
+        replay_through(eps, model, k)
+        out.setdefault("generated", {})[wm] = scored("generated")
+    return out

@@ -1,0 +1,161 @@
+"""``echoarena train-judge``: the judge trained on twin episodes (rendered, VAE round trips and world-model replays),
+its abstention threshold calibrated on validation episodes for a target accuracy of its confident verdicts."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from echoarena.judge.episodes import judge_world_model, load_episodes, replay_through, vae_roundtrip
+from echoarena.judge.evaluation import agreement
+from echoarena.judge.inference import FrameJudge, predict_stages
+from echoarena.judge.model import JudgeNet, frame_positions
+from echoarena.provenance import git_commit
+from echoarena.twin.tasks import STAGES
+
+__all__ = ["calibrate_threshold", "JudgeTrainConfig", "sample_clip", "train_judge"]
+
+
+@dataclass
+class JudgeTrainConfig:
+    data: list[str]
+    val_data: list[str]
+    out: str
+    vae: str | None = None  # the world model's VAE: half the training clips are VAE round trips
+    steps: int = 800
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    num_frames: int = 6
+    width: int = 16
+    seed: int = 0
+    roundtrip_p: float = 0.5
+    # World model folders: each training episode is also replayed open loop through one of them (in turn), so a judge
+    # shared by several arenas has seen each one's frames equally.
+    world_models: list[str] = field(default_factory=list)
+    generated_p: float = 0.5  # share of training clips that are those generated frames (when world_models is set)
+    # The training datasets whose episodes are replayed (default: all of ``data``). Leave out the world models' own
+    # training data: their replays of it are truer than anything an arena episode gets.
+    replay_data: list[str] | None = None
+    target_accuracy: float = 0.95  # of the confident verdicts on the validation episodes
+    jitter: int = 3  # frames a sampled position may move in training
+    extra: dict = field(default_factory=dict)
+
+
+def sample_clip(
+    e: dict, k: int, jitter: int, rng: np.random.Generator, roundtrip_p: float, generated_p: float = 0.0
+) -> np.ndarray:
+    if "generated" in e and rng.random() < generated_p:
+        return e["generated"]
+    if "roundtrip" in e and rng.random() < roundtrip_p:
+        return e["roundtrip"]
+    n = len(e["frames"])
+    pos = frame_positions(n, k)
+    pos[:-1] = np.clip(pos[:-1] + rng.integers(-jitter, jitter + 1, k - 1), 0, n - 1)
+    return e["frames"][np.sort(pos)]
+
+
+def calibrate_threshold(p_success: np.ndarray, y: np.ndarray, target: float) -> float:
+    """The lowest confidence threshold whose confident verdicts reach ``target`` accuracy on validation."""
+    for t in np.arange(0.5, 0.995, 0.01):
+        conf = np.maximum(p_success, 1 - p_success) >= t
+        if conf.sum() == 0:
+            break
+        if ((p_success[conf] >= 0.5) == (y[conf] >= 0.5)).mean() >= target:
+            return float(round(t, 2))
+    return 0.99
+
+
+def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "") -> dict:
+    t0 = time.perf_counter()
+    wms = [judge_world_model(w) for w in cfg.world_models]  # refused before anything runs or is written
+    replay = set(cfg.replay_data if cfg.replay_data is not None else cfg.data)
+    unknown = replay - set(cfg.data)
+    if unknown:
+        raise ValueError(f"--replay-data {sorted(unknown)}: not among --data {cfg.data}; name datasets of --data")
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    cams = ("side", "wrist")
+    train, val = load_episodes(cfg.data, cams), load_episodes(cfg.val_data, cams)
+    H, W = train[0]["frames"].shape[2:4]
+    if cfg.vae:
+        vae_roundtrip(train + val, cfg.vae, cfg.num_frames)
+    replayed = [e for e in train if e["root"] in replay] + val
+    for m, wm in enumerate(wms):
+        replay_through(replayed[m :: len(wms)], wm, cfg.num_frames, seed=cfg.seed)
+    net = JudgeNet(num_views=len(cams), num_frames=cfg.num_frames, width=cfg.width, image_size=(H, W), cameras=cams)
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s / cfg.steps, 1))))
+    # Balance success and failure in each batch: the rubric's last stage is what the leaderboard counts.
+    succ = [i for i, e in enumerate(train) if e["y"][-1] > 0.5]
+    fail = [i for i, e in enumerate(train) if e["y"][-1] <= 0.5]
+    if not succ or not fail:
+        raise ValueError("the judge needs both successful and failed training episodes")
+    tasks = list(net.config.tasks)
+    log = []
+    from tqdm import tqdm
+
+    bar = tqdm(range(cfg.steps), disable=not progress, desc="judge")
+    for step in bar:
+        idx = np.r_[rng.choice(succ, cfg.batch_size // 2), rng.choice(fail, cfg.batch_size - cfg.batch_size // 2)]
+        x = np.stack(
+            [sample_clip(train[i], cfg.num_frames, cfg.jitter, rng, cfg.roundtrip_p, cfg.generated_p) for i in idx]
+        )
+        x = torch.from_numpy(x).float().div(255)
+        x = (x * torch.empty(len(idx), 1, 1, 1, 1, 1).uniform_(0.85, 1.15)).clamp(0, 1)  # lighting jitter
+        y = torch.from_numpy(np.stack([train[i]["y"] for i in idx]))
+        t = torch.tensor([tasks.index(train[i]["task"]) for i in idx])
+        loss = F.binary_cross_entropy_with_logits(net(x, t), y)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        if step % 50 == 0 or step == cfg.steps - 1:
+            log.append({"step": step, "loss": round(loss.item(), 5)})
+            bar.set_postfix(loss=f"{loss.item():.3f}")
+    net.eval()
+    p = predict_stages(net, val, cfg.num_frames)
+    y = np.stack([e["y"] for e in val])
+    # Calibrate on every kind of frame the judge was trained for: world-model frames are decoded latents, never
+    # renders, and (with a world model) its own generations are what the arena shows the judge.
+    sources = ["frames"] + (["roundtrip"] if cfg.vae else []) + (["generated"] if wms else [])
+    pred = {src: p if src == "frames" else predict_stages(net, val, cfg.num_frames, src) for src in sources}
+    calib_p = np.concatenate([pred[src][:, STAGES.index("complete")] for src in sources])
+    calib_y = np.concatenate([y[:, -1]] * len(sources))
+    threshold = calibrate_threshold(calib_p, calib_y, cfg.target_accuracy)
+    net.register_to_config(threshold=threshold)
+    net.save_pretrained(out)
+    judge = FrameJudge(net, str(out))
+    truth = [bool(v) for v in y[:, -1]]
+    metrics = {
+        "val_raw": agreement([judge.verdict(r) for r in p], truth),
+        "val_stage_accuracy": {s: float(((p[:, k] >= 0.5) == (y[:, k] >= 0.5)).mean()) for k, s in enumerate(STAGES)},
+        "threshold": threshold,
+    }
+    if cfg.vae:
+        metrics["val_vae_roundtrip"] = agreement([judge.verdict(r) for r in pred["roundtrip"]], truth)
+    if wms:
+        metrics["val_generated"] = agreement([judge.verdict(r) for r in pred["generated"]], truth)
+
+    result = {
+        "config": asdict(cfg),
+        "commit": git_commit(),
+        "command": command,
+        "parameters": sum(p.numel() for p in net.parameters()),
+        "train_episodes": len(train),
+        "val_episodes": len(val),
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "metrics": metrics,
+        "log": log,
+    }
+    (out / "judge.json").write_text(json.dumps(result, indent=2))
+    return result

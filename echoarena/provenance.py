@@ -1,0 +1,36 @@
+"""Where a result came from: the commit of the code that made it and the machine it ran on, for model cards and
+training records (every shipped checkpoint says both)."""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+from pathlib import Path
+
+__all__ = ["git_commit", "machine"]
+
+_ROOT = Path(__file__).resolve().parents[1]
+
+
+def git_commit() -> str:
+    """HEAD of the checkout this code runs from, ``-dirty`` when tracked files differ from it, ``unknown`` outside
+    a git checkout (an installed wheel)."""
+    try:
+        out = subprocess.run(["git", "-C", str(_ROOT), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(
+            ["git", "-C", str(_ROOT), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout.strip()
+        return out.stdout.strip() + ("-dirty" if dirty else "") if out.returncode == 0 else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def machine() -> str:
+    """CPU architecture, core count, torch version and its thread count: what a wall time was measured on."""
+    import torch
+
+    return f"{platform.machine()} {os.cpu_count()} cores, torch {torch.__version__} ({torch.get_num_threads()} threads)"

@@ -1,0 +1,62 @@
+"""The codec's model card, written through every training stage still on disk (``--init`` chains) and its
+held-out round trip."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+__all__ = ["codec_card"]
+
+
+def codec_card(vae: str | Path, held_out: dict | None = None) -> str:
+    """The codec's model card (README.md) from its ``training.json`` — and, through ``config.init``, each earlier
+    stage's that is still on disk — plus a held-out round trip from ``evaluate_vae``."""
+    vae = Path(vae)
+    stages = []
+    here: Path | None = vae
+    while here is not None and (here / "training.json").is_file():
+        rec = json.loads((here / "training.json").read_text())
+        stages.append((here, rec))
+        init = rec["config"].get("init")
+        here = Path(init) if init else None
+    c = stages[0][1]["config"]
+    lines = [
+        "# EchoArena frame codec (diffusers AutoencoderKL)",
+        "",
+        f"{c['downsample']}× spatial downsampling, {c['latent_channels']} latent channels, width {c['width']}; "
+        f"frames {stages[0][1]['metrics']['image_size'][0]}×{stages[0][1]['metrics']['image_size'][1]}, "
+        f"{stages[0][1]['metrics']['params']:,} parameters, scaling factor "
+        f"{stages[0][1]['metrics']['scaling_factor']:.4f}. Load with `AutoencoderKL.from_pretrained(THIS_FOLDER)` "
+        "or pass it as `--vae` to `echoarena train`.",
+        "",
+        "## How it was made (latest stage first)",
+    ]
+    for i, (path, rec) in enumerate(stages):
+        cfg, m = rec["config"], rec["metrics"]
+        what = "decoder only" if cfg.get("decoder_only") else "encoder and decoder"
+        lines += [
+            f"{i + 1}. `{path}`: {m['steps']} of {cfg['steps']} steps of batch {cfg['batch_size']}, lr {cfg['lr']:g} "
+            f"(one-cycle), seed {cfg['seed']}, object weight {cfg['object_weight']:g}, {what}"
+            + (f", latent noise up to {cfg['latent_noise']:g}" if cfg.get("latent_noise") else "")
+            + f"; {m['minutes']:.1f} min",
+            f"   - Command: `{rec.get('command') or 'not recorded'}`",
+            f"   - Commit: `{rec.get('commit') or 'not recorded'}`; machine: {rec.get('machine') or 'not recorded'}",
+            f"   - Data: {', '.join(f'`{d}`' for d in rec['data'])} ({m['train_frames']} training frames)",
+            f"   - Validation ({m['val_frames']} frames held out of those datasets): PSNR {m['val_psnr_db']} dB, "
+            f"object IoU {m['val_object_iou']}",
+        ]
+    if any(not rec.get("command") for _, rec in stages):
+        lines += [
+            "",
+            "Stages without a recorded command predate `train-vae` recording it; for the twin's codec, `make "
+            "twin-codec` (Makefile) replays every stage with the commands it was trained with.",
+        ]
+    if held_out:
+        lines += [
+            "",
+            "## Held-out round trip",
+            f"`echoarena vae-eval --vae THIS_FOLDER --data {' '.join(held_out['data'])}` ({held_out['frames']} "
+            f"frames): PSNR {held_out['psnr_db']} dB, object IoU {held_out['object_iou']}.",
+        ]
+    return "\n".join(lines) + "\n"
