@@ -10,8 +10,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import pytest
 
 SNAPSHOT = Path(__file__).with_name("cli_options.json")
 
@@ -79,6 +82,24 @@ def test_every_command_keeps_its_options():
     assert list(current) == list(expected), "the commands or their order changed"
     for prog, want in expected.items():
         assert current[prog] == want, f"`{prog}` changed"
+
+
+def test_a_config_takes_the_arguments_named_like_its_fields():
+    from echoarena.cli.arguments import config_from_args
+
+    @dataclass
+    class Cfg:
+        steps: int = 10
+        width: int = 8
+        name: str = "a"
+
+    args = argparse.Namespace(steps=None, width=None, name="b", quiet=True)
+    assert config_from_args(Cfg, args) == Cfg(steps=None, width=None, name="b")  # None is passed on as given
+    assert config_from_args(Cfg, args, optional=("width",)) == Cfg(steps=None, width=8, name="b")
+    assert config_from_args(Cfg, args, optional=True, name="c") == Cfg(steps=10, width=8, name="c")
+    assert config_from_args(Cfg, args, base=Cfg(width=3), optional=True) == Cfg(steps=10, width=3, name="b")
+    with pytest.raises(TypeError, match="no field"):
+        config_from_args(Cfg, args, nme="c")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,3 @@
+from echoarena.cli import main
+
+raise SystemExit(main())

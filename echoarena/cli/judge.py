@@ -1,0 +1,81 @@
+"""``echoarena train-judge|judge-eval``: the frame-reading judge of world-model episodes, trained on twin episodes
+and checked against their ground truth."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from echoarena.cli.arguments import command_line, config_from_args
+
+
+def cmd_train_judge(args: argparse.Namespace) -> int:
+    from echoarena.judge import JudgeTrainConfig, train_judge
+
+    cfg = config_from_args(JudgeTrainConfig, args, world_models=args.world_model)
+    r = train_judge(cfg, progress=not args.quiet, command=command_line())
+    print(json.dumps({"out": args.out, "wall_s": r["wall_s"], **r["metrics"]}, indent=2))
+    return 0
+
+
+def cmd_judge_eval(args: argparse.Namespace) -> int:
+    from echoarena.judge import FrameJudge, evaluate_judge
+
+    r = evaluate_judge(FrameJudge.from_pretrained(args.judge), args.data, args.world_model)
+    text = json.dumps(r, indent=2)
+    out = Path(args.out) if args.out else (Path(args.judge) / "judge_eval.json" if args.card else None)
+    if out:
+        out.write_text(text + "\n")
+    if args.card:
+        from echoarena.judge import write_card
+
+        train_cmd = json.loads((Path(args.judge) / "judge.json").read_text()).get("command", "echoarena train-judge")
+        print(f"card: {write_card(args.judge, r, train_cmd)}")
+    print(text)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    s = sub.add_parser(
+        "train-judge",
+        help="train the frame-reading judge of world-model episodes on twin episodes",
+        description="A small classifier of the four rubric stages from frames, trained on twin episodes (stages from "
+        "simulator state), with an abstention threshold calibrated on --val-data.",
+    )
+    s.add_argument("--data", nargs="+", required=True, help="twin task datasets to learn from")
+    s.add_argument("--val-data", nargs="+", required=True, help="twin task datasets to calibrate on")
+    s.add_argument("--vae", help="the world model's VAE folder: half the training clips pass through it")
+    s.add_argument(
+        "--world-model",
+        nargs="+",
+        default=[],
+        help="world model folders: half the training clips are their open-loop replays of the training episodes "
+        "(each episode through one model in turn, labelled with the twin's outcome), the frames an arena shows",
+    )
+    s.add_argument(
+        "--replay-data",
+        nargs="+",
+        help="the --data datasets whose episodes are replayed (default: all); leave out the world models' own "
+        "training data",
+    )
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--steps", type=int, default=800, help="optimiser steps (default 800)")
+    s.add_argument("--batch-size", type=int, default=32)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--target-accuracy", type=float, default=0.95, help="of confident verdicts (default 0.95)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_train_judge)
+
+    s = sub.add_parser("judge-eval", help="measure the judge's agreement with ground truth on held-out twin episodes")
+    s.add_argument("--judge", required=True, help="judge folder")
+    s.add_argument("--data", nargs="+", required=True, help="held-out twin task datasets")
+    s.add_argument(
+        "--world-model",
+        nargs="+",
+        default=[],
+        help="also score the judge on each world model's open-loop replay of those episodes",
+    )
+    s.add_argument("--out", help="write the result JSON here")
+    s.add_argument("--card", action="store_true", help="write JUDGE/judge_eval.json and the model card README.md")
+    s.set_defaults(func=cmd_judge_eval)

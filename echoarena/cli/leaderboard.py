@@ -1,0 +1,52 @@
+"""``echoarena leaderboard|evaluation``: the batch job that ranks policies in world models against the twin, and
+EVALUATION.md from its headline run."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from echoarena.cli.arguments import config_from_args
+
+
+def cmd_leaderboard(args: argparse.Namespace) -> int:
+    from echoarena.leaderboard import LeaderboardConfig, run_leaderboard
+
+    cfg = config_from_args(LeaderboardConfig, args, base=LeaderboardConfig.from_file(args.config), optional=True)
+    res = run_leaderboard(cfg, args.out, progress=not args.quiet)
+    print(Path(args.out, "report.md").read_text())
+    print(
+        f"report: {Path(args.out, 'report.html')}  results: {Path(args.out, 'results.json')}  "
+        f"episodes: {Path(args.out, 'mcap')}/ ({res['rows']} in the store)"
+    )
+    return 0
+
+
+def cmd_evaluation(args: argparse.Namespace) -> int:
+    from echoarena.evaluation import write_evaluation
+
+    write_evaluation(args.run, args.out)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    s = sub.add_parser(
+        "leaderboard",
+        help="rank policies in world models against twin ground truth (resumable batch job)",
+        description="Policies × tasks × world models × seeds: twin ground truth, world-model episodes judged from "
+        "their frames, success rates with Wilson intervals, Pearson / Spearman / Kendall / MMRV against the twin, "
+        "paired A/B; writes OUT/results.json, report.md, report.html and one MCAP per episode. Rerun to resume.",
+    )
+    s.add_argument("--config", required=True, help="leaderboard TOML (see echoarena/configs/)")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--backend", choices=["process", "ray", "inline"], help="override the config's backend")
+    s.add_argument("--workers", type=int, help="override the config's worker count")
+    s.add_argument("--judge", help="override the config's frame judge folder")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_leaderboard)
+
+    s = sub.add_parser("evaluation", help="write EVALUATION.md from the headline leaderboard run")
+    s.add_argument("--run", default="runs/headline", help="the headline leaderboard's output folder")
+    s.add_argument("--out", default="EVALUATION.md")
+    s.set_defaults(func=cmd_evaluation)

@@ -1,0 +1,164 @@
+"""``echoarena train|fidelity``: the action-conditioned video DiT, trained one stage at a time and scored open loop
+on held-out episodes."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from echoarena.cli.arguments import command_line, config_from_args
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from echoarena.wm.train import TrainConfig, train
+
+    cfg = config_from_args(TrainConfig, args, val_data=args.val_data or [], val_every=args.ckpt_every)
+    last = train(cfg, progress=not args.quiet, max_minutes=args.max_minutes, command=command_line())
+    print(json.dumps(last))
+    return 0
+
+
+def cmd_fidelity(args: argparse.Namespace) -> int:
+    from echoarena.wm.fidelity import FidelityConfig, run_fidelity
+
+    cfg = config_from_args(FidelityConfig, args)
+    report = run_fidelity(cfg, progress=not args.quiet, update_card_=args.card, command=command_line())
+    print(json.dumps(report["summary"], indent=1))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    s = sub.add_parser(
+        "train",
+        help="train (or resume) the action-conditioned video DiT: one stage, pretrain or finetune",
+        description="DDPM training on VAE latents of 16-frame clips (1 conditioning + 15 predicted frames). "
+        "Re-running the same command resumes exactly; the exported model is refreshed in OUT/model at each checkpoint.",
+    )
+    s.add_argument("--data", nargs="+", required=True, help="training dataset folder(s)")
+    s.add_argument("--out", required=True, help="run folder (created, or resumed)")
+    s.add_argument("--vae", required=True, help="diffusers VAE folder (from `echoarena train-vae`, or e.g. SDXL's)")
+    s.add_argument("--preset", default="twin", help="twin (default), simpler, robotwin or franka_real (Table 1)")
+    s.add_argument("--stage", default="finetune", choices=["pretrain", "finetune"], help="lr and steps of this stage")
+    s.add_argument(
+        "--interface",
+        default="joint",
+        choices=["joint", "ee_pose", "ee_delta"],
+        help="what conditions the frames: joint (default), ee_pose (Ctrl-World), ee_delta (IRASim)",
+    )
+    s.add_argument("--init", help="start from this run's (or model's) DiT, e.g. the pre-training run")
+    s.add_argument("--val-data", nargs="*", help="validation dataset folder(s) (default: hold out 5%% of episodes)")
+    s.add_argument("--embodiment", help="registry name (default: the preset's)")
+    s.add_argument("--steps", type=int, help="optimiser steps (default: the preset's for the stage)")
+    s.add_argument("--batch-size", type=int, help="clips per step (default: the preset's)")
+    s.add_argument("--lr", type=float, help="learning rate (default: the preset's for the stage)")
+    s.add_argument("--seed", type=int, help="seed (default 3407)")
+    s.add_argument(
+        "--object-weight",
+        type=float,
+        help="extra loss weight on latent cells that hold a task object (default: the preset's; 0: plain MSE)",
+    )
+    s.add_argument(
+        "--concat-condition",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="also concatenate the clean conditioning latent to every frame's channels (SVD-style; default: the "
+        "preset's)",
+    )
+    s.add_argument(
+        "--patch-size",
+        type=int,
+        help="latent cells per DiT token side (default: the preset's; 1 gives 4x the tokens of 2 and finer detail)",
+    )
+    s.add_argument(
+        "--cond-noise",
+        type=float,
+        help="noise augmentation of the conditioning frame: largest std of the noise added to its latent, the DiT "
+        "told the level (GameNGen, against closed-loop drift; default: the preset's, 0 = off)",
+    )
+    s.add_argument(
+        "--anchor",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="give the DiT the episode's first latent beside every frame, a one-frame memory of the scene (added "
+        "with zero weights to an --init model that lacks it; default: the preset's)",
+    )
+    s.add_argument(
+        "--pushforward",
+        type=int,
+        help="train on conditioning frames the model generated itself over up to K closed-loop rounds (0–4; "
+        "default: the preset's, 0 = the true frame)",
+    )
+    s.add_argument(
+        "--prediction-type",
+        choices=["epsilon", "v_prediction", "sample"],
+        help="what the DiT predicts: the noise (IRASim), the velocity, or the clean frames (sample: x-prediction, "
+        "JiT); default: the preset's",
+    )
+    s.add_argument(
+        "--residual",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="diffuse each frame's difference from the last conditioning latent (default: the preset's)",
+    )
+    s.add_argument(
+        "--context-frames",
+        type=int,
+        help="clean frames that condition a round: the last K frames (1–4; IRASim 1, DIAMOND 4; default: the preset's)",
+    )
+    s.add_argument(
+        "--ee-maps",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="draw the commanded tool-centre point into each calibrated view as a per-frame DiT input (EnerVerse-AC; "
+        "the twin's calibration, or the dataset's meta/camera_calibration.json; default: the preset's)",
+    )
+    s.add_argument("--ckpt-every", type=int, default=200, help="checkpoint and validate every N steps (default 200)")
+    s.add_argument("--max-minutes", type=float, help="stop cleanly after this many minutes (resume later)")
+    s.add_argument(
+        "--resume-from",
+        metavar="MODEL",
+        help="when OUT has no checkpoint (a new machine), continue this run from a model it exported (e.g. the "
+        "committed fp16 one): its step count, EMA weights and normalisation, with a fresh optimiser",
+    )
+    s.add_argument("--cache", help="latent cache folder (default ~/.cache/echoarena/latents or $ECHOARENA_CACHE)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_train)
+
+    s = sub.add_parser(
+        "fidelity",
+        help="open-loop fidelity of a world model on held-out episodes (PSNR/SSIM vs the repeat-frame baseline)",
+        description="Replay held-out episodes' joint actions through the world model from their first frame, "
+        "round after round, and score every predicted frame against the recorded one.",
+    )
+    s.add_argument("--model", default=None, help="world model folder (default: the shipped twin model)")
+    s.add_argument("--data", required=True, help="held-out dataset folder")
+    s.add_argument("--out", required=True, help="JSON report path (a PNG plot is written beside it)")
+    s.add_argument("--rounds", type=int, default=3, help="rounds of 15 frames per episode (default 3)")
+    s.add_argument("--episodes", type=int, help="use only the first N episodes")
+    s.add_argument("--sampler", default="ddim", help="ddim (default), dpmsolver++ or ddpm")
+    s.add_argument("--steps", type=int, default=1, help="sampler steps (default 1: the shipped model's best)")
+    s.add_argument(
+        "--strength",
+        type=float,
+        default=1.0,
+        help="start from the repeat-frame prediction noised to this fraction of the schedule and run the last "
+        "int(steps × strength) steps (default 1: from pure noise)",
+    )
+    s.add_argument(
+        "--cond-noise-level",
+        type=float,
+        default=0.0,
+        help="a model trained with --cond-noise: noise its conditioning latent to this std and tell it so "
+        "(default 0: the context as it is)",
+    )
+    s.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    s.add_argument("--batch-size", type=int, default=8, help="episodes per world-model batch (default 8)")
+    s.add_argument("--card", action="store_true", help="write the result into the model's card (README.md)")
+    s.add_argument("--summary-only", action="store_true", help="leave the per-episode rows out of the JSON")
+    s.add_argument(
+        "--still",
+        action="store_true",
+        help="also roll each episode out with the arm holding still and score it against the first frame (drift)",
+    )
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_fidelity)
