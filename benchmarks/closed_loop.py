@@ -13,15 +13,13 @@ the leaderboard uses. Both processes run with ``OMP_WAIT_POLICY=PASSIVE`` (see b
 
 from __future__ import annotations
 
-import argparse
 import os
-import signal
 import statistics
 import tempfile
 import time
 from pathlib import Path
 
-from benchmarks.report import paused, write_section
+from benchmarks.common import add_pause, add_write, parser, paused, served, write_section
 
 PARTS = ("policy", "physics + render", "DiT", "VAE decode", "MCAP", "HTTP + encoding", "reset + other")
 
@@ -66,18 +64,17 @@ def _episode(env, spec, every: int, recorder, registry, run_episodes) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser(__doc__)
     ap.add_argument("--episodes", type=int, default=5, help="episodes per setup (median)")
     ap.add_argument("--task", default="push_blue_target")
     ap.add_argument("--policy", default="servo-expert")
     ap.add_argument("--frame-every", type=int, default=3, help="the sparse setting compared with every frame")
-    ap.add_argument("--pause", type=int, nargs="*", default=[], help="PIDs to SIGSTOP while measuring")
-    ap.add_argument("--write", type=Path)
+    add_pause(ap)
+    add_write(ap)
     args = ap.parse_args()
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     os.environ.setdefault("MUJOCO_GL", "egl")
     from api.client import ArenaClient, HTTPEnvironment
-    from api.local import free_port, start_service
     from echoarena.arena import EpisodeSpec, TwinEnvironment, WorldModelEnvironment, run_episodes
     from echoarena.recording import EpisodeRecorder
     from echoarena.wm.world_model import WorldModel
@@ -87,10 +84,8 @@ def main() -> None:
     every = args.frame_every
     with paused(args.pause):
         wm = WorldModel.from_pretrained()
-        port = free_port()
-        proc = start_service(tmp / "store", port, "bench", tmp / "key", timeout_s=120)
-        try:
-            client = ArenaClient(f"http://127.0.0.1:{port}", (tmp / "key").read_text().strip())
+        with served(tmp / "store", tmp / "key") as (url, key):
+            client = ArenaClient(url, key)
             setups = {
                 "twin": (TwinEnvironment(), 1, True),
                 f"twin, frame_every {every}": (TwinEnvironment(), every, True),
@@ -107,9 +102,6 @@ def main() -> None:
                     out = _episode(env, spec, ev, rec, registry, run_episodes)
                     if r:
                         runs[name].append(out)
-        finally:
-            proc.send_signal(signal.SIGINT)
-            proc.wait(timeout=60)
     steps = runs["twin"][0]["steps"]
     lines = [
         "## A closed-loop episode, split",

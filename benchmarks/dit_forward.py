@@ -5,17 +5,14 @@ python -m benchmarks.dit_forward --batches 1,16
 
 from __future__ import annotations
 
-import argparse
-import statistics
-import time
-
 import torch
 
+from benchmarks.common import median_time, parser
 from echoarena.wm.dit import ActionDiT
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser(__doc__)
     ap.add_argument("--batches", default="1,16")
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
@@ -27,14 +24,8 @@ def main() -> None:
     for B in (int(b) for b in args.batches.split(",")):
         x = torch.randn(B, cfg.num_frames, cfg.num_views, cfg.in_channels, cfg.latent_height, cfg.latent_width)
         a, t = torch.randn(B, cfg.num_frames - 1, cfg.action_dim), torch.full((B,), 500)
-        times = []
         with torch.no_grad():
-            m(x, t, a)
-            for _ in range(args.repeats):
-                s = time.perf_counter()
-                m(x, t, a)
-                times.append(time.perf_counter() - s)
-        med = statistics.median(times)
+            med = median_time(lambda x=x, t=t, a=a: m(x, t, a), args.repeats)
         print(f"batch {B}: median {med * 1e3:.0f} ms, {flops * B / med / 1e9:.1f} GFLOP/s")
 
 

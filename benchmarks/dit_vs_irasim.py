@@ -13,7 +13,6 @@ that machine noise hits both alike; medians and their ratio are reported.
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import statistics
 import sys
@@ -24,7 +23,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from benchmarks.report import paused, write_section
+from benchmarks.common import add_pause, add_write, parser, paused, write_section
 from echoarena.wm.dit import ActionDiT
 
 CFG = {"views": 1, "channels": 4, "size": 16, "frames": 16, "hidden": 256, "depth": 8, "heads": 4, "patch": 2}
@@ -171,12 +170,12 @@ def measure(irasim_folder: Path, repeats: int) -> list[dict]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser(__doc__)
     ap.add_argument("--irasim", type=Path, required=True, help="a folder holding IRASim's models/irasim.py")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--pause", type=int, nargs="*", default=[], help="PIDs to SIGSTOP while measuring")
-    ap.add_argument("--write", type=Path, help="write the section into this markdown file (BENCHMARKS.md)")
+    add_pause(ap)
+    add_write(ap, "write the section into this markdown file (BENCHMARKS.md)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     with paused(args.pause):

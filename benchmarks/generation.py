@@ -8,7 +8,6 @@ folder for each worker count, side by side in one run, and writes the table into
 
 from __future__ import annotations
 
-import argparse
 import os
 import shutil
 import statistics
@@ -16,17 +15,19 @@ import sys
 import tempfile
 from pathlib import Path
 
+from benchmarks.common import add_write, parser, write_section
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser(__doc__)
     ap.add_argument("--episodes", type=int, default=8, help="episodes per run")
     ap.add_argument("--task", default="pick_place_red")
     ap.add_argument("--workers", default="1,2", help="comma-separated worker counts")
     ap.add_argument("--image-size", default="96x96")
     ap.add_argument("--repeats", type=int, default=2, help="runs per worker count (median reported)")
-    ap.add_argument("--write", type=Path, help="BENCHMARKS.md to update")
+    add_write(ap, "BENCHMARKS.md to update")
     args = ap.parse_args()
 
     from echoarena.twin.generate import GenerateConfig, generate
@@ -66,8 +67,6 @@ def main() -> None:
     text = "\n".join(body)
     print(text)
     if args.write:
-        from benchmarks.report import write_section
-
         cmd = "python -m benchmarks.generation " + " ".join(a for a in sys.argv[1:])
         write_section(args.write, "generation", "## Twin data generation\n\n" + text, cmd)
 

@@ -10,11 +10,11 @@ the metric of the true rates lies inside. Misses are split by side ("below": the
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
 
+from benchmarks.common import parser
 from echoarena.metrics import INTERVAL_METHODS, mmrv, pearson, rank_agreement
 
 REAL = np.array([0.02, 0.05, 0.08, 0.1, 0.15, 0.25, 0.35, 0.45, 0.6, 0.7, 0.8, 0.9])
@@ -55,7 +55,7 @@ def coverage(scenario: str, method: str, runs: int, n_boot: int, seed: int = 123
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser(__doc__)
     ap.add_argument("--scenario", nargs="+", choices=list(SCENARIOS), default=list(SCENARIOS))
     ap.add_argument("--runs", type=int, default=400)
     ap.add_argument("--boot", type=int, default=1000)

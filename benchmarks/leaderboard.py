@@ -11,7 +11,6 @@ and the report. A rerun into the same ``--out`` would only resume, so the folder
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shlex
@@ -21,7 +20,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-from benchmarks.report import paused, write_section
+from benchmarks.common import add_pause, add_write, parser, paused, write_section
 
 DEFAULT = "echoarena/configs/leaderboard-default.toml"
 
@@ -35,11 +34,11 @@ def command(config: str, out: Path, write: Path) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser(__doc__)
     ap.add_argument("--config", default=DEFAULT)
     ap.add_argument("--out", type=Path, default=Path("runs/bench-leaderboard"))
-    ap.add_argument("--pause", type=int, nargs="*", default=[], help="PIDs to SIGSTOP while measuring")
-    ap.add_argument("--write", type=Path)
+    add_pause(ap)
+    add_write(ap)
     args = ap.parse_args()
     if args.out.exists():
         sys.exit(f"--out {args.out} exists: a leaderboard there would resume, not run; pass a new folder")

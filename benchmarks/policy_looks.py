@@ -15,13 +15,12 @@ that does not look has r near 0 and a distance near the spreads', whatever its o
 
 from __future__ import annotations
 
-import argparse
 import os
 from pathlib import Path
 
 import numpy as np
 
-from benchmarks.report import write_section
+from benchmarks.common import add_write, parser, write_section
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -82,13 +81,13 @@ def measure(policy: str, task: str, episodes: int, seed: int = 100000) -> dict:
 def main() -> None:
     from policies import registry
 
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser(__doc__)
     ap.add_argument("--task", default="pick_place_red", help="a twin task (default pick_place_red)")
     ap.add_argument("--episodes", type=int, default=12, help="scenes per policy (default 12)")
     ap.add_argument(
         "--policies", nargs="+", help="reference policy names or train-policy checkpoint folders (default: all names)"
     )
-    ap.add_argument("--write", type=Path, help="write the table into this file's policy-looks section")
+    add_write(ap, "write the table into this file's policy-looks section")
     args = ap.parse_args()
     pols = args.policies or registry.names()
     unknown = [p for p in pols if p not in registry.names() and not (Path(p) / "policy.json").is_file()]

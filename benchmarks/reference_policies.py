@@ -11,21 +11,20 @@ into its model card (``echoarena/models/policies/NAME/README.md``), so a checkpo
 
 from __future__ import annotations
 
-import argparse
 import statistics
 from collections import defaultdict
 from pathlib import Path
 
-from benchmarks.report import write_section
+from benchmarks.common import add_write, parser, write_section
 from echoarena.leaderboard import load_rows
 from echoarena.metrics import wilson
 from policies import registry
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser(__doc__)
     ap.add_argument("--run", type=Path, default=Path("runs/headline"), help="a leaderboard output folder")
-    ap.add_argument("--write", type=Path)
+    add_write(ap)
     ap.add_argument("--cards", action="store_true", help="write the rates into the shipped learned policies' cards")
     args = ap.parse_args()
     rows = load_rows(args.run)

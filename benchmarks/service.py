@@ -12,20 +12,16 @@ resumes them after, so a background job does not skew the ratios.
 
 from __future__ import annotations
 
-import argparse
 import concurrent.futures as cf
 import os
-import signal
-import socket
 import statistics
-import subprocess
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from benchmarks.report import paused, write_section
+from benchmarks.common import add_pause, add_write, parser, paused, served, write_section
 
 
 def _chunk(k: int) -> np.ndarray:
@@ -37,21 +33,14 @@ def _chunk(k: int) -> np.ndarray:
     return START_JOINTS[None] + np.linspace(0, 1, 15)[:, None] * (target - START_JOINTS)[None]
 
 
-def _start_server(store: Path, port: int, max_wait_ms: float) -> tuple[subprocess.Popen, str]:
-    from api.local import start_service
-
-    proc = start_service(store, port, "bench", store / "key", "--max-wait-ms", str(max_wait_ms), timeout_s=120)
-    return proc, (store / "key").read_text().strip()
-
-
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser(__doc__)
     ap.add_argument("--repeats", type=int, default=15, help="rounds per latency measurement (median)")
     ap.add_argument("--rounds", type=int, default=3, help="rounds per session in the concurrency runs")
     ap.add_argument("--concurrency", default="1,4,16")
     ap.add_argument("--settle", type=float, default=0.0, help="idle seconds before each timed round")
-    ap.add_argument("--pause", type=int, nargs="*", default=[], help="PIDs to SIGSTOP while measuring")
-    ap.add_argument("--write", type=Path)
+    add_pause(ap)
+    add_write(ap)
     args = ap.parse_args()
     # Both processes (this one and the server it starts) park idle OpenMP threads instead of spinning: with two
     # processes taking turns on 2 cores, a spinning pool steals a core from the other one and the comparison would
@@ -66,18 +55,10 @@ def main() -> None:
     with paused(args.pause):
         wm = WorldModel.from_pretrained()
         tmp = Path(tempfile.mkdtemp(prefix="echoarena-bench-"))
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        proc, key = _start_server(tmp / "store", port, 20.0)
-        url = f"http://127.0.0.1:{port}"
-        try:
+        with served(tmp / "store", tmp / "store" / "key", "--max-wait-ms", "20.0") as (url, key):
             rows, conc, mcap, bound = _measure(
                 args, wm, url, key, tmp, ArenaClient, EpisodeLog, Kinematics, START_JOINTS
             )
-        finally:
-            proc.send_signal(signal.SIGINT)
-            proc.wait(timeout=60)
 
     base = rows["in process + MCAP"]
     lines = [

@@ -12,28 +12,13 @@
 
 from __future__ import annotations
 
-import argparse
-import statistics
-import time
-from pathlib import Path
-
 import numpy as np
 import torch
 
-from benchmarks.report import paused, write_section
+from benchmarks.common import add_pause, add_write, median_time, parser, paused, write_section
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
 from echoarena.wm.fidelity import FidelityConfig, _summarise, evaluate
 from echoarena.wm.world_model import WorldModel
-
-
-def _median_time(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        s = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - s)
-    return statistics.median(times)
 
 
 def matmul_ceiling(repeats: int, dit_shape: tuple[int, int, int]) -> dict:
@@ -41,22 +26,22 @@ def matmul_ceiling(repeats: int, dit_shape: tuple[int, int, int]) -> dict:
     for dtype in (torch.float32, torch.bfloat16):
         for label, (m, k, n) in (("2048³", (2048, 2048, 2048)), ("DiT MLP", dit_shape)):
             a, b = torch.randn(m, k, dtype=dtype), torch.randn(k, n, dtype=dtype)
-            t = _median_time(lambda a=a, b=b: a @ b, repeats)
+            t = median_time(lambda a=a, b=b: a @ b, repeats)
             out[(str(dtype).split(".")[-1], label)] = 2 * m * k * n / t / 1e9
     return out
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser(__doc__)
     ap.add_argument("--model", default=None, help="world model folder (default: the shipped twin model)")
     ap.add_argument("--data", required=True, help="held-out dataset for the fidelity columns")
     ap.add_argument("--steps", default="50,20,10,5,2,1")
     ap.add_argument("--batches", default="1,16")
     ap.add_argument("--episodes", type=int, default=12, help="held-out episodes for fidelity")
     ap.add_argument("--sampler", default="ddim")
-    ap.add_argument("--pause", type=int, nargs="*", default=[], help="PIDs to SIGSTOP while measuring")
+    add_pause(ap)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--write", type=Path, help="write the section into this BENCHMARKS.md")
+    add_write(ap, "write the section into this BENCHMARKS.md")
     args = ap.parse_args()
     with paused(args.pause):
         body = _measure(args)
@@ -119,7 +104,7 @@ def _measure(args) -> str:
         for mode in ("fp32 eager", "fp32 compiled", "bf16 autocast eager"):
             fn = compiled if mode == "fp32 compiled" else dit
             with torch.inference_mode(), torch.autocast("cpu", torch.bfloat16, enabled=mode.startswith("bf16")):
-                med = _median_time(lambda x=x, a=a, t=t, fn=fn: fn(x, t, a), args.repeats)
+                med = median_time(lambda x=x, a=a, t=t, fn=fn: fn(x, t, a), args.repeats)
             gf = dit.flops_per_sample() * B / med / 1e9
             lines.append(f"| {B} | {mode} | {med * 1e3:.0f} | {gf:.1f} | {gf / fp32_peak:.0%} |")
 
@@ -147,7 +132,7 @@ def _measure(args) -> str:
                 st = wm.start([first] * B, [arr["observation.state"][0]] * B, list(range(B)))
                 wm.step(st, [chunk] * B, steps=steps, sampler=args.sampler)
 
-            med = _median_time(one_round, max(1, args.repeats - 1))
+            med = median_time(one_round, max(1, args.repeats - 1))
             rates.append(B * 15 * len(wm.cameras) / med)
         fc = FidelityConfig(
             data=args.data,

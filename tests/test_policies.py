@@ -386,7 +386,7 @@ def test_random_shift_moves_each_view_rigidly_within_the_pad():
 
 
 def test_reference_benchmark_writes_a_learned_policys_rates_into_its_card_once(tmp_path):
-    from benchmarks.report import write_section
+    from benchmarks.common import write_section
 
     card = tmp_path / "README.md"
     card.write_text("# ACT twin policy\n\n- Command: `echoarena train-policy ...`\n")
