@@ -74,7 +74,7 @@ def blind_order(board: str, episodes: list[dict]) -> list[dict]:
 def add_pages(app: FastAPI, leaderboards: dict[str, Path], owner: Callable[[Request], Awaitable[str]], error) -> None:
     """Register the routes; ``owner`` checks the request's API key, ``error(status, reason, field)`` builds 4xx."""
     from echoarena.leaderboard import LeaderboardConfig, load_rows
-    from echoarena.report import write_report
+    from echoarena.leaderboard_report import write_report
     from echoarena.twin.tasks import TASKS
     from storage import EpisodeIndex
 

@@ -76,7 +76,7 @@ def main() -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     from api.client import ArenaClient, HTTPEnvironment
     from echoarena.arena import EpisodeSpec, TwinEnvironment, WorldModelEnvironment, run_episodes
-    from echoarena.recording import EpisodeRecorder
+    from echoarena.episode_recorder import EpisodeRecorder
     from echoarena.wm.world_model import WorldModel
     from policies import registry
 

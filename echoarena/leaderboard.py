@@ -10,7 +10,7 @@ Work is cut into units — one twin episode, or a batch of world-model episodes 
 one DiT forward per round — and run on a local process pool (the default), Ray, or in this process. Every finished
 episode is appended to ``OUT/episodes.jsonl`` and indexed in ``OUT/index.sqlite`` at once, so an interrupted run
 resumes without repeating an episode. Each episode's MCAP file is in ``OUT/mcap``. The report (``results.json``,
-``report.md``, ``report.html``) is rebuilt from those rows at the end (``echoarena/report.py``).
+``report.md``, ``report.html``) is rebuilt from those rows at the end (``echoarena/leaderboard_report.py``).
 """
 
 from __future__ import annotations
@@ -190,7 +190,7 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
     """Run one unit's episodes; write their MCAP files; return one result row per episode."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     from echoarena.arena import EpisodeSpec, TwinEnvironment, run_episodes
-    from echoarena.recording import EpisodeRecorder
+    from echoarena.episode_recorder import EpisodeRecorder
     from echoarena.twin.tasks import get_task
     from echoarena.wm.metrics_image import first_last_object_pixels
     from policies import registry
@@ -451,7 +451,7 @@ def run_leaderboard(
 
 
 def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows) -> dict:
-    from echoarena.report import write_report
+    from echoarena.leaderboard_report import write_report
     from storage import EpisodeIndex
 
     cfg_path = out / "config.json"

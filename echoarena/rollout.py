@@ -17,7 +17,7 @@ import numpy as np
 
 from echoarena.arena import EpisodeRecord, EpisodeSpec, TwinEnvironment, WorldModelEnvironment, run_episodes
 from echoarena.data.lerobot_v3 import DatasetWriter, EpisodeData
-from echoarena.recording import EpisodeRecorder, episode_filename
+from echoarena.episode_recorder import EpisodeRecorder, episode_filename
 from echoarena.twin.env import TwinConfig
 from echoarena.twin.tasks import get_task
 from policies import registry

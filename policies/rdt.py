@@ -19,7 +19,7 @@ import numpy as np
 
 from echoarena import robots
 from echoarena.kinematics import Kinematics
-from echoarena.unified import UNIFIED_DIM, from_unified, to_unified
+from echoarena.unified_vector import UNIFIED_DIM, from_unified, to_unified
 from policies.base import PolicyError, PolicyObservation, PolicySpec, family_spec
 
 __all__ = ["RDTPolicy", "rdt_images"]

@@ -4,7 +4,7 @@
   link transforms, round markers), durable after every round so a killed run loses no finished round.
 - ``read_episode`` / ``recover`` read logs back, finished or cut short, and rebuild a finished file.
 - ``EpisodeIndex`` indexes episodes, judge results, human labels and API keys, safe under concurrent writers.
-- ``storage.inspect`` backs the ``echoarena inspect`` command (summary, verify, export, recover).
+- ``storage.episode_inspect`` backs the ``echoarena inspect`` command (summary, verify, export, recover).
 """
 
 from storage.episode_log import EpisodeLog

@@ -287,7 +287,7 @@ def test_sixteen_concurrent_sessions_are_batched_and_every_episode_is_intact(ser
     with cf.ThreadPoolExecutor(n_clients) as pool:
         eps = list(pool.map(episode, range(n_clients)))
     assert time.perf_counter() - t0 < 600
-    from storage.inspect import verify
+    from storage.episode_inspect import verify
 
     for k, ep in enumerate(eps):
         row = service.index.get(ep)

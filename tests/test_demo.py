@@ -10,7 +10,7 @@ import pytest
 
 from echoarena.leaderboard import load_rows
 from storage import EpisodeIndex
-from storage.inspect import verify
+from storage.episode_inspect import verify
 
 pytestmark = pytest.mark.slow
 

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 from echoarena.arena import EpisodeSpec, TwinEnvironment, WorldModelEnvironment, _render_mask, run_episodes
-from echoarena.recording import EpisodeRecorder
+from echoarena.episode_recorder import EpisodeRecorder
 from echoarena.wm.world_model import WorldModel
 from policies import registry
 from storage import read_episode
-from storage.inspect import export, verify
+from storage.episode_inspect import export, verify
 
 pytestmark = pytest.mark.slow
 

@@ -19,7 +19,7 @@ from echoarena.judge import FrameJudge, JudgeTrainConfig, evaluate_judge, train_
 from echoarena.leaderboard import LeaderboardConfig, WorldModelEntry, load_rows, run_leaderboard
 from echoarena.twin.generate import GenerateConfig, generate
 from storage import EpisodeIndex
-from storage.inspect import verify
+from storage.episode_inspect import verify
 
 pytestmark = pytest.mark.slow
 POLICIES = ["servo-expert", "servo-lost", "servo-biased"]
@@ -183,7 +183,7 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     assert (out / "episodes.jsonl").read_text() == before
     ids_path.write_text(json.dumps(ids))
     # the evaluation report is written from the run's files alone
-    from echoarena.evaluation import write_evaluation
+    from echoarena.evaluation_document import write_evaluation
 
     ev = write_evaluation(out, tmp_path / "EVALUATION.md")
     assert (tmp_path / "EVALUATION.md").read_text() == ev

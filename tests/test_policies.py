@@ -140,7 +140,7 @@ def test_openpi_server_error_becomes_a_recorded_failure():
 
 
 def test_rdt_adapter_unified_vector_and_image_order():
-    from echoarena.unified import UNIFIED_DIM
+    from echoarena.unified_vector import UNIFIED_DIM
     from policies.base import PolicyObservation
     from policies.rdt import RDTPolicy
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from echoarena.leaderboard import LeaderboardConfig, load_rows
-from echoarena.report import LabelError, compute, effective_outcome, pooled, write_report
+from echoarena.leaderboard_report import LabelError, compute, effective_outcome, pooled, write_report
 from storage import EpisodeIndex
 
 POLICIES = ["servo-expert", "servo-steady", "servo-biased", "servo-lost"]

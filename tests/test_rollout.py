@@ -9,7 +9,7 @@ import pytest
 
 from echoarena.cli import main
 from storage import read_episode
-from storage.inspect import verify
+from storage.episode_inspect import verify
 
 pytestmark = pytest.mark.slow
 

@@ -16,10 +16,10 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from PIL import Image
 
-import storage.inspect as inspect_cmd
+import storage.episode_inspect as inspect_cmd
 from storage import EpisodeContent, EpisodeIndex, EpisodeLog, EpisodeReadError, read_episode, recover
+from storage.episode_inspect import summary, verify
 from storage.episode_log import quaternion_to_rotation, rotation_to_quaternion, step_time_ns
-from storage.inspect import summary, verify
 
 REPO = Path(__file__).resolve().parents[1]
 CAMERAS = ["front", "wrist"]
@@ -415,7 +415,7 @@ def test_inspect_recover_and_exit_codes(tmp_path, episode, capsys):
         err = capsys.readouterr().err.strip()
         assert err.startswith("echoarena inspect: error:") and "\n" not in err, err
     proc = subprocess.run(
-        [sys.executable, "-m", "storage.inspect", str(tmp_path / "notes.txt")],
+        [sys.executable, "-m", "storage.episode_inspect", str(tmp_path / "notes.txt")],
         cwd=REPO,
         capture_output=True,
         text=True,
@@ -535,4 +535,4 @@ def test_package_exports():
     import storage
 
     assert set(storage.__all__) >= {"EpisodeLog", "EpisodeContent", "read_episode", "recover", "EpisodeIndex"}
-    assert os.path.basename(storage.inspect.__file__) == "inspect.py"
+    assert os.path.basename(storage.episode_inspect.__file__) == "episode_inspect.py"

@@ -3,7 +3,7 @@ import pytest
 
 from echoarena import robots
 from echoarena.kinematics import Kinematics
-from echoarena.unified import UNIFIED_DIM, from_unified, pad_views, to_unified
+from echoarena.unified_vector import UNIFIED_DIM, from_unified, pad_views, to_unified
 
 
 def test_single_arm_goes_to_right_channel_with_mask():

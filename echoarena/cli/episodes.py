@@ -7,7 +7,7 @@ import argparse
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from storage import inspect as episode_inspect
+    from storage import episode_inspect
 
     s = sub.add_parser(
         "inspect",

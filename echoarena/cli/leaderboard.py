@@ -23,7 +23,7 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluation(args: argparse.Namespace) -> int:
-    from echoarena.evaluation import write_evaluation
+    from echoarena.evaluation_document import write_evaluation
 
     write_evaluation(args.run, args.out)
     print(f"wrote {args.out}")

@@ -83,8 +83,8 @@ _ENVS: dict = {}
 def run_attempt(a: _Attempt) -> dict:
     """Run one episode in this process (envs are cached per task and image size). Returns arrays + metadata."""
     from echoarena.twin.env import TwinConfig, TwinEnv
+    from echoarena.twin.expert_episode import record_episode
     from echoarena.twin.experts import RandomMotionExpert, ScriptedExpert, sample_skill
-    from echoarena.twin.record import record_episode
 
     scene_task = a.task
     if a.agnostic:  # play happens in the scenes of the real tasks, drawn per attempt

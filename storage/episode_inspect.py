@@ -3,8 +3,8 @@
 Wire-up (in the CLI)::
 
     s = sub.add_parser("inspect", help="summarise, verify, export or recover an episode MCAP")
-    storage.inspect.add_arguments(s)
-    s.set_defaults(func=storage.inspect.run)
+    storage.episode_inspect.add_arguments(s)
+    s.set_defaults(func=storage.episode_inspect.run)
 
 Exit codes: 0 fine, 1 the file has problems (printed), 2 bad input (one line on stderr, no traceback).
 """
@@ -484,7 +484,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m storage.inspect`` until the CLI wires the subcommand."""
+    """``python -m storage.episode_inspect`` until the CLI wires the subcommand."""
     parser = argparse.ArgumentParser(prog="echoarena inspect", description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run(parser.parse_args(argv))

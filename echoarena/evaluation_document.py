@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from echoarena.leaderboard import LeaderboardConfig, load_rows
-from echoarena.report import BOUNDS_HEADER, INTERVALS_NOTE, RANK_HEADER, bounds_rows, fmt, rank_rows
+from echoarena.leaderboard_report import BOUNDS_HEADER, INTERVALS_NOTE, RANK_HEADER, bounds_rows, fmt, rank_rows
 
 __all__ = ["write_evaluation"]
 
@@ -65,7 +65,7 @@ def _judge_quality_of_run(res: dict) -> dict:
     same weights (a later ``judge-eval`` of them, say on world models the run added, as ``make headline`` does after
     its leaderboard); otherwise what the run recorded when it wrote its report."""
     from echoarena.leaderboard import model_digest
-    from echoarena.report import judge_quality
+    from echoarena.leaderboard_report import judge_quality
 
     jid = (res.get("model_ids") or {}).get("judge", "")
     folder, _, sha = jid.rpartition(" sha256:")
