@@ -14,6 +14,7 @@ import base64
 import html
 import io
 import json
+import re
 from collections import defaultdict
 from pathlib import Path
 
@@ -505,42 +506,29 @@ def _markdown(cfg, res: dict, meta: dict) -> str:
 
 
 def _html(md_text: str, plots: dict[str, bytes], cfg) -> str:
-    """A self-contained page: the markdown tables as HTML, plots inline."""
-    body, in_table = [], False
-    for line in md_text.splitlines():
-        if line.startswith("|"):
-            cells = [c.strip() for c in line.strip("|").split("|")]
-            if set("".join(cells)) <= set("-"):
-                continue
-            if not in_table:
-                body.append("<table>")
-                in_table = True
-                body.append("<tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in cells) + "</tr>")
-            else:
-                body.append("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>")
-            continue
-        if in_table:
-            body.append("</table>")
-            in_table = False
-        if line.startswith("#"):
-            level = len(line) - len(line.lstrip("#"))
-            body.append(f"<h{level}>{html.escape(line.lstrip('#').strip())}</h{level}>")
-            if level == 2 and "ranks" in line:
-                body.append(_img(plots["scatter.png"], "arena vs ground truth"))
-            if level == 2 and line.startswith("## Success"):
-                body.append(_img(plots["success.png"], "success rates"))
-        elif line.strip():
-            body.append(f"<p>{html.escape(line)}</p>")
-    if in_table:
-        body.append("</table>")
+    """A self-contained page: report.md rendered by the same markdown renderer as any viewer (CommonMark with
+    tables, raw HTML off), the plots inline after the sections they illustrate."""
+    from markdown_it import MarkdownIt
+
+    def with_plot(m: re.Match) -> str:
+        title = m.group(1)
+        if "ranks" in title:
+            return m.group(0) + _img(plots["scatter.png"], "arena vs ground truth")
+        if title.startswith("Success"):
+            return m.group(0) + _img(plots["success.png"], "success rates")
+        return m.group(0)
+
+    body = re.sub(
+        r"<h2>(.*?)</h2>", with_plot, MarkdownIt("commonmark", {"html": False}).enable("table").render(md_text)
+    )
     style = (
         "body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}"
         "table{border-collapse:collapse;margin:1em 0;font-size:0.9em}td,th{border:1px solid #ccc;padding:3px 8px}"
-        "th{background:#f3f3f3}img{max-width:100%}"
+        "th{background:#f3f3f3}img{max-width:100%}code{background:#f6f6f6;padding:0 2px}"
     )
     return (
         f"<!doctype html><html><head><meta charset='utf-8'><title>EchoArena leaderboard {html.escape(cfg.name)}"
-        f"</title><style>{style}</style></head><body>{''.join(body)}</body></html>"
+        f"</title><style>{style}</style></head><body>{body}</body></html>"
     )
 
 

@@ -182,6 +182,13 @@ def test_report_pools_tasks_equally_and_matches_an_independent_recomputation(tmp
     md = (out / "report.md").read_text()
     assert "noise floor: Pearson / MMRV" in md and "The undecided episodes, bounded both ways" in md
     assert "5 undecided: " in md and "Human labels used: 0" in md
+    # report.html is report.md rendered as markdown: emphasis and code become tags, not literal asterisks/backticks,
+    # every markdown table is an HTML table, and both plots sit inline.
+    page = (out / "report.html").read_text()
+    assert "**" in md and "`" in md  # the report uses both
+    assert "**" not in page and "`" not in page and "<strong>" in page and "<code>" in page
+    assert page.count("<table>") == sum(1 for ln in md.splitlines() if ln.startswith("|---"))
+    assert page.count("data:image/png;base64,") == 2 and "<h2>" in page
 
 
 def test_labels_apply_to_world_model_episodes_only(tmp_path):
