@@ -28,12 +28,9 @@ from typing import Protocol
 import numpy as np
 
 from echoarena import robots
-from echoarena.twin.env import HOME_Q, TwinConfig, TwinEnv
+from echoarena.twin.env import START_JOINTS, TwinConfig, TwinEnv
 from echoarena.twin.tasks import get_task
 from policies.base import Policy, PolicyError, PolicyObservation
-
-# Every twin episode starts at the home pose with the gripper open; so does its world-model copy.
-START_JOINTS = np.r_[HOME_Q, 1.0]
 
 __all__ = [
     "EpisodeSpec",

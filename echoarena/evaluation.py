@@ -65,12 +65,12 @@ def _judge_quality_of_run(res: dict) -> dict:
     same weights (a later ``judge-eval`` of them, say on world models the run added, as ``make headline`` does after
     its leaderboard); otherwise what the run recorded when it wrote its report."""
     from echoarena.leaderboard import model_digest
-    from echoarena.report import _judge_quality
+    from echoarena.report import judge_quality
 
     jid = (res.get("model_ids") or {}).get("judge", "")
     folder, _, sha = jid.rpartition(" sha256:")
     if sha and Path(folder).is_dir() and model_digest(Path(folder)) == sha:
-        return _judge_quality(folder) or res.get("judge_quality") or {}
+        return judge_quality(folder) or res.get("judge_quality") or {}
     return res.get("judge_quality") or {}
 
 

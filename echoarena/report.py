@@ -21,7 +21,7 @@ import numpy as np
 
 from echoarena.metrics import bradley_terry, mmrv, paired_wins, pearson, rank_agreement, wilson
 
-__all__ = ["write_report", "effective_outcome", "pooled", "LabelError"]
+__all__ = ["write_report", "effective_outcome", "pooled", "judge_quality", "LabelError"]
 
 
 class LabelError(ValueError):
@@ -90,7 +90,8 @@ def fmt(x, nd=2) -> str:
     return "—" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{nd}f}"
 
 
-def _judge_quality(judge_dir: str | None) -> dict | None:
+def judge_quality(judge_dir: str | None) -> dict | None:
+    """What the judge in ``judge_dir`` (the shipped one if None) is known to get right, from its evaluation file."""
     from echoarena.judge import default_judge_path
 
     d = Path(judge_dir) if judge_dir else default_judge_path()
@@ -564,7 +565,7 @@ def write_report(
     res = compute(cfg, rows, labels)
     meta = {
         "model_ids": model_ids,
-        "judge_quality": _judge_quality(cfg.judge),
+        "judge_quality": judge_quality(cfg.judge),
         "ran": ran,
         "wall_s": wall_s,
         "rows": len(rows),

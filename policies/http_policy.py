@@ -22,7 +22,7 @@ import numpy as np
 
 from policies.base import Policy, PolicyError, PolicyObservation, PolicySpec
 from policies.msgpack_numpy import WireFormatError, packb, unpackb
-from policies.openpi import _from_wire, _to_wire
+from policies.wire import obs_from_wire, obs_to_wire
 
 __all__ = ["HTTPPolicy", "HTTPPolicyServer"]
 
@@ -52,7 +52,7 @@ class HTTPPolicy:
         if self.session is None:
             raise PolicyError("infer() before reset()")
         reply = self._post(
-            f"/infer?session={self.session}", packb(_to_wire(obs, "echoarena", self.seed)), "application/msgpack"
+            f"/infer?session={self.session}", packb(obs_to_wire(obs, "echoarena", self.seed)), "application/msgpack"
         )
         try:
             out = unpackb(reply)
@@ -105,7 +105,7 @@ class HTTPPolicyServer:
                             pol = sessions.get(sid)
                         if pol is None:
                             return self._reply(404, f"unknown session {sid!r}; POST /reset first".encode())
-                        obs, _ = _from_wire(unpackb(body))
+                        obs, _ = obs_from_wire(unpackb(body))
                         actions = np.asarray(pol.infer(obs))
                         return self._reply(200, packb({"actions": actions}), "application/msgpack")
                     return self._reply(404, b"unknown path")

@@ -30,48 +30,9 @@ from websockets.sync.server import ServerConnection, serve
 
 from policies.base import Policy, PolicyError, PolicyObservation, PolicySpec
 from policies.msgpack_numpy import WireFormatError, packb, unpackb
+from policies.wire import OBS_FORMATS, obs_from_wire, obs_to_wire
 
 __all__ = ["OpenPIPolicy", "OpenPIServer", "OBS_FORMATS"]
-
-OBS_FORMATS = ("echoarena", "droid")
-
-
-def _to_wire(obs: PolicyObservation, fmt: str, seed: int) -> dict:
-    if fmt == "echoarena":
-        return {
-            "images": obs.frames,
-            "image_masks": obs.view_mask,
-            "state": np.asarray(obs.state, np.float64),
-            "prompt": obs.instruction,
-            "step": obs.step,
-            "episode_seed": seed,
-        }
-    if fmt == "droid":
-        views = list(obs.frames)
-        return {
-            "observation/exterior_image_1_left": obs.frames[views[0]][-1],
-            "observation/wrist_image_left": obs.frames[views[-1]][-1],
-            "observation/joint_position": np.asarray(obs.state[:7], np.float64),
-            "observation/gripper_position": np.asarray([1.0 - obs.state[7]], np.float64),
-            "prompt": obs.instruction,
-        }
-    raise ValueError(f"obs_format {fmt!r} is unknown; choose one of {', '.join(OBS_FORMATS)}")
-
-
-def _from_wire(d: dict) -> tuple[PolicyObservation, int]:
-    """The server side of the ``echoarena`` layout."""
-    try:
-        frames = {k: np.asarray(v) for k, v in d["images"].items()}
-        obs = PolicyObservation(
-            frames,
-            np.asarray(d["state"], np.float64),
-            str(d["prompt"]),
-            int(d["step"]),
-            {k: bool(v) for k, v in d.get("image_masks", {}).items()},
-        )
-        return obs, int(d.get("episode_seed", 0))
-    except (KeyError, TypeError, AttributeError) as e:
-        raise ValueError(f"observation is missing or mistypes a field of the echoarena layout: {e!r}") from None
 
 
 class OpenPIPolicy:
@@ -103,7 +64,7 @@ class OpenPIPolicy:
         if self._ws is None:
             raise PolicyError("infer() before reset(): no connection to the openpi server")
         try:
-            self._ws.send(packb(_to_wire(obs, self.fmt, self.seed)))
+            self._ws.send(packb(obs_to_wire(obs, self.fmt, self.seed)))
             reply = self._ws.recv(timeout=self.timeout)
         except TimeoutError:
             raise PolicyError(f"the openpi server at {self.uri} did not answer within {self.timeout:g} s") from None
@@ -163,7 +124,7 @@ class OpenPIServer:
                 t0 = time.perf_counter()
                 if isinstance(msg, str):
                     raise ValueError("expected a binary msgpack frame, got text")
-                obs, seed = _from_wire(unpackb(msg))
+                obs, seed = obs_from_wire(unpackb(msg))
                 if policy is None or obs.instruction != prompt or obs.step == 0:
                     policy = self.make_policy(seed)
                     policy.reset(obs.instruction)

@@ -25,8 +25,8 @@ from diffusers.training_utils import EMAModel
 from PIL import Image
 from tqdm import tqdm
 
-from echoarena.arena import START_JOINTS
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+from echoarena.twin.env import START_JOINTS
 from policies.learned import ACTModel, DPModel
 
 __all__ = ["PolicyTrainConfig", "train_policy"]

@@ -12,35 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["COLOURS", "Blob", "CameraModel", "find_blob", "rgb_to_hsv", "wrist_camera"]
+from echoarena.twin.colours import COLOURS, colour_mask, rgb_to_hsv
 
-# Hue ranges in degrees, minimum saturation and value (HSV in [0, 1]) of each object under the twin's lights.
-COLOURS: dict[str, dict] = {
-    "red_cube": {"hue": [(345, 360), (0, 12)], "sat": 0.55, "val": 0.25},
-    "yellow_cube": {"hue": [(42, 65)], "sat": 0.55, "val": 0.35},
-    "green_cube": {"hue": [(95, 160)], "sat": 0.45, "val": 0.2},
-    "blue_cube": {"hue": [(205, 245)], "sat": 0.45, "val": 0.2},
-    "target": {"hue": [(18, 36)], "sat": 0.7, "val": 0.45},
-    "plate": {"white": True, "sat": 0.12, "val": 0.72},
-}
-
-
-def rgb_to_hsv(img: np.ndarray) -> np.ndarray:
-    """uint8 [..., 3] → float [..., 3] with hue in degrees [0, 360) and saturation, value in [0, 1]."""
-    x = img.astype(np.float32) / 255.0
-    r, g, b = x[..., 0], x[..., 1], x[..., 2]
-    mx, mn = x.max(-1), x.min(-1)
-    d = mx - mn
-    h = np.zeros_like(mx)
-    nz = d > 1e-6
-    rm = nz & (mx == r)
-    gm = nz & (mx == g) & ~rm
-    bm = nz & ~rm & ~gm
-    h[rm] = (60 * ((g[rm] - b[rm]) / d[rm])) % 360
-    h[gm] = 60 * ((b[gm] - r[gm]) / d[gm]) + 120
-    h[bm] = 60 * ((r[bm] - g[bm]) / d[bm]) + 240
-    s = np.where(mx > 1e-6, d / np.maximum(mx, 1e-6), 0.0)
-    return np.stack([h, s, mx], -1)
+__all__ = ["COLOURS", "Blob", "CameraModel", "colour_mask", "find_blob", "rgb_to_hsv", "wrist_camera"]
 
 
 @dataclass
@@ -49,22 +23,6 @@ class Blob:
     v: float  # row of the centroid
     pixels: int
     angle: float  # orientation of the blob's major axis in the image (rad), from second moments
-
-
-def colour_mask(img: np.ndarray, name: str, ignore: np.ndarray | None = None) -> np.ndarray:
-    c = COLOURS[name]
-    hsv = rgb_to_hsv(img)
-    h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
-    if c.get("white"):
-        m = (s < c["sat"]) & (v > c["val"])
-    else:
-        m = np.zeros(h.shape, bool)
-        for lo, hi in c["hue"]:
-            m |= (h >= lo) & (h <= hi)
-        m &= (s >= c["sat"]) & (v >= c["val"])
-    if ignore is not None:
-        m &= ~ignore
-    return m
 
 
 def find_blob(img: np.ndarray, name: str, ignore: np.ndarray | None = None, min_pixels: int = 3) -> Blob | None:

@@ -26,9 +26,11 @@ from echoarena.twin.tasks import (  # noqa: E402
     source_on_destination,
 )
 
-__all__ = ["TwinConfig", "TwinEnv", "Observation", "HOME_Q"]
+__all__ = ["TwinConfig", "TwinEnv", "Observation", "HOME_Q", "START_JOINTS"]
 
 HOME_Q = np.array([0.0, -0.35, 0.0, -2.3, 0.0, 1.95, 0.785])  # tool above the workspace centre, pointing down
+# Every twin episode starts at the home pose with the gripper open; so does its world-model copy.
+START_JOINTS = np.r_[HOME_Q, 1.0]
 FINGER_OPEN = 0.04  # metres per finger at gripper value 1
 
 

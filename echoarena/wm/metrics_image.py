@@ -61,7 +61,7 @@ def object_mask(frames: np.ndarray) -> np.ndarray:
 
     The one segmentation that the VAE's and the DiT's object-weighted losses and :func:`object_iou` share.
     """
-    from policies.vision import colour_mask
+    from echoarena.twin.colours import colour_mask
 
     m = np.zeros(frames.shape[:-1], bool)
     for name in OBJECTS:
@@ -73,7 +73,7 @@ def object_pixels(frames: np.ndarray, objects: tuple[str, ...] | list[str]) -> n
     """How many pixels of the given task objects show (their colour masks, :data:`OBJECTS` only: the white plate's
     mask also takes in the white arm). uint8 [..., H, W, 3] → int [...]. A world model that loses the objects shows
     it here long before a judge or a policy trips over it."""
-    from policies.vision import colour_mask
+    from echoarena.twin.colours import colour_mask
 
     n = np.zeros(frames.shape[:-3], np.int64)
     for name in objects:
@@ -97,7 +97,7 @@ def object_iou(pred: np.ndarray, target: np.ndarray, min_pixels: int = 4) -> np.
     PSNR is dominated by table and arm pixels, so a model that blurs the 4–8 px cubes away still scores well on it;
     this measures what a judge or a policy needs. uint8 [..., H, W, 3] → [...] (NaN where no object is visible).
     """
-    from policies.vision import colour_mask
+    from echoarena.twin.colours import colour_mask
 
     if pred.shape != target.shape:
         raise ValueError(f"object_iou: shapes differ, {pred.shape} vs {target.shape}")
