@@ -39,7 +39,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from api import schemas as S
 from api.batcher import RoundBatcher
-from policies.msgpack_numpy import WireFormatError, packb, unpackb
+from echoarena_client.msgpack_numpy import WireFormatError, packb, unpackb
 
 __all__ = ["ServiceConfig", "create_app", "ApiError"]
 

@@ -76,11 +76,12 @@ def main() -> None:
     args = ap.parse_args()
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from api.client import ArenaClient, HTTPEnvironment
     from api.local import free_port, start_service
     from echoarena.arena import EpisodeSpec, TwinEnvironment, WorldModelEnvironment, run_episodes
     from echoarena.recording import EpisodeRecorder
+    from echoarena.remote import HTTPEnvironment
     from echoarena.wm.world_model import WorldModel
+    from echoarena_client import ArenaClient
     from policies import registry
 
     tmp = Path(tempfile.mkdtemp(prefix="echoarena-closed-loop-"))

@@ -57,10 +57,10 @@ def main() -> None:
     # processes taking turns on 2 cores, a spinning pool steals a core from the other one and the comparison would
     # measure that instead of HTTP. Set before torch is imported; the server inherits it.
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    from api.client import ArenaClient
     from echoarena.arena import START_JOINTS
     from echoarena.kinematics import Kinematics
     from echoarena.wm.world_model import WorldModel
+    from echoarena_client import ArenaClient
     from storage import EpisodeLog
 
     with paused(args.pause):

@@ -164,7 +164,8 @@ def _world_env(entry: dict, steps: int, sampler: str, compile_dit: bool = False)
     key = f"wm:{entry['id']}"
     if key not in _CACHE:
         if entry.get("url"):
-            from api.client import ArenaClient, HTTPEnvironment
+            from echoarena.remote import HTTPEnvironment
+            from echoarena_client import ArenaClient
 
             api_key = os.environ.get(entry.get("api_key_env") or "ECHOARENA_API_KEY")
             if not api_key:

@@ -20,8 +20,8 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import numpy as np
 
+from echoarena_client.msgpack_numpy import WireFormatError, packb, unpackb
 from policies.base import Policy, PolicyError, PolicyObservation, PolicySpec
-from policies.msgpack_numpy import WireFormatError, packb, unpackb
 from policies.wire import obs_from_wire, obs_to_wire
 
 __all__ = ["HTTPPolicy", "HTTPPolicyServer"]

@@ -28,8 +28,8 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 from websockets.sync.server import ServerConnection, serve
 
+from echoarena_client.msgpack_numpy import WireFormatError, packb, unpackb
 from policies.base import Policy, PolicyError, PolicyObservation, PolicySpec
-from policies.msgpack_numpy import WireFormatError, packb, unpackb
 from policies.wire import OBS_FORMATS, obs_from_wire, obs_to_wire
 
 __all__ = ["OpenPIPolicy", "OpenPIServer", "OBS_FORMATS"]

@@ -22,10 +22,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from api.client import ArenaClient, ArenaError, HTTPEnvironment
 from api.service import ServiceConfig, create_app
 from echoarena.arena import START_JOINTS, EpisodeSpec, run_episodes
+from echoarena.remote import HTTPEnvironment
 from echoarena.wm.world_model import WorldModel
+from echoarena_client import ArenaClient, ArenaError
 from storage import EpisodeIndex, read_episode
 
 pytestmark = pytest.mark.slow

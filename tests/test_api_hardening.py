@@ -14,10 +14,10 @@ import msgpack
 import numpy as np
 import pytest
 
-from api.client import ArenaClient
 from api.local import free_port, start_service
 from echoarena.arena import START_JOINTS
-from policies.msgpack_numpy import WireFormatError, packb, unpackb
+from echoarena_client import ArenaClient
+from echoarena_client.msgpack_numpy import WireFormatError, packb, unpackb
 
 pytestmark = pytest.mark.slow
 

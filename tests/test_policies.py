@@ -10,9 +10,9 @@ import torch
 
 from echoarena.arena import START_JOINTS, EpisodeSpec, TwinEnvironment, run_episodes
 from echoarena.twin.env import TwinConfig
+from echoarena_client.msgpack_numpy import packb, unpackb
 from policies import registry
 from policies.base import PolicyObservation, PolicySpec
-from policies.msgpack_numpy import packb, unpackb
 from policies.openpi import OpenPIPolicy, OpenPIServer
 from policies.visual_servo import VisualServoPolicy
 

@@ -1,27 +1,26 @@
-"""Python client of the service, and ``HTTPEnvironment``: the closed loop's ``Environment`` over HTTP.
+"""Python client of the EchoArena service.
 
 ``ArenaClient`` speaks msgpack-numpy by default (raw uint8 frames, no image codec on either side) or JSON, keeps
 one persistent connection per thread, and turns the service's error bodies into ``ArenaError`` with the field and
-reason. ``HTTPEnvironment`` runs the episodes of ``echoarena.arena.run_episodes`` in a remote world model: one
-session per episode, and each round's chunks sent concurrently so the server batches them into one forward.
+reason. It needs numpy, msgpack, pydantic and Pillow only — no torch — so a policy's process can drive a remote
+world model without the project's model stack (``echoarena.remote.HTTPEnvironment`` builds the closed loop on it).
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import http.client
 import json
 import threading
-import time
 import urllib.parse
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from api.schemas import decode_image
-from policies.msgpack_numpy import packb, unpackb
+from echoarena_client.images import decode_image, encode_image
+from echoarena_client.msgpack_numpy import packb, unpackb
 
-__all__ = ["ArenaClient", "ArenaError", "HTTPEnvironment"]
+__all__ = ["ArenaClient", "ArenaError", "MSGPACK"]
 
 MSGPACK = "application/msgpack"
 
@@ -40,7 +39,7 @@ def _decode_frames(frames: dict) -> dict[str, np.ndarray]:
     for cam, v in frames.items():
         if isinstance(v, np.ndarray):
             out[cam] = v
-        elif isinstance(v, list):  # each image's header is checked before it is decoded (api.schemas)
+        elif isinstance(v, list):  # each image's header is checked before it is decoded
             out[cam] = np.stack([decode_image(im) for im in v])
         else:
             raise ValueError(f"reply frames[{cam!r}] is {type(v).__name__}, not a list of images or an array")
@@ -48,6 +47,8 @@ def _decode_frames(frames: dict) -> dict[str, np.ndarray]:
 
 
 class ArenaClient:
+    """The service's routes as methods; ``encoding`` picks msgpack-numpy (fast, raw arrays) or JSON."""
+
     def __init__(self, url: str, api_key: str, encoding: str = "msgpack", timeout_s: float = 600.0):
         if encoding not in ("msgpack", "json"):
             raise ValueError(f"encoding {encoding!r}: choose msgpack or json")
@@ -170,16 +171,12 @@ class ArenaClient:
         return self.request("GET", f"/v1/episodes/{episode}")
 
     def download_mcap(self, episode: str, path) -> None:
-        from pathlib import Path
-
         Path(path).write_bytes(self.request("GET", f"/v1/episodes/{episode}/mcap", raw=True))
 
 
 def _images(frames: dict[str, np.ndarray], encoding: str) -> dict:
     if encoding == "msgpack":
         return {c: np.ascontiguousarray(f, dtype=np.uint8) for c, f in frames.items()}
-    from api.schemas import encode_image
-
     return {c: encode_image(np.asarray(f, np.uint8)) for c, f in frames.items()}
 
 
@@ -193,84 +190,3 @@ def _jsonable(obj):
     if isinstance(obj, np.generic):
         return obj.item()
     return obj
-
-
-class HTTPEnvironment:
-    """``Environment`` whose frames come from a remote EchoArena service (one session per episode)."""
-
-    def __init__(self, client: ArenaClient, model: str | None = None, workers: int = 16):
-        self.client = client
-        info = next((m for m in client.models() if (m["id"] == model if model else m["default"])), None)
-        if info is None:
-            raise ValueError(f"model {model!r} is not served at {client.url}")
-        from echoarena import robots
-
-        self.model = info["id"]
-        self.name = f"wm:{info['action_interface']}:{client.url}/{self.model}"
-        self.embodiment = robots.get(info["embodiment"])
-        self.cameras = list(info["cameras"])
-        self.episode_ids: list[str | None] = []
-        # Sums over this environment's step requests: the client's wall time and the server's own report (world
-        # model dit_s / vae_s, round_s, MCAP log_s), so a benchmark can split a round into its parts.
-        self.timings: dict[str, float] = {"requests": 0.0, "client_s": 0.0}
-        self._lock = threading.Lock()
-        self._sessions: list[str] = []
-        self._specs: list = []
-        self._pool = cf.ThreadPoolExecutor(max_workers=workers)
-
-    def reset(self, specs) -> list[dict[str, np.ndarray]]:
-        self.close()
-        self._specs = list(specs)
-        replies = list(
-            self._pool.map(
-                lambda s: self.client.create_session(task=s.task, seed=s.seed, policy=s.policy, model=self.model),
-                self._specs,
-            )
-        )
-        self._sessions = [r["session"] for r in replies]
-        self.episode_ids = [r["episode"] for r in replies]
-        return [r["frames"] for r in replies]
-
-    def step(
-        self, indices: list[int], chunks: list[np.ndarray], render: list[np.ndarray] | None = None
-    ) -> list[dict[str, np.ndarray]]:
-        """``render`` masks are honoured by asking only for the chunk's tail from its first wanted frame (the
-        service decodes every frame for its own episode log anyway) and dropping the rest here."""
-
-        def one(i: int, chunk: np.ndarray, mask: np.ndarray | None) -> dict[str, np.ndarray]:
-            t0 = time.perf_counter()
-            if mask is None:
-                reply = self.client.step(self._sessions[i], chunk)
-                self._account(reply["timings"], time.perf_counter() - t0)
-                return reply["frames"]
-            want = np.flatnonzero(mask)
-            tail = len(chunk) - int(want[0]) if len(want) else 0
-            reply = self.client.step(self._sessions[i], chunk, decode_last=tail or None)
-            self._account(reply["timings"], time.perf_counter() - t0)
-            frames = reply["frames"]
-            first = len(chunk) - tail
-            return {c: np.asarray(f)[want - first] if tail else np.asarray(f)[:0] for c, f in frames.items()}
-
-        masks = render if render is not None else [None] * len(chunks)
-        futs = [self._pool.submit(one, i, c, m) for i, c, m in zip(indices, chunks, masks, strict=True)]
-        return [f.result() for f in futs]
-
-    def _account(self, server: dict, client_s: float) -> None:
-        with self._lock:
-            self.timings["requests"] += 1
-            self.timings["client_s"] += client_s
-            for k, v in server.items():
-                if k.endswith("_s"):
-                    self.timings[k] = self.timings.get(k, 0.0) + float(v)
-
-    def outcome(self, index: int) -> dict | None:
-        return None
-
-    def close(self) -> None:
-        """Close every open session (its episode is finished and indexed on the server)."""
-        sessions, self._sessions = self._sessions, []
-        for f in [self._pool.submit(self.client.close_session, s) for s in sessions]:
-            try:
-                f.result()
-            except ArenaError:
-                pass  # already closed or expired: the server has recorded it either way
