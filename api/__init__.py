@@ -1,1 +1,1 @@
-"""The HTTP service (FastAPI + uvicorn + pydantic): built by the service issue."""
+"""The HTTP service (FastAPI + uvicorn + pydantic): ``service.create_app`` wires the routers of ``routes/``."""

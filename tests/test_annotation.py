@@ -13,7 +13,7 @@ import urllib.request
 
 import pytest
 
-from api.pages import blind_order
+from api.routes.pages import blind_order
 from echoarena.leaderboard import LeaderboardConfig
 from storage import EpisodeIndex
 

@@ -18,6 +18,9 @@ The HTML pages carry no data; their scripts fetch the JSON routes with the API k
 the browser's localStorage), so every data route is behind a key like the rest of the service. A label stores the
 rubric stage (binary: 0/1; grasp-then-success: 0 / 0.5 / 1; four stages: 0.25 steps) and success, and the report
 is rebuilt at once so the leaderboard reflects it.
+
+These routes check the key in their bodies, after FastAPI has validated their path and body (a malformed request
+is a 422 with or without a key), and read the published folders from ``app.state.leaderboards``.
 """
 
 from __future__ import annotations
@@ -25,17 +28,25 @@ from __future__ import annotations
 import hashlib
 import html
 import json
-from collections.abc import Awaitable, Callable
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
 
-from fastapi import FastAPI, Request
+from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse, Response
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.concurrency import run_in_threadpool
 
-__all__ = ["add_pages", "LabelRequest", "blind_order"]
+from api.auth import require_key
+from api.errors import ApiError
+from echoarena.leaderboard import LeaderboardConfig, load_rows
+from echoarena.report import write_report
+from echoarena.twin.tasks import TASKS
+from storage import EpisodeIndex
+
+__all__ = ["router", "LabelRequest", "blind_order"]
+
+router = APIRouter(tags=["pages"])
 
 RUBRICS = {
     "binary": [0.0, 1.0],
@@ -71,134 +82,136 @@ def blind_order(board: str, episodes: list[dict]) -> list[dict]:
     return sorted(episodes, key=key)
 
 
-def add_pages(app: FastAPI, leaderboards: dict[str, Path], owner: Callable[[Request], Awaitable[str]], error) -> None:
-    """Register the routes; ``owner`` checks the request's API key, ``error(status, reason, field)`` builds 4xx."""
-    from echoarena.leaderboard import LeaderboardConfig, load_rows
-    from echoarena.report import write_report
-    from echoarena.twin.tasks import TASKS
-    from storage import EpisodeIndex
+def _board(request: Request, name: str) -> Path:
+    """The output folder of a leaderboard the app publishes (``app.state.leaderboards``); 404 if it does not."""
+    leaderboards: dict[str, Path] = request.app.state.leaderboards
+    if name not in leaderboards:
+        raise ApiError(
+            404, f"unknown leaderboard {name!r}; GET /leaderboards lists {sorted(leaderboards)}", "path.name"
+        )
+    return leaderboards[name]
 
-    def board(name: str) -> Path:
-        if name not in leaderboards:
-            raise error(
-                404, f"unknown leaderboard {name!r}; GET /leaderboards lists {sorted(leaderboards)}", "path.name"
+
+def _rows_of(folder: Path) -> dict[str, dict]:
+    return {r["episode_id"]: r for r in load_rows(folder) if r.get("episode_id")}
+
+
+@router.get("/leaderboards", response_class=HTMLResponse)
+async def list_page(request: Request):
+    items = "".join(
+        f"<li><a href='/leaderboards/{html.escape(n)}'>{html.escape(n)}</a> — "
+        f"<a href='/leaderboards/{html.escape(n)}/annotate'>annotate</a></li>"
+        for n in sorted(request.app.state.leaderboards)
+    )
+    return HTMLResponse(
+        f"<!doctype html><meta charset='utf-8'><title>EchoArena leaderboards</title>"
+        f"<h1>Leaderboards</h1><ul>{items or '<li>none published</li>'}</ul>"
+    )
+
+
+@router.get("/leaderboards/{name}", response_class=HTMLResponse)
+async def report_page(name: str, request: Request):
+    f = _board(request, name) / "report.html"
+    if not f.is_file():
+        raise ApiError(404, f"leaderboard {name!r} has no report yet (run `echoarena leaderboard`)", "path.name")
+    return HTMLResponse(f.read_text())
+
+
+@router.get("/leaderboards/{name}/annotate", response_class=HTMLResponse)
+async def annotate_page(name: str, request: Request):
+    _board(request, name)
+    return HTMLResponse(ANNOTATE_HTML.replace("__BOARD__", html.escape(name)))
+
+
+@router.get("/v1/leaderboards/{name}/episodes")
+async def episodes(name: str, request: Request) -> list[dict]:
+    """The world-model episodes to label, blind: an opaque id, the task and its rubric, how many frames and how
+    many labels it has — not the policy, the world model or the seed, nor the judge's verdict — in an order that
+    does not group a policy's episodes (``blind_order``). Twin episodes are ground truth and are not listed."""
+    await require_key(request)
+    folder = _board(request, name)
+    index = EpisodeIndex(folder / "index.sqlite")
+
+    def collect():
+        out = []
+        for ep_id, r in _rows_of(folder).items():
+            if not r.get("mcap") or r["env"] == "twin":
+                continue
+            labels = index.labels(ep_id)
+            out.append(
+                {
+                    "id": ep_id,
+                    "task": r["task"],
+                    "steps": r["steps"],
+                    "rubric": TASKS[r["task"]].rubric,
+                    "instruction": TASKS[r["task"]].instruction,
+                    "labels": len(labels),
+                    "_needs_label": bool(r.get("unsure") or r.get("success") is None) and not labels,
+                }
             )
-        return leaderboards[name]
+        return [{k: v for k, v in e.items() if k != "_needs_label"} for e in blind_order(name, out)]
 
-    def rows_of(folder: Path) -> dict[str, dict]:
-        return {r["episode_id"]: r for r in load_rows(folder) if r.get("episode_id")}
+    return await run_in_threadpool(collect)
 
-    @app.get("/leaderboards", response_class=HTMLResponse, tags=["pages"])
-    async def list_page():
-        items = "".join(
-            f"<li><a href='/leaderboards/{html.escape(n)}'>{html.escape(n)}</a> — "
-            f"<a href='/leaderboards/{html.escape(n)}/annotate'>annotate</a></li>"
-            for n in sorted(leaderboards)
+
+@router.get("/v1/leaderboards/{name}/episodes/{episode}/frames/{camera}/{k}")
+async def frame(name: str, episode: str, camera: str, k: int, request: Request):
+    await require_key(request)
+    folder = _board(request, name)
+    r = _rows_of(folder).get(episode)
+    if r is None or not r.get("mcap") or r["env"] == "twin":  # the page is blind to ground truth
+        raise ApiError(404, f"unknown episode {episode!r} in leaderboard {name!r}", "path.episode")
+    path = folder / r["mcap"]
+    ep = await run_in_threadpool(_episode, str(path), path.stat().st_mtime)
+    if camera not in ep.cameras:
+        raise ApiError(404, f"camera {camera!r}: this episode has {ep.cameras}", "path.camera")
+    if not 0 <= k <= len(ep.frames[camera]):
+        raise ApiError(404, f"frame {k}: the episode has frames 0…{len(ep.frames[camera])}", "path.k")
+    # A sparse log (frame_every > 1) has steps without an image: show the last image before it, as Foxglove does.
+    seq = [ep.initial_frames.get(camera)] + list(ep.frames[camera])
+    data = next((f for f in reversed(seq[: k + 1]) if f is not None), None)
+    if data is None:
+        raise ApiError(404, f"frame {k}: no image logged at or before it", "path.k")
+    return Response(
+        data,
+        media_type="image/png" if ep.image_format == "png" else "image/jpeg",
+        headers={"Cache-Control": "private, max-age=3600"},
+    )
+
+
+@router.post("/v1/leaderboards/{name}/episodes/{episode}/labels")
+async def label(name: str, episode: str, body: LabelRequest, request: Request) -> dict:
+    who = await require_key(request)
+    folder = _board(request, name)
+    row = _rows_of(folder).get(episode)
+    if row is None:
+        raise ApiError(404, f"unknown episode {episode!r} in leaderboard {name!r}", "path.episode")
+    if row["env"] == "twin":
+        raise ApiError(
+            422,
+            f"episode {episode!r} is a twin (ground-truth) episode: its outcome is what the simulator measured and "
+            "takes no human label; label world-model episodes only",
+            "path.episode",
         )
-        return HTMLResponse(
-            f"<!doctype html><meta charset='utf-8'><title>EchoArena leaderboards</title>"
-            f"<h1>Leaderboards</h1><ul>{items or '<li>none published</li>'}</ul>"
+    if body.stage not in RUBRICS[body.rubric]:
+        raise ApiError(
+            422,
+            f"stage {body.stage} is not a score of the {body.rubric} rubric; use one of {RUBRICS[body.rubric]}",
+            "body.stage",
         )
+    index = EpisodeIndex(folder / "index.sqlite")
+    success = body.stage == 1.0
+    label_id = await run_in_threadpool(
+        index.add_label, episode, who, success, body.stage, json.dumps({"rubric": body.rubric, "note": body.note})
+    )
 
-    @app.get("/leaderboards/{name}", response_class=HTMLResponse, tags=["pages"])
-    async def report_page(name: str):
-        f = board(name) / "report.html"
-        if not f.is_file():
-            raise error(404, f"leaderboard {name!r} has no report yet (run `echoarena leaderboard`)", "path.name")
-        return HTMLResponse(f.read_text())
+    def rebuild():
+        cfg = LeaderboardConfig(**json.loads((folder / "config.json").read_text()))
+        old = json.loads((folder / "results.json").read_text()) if (folder / "results.json").is_file() else {}
+        write_report(folder, cfg, load_rows(folder), old.get("model_ids", {}), index=index)
 
-    @app.get("/leaderboards/{name}/annotate", response_class=HTMLResponse, tags=["pages"])
-    async def annotate_page(name: str):
-        board(name)
-        return HTMLResponse(ANNOTATE_HTML.replace("__BOARD__", html.escape(name)))
-
-    @app.get("/v1/leaderboards/{name}/episodes", tags=["pages"])
-    async def episodes(name: str, request: Request) -> list[dict]:
-        """The world-model episodes to label, blind: an opaque id, the task and its rubric, how many frames and how
-        many labels it has — not the policy, the world model or the seed, nor the judge's verdict — in an order that
-        does not group a policy's episodes (``blind_order``). Twin episodes are ground truth and are not listed."""
-        await owner(request)
-        folder = board(name)
-        index = EpisodeIndex(folder / "index.sqlite")
-
-        def collect():
-            out = []
-            for ep_id, r in rows_of(folder).items():
-                if not r.get("mcap") or r["env"] == "twin":
-                    continue
-                labels = index.labels(ep_id)
-                out.append(
-                    {
-                        "id": ep_id,
-                        "task": r["task"],
-                        "steps": r["steps"],
-                        "rubric": TASKS[r["task"]].rubric,
-                        "instruction": TASKS[r["task"]].instruction,
-                        "labels": len(labels),
-                        "_needs_label": bool(r.get("unsure") or r.get("success") is None) and not labels,
-                    }
-                )
-            return [{k: v for k, v in e.items() if k != "_needs_label"} for e in blind_order(name, out)]
-
-        return await run_in_threadpool(collect)
-
-    @app.get("/v1/leaderboards/{name}/episodes/{episode}/frames/{camera}/{k}", tags=["pages"])
-    async def frame(name: str, episode: str, camera: str, k: int, request: Request):
-        await owner(request)
-        folder = board(name)
-        r = rows_of(folder).get(episode)
-        if r is None or not r.get("mcap") or r["env"] == "twin":  # the page is blind to ground truth
-            raise error(404, f"unknown episode {episode!r} in leaderboard {name!r}", "path.episode")
-        path = folder / r["mcap"]
-        ep = await run_in_threadpool(_episode, str(path), path.stat().st_mtime)
-        if camera not in ep.cameras:
-            raise error(404, f"camera {camera!r}: this episode has {ep.cameras}", "path.camera")
-        if not 0 <= k <= len(ep.frames[camera]):
-            raise error(404, f"frame {k}: the episode has frames 0…{len(ep.frames[camera])}", "path.k")
-        # A sparse log (frame_every > 1) has steps without an image: show the last image before it, as Foxglove does.
-        seq = [ep.initial_frames.get(camera)] + list(ep.frames[camera])
-        data = next((f for f in reversed(seq[: k + 1]) if f is not None), None)
-        if data is None:
-            raise error(404, f"frame {k}: no image logged at or before it", "path.k")
-        return Response(
-            data,
-            media_type="image/png" if ep.image_format == "png" else "image/jpeg",
-            headers={"Cache-Control": "private, max-age=3600"},
-        )
-
-    @app.post("/v1/leaderboards/{name}/episodes/{episode}/labels", tags=["pages"])
-    async def label(name: str, episode: str, body: LabelRequest, request: Request) -> dict:
-        who = await owner(request)
-        folder = board(name)
-        row = rows_of(folder).get(episode)
-        if row is None:
-            raise error(404, f"unknown episode {episode!r} in leaderboard {name!r}", "path.episode")
-        if row["env"] == "twin":
-            raise error(
-                422,
-                f"episode {episode!r} is a twin (ground-truth) episode: its outcome is what the simulator measured and "
-                "takes no human label; label world-model episodes only",
-                "path.episode",
-            )
-        if body.stage not in RUBRICS[body.rubric]:
-            raise error(
-                422,
-                f"stage {body.stage} is not a score of the {body.rubric} rubric; use one of {RUBRICS[body.rubric]}",
-                "body.stage",
-            )
-        index = EpisodeIndex(folder / "index.sqlite")
-        success = body.stage == 1.0
-        label_id = await run_in_threadpool(
-            index.add_label, episode, who, success, body.stage, json.dumps({"rubric": body.rubric, "note": body.note})
-        )
-
-        def rebuild():
-            cfg = LeaderboardConfig(**json.loads((folder / "config.json").read_text()))
-            old = json.loads((folder / "results.json").read_text()) if (folder / "results.json").is_file() else {}
-            write_report(folder, cfg, load_rows(folder), old.get("model_ids", {}), index=index)
-
-        await run_in_threadpool(rebuild)
-        return {"label": label_id, "episode": episode, "success": success, "stage": body.stage, "annotator": who}
+    await run_in_threadpool(rebuild)
+    return {"label": label_id, "episode": episode, "success": success, "stage": body.stage, "annotator": who}
 
 
 ANNOTATE_HTML = """<!doctype html>
