@@ -19,6 +19,7 @@ from api.config import ServiceConfig
 from api.engine import Engine
 from api.errors import ApiError
 from api.sessions import Session, SessionExpired, SessionManager, UnknownSession
+from storage import EpisodeIndex
 
 __all__ = ["Owner", "EngineDep", "SessionsDep", "ConfigDep", "IndexDep", "CurrentSession", "body", "optional_body"]
 
@@ -78,8 +79,8 @@ async def current_session(session: str, owner: Owner, sessions: SessionsDep, con
 CurrentSession = Annotated[Session, Depends(current_session)]
 
 
-async def get_index(request: Request):
+async def get_index(request: Request) -> EpisodeIndex:
     return request.app.state.index
 
 
-IndexDep = Annotated[object, Depends(get_index)]
+IndexDep = Annotated[EpisodeIndex, Depends(get_index)]

@@ -40,6 +40,7 @@ ERROR_RESPONSES = {
 
 
 def error_page(status: int, reason: str) -> str:
+    """The error as a page, for a person who opened a leaderboard URL in a browser."""
     return (
         f"<!doctype html><meta charset='utf-8'><title>{status}</title>"
         f"<h1>{status}</h1><p>{html.escape(reason)}</p><p><a href='/leaderboards'>leaderboards</a></p>"
