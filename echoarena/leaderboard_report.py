@@ -22,7 +22,7 @@ import numpy as np
 
 from echoarena.metrics import bradley_terry, mmrv, paired_wins, pearson, rank_agreement, wilson
 
-__all__ = ["write_report", "effective_outcome", "pooled", "LabelError"]
+__all__ = ["write_report", "effective_outcome", "pooled", "judge_quality", "LabelError"]
 
 
 class LabelError(ValueError):
@@ -92,6 +92,7 @@ def fmt(x, nd=2) -> str:
 
 
 def judge_quality(judge_dir: str | None) -> dict | None:
+    """What the judge in ``judge_dir`` (the shipped one if None) is known to get right, from its evaluation file."""
     from echoarena.judge import default_judge_path
 
     d = Path(judge_dir) if judge_dir else default_judge_path()

@@ -25,8 +25,8 @@ from diffusers.training_utils import EMAModel
 from PIL import Image
 from tqdm import tqdm
 
-from echoarena.arena import START_JOINTS
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+from echoarena.twin.env import START_JOINTS
 from policies.act import ACTModel, check_act_options
 from policies.diffusion import DPModel, resolve_dp_options
 from policies.learned import MODEL_CLASSES
