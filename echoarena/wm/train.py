@@ -9,6 +9,13 @@ A run folder holds ``config.json`` (what must match to resume), ``log.jsonl`` (l
 ``checkpoint/`` (weights, EMA, optimiser and RNG states: resuming continues the exact same sequence of batches) and
 ``model/`` — the exported world model (VAE + EMA DiT in fp16 + scheduler + ``echoarena.json`` + model card),
 refreshed at every checkpoint. Re-running the same command resumes; ``--max-minutes`` stops cleanly at a budget.
+
+``train`` runs the stage in the order of this file: the run folder's settings are checked against the requested ones
+(``_check_run_folder``); the datasets are encoded and validation episodes held out (``_load_datasets``); the clip
+banks, the action interface and the end-effector mapper are built (``_build_banks``), then the DiT, fresh or from
+``--init`` (``_build_dit``). ``Objective`` holds what the DiT predicts and how the loss scores it; ``TrainerState``
+holds what a step changes and saves it to ``checkpoint/`` (or continues from an export, ``_resume``); the loop logs,
+validates on a fixed batch (``_validation_metrics``) and exports (``_Export``, ``export_model``).
 """
 
 from __future__ import annotations
@@ -23,14 +30,16 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
-from diffusers import DDPMScheduler
+from diffusers import DDPMScheduler, SchedulerMixin
 from diffusers.training_utils import EMAModel
 from tqdm import tqdm
 
 from echoarena import robots
 from echoarena.provenance import git_commit, machine
+from echoarena.twin.calibration import dataset_calibration
 from echoarena.wm.dit import ActionDiT
 from echoarena.wm.ee_maps import CHANNELS as EE_MAP_CHANNELS
+from echoarena.wm.ee_maps import EEMapper
 from echoarena.wm.interfaces import ActionInterface
 from echoarena.wm.latents import LatentDataset, encode_dataset
 from echoarena.wm.model_files import MODEL_FORMAT, model_folder
@@ -42,6 +51,8 @@ __all__ = ["TrainConfig", "train", "training_scheduler", "pushed_conditioning", 
 
 STAGES = ("pretrain", "finetune")
 PREDICTION_TYPES = ("epsilon", "v_prediction", "sample")
+RESUME_WARMUP = 100  # optimiser steps over which the lr ramps back up after a resume from an fp16 export
+_PATH_SETTINGS = ("data", "val_data", "vae", "init")  # compared by folder name: a new machine has other paths
 
 
 def training_scheduler(prediction_type: str = "epsilon") -> DDPMScheduler:
@@ -161,12 +172,127 @@ class TrainConfig:
         return d
 
 
+# -- the run folder ------------------------------------------------------------------------------------------------
+
+
 def _preset_patch(name: str | None) -> int | None:
     """The patch size a run of preset ``name`` had before it was a run setting (the preset's)."""
     try:
         return int(get_preset(name).model["patch_size"])
     except (KeyError, ValueError, TypeError):
         return None
+
+
+def _check_run_folder(run: Path, rc: dict) -> None:
+    """Refuse to resume a run folder whose checkpoint another recipe made: every setting but ``steps`` must match.
+    A setting added to the recipe after a run started counts as what that run used (its legacy default)."""
+    cfg_path = run / "config.json"
+    if not (cfg_path.is_file() and (run / "checkpoint").is_dir()):
+        return
+    old = json.loads(cfg_path.read_text())
+    # settings added later: what older runs used
+    legacy = {
+        "object_weight": 0.0,
+        "concat_condition": False,
+        "patch_size": _preset_patch(old.get("preset")),
+        "cond_noise": 0.0,
+        "anchor": False,
+        "pushforward": 0,
+        "context_frames": 1,
+        "ee_maps": False,
+    }
+    diff = {k for k in rc if k != "steps" and old.get(k, legacy.get(k)) != rc[k]}
+    if diff:
+        raise ValueError(
+            f"--out {run} holds a run with different settings ({', '.join(sorted(diff))}); "
+            "resume it with the same arguments or pass a new --out"
+        )
+
+
+def _write_json_atomic(path: Path, obj: dict) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    tmp.replace(path)
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop log entries past the checkpoint being resumed: those steps are run again, so the log stays one history.
+    Earlier resumes that left such entries behind (a step number that goes back) are repaired the same way."""
+    if not path.is_file():
+        return
+    keep: list[tuple[int, str]] = []
+    for ln in path.read_text().splitlines():
+        if not ln.strip():
+            continue
+        s = int(json.loads(ln).get("step", 0))
+        while keep and keep[-1][0] >= s:  # a resume restarted here: the later lines are the run's history
+            keep.pop()
+        keep.append((s, ln))
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(ln + "\n" for s, ln in keep if s <= step))
+    tmp.replace(path)
+
+
+# -- data: latent datasets, clip banks, the action interface -------------------------------------------------------
+
+
+def _check_data(ds: LatentDataset, preset: Preset, emb: robots.Embodiment, codec: FrameCodec) -> None:
+    where = f"--data {ds.root}"
+    if len(ds.cameras) != preset.num_views:
+        raise ValueError(
+            f"{where}: has {len(ds.cameras)} views {ds.cameras}; the {preset.name} preset needs {preset.num_views}"
+        )
+    if ds.robot_type and ds.robot_type != emb.name:
+        raise ValueError(f"{where}: was recorded on {ds.robot_type!r}; this run trains for {emb.name!r}")
+    e = ds.episodes[0]
+    if e.actions.shape[1] != emb.action_dim:
+        raise ValueError(
+            f"{where}: actions have {e.actions.shape[1]} channels; {emb.name} has {emb.action_dim} "
+            f"({', '.join(emb.action_names)})"
+        )
+    h, w = e.latents.shape[-2:]
+    ih, iw = h * codec.downsample, w * codec.downsample
+    if (ih, iw) != tuple(preset.image_size):
+        raise ValueError(
+            f"{where}: frames are {ih}x{iw}; the {preset.name} preset needs "
+            f"{preset.image_size[0]}x{preset.image_size[1]}"
+        )
+
+
+def _load_datasets(
+    rc: dict,
+    codec: FrameCodec,
+    cameras: list[str] | None,
+    cache: str | None,
+    preset: Preset,
+    emb: robots.Embodiment,
+    progress: bool,
+) -> tuple[list[LatentDataset], list[LatentDataset]]:
+    """The training and validation sets as latents (encoded once, then read from ``cache``), each checked against
+    the preset, the embodiment and the training sets' views. ``cameras`` (an --init model's) fixes the views and their
+    order, else the first training set does. Without --val-data, validation holds out training episodes."""
+    cache_dir = Path(cache) if cache else None
+    train_sets = [encode_dataset(d, codec, cameras, cache_dir, progress) for d in rc["data"]]
+    cams = train_sets[0].cameras
+    val_sets = [encode_dataset(d, codec, cams, cache_dir, progress) for d in rc["val_data"]]
+    for ds in train_sets + val_sets:
+        if ds.cameras != cams:
+            raise ValueError(f"--data {ds.root}: cameras {ds.cameras} differ from {cams}")
+        _check_data(ds, preset, emb, codec)
+    if not val_sets:
+        val_sets = _hold_out(train_sets, rc["val_fraction"])
+    return train_sets, val_sets
+
+
+def _hold_out(sets: list[LatentDataset], fraction: float) -> list[LatentDataset]:
+    """Move the last ``fraction`` of each set's episodes (at least one; none of a single-episode set) out of it:
+    the validation sets they make."""
+    held = []
+    for ds in sets:
+        n = max(1, int(round(len(ds) * fraction))) if len(ds) > 1 else 0
+        held.append(LatentDataset(ds.episodes[len(ds) - n :], ds.cameras, ds.robot_type, ds.root))
+        ds.episodes = ds.episodes[: len(ds) - n]
+    return [h for h in held if len(h)]
 
 
 class _ClipBank:
@@ -233,6 +359,318 @@ class _ClipBank:
         return torch.stack([self.eps[self.locate(int(i))[0]].latents[0].float() for i in idx])
 
 
+@dataclass
+class _Banks:
+    """The training clips and the validation clips (None: no validation episodes), which share the action interface
+    and, with --ee-maps, the end-effector mapper."""
+
+    train: _ClipBank
+    val: _ClipBank | None
+    mapper: EEMapper | None
+
+    @property
+    def interface(self) -> ActionInterface:
+        return self.train.it
+
+    def use(self, interface: ActionInterface) -> None:
+        """Normalise both banks' actions with ``interface`` (a resumed run's own)."""
+        self.train.it = interface
+        if self.val:
+            self.val.it = interface
+
+
+def _build_banks(
+    train_sets: list[LatentDataset],
+    val_sets: list[LatentDataset],
+    rc: dict,
+    preset: Preset,
+    emb: robots.Embodiment,
+    init_meta: dict | None,
+    latent_hw: tuple[int, int],
+) -> _Banks:
+    """Clip banks of ``context_frames`` clean frames and one round of predicted ones, their action interface (the
+    --init model's normalisation, or one fitted on 512 random training windows) and, with --ee-maps, their mapper."""
+    if init_meta:
+        interface = ActionInterface.from_dict(init_meta["interface"], emb)
+    else:
+        interface = ActionInterface(rc["interface"], emb)
+    K = rc["context_frames"]
+    L = preset.num_frames + K - 1  # K clean frames, then a round of num_frames - 1 predicted ones
+    bank = _ClipBank(train_sets, interface, L, K)
+    if interface.mean is None:
+        fit_rng = np.random.default_rng(rc["seed"])
+        interface.fit(np.concatenate([bank.clip(int(i))[1] for i in fit_rng.integers(len(bank), size=512)]))
+    val_bank = _ClipBank(val_sets, interface, L, K) if val_sets else None
+    mapper = None
+    if rc["ee_maps"]:
+        mapper = _ee_mapper(rc, preset, emb, init_meta, train_sets[0].cameras, latent_hw, interface)
+        bank.mapper = mapper
+        if val_bank:
+            val_bank.mapper = mapper
+    return _Banks(bank, val_bank, mapper)
+
+
+def _ee_mapper(
+    rc: dict,
+    preset: Preset,
+    emb: robots.Embodiment,
+    init_meta: dict | None,
+    cameras: list[str],
+    latent_hw: tuple[int, int],
+    interface: ActionInterface,
+) -> EEMapper:
+    """The end-effector maps of --ee-maps, in the --init model's camera calibration or the one all --data sets share."""
+    if init_meta and init_meta.get("ee_maps"):
+        calib = init_meta["ee_maps"]["calibration"]
+    else:
+        calibs = [dataset_calibration(d, tuple(preset.image_size)) for d in rc["data"]]
+        if any(c != calibs[0] for c in calibs[1:]):
+            raise ValueError("--ee-maps: the --data sets carry different camera calibrations; train on one rig")
+        calib = calibs[0]
+    return EEMapper(emb, calib, cameras, tuple(preset.image_size), latent_hw, interface.kinematics)
+
+
+# -- the DiT: fresh, or grown from an --init model -----------------------------------------------------------------
+
+
+def _load_init(init: str) -> tuple[Path, dict]:
+    model = model_folder(init)
+    if not (model / "echoarena.json").is_file():
+        raise FileNotFoundError(
+            f"--init {init}: no world model there (expected echoarena.json or model/echoarena.json)"
+        )
+    return model, json.loads((model / "echoarena.json").read_text())
+
+
+def _initial_model(rc: dict) -> tuple[Path | None, dict | None]:
+    """The --init model's folder and metadata (None, None without --init); it must share this run's interface."""
+    if not rc["init"]:
+        return None, None
+    init_dir, init_meta = _load_init(rc["init"])
+    if init_meta["interface"]["name"] != rc["interface"]:
+        raise ValueError(
+            f"--init {rc['init']} is a {init_meta['interface']['name']!r} model; this run trains "
+            f"the {rc['interface']!r} interface — initialise from a model of the same interface"
+        )
+    return init_dir, init_meta
+
+
+def _build_dit(
+    rc: dict,
+    preset: Preset,
+    codec: FrameCodec,
+    cameras: list[str],
+    latent_hw: tuple[int, int],
+    banks: _Banks,
+    init_dir: Path | None,
+) -> ActionDiT:
+    """The DiT this stage trains on latents [V, C, h, w] of ``cameras``: the --init model's (grown by the inputs
+    this run adds), or a fresh one of the preset's architecture with this run's settings, seeded."""
+    lat_h, lat_w = latent_hw
+    if lat_h % rc["patch_size"] or lat_w % rc["patch_size"]:
+        raise ValueError(
+            f"--patch-size {rc['patch_size']}: the VAE's latents are {lat_h}x{lat_w}, which it does not divide; "
+            "pick a divisor of both"
+        )
+    if init_dir is not None:
+        return _dit_from_init(init_dir, rc, cameras, latent_hw, banks.interface)
+    torch.manual_seed(rc["seed"])
+    return ActionDiT(
+        in_channels=codec.latent_channels,
+        latent_height=lat_h,
+        latent_width=lat_w,
+        num_views=len(cameras),
+        num_frames=banks.train.L,
+        action_dim=banks.interface.dim,
+        **dict(
+            preset.model,
+            concat_condition=rc["concat_condition"],
+            patch_size=rc["patch_size"],
+            cond_noise_conditioning=rc["cond_noise"] > 0,
+            anchor_condition=rc["anchor"],
+            context_frames=rc["context_frames"],
+            map_channels=EE_MAP_CHANNELS if rc["ee_maps"] else 0,
+        ),
+    )
+
+
+def _dit_from_init(
+    init_dir: Path, rc: dict, cameras: list[str], latent_hw: tuple[int, int], interface: ActionInterface
+) -> ActionDiT:
+    """The --init model's DiT, refused by name where it does not fit this data or run; the conditioning inputs this
+    run adds (--cond-noise, --anchor, --ee-maps) are grown onto it with zero weights, so it starts as the model it
+    grows from. An input it has cannot be dropped."""
+    lat_h, lat_w = latent_hw
+    model = ActionDiT.from_pretrained(init_dir / "dit", torch_dtype=torch.float32, low_cpu_mem_usage=False)
+    want = {"num_views": len(cameras), "latent_height": lat_h, "latent_width": lat_w, "action_dim": interface.dim}
+    bad = {k: (model.config[k], v) for k, v in want.items() if model.config[k] != v}
+    if bad:
+        raise ValueError(f"--init {rc['init']}: its DiT does not fit this data: {bad} (model, data)")
+    has = bool(model.config.get("concat_condition", False))
+    if has != rc["concat_condition"]:
+        raise ValueError(
+            f"--init {rc['init']}: its DiT has concat_condition={has}, this run asks for "
+            f"{rc['concat_condition']}; pass --{'' if has else 'no-'}concat-condition to continue from it"
+        )
+    has_level = bool(model.config.get("cond_noise_conditioning", False))
+    if has_level and rc["cond_noise"] == 0:
+        raise ValueError(
+            f"--init {rc['init']}: its DiT was trained on noised conditioning frames; pass --cond-noise S > 0 "
+            "to continue from it"
+        )
+    has_anchor = bool(model.config.get("anchor_condition", False))
+    if has_anchor and not rc["anchor"]:
+        raise ValueError(f"--init {rc['init']}: its DiT reads an anchor frame; pass --anchor to continue from it")
+    grow = {}  # inputs this run adds, with zero weights: the grown model starts as the one it grows from
+    if rc["cond_noise"] > 0 and not has_level:
+        grow["cond_noise_conditioning"] = True
+    if rc["anchor"] and not has_anchor:
+        grow["anchor_condition"] = True
+    has_maps = int(model.config.get("map_channels", 0)) > 0
+    if has_maps and not rc["ee_maps"]:
+        raise ValueError(f"--init {rc['init']}: its DiT reads end-effector maps; pass --ee-maps to continue from it")
+    if rc["ee_maps"] and not has_maps:
+        grow["map_channels"] = EE_MAP_CHANNELS
+    if grow:
+        torch.manual_seed(rc["seed"])
+        model = model.grown(**grow)
+    K = rc["context_frames"]
+    if int(model.config.get("context_frames", 1)) != K:
+        raise ValueError(
+            f"--init {rc['init']}: its DiT reads {model.config.get('context_frames', 1)} context frame(s), this "
+            f"run asks for {K}; pass --context-frames {model.config.get('context_frames', 1)} to continue from it"
+        )
+    if model.config["patch_size"] != rc["patch_size"]:
+        raise ValueError(
+            f"--init {rc['init']}: its DiT has patch size {model.config['patch_size']}, this run asks for "
+            f"{rc['patch_size']}; pass --patch-size {model.config['patch_size']} to continue from it"
+        )
+    return model
+
+
+# -- the objective -------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Objective:
+    """What the DiT learns and how its error is scored, for training, validation and pushforward alike: the DDPM
+    ``scheduler`` and what it predicts (epsilon, v, or the clean frames), ``residual`` frames (differences from the
+    last conditioning latent), the ``context_frames`` K that lead a clip clean and unscored, the extra weight on
+    object cells, and the conditioning's training augmentations (noise up to ``cond_noise``, the episode's first
+    latent as ``anchor``, up to ``pushforward`` model-made rounds before the conditioning frame)."""
+
+    prediction_type: str
+    residual: bool
+    context_frames: int
+    object_weight: float
+    cond_noise: float
+    anchor: bool
+    pushforward: int
+    scheduler: DDPMScheduler
+    rollout_sampler: SchedulerMixin  # the arena's default sampler: what the --pushforward rounds are made with
+
+    @classmethod
+    def of_run(cls, rc: dict) -> Objective:
+        sched = training_scheduler(rc["objective"]["prediction_type"])
+        sampler = make_sampler(DEFAULT_SAMPLER, dict(sched.config))
+        sampler.set_timesteps(DEFAULT_STEPS)
+        return cls(
+            prediction_type=rc["objective"]["prediction_type"],
+            residual=rc["objective"]["residual"],
+            context_frames=rc["context_frames"],
+            object_weight=rc["object_weight"],
+            cond_noise=rc["cond_noise"],
+            anchor=rc["anchor"],
+            pushforward=rc["pushforward"],
+            scheduler=sched,
+            rollout_sampler=sampler,
+        )
+
+    def pred_target(
+        self,
+        net: ActionDiT,
+        x0: torch.Tensor,
+        a: torch.Tensor,
+        t: torch.Tensor,
+        noise: torch.Tensor,
+        cond_gen: torch.Generator | None = None,
+        anchor: torch.Tensor | None = None,
+        cond: torch.Tensor | None = None,
+        maps: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The DiT's prediction and its target for the predicted frames (the conditioning frames are not scored).
+
+        ``cond_gen`` (training with --cond-noise S): each clip's conditioning latent gets Gaussian noise, drawn from
+        it, of a std drawn from U[0, S], and the model is told that std. ``cond`` [B, 1, V, C, h, w] (training with
+        --pushforward) replaces the clip's true first latent with the model's own prediction of it. Either way
+        residual targets are taken from the latent it was given, so what it learns is to repair the context's
+        errors, not to carry them on. Validation keeps it clean."""
+        K = self.context_frames
+        cond, level = (x0[:, :K] if cond is None else cond), None
+        if cond_gen is not None:
+            level = torch.rand(len(x0), generator=cond_gen) * self.cond_noise
+            shape = (len(x0), K, *x0.shape[2:])
+            cond = cond + level.view(-1, 1, 1, 1, 1, 1) * torch.randn(shape, generator=cond_gen)
+        z = x0.clone()
+        if self.residual:  # predicted frames as differences from the last conditioning frame
+            z[:, K:] = x0[:, K:] - cond[:, -1:]
+        zt = self.scheduler.add_noise(z, noise, t)
+        zt[:, :K] = cond  # the conditioning frames are not diffused
+        kw = {} if anchor is None else {"anchor": anchor}
+        if maps is not None:
+            kw["maps"] = maps
+        pred = net(zt, t, a, **kw) if level is None else net(zt, t, a, cond_level=level, **kw)
+        if self.prediction_type == "epsilon":
+            target = noise
+        elif self.prediction_type == "sample":  # x-prediction (JiT): the clean (residual) frames themselves
+            target = z
+        else:
+            target = self.scheduler.get_velocity(z, noise, t)
+        return pred[:, K:], target[:, K:]
+
+    def object_cells(self, obj: torch.Tensor) -> torch.Tensor:
+        """Latent cells where a task object is (target frame) or was (last conditioning frame): [B, T-K, V, 1, h, w]."""
+        K = self.context_frames
+        return (obj[:, K:] | obj[:, K - 1 : K]).unsqueeze(3).float()
+
+    def weighted(self, pred: torch.Tensor, target: torch.Tensor, obj: torch.Tensor) -> torch.Tensor:
+        """The loss: the mean squared error, with the object cells weighted ``1 + object_weight``."""
+        if self.object_weight <= 0:
+            return F.mse_loss(pred, target)
+        # A cube covers one or two of the 144 cells of a 12×12 latent view: with a plain mean the DiT can smear it
+        # away at almost no cost. Weight the cells where an object is (target frame) or was (conditioning frame).
+        w = 1.0 + self.object_weight * self.object_cells(obj)
+        err = (pred - target) ** 2
+        return (w * err).sum() / (w.sum() * err.shape[3])
+
+    def batch_loss(
+        self, model: ActionDiT, bank: _ClipBank, idx: np.ndarray, rng: np.random.Generator, gen: torch.Generator
+    ) -> torch.Tensor:
+        """The training loss on the clips ``idx`` of ``bank``: their timesteps, noise and conditioning augmentations
+        drawn from ``rng`` and ``gen`` (in an order a resumed run repeats exactly)."""
+        x0, a, obj = bank.batch(idx)
+        anchor = bank.anchors(idx) if self.anchor else None
+        cond = None
+        if self.pushforward:
+            cond = pushed_conditioning(
+                model, bank, idx, x0, anchor, self.pushforward, rng, gen, self.rollout_sampler, self.residual
+            )[0]
+        t = torch.randint(0, self.scheduler.config.num_train_timesteps, (len(x0),), generator=gen)
+        noise = torch.randn(x0.shape, generator=gen)
+        pred, target = self.pred_target(
+            model,
+            x0,
+            a,
+            t,
+            noise,
+            cond_gen=gen if self.cond_noise > 0 else None,
+            anchor=anchor,
+            cond=cond,
+            maps=bank.maps(idx),
+        )
+        return self.weighted(pred, target, obj)
+
+
 @torch.no_grad()
 def pushed_conditioning(
     model: ActionDiT,
@@ -273,40 +711,133 @@ def pushed_conditioning(
     return cond[:, None], ks
 
 
-def _check_data(ds: LatentDataset, preset: Preset, emb: robots.Embodiment, codec: FrameCodec) -> None:
-    where = f"--data {ds.root}"
-    if len(ds.cameras) != preset.num_views:
-        raise ValueError(
-            f"{where}: has {len(ds.cameras)} views {ds.cameras}; the {preset.name} preset needs {preset.num_views}"
-        )
-    if ds.robot_type and ds.robot_type != emb.name:
-        raise ValueError(f"{where}: was recorded on {ds.robot_type!r}; this run trains for {emb.name!r}")
-    e = ds.episodes[0]
-    if e.actions.shape[1] != emb.action_dim:
-        raise ValueError(
-            f"{where}: actions have {e.actions.shape[1]} channels; {emb.name} has {emb.action_dim} "
-            f"({', '.join(emb.action_names)})"
-        )
-    h, w = e.latents.shape[-2:]
-    ih, iw = h * codec.downsample, w * codec.downsample
-    if (ih, iw) != tuple(preset.image_size):
-        raise ValueError(
-            f"{where}: frames are {ih}x{iw}; the {preset.name} preset needs "
-            f"{preset.image_size[0]}x{preset.image_size[1]}"
-        )
+# -- the trainer state: checkpoint, resume ------------------------------------------------------------------------
 
 
-def _load_init(init: str) -> tuple[Path, dict]:
-    model = model_folder(init)
-    if not (model / "echoarena.json").is_file():
-        raise FileNotFoundError(
-            f"--init {init}: no world model there (expected echoarena.json or model/echoarena.json)"
+def _ema(model: ActionDiT, preset: Preset) -> EMAModel:
+    return EMAModel(model.parameters(), decay=preset.ema_decay, use_ema_warmup=True, inv_gamma=1.0, power=2 / 3)
+
+
+def _adamw(model: ActionDiT, lr: float) -> torch.optim.AdamW:
+    return torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=0.0)
+
+
+@dataclass
+class TrainerState:
+    """Everything a training step changes, and what ``checkpoint/`` saves so that a resumed run continues the exact
+    same sequence of batches: the live DiT, its EMA, the optimiser, the batch (numpy) and noise (torch) generators,
+    the action normalisation, the step and the wall time of the earlier legs. ``warm_from`` is the step a resume
+    from an fp16 export started at (the lr warms up from there); ``legs`` the earlier legs of the run that reached
+    this one only as exports."""
+
+    model: ActionDiT
+    ema: EMAModel
+    opt: torch.optim.AdamW
+    rng: np.random.Generator
+    gen: torch.Generator
+    interface: ActionInterface
+    step: int = 0
+    elapsed: float = 0.0
+    warm_from: int | None = None
+    legs: list | None = None
+
+    @classmethod
+    def start(cls, model: ActionDiT, interface: ActionInterface, preset: Preset, rc: dict) -> TrainerState:
+        """Step 0 of a run: the EMA starts at the model's weights, the generators at the run's seed."""
+        model.train()
+        ema, opt = _ema(model, preset), _adamw(model, rc["lr"])
+        return cls(
+            model, ema, opt, np.random.default_rng(rc["seed"]), torch.Generator().manual_seed(rc["seed"]), interface
         )
-    return model, json.loads((model / "echoarena.json").read_text())
 
+    def elapsed_since(self, t_start: float) -> float:
+        """Seconds of training so far: the earlier legs' and this leg's since ``t_start``."""
+        return self.elapsed + time.time() - t_start
 
-RESUME_WARMUP = 100  # optimiser steps over which the lr ramps back up after a resume from an fp16 export
-_PATH_SETTINGS = ("data", "val_data", "vae", "init")  # compared by folder name: a new machine has other paths
+    def optimiser_step(self, loss: torch.Tensor, lr: float, grad_clip: float) -> torch.Tensor:
+        """Back-propagate ``loss``, clip the gradient, step the optimiser and the EMA; returns the gradient norm."""
+        if self.warm_from is not None:  # after a resume from an export: ramp the lr back up
+            for g in self.opt.param_groups:
+                g["lr"] = lr * min(1.0, (self.step - self.warm_from + 1) / RESUME_WARMUP)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        gnorm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), grad_clip)
+        self.opt.step()
+        self.ema.step(self.model.parameters())
+        self.step += 1
+        return gnorm
+
+    def save(self, run: Path, t_start: float) -> None:
+        """Write ``run/checkpoint`` (atomically: a process killed meanwhile leaves the previous one)."""
+        ckpt, tmp = run / "checkpoint", run / "checkpoint.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        self.model.save_pretrained(tmp / "dit", safe_serialization=True)
+        torch.save(
+            {
+                "step": self.step,
+                "elapsed": self.elapsed_since(t_start),
+                "ema": self.ema.state_dict(),
+                "optim": self.opt.state_dict(),
+                "numpy_rng": self.rng.bit_generator.state,
+                "torch_rng": self.gen.get_state(),
+                "interface": self.interface.to_dict(),
+                "warmup_from": self.warm_from,
+                "resumed_from": self.legs,
+            },
+            tmp / "trainer.pt",
+        )
+        if ckpt.exists():
+            shutil.rmtree(run / "checkpoint.old", ignore_errors=True)
+            ckpt.replace(run / "checkpoint.old")
+        tmp.replace(ckpt)
+        shutil.rmtree(run / "checkpoint.old", ignore_errors=True)
+
+    def load(self, ckpt: Path, emb: robots.Embodiment) -> None:
+        """Continue from the checkpoint folder ``ckpt`` exactly where it was saved."""
+        state = torch.load(ckpt / "trainer.pt", weights_only=False)
+        self.model.load_state_dict(ActionDiT.from_pretrained(ckpt / "dit", low_cpu_mem_usage=False).state_dict())
+        self.ema.load_state_dict(state["ema"])
+        self.opt.load_state_dict(state["optim"])
+        self.rng.bit_generator.state = state["numpy_rng"]
+        self.gen.set_state(state["torch_rng"])
+        self.step, self.elapsed = state["step"], state["elapsed"]
+        self.interface = ActionInterface.from_dict(state["interface"], emb)
+        self.warm_from, self.legs = state.get("warmup_from"), state.get("resumed_from")
+
+    def restore_export(
+        self, source: str, export: Path, meta: dict, preset: Preset, rc: dict, emb: robots.Embodiment
+    ) -> None:
+        """Continue from the fp16 export ``export`` (``source`` as --resume-from named it, ``meta`` its
+        echoarena.json) that this very run made: its step, wall time, EMA weights and action normalisation."""
+        saved = ActionDiT.from_pretrained(export / "dit", torch_dtype=torch.float32, low_cpu_mem_usage=False)
+        want = {k: v for k, v in self.model.config.items() if not k.startswith("_")}
+        got = {k: saved.config.get(k) for k in want}
+        if got != want:
+            bad = sorted(k for k in want if got[k] != want[k])
+            raise ValueError(f"--resume-from {source}: its DiT differs from this run's in {', '.join(bad)}")
+        self.model.load_state_dict(saved.state_dict())
+        # The export holds the EMA weights only: they become both the live and the averaged weights; the optimiser
+        # starts afresh (its state is never committed), with RESUME_WARMUP steps of lr warm-up so Adam's first,
+        # full-size updates do not throw the weights off; the EMA's decay continues where the run left it.
+        self.ema, self.opt = _ema(self.model, preset), _adamw(self.model, rc["lr"])
+        step = int(meta["train"]["step"])
+        self.step = step
+        self.elapsed = float(meta["train"].get("minutes", 0.0)) * 60
+        self.ema.optimization_step = step
+        self.rng = np.random.default_rng([rc["seed"], step])  # a resumed leg draws its own, reproducible batches
+        self.gen = torch.Generator().manual_seed(rc["seed"] * 1_000_003 + step)
+        self.interface = ActionInterface.from_dict(meta["interface"], emb)
+        self.warm_from = step
+        self.legs = [
+            {
+                "from": str(source),
+                "step": step,
+                "minutes": meta["train"].get("minutes"),
+                "commit": meta["train"].get("commit"),
+                "command": meta["train"].get("command"),
+            },
+            *(meta["train"].get("resumed_from") or []),
+        ]
 
 
 def _file_digest(path: Path) -> str:
@@ -351,10 +882,155 @@ def _check_resumable(export: Path, meta: dict, rc: dict) -> None:
         raise ValueError(f"--resume-from {export}: it already has {step} steps; pass --steps above {step}")
 
 
-def _write_json_atomic(path: Path, obj: dict) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1))
-    tmp.replace(path)
+def _resume(
+    state: TrainerState, run: Path, resume_from: str | None, rc: dict, preset: Preset, emb: robots.Embodiment
+) -> None:
+    """Continue ``state`` from the run folder's checkpoint, or (none there) from ``resume_from``, an export of this
+    run; the log loses the steps that are run again, and a resume from an export is logged."""
+    log_path = run / "log.jsonl"
+    if (run / "checkpoint").is_dir():
+        state.load(run / "checkpoint", emb)
+        _truncate_log(log_path, state.step)
+    elif resume_from:
+        export = model_folder(resume_from)
+        if not (export / "echoarena.json").is_file():
+            raise FileNotFoundError(f"--resume-from {resume_from}: no exported world model there")
+        meta = json.loads((export / "echoarena.json").read_text())
+        _check_resumable(export, meta, rc)
+        state.restore_export(resume_from, export, meta, preset, rc, emb)
+        _truncate_log(log_path, state.step)
+        with log_path.open("a") as f:
+            f.write(
+                json.dumps({"step": state.step, "resumed_from": str(resume_from), "time_s": round(state.elapsed, 1)})
+                + "\n"
+            )
+
+
+# -- validation ----------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _ValidationBatch:
+    """A fixed validation batch: the same clips, timesteps and noise at every evaluation."""
+
+    latents: torch.Tensor
+    feats: torch.Tensor
+    objects: torch.Tensor
+    t: torch.Tensor
+    noise: torch.Tensor
+    anchors: torch.Tensor | None
+    maps: torch.Tensor | None
+
+    @classmethod
+    def draw(cls, bank: _ClipBank, clips: int, anchor: bool) -> _ValidationBatch:
+        vidx = np.random.default_rng(12345).integers(len(bank), size=clips)
+        vx, va, vo = bank.batch(vidx)
+        vg = torch.Generator().manual_seed(12345)
+        vt = torch.randint(0, 1000, (len(vx),), generator=vg)
+        vn = torch.randn(vx.shape, generator=vg)
+        return cls(vx, va, vo, vt, vn, bank.anchors(vidx) if anchor else None, bank.maps(vidx))
+
+
+@torch.no_grad()
+def _validation_metrics(state: TrainerState, objective: Objective, val: _ValidationBatch | None) -> dict:
+    """The training loss of the EMA weights on the fixed validation batch, and the plain MSE on its object cells
+    alone — the cells a 12×12 latent gives a cube are too few to move the first, so the second says whether it is
+    kept."""
+    if val is None:
+        return {"val_loss": None}
+    model, ema = state.model, state.ema
+    ema.store(model.parameters())
+    ema.copy_to(model.parameters())
+    model.eval()
+    try:
+        losses, obj_err, obj_n = [], 0.0, 0.0
+        for i in range(0, len(val.latents), 8):
+            sl = slice(i, i + 8)
+            pred, target = objective.pred_target(
+                model,
+                val.latents[sl],
+                val.feats[sl],
+                val.t[sl],
+                val.noise[sl],
+                anchor=None if val.anchors is None else val.anchors[sl],
+                maps=None if val.maps is None else val.maps[sl],
+            )
+            losses.append(float(objective.weighted(pred, target, val.objects[sl])))
+            cells = objective.object_cells(val.objects[sl])
+            obj_err += float((((pred - target) ** 2) * cells).sum())
+            obj_n += float(cells.sum()) * pred.shape[3]
+    finally:
+        ema.restore(model.parameters())
+        model.train()
+    out = {"val_loss": round(float(np.mean(losses)), 5)}
+    if obj_n:
+        out["val_object_loss"] = round(obj_err / obj_n, 5)
+    return out
+
+
+# -- the exported world model --------------------------------------------------------------------------------------
+
+
+def _model_metadata(
+    preset: Preset, emb: robots.Embodiment, cameras: list[str], banks: _Banks, interface: ActionInterface, rc: dict
+) -> dict:
+    """The export's echoarena.json without its ``train`` record (filled in at each export)."""
+    return {
+        "format": MODEL_FORMAT,
+        "preset": preset.name,
+        "embodiment": emb.name,
+        "cameras": cameras,
+        "image_size": list(preset.image_size),
+        "num_frames": banks.train.L,
+        "context_frames": rc["context_frames"],
+        "ee_maps": banks.mapper.to_dict() if banks.mapper else None,
+        "interface": interface.to_dict(),
+        "objective": {
+            "prediction_type": rc["objective"]["prediction_type"],
+            "residual": rc["objective"]["residual"],
+            "object_weight": rc["object_weight"],
+            "cond_noise": rc["cond_noise"],
+            "anchor": rc["anchor"],
+            "pushforward": rc["pushforward"],
+        },
+        "control_hz": emb.control_hz,
+        "train": {},
+    }
+
+
+@dataclass
+class _Export:
+    """What ``run/model`` records beside the weights: the metadata, the codec it ships, and how the run was made
+    (``commit``: the code this leg of the run started from — the tree may change while it trains)."""
+
+    run: Path
+    codec_dir: Path
+    meta: dict
+    rc: dict
+    preset: Preset
+    command: str
+    commit: str
+    train_clips: int
+    init_meta: dict | None
+
+    def write(self, state: TrainerState, t_start: float, last: dict) -> None:
+        """Export the EMA DiT at ``state``'s step, with ``last`` (the latest log entry) on its card."""
+        self.meta["train"] = {
+            "step": state.step,
+            "minutes": state.elapsed_since(t_start) / 60,
+            "commit": self.commit,
+            "machine": machine(),
+            "train_clips": self.train_clips,
+            "grad_clip": self.preset.grad_clip,
+            "ema_decay": self.preset.ema_decay,
+            "config": self.rc,
+            "val_loss": last.get("val_loss"),
+            "val_object_loss": last.get("val_object_loss"),
+            "command": self.command,
+            "resumed_from": state.legs,
+        }
+        card = _model_card(self.meta, self.rc, last, self.command, self.init_meta)
+        export_model(self.run, state.model, state.ema, self.codec_dir, self.meta, card)
 
 
 def export_model(run: Path, model: ActionDiT, ema: EMAModel, codec_dir: Path, meta: dict, card: str) -> Path:
@@ -478,443 +1154,63 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
     return "\n".join(lines)
 
 
-def _truncate_log(path: Path, step: int) -> None:
-    """Drop log entries past the checkpoint being resumed: those steps are run again, so the log stays one history.
-    Earlier resumes that left such entries behind (a step number that goes back) are repaired the same way."""
-    if not path.is_file():
-        return
-    keep: list[tuple[int, str]] = []
-    for ln in path.read_text().splitlines():
-        if not ln.strip():
-            continue
-        s = int(json.loads(ln).get("step", 0))
-        while keep and keep[-1][0] >= s:  # a resume restarted here: the later lines are the run's history
-            keep.pop()
-        keep.append((s, ln))
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("".join(ln + "\n" for s, ln in keep if s <= step))
-    tmp.replace(path)
+# -- the stage -----------------------------------------------------------------------------------------------------
 
 
-def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = None, command: str = "") -> dict:
-    """Run (or resume) one training stage; returns the last log entry."""
-    rc = cfg.resolved()
-    preset = get_preset(rc["preset"])
+def _embodiment(rc: dict, preset: Preset) -> robots.Embodiment:
     emb = robots.get(rc["embodiment"])
     if emb.action_dim != preset.action_dim:
         raise ValueError(
             f"--embodiment {emb.name} has {emb.action_dim} action channels; the {preset.name} preset "
             f"is for {preset.action_dim}"
         )
+    return emb
+
+
+def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = None, command: str = "") -> dict:
+    """Run (or resume) one training stage; returns the last log entry."""
+    rc = cfg.resolved()
+    preset = get_preset(rc["preset"])
+    emb = _embodiment(rc, preset)
     run = Path(cfg.out)
     run.mkdir(parents=True, exist_ok=True)
-    cfg_path = run / "config.json"
-    ckpt = run / "checkpoint"
-    if cfg_path.is_file() and ckpt.is_dir():
-        old = json.loads(cfg_path.read_text())
-        # settings added later: what older runs used
-        legacy = {
-            "object_weight": 0.0,
-            "concat_condition": False,
-            "patch_size": _preset_patch(old.get("preset")),
-            "cond_noise": 0.0,
-            "anchor": False,
-            "pushforward": 0,
-            "context_frames": 1,
-            "ee_maps": False,
-        }
-        diff = {k for k in rc if k != "steps" and old.get(k, legacy.get(k)) != rc[k]}
-        if diff:
-            raise ValueError(
-                f"--out {run} holds a run with different settings ({', '.join(sorted(diff))}); "
-                "resume it with the same arguments or pass a new --out"
-            )
+    _check_run_folder(run, rc)
     codec_dir = Path(rc["vae"])
     codec = FrameCodec.from_pretrained(codec_dir)
-    init_meta = None
-    if rc["init"]:
-        init_dir, init_meta = _load_init(rc["init"])
-        if init_meta["interface"]["name"] != rc["interface"]:
-            raise ValueError(
-                f"--init {rc['init']} is a {init_meta['interface']['name']!r} model; this run trains "
-                f"the {rc['interface']!r} interface — initialise from a model of the same interface"
-            )
+    init_dir, init_meta = _initial_model(rc)
     cams = init_meta["cameras"] if init_meta else None
-    cache = Path(cfg.cache) if cfg.cache else None
-    train_sets = [encode_dataset(d, codec, cams, cache, progress) for d in rc["data"]]
+    train_sets, val_sets = _load_datasets(rc, codec, cams, cfg.cache, preset, emb, progress)
     cams = train_sets[0].cameras
-    val_sets = [encode_dataset(d, codec, cams, cache, progress) for d in rc["val_data"]]
-    for ds in train_sets + val_sets:
-        if ds.cameras != cams:
-            raise ValueError(f"--data {ds.root}: cameras {ds.cameras} differ from {cams}")
-        _check_data(ds, preset, emb, codec)
-    if not val_sets:  # hold out the last episodes of each training set
-        held = []
-        for ds in train_sets:
-            n = max(1, int(round(len(ds) * rc["val_fraction"]))) if len(ds) > 1 else 0
-            held.append(LatentDataset(ds.episodes[len(ds) - n :], ds.cameras, ds.robot_type, ds.root))
-            ds.episodes = ds.episodes[: len(ds) - n]
-        val_sets = [h for h in held if len(h)]
+    latent_hw = tuple(train_sets[0].episodes[0].latents.shape[-2:])
+    banks = _build_banks(train_sets, val_sets, rc, preset, emb, init_meta, latent_hw)
+    model = _build_dit(rc, preset, codec, cams, latent_hw, banks, init_dir)
+    state = TrainerState.start(model, banks.interface, preset, rc)
+    objective = Objective.of_run(rc)
+    _resume(state, run, cfg.resume_from, rc, preset, emb)
+    banks.use(state.interface)
+    _write_json_atomic(run / "config.json", rc)
+    val = _ValidationBatch.draw(banks.val, cfg.val_clips, rc["anchor"]) if banks.val else None
+    meta = _model_metadata(preset, emb, cams, banks, state.interface, rc)
+    export = _Export(run, codec_dir, meta, rc, preset, command, git_commit(), len(banks.train), init_meta)
 
-    interface = ActionInterface(rc["interface"], emb)
-    if init_meta:
-        interface = ActionInterface.from_dict(init_meta["interface"], emb)
-    K = rc["context_frames"]
-    L = preset.num_frames + K - 1  # K clean frames, then a round of num_frames - 1 predicted ones
-    bank = _ClipBank(train_sets, interface, L, K)
-    if interface.mean is None:
-        fit_rng = np.random.default_rng(rc["seed"])
-        interface.fit(np.concatenate([bank.clip(int(i))[1] for i in fit_rng.integers(len(bank), size=512)]))
-    val_bank = _ClipBank(val_sets, interface, L, K) if val_sets else None
-
-    lat_h, lat_w = train_sets[0].episodes[0].latents.shape[-2:]
-    mapper = None
-    if rc["ee_maps"]:
-        from echoarena.twin.calibration import dataset_calibration
-        from echoarena.wm.ee_maps import EEMapper
-
-        if init_meta and init_meta.get("ee_maps"):
-            calib = init_meta["ee_maps"]["calibration"]
-        else:
-            calibs = [dataset_calibration(d, tuple(preset.image_size)) for d in rc["data"]]
-            if any(c != calibs[0] for c in calibs[1:]):
-                raise ValueError("--ee-maps: the --data sets carry different camera calibrations; train on one rig")
-            calib = calibs[0]
-        mapper = EEMapper(emb, calib, cams, tuple(preset.image_size), (lat_h, lat_w), interface.kinematics)
-        bank.mapper = mapper
-        if val_bank:
-            val_bank.mapper = mapper
-    if lat_h % rc["patch_size"] or lat_w % rc["patch_size"]:
-        raise ValueError(
-            f"--patch-size {rc['patch_size']}: the VAE's latents are {lat_h}x{lat_w}, which it does not divide; "
-            "pick a divisor of both"
-        )
-    if init_meta:
-        model = ActionDiT.from_pretrained(init_dir / "dit", torch_dtype=torch.float32, low_cpu_mem_usage=False)
-        want = {"num_views": len(cams), "latent_height": lat_h, "latent_width": lat_w, "action_dim": interface.dim}
-        bad = {k: (model.config[k], v) for k, v in want.items() if model.config[k] != v}
-        if bad:
-            raise ValueError(f"--init {rc['init']}: its DiT does not fit this data: {bad} (model, data)")
-        has = bool(model.config.get("concat_condition", False))
-        if has != rc["concat_condition"]:
-            raise ValueError(
-                f"--init {rc['init']}: its DiT has concat_condition={has}, this run asks for "
-                f"{rc['concat_condition']}; pass --{'' if has else 'no-'}concat-condition to continue from it"
-            )
-        has_level = bool(model.config.get("cond_noise_conditioning", False))
-        if has_level and rc["cond_noise"] == 0:
-            raise ValueError(
-                f"--init {rc['init']}: its DiT was trained on noised conditioning frames; pass --cond-noise S > 0 "
-                "to continue from it"
-            )
-        has_anchor = bool(model.config.get("anchor_condition", False))
-        if has_anchor and not rc["anchor"]:
-            raise ValueError(f"--init {rc['init']}: its DiT reads an anchor frame; pass --anchor to continue from it")
-        grow = {}  # inputs this run adds, with zero weights: the grown model starts as the one it grows from
-        if rc["cond_noise"] > 0 and not has_level:
-            grow["cond_noise_conditioning"] = True
-        if rc["anchor"] and not has_anchor:
-            grow["anchor_condition"] = True
-        has_maps = int(model.config.get("map_channels", 0)) > 0
-        if has_maps and not rc["ee_maps"]:
-            raise ValueError(
-                f"--init {rc['init']}: its DiT reads end-effector maps; pass --ee-maps to continue from it"
-            )
-        if rc["ee_maps"] and not has_maps:
-            grow["map_channels"] = EE_MAP_CHANNELS
-        if grow:
-            torch.manual_seed(rc["seed"])
-            model = model.grown(**grow)
-        if int(model.config.get("context_frames", 1)) != K:
-            raise ValueError(
-                f"--init {rc['init']}: its DiT reads {model.config.get('context_frames', 1)} context frame(s), this "
-                f"run asks for {K}; pass --context-frames {model.config.get('context_frames', 1)} to continue from it"
-            )
-        if model.config["patch_size"] != rc["patch_size"]:
-            raise ValueError(
-                f"--init {rc['init']}: its DiT has patch size {model.config['patch_size']}, this run asks for "
-                f"{rc['patch_size']}; pass --patch-size {model.config['patch_size']} to continue from it"
-            )
-    else:
-        torch.manual_seed(rc["seed"])
-        model = ActionDiT(
-            in_channels=codec.latent_channels,
-            latent_height=lat_h,
-            latent_width=lat_w,
-            num_views=len(cams),
-            num_frames=L,
-            action_dim=interface.dim,
-            **dict(
-                preset.model,
-                concat_condition=rc["concat_condition"],
-                patch_size=rc["patch_size"],
-                cond_noise_conditioning=rc["cond_noise"] > 0,
-                anchor_condition=rc["anchor"],
-                context_frames=K,
-                map_channels=EE_MAP_CHANNELS if rc["ee_maps"] else 0,
-            ),
-        )
-    model.train()
-    ema = EMAModel(model.parameters(), decay=preset.ema_decay, use_ema_warmup=True, inv_gamma=1.0, power=2 / 3)
-    opt = torch.optim.AdamW(model.parameters(), lr=rc["lr"], weight_decay=0.0)
-    prediction_type, residual = rc["objective"]["prediction_type"], rc["objective"]["residual"]
-    sched = training_scheduler(prediction_type)
-    rng = np.random.default_rng(rc["seed"])
-    gen = torch.Generator().manual_seed(rc["seed"])
-    step, elapsed = 0, 0.0
-    warm_from: int | None = None  # the step a resume from an fp16 export started at (lr warm-up from there)
-    legs: list | None = None  # earlier legs of this run that reached us only as exports
-    if ckpt.is_dir():
-        state = torch.load(ckpt / "trainer.pt", weights_only=False)
-        model.load_state_dict(ActionDiT.from_pretrained(ckpt / "dit", low_cpu_mem_usage=False).state_dict())
-        ema.load_state_dict(state["ema"])
-        opt.load_state_dict(state["optim"])
-        rng.bit_generator.state = state["numpy_rng"]
-        gen.set_state(state["torch_rng"])
-        step, elapsed = state["step"], state["elapsed"]
-        interface = ActionInterface.from_dict(state["interface"], emb)
-        bank.it = interface
-        if val_bank:
-            val_bank.it = interface
-        _truncate_log(run / "log.jsonl", step)
-        warm_from, legs = state.get("warmup_from"), state.get("resumed_from")
-    elif cfg.resume_from:
-        export = model_folder(cfg.resume_from)
-        if not (export / "echoarena.json").is_file():
-            raise FileNotFoundError(f"--resume-from {cfg.resume_from}: no exported world model there")
-        exp_meta = json.loads((export / "echoarena.json").read_text())
-        _check_resumable(export, exp_meta, rc)
-        saved = ActionDiT.from_pretrained(export / "dit", torch_dtype=torch.float32, low_cpu_mem_usage=False)
-        want = {k: v for k, v in model.config.items() if not k.startswith("_")}
-        got = {k: saved.config.get(k) for k in want}
-        if got != want:
-            bad = sorted(k for k in want if got[k] != want[k])
-            raise ValueError(f"--resume-from {cfg.resume_from}: its DiT differs from this run's in {', '.join(bad)}")
-        model.load_state_dict(saved.state_dict())
-        # The export holds the EMA weights only: they become both the live and the averaged weights; the optimiser
-        # starts afresh (its state is never committed), with RESUME_WARMUP steps of lr warm-up so Adam's first,
-        # full-size updates do not throw the weights off; the EMA's decay continues where the run left it.
-        ema = EMAModel(model.parameters(), decay=preset.ema_decay, use_ema_warmup=True, inv_gamma=1.0, power=2 / 3)
-        opt = torch.optim.AdamW(model.parameters(), lr=rc["lr"], weight_decay=0.0)
-        step = int(exp_meta["train"]["step"])
-        elapsed = float(exp_meta["train"].get("minutes", 0.0)) * 60
-        ema.optimization_step = step
-        rng = np.random.default_rng([rc["seed"], step])  # a resumed leg draws its own, reproducible batches
-        gen = torch.Generator().manual_seed(rc["seed"] * 1_000_003 + step)
-        interface = ActionInterface.from_dict(exp_meta["interface"], emb)
-        bank.it = interface
-        if val_bank:
-            val_bank.it = interface
-        warm_from = step
-        legs = [
-            {
-                "from": str(cfg.resume_from),
-                "step": step,
-                "minutes": exp_meta["train"].get("minutes"),
-                "commit": exp_meta["train"].get("commit"),
-                "command": exp_meta["train"].get("command"),
-            },
-            *(exp_meta["train"].get("resumed_from") or []),
-        ]
-        _truncate_log(run / "log.jsonl", step)
-        with (run / "log.jsonl").open("a") as f:
-            f.write(
-                json.dumps({"step": step, "resumed_from": str(cfg.resume_from), "time_s": round(elapsed, 1)}) + "\n"
-            )
-    _write_json_atomic(cfg_path, rc)
-
-    # A fixed validation batch: the same clips, timesteps and noise at every evaluation.
-    val = None
-    if val_bank:
-        vr = np.random.default_rng(12345)
-        vidx = vr.integers(len(val_bank), size=cfg.val_clips)
-        vx, va, vo = val_bank.batch(vidx)
-        vg = torch.Generator().manual_seed(12345)
-        vt = torch.randint(0, 1000, (len(vx),), generator=vg)
-        vn = torch.randn(vx.shape, generator=vg)
-        val = (vx, va, vo, vt, vn, val_bank.anchors(vidx) if rc["anchor"] else None, val_bank.maps(vidx))
-
-    def pred_target(
-        x0, a, t, noise, net, noisy_cond: bool = False, anchor=None, cond=None, maps=None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """The DiT's prediction and its target for the predicted frames (the conditioning frame is not scored).
-
-        ``noisy_cond`` (training with --cond-noise S): each clip's conditioning latent gets Gaussian noise of a std
-        drawn from U[0, S] and the model is told that std. ``cond`` [B, 1, V, C, h, w] (training with --pushforward)
-        replaces the clip's true first latent with the model's own prediction of it. Either way residual targets are
-        taken from the latent it was given, so what it learns is to repair the context's errors, not to carry them
-        on. Validation keeps it clean."""
-        cond, level = (x0[:, :K] if cond is None else cond), None
-        if noisy_cond:
-            level = torch.rand(len(x0), generator=gen) * rc["cond_noise"]
-            shape = (len(x0), K, *x0.shape[2:])
-            cond = cond + level.view(-1, 1, 1, 1, 1, 1) * torch.randn(shape, generator=gen)
-        z = x0.clone()
-        if residual:  # predicted frames as differences from the last conditioning frame
-            z[:, K:] = x0[:, K:] - cond[:, -1:]
-        zt = sched.add_noise(z, noise, t)
-        zt[:, :K] = cond  # the conditioning frames are not diffused
-        kw = {} if anchor is None else {"anchor": anchor}
-        if maps is not None:
-            kw["maps"] = maps
-        pred = net(zt, t, a, **kw) if level is None else net(zt, t, a, cond_level=level, **kw)
-        if prediction_type == "epsilon":
-            target = noise
-        elif prediction_type == "sample":  # x-prediction (JiT): the clean (residual) frames themselves
-            target = z
-        else:
-            target = sched.get_velocity(z, noise, t)
-        return pred[:, K:], target[:, K:]
-
-    def object_cells(obj) -> torch.Tensor:
-        """Latent cells where a task object is (target frame) or was (last conditioning frame): [B, T-K, V, 1, h, w]."""
-        return (obj[:, K:] | obj[:, K - 1 : K]).unsqueeze(3).float()
-
-    def weighted(pred, target, obj) -> torch.Tensor:
-        if rc["object_weight"] <= 0:
-            return F.mse_loss(pred, target)
-        # A cube covers one or two of the 144 cells of a 12×12 latent view: with a plain mean the DiT can smear it
-        # away at almost no cost. Weight the cells where an object is (target frame) or was (conditioning frame).
-        w = 1.0 + rc["object_weight"] * object_cells(obj)
-        err = (pred - target) ** 2
-        return (w * err).sum() / (w.sum() * err.shape[3])
-
-    def loss_on(x0, a, obj, t, noise, net, anchor=None, cond=None, maps=None) -> torch.Tensor:
-        return weighted(
-            *pred_target(x0, a, t, noise, net, noisy_cond=rc["cond_noise"] > 0, anchor=anchor, cond=cond, maps=maps),
-            obj,
-        )
-
-    pf_sched = make_sampler(DEFAULT_SAMPLER, dict(sched.config))
-    pf_sched.set_timesteps(DEFAULT_STEPS)
-
-    @torch.no_grad()
-    def val_metrics() -> dict:
-        """The training loss on the fixed validation batch, and the plain MSE on its object cells alone — the
-        cells a 12×12 latent gives a cube are too few to move the first, so the second says whether it is kept."""
-        if val is None:
-            return {"val_loss": None}
-        ema.store(model.parameters())
-        ema.copy_to(model.parameters())
-        model.eval()
-        try:
-            vx, va, vo, vt, vn, vanc, vmaps = val
-            losses, obj_err, obj_n = [], 0.0, 0.0
-            for i in range(0, len(vx), 8):
-                sl = slice(i, i + 8)
-                pred, target = pred_target(
-                    vx[sl],
-                    va[sl],
-                    vt[sl],
-                    vn[sl],
-                    model,
-                    anchor=None if vanc is None else vanc[sl],
-                    maps=None if vmaps is None else vmaps[sl],
-                )
-                losses.append(float(weighted(pred, target, vo[sl])))
-                cells = object_cells(vo[sl])
-                obj_err += float((((pred - target) ** 2) * cells).sum())
-                obj_n += float(cells.sum()) * pred.shape[3]
-        finally:
-            ema.restore(model.parameters())
-            model.train()
-        out = {"val_loss": round(float(np.mean(losses)), 5)}
-        if obj_n:
-            out["val_object_loss"] = round(obj_err / obj_n, 5)
-        return out
-
-    meta = {
-        "format": MODEL_FORMAT,
-        "preset": preset.name,
-        "embodiment": emb.name,
-        "cameras": cams,
-        "image_size": list(preset.image_size),
-        "num_frames": L,
-        "context_frames": K,
-        "ee_maps": mapper.to_dict() if mapper else None,
-        "interface": interface.to_dict(),
-        "objective": {
-            "prediction_type": prediction_type,
-            "residual": residual,
-            "object_weight": rc["object_weight"],
-            "cond_noise": rc["cond_noise"],
-            "anchor": rc["anchor"],
-            "pushforward": rc["pushforward"],
-        },
-        "control_hz": emb.control_hz,
-        "train": {},
-    }
-    log_path = run / "log.jsonl"
-    last: dict = {}
-    commit = git_commit()  # the code this (leg of the) run started from: the tree may change while it trains
+    last: dict = {}  # the latest log entry, with the latest validation metrics
 
     def save(t_start: float) -> None:
-        tmp = run / "checkpoint.tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
-        model.save_pretrained(tmp / "dit", safe_serialization=True)
-        torch.save(
-            {
-                "step": step,
-                "elapsed": elapsed + time.time() - t_start,
-                "ema": ema.state_dict(),
-                "optim": opt.state_dict(),
-                "numpy_rng": rng.bit_generator.state,
-                "torch_rng": gen.get_state(),
-                "interface": interface.to_dict(),
-                "warmup_from": warm_from,
-                "resumed_from": legs,
-            },
-            tmp / "trainer.pt",
-        )
-        if ckpt.exists():
-            shutil.rmtree(run / "checkpoint.old", ignore_errors=True)
-            ckpt.replace(run / "checkpoint.old")
-        tmp.replace(ckpt)
-        shutil.rmtree(run / "checkpoint.old", ignore_errors=True)
-        meta["train"] = {
-            "step": step,
-            "minutes": (elapsed + time.time() - t_start) / 60,
-            "commit": commit,
-            "machine": machine(),
-            "train_clips": len(bank),
-            "grad_clip": preset.grad_clip,
-            "ema_decay": preset.ema_decay,
-            "config": rc,
-            "val_loss": last.get("val_loss"),
-            "val_object_loss": last.get("val_object_loss"),
-            "command": command,
-            "resumed_from": legs,
-        }
-        export_model(run, model, ema, codec_dir, meta, _model_card(meta, rc, last, command, init_meta))
+        state.save(run, t_start)
+        export.write(state, t_start, last)
 
     t0 = time.time()
     total = rc["steps"]
-    bar = tqdm(total=total, initial=step, desc=f"train {rc['stage']}", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(total=total, initial=state.step, desc=f"train {rc['stage']}", disable=not progress, dynamic_ncols=True)
     loss_avg = None
-    with log_path.open("a") as log:
-        while step < total:
-            idx = rng.integers(len(bank), size=rc["batch_size"])
-            x0, a, obj = bank.batch(idx)
-            anchor = bank.anchors(idx) if rc["anchor"] else None
-            cond = None
-            if rc["pushforward"]:
-                cond = pushed_conditioning(
-                    model, bank, idx, x0, anchor, rc["pushforward"], rng, gen, pf_sched, residual
-                )[0]
-            t = torch.randint(0, sched.config.num_train_timesteps, (len(x0),), generator=gen)
-            noise = torch.randn(x0.shape, generator=gen)
-            loss = loss_on(x0, a, obj, t, noise, model, anchor=anchor, cond=cond, maps=bank.maps(idx))
+    with (run / "log.jsonl").open("a") as log:
+        while state.step < total:
+            idx = state.rng.integers(len(banks.train), size=rc["batch_size"])
+            loss = objective.batch_loss(state.model, banks.train, idx, state.rng, state.gen)
             if not torch.isfinite(loss):
-                raise RuntimeError(f"loss became {float(loss)} at step {step}; lower --lr (now {rc['lr']:g})")
-            if warm_from is not None:  # after a resume from an export: ramp the lr back up
-                for g in opt.param_groups:
-                    g["lr"] = rc["lr"] * min(1.0, (step - warm_from + 1) / RESUME_WARMUP)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), preset.grad_clip)
-            opt.step()
-            ema.step(model.parameters())
-            step += 1
+                raise RuntimeError(f"loss became {float(loss)} at step {state.step}; lower --lr (now {rc['lr']:g})")
+            gnorm = state.optimiser_step(loss, rc["lr"], preset.grad_clip)
+            step = state.step
             loss_f = loss.item()
             loss_avg = loss_f if loss_avg is None else 0.95 * loss_avg + 0.05 * loss_f
             bar.update(1)
@@ -923,10 +1219,10 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
                 "step": step,
                 "loss": round(loss_f, 5),
                 "grad_norm": round(float(gnorm), 4),
-                "time_s": round(elapsed + time.time() - t0, 1),
+                "time_s": round(state.elapsed_since(t0), 1),
             }
             if step % cfg.val_every == 0 or step == total:
-                entry.update(val_metrics())
+                entry.update(_validation_metrics(state, objective, val))
             last.update(entry)
             if step % 10 == 0 or "val_loss" in entry:
                 log.write(json.dumps(entry) + "\n")
@@ -934,7 +1230,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
             out_of_time = max_minutes is not None and time.time() - t0 > max_minutes * 60
             if step % cfg.ckpt_every == 0 or step == total or out_of_time:
                 if "val_loss" not in entry:
-                    entry.update(val_metrics())
+                    entry.update(_validation_metrics(state, objective, val))
                     last.update(entry)
                 save(t0)
             if out_of_time:
@@ -944,6 +1240,6 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
                 )
                 break
     bar.close()
-    if step >= total and not (run / "model").is_dir():
+    if state.step >= total and not (run / "model").is_dir():
         save(t0)
     return last
