@@ -47,7 +47,7 @@ def median_time(fn: Callable[[], object], repeats: int) -> float:
 def served(store: Path, key_file: Path, *extra: str) -> Iterator[tuple[str, str]]:
     """``echoarena serve`` in its own process on a free loopback port, as deployed (``extra``: more of its flags);
     yields its URL and API key, and stops it with SIGINT, as a user would, after."""
-    from api.local import free_port, start_service
+    from api.local_service import free_port, start_service
 
     port = free_port()
     proc = start_service(store, port, "bench", key_file, *extra, timeout_s=120)

@@ -24,7 +24,7 @@ DEMO_POLICIES = ["servo-expert", "servo-biased", "servo-lost"]
 
 
 def run_demo(out: Path, episodes: int = 4, task: str = "push_blue_target", seed: int = 0) -> dict:
-    from api.local import free_port, start_service
+    from api.local_service import free_port, start_service
     from echoarena.leaderboard import LeaderboardConfig, WorldModelEntry, run_leaderboard
 
     out = Path(out)

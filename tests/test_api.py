@@ -360,7 +360,7 @@ def test_idle_sessions_expire(wm, tmp_path):
 
 
 def test_a_server_killed_mid_episode_leaves_every_finished_round(tmp_path):
-    from api.local import start_service
+    from api.local_service import start_service
 
     port = _free_port()
     keyfile = tmp_path / "key"
@@ -420,7 +420,7 @@ def test_a_server_killed_mid_episode_leaves_every_finished_round(tmp_path):
 
 def test_inspect_recover_updates_the_index_of_a_store_it_belongs_to(tmp_path):
     """A cut file of a store, recovered by hand while no service runs: the index follows."""
-    from api.local import start_service
+    from api.local_service import start_service
 
     port = _free_port()
     store = tmp_path / "store"

@@ -14,7 +14,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from api.local import free_port, start_service
+from api.local_service import free_port, start_service
 from echoarena.arena import START_JOINTS
 from echoarena_client import ArenaClient
 from echoarena_client.msgpack_numpy import WireFormatError, packb, unpackb
