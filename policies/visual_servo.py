@@ -23,7 +23,7 @@ import numpy as np
 
 from echoarena import robots
 from echoarena.kinematics import Kinematics
-from echoarena.twin.experts import ABOVE_Z, CARRY_Z, GRASP_Z, PUSH_Z, Skill, _Segment, _WaypointFollower
+from echoarena.twin.experts import ABOVE_Z, CARRY_Z, GRASP_Z, PUSH_Z, Segment, Skill, WaypointFollower
 from echoarena.twin.scene import CUBE_HALF
 from echoarena.twin.tasks import TASKS, WORKSPACE
 from policies.base import PolicyObservation, PolicySpec
@@ -87,7 +87,7 @@ class VisualServoPolicy:
             raise ValueError(f"the visual-servo policy knows only the twin's tasks; got instruction {instruction!r}")
         self.task = task
         self.rng = np.random.default_rng([self.seed, 7919])
-        self.follower = _WaypointFollower(_ArmFacade(self.emb), Skill(noise=self.skill.noise), self.rng)
+        self.follower = WaypointFollower(_ArmFacade(self.emb), Skill(noise=self.skill.noise), self.rng)
         self.follower.lower, self.follower.upper = self.emb.action_bounds()[0][:7], self.emb.action_bounds()[1][:7]
         self.bias = self.skill.bias * np.r_[np.cos(a := self.rng.uniform(0, 2 * np.pi)), np.sin(a), 0.0]
         self.confused = bool(self.rng.random() < self.skill.confusion)
@@ -155,7 +155,7 @@ class VisualServoPolicy:
             self.scene.positions[dst] = np.array([np.mean(WORKSPACE["x"]), 0.0, PLANE_Z.get(dst, CUBE_HALF)])
 
     # -- acting -------------------------------------------------------------------------------------------------
-    def _steps(self, seg: _Segment) -> Iterator[np.ndarray]:
+    def _steps(self, seg: Segment) -> Iterator[np.ndarray]:
         seg.steps = max(1, int(round(seg.steps * self.skill.slowness)))
         yield from self.follower.steps(seg)
 
@@ -167,7 +167,7 @@ class VisualServoPolicy:
             else:
                 slot = np.array([0.0, (k - (len(task.sources) - 1) / 2) * 0.07, 0.0])
                 yield from self._pick_and_place(src, slot)
-        yield from self._steps(_Segment(np.r_[f.pos[:2], CARRY_Z], f.yaw, f.gripper, 6))
+        yield from self._steps(Segment(np.r_[f.pos[:2], CARRY_Z], f.yaw, f.gripper, 6))
 
     def _servo(self, name: str) -> Iterator[None]:
         """Hover, look down with the wrist camera, and correct the object's located position."""
@@ -181,25 +181,25 @@ class VisualServoPolicy:
     def _pick_and_place(self, src: str, slot: np.ndarray) -> Iterator[np.ndarray | None]:
         f = self.follower
         p = self.scene.positions[src]
-        yield from self._steps(_Segment(np.r_[p[:2] + np.r_[-0.07, 0.0], ABOVE_Z + 0.05], 0.0, 1.0, 14))
+        yield from self._steps(Segment(np.r_[p[:2] + np.r_[-0.07, 0.0], ABOVE_Z + 0.05], 0.0, 1.0, 14))
         yield from self._servo(src)
         p = self.scene.positions[src]
-        yield from self._steps(_Segment(np.r_[p[:2], ABOVE_Z], 0.0, 1.0, 6))
-        yield from self._steps(_Segment(np.r_[p[:2], GRASP_Z], 0.0, 1.0, 8))
-        yield from self._steps(_Segment(np.r_[p[:2], GRASP_Z], 0.0, 0.0, 4))
-        yield from self._steps(_Segment(np.r_[p[:2], CARRY_Z], 0.0, 0.0, 7))
+        yield from self._steps(Segment(np.r_[p[:2], ABOVE_Z], 0.0, 1.0, 6))
+        yield from self._steps(Segment(np.r_[p[:2], GRASP_Z], 0.0, 1.0, 8))
+        yield from self._steps(Segment(np.r_[p[:2], GRASP_Z], 0.0, 0.0, 4))
+        yield from self._steps(Segment(np.r_[p[:2], CARRY_Z], 0.0, 0.0, 7))
         dst = self.scene.positions[self.task.destination]
         place = dst + slot
         place_z = dst[2] + CUBE_HALF + 2 * CUBE_HALF + 0.008 if self.task.kind == "stack" else 0.012 + CUBE_HALF + 0.01
-        yield from self._steps(_Segment(np.r_[place[:2], CARRY_Z], 0.0, 0.0, 14))
-        yield from self._steps(_Segment(np.r_[place[:2], place_z], 0.0, f.gripper, 6))
-        yield from self._steps(_Segment(np.r_[place[:2], place_z], 0.0, 1.0, 4))
-        yield from self._steps(_Segment(np.r_[place[:2], CARRY_Z], 0.0, 1.0, 6))
+        yield from self._steps(Segment(np.r_[place[:2], CARRY_Z], 0.0, 0.0, 14))
+        yield from self._steps(Segment(np.r_[place[:2], place_z], 0.0, f.gripper, 6))
+        yield from self._steps(Segment(np.r_[place[:2], place_z], 0.0, 1.0, 4))
+        yield from self._steps(Segment(np.r_[place[:2], CARRY_Z], 0.0, 1.0, 6))
 
     def _push(self, src: str) -> Iterator[np.ndarray | None]:
         f = self.follower
         p = self.scene.positions[src]
-        yield from self._steps(_Segment(np.r_[p[:2] + np.r_[-0.07, 0.0], ABOVE_Z + 0.05], 0.0, 0.0, 12))
+        yield from self._steps(Segment(np.r_[p[:2] + np.r_[-0.07, 0.0], ABOVE_Z + 0.05], 0.0, 0.0, 12))
         yield from self._servo(src)
         p = self.scene.positions[src]
         dst = self.scene.positions[self.task.destination]
@@ -209,8 +209,8 @@ class VisualServoPolicy:
         start = p[:2] - u * (CUBE_HALF + 0.04)
         end = dst[:2] - u * (CUBE_HALF + 0.008)
         n_push = int(np.ceil(np.linalg.norm(end - start) / 0.012))
-        yield from self._steps(_Segment(np.r_[start, ABOVE_Z], yaw, 0.0, 8))
-        yield from self._steps(_Segment(np.r_[start, PUSH_Z], yaw, 0.0, 8))
-        yield from self._steps(_Segment(np.r_[end, PUSH_Z], yaw, 0.0, n_push))
-        yield from self._steps(_Segment(np.r_[end - u * 0.03, ABOVE_Z], yaw, 0.0, 6))
+        yield from self._steps(Segment(np.r_[start, ABOVE_Z], yaw, 0.0, 8))
+        yield from self._steps(Segment(np.r_[start, PUSH_Z], yaw, 0.0, 8))
+        yield from self._steps(Segment(np.r_[end, PUSH_Z], yaw, 0.0, n_push))
+        yield from self._steps(Segment(np.r_[end - u * 0.03, ABOVE_Z], yaw, 0.0, 6))
         del f

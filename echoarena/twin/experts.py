@@ -17,7 +17,15 @@ from echoarena.twin.env import FINGER_OPEN, HOME_Q, TwinEnv
 from echoarena.twin.scene import CUBE_HALF, OBJECTS
 from echoarena.twin.tasks import WORKSPACE
 
-__all__ = ["Skill", "ScriptedExpert", "RandomMotionExpert", "FAILURE_MODES", "sample_skill"]
+__all__ = [
+    "FAILURE_MODES",
+    "RandomMotionExpert",
+    "ScriptedExpert",
+    "Segment",
+    "Skill",
+    "WaypointFollower",
+    "sample_skill",
+]
 
 DOWN = np.diag([1.0, -1.0, -1.0])  # tool z pointing at the table, fingers closing along world y (yaw 0)
 GRASP_Z = CUBE_HALF + 0.005  # tool-centre height when grasping a cube resting on the table
@@ -77,7 +85,7 @@ def _grasp_yaw(R: np.ndarray) -> float:
 
 
 @dataclass
-class _Segment:
+class Segment:
     position: np.ndarray
     yaw: float
     gripper: float
@@ -85,7 +93,7 @@ class _Segment:
     drop_midway: bool = False
 
 
-class _WaypointFollower:
+class WaypointFollower:
     """Turns tool-centre waypoints into joint targets, one control step at a time."""
 
     def __init__(self, env: TwinEnv, skill: Skill, rng: np.random.Generator):
@@ -98,7 +106,7 @@ class _WaypointFollower:
         self._noise = np.zeros(7)
         self.lower, self.upper = env.lower[:7], env.upper[:7]
 
-    def steps(self, seg: _Segment) -> Iterator[np.ndarray]:
+    def steps(self, seg: Segment) -> Iterator[np.ndarray]:
         n = max(1, int(round(seg.steps / max(self.skill.speed, 1e-3))))
         p0, y0, g0 = self.pos.copy(), self.yaw, self.gripper
         for k in range(1, n + 1):
@@ -134,7 +142,7 @@ class ScriptedExpert:
         self.env = env
         self.skill = skill or Skill()
         self.rng = np.random.default_rng(seed)
-        self._follower = _WaypointFollower(env, self.skill, self.rng)
+        self._follower = WaypointFollower(env, self.skill, self.rng)
         self._plan = self._actions()
 
     def act(self) -> np.ndarray:
@@ -162,7 +170,7 @@ class ScriptedExpert:
                 # Several objects share the destination side by side (slots 7 cm apart across the plate).
                 slot = np.array([0.0, (k - (len(sources) - 1) / 2) * 0.07, 0.0])
                 yield from self._pick_and_place(src, slot)
-        yield from f.steps(_Segment(np.r_[f.pos[:2], CARRY_Z], f.yaw, f.gripper, 6))
+        yield from f.steps(Segment(np.r_[f.pos[:2], CARRY_Z], f.yaw, f.gripper, 6))
 
     def _pick_and_place(self, src: str, slot: np.ndarray) -> Iterator[np.ndarray]:
         env, f, sk = self.env, self._follower, self.skill
@@ -170,20 +178,20 @@ class ScriptedExpert:
         yaw = _grasp_yaw(R) if OBJECTS[src].kind == "cube" else f.yaw
         grasp = p + self._offset(sk.grasp_offset)
         grasp_z = GRASP_Z if OBJECTS[src].kind == "cube" else p[2] + 0.005
-        yield from f.steps(_Segment(np.r_[grasp[:2], ABOVE_Z], yaw, 1.0, 14))
-        yield from f.steps(_Segment(np.r_[grasp[:2], grasp_z], yaw, 1.0, 8))
-        yield from f.steps(_Segment(np.r_[grasp[:2], grasp_z], yaw, 0.0, 4))
-        yield from f.steps(_Segment(np.r_[grasp[:2], CARRY_Z], yaw, 0.0, 7))
+        yield from f.steps(Segment(np.r_[grasp[:2], ABOVE_Z], yaw, 1.0, 14))
+        yield from f.steps(Segment(np.r_[grasp[:2], grasp_z], yaw, 1.0, 8))
+        yield from f.steps(Segment(np.r_[grasp[:2], grasp_z], yaw, 0.0, 4))
+        yield from f.steps(Segment(np.r_[grasp[:2], CARRY_Z], yaw, 0.0, 7))
         dst, _ = env.object_pose(env.task.destination)  # where the destination is now, not where it started
         place = dst + slot + self._offset(sk.place_offset)
         if env.task.kind == "stack":
             place_z = dst[2] + 2 * CUBE_HALF + 0.008
         else:
             place_z = 0.012 + CUBE_HALF + 0.01
-        yield from f.steps(_Segment(np.r_[place[:2], CARRY_Z], yaw, 0.0, 14, drop_midway=sk.drop))
-        yield from f.steps(_Segment(np.r_[place[:2], place_z], yaw, f.gripper, 6))
-        yield from f.steps(_Segment(np.r_[place[:2], place_z], yaw, 1.0, 4))
-        yield from f.steps(_Segment(np.r_[place[:2], CARRY_Z], yaw, 1.0, 6))
+        yield from f.steps(Segment(np.r_[place[:2], CARRY_Z], yaw, 0.0, 14, drop_midway=sk.drop))
+        yield from f.steps(Segment(np.r_[place[:2], place_z], yaw, f.gripper, 6))
+        yield from f.steps(Segment(np.r_[place[:2], place_z], yaw, 1.0, 4))
+        yield from f.steps(Segment(np.r_[place[:2], CARRY_Z], yaw, 1.0, 6))
 
     def _push(self, src: str) -> Iterator[np.ndarray]:
         env, f, sk = self.env, self._follower, self.skill
@@ -196,10 +204,10 @@ class ScriptedExpert:
         start = p[:2] - u * (CUBE_HALF + 0.04) + self._offset(sk.grasp_offset)[:2]
         end = dst[:2] - u * (CUBE_HALF + 0.008) + self._offset(sk.place_offset)[:2]
         n_push = int(np.ceil(np.linalg.norm(end - start) / 0.012))
-        yield from f.steps(_Segment(np.r_[start, ABOVE_Z], yaw, 0.0, 14))
-        yield from f.steps(_Segment(np.r_[start, PUSH_Z], yaw, 0.0, 8))
-        yield from f.steps(_Segment(np.r_[end, PUSH_Z], yaw, 0.0, n_push, drop_midway=False))
-        yield from f.steps(_Segment(np.r_[end - u * 0.03, ABOVE_Z], yaw, 0.0, 6))
+        yield from f.steps(Segment(np.r_[start, ABOVE_Z], yaw, 0.0, 14))
+        yield from f.steps(Segment(np.r_[start, PUSH_Z], yaw, 0.0, 8))
+        yield from f.steps(Segment(np.r_[end, PUSH_Z], yaw, 0.0, n_push, drop_midway=False))
+        yield from f.steps(Segment(np.r_[end - u * 0.03, ABOVE_Z], yaw, 0.0, 6))
 
 
 class RandomMotionExpert:
@@ -209,7 +217,7 @@ class RandomMotionExpert:
     def __init__(self, env: TwinEnv, seed: int = 0, noise: float = 0.0):
         self.env, self.noise = env, noise
         self.rng = np.random.default_rng(seed)
-        self._follower = _WaypointFollower(env, Skill(noise=noise), self.rng)
+        self._follower = WaypointFollower(env, Skill(noise=noise), self.rng)
         self._plan = self._actions()
 
     def act(self) -> np.ndarray:
@@ -233,7 +241,7 @@ class RandomMotionExpert:
                 z = float(rng.uniform(0.03, 0.35))
             yaw = float(rng.uniform(-np.pi / 3, np.pi / 3))
             grip = f.gripper if rng.random() < 0.6 else float(rng.random() < 0.5)
-            yield from f.steps(_Segment(np.r_[xy, z], yaw, grip, int(rng.integers(6, 18))))
+            yield from f.steps(Segment(np.r_[xy, z], yaw, grip, int(rng.integers(6, 18))))
 
 
 assert FINGER_OPEN > CUBE_HALF  # the open gripper is wider than a cube
