@@ -326,3 +326,54 @@ def test_resume_after_crash_between_commit_and_metadata(tmp_path):
     assert len(ds) == 3 and len(set(attempts)) == 3
     assert ds.info["total_frames"] == ds.num_frames and ds.info["total_episodes"] == 3
     assert not list(out.glob("**/.echoarena-tmp-*"))
+
+
+def test_info_reads_robot_layout_and_lerobot_next_success(tmp_path):
+    """`data info` shows the robot, the action/state layout, and a success rate read from LeRobot's per-frame
+    ``next.success`` when the episodes' metadata has none (a dataset LeRobot's own writer made)."""
+    import pyarrow as pa
+
+    rng = np.random.default_rng(1)
+    root = tmp_path / "ds"
+    w = _writer(root)
+    for _ in range(4):
+        e = _episode(rng, 8)
+        e.extra.pop("success")
+        w.add_episode(e)
+    # What LeRobot writes: a per-frame bool feature; episode k succeeds at its last frame when k is odd.
+    info = json.loads((root / "meta/info.json").read_text())
+    info["features"]["next.success"] = {"dtype": "bool", "shape": [1], "names": None}
+    (root / "meta/info.json").write_text(json.dumps(info))
+    for f in (root / "data").rglob("*.parquet"):
+        t = pq.read_table(f)
+        ep, fi = t.column("episode_index").to_numpy(), t.column("frame_index").to_numpy()
+        last = np.array([fi[i] == fi[ep == ep[i]].max() for i in range(len(ep))])
+        pq.write_table(t.append_column("next.success", pa.array(last & (ep % 2 == 1))), f)
+    s = LeRobotV3Dataset(root).summary()
+    assert s["robot_type"] == "test" and s["success_from"] == "next.success"
+    assert s["success_rate"] == 0.5 and s["success_known"] == 4
+    assert s["action"] == {"shape": [3], "names": ["j0", "j1", "j2"]} and s["cameras"] == ["side", "wrist"]
+    out = subprocess.run(
+        [sys.executable, "-m", "echoarena", "data", "info", str(root)], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    shown = json.loads(out.stdout)
+    assert shown["robot_type"] == "test" and shown["success_rate"] == 0.5 and shown["success_from"] == "next.success"
+
+
+def test_train_refuses_another_robot_before_encoding(tmp_path):
+    """A dataset recorded on another robot is refused from its metadata, before any frame is encoded."""
+    from echoarena.wm.train import TrainConfig, train
+
+    rng = np.random.default_rng(2)
+    root = tmp_path / "sawyer"
+    w = _writer(root)
+    w.add_episode(_episode(rng, 8))
+    codec = Path(__import__("echoarena").__file__).parent / "models" / "twin-codec"
+    cache = tmp_path / "cache"
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match="was recorded on 'test'; this run trains for 'panda'"):
+        train(
+            TrainConfig(data=[str(root)], out=str(tmp_path / "run"), vae=str(codec), cache=str(cache)), progress=False
+        )
+    assert not cache.exists() and time.perf_counter() - t0 < 30

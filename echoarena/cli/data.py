@@ -10,22 +10,7 @@ def cmd_data_info(args: argparse.Namespace) -> int:
     from echoarena.data.lerobot_v3 import LeRobotV3Dataset
 
     ds = LeRobotV3Dataset(args.dataset)
-    succ = [bool(r.get("success")) for r in ds.episodes]
-    print(
-        json.dumps(
-            {
-                "root": str(ds.root),
-                "episodes": len(ds),
-                "frames": ds.num_frames,
-                "fps": ds.fps,
-                "cameras": ds.cameras,
-                "tasks": ds.tasks,
-                "success_rate": sum(succ) / len(succ) if succ else None,
-                "features": {k: f["shape"] for k, f in ds.info["features"].items()},
-            },
-            indent=1,
-        )
-    )
+    print(json.dumps(ds.summary(), indent=1))
     if args.verify:
         for i in range(len(ds)):
             ds.arrays(i)
@@ -41,7 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s = dsub.add_parser(
         "info",
         help="summarise a dataset folder (and --verify that every video decodes)",
-        description="Print a dataset's size, cameras, tasks and success rate.",
+        description="Print a dataset's size, robot, cameras, action and state layout, tasks and success rate "
+        "(from the episodes' metadata or LeRobot's next.success).",
     )
     s.add_argument("dataset", help="dataset folder")
     s.add_argument("--verify", action="store_true", help="decode every episode's data and videos")

@@ -596,3 +596,59 @@ class LeRobotV3Dataset:
 
     def stats(self) -> dict:
         return json.loads((self.root / "meta/stats.json").read_text())
+
+    @property
+    def robot_type(self) -> str | None:
+        """The robot the dataset was recorded on (LeRobot's ``info.json`` ``robot_type``), if it says."""
+        rt = self.info.get("robot_type")
+        return str(rt) if rt else None
+
+    def feature_names(self, key: str) -> list[str] | None:
+        """The per-channel names of a vector feature (``features[key].names``: a list, or LeRobot's
+        ``{"motors": [...]}``), or None where the dataset gives none."""
+        names = (self.info["features"].get(key) or {}).get("names")
+        if isinstance(names, dict):
+            names = next(iter(names.values()), None)
+        return [str(n) for n in names] if isinstance(names, list) else None
+
+    def outcomes(self) -> tuple[list[bool | None], str | None]:
+        """Each episode's success and where it was read: the episode metadata's ``success`` (what EchoArena writes),
+        else LeRobot's per-frame ``next.success`` (an episode succeeds if any of its frames does); None where the
+        dataset records neither."""
+        if any("success" in r for r in self.episodes):
+            return [None if r.get("success") is None else bool(r["success"]) for r in self.episodes], "episodes"
+        if "next.success" not in self.info["features"]:
+            return [None] * len(self), None
+        out: list[bool | None] = []
+        for i in range(len(self)):
+            col = self._data_table(i).column("next.success").combine_chunks()
+            out.append(bool(np.asarray(col.flatten() if pa.types.is_list(col.type) else col, dtype=bool).any()))
+        return out, "next.success"
+
+    def summary(self) -> dict:
+        """What ``echoarena data info`` prints: size, robot, cameras, action/state layout, tasks, success rate."""
+        feats = self.info["features"]
+        outcomes, source = self.outcomes()
+        known = [o for o in outcomes if o is not None]
+
+        def layout(key: str) -> dict | None:
+            if key not in feats:
+                return None
+            return {"shape": feats[key]["shape"], "names": self.feature_names(key)}
+
+        return {
+            "root": str(self.root),
+            "robot_type": self.robot_type,
+            "episodes": len(self),
+            "frames": self.num_frames,
+            "fps": self.fps,
+            "cameras": self.cameras,
+            "image_size": {c: feats[IMAGE_KEY_PREFIX + c]["shape"][:2] for c in self.cameras},
+            "action": layout("action"),
+            "state": layout("observation.state"),
+            "tasks": self.tasks,
+            "success_rate": sum(known) / len(known) if known else None,
+            "success_known": len(known),
+            "success_from": source,
+            "features": {k: f["shape"] for k, f in feats.items()},
+        }

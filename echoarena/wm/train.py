@@ -259,6 +259,21 @@ def _check_data(ds: LatentDataset, preset: Preset, emb: robots.Embodiment, codec
         )
 
 
+def _check_recording(root: str, emb: robots.Embodiment) -> None:
+    """Refuse a dataset recorded on another robot, or with another action layout, from its metadata alone."""
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+    ds = LeRobotV3Dataset(root)
+    where = f"--data {root}"
+    if ds.robot_type and ds.robot_type != emb.name:
+        raise ValueError(f"{where}: was recorded on {ds.robot_type!r}; this run trains for {emb.name!r}")
+    width = (ds.info["features"].get("action") or {}).get("shape", [None])[0]
+    if width is not None and width != emb.action_dim:
+        raise ValueError(
+            f"{where}: actions have {width} channels; {emb.name} has {emb.action_dim} ({', '.join(emb.action_names)})"
+        )
+
+
 def _load_datasets(
     rc: dict,
     codec: FrameCodec,
@@ -271,6 +286,8 @@ def _load_datasets(
     """The training and validation sets as latents (encoded once, then read from ``cache``), each checked against
     the preset, the embodiment and the training sets' views. ``cameras`` (an --init model's) fixes the views and their
     order, else the first training set does. Without --val-data, validation holds out training episodes."""
+    for d in rc["data"] + rc["val_data"]:  # the robot is checked from the metadata, before minutes of encoding
+        _check_recording(d, emb)
     cache_dir = Path(cache) if cache else None
     train_sets = [encode_dataset(d, codec, cameras, cache_dir, progress) for d in rc["data"]]
     cams = train_sets[0].cameras
