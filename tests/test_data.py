@@ -377,3 +377,24 @@ def test_train_refuses_another_robot_before_encoding(tmp_path):
             TrainConfig(data=[str(root)], out=str(tmp_path / "run"), vae=str(codec), cache=str(cache)), progress=False
         )
     assert not cache.exists() and time.perf_counter() - t0 < 30
+
+
+def test_object_metrics_and_weights_are_the_twins_only(tmp_path):
+    """The object masks are the twin's colours: on anyone else's frames the codec trains with a plain loss by
+    default, refuses an object weight by name, and reports no object IoU (PSNR only)."""
+    from echoarena.twin.colours import shows_twin_objects
+    from echoarena.wm.vae import TwinVAEConfig, evaluate_vae, train_vae
+
+    rng = np.random.default_rng(3)
+    root = tmp_path / "lab"
+    w = _writer(root)
+    for _ in range(2):
+        w.add_episode(_episode(rng, 8))
+    assert not shows_twin_objects(root)
+    m = train_vae([root], tmp_path / "vae", TwinVAEConfig(steps=2, batch_size=4), progress=False)
+    record = json.loads((tmp_path / "vae" / "training.json").read_text())
+    assert record["config"]["object_weight"] == 0.0 and m["val_object_iou"] is None and np.isfinite(m["val_psnr_db"])
+    with pytest.raises(ValueError, match="--object-weight 20: the object masks are the twin's colours"):
+        train_vae([root], tmp_path / "vae2", TwinVAEConfig(steps=2, batch_size=4, object_weight=20), progress=False)
+    ev = evaluate_vae(tmp_path / "vae", [root], every=1)
+    assert ev["object_iou"] is None and np.isfinite(ev["psnr_db"])

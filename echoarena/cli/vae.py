@@ -56,7 +56,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="stop after this many steps of the --steps schedule (replays a run that --max-minutes cut short)",
     )
     s.add_argument(
-        "--object-weight", type=float, default=20.0, help="extra loss weight on object pixels (default 20; 0: none)"
+        "--object-weight",
+        type=float,
+        default=None,
+        help="extra loss weight on task-object pixels (default 20 on the twin's scenes, 0 elsewhere: the masks are "
+        "the twin's colours; 0: none)",
     )
     s.add_argument(
         "--downsample", type=int, choices=[2, 4, 8, 16], help="spatial downsampling of the latents (TwinVAEConfig)"

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["COLOURS", "colour_mask", "rgb_to_hsv"]
+__all__ = ["COLOURS", "colour_mask", "rgb_to_hsv", "shows_twin_objects"]
 
 # Hue ranges in degrees, minimum saturation and value (HSV in [0, 1]) of each object under the twin's lights.
 COLOURS: dict[str, dict] = {
@@ -55,3 +55,17 @@ def colour_mask(img: np.ndarray, name: str, ignore: np.ndarray | None = None) ->
     if ignore is not None:
         m &= ~ignore
     return m
+
+
+def shows_twin_objects(root) -> bool:
+    """Whether a dataset's frames are the twin's scenes, so these colour masks find its task objects: one written by
+    ``echoarena twin generate`` (its generation record) or by a rollout in the twin (episodes name their
+    ``twin_task``). Elsewhere a red mug or an orange towel would be counted as a cube, so object metrics and
+    object-weighted losses apply to the twin's data only."""
+    from pathlib import Path
+
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+    if (Path(root) / "meta" / "echoarena_generation.json").is_file():
+        return True
+    return any("twin_task" in r for r in LeRobotV3Dataset(root).episodes)

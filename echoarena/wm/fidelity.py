@@ -25,6 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+from echoarena.twin.colours import shows_twin_objects
 from echoarena.wm.metrics_image import object_iou, psnr, ssim
 from echoarena.wm.world_model import WorldModel
 
@@ -65,7 +66,8 @@ def _rollout(wm: WorldModel, cfg: FidelityConfig, firsts: list, joints: list, se
 
 
 def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress: bool = True) -> dict:
-    """Per-episode, per-step PSNR/SSIM of the model, the repeat baseline and the VAE ceiling."""
+    """Per-episode, per-step PSNR/SSIM of the model, the repeat baseline and the VAE ceiling (and object IoU on
+    the twin's scenes)."""
     R = wm.round_len
     T = cfg.rounds * R
     missing = [c for c in wm.cameras if c not in ds.cameras]
@@ -82,6 +84,7 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
         raise ValueError(
             f"--data {ds.root}: no episode has the {T + 1} frames that {cfg.rounds} rounds need; pass fewer --rounds"
         )
+    objects = shows_twin_objects(ds.root)  # object IoU needs the twin's colour masks; PSNR/SSIM apply everywhere
     rows = []
     t_model = 0.0
     bar = tqdm(total=len(eligible), desc="fidelity", disable=not progress, dynamic_ncols=True)
@@ -112,11 +115,13 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
             for name, pred in (("model", res.frames), ("repeat", rep), ("vae", rec)):
                 row[f"psnr_{name}"] = psnr(pred, target).tolist()  # [T][V]
                 row[f"ssim_{name}"] = ssim(np.ascontiguousarray(pred), target).tolist()
-                row[f"objects_{name}"] = object_iou(np.asarray(pred), target).tolist()
+                if objects:
+                    row[f"objects_{name}"] = object_iou(np.asarray(pred), target).tolist()
             if still is not None:
                 first = np.broadcast_to(gt[:1], target.shape)
                 row["psnr_still"] = psnr(still.frames, first).tolist()
-                row["objects_still"] = object_iou(still.frames, np.ascontiguousarray(first)).tolist()
+                if objects:
+                    row["objects_still"] = object_iou(still.frames, np.ascontiguousarray(first)).tolist()
             rows.append(row)
         bar.update(len(batch))
     bar.close()

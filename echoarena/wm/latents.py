@@ -19,6 +19,7 @@ import torch
 from tqdm import tqdm
 
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+from echoarena.twin.colours import shows_twin_objects
 from echoarena.wm.vae import FrameCodec
 
 __all__ = ["LatentEpisode", "LatentDataset", "cache_dir", "encode_dataset", "latent_object_mask"]
@@ -95,11 +96,15 @@ def encode_dataset(
             _save(path, episodes)
         return LatentDataset(episodes, cams, robot, str(root))
     episodes = []
+    twin = shows_twin_objects(root)  # elsewhere the twin's colour masks would mark whatever is red or blue
     for e in tqdm(range(len(ds)), desc=f"encode {Path(root).name}", disable=not progress, dynamic_ncols=True):
         arrays = ds.arrays(e)
         videos = [ds.video(e, c) for c in cams]
         lat = torch.stack([codec.encode(v) for v in videos], dim=1).to(torch.float16)
-        objects = torch.stack([latent_object_mask(v, codec.downsample) for v in videos], dim=1)
+        if twin:
+            objects = torch.stack([latent_object_mask(v, codec.downsample) for v in videos], dim=1)
+        else:
+            objects = torch.zeros(lat.shape[0], lat.shape[1], *lat.shape[-2:], dtype=torch.bool)
         a, s = arrays["action"].astype(np.float32), arrays["observation.state"].astype(np.float32)
         for name, v in (("action", a), ("observation.state", s)):
             if not np.isfinite(v).all():

@@ -37,6 +37,7 @@ from tqdm import tqdm
 from echoarena import robots
 from echoarena.provenance import git_commit, machine
 from echoarena.twin.calibration import dataset_calibration
+from echoarena.twin.colours import shows_twin_objects
 from echoarena.wm.dit import ActionDiT
 from echoarena.wm.ee_maps import CHANNELS as EE_MAP_CHANNELS
 from echoarena.wm.ee_maps import EEMapper
@@ -288,6 +289,12 @@ def _load_datasets(
     order, else the first training set does. Without --val-data, validation holds out training episodes."""
     for d in rc["data"] + rc["val_data"]:  # the robot is checked from the metadata, before minutes of encoding
         _check_recording(d, emb)
+    others = [d for d in rc["data"] if not shows_twin_objects(d)]
+    if rc["object_weight"] > 0 and others:
+        raise ValueError(
+            f"--object-weight {rc['object_weight']:g}: the object cells come from the twin's colour masks, and "
+            f"{', '.join(others)} is not the twin's scenes; pass --object-weight 0"
+        )
     cache_dir = Path(cache) if cache else None
     train_sets = [encode_dataset(d, codec, cameras, cache_dir, progress) for d in rc["data"]]
     cams = train_sets[0].cameras

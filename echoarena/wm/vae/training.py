@@ -15,10 +15,13 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+from echoarena.twin.colours import shows_twin_objects
 from echoarena.wm.metrics_image import pooled_psnr
 from echoarena.wm.vae.codec import FrameCodec, twin_vae
 
-__all__ = ["TwinVAEConfig", "load_frames", "object_weights", "train_vae"]
+__all__ = ["TWIN_OBJECT_WEIGHT", "TwinVAEConfig", "load_frames", "object_weights", "train_vae"]
+
+TWIN_OBJECT_WEIGHT = 20.0  # the object weight of the twin's codecs (their cards measure what it buys)
 
 
 def load_frames(datasets: list[str | Path], every: int = 1) -> np.ndarray:
@@ -49,10 +52,11 @@ class TwinVAEConfig:
     val_fraction: float = 0.05
     max_minutes: float | None = None
     stop_after: int | None = None  # stop after this many steps of the ``steps``-long schedule (replays a cut run)
-    # Extra loss weight on pixels of the task objects (found by colour in the target frame, 1 px dilated). The cubes
-    # are 4–8 px of a 96×96 view; with a plain per-pixel loss the codec learns the table and arm and drops them
-    # (object IoU of the unweighted twin VAE's reconstructions: 0.02 — BENCHMARKS / the model card).
-    object_weight: float = 20.0
+    # Extra loss weight on pixels of the task objects (found by the twin's colour masks in the target frame, 1 px
+    # dilated): with a plain per-pixel loss the codec learns the table and arm and drops the small cubes (see the
+    # codec's model card). None: TWIN_OBJECT_WEIGHT on the twin's scenes, 0 on anyone else's data, where the
+    # colour masks would mark whatever happens to be red or blue.
+    object_weight: float | None = None
     # The codec's shape (``twin_vae``): spatial downsampling, latent channels, channels at full resolution.
     downsample: int = 8
     latent_channels: int = 4
@@ -93,6 +97,16 @@ def train_vae(
         raise ValueError(f"--stop-after {cfg.stop_after}: give a step count between 1 and --steps ({cfg.steps})")
     if cfg.latent_noise < 0 or not math.isfinite(cfg.latent_noise):
         raise ValueError(f"--latent-noise {cfg.latent_noise:g}: give a finite std ≥ 0 (0 = off)")
+    others = [str(d) for d in datasets if not shows_twin_objects(d)]
+    if cfg.object_weight is None:
+        cfg = replace(cfg, object_weight=0.0 if others else TWIN_OBJECT_WEIGHT)
+    elif cfg.object_weight > 0 and others:
+        raise ValueError(
+            f"--object-weight {cfg.object_weight:g}: the object masks are the twin's colours, and {', '.join(others)} "
+            "is not the twin's scenes (they would mark whatever is red or blue there); pass --object-weight 0"
+        )
+    elif cfg.object_weight < 0 or not math.isfinite(cfg.object_weight):
+        raise ValueError(f"--object-weight {cfg.object_weight:g}: give a finite weight ≥ 0 (0 = a plain loss)")
     init_vae = None
     if cfg.init:  # the shape is the initial VAE's
         init_vae = FrameCodec.from_pretrained(cfg.init).vae.float().train().requires_grad_(True)
@@ -173,7 +187,7 @@ def train_vae(
 
     metrics = {
         "val_psnr_db": round(pooled_psnr(rec, val), 2),
-        "val_object_iou": round(float(np.nanmean(object_iou(rec, val))), 3),
+        "val_object_iou": None if others else round(float(np.nanmean(object_iou(rec, val))), 3),
         "val_frames": int(len(val)),
         "train_frames": int(len(train)),
         "steps": done,
