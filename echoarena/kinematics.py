@@ -7,6 +7,7 @@ in Foxglove. IK is what the twin's scripted experts plan with.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,6 +16,9 @@ import pinocchio as pin
 from echoarena.robots import Embodiment
 
 __all__ = ["Kinematics", "IKResult"]
+
+_SHARED: dict[tuple[str, str], Kinematics] = {}
+_SHARED_LOCK = threading.Lock()
 
 
 @dataclass
@@ -27,12 +31,13 @@ class IKResult:
 
 
 class Kinematics:
-    """Forward and inverse kinematics on the embodiment's URDF. Cheap to build; not thread-safe (one per thread)."""
+    """Forward and inverse kinematics on the embodiment's URDF. Thread-safe: the Pinocchio model is read-only and
+    every thread computes in its own ``data``, so one instance per embodiment serves the whole process."""
 
     def __init__(self, embodiment: Embodiment):
         self.embodiment = embodiment
         self.model = pin.buildModelFromUrdf(str(embodiment.urdf))
-        self.data = self.model.createData()
+        self._local = threading.local()
         self._neutral = pin.neutral(self.model)
         self._joint_q: dict[str, int] = {}
         self._joint_v: dict[str, int] = {}
@@ -52,6 +57,26 @@ class Kinematics:
                 raise ValueError(f"embodiment {embodiment.name!r}: frame {arm.ee_frame!r} is not in {embodiment.urdf}")
             self._ee_ids.append(self.model.getFrameId(arm.ee_frame))
         self.link_names = [f.name for f in self.model.frames if f.type == pin.FrameType.BODY]
+        self._link_ids = [self.model.getFrameId(n) for n in self.link_names]
+
+    @classmethod
+    def for_embodiment(cls, embodiment: Embodiment) -> Kinematics:
+        """The process's one instance for this embodiment (keyed by name and URDF): parsing a URDF is not free, and
+        the closed loop, the world model, the episode logs and the service all ask for the same robot."""
+        key = (embodiment.name, str(embodiment.urdf))
+        with _SHARED_LOCK:
+            kin = _SHARED.get(key)
+            if kin is None:
+                kin = _SHARED[key] = cls(embodiment)
+            return kin
+
+    @property
+    def data(self) -> pin.Data:
+        """This thread's Pinocchio workspace."""
+        d = getattr(self._local, "data", None)
+        if d is None:
+            d = self._local.data = self.model.createData()
+        return d
 
     # -- configuration ----------------------------------------------------------------------------------------
     def _set(self, q: np.ndarray, joint: str, value: float) -> None:
@@ -82,16 +107,32 @@ class Kinematics:
     def fk_all(self, actions: np.ndarray, *, check: bool = True) -> np.ndarray:
         """Chunk ``[T, action_dim]`` → end-effector poses ``[T, n_arms, 4, 4]`` in the URDF's base frame."""
         a = self._chunk(actions, check)
+        data = self.data
         out = np.empty((a.shape[0], len(self._ee_ids), 4, 4))
         for t in range(a.shape[0]):
-            pin.framesForwardKinematics(self.model, self.data, self.configuration(a[t]))
+            pin.framesForwardKinematics(self.model, data, self.configuration(a[t]))
             for k, fid in enumerate(self._ee_ids):
-                out[t, k] = self.data.oMf[fid].homogeneous
+                out[t, k] = data.oMf[fid].homogeneous
         return out
 
     def fk(self, actions: np.ndarray, arm: int = 0, *, check: bool = True) -> np.ndarray:
         """Chunk ``[T, action_dim]`` → poses ``[T, 4, 4]`` of one arm's end-effector frame."""
         return self.fk_all(actions, check=check)[:, arm]
+
+    def poses(self, actions: np.ndarray, *, check: bool = True) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """End-effector poses ``[T, n_arms, 4, 4]`` and ``{link: [T, 4, 4]}`` of every body frame, in one FK pass
+        (what an episode log records of each executed step)."""
+        a = self._chunk(actions, check)
+        data = self.data
+        ee = np.empty((a.shape[0], len(self._ee_ids), 4, 4))
+        links = {n: np.empty((a.shape[0], 4, 4)) for n in self.link_names}
+        for t in range(a.shape[0]):
+            pin.framesForwardKinematics(self.model, data, self.configuration(a[t]))
+            for k, fid in enumerate(self._ee_ids):
+                ee[t, k] = data.oMf[fid].homogeneous
+            for n, fid in zip(self.link_names, self._link_ids, strict=True):
+                links[n][t] = data.oMf[fid].homogeneous
+        return ee, links
 
     def link_poses(self, actions: np.ndarray, links: list[str] | None = None, *, check: bool = True) -> dict:
         """``{link: [T, 4, 4]}`` for every body frame (or the ones named): what a 3D viewer needs to draw the arm."""
@@ -102,11 +143,12 @@ class Kinematics:
             if not self.model.existFrame(n):
                 raise ValueError(f"link {n!r} is not a frame of {self.embodiment.urdf}")
             ids.append(self.model.getFrameId(n))
+        data = self.data
         out = {n: np.empty((a.shape[0], 4, 4)) for n in names}
         for t in range(a.shape[0]):
-            pin.framesForwardKinematics(self.model, self.data, self.configuration(a[t]))
+            pin.framesForwardKinematics(self.model, data, self.configuration(a[t]))
             for n, fid in zip(names, ids, strict=True):
-                out[n][t] = self.data.oMf[fid].homogeneous
+                out[n][t] = data.oMf[fid].homogeneous
         return out
 
     # -- inverse kinematics -----------------------------------------------------------------------------------
@@ -140,18 +182,19 @@ class Kinematics:
         w = np.array([1, 1, 1] + [0 if position_only else rotation_weight] * 3, dtype=np.float64)
         pos_err = rot_err = np.inf
         it = 0
+        data = self.data
         for it in range(1, max_iters + 1):
             action[sl] = q_arm
             q = self.configuration(action)
-            pin.framesForwardKinematics(self.model, self.data, q)
-            current = self.data.oMf[fid]
+            pin.framesForwardKinematics(self.model, data, q)
+            current = data.oMf[fid]
             err = pin.log6(current.actInv(target_se3)).vector
             pos_err = float(np.linalg.norm(target_se3.translation - current.translation))
             rot_err = float(np.linalg.norm(err[3:]))
             if pos_err < tol_pos and (position_only or rot_err < tol_rot):
                 return IKResult(q_arm, True, pos_err, rot_err, it)
-            pin.computeJointJacobians(self.model, self.data, q)
-            J = pin.getFrameJacobian(self.model, self.data, fid, pin.ReferenceFrame.LOCAL)[:, vcols]
+            pin.computeJointJacobians(self.model, data, q)
+            J = pin.getFrameJacobian(self.model, data, fid, pin.ReferenceFrame.LOCAL)[:, vcols]
             Jw = J * w[:, None]
             ew = err * w
             dq = Jw.T @ np.linalg.solve(Jw @ Jw.T + damping * np.eye(6), ew)

@@ -43,7 +43,7 @@ class EEMapper:
                 f"{sorted(calibration) or 'none'}); end-effector maps need at least one fixed, calibrated camera"
             )
         self.embodiment, self.calibration, self.cameras = embodiment, calibration, list(cameras)
-        self.kin = kinematics or Kinematics(embodiment)  # the caller's cached one where it has it
+        self.kin = kinematics or Kinematics.for_embodiment(embodiment)
         H, W = image_size
         h, w = latent_size
         self.scale = np.array([w / W, h / H])  # pixels → latent cells
@@ -58,10 +58,12 @@ class EEMapper:
                 out += wt * np.exp(-0.5 * ((self.grid_x - u) ** 2 + (self.grid_y - v) ** 2))
         return out
 
-    def maps(self, joints: np.ndarray) -> np.ndarray:
-        """``joints`` [T, A] (commanded targets, grippers included) → float32 [T, V, CHANNELS, h, w]."""
+    def maps(self, joints: np.ndarray, poses: np.ndarray | None = None) -> np.ndarray:
+        """``joints`` [T, A] (commanded targets, grippers included) → float32 [T, V, CHANNELS, h, w]; ``poses``
+        [T, arms, 4, 4], their FK end-effector poses, where the caller has them."""
         joints = np.asarray(joints, np.float64)
-        poses = self.kin.fk_all(joints, check=False)  # [T, arms, 4, 4]
+        if poses is None:
+            poses = self.kin.fk_all(joints, check=False)  # [T, arms, 4, 4]
         T, n_arms = poses.shape[:2]
         tcp = poses[:, :, :3, 3].reshape(-1, 3)
         floor = tcp.copy()

@@ -15,7 +15,7 @@ channel reaches the action MLP at unit scale whatever its units.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -34,7 +34,6 @@ class ActionInterface:
     embodiment: Embodiment
     mean: np.ndarray | None = None
     std: np.ndarray | None = None
-    _kin: Kinematics | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.name not in INTERFACES:
@@ -48,18 +47,22 @@ class ActionInterface:
 
     @property
     def kinematics(self) -> Kinematics:
-        if self._kin is None:
-            self._kin = Kinematics(self.embodiment)
-        return self._kin
+        return Kinematics.for_embodiment(self.embodiment)
 
-    def raw_features(self, joints: np.ndarray, start: np.ndarray, check: bool = True) -> np.ndarray:
-        """Joint chunk ``[T, A]`` (starting from joints ``[A]``) → features ``[T, dim]``, not normalised."""
+    def raw_features(
+        self, joints: np.ndarray, start: np.ndarray, check: bool = True, poses: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Joint chunk ``[T, A]`` (starting from joints ``[A]``) → features ``[T, dim]``, not normalised.
+
+        ``poses`` [T+1, arms, 4, 4]: the FK end-effector poses of ``start`` and the chunk where the caller has them
+        (the world model's step computes each chunk's once); computed here otherwise."""
         emb = self.embodiment
         a = emb.check_actions(joints, "actions") if check else np.asarray(joints, np.float64)
         s = emb.check_actions(start, "start_joints")[0] if check else np.asarray(start, np.float64).reshape(-1)
         if self.name == "joint":
             return a.astype(np.float32)
-        poses = self.kinematics.fk_all(np.concatenate([s[None], a]), check=False)  # [T+1, arms, 4, 4]
+        if poses is None:
+            poses = self.kinematics.fk_all(np.concatenate([s[None], a]), check=False)  # [T+1, arms, 4, 4]
         cols = []
         for k, (arm, _, g) in enumerate(emb.arm_slices()):
             g_arm = poses[:, k]
@@ -83,9 +86,11 @@ class ActionInterface:
             raise RuntimeError(f"action interface {self.name!r} has no normalisation; call fit() or load a checkpoint")
         return ((features - self.mean) / self.std).astype(np.float32)
 
-    def features(self, joints: np.ndarray, start: np.ndarray, check: bool = True) -> np.ndarray:
-        """Normalised conditioning features ``[T, dim]`` of a joint chunk."""
-        return self.normalize(self.raw_features(joints, start, check=check))
+    def features(
+        self, joints: np.ndarray, start: np.ndarray, check: bool = True, poses: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Normalised conditioning features ``[T, dim]`` of a joint chunk (``poses``: see ``raw_features``)."""
+        return self.normalize(self.raw_features(joints, start, check=check, poses=poses))
 
     def to_dict(self) -> dict:
         return {
