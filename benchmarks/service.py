@@ -50,14 +50,14 @@ def main() -> None:
     from echoarena.kinematics import Kinematics
     from echoarena.wm.world_model import WorldModel
     from echoarena_client import ArenaClient
-    from storage import EpisodeLog
+    from storage import LogHeader, open_episode_log
 
     with paused(args.pause):
         wm = WorldModel.from_pretrained()
         tmp = Path(tempfile.mkdtemp(prefix="echoarena-bench-"))
         with served(tmp / "store", tmp / "store" / "key", "--max-wait-ms", "20.0") as (url, key):
             rows, conc, mcap, bound = _measure(
-                args, wm, url, key, tmp, ArenaClient, EpisodeLog, Kinematics, START_JOINTS
+                args, wm, url, key, tmp, ArenaClient, (LogHeader, open_episode_log), Kinematics, START_JOINTS
             )
 
     base = rows["in process + MCAP"]
@@ -129,21 +129,24 @@ def main() -> None:
 ROWS = ("in process", "in process + MCAP", "HTTP, msgpack", "HTTP, JSON + PNG")
 
 
-def _measure(args, wm, url, key, tmp, ArenaClient, EpisodeLog, Kinematics, START_JOINTS):
+def _measure(args, wm, url, key, tmp, ArenaClient, logs, Kinematics, START_JOINTS):
     from echoarena.twin.env import TwinConfig, TwinEnv
 
     with TwinEnv("pick_place_red", TwinConfig(image_size=tuple(wm.image_size), cameras=tuple(wm.cameras))) as env:
         first = env.reset(0).images
-    kin = Kinematics(wm.embodiment)
+    LogHeader, open_episode_log = logs
+    kin = Kinematics.for_embodiment(wm.embodiment)
     links = kin.link_names
+
+    def header(image_format: str = "jpeg"):
+        return LogHeader(
+            {"policy": "bench"}, list(wm.cameras), wm.embodiment.action_names, links, image_format=image_format
+        )
 
     # Interleaved: one round of each kind per repeat, so the machine's drift hits all of them alike.
     st = wm.start([first], [START_JOINTS], [0])
     st_log = wm.start([first], [START_JOINTS], [0])
-    log = EpisodeLog(
-        tmp / "inproc.mcap", {"policy": "bench"}, list(wm.cameras), wm.embodiment.action_names, link_names=links
-    )
-    log.write_initial(first)
+    log = open_episode_log(tmp / "inproc.mcap", header(), first)
     http = {enc: ArenaClient(url, key, encoding=enc) for enc in ("msgpack", "json")}
     sess = {enc: c.create_session(task="pick_place_red", seed=0)["session"] for enc, c in http.items()}
     times: dict[str, list[float]] = {k: [] for k in ROWS}
@@ -225,9 +228,7 @@ def _measure(args, wm, url, key, tmp, ArenaClient, EpisodeLog, Kinematics, START
     for fmt in ("jpeg", "png"):
         path = tmp / f"w-{fmt}.mcap"
         n = 20
-        with EpisodeLog(
-            path, {"policy": "bench"}, list(wm.cameras), wm.embodiment.action_names, image_format=fmt, link_names=links
-        ) as log:
+        with open_episode_log(path, header(fmt)) as log:
             t0 = time.perf_counter()
             for _ in range(n):
                 log.write_round(frames, _chunk(0), r.ee_poses, poses)

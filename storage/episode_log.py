@@ -14,6 +14,7 @@ import os
 import re
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO
@@ -204,6 +205,56 @@ def _as_float_array(name: str, value: Any, shape_desc: str) -> np.ndarray:
     return arr.astype(np.float64)
 
 
+@dataclass(frozen=True)
+class LogHeader:
+    """What an episode log declares before its first round: who and what it is, its channels and its clock."""
+
+    meta: Mapping[str, str | int | float | None]
+    cameras: list[str]
+    joint_names: list[str]
+    link_names: list[str] = field(default_factory=list)
+    configs: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    image_format: str = "jpeg"
+    fps: float = 10.0
+    start_ns: int | None = None  # None: now
+
+
+def open_episode_log(
+    path: str | Path,
+    header: LogHeader,
+    initial: Mapping[str, np.ndarray] | None = None,
+    *,
+    set_aside: bool = False,
+) -> EpisodeLog:
+    """Open a new episode log and, given ``initial`` frames, log them as the frame-0 observation.
+
+    The one way the closed loop, the service and recovery start a log. ``set_aside`` renames a file already at
+    ``path`` (left by an interrupted run) to ``*.mcap.interrupted`` instead of refusing to open: it is kept, never
+    overwritten."""
+    path = Path(path)
+    if set_aside and path.exists():
+        path.rename(path.with_suffix(".mcap.interrupted"))
+    log = EpisodeLog(
+        path,
+        header.meta,
+        cameras=list(header.cameras),
+        joint_names=list(header.joint_names),
+        configs=header.configs,
+        image_format=header.image_format,
+        fps=header.fps,
+        link_names=list(header.link_names),
+        start_ns=header.start_ns,
+    )
+    if initial is not None:
+        try:
+            log.write_initial(initial)
+        except BaseException:
+            log.close()
+            path.unlink(missing_ok=True)  # ours, holding nothing but a header
+            raise
+    return log
+
+
 class EpisodeLog:
     """Writes one episode as MCAP: camera images, joint commands, end-effector/link transforms and round markers.
 
@@ -354,6 +405,18 @@ class EpisodeLog:
             raise ValueError(f"commands must be [T, {dof}] with T ≥ 1 (dof = len(joint_names)), got {list(cmd.shape)}")
         _check_finite("commands", cmd)
         steps = cmd.shape[0]
+        imgs = self._check_frames(frames, steps)
+        ee = _as_float_array("ee_poses", ee_poses, "[T, arms, 4, 4]")
+        if ee.ndim != 4 or ee.shape[0] != steps or ee.shape[2:] != (4, 4) or ee.shape[1] == 0:
+            raise ValueError(f"ee_poses must be [T={steps}, arms, 4, 4], got {list(ee.shape)}")
+        if self._arms is not None and ee.shape[1] != self._arms:
+            raise ValueError(f"ee_poses has {ee.shape[1]} arms but earlier rounds logged {self._arms}")
+        _check_poses("ee_poses", ee)
+        links = self._check_links(link_poses or {}, steps)
+        return imgs, cmd, ee, links
+
+    def _check_frames(self, frames: Mapping[str, Any], steps: int) -> dict[str, Any]:
+        """A round's images: every declared camera, T entries each (``None`` where a step logs no image)."""
         self._check_cameras("frames", frames)
         imgs = {}
         for cam in self._cameras:
@@ -373,14 +436,7 @@ class EpisodeLog:
                 if arr[t] is not None:
                     self._check_image(f"frames[{cam!r}][{t}]", cam, arr[t])
             imgs[cam] = arr
-        ee = _as_float_array("ee_poses", ee_poses, "[T, arms, 4, 4]")
-        if ee.ndim != 4 or ee.shape[0] != steps or ee.shape[2:] != (4, 4) or ee.shape[1] == 0:
-            raise ValueError(f"ee_poses must be [T={steps}, arms, 4, 4], got {list(ee.shape)}")
-        if self._arms is not None and ee.shape[1] != self._arms:
-            raise ValueError(f"ee_poses has {ee.shape[1]} arms but earlier rounds logged {self._arms}")
-        _check_poses("ee_poses", ee)
-        links = self._check_links(link_poses or {}, steps)
-        return imgs, cmd, ee, links
+        return imgs
 
     def _check_links(self, link_poses: Mapping[str, Any], steps: int) -> dict[str, np.ndarray]:
         unknown = sorted(set(link_poses) - set(self._links))
@@ -520,13 +576,21 @@ class EpisodeLog:
         ee_poses: np.ndarray,
         link_poses: Mapping[str, np.ndarray] | None = None,
         timings: Mapping[str, float] | None = None,
+        *,
+        trusted: bool = False,
     ) -> None:
         """Log one round of T steps and make it durable; nothing is written if any argument is invalid.
 
         ``frames[cam]`` is ``[T, H, W, 3]``, or a list of T frames where ``None`` marks a step that was not
-        rendered (the closed loop's ``frame_every``): that step logs its joints and transforms but no image."""
+        rendered (the closed loop's ``frame_every``): that step logs its joints and transforms but no image.
+        ``trusted``: the commands were validated where they entered and the poses are their forward kinematics
+        (float64 arrays of the declared shapes), so only the frames and timings are checked here."""
         self._check_open()
-        imgs, cmd, ee, links = self._check_round(frames, commands, ee_poses, link_poses)
+        if trusted:
+            cmd, ee = np.asarray(commands), np.asarray(ee_poses)
+            imgs, links = self._check_frames(frames, cmd.shape[0]), {n: link_poses[n] for n in self._links}
+        else:
+            imgs, cmd, ee, links = self._check_round(frames, commands, ee_poses, link_poses)
         clean_timings = self._check_timings(timings)
         steps = cmd.shape[0]
         encoded = {

@@ -37,7 +37,9 @@ from storage.episode_log import (
     ROUND_TOPIC,
     TF_TOPIC,
     EpisodeLog,
+    LogHeader,
     is_finished_mcap,
+    open_episode_log,
     quaternion_to_rotation,
 )
 
@@ -424,18 +426,17 @@ def _check_consistent(content: EpisodeContent) -> None:
         )
 
 
-def _open_like(content: EpisodeContent, out: Path) -> EpisodeLog:
-    """A new log with the source's header: same cameras, joints, links, clock and configs."""
+def _header(content: EpisodeContent) -> LogHeader:
+    """The source's header: same cameras, joints, links, clock and configs."""
     configs, _ = _configs(content)
-    return EpisodeLog(
-        out,
+    return LogHeader(
         meta=content.meta,
         cameras=content.cameras,
         joint_names=content.joint_names,
+        link_names=content.link_names,
         configs=configs,
         image_format=content.image_format,
         fps=content.fps,
-        link_names=content.link_names,
         start_ns=content.start_ns,
     )
 
@@ -467,7 +468,7 @@ def recover(path: str | Path, out_path: str | Path) -> EpisodeContent:
         raise FileExistsError(f"{out} is the input file; recover into a new path")
     content = read_episode(src, decode=False)
     _check_consistent(content)
-    log = _open_like(content, out)
+    log = open_episode_log(out, _header(content))  # the initial frames are copied encoded, below
     try:
         _copy_into(log, content, src)
     except BaseException:
