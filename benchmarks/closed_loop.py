@@ -24,14 +24,22 @@ from benchmarks.common import add_pause, add_write, parser, paused, served, writ
 PARTS = ("policy", "physics + render", "DiT", "VAE decode", "MCAP", "HTTP + encoding", "reset + other")
 
 
+class _Timed:
+    """An observer that runs another one and sums the time it takes."""
+
+    def __init__(self, inner):
+        self.inner, self.s = inner, 0.0
+
+    def on_chunk(self, index, record, chunk) -> None:
+        t0 = time.perf_counter()
+        self.inner.on_chunk(index, record, chunk)
+        self.s += time.perf_counter() - t0
+
+
 def _episode(env, spec, every: int, recorder, registry, run_episodes) -> dict:
     """Run one episode; return its wall time and parts."""
+    timed = _Timed(recorder)
     mcap = [0.0]
-
-    def on_chunk(i, rec, frames):
-        t0 = time.perf_counter()
-        recorder.on_chunk(i, rec, frames)
-        mcap[0] += time.perf_counter() - t0
 
     before = dict(getattr(env, "timings", {}))
     t0 = time.perf_counter()
@@ -39,9 +47,10 @@ def _episode(env, spec, every: int, recorder, registry, run_episodes) -> dict:
         env,
         [spec],
         lambda s: registry.make(s.policy, s.seed),
-        on_chunk=on_chunk if recorder else None,
+        observers=[timed] if recorder else [],
         frame_every=every,
     )
+    mcap[0] = timed.s
     if recorder:
         t1 = time.perf_counter()
         recorder.finish(recs)

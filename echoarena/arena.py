@@ -5,11 +5,15 @@
           ▼
     for each live episode: PolicyObservation(last f frames of each of its v views, its last commanded joints,
           │                                  the instruction)  ──▶ policy.infer ──▶ [H, dof] joint chunk
-          ▼                                  (checked: shape, finite, limits, time; a failure ends only that episode)
+          ▼                                  (checked once, here: shape, finite, limits, time — an ActionChunk;
+          │                                   a failure ends only that episode)
     env.step(all chunks at once)  ──▶  one frame per executed action (the world model batches every episode
           │                             through one DiT forward per round of 15)
           ▼
-    append frames, commands, FK end-effector poses, timings  ──▶ until the task's fixed episode length
+    an ExecutedChunk (actions, their FK poses, frames + rendered mask, timings) ──▶ the record, the observers
+          │                                                                          (the episode logger)
+          ▼
+    until the task's fixed episode length
 
 Two environments implement the same interface: ``TwinEnvironment`` (MuJoCo ground truth) and
 ``WorldModelEnvironment`` (the learned simulator, in process). Both start an episode from the twin's scene for its
@@ -21,13 +25,14 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
 from echoarena import robots
+from echoarena.chunks import ActionChunk, ExecutedChunk
 from echoarena.twin.env import START_JOINTS, TwinConfig, TwinEnv
 from echoarena.twin.tasks import get_task
 from policies.base import Policy, PolicyError, PolicyObservation
@@ -36,6 +41,7 @@ __all__ = [
     "EpisodeSpec",
     "EpisodeRecord",
     "Environment",
+    "EpisodeObserver",
     "TwinEnvironment",
     "WorldModelEnvironment",
     "run_episodes",
@@ -84,11 +90,12 @@ class Environment(Protocol):
         ...
 
     def step(
-        self, indices: list[int], chunks: list[np.ndarray], render: list[np.ndarray] | None = None
+        self, indices: list[int], chunks: list[ActionChunk], render: list[np.ndarray] | None = None
     ) -> list[dict[str, np.ndarray]]:
-        """Execute ``chunks[k]`` in episode ``indices[k]``; returns per episode {camera: [n, H, W, 3]}: a frame for
-        every action (n = len(chunk)), or with ``render[k]`` (bool per action) only where it is True — what a
-        frame costs (a MuJoCo render, a VAE decode) is paid only for frames someone looks at."""
+        """Execute ``chunks[k]`` (validated already) in episode ``indices[k]``; returns per episode
+        {camera: [n, H, W, 3]}: a frame for every action (n = len(chunk)), or with ``render[k]`` (bool per action)
+        only where it is True — what a frame costs (a MuJoCo render, a VAE decode) is paid only for frames someone
+        looks at."""
         ...
 
     def outcome(self, index: int) -> dict | None:
@@ -97,6 +104,14 @@ class Environment(Protocol):
 
     def close(self) -> None:
         """Release the episodes (called once their outcomes are read)."""
+        ...
+
+
+class EpisodeObserver(Protocol):
+    """Watches the closed loop: told of every executed chunk, in order, right after the environment ran it."""
+
+    def on_chunk(self, index: int, record: EpisodeRecord, chunk: ExecutedChunk) -> None:
+        """``record`` (episode ``index`` of the batch) already includes ``chunk``."""
         ...
 
 
@@ -118,7 +133,7 @@ class TwinEnvironment:
         return [env.reset(s.seed).images for env, s in zip(self._envs, specs, strict=True)]
 
     def step(
-        self, indices: list[int], chunks: list[np.ndarray], render: list[np.ndarray] | None = None
+        self, indices: list[int], chunks: list[ActionChunk], render: list[np.ndarray] | None = None
     ) -> list[dict[str, np.ndarray]]:
         out = []
         H, W = self.config.image_size
@@ -164,7 +179,7 @@ class WorldModelEnvironment:
         return firsts
 
     def step(
-        self, indices: list[int], chunks: list[np.ndarray], render: list[np.ndarray] | None = None
+        self, indices: list[int], chunks: list[ActionChunk], render: list[np.ndarray] | None = None
     ) -> list[dict[str, np.ndarray]]:
         res = self.wm.step(
             [self._states[i] for i in indices], chunks, steps=self.steps, sampler=self.sampler, fk=False, decode=render
@@ -205,12 +220,13 @@ def _observation(policy: Policy, rec: EpisodeRecord, joints: np.ndarray) -> Poli
     return PolicyObservation(frames, joints.copy(), rec.instruction, rec.steps, mask)
 
 
-def _check_chunk(chunk, emb: robots.Embodiment, horizon: int) -> np.ndarray:
+def _check_chunk(chunk, emb: robots.Embodiment, horizon: int) -> ActionChunk:
+    """The policy's output, validated once for every layer below (``PolicyError`` ends the episode)."""
     a = np.asarray(chunk, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != emb.action_dim or not 1 <= a.shape[0] <= max(horizon, 1) * 4:
         raise PolicyError(f"returned shape {list(a.shape)}; expected [H, {emb.action_dim}] with H = {horizon}")
     try:
-        return emb.check_actions(a, "policy actions")
+        return ActionChunk.check(a, emb, "policy actions")
     except ValueError as e:
         raise PolicyError(str(e)) from None
 
@@ -224,19 +240,30 @@ def _render_mask(n: int, done: int, length: int, history: int, frame_every: int,
     return need | np.isin(steps, sorted(keep))
 
 
+def _append(rec: EpisodeRecord, done: ExecutedChunk) -> None:
+    """Add an executed chunk to the record, step by step (``None`` for a frame that was not rendered)."""
+    rec.timings["env_s"] += done.timings["env_s"]
+    rec.chunks.append(len(done))
+    rec.commands.extend(done.actions)
+    rec.ee_poses.extend(done.ee_poses)
+    for c in rec.cameras:
+        rec.frames[c].extend(done.frame_list(c))
+
+
 def run_episodes(
     env: Environment,
     specs: list[EpisodeSpec],
     make_policy: Callable[[EpisodeSpec], Policy],
     timeout_s: float = 60.0,
-    on_chunk: Callable[[int, EpisodeRecord, dict], None] | None = None,
+    observers: Sequence[EpisodeObserver] = (),
     frame_every: int = 1,
     keep_steps: Callable[[EpisodeSpec, int], list[int]] | None = None,
 ) -> list[EpisodeRecord]:
     """Run every episode to its task's fixed length; returns their records in ``specs`` order.
 
     ``make_policy(spec)`` gives each episode its own policy instance (policies keep state between calls).
-    ``on_chunk(index, record, frames)`` is called after every executed chunk (the episode logger hooks in here).
+    Every observer's ``on_chunk(index, record, chunk)`` is called with each ``ExecutedChunk`` (the episode logger
+    is one).
     ``frame_every`` > 1 renders only every k-th frame plus the frames the policy will look at, the last one and
     ``keep_steps(spec, length)`` (the frames a judge reads); ``record.frames`` holds ``None`` at the others. Nothing
     the policy, the judge or the simulation sees changes (the world model's noise is drawn per round, not per
@@ -264,7 +291,7 @@ def run_episodes(
     pool = cf.ThreadPoolExecutor(max_workers=1)
     try:
         while live := [i for i, r in enumerate(records) if r.failure is None and r.steps < lengths[i]]:
-            idx, chunks = [], []
+            idx, chunks, policy_s = [], [], []
             for i in live:
                 rec, pol = records[i], pols[i]
                 obs = _observation(pol, rec, joints[i])
@@ -279,10 +306,12 @@ def run_episodes(
                     rec.failure = f"policy error: {e}"
                 except Exception as e:  # a policy's own bug ends its episode, not the batch
                     rec.failure = f"policy raised {type(e).__name__}: {e}"
-                rec.timings["policy_s"] += time.perf_counter() - t0
+                dt = time.perf_counter() - t0
+                rec.timings["policy_s"] += dt
                 if rec.failure is None:
                     idx.append(i)
-                    chunks.append(chunk[: lengths[i] - rec.steps])
+                    chunks.append(chunk.head(lengths[i] - rec.steps))
+                    policy_s.append(dt)
             if not idx:
                 continue
             masks = None
@@ -296,38 +325,18 @@ def run_episodes(
             dt = (time.perf_counter() - t0) / len(idx)
             for k, (i, chunk, fr) in enumerate(zip(idx, chunks, frames, strict=True)):
                 rec = records[i]
-                rec.timings["env_s"] += dt
-                rec.chunks.append(len(chunk))
-                poses = robots_fk(emb, chunk)
-                where = np.arange(len(chunk)) if masks is None else np.flatnonzero(masks[k])
+                rendered = np.ones(len(chunk), bool) if masks is None else masks[k]
                 for c in env.cameras:
-                    if len(fr[c]) != len(where):
-                        raise RuntimeError(f"{env.name} returned {len(fr[c])} {c} frames for {len(where)} asked")
-                slot = np.full(len(chunk), -1)
-                slot[where] = np.arange(len(where))
-                for t in range(len(chunk)):
-                    rec.commands.append(chunk[t])
-                    rec.ee_poses.append(poses[t])
-                    for c in env.cameras:
-                        rec.frames[c].append(fr[c][slot[t]] if slot[t] >= 0 else None)
-                joints[i] = chunk[-1].copy()
-                if on_chunk:
-                    on_chunk(i, rec, fr)
+                    if len(fr[c]) != int(rendered.sum()):
+                        raise RuntimeError(f"{env.name} returned {len(fr[c])} {c} frames for {rendered.sum()} asked")
+                done = ExecutedChunk(rec.steps, chunk, fr, rendered, {"policy_s": policy_s[k], "env_s": dt})
+                _append(rec, done)
+                joints[i] = chunk.actions[-1].copy()
+                for o in observers:
+                    o.on_chunk(i, rec, done)
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
     for i, rec in enumerate(records):
         rec.outcome = env.outcome(i)
     env.close()  # a remote world model finishes and indexes its episodes here
     return records
-
-
-_KIN: dict[str, object] = {}
-
-
-def robots_fk(emb: robots.Embodiment, chunk: np.ndarray) -> np.ndarray:
-    """FK end-effector poses [T, arms, 4, 4] of a joint chunk (one Kinematics per embodiment, reused)."""
-    from echoarena.kinematics import Kinematics
-
-    if emb.name not in _KIN:
-        _KIN[emb.name] = Kinematics(emb)
-    return _KIN[emb.name].fk_all(chunk, check=False)

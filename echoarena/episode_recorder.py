@@ -1,8 +1,9 @@
 """MCAP logs for closed-loop episodes run in this process (``echoarena rollout``, the leaderboard).
 
-``EpisodeRecorder.on_chunk`` plugs into ``arena.run_episodes``: each episode's log opens at its first chunk and
-every executed chunk is a durable round, so an interrupted run leaves files that ``echoarena inspect --recover``
-salvages. ``finish`` closes each log with the episode's outcome (twin ground truth or a judge's verdict) and failure.
+An ``EpisodeRecorder`` is an ``arena.EpisodeObserver`` of ``run_episodes``: each episode's log opens at its first
+chunk and every executed chunk is a durable round, so an interrupted run leaves files that
+``echoarena inspect --recover`` salvages. ``finish`` closes each log with the episode's outcome (twin ground truth or
+a judge's verdict) and failure.
 """
 
 from __future__ import annotations
@@ -10,11 +11,10 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-import numpy as np
-
 from echoarena.arena import EpisodeRecord
+from echoarena.chunks import ExecutedChunk
 from echoarena.kinematics import Kinematics
-from storage import EpisodeLog
+from storage import EpisodeLog, LogHeader, open_episode_log
 
 __all__ = ["EpisodeRecorder", "episode_filename"]
 
@@ -41,7 +41,7 @@ class EpisodeRecorder:
         self.out = Path(out_dir)
         self.env_name = env_name
         self.emb = embodiment
-        self.kin = Kinematics(embodiment)
+        self.kin = Kinematics.for_embodiment(embodiment)
         self.out.mkdir(parents=True, exist_ok=True)
         self.configs = configs or {}
         self.image_format = image_format
@@ -53,9 +53,6 @@ class EpisodeRecorder:
         return self.out / episode_filename(rec.spec.policy, rec.spec.task, rec.spec.seed, self.env_name or rec.env)
 
     def _open(self, index: int, rec: EpisodeRecord) -> EpisodeLog:
-        path = self.path_for(rec)
-        if path.exists():  # left by an interrupted run: kept aside, never overwritten
-            path.rename(path.with_suffix(".mcap.interrupted"))
         meta = {
             "policy": rec.spec.policy,
             "task": rec.spec.task,
@@ -64,29 +61,24 @@ class EpisodeRecorder:
             "instruction": rec.instruction,
             **self.extra_meta,
         }
-        log = EpisodeLog(
-            path,
+        header = LogHeader(
             meta,
             cameras=list(rec.cameras),
             joint_names=self.emb.action_names,
+            link_names=self.kin.link_names,
             configs=self.configs,
             image_format=self.image_format,
-            link_names=self.kin.link_names,
         )
-        log.write_initial({c: rec.frames[c][0] for c in rec.cameras})
+        path = self.path_for(rec)
+        log = open_episode_log(path, header, {c: rec.frames[c][0] for c in rec.cameras}, set_aside=True)
         self.logs[index], self.paths[index] = log, path
         return log
 
-    def on_chunk(self, index: int, rec: EpisodeRecord, frames: dict[str, np.ndarray]) -> None:
-        """``run_episodes``' hook: append the chunk just executed as one durable round."""
-        log = self.logs.get(index) or self._open(index, rec)
-        n = rec.chunks[-1]
-        commands = np.stack(rec.commands[-n:])
-        links = self.kin.link_poses(commands, check=False)
-        # rec.frames holds None for a frame that was not rendered (frame_every > 1): that step logs no image.
-        log.write_round(
-            {c: list(rec.frames[c][-n:]) for c in rec.cameras}, commands, np.stack(rec.ee_poses[-n:]), links
-        )
+    def on_chunk(self, index: int, record: EpisodeRecord, chunk: ExecutedChunk) -> None:
+        """Append the chunk just executed as one durable round (a step that rendered no frame logs no image)."""
+        log = self.logs.get(index) or self._open(index, record)
+        frames = {c: chunk.frame_list(c) for c in record.cameras}
+        log.write_round(frames, chunk.actions, chunk.ee_poses, chunk.link_poses, trusted=True)
 
     def finish(self, records: list[EpisodeRecord], judged: list[dict | None] | None = None) -> list[Path | None]:
         """Close every log with the episode's outcome (or ``judged[i]``) and failure; returns the file paths."""

@@ -222,7 +222,7 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
         env,
         specs,
         lambda s: registry.make(s.policy, s.seed),
-        on_chunk=recorder.on_chunk if recorder else None,
+        observers=[recorder] if recorder else [],
         frame_every=ctx.get("frame_every", 1),
         keep_steps=None if judge is None else judge.steps_read,
     )

@@ -13,6 +13,7 @@ import time
 import numpy as np
 
 from echoarena import robots
+from echoarena.chunks import ActionChunk
 from echoarena_client import ArenaClient, ArenaError
 
 __all__ = ["HTTPEnvironment"]
@@ -53,12 +54,13 @@ class HTTPEnvironment:
         return [r["frames"] for r in replies]
 
     def step(
-        self, indices: list[int], chunks: list[np.ndarray], render: list[np.ndarray] | None = None
+        self, indices: list[int], chunks: list[ActionChunk], render: list[np.ndarray] | None = None
     ) -> list[dict[str, np.ndarray]]:
         """``render`` masks are honoured by asking only for the chunk's tail from its first wanted frame (the
         service decodes every frame for its own episode log anyway) and dropping the rest here."""
 
-        def one(i: int, chunk: np.ndarray, mask: np.ndarray | None) -> dict[str, np.ndarray]:
+        def one(i: int, chunk: ActionChunk, mask: np.ndarray | None) -> dict[str, np.ndarray]:
+            chunk = chunk.actions  # the service validates what arrives, as for any client
             t0 = time.perf_counter()
             if mask is None:
                 reply = self.client.step(self._sessions[i], chunk)

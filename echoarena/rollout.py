@@ -121,7 +121,7 @@ def rollout(cfg: RolloutConfig):
             env,
             specs[b : b + cfg.batch],
             lambda s: registry.make(s.policy, s.seed),
-            on_chunk=recorder.on_chunk,
+            observers=[recorder],
             frame_every=cfg.frame_every,
         )
         paths = recorder.finish(recs)

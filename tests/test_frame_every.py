@@ -37,7 +37,7 @@ def _run(env, specs, every, keep=None, recorder=None):
         lambda s: registry.make(s.policy, s.seed),
         frame_every=every,
         keep_steps=keep,
-        on_chunk=recorder.on_chunk if recorder else None,
+        observers=[recorder] if recorder else [],
     )
 
 

@@ -16,6 +16,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from echoarena import robots  # noqa: E402
+from echoarena.chunks import ActionChunk  # noqa: E402
 from echoarena.twin.scene import CUBE_HALF, OBJECTS, SceneConfig, build_scene  # noqa: E402
 from echoarena.twin.tasks import (  # noqa: E402
     DISTRACTOR_COLOURS,
@@ -141,7 +142,10 @@ class TwinEnv:
         no images, which is most of a step's cost; the physics and the outcome are the same)."""
         if self.seed is None:
             raise RuntimeError("call reset(seed) before step()")
-        a = self.embodiment.check_actions(action, field_name="action")[0]
+        return self._apply(self.embodiment.check_actions(action, field_name="action")[0], render)
+
+    def _apply(self, a: np.ndarray, render: bool) -> Observation:
+        """``step`` of a validated action."""
         target = np.concatenate([a[:7], [a[7] * FINGER_OPEN]])
         start = self._ctrl
         n = self.config.substeps
@@ -154,12 +158,15 @@ class TwinEnv:
         self._update_stages()
         return self.observe(render)
 
-    def step_chunk(self, actions: np.ndarray, render: np.ndarray | None = None) -> list[Observation]:
-        """Step through ``actions`` [T, 8]; ``render`` (bool [T]) picks the steps that render images."""
-        chunk = self.embodiment.check_actions(actions, field_name="actions")
+    def step_chunk(self, actions: np.ndarray | ActionChunk, render: np.ndarray | None = None) -> list[Observation]:
+        """Step through ``actions`` [T, 8] (an ``ActionChunk`` is trusted: it was validated where it came in);
+        ``render`` (bool [T]) picks the steps that render images."""
+        chunk = ActionChunk.check(actions, self.embodiment, "actions").actions
         if render is not None and len(render) != len(chunk):
             raise ValueError(f"render: {len(render)} flags for {len(chunk)} actions")
-        return [self.step(a, True if render is None else bool(render[t])) for t, a in enumerate(chunk)]
+        if len(chunk) and self.seed is None:
+            raise RuntimeError("call reset(seed) before step()")
+        return [self._apply(a, True if render is None else bool(render[t])) for t, a in enumerate(chunk)]
 
     @property
     def done(self) -> bool:

@@ -23,6 +23,7 @@ import torch
 from diffusers import DDPMScheduler, SchedulerMixin
 
 from echoarena import robots
+from echoarena.chunks import ActionChunk
 from echoarena.wm.dit import ActionDiT
 from echoarena.wm.interfaces import ActionInterface
 from echoarena.wm.model_files import MODEL_FORMAT, default_model_path, model_folder
@@ -264,7 +265,7 @@ class WorldModel:
     def step(
         self,
         states: list[EpisodeState],
-        chunks: list[np.ndarray] | np.ndarray,
+        chunks: list[np.ndarray | ActionChunk] | np.ndarray,
         steps: int = DEFAULT_STEPS,
         sampler: str | SchedulerMixin = DEFAULT_SAMPLER,
         decode_last: int | None = None,
@@ -276,8 +277,12 @@ class WorldModel:
         """Advance each episode by its joint chunk ``[H, A]`` (any H ≥ 1: rounds of 15, the last padded by holding
         the final target and trimmed). Returns per episode the frames for its whole chunk (decoded: all, only the
         last ``decode_last``, or where ``decode[b]`` (bool [H]) is True), its latents and the FK end-effector poses
-        of the commanded joints. Decoding is most of a round's cost on a CPU and does not touch the latents, so
-        what is not decoded changes nothing that follows."""
+        of the commanded joints (``fk=False``: None, for a caller that has no use for them). Decoding is most of a
+        round's cost on a CPU and does not touch the latents, so what is not decoded changes nothing that follows.
+
+        Arrays are validated against the embodiment; ``ActionChunk``s were validated where they came in and are
+        trusted. Each chunk's forward kinematics runs once (``ActionChunk`` caches it) for the interface features,
+        the end-effector maps and ``ee_poses`` alike."""
         import time
 
         if len(chunks) != len(states):
@@ -287,7 +292,9 @@ class WorldModel:
         ):
             raise ValueError("step: decode needs one bool mask per episode, as long as its chunk")
         emb = self.embodiment
-        chunks = [emb.check_actions(c, f"actions[{i}]") for i, c in enumerate(chunks)]
+        checked = [ActionChunk.check(c, emb, f"actions[{i}]") for i, c in enumerate(chunks)]
+        chunks = [c.actions for c in checked]
+        task_space = self.interface.name != "joint"
         R = self.round_len
         n_rounds = [int(np.ceil(len(c) / R)) for c in chunks]
         lat_out: list[list[torch.Tensor]] = [[] for _ in states]
@@ -297,12 +304,23 @@ class WorldModel:
             feats, conds, anchors, maps = [], [], [], []
             for b in live:
                 part = chunks[b][r * R : (r + 1) * R]
-                if len(part) < R:
-                    part = np.concatenate([part, np.repeat(part[-1:], R - len(part), 0)])
+                pad = R - len(part)
+                if pad:  # hold the final target
+                    part = np.concatenate([part, np.repeat(part[-1:], pad, 0)])
                 start = states[b].joints if r == 0 else chunks[b][r * R - 1]
-                feats.append(self.interface.features(part, start, check=False))
+                poses = None
+                if task_space or self.mapper is not None:
+                    ee = checked[b].ee_poses[r * R : (r + 1) * R]
+                    ee = np.concatenate([ee, np.repeat(ee[-1:], pad, 0)]) if pad else ee
+                    prev = (
+                        self.interface.kinematics.fk_all(start, check=False)
+                        if r == 0
+                        else checked[b].ee_poses[r * R - 1 : r * R]
+                    )
+                    poses = np.concatenate([prev, ee])  # [R + 1, arms, 4, 4]: the start pose, then the round's
+                feats.append(self.interface.features(part, start, check=False, poses=poses))
                 if self.mapper is not None:
-                    maps.append(self.mapper.maps(part))
+                    maps.append(self.mapper.maps(part, poses=poses[1:]))
                 conds.append(states[b].context())
                 anchors.append(states[b].anchor)
             t0 = time.perf_counter()
@@ -345,9 +363,7 @@ class WorldModel:
                 flat = self.codec.decode(lat[pick].reshape(n * V, *lat.shape[2:])) if n else None
                 frames = flat.reshape(n, V, *flat.shape[1:]) if n else np.zeros((0, V, *self.image_size, 3), np.uint8)
                 t_vae += time.perf_counter() - t0
-            # (the closed loop computes its own FK for every environment alike and passes fk=False)
-            poses = self.interface.kinematics.fk_all(chunks[b], check=False) if fk else None
-            results.append(RoundResult(frames, lat, poses))
+            results.append(RoundResult(frames, lat, checked[b].ee_poses if fk else None))
         for r_ in results:
             r_.timings = {"dit_s": t_dit, "vae_s": t_vae, "episodes": len(states)}
         return results
