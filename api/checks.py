@@ -11,6 +11,7 @@ import numpy as np
 
 from api.engine import Engine
 from api.errors import ApiError
+from echoarena.chunks import ActionChunk
 
 __all__ = ["find_model", "check_chunk", "check_joints", "check_frames"]
 
@@ -23,8 +24,9 @@ def find_model(engine: Engine, model_id: str | None, field_name: str = "body.mod
     return mid, engine.models[mid]
 
 
-def check_chunk(wm, actions: np.ndarray, max_chunk: int, field_name: str = "body.actions") -> np.ndarray:
-    """A joint chunk of 1 to ``max_chunk`` actions within the embodiment's limits."""
+def check_chunk(wm, actions: np.ndarray, max_chunk: int, field_name: str = "body.actions") -> ActionChunk:
+    """A joint chunk of 1 to ``max_chunk`` actions within the embodiment's limits: validated here, where it enters
+    the service, and trusted by the world model and the episode log after."""
     if actions.shape[0] < 1:
         raise ApiError(422, "actions is empty; send at least one joint target", field_name)
     if actions.shape[0] > max_chunk:
@@ -34,7 +36,7 @@ def check_chunk(wm, actions: np.ndarray, max_chunk: int, field_name: str = "body
             field_name,
         )
     try:
-        return wm.embodiment.check_actions(actions, "actions")
+        return ActionChunk.check(actions, wm.embodiment, "actions")
     except ValueError as e:
         raise ApiError(422, str(e), field_name) from None
 

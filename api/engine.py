@@ -17,6 +17,7 @@ import numpy as np
 
 from api.batcher import RoundBatcher
 from api.config import ServiceConfig
+from echoarena.chunks import ActionChunk
 
 __all__ = ["Engine", "round_timings", "twin_first_frames"]
 
@@ -36,7 +37,6 @@ class Engine:
         self.frames = 0  # frames generated, one per executed action
         # model id, peer window (s) → open sessions of that model that may join a batch; set by the session manager
         self.session_peers: Callable[[str, float], int] = lambda model_id, window: 0
-        self._kinematics: dict[str, Any] = {}
         self.batchers = {
             k: RoundBatcher(m, config.max_batch, config.max_wait_s, peers=lambda k=k: self.peers(k))
             for k, m in models.items()
@@ -52,7 +52,7 @@ class Engine:
         wm = self.models[model_id]
         return (await anyio.to_thread.run_sync(wm.start, [frames], [joints], [seed]))[0]
 
-    async def round(self, model_id: str, state, chunk: np.ndarray, steps: int):
+    async def round(self, model_id: str, state, chunk: ActionChunk, steps: int):
         """Execute ``chunk`` from ``state`` (advanced in place), batched with whatever else is waiting."""
         fut = self.batchers[model_id].submit(state, chunk, steps, self.config.sampler)
         res = await asyncio.wrap_future(fut)
@@ -60,7 +60,7 @@ class Engine:
         self.frames += len(chunk)
         return res
 
-    async def stateless_round(self, model_id: str, state, chunk: np.ndarray, steps: int):
+    async def stateless_round(self, model_id: str, state, chunk: ActionChunk, steps: int):
         """A round of a rollout no session owns: it counts as a batch peer while it runs."""
         self.inflight[model_id] += 1
         try:
@@ -68,14 +68,10 @@ class Engine:
         finally:
             self.inflight[model_id] -= 1
 
-    def link_poses(self, wm, chunk: np.ndarray) -> dict[str, np.ndarray]:
-        """Forward kinematics of every link along ``chunk`` (the episode log's transforms)."""
-        kin = self._kinematics.get(wm.embodiment.name)
-        if kin is None:
-            from echoarena.kinematics import Kinematics
-
-            kin = self._kinematics[wm.embodiment.name] = Kinematics(wm.embodiment)
-        return kin.link_poses(chunk, check=False)
+    def link_poses(self, wm, chunk: ActionChunk) -> dict[str, np.ndarray]:
+        """Forward kinematics of every link along ``chunk`` (the episode log's transforms): the chunk's own FK pass,
+        which its round computed already."""
+        return ActionChunk.check(chunk, wm.embodiment).link_poses
 
     def close(self) -> None:
         for b in self.batchers.values():

@@ -10,6 +10,7 @@ import asyncio
 import secrets
 import time
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +19,8 @@ import numpy as np
 
 from api.config import ServiceConfig
 from api.engine import Engine, round_timings
+from echoarena.chunks import ActionChunk
+from storage import EpisodeLog, LogHeader, open_episode_log
 
 __all__ = [
     "Session",
@@ -149,8 +152,7 @@ class SessionManager:
             )
         )
         path = self.store / "episodes" / f"{ep_id}.mcap"
-        links0 = self.engine.link_poses(wm, joints[None])
-        elog = await anyio.to_thread.run_sync(self._open_log, path, meta, wm, first, links0)
+        elog = await anyio.to_thread.run_sync(self._open_log, path, meta, wm, first)
         await anyio.to_thread.run_sync(lambda: self.index.update_episode(ep_id, path=str(path)))
         sid = "s_" + secrets.token_urlsafe(12)
         self.sessions[sid] = Session(
@@ -167,7 +169,7 @@ class SessionManager:
             raise UnknownSession(session_id)
         return s
 
-    async def step(self, s: Session, chunk: np.ndarray) -> StepOutcome:
+    async def step(self, s: Session, chunk: ActionChunk) -> StepOutcome:
         """Execute a checked joint chunk and log it; ``SessionBusy`` if the session's previous step still runs."""
         if s.lock.locked():
             raise SessionBusy(s.id)
@@ -178,7 +180,11 @@ class SessionManager:
             frames = {c: res.frames[:, v] for v, c in enumerate(wm.cameras)}
             t1 = time.perf_counter()
             links = self.engine.link_poses(wm, chunk)
-            await anyio.to_thread.run_sync(s.log.write_round, frames, chunk, res.ee_poses, links, round_timings(res))
+            trusted = isinstance(chunk, ActionChunk)
+            actions = chunk.actions if trusted else chunk
+            await anyio.to_thread.run_sync(
+                partial(s.log.write_round, frames, actions, res.ee_poses, links, round_timings(res), trusted=trusted)
+            )
             s.steps += len(chunk)
             s.rounds = s.state.rounds
             s.last_used = time.monotonic()
@@ -216,18 +222,16 @@ class SessionManager:
         for s in list(self.sessions.values()):
             await self.finish(s, None, "failed", failure)
 
-    def _open_log(self, path: Path, meta: dict, wm, first: dict, links0: dict):
-        from storage import EpisodeLog
+    def _open_log(self, path: Path, meta: dict, wm, first: dict[str, np.ndarray]) -> EpisodeLog:
+        from echoarena.kinematics import Kinematics
 
-        elog = EpisodeLog(
-            path,
+        header = LogHeader(
             meta,
             cameras=list(wm.cameras),
             joint_names=wm.embodiment.action_names,
+            link_names=Kinematics.for_embodiment(wm.embodiment).link_names,
             configs={"world_model": wm.meta, "service": self.config.settings()},
             image_format=self.config.image_format,
             fps=10.0,
-            link_names=list(links0),
         )
-        elog.write_initial(first)
-        return elog
+        return open_episode_log(path, header, first)

@@ -50,7 +50,7 @@ class FakeLog:
     def __init__(self):
         self.rounds, self.closed = [], False
 
-    def write_round(self, frames, chunk, ee_poses, links, timings):
+    def write_round(self, frames, chunk, ee_poses, links, timings, trusted=False):
         self.rounds.append(len(chunk))
 
     def close(self, _):
@@ -60,7 +60,7 @@ class FakeLog:
 def _manager(tmp_path, **cfg):
     engine, index = FakeEngine(), FakeIndex()
     mgr = SessionManager(engine, index, ServiceConfig(store=str(tmp_path), **cfg))
-    mgr._open_log = lambda path, meta, wm, first, links0: FakeLog()
+    mgr._open_log = lambda path, meta, wm, first: FakeLog()
     return mgr, engine, index
 
 
