@@ -45,12 +45,12 @@ from storage.recover import (
     EpisodeReadError,
     RawMessage,
     RawScan,
-    _log_header,
     content_from_scan,
     read_episode,
     recover,
     scan,
     scan_stream,
+    scanned_header,
     split_messages,
 )
 
@@ -223,7 +223,7 @@ def _check_images(content: EpisodeContent, problems: _Problems) -> None:
 
 def _check_steps(raw: RawScan, content: EpisodeContent, problems: _Problems) -> None:
     """One image per camera, one JointStates and one FrameTransforms at each step's time, in whole rounds."""
-    header = _log_header(raw)
+    header = scanned_header(raw)
     split = split_messages(raw, header)
     n = content.steps
     want = [step_time_ns(content.start_ns, k, content.fps) for k in range(1, n + 1)]

@@ -228,7 +228,7 @@ def scan(path: str | Path) -> RawScan:
 
 
 @dataclass
-class _LogHeader:
+class ScannedHeader:
     cameras: list[str]
     joint_names: list[str]
     link_names: list[str]
@@ -237,14 +237,14 @@ class _LogHeader:
     image_format: str
 
 
-def _log_header(raw: RawScan) -> _LogHeader:
+def scanned_header(raw: RawScan) -> ScannedHeader:
     info = raw.metadata.get(LOG_METADATA)
     if info is None:
         raise EpisodeReadError(
             f"{raw.path} has no '{LOG_METADATA}' metadata: not an EchoArena episode log, or cut before its header"
         )
     try:
-        return _LogHeader(
+        return ScannedHeader(
             cameras=list(json.loads(info["cameras"])),
             joint_names=list(json.loads(info["joint_names"])),
             link_names=list(json.loads(info.get("link_names", "[]"))),
@@ -267,7 +267,7 @@ class SplitMessages:
     pending: list[RawMessage]
 
 
-def split_messages(raw: RawScan, header: _LogHeader) -> SplitMessages:
+def split_messages(raw: RawScan, header: ScannedHeader) -> SplitMessages:
     """Keep what the last round marker vouches for; the initial frames were fsynced on their own."""
     initial: dict[str, RawMessage] = {}
     committed: list[RawMessage] = []
@@ -316,7 +316,9 @@ def _tf_poses(data: bytes) -> tuple[dict[int, np.ndarray], dict[str, np.ndarray]
     return ee, links
 
 
-def _arrays(committed: list[RawMessage], header: _LogHeader, decode: bool) -> tuple[dict, np.ndarray, np.ndarray, dict]:
+def _arrays(
+    committed: list[RawMessage], header: ScannedHeader, decode: bool
+) -> tuple[dict, np.ndarray, np.ndarray, dict]:
     frames: dict[str, list[Any]] = {cam: [] for cam in header.cameras}
     commands: list[list[float]] = []
     ee_poses: list[np.ndarray] = []
@@ -347,7 +349,7 @@ def _arrays(committed: list[RawMessage], header: _LogHeader, decode: bool) -> tu
 
 def content_from_scan(raw: RawScan, decode: bool = False) -> EpisodeContent:
     """Arrays of the whole rounds in a scan; the trailing half round (if any) is counted, not returned."""
-    header = _log_header(raw)
+    header = scanned_header(raw)
     try:
         split = split_messages(raw, header)
         frames, cmd, ee, links = _arrays(split.committed, header, decode)
