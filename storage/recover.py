@@ -229,6 +229,9 @@ def scan(path: str | Path) -> RawScan:
 
 @dataclass
 class ScannedHeader:
+    """What a scanned log's header records (cameras, joint and link names, rate, start, image format): enough to
+    split its messages into rounds and to write a recovered copy."""
+
     cameras: list[str]
     joint_names: list[str]
     link_names: list[str]
