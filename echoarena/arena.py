@@ -1,4 +1,4 @@
-"""The closed loop (seed 001, B.1), in one file: policies act on frames, an environment renders what happens.
+"""The closed loop (EchoArena, supp. B.1), in one file: policies act on frames, an environment renders what happens.
 
     episode specs ──▶ env.reset ──▶ first frames ─┐
           ┌──────────────────────────────────────┘

@@ -1,7 +1,7 @@
 """``echoarena leaderboard --config FILE``: policies × tasks × world models × seeds, judged, ranked, compared.
 
 The job a lab runs every night. Ground truth comes from the twin (``twin_episodes`` per policy and task, simulator
-judge); each world model runs ``episodes`` per policy and task (12, as in seed 001) from the *same* initial scenes
+judge); each world model runs ``episodes`` per policy and task (12, as in EchoArena's) from the *same* initial scenes
 (seeds ``seed + k``), so every world-model episode has a twin twin and A/B pairs share their scene. World-model
 episodes are judged from their frames by the frame judge (``echoarena/judge.py``), which may abstain; a human label
 in the store overrides it.

@@ -1,4 +1,4 @@
-"""The unified state/action vector and view padding of the VITA input protocol (seed 000, §7.5).
+"""The unified state/action vector and view padding of the VITA input protocol (VITA's implementation details, §7.5).
 
 Layout (RDT-1B's 128-d vector, which VITA's "unified vector accommodating joint angles and end-effector signals"
 matches): for the right arm, joint positions at 0–9, gripper at 10, end-effector xyz at 30–32 and 6D rotation at

@@ -65,7 +65,8 @@ class Policy(Protocol):
     def infer(self, obs: PolicyObservation) -> np.ndarray: ...
 
 
-# Families and their action horizons (seed 001, Table 2): 15 unless a released checkpoint keeps its own on RoboTwin.
+# Families and their action horizons (EchoArena supp. Table 2): 15 unless a released checkpoint keeps its own
+# on RoboTwin.
 FAMILIES: dict[str, dict] = {
     "dp": {"horizon": 15, "robotwin_horizon": 15, "frames": 2, "name": "Diffusion Policy"},
     "act": {"horizon": 15, "robotwin_horizon": 45, "frames": 1, "name": "ACT"},

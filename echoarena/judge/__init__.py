@@ -1,7 +1,7 @@
 """The automatic judge of world-model episodes: a small classifier that reads only frames and says which rubric
 stages an episode reached — or that it is unsure.
 
-A world-model episode has no simulator state, so its success must be read off the generated video (seed 001 used
+A world-model episode has no simulator state, so its success must be read off the generated video (EchoArena used
 people; WorldEval and Ctrl-World a VLM). ``JudgeNet`` sees ``num_frames`` frames of every view spread over the
 episode (stages latch, so a grasp seen mid-episode counts even if the cube is later dropped), encodes each with a
 small shared CNN, pools over time, and predicts the four latched stages of the twin rubric (reach the source, grasp,

@@ -212,7 +212,7 @@ class ScriptedExpert:
 
 class RandomMotionExpert:
     """Task-agnostic play: smooth motions between random tool poses over the table, sometimes down to an object,
-    opening and closing the gripper at random — the ~1000 pre-training trajectories of seed 001 A.1."""
+    opening and closing the gripper at random — the ~1000 pre-training trajectories of EchoArena, supp. A.1."""
 
     def __init__(self, env: TwinEnv, seed: int = 0, noise: float = 0.0):
         self.env, self.noise = env, noise

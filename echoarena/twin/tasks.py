@@ -1,6 +1,6 @@
 """Twin tasks: instruction, objects, seeded layouts, and the rubrics computed from simulator state.
 
-Every task is scored with the same four latched stages (seed 001, Franka-Real): reach the source, grasp it (for the
+Every task is scored with the same four latched stages (EchoArena's Franka-Real): reach the source, grasp it (for the
 push task: touch it), bring it to the destination, complete. The three rubrics of the paper's settings are views of
 those stages: ``franka4`` (0.25 per stage), ``grasp_success`` (Simpler: partial = grasp, success = complete) and
 ``binary`` (RoboTwin).
@@ -85,7 +85,7 @@ class Outcome:
 
     @property
     def partial_credit(self) -> float:
-        """Franka-Real: 0.25 for each stage reached (additive, as in seed 001 B.2)."""
+        """Franka-Real: 0.25 for each stage reached (additive, as in EchoArena, supp. B.2)."""
         return 0.25 * sum(self.stages[s] for s in STAGES)
 
     def score(self, rubric: str | None = None) -> float:

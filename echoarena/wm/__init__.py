@@ -1,1 +1,1 @@
-"""The world model: an IRASim-style latent video DiT with frame-level joint-action conditioning (issue 3)."""
+"""The world model: an IRASim-style latent video DiT with frame-level joint-action conditioning."""
