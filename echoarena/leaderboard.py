@@ -1,9 +1,10 @@
 """``echoarena leaderboard --config FILE``: policies × tasks × world models × seeds, judged, ranked, compared.
 
 The job a lab runs every night. Ground truth comes from the twin (``twin_episodes`` per policy and task, simulator
-judge); each world model runs ``episodes`` per policy and task (12, as in EchoArena's) from the *same* initial scenes
-(seeds ``seed + k``), so every world-model episode has a twin twin and A/B pairs share their scene. World-model
-episodes are judged from their frames by the frame judge (``echoarena/judge.py``), which may abstain; a human label
+judge) or from measured rates in a file (``ground_truth``: a lab's real-robot evaluations); each world model runs
+``episodes`` per policy and task (12, as in EchoArena's) from the *same* initial scenes (seeds ``seed + k``), so every
+world-model episode has a twin twin and A/B pairs share their scene. World-model episodes are judged from their frames
+by the frame judge (``echoarena/judge/``), which may abstain; a human label
 in the store overrides it.
 
 Work is cut into units — one twin episode, or a batch of world-model episodes of one task stepped together through
@@ -67,6 +68,9 @@ class LeaderboardConfig:
     # results are identical to 1 (see arena.run_episodes), the MCAP logs' images are at control rate / k.
     frame_every: int = 3
     compile: bool = False  # torch.compile the DiT in each worker (~1 min once, then 1.4× faster forwards on a CPU)
+    # Measured success per policy and task (a CSV or JSON file, ``echoarena.ground_truth``) as the ground truth in
+    # place of the twin: a lab's real-robot evaluations. Then twin_episodes must be 0.
+    ground_truth: str | None = None
 
     def __post_init__(self) -> None:
         from policies import registry
@@ -98,6 +102,15 @@ class LeaderboardConfig:
             raise ValueError(f"backend {self.backend!r}: choose process, ray or inline")
         if self.workers < 1:
             raise ValueError(f"workers must be ≥ 1, got {self.workers}")
+        if self.ground_truth is not None:
+            from echoarena.ground_truth import load_ground_truth
+
+            if self.twin_episodes:
+                raise ValueError(
+                    f"twin_episodes: the ground truth comes from {self.ground_truth}; set twin_episodes = 0 (the twin "
+                    "is not run beside measured rates)"
+                )
+            load_ground_truth(self.ground_truth, list(self.policies), list(self.tasks))  # refused now, not at the end
 
     @classmethod
     def from_file(cls, path: str | Path) -> LeaderboardConfig:
@@ -123,6 +136,8 @@ class LeaderboardConfig:
                 raise ValueError(
                     f"--config {path}: world_models entry has unknown field(s) {bad}; use {sorted(wm_known)}"
                 )
+        if isinstance(raw.get("ground_truth"), str) and not Path(raw["ground_truth"]).is_absolute():
+            raw["ground_truth"] = str(path.parent / raw["ground_truth"])  # relative to the config file
         return cls(**raw)
 
     def to_dict(self) -> dict:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from echoarena.ground_truth import REAL_ENV
 from echoarena.metrics import bradley_terry, mmrv, paired_wins, pearson, rank_agreement, wilson
 
 __all__ = ["write_report", "effective_outcome", "pooled", "judge_quality", "LabelError"]
@@ -33,6 +34,10 @@ def effective_outcome(row: dict, labels: list[dict] | None = None) -> tuple[bool
     """(success or None if undecided, who decided). A twin episode's outcome is what the simulator measured and
     takes no label (``LabelError`` names the field); an arena episode takes its latest human label, else the judge's
     verdict, else it is undecided."""
+    if row["env"] == REAL_ENV:  # a measured trial of a lab's own evaluation: ground truth too
+        if labels:
+            raise LabelError("labels: measured ground truth takes no human label: label world-model episodes only")
+        return bool(row["success"]), "measured"
     if row["env"] == "twin":
         if labels:
             raise LabelError(
@@ -87,6 +92,16 @@ def pooled(cells: dict[str, list[bool | None]], tasks: list[str]) -> dict:
     return out
 
 
+def cfg_ground_truth(cfg) -> str | None:
+    """The measured-rates file a leaderboard ranks against, or None when the twin is its ground truth."""
+    return getattr(cfg, "ground_truth", None)
+
+
+def truth_env(cfg) -> str:
+    """The env name of a leaderboard's ground truth in its rows and results: ``twin``, or ``real`` (measured)."""
+    return REAL_ENV if cfg_ground_truth(cfg) else "twin"
+
+
 def fmt(x, nd=2) -> str:
     return "—" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{nd}f}"
 
@@ -133,7 +148,13 @@ def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
     metrics come with their bootstrap intervals (``echoarena.metrics.rank_agreement``), the noise floor (a perfect
     arena with the same trial counts), and the same metrics with the undecided episodes counted all-fail and
     all-succeed."""
-    envs = ["twin"] + [w.id for w in cfg.world_models]
+    gt = truth_env(cfg)
+    if cfg_ground_truth(cfg):  # measured rates: one row per real trial, in place of twin episodes
+        from echoarena.ground_truth import load_ground_truth, truth_rows
+
+        truth = load_ground_truth(cfg_ground_truth(cfg), list(cfg.policies), list(cfg.tasks))
+        rows = [r for r in rows if r["env"] != "twin"] + truth_rows(truth)
+    envs = [gt] + [w.id for w in cfg.world_models]
     tasks = list(cfg.tasks)
     outcome: dict[str, dict[str, dict[tuple, bool]]] = {e: defaultdict(dict) for e in envs}
     cells: dict[str, dict[str, dict[str, list[bool | None]]]] = {
@@ -167,7 +188,7 @@ def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
             rates[e][p] = {"all": pooled_all, "tasks": per_task}
 
     comparisons = {}
-    twin_cells = {p: _strata(cells["twin"][p], tasks, "decided") for p in cfg.policies}
+    twin_cells = {p: _strata(cells[gt][p], tasks, "decided") for p in cfg.policies}
     for e in envs[1:]:
         arena_cells = {rule: {p: _strata(cells[e][p], tasks, rule) for p in cfg.policies} for rule in UNDECIDED_RULES}
         pols = [p for p in cfg.policies if twin_cells[p] is not None and arena_cells["decided"][p] is not None]
@@ -176,7 +197,7 @@ def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
             "policies_without_rate": [
                 p for p in cfg.policies if twin_cells[p] is not None and arena_cells["decided"][p] is None
             ],
-            "twin_trials": sum(len(outcome["twin"][p]) for p in pols),
+            "twin_trials": sum(len(outcome[gt][p]) for p in pols),
             "arena_trials": sum(len(outcome[e][p]) for p in pols),
             "undecided": undecided[e],
             "decided_by": dict(decided_by[e]),
@@ -213,19 +234,17 @@ def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
                     "noise_floor": rb.noise_floor,
                 }
             comp["undecided_bounds"] = bounds
-            real = np.array([rates["twin"][p]["all"]["rate"] for p in pols])
+            real = np.array([rates[gt][p]["all"]["rate"] for p in pols])
             proxy = np.array([rates[e][p]["all"]["rate"] for p in pols])
             comp["bias"] = float((proxy - real).mean())
             comp["mean_abs_error"] = float(np.abs(proxy - real).mean())
             # episode by episode, on the scenes both ran: does the arena's verdict match the twin's?
-            pairs = [
-                (outcome["twin"][p][k], v) for p in pols for k, v in outcome[e][p].items() if k in outcome["twin"][p]
-            ]
+            pairs = [(outcome[gt][p][k], v) for p in pols for k, v in outcome[e][p].items() if k in outcome[gt][p]]
             comp["paired_episode_agreement"] = float(np.mean([a == b for a, b in pairs])) if pairs else None
             comp["paired_episodes"] = len(pairs)
             per_task = {}
             for t in tasks:
-                r_t = [rates["twin"][p]["tasks"][t]["rate"] for p in pols]
+                r_t = [rates[gt][p]["tasks"][t]["rate"] for p in pols]
                 s_t = [rates[e][p]["tasks"][t]["rate"] for p in pols]
                 ok = [(a, b) for a, b in zip(r_t, s_t, strict=True) if a is not None and b is not None]
                 if len(ok) >= 3:
@@ -241,7 +260,13 @@ def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
             names, wins = paired_wins({p: {k: float(v) for k, v in outcome[e][p].items()} for p in pols})
             strengths = bradley_terry(wins)
             ab[e] = {"strength": dict(zip(names, map(float, strengths), strict=True)), "decided_pairs": int(wins.sum())}
-    return {"rates": rates, "comparisons": comparisons, "bradley_terry": ab}
+    source = cfg_ground_truth(cfg) or "twin"
+    return {
+        "rates": rates,
+        "comparisons": comparisons,
+        "bradley_terry": ab,
+        "ground_truth": {"env": gt, "source": source},
+    }
 
 
 def _plots(cfg, res: dict) -> dict[str, bytes]:
@@ -251,12 +276,13 @@ def _plots(cfg, res: dict) -> dict[str, bytes]:
     import matplotlib.pyplot as plt
 
     out = {}
+    gt = res.get("ground_truth", {}).get("env", "twin")
     wms = [w.id for w in cfg.world_models]
     fig, axes = plt.subplots(1, max(len(wms), 1), figsize=(4.2 * max(len(wms), 1), 4.2), squeeze=False)
     for ax, e in zip(axes[0], wms, strict=False):
         xs, ys, names = [], [], []
         for p in cfg.policies:
-            a, b = res["rates"]["twin"][p]["all"], res["rates"][e][p]["all"]
+            a, b = res["rates"][gt][p]["all"], res["rates"][e][p]["all"]
             if a["rate"] is not None and b["rate"] is not None:
                 xs.append(a["rate"])
                 ys.append(b["rate"])
@@ -281,7 +307,7 @@ def _plots(cfg, res: dict) -> dict[str, bytes]:
         ax.plot([0, 1], [0, 1], "k--", lw=0.8, label="identity")
         c = res["comparisons"].get(e, {})
         ax.set_title(f"{e}: Pearson {fmt(c.get('pearson'))}, MMRV {fmt(c.get('mmrv'), 3)}", fontsize=9)
-        ax.set_xlabel("twin success rate (ground truth)")
+        ax.set_xlabel(f"{gt} success rate (ground truth)")
         ax.set_ylabel(f"arena success rate ({e})")
         ax.set_xlim(-0.03, 1.03)
         ax.set_ylim(-0.03, 1.03)
@@ -293,7 +319,7 @@ def _plots(cfg, res: dict) -> dict[str, bytes]:
     plt.close(fig)
     out["scatter.png"] = buf.getvalue()
 
-    envs = ["twin", *wms]
+    envs = [gt, *wms]
     fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(cfg.policies) * len(envs) / 2), 3.8))
     width = 0.8 / len(envs)
     for k, e in enumerate(envs):
@@ -402,12 +428,18 @@ INTERVALS_NOTE = (
 
 def _markdown(cfg, res: dict, meta: dict) -> str:
     wms = [w.id for w in cfg.world_models]
+    gt = res.get("ground_truth", {}).get("env", "twin")
+    truth = (
+        f"measured rates from `{cfg_ground_truth(cfg)}` (column `{gt}`)"
+        if cfg_ground_truth(cfg)
+        else f"{cfg.twin_episodes} twin episodes per policy and task"
+    )
     L = [
         f"# Leaderboard `{cfg.name}`",
         "",
-        f"{len(cfg.policies)} policies × {len(cfg.tasks)} tasks; ground truth: {cfg.twin_episodes} twin episodes per "
-        f"policy and task; arena: {cfg.episodes} per policy and task in each world model, from the same scene seeds "
-        f"({cfg.seed}…). Sampler {cfg.sampler}, {cfg.steps} step(s) per round.",
+        f"{len(cfg.policies)} policies × {len(cfg.tasks)} tasks; ground truth: {truth}; arena: {cfg.episodes} per "
+        f"policy and task in each world model, from the same scene seeds ({cfg.seed}…). Sampler {cfg.sampler}, "
+        f"{cfg.steps} step(s) per round.",
         "",
     ]
     L += [
@@ -450,15 +482,15 @@ def _markdown(cfg, res: dict, meta: dict) -> str:
         "Each task weighted equally; in a world model, the rate of its decided episodes, then how many were "
         "undecided and the rate with them counted all-fail – all-succeed.",
         "",
-        "| policy | " + " | ".join(["twin", *wms]) + " |",
+        "| policy | " + " | ".join([gt, *wms]) + " |",
         "|---" * (len(wms) + 2) + "|",
     ]
     for p in cfg.policies:
         cells = []
-        for e in ["twin", *wms]:
+        for e in [gt, *wms]:
             v = res["rates"][e][p]["all"]
             cell = f"{fmt(v['rate'])} [{fmt(v['lo'])}, {fmt(v['hi'])}] (n={v['n']})"
-            if e != "twin" and v.get("undecided"):
+            if e != gt and v.get("undecided"):
                 cell += (
                     f"; {v['undecided']} undecided: {fmt(v.get('rate_undecided_fail'))}–"
                     f"{fmt(v.get('rate_undecided_success'))}"
@@ -467,13 +499,13 @@ def _markdown(cfg, res: dict, meta: dict) -> str:
         L.append(f"| {p} | " + " | ".join(cells) + " |")
     L += ["", "### Per task", ""]
     for t in cfg.tasks:
-        L += [f"**{t}**", "", "| policy | " + " | ".join(["twin", *wms]) + " |", "|---" * (len(wms) + 2) + "|"]
+        L += [f"**{t}**", "", "| policy | " + " | ".join([gt, *wms]) + " |", "|---" * (len(wms) + 2) + "|"]
         for p in cfg.policies:
             L.append(
                 f"| {p} | "
                 + " | ".join(
                     f"{fmt(res['rates'][e][p]['tasks'][t]['rate'])} (n={res['rates'][e][p]['tasks'][t]['n']})"
-                    for e in ["twin", *wms]
+                    for e in [gt, *wms]
                 )
                 + " |"
             )
@@ -484,13 +516,13 @@ def _markdown(cfg, res: dict, meta: dict) -> str:
         "Strength on a log scale (mean 0), fitted on the episodes where one policy succeeded and the other did not "
         "from the same initial scene.",
         "",
-        "| policy | " + " | ".join(["twin", *wms]) + " |",
+        "| policy | " + " | ".join([gt, *wms]) + " |",
         "|---" * (len(wms) + 2) + "|",
     ]
     for p in cfg.policies:
         L.append(
             f"| {p} | "
-            + " | ".join(fmt(res["bradley_terry"].get(e, {}).get("strength", {}).get(p)) for e in ["twin", *wms])
+            + " | ".join(fmt(res["bradley_terry"].get(e, {}).get("strength", {}).get(p)) for e in [gt, *wms])
             + " |"
         )
     L += [

@@ -231,3 +231,59 @@ def test_labels_apply_to_world_model_episodes_only(tmp_path):
     assert res["rates"]["twin"] == before["rates"]["twin"]  # ground truth untouched
     assert_report_matches_episodes(out, labels={undecided["episode_id"]: True})
     assert "Human labels used: 1" in (out / "report.md").read_text()
+
+
+def test_measured_rates_replace_the_twin_as_ground_truth(tmp_path):
+    """A lab's real-robot success counts (a CSV) are the ground truth: the report ranks the arena against them, with
+    the real trial counts, and says where they came from; a file that misses a policy × task or holds impossible
+    counts is refused by line, and the twin is not run beside it."""
+    from echoarena.leaderboard import LeaderboardConfig
+
+    rows = _rows()
+    twin = [r for r in rows if r["env"] == "twin"]
+    arena = [r for r in rows if r["env"] != "twin"]
+    counts = {}
+    for r in twin:  # the twin's outcomes, as if measured on a robot with twice the trials
+        c = counts.setdefault((r["policy"], r["task"]), [0, 0])
+        c[0] += 2 * int(r["success"])
+        c[1] += 2
+    csv_path = tmp_path / "real.csv"
+    csv_path.write_text(
+        "policy,task,successes,trials\n" + "".join(f"{p},{t},{k},{n}\n" for (p, t), (k, n) in counts.items())
+    )
+    cfg = _cfg(twin_episodes=0, ground_truth=str(csv_path))
+    res = compute(cfg, arena, {})
+    ref = compute(_cfg(), rows, {})
+    assert res["ground_truth"] == {"env": "real", "source": str(csv_path)}
+    for p in POLICIES:
+        assert res["rates"]["real"][p]["all"]["rate"] == pytest.approx(ref["rates"]["twin"][p]["all"]["rate"])
+        assert res["rates"]["real"][p]["all"]["n"] == 2 * ref["rates"]["twin"][p]["all"]["n"]
+    c, c_ref = res["comparisons"]["joint"], ref["comparisons"]["joint"]
+    assert c["pearson"] == pytest.approx(c_ref["pearson"]) and c["mmrv"] == pytest.approx(c_ref["mmrv"])
+    assert c["twin_trials"] == 2 * c_ref["twin_trials"] and c["paired_episodes"] == 0
+    out = tmp_path / "lb"
+    out.mkdir()
+    write_report(out, cfg, arena, {})
+    md = (out / "report.md").read_text()
+    assert f"ground truth: measured rates from `{csv_path}` (column `real`)" in md and "| policy | real | joint |" in md
+    # refused: the twin beside it, a missing cell, impossible counts, a policy the leaderboard does not have
+    with pytest.raises(ValueError, match="twin_episodes: the ground truth comes from"):
+        _cfg(ground_truth=str(csv_path))
+    lines = csv_path.read_text().splitlines()
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join(lines[:-1]) + "\n")
+    with pytest.raises(ValueError, match=r"no measured rate for servo-lost/push_blue_target"):
+        _cfg(twin_episodes=0, ground_truth=str(bad))
+    bad.write_text(lines[0] + "\n" + lines[1].rsplit(",", 2)[0] + ",13,12\n" + "\n".join(lines[2:]) + "\n")
+    with pytest.raises(ValueError, match=r"line 2: 13 successes of 12 trials"):
+        _cfg(twin_episodes=0, ground_truth=str(bad))
+    bad.write_text(lines[0] + "\nservo-nobody,pick_place_red,1,2\n")
+    with pytest.raises(ValueError, match=r"line 2: policy 'servo-nobody' is not in the leaderboard's policies"):
+        _cfg(twin_episodes=0, ground_truth=str(bad))
+    # in a config file, the path is relative to the file
+    toml = tmp_path / "lab.toml"
+    toml.write_text(
+        f"policies = {json.dumps(POLICIES)}\ntasks = {json.dumps(TASKS)}\n"
+        'twin_episodes = 0\nground_truth = "real.csv"\n'
+    )
+    assert LeaderboardConfig.from_file(toml).ground_truth == str(tmp_path / "real.csv")
