@@ -85,7 +85,6 @@ def round_timings(res) -> dict[str, float]:
 
 def twin_first_frames(wm, task: str, seed: int) -> dict[str, np.ndarray]:
     """The first observation of a twin task's scene, rendered at the model's size and cameras."""
-    from echoarena.twin.env import TwinConfig, TwinEnv
+    from echoarena.twin.env import TwinConfig, first_frames
 
-    with TwinEnv(task, TwinConfig(image_size=tuple(wm.image_size), cameras=tuple(wm.cameras))) as env:
-        return env.reset(seed).images
+    return first_frames(task, seed, TwinConfig(image_size=tuple(wm.image_size), cameras=tuple(wm.cameras)))

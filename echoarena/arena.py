@@ -33,7 +33,7 @@ import numpy as np
 
 from echoarena import robots
 from echoarena.chunks import ActionChunk, ExecutedChunk
-from echoarena.twin.env import START_JOINTS, TwinConfig, TwinEnv
+from echoarena.twin.env import START_JOINTS, TwinConfig, TwinEnv, first_frames
 from echoarena.twin.tasks import get_task
 from policies.base import Policy, PolicyError, PolicyObservation
 
@@ -76,6 +76,22 @@ class EpisodeRecord:
     @property
     def steps(self) -> int:
         return len(self.commands)
+
+    def summary(self) -> dict:
+        """The episode as one result row: what ran, how far, its outcome (the twin's; None elsewhere until judged),
+        how it ended, and where the time went. Rollouts write it as is; the leaderboard adds its verdicts."""
+        return {
+            "policy": self.spec.policy,
+            "task": self.spec.task,
+            "seed": self.spec.seed,
+            "env": self.env,
+            "steps": self.steps,
+            "success": None if self.outcome is None else self.outcome["success"],
+            "partial_credit": None if self.outcome is None else self.outcome["partial_credit"],
+            "failure": self.failure,
+            "policy_s": round(self.timings["policy_s"], 3),
+            "env_s": round(self.timings["env_s"], 3),
+        }
 
 
 class Environment(Protocol):
@@ -170,11 +186,18 @@ class WorldModelEnvironment:
         self._states: list = []
         self.timings = {"dit_s": 0.0, "vae_s": 0.0}  # summed over every step, for benchmarks' time splits
 
+    @classmethod
+    def from_pretrained(
+        cls, path: str | None = None, steps: int = 1, sampler: str = "ddim", compile_dit: bool = False
+    ) -> WorldModelEnvironment:
+        """The world model in ``path`` (None: the shipped one) as an environment; ``compile_dit`` compiles its DiT."""
+        from echoarena.wm.world_model import WorldModel
+
+        wm = WorldModel.from_pretrained(path)
+        return cls(wm.compile() if compile_dit else wm, steps, sampler)
+
     def reset(self, specs: list[EpisodeSpec]) -> list[dict[str, np.ndarray]]:
-        firsts = []
-        for s in specs:
-            with TwinEnv(s.task, self.twin) as env:
-                firsts.append(env.reset(s.seed).images)
+        firsts = [first_frames(s.task, s.seed, self.twin) for s in specs]
         self._states = self.wm.start(firsts, [START_JOINTS] * len(specs), [s.seed for s in specs])
         return firsts
 

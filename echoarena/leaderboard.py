@@ -187,10 +187,7 @@ def _world_env(entry: dict, steps: int, sampler: str, compile_dit: bool = False)
                 raise ValueError(f"world model {entry['id']}: set ${entry.get('api_key_env')} to the service's API key")
             _CACHE[key] = HTTPEnvironment(ArenaClient(entry["url"], api_key))
         else:
-            from echoarena.wm.world_model import WorldModel
-
-            wm = WorldModel.from_pretrained(entry.get("path"))
-            _CACHE[key] = WorldModelEnvironment(wm.compile() if compile_dit else wm, steps, sampler)
+            _CACHE[key] = WorldModelEnvironment.from_pretrained(entry.get("path"), steps, sampler, compile_dit)
     return _CACHE[key]
 
 
@@ -264,22 +261,16 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
         if rec.failure and success:
             success = False  # an episode cut short by a policy error is not a success, whatever the frames say
         rows.append(
-            {
-                "env": unit["env"],
-                "policy": rec.spec.policy,
-                "task": rec.spec.task,
-                "seed": rec.spec.seed,
+            rec.summary()
+            | {
+                "env": unit["env"],  # the config's world-model id
                 "success": success,
                 "partial_credit": partial,
                 "unsure": unsure,
                 "judge": verdict,
                 "truth": rec.outcome if twin else None,
-                "failure": rec.failure,
-                "steps": rec.steps,
                 "object_pixels": visible(rec),
                 "mcap": None if path is None else str(Path(path).relative_to(ctx["out"])),
-                "policy_s": round(rec.timings["policy_s"], 3),
-                "env_s": round(rec.timings["env_s"], 3),
                 "wall_s": round(wall, 3),
             }
         )

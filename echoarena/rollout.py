@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from echoarena.arena import EpisodeRecord, EpisodeSpec, TwinEnvironment, WorldModelEnvironment, run_episodes
+from echoarena.arena import EpisodeSpec, TwinEnvironment, WorldModelEnvironment, run_episodes
 from echoarena.data.lerobot_v3 import DatasetWriter, EpisodeData
 from echoarena.episode_recorder import EpisodeRecorder, episode_filename
 from echoarena.twin.env import TwinConfig
@@ -55,21 +55,6 @@ class RolloutConfig:
         registry.make(self.policy)
 
 
-def _summary(rec: EpisodeRecord) -> dict:
-    return {
-        "policy": rec.spec.policy,
-        "task": rec.spec.task,
-        "seed": rec.spec.seed,
-        "env": rec.env,
-        "steps": rec.steps,
-        "success": None if rec.outcome is None else rec.outcome["success"],
-        "partial_credit": None if rec.outcome is None else rec.outcome["partial_credit"],
-        "failure": rec.failure,
-        "policy_s": round(rec.timings["policy_s"], 3),
-        "env_s": round(rec.timings["env_s"], 3),
-    }
-
-
 def rollout(cfg: RolloutConfig):
     """Run the episodes in batches; yields one summary line (text) per finished episode."""
     out = Path(cfg.out)
@@ -77,9 +62,7 @@ def rollout(cfg: RolloutConfig):
     if cfg.env == "twin":
         env = TwinEnvironment(TwinConfig())
     else:
-        from echoarena.wm.world_model import WorldModel
-
-        env = WorldModelEnvironment(WorldModel.from_pretrained(cfg.model), steps=cfg.steps, sampler=cfg.sampler)
+        env = WorldModelEnvironment.from_pretrained(cfg.model, steps=cfg.steps, sampler=cfg.sampler)
     summary_path = out / "summary.jsonl"
     done = set()
     if summary_path.is_file():
@@ -126,7 +109,7 @@ def rollout(cfg: RolloutConfig):
         )
         paths = recorder.finish(recs)
         for rec, path in zip(recs, paths, strict=True):
-            s = _summary(rec) | {"mcap": None if path is None else str(path.relative_to(out))}
+            s = rec.summary() | {"mcap": None if path is None else str(path.relative_to(out))}
             if writer is not None and rec.steps:
                 cmds = np.stack(rec.commands).astype(np.float32)
                 state = np.concatenate([cmds[:1], cmds]).astype(np.float32)  # commanded joints before each frame

@@ -27,7 +27,7 @@ from echoarena.twin.tasks import (  # noqa: E402
     source_on_destination,
 )
 
-__all__ = ["TwinConfig", "TwinEnv", "Observation", "HOME_Q", "START_JOINTS"]
+__all__ = ["TwinConfig", "TwinEnv", "Observation", "HOME_Q", "START_JOINTS", "first_frames"]
 
 HOME_Q = np.array([0.0, -0.35, 0.0, -2.3, 0.0, 1.95, 0.785])  # tool above the workspace centre, pointing down
 # Every twin episode starts at the home pose with the gripper open; so does its world-model copy.
@@ -278,3 +278,10 @@ def _stable_hash(s: str) -> int:
     for ch in s.encode():
         h = ((h ^ ch) * 16777619) & 0xFFFFFFFF
     return h
+
+
+def first_frames(task: str, seed: int, config: TwinConfig | None = None) -> dict[str, np.ndarray]:
+    """The first observation of a task's scene (camera → [H, W, 3]): where every world-model episode starts, in the
+    closed loop and in the service alike."""
+    with TwinEnv(task, config or TwinConfig()) as env:
+        return env.reset(seed).images
