@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from storage.rotations import as_batch as _as_batch
+from storage.rotations import matrix_to_quat, quat_to_matrix
+
 __all__ = [
     "matrix_to_quat",
     "quat_to_matrix",
@@ -25,67 +28,6 @@ __all__ = [
     "compose_deltas",
     "rotation_angle",
 ]
-
-
-def _as_batch(T: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape[-len(tail) :] != tail:
-        raise ValueError(f"expected an array ending in shape {tail}, got {T.shape}")
-    return T
-
-
-def matrix_to_quat(R: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``[..., 3, 3]`` → unit quaternions ``[..., 4]`` (x, y, z, w), w ≥ 0.
-
-    Shepperd's method: pick the largest of the four squared components so the division is well conditioned.
-    """
-    R = _as_batch(R, (3, 3))
-    m = R.reshape(-1, 3, 3)
-    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
-    cand = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1)
-    k = np.argmax(cand, axis=1)
-    q = np.empty((m.shape[0], 4))
-    for i in range(m.shape[0]):
-        r = m[i]
-        if k[i] == 0:
-            s = 2.0 * np.sqrt(max(1.0 + tr[i], 0.0))
-            q[i] = [(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s]
-        elif k[i] == 1:
-            s = 2.0 * np.sqrt(max(1.0 + r[0, 0] - r[1, 1] - r[2, 2], 0.0))
-            q[i] = [0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s]
-        elif k[i] == 2:
-            s = 2.0 * np.sqrt(max(1.0 + r[1, 1] - r[0, 0] - r[2, 2], 0.0))
-            q[i] = [(r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s]
-        else:
-            s = 2.0 * np.sqrt(max(1.0 + r[2, 2] - r[0, 0] - r[1, 1], 0.0))
-            q[i] = [(r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s, (r[1, 0] - r[0, 1]) / s]
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    q[q[:, 3] < 0] *= -1.0
-    return q.reshape(R.shape[:-2] + (4,))
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Quaternions ``[..., 4]`` (x, y, z, w; normalised here) → rotation matrices ``[..., 3, 3]``."""
-    q = _as_batch(q, (4,))
-    norm = np.linalg.norm(q, axis=-1, keepdims=True)
-    if np.any(norm < 1e-12):
-        raise ValueError("quaternion of zero norm cannot be turned into a rotation")
-    x, y, z, w = np.moveaxis(q / norm, -1, 0)
-    R = np.stack(
-        [
-            1 - 2 * (y * y + z * z),
-            2 * (x * y - z * w),
-            2 * (x * z + y * w),
-            2 * (x * y + z * w),
-            1 - 2 * (x * x + z * z),
-            2 * (y * z - x * w),
-            2 * (x * z - y * w),
-            2 * (y * z + x * w),
-            1 - 2 * (x * x + y * y),
-        ],
-        axis=-1,
-    )
-    return R.reshape(q.shape[:-1] + (3, 3))
 
 
 def _assemble(p: np.ndarray, R: np.ndarray) -> np.ndarray:

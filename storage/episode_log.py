@@ -32,6 +32,8 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 from PIL import Image
 
+from storage.rotations import matrix_to_quat, quat_to_matrix
+
 FORMAT_VERSION = "1"
 LOG_METADATA = "echoarena.log"  # our own header record: what a reader needs to rebuild arrays
 EPISODE_METADATA = "episode"
@@ -72,37 +74,13 @@ def step_time_ns(start_ns: int, k: int, fps: float) -> int:
 
 
 def rotation_to_quaternion(rot: np.ndarray) -> np.ndarray:
-    """3×3 rotation → unit quaternion (x, y, z, w), w ≥ 0; Shepperd's method stays accurate near 180° turns."""
-    m = np.asarray(rot, dtype=np.float64)
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
-    diag = (m[0, 0], m[1, 1], m[2, 2])
-    # Pick the largest of 4w², 4x², 4y², 4z² to divide by, so no branch divides by a small number.
-    if trace >= max(diag):
-        s = 2.0 * math.sqrt(max(1.0 + trace, 0.0))  # s = 4w
-        q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4.0])
-    elif diag[0] == max(diag):
-        s = 2.0 * math.sqrt(max(1.0 + m[0, 0] - m[1, 1] - m[2, 2], 0.0))  # s = 4x
-        q = np.array([s / 4.0, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s])
-    elif diag[1] == max(diag):
-        s = 2.0 * math.sqrt(max(1.0 - m[0, 0] + m[1, 1] - m[2, 2], 0.0))  # s = 4y
-        q = np.array([(m[0, 1] + m[1, 0]) / s, s / 4.0, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s])
-    else:
-        s = 2.0 * math.sqrt(max(1.0 - m[0, 0] - m[1, 1] + m[2, 2], 0.0))  # s = 4z
-        q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4.0, (m[1, 0] - m[0, 1]) / s])
-    q = q / np.linalg.norm(q)
-    return -q if q[3] < 0 else q
+    """3×3 rotation → unit quaternion (x, y, z, w), w ≥ 0 (Shepperd's method, ``storage.rotations``)."""
+    return matrix_to_quat(np.asarray(rot, dtype=np.float64))
 
 
 def quaternion_to_rotation(q: np.ndarray) -> np.ndarray:
-    """Quaternion (x, y, z, w) → 3×3 rotation; normalises first so a reader never gets a skewed matrix."""
-    x, y, z, w = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    """Quaternion (x, y, z, w) → 3×3 rotation; normalised first so a reader never gets a skewed matrix."""
+    return quat_to_matrix(np.asarray(q, dtype=np.float64))
 
 
 def encode_image(rgb: np.ndarray, image_format: str) -> bytes:
