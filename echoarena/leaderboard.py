@@ -67,7 +67,7 @@ class LeaderboardConfig:
     # Render (twin) / decode (world model) only every k-th frame plus those the policies and the judge read: the
     # results are identical to 1 (see arena.run_episodes), the MCAP logs' images are at control rate / k.
     frame_every: int = 3
-    compile: bool = False  # torch.compile the DiT in each worker (~1 min once, then 1.4× faster forwards on a CPU)
+    compile: bool = False  # torch.compile the DiT in each worker (compiles once, then faster forwards: BENCHMARKS.md)
     # Measured success per policy and task (a CSV or JSON file, ``echoarena.ground_truth``) as the ground truth in
     # place of the twin: a lab's real-robot evaluations. Then twin_episodes must be 0.
     ground_truth: str | None = None

@@ -14,8 +14,8 @@ that frame's tokens, so the conditioning is per frame, not pooled over the clip 
 
 With ``concat_condition`` the conditioning latent is also concatenated channel-wise to every frame's latent before
 patchifying (as Stable Video Diffusion conditions on its image): every token then holds the scene at its own place
-in the clean frame, instead of having to fetch it through temporal attention. Measured on the twin (``presets.py``):
-a better-drawn arm (+2.7 dB PSNR), but the small cubes faded sooner, so the twin preset leaves it off.
+in the clean frame, instead of having to fetch it through temporal attention. On the twin it drew the arm better but
+let the small cubes fade sooner (README, "Seven ways to keep the cubes in view"), so the twin preset leaves it off.
 
 With ``cond_noise_conditioning`` the model is also told how much Gaussian noise was added to its conditioning latent
 (GameNGen's noise augmentation against autoregressive drift): in closed loop the conditioning frame is the model's own
@@ -23,7 +23,7 @@ last frame, with its errors, and a model trained on corrupted contexts, told the
 instead of copying them into the next round. The level's embedding is added to every frame's conditioning vector.
 
 ``mlp_activation``: DiT's tanh-approximated GELU (the default, so checkpoints saved without the key keep it) or
-the exact one, which PyTorch's CPU kernels evaluate about 1.5× faster (``benchmarks.dit_vs_irasim``).
+the exact one, which PyTorch's CPU kernels evaluate faster (``benchmarks.dit_vs_irasim``, BENCHMARKS.md).
 
 With ``anchor_condition`` the latent of the episode's *first* observation — the one real frame a closed-loop episode
 has — is concatenated channel-wise to every frame as well (a one-frame memory, as Ctrl-World keeps history frames in
@@ -61,7 +61,7 @@ def _modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torc
 
 def _attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     """Softmax attention written out: for the short sequences here (a frame's tokens, a position's 16 frames) two
-    batched matmuls beat PyTorch's fused CPU kernel (1.5–2.5× in ``benchmarks.dit_vs_irasim``'s config)."""
+    batched matmuls beat PyTorch's fused CPU kernel (``benchmarks.dit_vs_irasim``'s config, BENCHMARKS.md)."""
     w = torch.matmul(q, k.transpose(-2, -1)).mul_(q.shape[-1] ** -0.5)
     return torch.matmul(w.softmax(dim=-1), v)
 

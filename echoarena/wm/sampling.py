@@ -15,9 +15,9 @@ from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler,
 __all__ = ["SAMPLERS", "DEFAULT_SAMPLER", "DEFAULT_STEPS", "make_sampler", "denoise"]
 
 SAMPLERS = ("ddim", "dpmsolver++", "ddpm")
-# The defaults everywhere (rollouts, the service, fidelity, pushforward training): one DDIM step gave the first twin
-# model its best PSNR (20.7 dB at step 15 vs 18.5 dB with 10 steps); `python -m benchmarks.world_model` sweeps the
-# step counts for the shipped model (BENCHMARKS.md).
+# The defaults everywhere (rollouts, the service, fidelity, pushforward training): one DDIM step, the step count
+# that served the twin's models best; `python -m benchmarks.world_model` sweeps the step counts for the shipped model
+# (BENCHMARKS.md, with the numbers).
 DEFAULT_SAMPLER = "ddim"
 DEFAULT_STEPS = 1
 

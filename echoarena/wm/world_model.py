@@ -92,8 +92,9 @@ class WorldModel:
 
     def compile(self) -> WorldModel:
         """Compile the DiT forward with ``torch.compile`` (inductor; a C++ compiler must be installed): on this 2-core
-        CPU 1.4× faster at batch 16 (BENCHMARKS.md), for ~45 s of compiling at the first call and ~20 s at each new
-        batch size. Worth it for a long leaderboard, not for a few rounds. Outputs equal eager ones to ~1e-5."""
+        CPU faster at large batches (BENCHMARKS.md has the ratio), for tens of seconds of compiling at the first
+        call and at each new batch size: worth it for a long leaderboard, not for a few rounds. Outputs equal eager
+        ones to ~1e-5."""
         import torch._dynamo
 
         torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 32)
