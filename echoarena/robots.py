@@ -26,6 +26,7 @@ __all__ = [
     "Arm",
     "Embodiment",
     "JointLimitError",
+    "merge_limit_reports",
     "example_robot_data_dir",
     "register",
     "get",
@@ -187,6 +188,22 @@ class Embodiment:
                 f"action layout (expected order: {', '.join(self.action_names)})"
             )
         return a
+
+    def outside_limits(self, values: np.ndarray) -> dict:
+        """How recorded joint values ``[T, action_dim]`` sit outside the limits: the count, the largest excess, and
+        per channel. Recorded data is what happened (an encoder a hair past a limit); limits are a contract on what a
+        policy commands, so data is reported, not refused."""
+        a = np.asarray(values, dtype=np.float64).reshape(-1, self.action_dim)
+        lo, hi = self.action_bounds()
+        excess = np.maximum(lo - a, 0.0) + np.maximum(a - hi, 0.0)
+        out = excess > 1e-6
+        per = {n: int(c) for n, c in zip(self.action_names, out.sum(0), strict=True) if c}
+        return {
+            "values": int(out.sum()),
+            "of": int(a.size),
+            "max_excess": float(excess.max(initial=0.0)),
+            "by_channel": per,
+        }
 
     def clip_actions(self, actions: np.ndarray) -> np.ndarray:
         lo, hi = self.action_bounds()
@@ -354,3 +371,18 @@ def _ensure_builtins() -> None:
             description="Rethink Baxter: the dual-arm example (two end-effector frames)",
         )
     )
+
+
+def merge_limit_reports(reports: list[dict]) -> dict:
+    """``Embodiment.outside_limits`` of many episodes as one: totals, the largest excess, episodes with any."""
+    by: dict[str, int] = {}
+    for r in reports:
+        for k, v in r["by_channel"].items():
+            by[k] = by.get(k, 0) + v
+    return {
+        "values": sum(r["values"] for r in reports),
+        "of": sum(r["of"] for r in reports),
+        "episodes": sum(r["values"] > 0 for r in reports),
+        "max_excess": max((r["max_excess"] for r in reports), default=0.0),
+        "by_channel": by,
+    }

@@ -965,3 +965,54 @@ def test_recipe_options_reach_the_run_from_the_command_line(tiny, tmp_path):
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["objective"] == {"prediction_type": "sample", "residual": False}
     assert cfg["context_frames"] == 2 and cfg["ee_maps"] is True
+
+
+def test_recorded_data_past_a_limit_is_reported_not_refused(tiny, tmp_path):
+    """Recorded joints a hair outside the limits (an encoder's noise) are what happened: training and fidelity replay
+    them as recorded and report how many and how far; a policy's chunk with the same values is still refused."""
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from echoarena import robots
+    from echoarena.chunks import ActionChunk
+
+    data = tmp_path / "strays"
+    shutil.copytree(tiny["data"], data)
+    for f in (data / "data").rglob("*.parquet"):
+        t = pq.read_table(f)
+        act = np.array(t.column("action").to_pylist(), np.float32)
+        first = np.flatnonzero(t.column("episode_index").to_numpy() == 0)[:2]
+        act[first, -1] = -0.0002  # the gripper channel, limits [0, 1]
+        t = t.set_column(
+            t.schema.get_field_index("action"), "action", pa.array(list(act), t.schema.field("action").type)
+        )
+        pq.write_table(t, f)
+    wm, _, _ = _straight_model(tiny)
+    rep = run_fidelity(
+        FidelityConfig(data=str(data), out=str(tmp_path / "f.json"), model=wm.path, rounds=1, episodes=1),
+        progress=False,
+    )
+    stray = rep["summary"]["recorded_outside_limits"]
+    assert (
+        stray["values"] == 2 and stray["episodes"] == 1 and stray["by_channel"] == {wm.embodiment.action_names[-1]: 2}
+    )
+    assert stray["max_excess"] == pytest.approx(0.0002, rel=1e-3)
+    cfg = TrainConfig(
+        data=[str(data)],
+        out=str(tmp_path / "run"),
+        vae=str(tiny["vae"]),
+        preset="tiny",
+        cache=str(tmp_path / "cache"),
+        steps=2,
+        ckpt_every=2,
+        val_every=2,
+        val_clips=4,
+    )
+    assert np.isfinite(train(cfg, progress=False)["loss"])
+    meta = json.loads((tmp_path / "run" / "model" / "echoarena.json").read_text())
+    assert meta["recorded_outside_limits"]["values"] == 2
+    home = np.r_[0.0, -0.35, 0.0, -2.3, 0.0, 1.95, 0.785, -0.0002][None]  # the twin's home pose, gripper past 0
+    with pytest.raises(robots.JointLimitError, match="outside its limits"):
+        ActionChunk.check(home, wm.embodiment)

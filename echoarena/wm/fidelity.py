@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import re
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -24,6 +25,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from echoarena import robots
+from echoarena.chunks import ActionChunk
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
 from echoarena.twin.colours import shows_twin_objects
 from echoarena.wm.metrics_image import object_iou, psnr, ssim
@@ -54,10 +57,11 @@ def _mean(x: list[float]) -> float:
 
 
 def _rollout(wm: WorldModel, cfg: FidelityConfig, firsts: list, joints: list, seeds: list[int], chunks: list) -> list:
-    """Episodes from their recorded first frames and joints through ``chunks``, with the run's sampler settings."""
+    """Episodes from their recorded first frames and joints through ``chunks``, with the run's sampler settings;
+    recorded data is replayed as it is, even a hair past a joint limit (``evaluate`` reports how far)."""
     return wm.step(
-        wm.start(firsts, joints, seeds),
-        chunks,
+        wm.start(firsts, joints, seeds, recorded=True),
+        [ActionChunk.recorded(c, wm.embodiment, f"episode actions[{i}]") for i, c in enumerate(chunks)],
         steps=cfg.steps,
         sampler=cfg.sampler,
         strength=cfg.strength,
@@ -85,7 +89,7 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
             f"--data {ds.root}: no episode has the {T + 1} frames that {cfg.rounds} rounds need; pass fewer --rounds"
         )
     objects = shows_twin_objects(ds.root)  # object IoU needs the twin's colour masks; PSNR/SSIM apply everywhere
-    rows = []
+    rows, strays = [], []
     t_model = 0.0
     bar = tqdm(total=len(eligible), desc="fidelity", disable=not progress, dynamic_ncols=True)
     for i in range(0, len(eligible), cfg.batch_size):
@@ -98,6 +102,9 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
             firsts.append(video[0])
             joints.append(arr["observation.state"][0])
             chunks.append(arr["action"][:T])
+            strays.append(
+                wm.embodiment.outside_limits(np.concatenate([arr["observation.state"][:1], arr["action"][:T]]))
+            )
         t0 = time.perf_counter()
         seeds = [cfg.seed + e for e in batch]
         results = _rollout(wm, cfg, firsts, joints, seeds, chunks)
@@ -125,7 +132,12 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
             rows.append(row)
         bar.update(len(batch))
     bar.close()
-    return {"rows": rows, "model_seconds": t_model, "frames": len(eligible) * T * len(wm.cameras)}
+    return {
+        "rows": rows,
+        "model_seconds": t_model,
+        "frames": len(eligible) * T * len(wm.cameras),
+        "recorded_outside_limits": robots.merge_limit_reports(strays),
+    }
 
 
 def summarise(rows: list[dict], cameras: list[str], R: int, rounds: int) -> dict:
@@ -256,6 +268,13 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True, update_card_: bool 
     summary["cond_noise_level"] = cfg.cond_noise_level
     summary["generated_view_frames_per_s"] = round(ev["frames"] / ev["model_seconds"], 2)
     summary["wall_s"] = round(time.time() - t0, 1)
+    stray = summary["recorded_outside_limits"] = ev["recorded_outside_limits"]
+    if stray["values"]:
+        print(
+            f"fidelity: {stray['values']} recorded joint values of {stray['episodes']} episode(s) lie outside the "
+            f"limits (at most {stray['max_excess']:.2g} past; {stray['by_channel']}); replayed as recorded",
+            file=sys.stderr,
+        )
     out = Path(cfg.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     report = {"config": asdict(cfg), "command": command, "summary": summary}

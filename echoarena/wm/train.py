@@ -308,6 +308,21 @@ def _load_datasets(
     return train_sets, val_sets
 
 
+def _report_outside_limits(sets: list[LatentDataset], emb: robots.Embodiment) -> dict:
+    """Recorded joints (commands and states) outside the embodiment's limits: trained on as recorded — data is what
+    happened, the limits are a contract on what a policy commands — and said once on stderr and in the model's
+    metadata, so a user sees how far their data strays before a replay or a policy meets a limit."""
+    reports = [emb.outside_limits(np.concatenate([e.actions, e.state])) for ds in sets for e in ds.episodes]
+    stray = robots.merge_limit_reports(reports)
+    if stray["values"]:
+        print(
+            f"train: {stray['values']} recorded joint values of {stray['episodes']} episode(s) lie outside the limits "
+            f"(at most {stray['max_excess']:.2g} past; {stray['by_channel']}); trained on as recorded",
+            file=sys.stderr,
+        )
+    return stray
+
+
 def _hold_out(sets: list[LatentDataset], fraction: float) -> list[LatentDataset]:
     """Move the last ``fraction`` of each set's episodes (at least one; none of a single-episode set) out of it:
     the validation sets they make."""
@@ -1204,6 +1219,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     init_dir, init_meta = _initial_model(rc)
     cams = init_meta["cameras"] if init_meta else None
     train_sets, val_sets = _load_datasets(rc, codec, cams, cfg.cache, preset, emb, progress)
+    stray = _report_outside_limits(train_sets + val_sets, emb)
     cams = train_sets[0].cameras
     latent_hw = tuple(train_sets[0].episodes[0].latents.shape[-2:])
     banks = _build_banks(train_sets, val_sets, rc, preset, emb, init_meta, latent_hw)
@@ -1215,6 +1231,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     _write_json_atomic(run / "config.json", rc)
     val = _ValidationBatch.draw(banks.val, cfg.val_clips, rc["anchor"]) if banks.val else None
     meta = _model_metadata(preset, emb, cams, banks, state.interface, rc)
+    meta["recorded_outside_limits"] = stray
     export = _Export(run, codec_dir, meta, rc, preset, command, git_commit(), len(banks.train), init_meta)
 
     last: dict = {}  # the latest log entry, with the latest validation metrics

@@ -145,8 +145,11 @@ class WorldModel:
             )
         return arr
 
-    def start(self, frames: list, joints: list | np.ndarray, seeds: list[int]) -> list[EpisodeState]:
-        """Begin episodes from their first observation (one per episode) and measured joints ``[A]`` each."""
+    def start(
+        self, frames: list, joints: list | np.ndarray, seeds: list[int], recorded: bool = False
+    ) -> list[EpisodeState]:
+        """Begin episodes from their first observation (one per episode) and measured joints ``[A]`` each.
+        ``recorded``: the joints come from a dataset, so they are checked for shape and finiteness, not limits."""
         if not (len(frames) == len(joints) == len(seeds)):
             raise ValueError(f"start: {len(frames)} observations, {len(joints)} joint states, {len(seeds)} seeds")
         views = np.stack([self._frames_to_views(f, f"frames[{i}]") for i, f in enumerate(frames)])
@@ -154,7 +157,12 @@ class WorldModel:
         lat = self.codec.encode(views.reshape(B * V, *views.shape[2:])).reshape(B, V, *self._latent_shape())
         states = []
         for b in range(B):
-            j = self.embodiment.check_actions(joints[b], f"joints[{b}]")[0]
+            if recorded:
+                j = ActionChunk.recorded(np.asarray(joints[b]).reshape(1, -1), self.embodiment, f"joints[{b}]").actions[
+                    0
+                ]
+            else:
+                j = self.embodiment.check_actions(joints[b], f"joints[{b}]")[0]
             anchor = lat[b].clone() if self.has_anchor else None
             k = self.context_frames
             history = lat[b][None].repeat(k - 1, 1, 1, 1, 1) if k > 1 else None
