@@ -32,6 +32,7 @@ __all__ = [
     "get",
     "names",
     "from_urdf",
+    "is_registered",
 ]
 
 
@@ -220,8 +221,45 @@ class Embodiment:
         d["action_upper"] = hi.tolist()
         return d
 
+    @classmethod
+    def from_dict(cls, d: dict, root: str | Path | None = None) -> Embodiment:
+        """The embodiment ``to_dict`` described; a relative ``urdf`` is read from ``root`` (a model folder that
+        carries its robot's kinematic file, so the model works where the robot is not registered)."""
+        urdf = Path(d["urdf"])
+        if not urdf.is_absolute() and root is not None:
+            urdf = Path(root) / urdf
+        if not urdf.is_file():
+            raise FileNotFoundError(f"embodiment {d.get('name')!r}: its kinematic file {urdf} does not exist")
+        arms = tuple(
+            Arm(
+                a["side"],
+                tuple(a["joints"]),
+                a["ee_frame"],
+                None
+                if not a.get("gripper")
+                else Gripper(*(tuple(a["gripper"][k]) for k in ("joints", "closed", "open"))),
+            )
+            for a in d["arms"]
+        )
+        return cls(
+            name=d["name"],
+            urdf=urdf.resolve(),
+            arms=arms,
+            cameras=tuple(d.get("cameras", ())),
+            control_hz=float(d.get("control_hz", 10.0)),
+            image_size=tuple(d.get("image_size", (96, 96))),
+            description=d.get("description", ""),
+        )
+
 
 _REGISTRY: dict[str, Embodiment] = {}
+
+
+def is_registered(e: Embodiment) -> bool:
+    """Whether ``e`` is the registry's embodiment of its name (a built-in or a ``register``-ed one), i.e. whether a
+    model can name it instead of carrying its description."""
+    _ensure_builtins()
+    return _REGISTRY.get(e.name) == e
 
 
 def register(e: Embodiment, *, replace: bool = False) -> Embodiment:

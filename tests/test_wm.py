@@ -430,7 +430,9 @@ def test_bad_training_input_is_refused(tiny, monkeypatch):
             ),
             progress=False,
         )
-    with pytest.raises(ValueError, match="8 action channels.*simpler preset is for 7"):
+    # The preset gives the backbone, not the action layout: a robot of 8 channels is not refused by the simpler
+    # preset's 7 (its single view is what stops this data).
+    with pytest.raises(ValueError, match="has 2 views.*simpler preset needs 1"):
         train(
             TrainConfig(
                 data=[str(tiny["data"])],
@@ -1016,3 +1018,81 @@ def test_recorded_data_past_a_limit_is_reported_not_refused(tiny, tmp_path):
     home = np.r_[0.0, -0.35, 0.0, -2.3, 0.0, 1.95, 0.785, -0.0002][None]  # the twin's home pose, gripper past 0
     with pytest.raises(robots.JointLimitError, match="outside its limits"):
         ActionChunk.check(home, wm.embodiment)
+
+
+THREE_LINK_URDF = """<?xml version="1.0"?>
+<robot name="threelink">
+  <link name="base"/><link name="l1"/><link name="l2"/><link name="tool"/>
+  <joint name="j0" type="revolute"><parent link="base"/><child link="l1"/><origin xyz="0 0 0.1"/>
+    <axis xyz="0 0 1"/><limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+  <joint name="j1" type="revolute"><parent link="l1"/><child link="l2"/><origin xyz="0 0 0.3"/>
+    <axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="l2"/><child link="tool"/><origin xyz="0 0 0.3"/>
+    <axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+</robot>
+"""
+
+
+def test_a_robot_the_registry_does_not_know_travels_with_its_model(tmp_path):
+    """A lab's own robot (a URDF path, 3 action channels, not the twin's 8): `train --embodiment PATH` trains for its
+    layout, and the model folder carries the robot (its description and a copy of the URDF), so loading the model
+    and measuring fidelity work with the original file gone."""
+    import shutil
+
+    from echoarena.data.lerobot_v3 import DatasetWriter, EpisodeData
+
+    urdf = tmp_path / "src" / "threelink.urdf"
+    urdf.parent.mkdir()
+    urdf.write_text(THREE_LINK_URDF)
+    data = tmp_path / "lab"
+    w = DatasetWriter(
+        data,
+        fps=10,
+        robot_type="threelink",
+        cameras=("front", "hand"),
+        image_size=(32, 32),
+        state_names=["j0", "j1", "j2"],
+        action_names=["j0", "j1", "j2"],
+    )
+    rng = np.random.default_rng(0)
+    y, x = np.mgrid[:32, :32]
+    for e in range(3):
+        T = 20
+        q = np.cumsum(rng.normal(scale=0.05, size=(T, 3)), 0).astype(np.float32)
+        imgs = {
+            c: np.stack(
+                [
+                    np.stack([(x * 6 + 9 * t + o) % 256, (y * 5 + e * 20) % 256, np.full_like(x, 90)], -1)
+                    for t in range(T)
+                ]
+            ).astype(np.uint8)
+            for o, c in ((0, "front"), (70, "hand"))
+        }
+        w.add_episode(EpisodeData(images=imgs, state=q, action=q, task="wave", extra={"success": e % 2 == 0}))
+    vae = tmp_path / "vae"
+    train_vae([data], vae, TwinVAEConfig(steps=2, batch_size=4), progress=False)
+    run = tmp_path / "run"
+    cfg = TrainConfig(
+        data=[str(data)],
+        out=str(run),
+        vae=str(vae),
+        preset="tiny",
+        embodiment=str(urdf),
+        cache=str(tmp_path / "c"),
+        steps=2,
+        ckpt_every=2,
+        val_every=2,
+        val_clips=4,
+    )
+    assert np.isfinite(train(cfg, progress=False)["loss"])
+    meta = json.loads((run / "model" / "echoarena.json").read_text())
+    assert meta["embodiment"] == "threelink" and meta["robot"]["urdf"] == "robot/threelink.urdf"
+    assert (run / "model" / "robot" / "threelink.urdf").read_text() == THREE_LINK_URDF
+    shutil.rmtree(urdf.parent)  # the lab's file is gone: the model still knows its robot
+    wm = WorldModel.from_pretrained(run / "model")
+    assert wm.embodiment.name == "threelink" and wm.embodiment.action_dim == 3 and wm.dit.config.action_dim == 3
+    rep = run_fidelity(
+        FidelityConfig(data=str(data), out=str(tmp_path / "f.json"), model=str(run / "model"), rounds=1), progress=False
+    )
+    s = rep["summary"]
+    assert np.isfinite(s["psnr_model_step15"]) and "objects_model_step15" not in s  # no twin objects to measure

@@ -1010,6 +1010,11 @@ def _validation_metrics(state: TrainerState, objective: Objective, val: _Validat
 # -- the exported world model --------------------------------------------------------------------------------------
 
 
+def _robot_description(emb: robots.Embodiment) -> dict:
+    """What a model records of a robot the registry does not know: its description, the kinematic file at robot/."""
+    return dict(emb.to_dict(), urdf=f"robot/{Path(emb.urdf).name}", source_urdf=str(emb.urdf))
+
+
 def _model_metadata(
     preset: Preset, emb: robots.Embodiment, cameras: list[str], banks: _Banks, interface: ActionInterface, rc: dict
 ) -> dict:
@@ -1018,6 +1023,11 @@ def _model_metadata(
         "format": MODEL_FORMAT,
         "preset": preset.name,
         "embodiment": emb.name,
+        # A robot the registry does not know travels with the model: its description, and its kinematic file copied
+        # into robot/ (export_model), so every command that loads the model knows the robot.
+        "robot": None
+        if robots.is_registered(emb)
+        else dict(emb.to_dict(), urdf=f"robot/{Path(emb.urdf).name}", source_urdf=str(emb.urdf)),
         "cameras": cameras,
         "image_size": list(preset.image_size),
         "num_frames": banks.train.L,
@@ -1084,6 +1094,9 @@ def export_model(run: Path, model: ActionDiT, ema: EMAModel, codec_dir: Path, me
     shipped.load_state_dict(weights)
     shipped.half().save_pretrained(tmp / "dit", safe_serialization=True)
     shutil.copytree(codec_dir, tmp / "vae", ignore=shutil.ignore_patterns("training.json"))
+    if meta.get("robot"):  # the robot's kinematic file, where the description says it is
+        (tmp / "robot").mkdir()
+        shutil.copy2(meta["robot"]["source_urdf"], tmp / meta["robot"]["urdf"])
     training_scheduler(meta["objective"]["prediction_type"]).save_pretrained(tmp / "scheduler")
     (tmp / "echoarena.json").write_text(json.dumps(meta, indent=1))
     (tmp / "README.md").write_text(card)
@@ -1197,13 +1210,9 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
 
 
 def _embodiment(rc: dict, preset: Preset) -> robots.Embodiment:
-    emb = robots.get(rc["embodiment"])
-    if emb.action_dim != preset.action_dim:
-        raise ValueError(
-            f"--embodiment {emb.name} has {emb.action_dim} action channels; the {preset.name} preset "
-            f"is for {preset.action_dim}"
-        )
-    return emb
+    """The robot the run trains for. Its action layout, not the preset's, sizes the DiT's action input: the preset
+    gives the backbone and the recipe, the robot and the data give the layout."""
+    return robots.get(rc["embodiment"])
 
 
 def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = None, command: str = "") -> dict:

@@ -67,7 +67,10 @@ class WorldModel:
         self.codec = codec
         self.meta = meta
         self.path = path
-        self.embodiment = robots.get(meta["embodiment"])
+        # A model carries the description of a robot the registry does not know (its kinematic file in robot/).
+        self.embodiment = (
+            robots.Embodiment.from_dict(meta["robot"], path) if meta.get("robot") else robots.get(meta["embodiment"])
+        )
         self.cameras: list[str] = list(meta["cameras"])
         self.image_size = tuple(meta["image_size"])
         self.interface = ActionInterface.from_dict(meta["interface"], self.embodiment)
