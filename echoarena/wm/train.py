@@ -1217,6 +1217,7 @@ def _embodiment(rc: dict, preset: Preset) -> robots.Embodiment:
 
 def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = None, command: str = "") -> dict:
     """Run (or resume) one training stage; returns the last log entry."""
+    commit = git_commit()  # the code this leg runs: read first, as the tree may change while data is encoded
     rc = cfg.resolved()
     preset = get_preset(rc["preset"])
     emb = _embodiment(rc, preset)
@@ -1241,7 +1242,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     val = _ValidationBatch.draw(banks.val, cfg.val_clips, rc["anchor"]) if banks.val else None
     meta = _model_metadata(preset, emb, cams, banks, state.interface, rc)
     meta["recorded_outside_limits"] = stray
-    export = _Export(run, codec_dir, meta, rc, preset, command, git_commit(), len(banks.train), init_meta)
+    export = _Export(run, codec_dir, meta, rc, preset, command, commit, len(banks.train), init_meta)
 
     last: dict = {}  # the latest log entry, with the latest validation metrics
 
