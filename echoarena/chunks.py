@@ -40,13 +40,7 @@ class ActionChunk:
     def recorded(cls, actions, embodiment: Embodiment, field_name: str = "actions") -> ActionChunk:
         """Wrap joint targets a dataset recorded: shape and finiteness are checked, the limits are not (recorded data
         is what happened; ``Embodiment.outside_limits`` reports how far it strays)."""
-        a = np.asarray(actions, dtype=np.float64)
-        if a.ndim != 2 or a.shape[1] != embodiment.action_dim:
-            raise ValueError(f"{field_name}: expected shape [T, {embodiment.action_dim}], got {list(a.shape)}")
-        if not np.isfinite(a).all():
-            t, k = map(int, np.argwhere(~np.isfinite(a))[0])
-            raise ValueError(f"{field_name}[{t}][{k}] is {a[t, k]}; recorded actions must be finite numbers")
-        return cls(a, embodiment)
+        return cls(embodiment.check_actions(actions, field_name, limits=False), embodiment)
 
     def __len__(self) -> int:
         return len(self.actions)

@@ -92,14 +92,9 @@ def pooled(cells: dict[str, list[bool | None]], tasks: list[str]) -> dict:
     return out
 
 
-def cfg_ground_truth(cfg) -> str | None:
-    """The measured-rates file a leaderboard ranks against, or None when the twin is its ground truth."""
-    return getattr(cfg, "ground_truth", None)
-
-
 def truth_env(cfg) -> str:
     """The env name of a leaderboard's ground truth in its rows and results: ``twin``, or ``real`` (measured)."""
-    return REAL_ENV if cfg_ground_truth(cfg) else "twin"
+    return REAL_ENV if cfg.ground_truth else "twin"
 
 
 def fmt(x, nd=2) -> str:
@@ -149,10 +144,10 @@ def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
     arena with the same trial counts), and the same metrics with the undecided episodes counted all-fail and
     all-succeed."""
     gt = truth_env(cfg)
-    if cfg_ground_truth(cfg):  # measured rates: one row per real trial, in place of twin episodes
+    if cfg.ground_truth:  # measured rates: one row per real trial, in place of twin episodes
         from echoarena.ground_truth import load_ground_truth, truth_rows
 
-        truth = load_ground_truth(cfg_ground_truth(cfg), list(cfg.policies), list(cfg.tasks))
+        truth = load_ground_truth(cfg.ground_truth, list(cfg.policies), list(cfg.tasks))
         rows = [r for r in rows if r["env"] != "twin"] + truth_rows(truth)
     envs = [gt] + [w.id for w in cfg.world_models]
     tasks = list(cfg.tasks)
@@ -260,7 +255,7 @@ def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
             names, wins = paired_wins({p: {k: float(v) for k, v in outcome[e][p].items()} for p in pols})
             strengths = bradley_terry(wins)
             ab[e] = {"strength": dict(zip(names, map(float, strengths), strict=True)), "decided_pairs": int(wins.sum())}
-    source = cfg_ground_truth(cfg) or "twin"
+    source = cfg.ground_truth or "twin"
     return {
         "rates": rates,
         "comparisons": comparisons,
@@ -276,7 +271,7 @@ def _plots(cfg, res: dict) -> dict[str, bytes]:
     import matplotlib.pyplot as plt
 
     out = {}
-    gt = res.get("ground_truth", {}).get("env", "twin")
+    gt = res["ground_truth"]["env"]
     wms = [w.id for w in cfg.world_models]
     fig, axes = plt.subplots(1, max(len(wms), 1), figsize=(4.2 * max(len(wms), 1), 4.2), squeeze=False)
     for ax, e in zip(axes[0], wms, strict=False):
@@ -428,10 +423,10 @@ INTERVALS_NOTE = (
 
 def _markdown(cfg, res: dict, meta: dict) -> str:
     wms = [w.id for w in cfg.world_models]
-    gt = res.get("ground_truth", {}).get("env", "twin")
+    gt = res["ground_truth"]["env"]
     truth = (
-        f"measured rates from `{cfg_ground_truth(cfg)}` (column `{gt}`)"
-        if cfg_ground_truth(cfg)
+        f"measured rates from `{cfg.ground_truth}` (column `{gt}`)"
+        if cfg.ground_truth
         else f"{cfg.twin_episodes} twin episodes per policy and task"
     )
     L = [

@@ -163,8 +163,11 @@ class Embodiment:
             self.joint_limits.update(urdf_joint_limits(self.urdf))
         return self.joint_limits
 
-    def check_actions(self, actions: np.ndarray, field_name: str = "actions", tol: float = 1e-6) -> np.ndarray:
-        """Validate a chunk ``[T, action_dim]`` (or one action); returns it as float64 or raises a clear error."""
+    def check_actions(
+        self, actions: np.ndarray, field_name: str = "actions", tol: float = 1e-6, limits: bool = True
+    ) -> np.ndarray:
+        """Validate a chunk ``[T, action_dim]`` (or one action); returns it as float64 or raises a clear error.
+        ``limits=False`` for recorded data: shape and finiteness only (``outside_limits`` reports the rest)."""
         a = np.asarray(actions, dtype=np.float64)
         if a.ndim == 1:
             a = a[None]
@@ -179,6 +182,8 @@ class Embodiment:
             raise ValueError(
                 f"{field_name}[{t}][{k}] ({self.action_names[k]}) is {a[t, k]}; actions must be finite numbers"
             )
+        if not limits:
+            return a
         lo, hi = self.action_bounds()
         out = (a < lo - tol) | (a > hi + tol)
         if out.any():

@@ -160,12 +160,7 @@ class WorldModel:
         lat = self.codec.encode(views.reshape(B * V, *views.shape[2:])).reshape(B, V, *self._latent_shape())
         states = []
         for b in range(B):
-            if recorded:
-                j = ActionChunk.recorded(np.asarray(joints[b]).reshape(1, -1), self.embodiment, f"joints[{b}]").actions[
-                    0
-                ]
-            else:
-                j = self.embodiment.check_actions(joints[b], f"joints[{b}]")[0]
+            j = self.embodiment.check_actions(joints[b], f"joints[{b}]", limits=not recorded)[0]
             anchor = lat[b].clone() if self.has_anchor else None
             k = self.context_frames
             history = lat[b][None].repeat(k - 1, 1, 1, 1, 1) if k > 1 else None
