@@ -94,11 +94,13 @@ twin-world-model: twin-vae
 LONG_RUN ?= $(RUNS)/wm-long/pretrain
 LONG_STEPS ?= 20000
 LONG_MINUTES ?= 140
+# torch.compile: ~1.5x faster steps on CPU after a ~2 min compile (needs g++); LONG_COMPILE= trains eagerly
+LONG_COMPILE ?= --compile
 LONG_EXPORT := echoarena/models/twin-joint-pretrain
 twin-world-model-long: twin-data
 	$(ECHO) train --stage pretrain --data $(DATA)/twin_play $(DATA)/twin_train --val-data $(DATA)/twin_heldout \
 		--vae echoarena/models/twin-codec --patch-size 4 --ee-maps --steps $(LONG_STEPS) --ckpt-every 100 \
-		--max-minutes $(LONG_MINUTES) --quiet --out $(LONG_RUN) \
+		--max-minutes $(LONG_MINUTES) --quiet --out $(LONG_RUN) $(LONG_COMPILE) \
 		$(if $(wildcard $(LONG_EXPORT)/echoarena.json),--resume-from $(LONG_EXPORT))
 
 # Commit point of the long run: its latest export (EMA DiT in fp16, codec, card; no optimiser state).

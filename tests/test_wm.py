@@ -1096,3 +1096,17 @@ def test_a_robot_the_registry_does_not_know_travels_with_its_model(tmp_path):
     )
     s = rep["summary"]
     assert np.isfinite(s["psnr_model_step15"]) and "objects_model_step15" not in s  # no twin objects to measure
+
+
+def test_compiled_training_computes_the_same_steps(tiny):
+    """--compile changes how a step is computed, not what: the same losses as eager training to float rounding; it
+    is not among the settings a resumed run must share, so a compiled leg resumes an eager run and vice versa."""
+    root = tiny["root"]
+    eager = train(_cfg(tiny, root / "eager", steps=2), progress=False)
+    compiled = train(_cfg(tiny, root / "compiled", steps=2, compile=True), progress=False)
+    log_e = [json.loads(x) for x in (root / "eager" / "log.jsonl").read_text().splitlines()]
+    log_c = [json.loads(x) for x in (root / "compiled" / "log.jsonl").read_text().splitlines()]
+    assert [e["step"] for e in log_e] == [e["step"] for e in log_c]
+    np.testing.assert_allclose([e["loss"] for e in log_c], [e["loss"] for e in log_e], rtol=2e-3, atol=1e-5)
+    np.testing.assert_allclose(compiled["val_loss"], eager["val_loss"], rtol=2e-3)
+    assert _cfg(tiny, root / "eager", compile=True).resolved() == _cfg(tiny, root / "eager").resolved()

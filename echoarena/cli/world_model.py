@@ -121,6 +121,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "committed fp16 one): its step count, EMA weights and normalisation, with a fresh optimiser",
     )
     s.add_argument("--cache", help="latent cache folder (default ~/.cache/echoarena/latents or $ECHOARENA_CACHE)")
+    s.add_argument(
+        "--compile",
+        action="store_true",
+        help="run the training step through torch.compile (~1.5x faster per step on CPU after a ~2 min compile; "
+        "needs a C++ compiler); how a step is computed, not a setting a resumed run must share",
+    )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_train)
 

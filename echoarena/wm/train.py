@@ -24,6 +24,7 @@ import json
 import shutil
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -101,6 +102,10 @@ class TrainConfig:
     # A world model this very run exported (fp16 EMA DiT), to continue from when OUT has no checkpoint: a fresh
     # machine resumes a long recipe from the small committed export instead of the run folder it no longer has.
     resume_from: str | None = None
+    # Run the training forward/backward through torch.compile (inductor): the same model and loss, fused kernels —
+    # about 1.5× faster per step on the twin recipe on 2 CPU cores, after a ~2-minute compile at the first step.
+    # How the step is computed, not what it computes: not a setting a resumed run must share.
+    compile: bool = False
 
     def resolved(self) -> dict:
         """Everything that decides the run's result (what a resumed run must share)."""
@@ -115,6 +120,7 @@ class TrainConfig:
         d = asdict(self)
         d.pop("cache")
         d.pop("resume_from")
+        d.pop("compile")
         d.update(
             steps=self.steps or (p.steps_pretrain if self.stage == "pretrain" else p.steps_finetune),
             batch_size=self.batch_size or p.batch_size,
@@ -683,10 +689,17 @@ class Objective:
         return (w * err).sum() / (w.sum() * err.shape[3])
 
     def batch_loss(
-        self, model: ActionDiT, bank: _ClipBank, idx: np.ndarray, rng: np.random.Generator, gen: torch.Generator
+        self,
+        model: ActionDiT,
+        bank: _ClipBank,
+        idx: np.ndarray,
+        rng: np.random.Generator,
+        gen: torch.Generator,
+        net: Callable[..., torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """The training loss on the clips ``idx`` of ``bank``: their timesteps, noise and conditioning augmentations
-        drawn from ``rng`` and ``gen`` (in an order a resumed run repeats exactly)."""
+        drawn from ``rng`` and ``gen`` (in an order a resumed run repeats exactly). ``net``: what computes the
+        scored prediction (``model`` compiled, with --compile); the pushforward rounds always run ``model``."""
         x0, a, obj = bank.batch(idx)
         anchor = bank.anchors(idx) if self.anchor else None
         cond = None
@@ -697,7 +710,7 @@ class Objective:
         t = torch.randint(0, self.scheduler.config.num_train_timesteps, (len(x0),), generator=gen)
         noise = torch.randn(x0.shape, generator=gen)
         pred, target = self.pred_target(
-            model,
+            model if net is None else net,
             x0,
             a,
             t,
@@ -1209,6 +1222,18 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
 # -- the stage -----------------------------------------------------------------------------------------------------
 
 
+def compiled_forward(model: ActionDiT) -> Callable[..., torch.Tensor]:
+    """``model``'s forward through torch.compile: it shares the model's parameters, so the optimiser, the EMA and the
+    checkpoints keep working on ``model`` itself. Inductor writes C++ kernels on a CPU: refused, by name, where
+    there is no compiler to build them (the first step would fail with a long traceback instead)."""
+    if not torch.cuda.is_available() and not any(shutil.which(c) for c in ("g++", "c++", "clang++")):
+        raise RuntimeError(
+            "--compile: torch.compile needs a C++ compiler on a CPU machine (g++ or clang++) and none is on PATH; "
+            "install one (e.g. apt install g++) or train without --compile"
+        )
+    return torch.compile(model)
+
+
 def _embodiment(rc: dict, preset: Preset) -> robots.Embodiment:
     """The robot the run trains for. Its action layout, not the preset's, sizes the DiT's action input: the preset
     gives the backbone and the recipe, the robot and the data give the layout."""
@@ -1238,6 +1263,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     objective = Objective.of_run(rc)
     _resume(state, run, cfg.resume_from, rc, preset, emb)
     banks.use(state.interface)
+    net = compiled_forward(state.model) if cfg.compile else None
     _write_json_atomic(run / "config.json", rc)
     val = _ValidationBatch.draw(banks.val, cfg.val_clips, rc["anchor"]) if banks.val else None
     meta = _model_metadata(preset, emb, cams, banks, state.interface, rc)
@@ -1257,7 +1283,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     with (run / "log.jsonl").open("a") as log:
         while state.step < total:
             idx = state.rng.integers(len(banks.train), size=rc["batch_size"])
-            loss = objective.batch_loss(state.model, banks.train, idx, state.rng, state.gen)
+            loss = objective.batch_loss(state.model, banks.train, idx, state.rng, state.gen, net=net)
             if not torch.isfinite(loss):
                 raise RuntimeError(f"loss became {float(loss)} at step {state.step}; lower --lr (now {rc['lr']:g})")
             gnorm = state.optimiser_step(loss, rc["lr"], preset.grad_clip)
