@@ -9,6 +9,11 @@ the one ActionDiT follows. IRASim imports two layers from timm, which pulls torc
 this machine's CPU torch); they are given here as timm defines them (``Mlp``: fc1 → GELU → fc2; ``PatchEmbed``: a
 stride-p convolution, flattened), so IRASim's own code runs unchanged. Runs alternate between the two models so
 that machine noise hits both alike; medians and their ratio are reported.
+
+With ``--compile`` each pass is also timed with both models under ``torch.compile`` (inductor, static shapes, warmed
+up before timing): EchoArena's training runs the DiT that way (``echoarena train --compile``), IRASim's code ships
+with its ``@torch.compile`` commented out. Compiled vs compiled says what the architecture costs; compiled ActionDiT
+vs eager IRASim says what each project's own training loop runs.
 """
 
 from __future__ import annotations
@@ -111,16 +116,17 @@ def ours() -> ActionDiT:
     )
 
 
-def _calls(model, kind: str, batch: int):
+def _calls(model, kind: str, batch: int, compiled: bool = False):
     c = CFG
     F, C, S = c["frames"], c["channels"], c["size"]
     t = torch.full((batch,), 500)
     a = torch.randn(batch, F - 1, ACTION_DIM)  # action i conditions frame i + 1 in both
     # ActionDiT's latents carry a view axis: [B, F, V, C, h, w]; IRASim's are [B, F, C, h, w]
     x = torch.randn(batch, F, 1, C, S, S) if isinstance(model, ActionDiT) else torch.randn(batch, F, C, S, S)
+    net = torch.compile(model, dynamic=False) if compiled else model
 
     def fwd():
-        return model(x, t, a)
+        return net(x, t, a)
 
     if kind == "forward":
 
@@ -136,7 +142,7 @@ def _calls(model, kind: str, batch: int):
     return run
 
 
-def measure(irasim_folder: Path, repeats: int) -> list[dict]:
+def measure(irasim_folder: Path, repeats: int, compile_too: bool = False) -> list[dict]:
     torch.manual_seed(0)
     theirs = load_irasim(irasim_folder)
     mine = ours()
@@ -145,24 +151,38 @@ def measure(irasim_folder: Path, repeats: int) -> list[dict]:
         for m in (mine, theirs):
             m.eval()  # no dropout either side; IRASim's training-time random action masking is not timed
         runs = {"ActionDiT": _calls(mine, kind, batch), "IRASim": _calls(theirs, kind, batch)}
+        if compile_too:
+            runs.update(
+                {
+                    "ActionDiT compiled": _calls(mine, kind, batch, compiled=True),
+                    "IRASim compiled": _calls(theirs, kind, batch, compiled=True),
+                }
+            )
         times: dict[str, list[float]] = {k: [] for k in runs}
         for fn in runs.values():
-            fn()  # warm-up
+            fn()  # warm-up (and, compiled, the compile itself)
+            fn()
         for _ in range(repeats):
-            for name, fn in runs.items():  # alternate, so noise hits both alike
+            for name, fn in runs.items():  # alternate, so noise hits all alike
                 s = time.perf_counter()
                 fn()
                 times[name].append(time.perf_counter() - s)
         med = {k: statistics.median(v) for k, v in times.items()}
-        rows.append(
-            {
-                "kind": kind,
-                "batch": batch,
-                "actiondit_ms": med["ActionDiT"] * 1e3,
-                "irasim_ms": med["IRASim"] * 1e3,
-                "speedup": med["IRASim"] / med["ActionDiT"],
-            }
-        )
+        row = {
+            "kind": kind,
+            "batch": batch,
+            "actiondit_ms": med["ActionDiT"] * 1e3,
+            "irasim_ms": med["IRASim"] * 1e3,
+            "speedup": med["IRASim"] / med["ActionDiT"],
+        }
+        if compile_too:
+            row.update(
+                actiondit_compiled_ms=med["ActionDiT compiled"] * 1e3,
+                irasim_compiled_ms=med["IRASim compiled"] * 1e3,
+                speedup_compiled=med["IRASim compiled"] / med["ActionDiT compiled"],
+                speedup_compiled_vs_eager=med["IRASim"] / med["ActionDiT compiled"],
+            )
+        rows.append(row)
     params = (sum(p.numel() for p in mine.parameters()), sum(p.numel() for p in theirs.parameters()))
     for r in rows:
         r["params"] = params
@@ -174,12 +194,13 @@ def main() -> None:
     ap.add_argument("--irasim", type=Path, required=True, help="a folder holding IRASim's models/irasim.py")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--compile", action="store_true", help="also time both models under torch.compile")
     add_pause(ap)
     add_write(ap, "write the section into this markdown file (BENCHMARKS.md)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     with paused(args.pause):
-        rows = measure(args.irasim, args.repeats)
+        rows = measure(args.irasim, args.repeats, args.compile)
     p_ours, p_theirs = rows[0]["params"]
     lines = [
         "## ActionDiT vs IRASim's model class (same config, side by side)",
@@ -195,10 +216,26 @@ def main() -> None:
         lines.append(
             f"| {r['kind']} | {r['batch']} | {r['actiondit_ms']:.0f} | {r['irasim_ms']:.0f} | {r['speedup']:.2f}× |"
         )
+    if args.compile:
+        lines += [
+            "",
+            "Both under `torch.compile` (inductor, static shapes), in the same alternation; the last column is "
+            "ActionDiT as `echoarena train --compile` runs it against IRASim's class as IRASim's code runs it (eager).",
+            "",
+            "| pass | batch | ActionDiT compiled (ms) | IRASim compiled (ms) | compiled ÷ compiled | "
+            "ActionDiT compiled ÷ IRASim eager |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in rows:
+            lines.append(
+                f"| {r['kind']} | {r['batch']} | {r['actiondit_compiled_ms']:.0f} | {r['irasim_compiled_ms']:.0f} | "
+                f"{r['speedup_compiled']:.2f}× | {r['speedup_compiled_vs_eager']:.2f}× |"
+            )
     body = "\n".join(lines)
     print(body)
     if args.write:
         cmd = f"python -m benchmarks.dit_vs_irasim --irasim {args.irasim} --repeats {args.repeats}"
+        cmd += " --compile" if args.compile else ""
         write_section(args.write, "dit-vs-irasim", body, cmd)
 
 

@@ -199,6 +199,18 @@ def _judge(path: str | None):
     return _CACHE["judge"]
 
 
+def _check_judge_tasks(cfg: LeaderboardConfig, tasks: set[str]) -> None:
+    """Refuse, before any episode runs, world-model episodes of a task the judge was not trained on: it would
+    fail mid-run (or, worse, guess from an untrained task embedding)."""
+    known = list(_judge(cfg.judge).tasks)
+    unknown = sorted(set(tasks) - set(known))
+    if unknown:
+        raise ValueError(
+            f"tasks {unknown}: the judge {cfg.judge or 'shipped with EchoArena'} was trained on {known}; train one "
+            "on episodes of these tasks (`echoarena train-judge`) and set judge = PATH"
+        )
+
+
 def run_unit(unit: dict, ctx: dict) -> list[dict]:
     """Run one unit's episodes; write their MCAP files; return one result row per episode."""
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -489,6 +501,8 @@ def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows) -> d
             raise FileNotFoundError(
                 f"no frame judge at {default_judge_path()}: train one (`make twin-judge`) or set judge = PATH"
             )
+    if any(u["env"] != "twin" for u in units):
+        _check_judge_tasks(cfg, {task for u in units if u["env"] != "twin" for _, task, _ in u["specs"]})
     runner = {
         "inline": lambda: _inline(units, ctx),
         "process": lambda: _process_pool(units, ctx, cfg.workers),

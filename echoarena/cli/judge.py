@@ -1,5 +1,5 @@
-"""``echoarena train-judge|judge-eval``: the frame-reading judge of world-model episodes, trained on twin episodes
-and checked against their ground truth."""
+"""``echoarena train-judge|judge-eval``: the frame-reading judge of world-model episodes, trained on labelled
+episodes (the twin's, or a lab's own) and checked against their ground truth."""
 
 from __future__ import annotations
 
@@ -39,19 +39,26 @@ def cmd_judge_eval(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     s = sub.add_parser(
         "train-judge",
-        help="train the frame-reading judge of world-model episodes on twin episodes",
-        description="A small classifier of the four rubric stages from frames, trained on twin episodes (stages from "
-        "simulator state), with an abstention threshold calibrated on --val-data.",
+        help="train the frame-reading judge of world-model episodes on labelled episodes (the twin's, or your own)",
+        description="A small classifier from frames, with an abstention threshold calibrated on --val-data: of the "
+        "twin's four rubric stages on twin task episodes (stages from simulator state), or of success alone on any "
+        "dataset whose episodes record it (an episode `success` column or LeRobot's per-frame `next.success`).",
     )
-    s.add_argument("--data", nargs="+", required=True, help="twin task datasets to learn from")
-    s.add_argument("--val-data", nargs="+", required=True, help="twin task datasets to calibrate on")
+    s.add_argument("--data", nargs="+", required=True, help="labelled datasets to learn from")
+    s.add_argument("--val-data", nargs="+", required=True, help="labelled datasets to calibrate on")
+    s.add_argument(
+        "--cameras",
+        nargs="+",
+        help="the views the judge reads, in order (default: the first --data dataset's; an arena's world model "
+        "must render the same ones)",
+    )
     s.add_argument("--vae", help="the world model's VAE folder: half the training clips pass through it")
     s.add_argument(
         "--world-model",
         nargs="+",
         default=[],
         help="world model folders: half the training clips are their open-loop replays of the training episodes "
-        "(each episode through one model in turn, labelled with the twin's outcome), the frames an arena shows",
+        "(each episode through one model in turn, labelled with its recorded outcome), the frames an arena shows",
     )
     s.add_argument(
         "--replay-data",
@@ -67,9 +74,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_train_judge)
 
-    s = sub.add_parser("judge-eval", help="measure the judge's agreement with ground truth on held-out twin episodes")
+    s = sub.add_parser(
+        "judge-eval", help="measure the judge's agreement with ground truth on held-out labelled episodes"
+    )
     s.add_argument("--judge", required=True, help="judge folder")
-    s.add_argument("--data", nargs="+", required=True, help="held-out twin task datasets")
+    s.add_argument(
+        "--data",
+        nargs="+",
+        required=True,
+        help="held-out labelled datasets (twin task episodes, or your own with recorded success)",
+    )
     s.add_argument(
         "--world-model",
         nargs="+",

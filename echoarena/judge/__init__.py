@@ -6,14 +6,15 @@ people; WorldEval and Ctrl-World a VLM). ``JudgeNet`` sees ``num_frames`` frames
 episode (stages latch, so a grasp seen mid-episode counts even if the cube is later dropped), encodes each with a
 small shared CNN, pools over time, and predicts the four latched stages of the twin rubric (reach the source, grasp,
 reach the destination, complete) for the episode's task. It is trained on twin episodes whose stages come from
-simulator state; half of the training frames are passed through the world model's own VAE first, so the judge has
+simulator state — or, for a lab's own tasks, on any dataset's episodes that record their success (an episode
+``success`` column or LeRobot's ``next.success``), and then predicts success alone for the dataset's task texts; half of the training frames are passed through the world model's own VAE first, so the judge has
 seen the blur it will meet in generated frames. With ``--world-model`` it also learns from generated frames
 themselves: each training episode's recorded joint targets replayed open loop through that world model from its first
 frame, labelled with what the twin says happened (``replay_through``) — the frames the judge will actually read.
 
 It abstains: ``unsure`` when the success probability is inside the band calibrated on held-out episodes so that
 the confident verdicts reach ``target_accuracy``. Its agreement with ground truth and its coverage are measured on
-held-out twin episodes by ``echoarena judge-eval`` (and reported beside every leaderboard).
+held-out episodes by ``echoarena judge-eval`` (and reported beside every leaderboard).
 """
 
 from echoarena.judge.card import write_card

@@ -1,5 +1,6 @@
-"""What the judge learns from and is scored on: twin task episodes with their latched stages, their clips through
-the world model's VAE, and their recorded actions replayed open loop through a world model."""
+"""What the judge learns from and is scored on: labelled episodes — twin task episodes with their four latched
+stages, or any dataset's episodes with their recorded success (its episode metadata or LeRobot's ``next.success``)
+— their clips through the world model's VAE, and their recorded actions replayed open loop through a world model."""
 
 from __future__ import annotations
 
@@ -11,27 +12,60 @@ import numpy as np
 from echoarena.judge.model import frame_positions
 from echoarena.twin.tasks import STAGES, TASKS
 
-__all__ = ["judge_world_model", "load_episodes", "replay_through", "vae_roundtrip"]
+__all__ = [
+    "SUCCESS_ONLY",
+    "dataset_cameras",
+    "judge_world_model",
+    "load_episodes",
+    "replay_through",
+    "rubric_of",
+    "vae_roundtrip",
+]
+
+# The rubric of a judge trained on episodes that record only whether they succeeded (a lab's own dataset).
+SUCCESS_ONLY = ("complete",)
 
 
-def load_episodes(datasets: list[str], cameras: tuple[str, ...]) -> list[dict]:
-    """Every task episode with its frames and latched stages (task-agnostic play episodes have no rubric)."""
+def dataset_cameras(root: str) -> tuple[str, ...]:
+    """The views a dataset records, in its own order: what a judge trained on it reads by default."""
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+    return tuple(LeRobotV3Dataset(root).cameras)
+
+
+def load_episodes(datasets: list[str], cameras: tuple[str, ...], stages: tuple[str, ...] | None = None) -> list[dict]:
+    """Every labelled episode with its frames and its labels ``y`` over ``stages`` (default: ``rubric_of`` them).
+
+    A twin task episode is labelled with its four latched stages; any other episode with its recorded success
+    (task-agnostic play episodes and episodes with no recorded outcome have nothing to learn from). Its task is the
+    twin task's name or the dataset's task text, which is what a judge is then asked about."""
     from echoarena.data.lerobot_v3 import LeRobotV3Dataset
 
     eps = []
     for root in datasets:
         ds = LeRobotV3Dataset(root)
+        missing = [c for c in cameras if c not in ds.cameras]
+        if missing:
+            raise ValueError(
+                f"--data {root}: has no camera(s) {missing} (it records {list(ds.cameras)}); pass "
+                "--cameras with views it has"
+            )
+        outcomes, _ = ds.outcomes()
         for i in range(len(ds)):
             e = ds.episode(i)
             task = e.extra.get("twin_task")
-            if task not in TASKS or "stages" not in e.extra:
+            if task in TASKS and "stages" in e.extra:
+                st = json.loads(e.extra["stages"]) if isinstance(e.extra["stages"], str) else e.extra["stages"]
+                labels = {s: float(st[s]) for s in STAGES}
+            elif outcomes[i] is not None and not e.extra.get("twin_task"):
+                task, labels = e.task, {"complete": float(outcomes[i])}
+            else:
                 continue
-            stages = json.loads(e.extra["stages"]) if isinstance(e.extra["stages"], str) else e.extra["stages"]
             eps.append(
                 {
                     "frames": np.stack([e.images[c] for c in cameras], axis=1),  # [N, V, H, W, 3]
                     "task": task,
-                    "y": np.array([float(stages[s]) for s in STAGES], np.float32),
+                    "labels": labels,
                     "source": f"{root}#{i}",
                     "root": root,
                     "action": np.asarray(e.action, np.float32),
@@ -39,8 +73,26 @@ def load_episodes(datasets: list[str], cameras: tuple[str, ...]) -> list[dict]:
                 }
             )
     if not eps:
-        raise ValueError(f"{datasets}: no twin task episodes with stages to learn from")
+        raise ValueError(
+            f"{datasets}: no labelled episodes to learn from (twin task episodes with stages, or episodes whose "
+            "success is recorded: an episode `success` column or LeRobot's `next.success`)"
+        )
+    for e in eps:
+        e["y"] = _labels(e, rubric_of(eps) if stages is None else stages)
     return eps
+
+
+def rubric_of(eps: list[dict]) -> tuple[str, ...]:
+    """The stages every episode is labelled with: the twin's four latched stages where all are twin task episodes,
+    else success alone (a twin episode's success is its last stage)."""
+    return tuple(STAGES) if all(set(STAGES) <= set(e["labels"]) for e in eps) else SUCCESS_ONLY
+
+
+def _labels(e: dict, stages: tuple[str, ...]) -> np.ndarray:
+    missing = [s for s in stages if s not in e["labels"]]
+    if missing:
+        raise ValueError(f"{e['source']}: records {sorted(e['labels'])}, not the stage(s) {missing} this judge reads")
+    return np.array([e["labels"][s] for s in stages], np.float32)
 
 
 def vae_roundtrip(eps: list[dict], vae: str, k: int) -> None:
@@ -55,16 +107,17 @@ def vae_roundtrip(eps: list[dict], vae: str, k: int) -> None:
         e["roundtrip"] = codec.decode(codec.encode(flat)).reshape(clip.shape)
 
 
-def judge_world_model(path: str | Path):
-    """The world model whose replays the judge learns from or is scored on, refused early and by its flag's name."""
+def judge_world_model(path: str | Path, cameras: tuple[str, ...] = ("side", "wrist")):
+    """The world model whose replays the judge learns from or is scored on, refused early and by its flag's name:
+    it must render the judge's ``cameras``, in that order (its start frames are the dataset's, view by view)."""
     from echoarena.wm.world_model import WorldModel
 
     try:
         wm = WorldModel.from_pretrained(path)
     except FileNotFoundError as err:
         raise FileNotFoundError(str(err).replace("--model", "--world-model", 1)) from None
-    if tuple(wm.cameras) != ("side", "wrist"):
-        raise ValueError(f"--world-model {path}: renders {list(wm.cameras)}; the judge reads ['side', 'wrist']")
+    if tuple(wm.cameras) != tuple(cameras):
+        raise ValueError(f"--world-model {path}: renders {list(wm.cameras)}; the judge reads {list(cameras)}")
     return wm
 
 

@@ -1,5 +1,5 @@
-"""How far the judge agrees with simulator ground truth: on rendered frames and on world-model replays of held-out
-twin episodes, overall and per task."""
+"""How far the judge agrees with ground truth — the twin's simulator state, or a dataset's recorded success — on
+rendered frames and on world-model replays of held-out episodes, overall and per task."""
 
 from __future__ import annotations
 
@@ -33,10 +33,13 @@ def agreement(verdicts: list[dict], truth: list[bool]) -> dict:
 
 
 def evaluate_judge(judge: FrameJudge, datasets: list[str], world_models: list[str] | None = None) -> dict:
-    """Agreement with simulator ground truth on twin episodes the judge never saw, overall and per task — on the
-    rendered frames, and (``world_models``) on each model's open-loop replay of the same episodes, the frames an
-    arena shows the judge."""
-    eps = load_episodes(datasets, tuple(judge.cameras))
+    """Agreement with ground truth on episodes the judge never saw, overall and per task — on the rendered frames,
+    and (``world_models``) on each model's open-loop replay of the same episodes, the frames an arena shows the
+    judge."""
+    try:
+        eps = load_episodes(datasets, tuple(judge.cameras), tuple(judge.stages))
+    except ValueError as err:
+        raise ValueError(f"--data: {err}") from None
     unknown = sorted({e["task"] for e in eps} - set(judge.tasks))
     if unknown:
         raise ValueError(f"--data {datasets}: tasks {unknown} are not this judge's ({judge.tasks})")
@@ -52,7 +55,9 @@ def evaluate_judge(judge: FrameJudge, datasets: list[str], world_models: list[st
         return {"overall": agreement(verdicts, truth), "per_task": per_task}
 
     out = {"judge": judge.path, "data": datasets, **scored("frames")}
-    models = {w: judge_world_model(w) for w in world_models or []}  # all refused before any replay runs
+    models = {
+        w: judge_world_model(w, tuple(judge.cameras)) for w in world_models or []
+    }  # all refused before any replay runs
     for wm, model in models.items():
         replay_through(eps, model, k)
         out.setdefault("generated", {})[wm] = scored("generated")

@@ -9,7 +9,6 @@ import numpy as np
 import torch
 
 from echoarena.judge.model import JudgeNet, frame_positions
-from echoarena.twin.tasks import STAGES
 
 __all__ = ["default_judge_path", "FrameJudge", "predict_stages", "rendered_at"]
 
@@ -36,6 +35,7 @@ class FrameJudge:
         self.path = path
         self.tasks = list(net.config.tasks)
         self.cameras = list(net.config.cameras)
+        self.stages = list(net.config.stages)  # the twin's four latched stages, or success alone
 
     @classmethod
     def from_pretrained(cls, path: str | Path) -> FrameJudge:
@@ -85,16 +85,17 @@ class FrameJudge:
         return out
 
     def verdict(self, p: np.ndarray) -> dict:
-        ps = float(p[STAGES.index("complete")])
+        """One episode's verdict from its stage probabilities ``p`` (the rubric's order; success is the last)."""
+        ps = float(p[self.stages.index("complete")])
         unsure = max(ps, 1 - ps) < self.threshold
-        stages = {s: round(float(v), 4) for s, v in zip(STAGES, p, strict=True)}
+        stages = {s: round(float(v), 4) for s, v in zip(self.stages, p, strict=True)}
         return {
             "judge": "frames",
             "success": None if unsure else ps >= 0.5,
             "unsure": unsure,
             "p_success": round(ps, 4),
             "stages": stages,
-            "partial_credit": 0.25 * sum(v >= 0.5 for v in p),
+            "partial_credit": sum(v >= 0.5 for v in p) / len(self.stages),  # the share of the rubric reached
         }
 
 

@@ -1,5 +1,6 @@
 """The judge's network: a small shared CNN over every view of a few frames spread over an episode, pooled over time,
-predicting the four latched rubric stages for the episode's task."""
+predicting the rubric's stages for the episode's task (the twin's four latched stages, or success alone for a
+dataset that records only that)."""
 
 from __future__ import annotations
 
@@ -32,8 +33,11 @@ class JudgeNet(ModelMixin, ConfigMixin):
         image_size: tuple[int, int] = (96, 96),
         cameras: tuple[str, ...] = ("side", "wrist"),
         threshold: float = 0.8,
+        stages: tuple[str, ...] = tuple(STAGES),
     ):
         super().__init__()
+        if not stages or stages[-1] != "complete":
+            raise ValueError(f"stages {list(stages)}: the rubric's last stage must be 'complete' (success)")
         w = width
 
         def block(i, o):
@@ -43,10 +47,10 @@ class JudgeNet(ModelMixin, ConfigMixin):
         self.view_proj = nn.Linear(num_views * 4 * w, hidden)
         self.task_embed = nn.Embedding(len(tasks), hidden)
         self.time_embed = nn.Parameter(torch.zeros(num_frames, hidden))
-        self.head = nn.Sequential(nn.Linear(2 * hidden, hidden), nn.GELU(), nn.Linear(hidden, len(STAGES)))
+        self.head = nn.Sequential(nn.Linear(2 * hidden, hidden), nn.GELU(), nn.Linear(hidden, len(stages)))
 
     def forward(self, frames: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
-        """``frames`` uint8 or float [B, T, V, H, W, 3], ``task`` long [B] → stage logits [B, 4]."""
+        """``frames`` uint8 or float [B, T, V, H, W, 3], ``task`` long [B] → stage logits [B, len(stages)]."""
         B, T, V, H, W, _ = frames.shape
         x = frames.float().div(255.0) if frames.dtype == torch.uint8 else frames
         x = x.reshape(B * T * V, H, W, 3).permute(0, 3, 1, 2) * 2 - 1

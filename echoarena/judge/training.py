@@ -1,5 +1,7 @@
-"""``echoarena train-judge``: the judge trained on twin episodes (rendered, VAE round trips and world-model replays),
-its abstention threshold calibrated on validation episodes for a target accuracy of its confident verdicts."""
+"""``echoarena train-judge``: the judge trained on labelled episodes (rendered, VAE round trips and world-model
+replays) — the twin's task episodes with their four latched stages, or a lab's own dataset with each episode's
+recorded success — its abstention threshold calibrated on validation episodes for a target accuracy of its confident
+verdicts."""
 
 from __future__ import annotations
 
@@ -13,12 +15,18 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from echoarena.judge.episodes import judge_world_model, load_episodes, replay_through, vae_roundtrip
+from echoarena.judge.episodes import (
+    dataset_cameras,
+    judge_world_model,
+    load_episodes,
+    replay_through,
+    rubric_of,
+    vae_roundtrip,
+)
 from echoarena.judge.evaluation import agreement
 from echoarena.judge.inference import FrameJudge, predict_stages
 from echoarena.judge.model import JudgeNet, frame_positions
 from echoarena.provenance import git_commit
-from echoarena.twin.tasks import STAGES
 
 __all__ = ["calibrate_threshold", "JudgeTrainConfig", "sample_clip", "train_judge"]
 
@@ -46,6 +54,7 @@ class JudgeTrainConfig:
     replay_data: list[str] | None = None
     target_accuracy: float = 0.95  # of the confident verdicts on the validation episodes
     jitter: int = 3  # frames a sampled position may move in training
+    cameras: list[str] | None = None  # the views the judge reads (default: the first training dataset's)
     extra: dict = field(default_factory=dict)
 
 
@@ -75,7 +84,8 @@ def calibrate_threshold(p_success: np.ndarray, y: np.ndarray, target: float) -> 
 
 def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "") -> dict:
     t0 = time.perf_counter()
-    wms = [judge_world_model(w) for w in cfg.world_models]  # refused before anything runs or is written
+    cams = tuple(cfg.cameras) if cfg.cameras else dataset_cameras(cfg.data[0])
+    wms = [judge_world_model(w, cams) for w in cfg.world_models]  # refused before anything runs or is written
     replay = set(cfg.replay_data if cfg.replay_data is not None else cfg.data)
     unknown = replay - set(cfg.data)
     if unknown:
@@ -84,15 +94,31 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    cams = ("side", "wrist")
-    train, val = load_episodes(cfg.data, cams), load_episodes(cfg.val_data, cams)
+    train = load_episodes(cfg.data, cams)
+    stages = rubric_of(train)
+    try:
+        val = load_episodes(cfg.val_data, cams, stages)
+    except ValueError as err:
+        raise ValueError(f"--val-data: {err}") from None
+    tasks = sorted({e["task"] for e in train})
+    unseen = sorted({e["task"] for e in val} - set(tasks))
+    if unseen:
+        raise ValueError(f"--val-data {cfg.val_data}: tasks {unseen} are in no --data episode; the judge knows {tasks}")
     H, W = train[0]["frames"].shape[2:4]
     if cfg.vae:
         vae_roundtrip(train + val, cfg.vae, cfg.num_frames)
     replayed = [e for e in train if e["root"] in replay] + val
     for m, wm in enumerate(wms):
         replay_through(replayed[m :: len(wms)], wm, cfg.num_frames, seed=cfg.seed)
-    net = JudgeNet(num_views=len(cams), num_frames=cfg.num_frames, width=cfg.width, image_size=(H, W), cameras=cams)
+    net = JudgeNet(
+        num_views=len(cams),
+        num_frames=cfg.num_frames,
+        tasks=tuple(tasks),
+        width=cfg.width,
+        image_size=(H, W),
+        cameras=cams,
+        stages=stages,
+    )
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s / cfg.steps, 1))))
     # Balance success and failure in each batch: the rubric's last stage is what the leaderboard counts.
@@ -100,7 +126,6 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
     fail = [i for i, e in enumerate(train) if e["y"][-1] <= 0.5]
     if not succ or not fail:
         raise ValueError("the judge needs both successful and failed training episodes")
-    tasks = list(net.config.tasks)
     log = []
     from tqdm import tqdm
 
@@ -129,7 +154,7 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
     # renders, and (with a world model) its own generations are what the arena shows the judge.
     sources = ["frames"] + (["roundtrip"] if cfg.vae else []) + (["generated"] if wms else [])
     pred = {src: p if src == "frames" else predict_stages(net, val, cfg.num_frames, src) for src in sources}
-    calib_p = np.concatenate([pred[src][:, STAGES.index("complete")] for src in sources])
+    calib_p = np.concatenate([pred[src][:, -1] for src in sources])  # success, the rubric's last stage
     calib_y = np.concatenate([y[:, -1]] * len(sources))
     threshold = calibrate_threshold(calib_p, calib_y, cfg.target_accuracy)
     net.register_to_config(threshold=threshold)
@@ -138,7 +163,7 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
     truth = [bool(v) for v in y[:, -1]]
     metrics = {
         "val_raw": agreement([judge.verdict(r) for r in p], truth),
-        "val_stage_accuracy": {s: float(((p[:, k] >= 0.5) == (y[:, k] >= 0.5)).mean()) for k, s in enumerate(STAGES)},
+        "val_stage_accuracy": {s: float(((p[:, k] >= 0.5) == (y[:, k] >= 0.5)).mean()) for k, s in enumerate(stages)},
         "threshold": threshold,
     }
     if cfg.vae:
@@ -151,6 +176,9 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
         "commit": git_commit(),
         "command": command,
         "parameters": sum(p.numel() for p in net.parameters()),
+        "rubric": list(stages),
+        "cameras": list(cams),
+        "tasks": tasks,
         "train_episodes": len(train),
         "val_episodes": len(val),
         "wall_s": round(time.perf_counter() - t0, 1),

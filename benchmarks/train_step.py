@@ -1,0 +1,118 @@
+"""One world-model training step, eager against ``torch.compile`` (``echoarena train --compile``), side by side.
+
+    python -m benchmarks.train_step --write BENCHMARKS.md
+
+The DiT is the long pre-training run's (``echoarena/models/twin-joint-pretrain``'s config: 2 views of 8×32×32
+latents, patch 4, end-effector maps, hidden 160, depth 8), at the run's batch of 8 clips of 16 frames, freshly
+initialised; a step is what ``train`` times: forward, the masked MSE on the predicted frames, backward, gradient
+clipping and an AdamW step. The two step functions alternate so that machine noise hits both alike; medians and
+their ratio are reported, and the compile's own cost (its first call; less where inductor's on-disk cache already
+holds the kernels from an earlier run).
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+from benchmarks.common import add_pause, add_write, parser, paused, write_section
+from echoarena.wm.dit import ActionDiT
+from echoarena.wm.train import compiled_forward
+
+MODEL = Path(__file__).resolve().parents[1] / "echoarena" / "models" / "twin-joint-pretrain"
+
+
+def _dit(model: Path) -> ActionDiT:
+    cfg = json.loads((model / "dit" / "config.json").read_text())
+    torch.manual_seed(0)
+    return ActionDiT(**{k: v for k, v in cfg.items() if not k.startswith("_")}).train()
+
+
+def _step_fn(model: ActionDiT, net, batch: int):
+    c = model.config
+    F, V, C, h, w = c.num_frames, c.num_views, c.in_channels, c.latent_height, c.latent_width
+    k = model.context_frames
+    x = torch.randn(batch, F, V, C, h, w)
+    t = torch.randint(0, 1000, (batch,))
+    a = torch.randn(batch, F - k, c.action_dim)
+    maps = torch.rand(batch, F, V, model.map_channels, h, w) if model.map_channels else None
+    target = torch.randn(batch, F - k, V, C, h, w)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+
+    def step():
+        kw = {"maps": maps} if maps is not None else {}
+        loss = torch.nn.functional.mse_loss(net(x, t, a, **kw)[:, k:], target)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 0.1)
+        opt.step()
+
+    return step
+
+
+def measure(model: Path, batch: int, repeats: int) -> dict:
+    eager_model, compiled_model = _dit(model), _dit(model)
+    runs = {
+        "eager": _step_fn(eager_model, eager_model, batch),
+        "compiled": _step_fn(compiled_model, compiled_forward(compiled_model), batch),
+    }
+    first = {}
+    for name, fn in runs.items():
+        s = time.perf_counter()
+        fn()  # the compile happens here
+        first[name] = time.perf_counter() - s
+        fn()
+    times: dict[str, list[float]] = {k: [] for k in runs}
+    for _ in range(repeats):
+        for name, fn in runs.items():
+            s = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - s)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    return {
+        "first": first,
+        "median": med,
+        "speedup": med["eager"] / med["compiled"],
+        "params": eager_model.num_parameters(),
+    }
+
+
+def main() -> None:
+    ap = parser(__doc__)
+    ap.add_argument("--model", type=Path, default=MODEL, help="a world model whose DiT config is timed")
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--threads", type=int, default=2)
+    add_pause(ap)
+    add_write(ap, "write the section into this markdown file (BENCHMARKS.md)")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    with paused(args.pause):
+        r = measure(args.model, args.batch, args.repeats)
+    body = "\n".join(
+        [
+            "## A world-model training step, eager vs `torch.compile`",
+            "",
+            f"The long pre-training run's DiT (`{args.model.name}` config, {r['params'] / 1e6:.2f}M parameters), batch "
+            f"{args.batch}, fp32, {args.threads} threads; forward + loss + backward + clipping + AdamW. Medians of "
+            f"{args.repeats} alternating steps.",
+            "",
+            "| step | eager (s) | compiled (s) | compiled speed ÷ eager |",
+            "|---|---|---|---|",
+            f"| training step | {r['median']['eager']:.2f} | {r['median']['compiled']:.2f} | {r['speedup']:.2f}× |",
+            f"| first step (compiled: includes the compile) | {r['first']['eager']:.1f} | "
+            f"{r['first']['compiled']:.1f} | — |",
+        ]
+    )
+    print(body)
+    if args.write:
+        cmd = f"python -m benchmarks.train_step --batch {args.batch} --repeats {args.repeats}"
+        write_section(args.write, "train-step", body, cmd)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,107 @@
+"""A frame judge for a lab's own tasks: trained from the command line on a dataset that is not the twin's (its own
+camera name, image size, task texts and per-episode success only), judging by success alone, and scored on held-out
+episodes per task text."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from echoarena.cli import main
+from echoarena.data.lerobot_v3 import DatasetWriter, EpisodeData
+from echoarena.judge import FrameJudge, JudgeTrainConfig, evaluate_judge, train_judge
+
+SIZE = (32, 40)
+TASKS = ("put the block in the bowl", "close the drawer")
+
+
+def _episode(rng: np.random.Generator, success: bool, task: str, T: int = 10) -> EpisodeData:
+    """A grey scene whose last frames show a bright patch where the episode succeeded (what a judge can learn)."""
+    img = np.full((T, *SIZE, 3), 90, np.uint8) + rng.integers(0, 20, (T, *SIZE, 3), dtype=np.uint8)
+    if success:
+        img[T // 2 :, 8:20, 10:26] = (40, 220, 60)
+    return EpisodeData(
+        images={"front": img},
+        state=rng.normal(size=(T, 4)).astype(np.float32),
+        action=rng.normal(size=(T, 4)).astype(np.float32),
+        task=task,
+        extra={"success": bool(success)},
+    )
+
+
+def _dataset(root, seed: int, n: int = 12):
+    rng = np.random.default_rng(seed)
+    names = [f"q{i}" for i in range(4)]
+    w = DatasetWriter(
+        root,
+        fps=10,
+        robot_type="lab_arm",
+        cameras=("front",),
+        image_size=SIZE,
+        state_names=names,
+        action_names=names,
+    )
+    for i in range(n):
+        w.add_episode(_episode(rng, success=i % 2 == 0, task=TASKS[(i // 2) % 2]))
+    return root
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    root = tmp_path_factory.mktemp("lab")
+    return {"train": _dataset(root / "train", 1), "val": _dataset(root / "val", 2), "root": root}
+
+
+def test_a_judge_of_success_alone_from_a_labs_own_dataset(lab, capsys):
+    out = lab["root"] / "judge"
+    argv = ["train-judge", "--data", str(lab["train"]), "--val-data", str(lab["val"]), "--out", str(out)]
+    assert main([*argv, "--steps", "60", "--batch-size", "8", "--quiet"]) == 0
+    capsys.readouterr()
+    made = json.loads((out / "judge.json").read_text())
+    assert made["rubric"] == ["complete"] and made["tasks"] == sorted(TASKS)
+    judge = FrameJudge.from_pretrained(out)
+    assert judge.cameras == ["front"] and judge.stages == ["complete"] and judge.tasks == sorted(TASKS)
+    ev = evaluate_judge(judge, [str(lab["val"])])
+    assert set(ev["per_task"]) == set(TASKS) and ev["overall"]["episodes"] == 12
+    # The patch is plain to see: forced verdicts on held-out episodes are right (measured 12 of 12).
+    assert ev["overall"]["accuracy_all_forced"] >= 0.9, ev["overall"]
+    frames = {"front": list(_episode(np.random.default_rng(5), True, TASKS[0]).images["front"])}
+    (v,) = judge.judge([(frames, TASKS[0])])
+    assert set(v["stages"]) == {"complete"} and v["partial_credit"] in (0.0, 1.0)
+    assert v["unsure"] or v["success"] is True
+    with pytest.raises(ValueError, match="this judge knows"):
+        judge.judge([(frames, "fold the towel")])
+    # judge-eval writes the card in the lab's terms: its view, its tasks, success alone
+    assert main(["judge-eval", "--judge", str(out), "--data", str(lab["val"]), "--card"]) == 0
+    card = (out / "README.md").read_text()
+    assert card.startswith("# Frame judge") and "(6 of the front view, spread" in card
+    assert "whether it succeeded" in card
+    assert "recorded success" in card and "`close the drawer`" in card
+
+
+def test_judge_input_errors_name_the_fix(lab, tmp_path):
+    with pytest.raises(ValueError, match=r"no camera\(s\) \['side'\].*--cameras"):
+        train_judge(
+            JudgeTrainConfig(data=[str(lab["train"])], val_data=[str(lab["val"])], out=str(tmp_path), cameras=["side"]),
+            progress=False,
+        )
+    names = [f"q{i}" for i in range(4)]
+    w = DatasetWriter(
+        tmp_path / "unlabelled",
+        fps=10,
+        robot_type="lab_arm",
+        cameras=("front",),
+        image_size=SIZE,
+        state_names=names,
+        action_names=names,
+    )
+    ep = _episode(np.random.default_rng(0), True, TASKS[0])
+    ep.extra = {}
+    w.add_episode(ep)
+    with pytest.raises(ValueError, match="no labelled episodes.*next.success"):
+        train_judge(
+            JudgeTrainConfig(data=[str(tmp_path / "unlabelled")], val_data=[str(lab["val"])], out=str(tmp_path / "j")),
+            progress=False,
+        )
