@@ -1,5 +1,8 @@
 """Pinocchio kinematics for an :class:`~echoarena.robots.Embodiment`: batched FK, link poses and an IK solver.
 
+The kinematic file is a URDF or a MuJoCo MJCF ``.xml`` (``load_model`` reads either); a robot described without one
+has no kinematics, and asking for them says so.
+
 FK is how the two task-space baselines get their conditioning (``ee_pose``: Ctrl-World style absolute poses,
 ``ee_delta``: IRASim style ``g[i]⁻¹·g[i+1]``) from the joint chunks policies emit, and how episode logs draw the arm
 in Foxglove. IK is what the twin's scripted experts plan with.
@@ -9,15 +12,16 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
 from echoarena.robots import Embodiment
 
-__all__ = ["Kinematics", "IKResult"]
+__all__ = ["Kinematics", "IKResult", "load_model", "default_ee_frame", "frame_id"]
 
-_SHARED: dict[tuple[str, str], Kinematics] = {}
+_SHARED: dict[tuple, Kinematics] = {}
 _SHARED_LOCK = threading.Lock()
 
 
@@ -30,13 +34,55 @@ class IKResult:
     iterations: int
 
 
+def load_model(path: str | Path) -> pin.Model:
+    """The Pinocchio model of a URDF or (``.xml``) MJCF file; a file Pinocchio cannot parse is one line naming it."""
+    path = Path(path)
+    try:
+        if path.suffix.lower() == ".xml":
+            return pin.buildModelFromMJCF(str(path))
+        return pin.buildModelFromUrdf(str(path))
+    except (RuntimeError, ValueError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        kind = "MJCF" if path.suffix.lower() == ".xml" else "URDF"
+        raise ValueError(
+            f"--embodiment {path}: Pinocchio cannot read it as {kind} ({first}); pass a valid .urdf or MuJoCo .xml"
+        ) from e
+
+
+def frame_id(model: pin.Model, name: str) -> int:
+    """The frame called ``name``, the body if a joint shares its name (MJCF often names a body and its joint alike)."""
+    if model.existFrame(name, pin.FrameType.BODY):
+        return model.getFrameId(name, pin.FrameType.BODY)
+    return model.getFrameId(name)
+
+
+def default_ee_frame(model: pin.Model, arm: tuple[str, ...], gripper: tuple[str, ...] = ()) -> tuple[str, str]:
+    """The end-effector frame of a robot whose file does not say, and why: the link the first gripper joint hangs
+    from (the hand: what the fingers move against), else the child link of the arm's deepest joint (the last link
+    the arm moves; on a tie, the later joint in the file)."""
+    frames = model.frames
+    if gripper:
+        joint = frames[model.getFrameId(gripper[0], pin.FrameType.JOINT)]
+        return frames[joint.parentFrame].name, f"the link the gripper joint {gripper[0]} hangs from; --ee-frame sets it"
+    depth = {j: len(model.supports[model.getJointId(j)]) for j in arm}
+    last = max(arm, key=lambda j: (depth[j], arm.index(j)))
+    jf = model.getFrameId(last, pin.FrameType.JOINT)
+    child = next(f.name for f in frames if f.type == pin.FrameType.BODY and f.parentFrame == jf)
+    return child, f"the child link of the arm's last joint {last}; --ee-frame or --gripper-joints set it"
+
+
 class Kinematics:
     """Forward and inverse kinematics on the embodiment's URDF. Thread-safe: the Pinocchio model is read-only and
     every thread computes in its own ``data``, so one instance per embodiment serves the whole process."""
 
     def __init__(self, embodiment: Embodiment):
+        if not embodiment.has_kinematics:
+            raise ValueError(
+                f"embodiment {embodiment.name!r} has no kinematic model (it was described from a dataset's metadata), "
+                "so it has no end-effector poses; train with --embodiment PATH.urdf or PATH.xml for them"
+            )
         self.embodiment = embodiment
-        self.model = pin.buildModelFromUrdf(str(embodiment.urdf))
+        self.model = load_model(embodiment.urdf)
         self._local = threading.local()
         self._neutral = pin.neutral(self.model)
         self._joint_q: dict[str, int] = {}
@@ -55,15 +101,21 @@ class Kinematics:
                 raise ValueError(f"embodiment {embodiment.name!r}: joints {missing} are not in {embodiment.urdf}")
             if not self.model.existFrame(arm.ee_frame):
                 raise ValueError(f"embodiment {embodiment.name!r}: frame {arm.ee_frame!r} is not in {embodiment.urdf}")
-            self._ee_ids.append(self.model.getFrameId(arm.ee_frame))
+            self._ee_ids.append(frame_id(self.model, arm.ee_frame))
         self.link_names = [f.name for f in self.model.frames if f.type == pin.FrameType.BODY]
-        self._link_ids = [self.model.getFrameId(n) for n in self.link_names]
+        self._link_ids = [frame_id(self.model, n) for n in self.link_names]
+
+    def moves_ee(self, arm: int, joint: str) -> bool:
+        """Whether ``joint`` is on the chain from the base to arm ``arm``'s end-effector frame (moves its pose)."""
+        jid = self.model.frames[self._ee_ids[arm]].parentJoint
+        return self.model.getJointId(joint) in list(self.model.supports[jid])
 
     @classmethod
     def for_embodiment(cls, embodiment: Embodiment) -> Kinematics:
-        """The process's one instance for this embodiment (keyed by name and URDF): parsing a URDF is not free, and
-        the closed loop, the world model, the episode logs and the service all ask for the same robot."""
-        key = (embodiment.name, str(embodiment.urdf))
+        """The process's one instance for this embodiment (keyed by name, file and arms: one file may be described
+        with other end-effector frames or grippers): parsing a URDF is not free, and the closed loop, the world model,
+        the episode logs and the service all ask for the same robot."""
+        key = (embodiment.name, str(embodiment.urdf), embodiment.arms)
         with _SHARED_LOCK:
             kin = _SHARED.get(key)
             if kin is None:
@@ -142,7 +194,7 @@ class Kinematics:
         for n in names:
             if not self.model.existFrame(n):
                 raise ValueError(f"link {n!r} is not a frame of {self.embodiment.urdf}")
-            ids.append(self.model.getFrameId(n))
+            ids.append(frame_id(self.model, n))
         data = self.data
         out = {n: np.empty((a.shape[0], 4, 4)) for n in names}
         for t in range(a.shape[0]):

@@ -3,15 +3,18 @@
 An :class:`Embodiment` is the one place that says how an action vector is laid out. The layout is, for each arm in
 order (right first): the arm's joint positions in radians (or metres for prismatic joints), then — if the arm has a
 gripper — one gripper value in ``[0, 1]`` (0 = closed, 1 = fully open). The gripper value is mapped linearly onto the
-URDF's finger joints, so policies, the twin and the world model all see the same scalar.
+URDF's finger joints, so policies, the twin and the world model all see the same scalar. A gripper a dataset records
+as its finger joints' own positions (``Gripper.channels == "joints"``) keeps one channel per finger joint instead.
 
 Built-ins come from example-robot-data's URDFs (Franka Panda, UR5, SO-101, Baxter as the dual-arm example); any other
-URDF registers with :func:`register` or :func:`from_urdf`.
+URDF or MuJoCo MJCF file describes a robot with :func:`from_file` (or registers with :func:`register`), and a robot
+with no kinematic model at all is described from a LeRobot dataset's metadata with :func:`from_dataset`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import sys
 from dataclasses import dataclass, field
@@ -32,6 +35,9 @@ __all__ = [
     "get",
     "names",
     "from_urdf",
+    "from_file",
+    "from_dataset",
+    "FROM_DATA",
     "is_registered",
 ]
 
@@ -61,16 +67,46 @@ def example_robot_data_dir() -> Path:
 
 @dataclass(frozen=True)
 class Gripper:
-    """A gripper driven by one scalar in ``[0, 1]``; each finger joint moves linearly from ``closed`` to ``open``."""
+    """A gripper driven by one scalar in ``[0, 1]``; each finger joint moves linearly from ``closed`` to ``open``.
+
+    ``channels="joints"``: the action carries the finger joints' own positions instead (one channel per joint, in its
+    units and limits), as LeRobot datasets often record a gripper; ``closed``/``open`` then only say which end of each
+    joint's range is which, for the open fraction (``openness``)."""
 
     joints: tuple[str, ...]
     closed: tuple[float, ...]
     open: tuple[float, ...]
+    channels: Literal["value", "joints"] = "value"
+
+    def __post_init__(self) -> None:
+        if self.channels not in ("value", "joints"):
+            raise ValueError(f"gripper channels {self.channels!r}: choose 'value' or 'joints'")
+
+    @property
+    def dim(self) -> int:
+        """Action channels the gripper takes."""
+        return 1 if self.channels == "value" else len(self.joints)
 
     def to_joints(self, value: np.ndarray) -> np.ndarray:
-        """Gripper values ``[...]`` → finger joint positions ``[..., len(joints)]``."""
+        """The gripper's action channels (a value ``[...]``, or joints ``[..., len(joints)]``) → finger joint
+        positions ``[..., len(joints)]``."""
+        if self.channels == "joints":
+            return np.asarray(value, dtype=np.float64)
         v = np.asarray(value, dtype=np.float64)[..., None]
         return np.asarray(self.closed) + v * (np.asarray(self.open) - np.asarray(self.closed))
+
+    def openness(self, channels: np.ndarray) -> np.ndarray:
+        """The gripper's action channels → how open it is, in ``[0, 1]`` (what EE maps and the unified vector hold)."""
+        if self.channels == "joints":
+            return self.from_joints(channels)
+        return np.clip(np.asarray(channels, dtype=np.float64), 0.0, 1.0)
+
+    def from_openness(self, value: np.ndarray) -> np.ndarray:
+        """An open fraction ``[...]`` → the gripper's action channels (the inverse of ``openness``)."""
+        v = np.asarray(value, dtype=np.float64)
+        if self.channels == "joints":
+            return np.asarray(self.closed) + v[..., None] * (np.asarray(self.open) - np.asarray(self.closed))
+        return v
 
     def from_joints(self, q: np.ndarray) -> np.ndarray:
         """Finger joint positions ``[..., len(joints)]`` → gripper value (mean over fingers), clipped to ``[0, 1]``."""
@@ -90,15 +126,17 @@ class Arm:
 
     @property
     def dim(self) -> int:
-        return len(self.joints) + (1 if self.gripper else 0)
+        return len(self.joints) + (self.gripper.dim if self.gripper else 0)
 
 
 @dataclass(frozen=True)
 class Embodiment:
-    """A robot as the arena sees it. ``urdf`` is an absolute path; everything else is plain data."""
+    """A robot as the arena sees it. ``urdf`` is the absolute path of its kinematic file — a URDF or a MuJoCo MJCF
+    ``.xml`` — or None for a robot described only by its joints and limits (no forward kinematics: the ``joint``
+    interface only); everything else is plain data."""
 
     name: str
-    urdf: Path
+    urdf: Path | None
     arms: tuple[Arm, ...]
     cameras: tuple[str, ...] = ()
     control_hz: float = 10.0
@@ -118,6 +156,11 @@ class Embodiment:
 
     # -- the action layout -------------------------------------------------------------------------------------
     @property
+    def has_kinematics(self) -> bool:
+        """Whether a kinematic model (URDF/MJCF) gives end-effector poses, which ee_pose, ee_delta and logs need."""
+        return self.urdf is not None
+
+    @property
     def dual_arm(self) -> bool:
         return len(self.arms) == 2
 
@@ -130,37 +173,50 @@ class Embodiment:
         out: list[str] = []
         for a in self.arms:
             out += list(a.joints)
-            if a.gripper:
+            if a.gripper and a.gripper.channels == "joints":
+                out += list(a.gripper.joints)
+            elif a.gripper:
                 out.append(f"{a.side}_gripper")
         return out
 
-    def arm_slices(self) -> list[tuple[Arm, slice, int | None]]:
-        """For each arm: its slice of the action vector and the index of its gripper value (or None)."""
+    def arm_slices(self) -> list[tuple[Arm, slice, int | slice | None]]:
+        """For each arm: its slice of the action vector and where its gripper is: the index of its gripper value, a
+        slice for a gripper whose channels are its finger joints, or None."""
         out, start = [], 0
         for a in self.arms:
             stop = start + a.dim
-            out.append((a, slice(start, start + len(a.joints)), stop - 1 if a.gripper else None))
+            g: int | slice | None = None
+            if a.gripper is not None:
+                g = stop - 1 if a.gripper.channels == "value" else slice(start + len(a.joints), stop)
+            out.append((a, slice(start, start + len(a.joints)), g))
             start = stop
         return out
 
     def action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Lower and upper bound of every action channel (URDF limits; ``[0, 1]`` for grippers)."""
+        """Lower and upper bound of every action channel (the file's limits; ``[0, 1]`` for gripper values)."""
         limits = self.limits()
         lo, hi = [], []
         for a in self.arms:
-            for j in a.joints:
+            names = list(a.joints) + (list(a.gripper.joints) if a.gripper and a.gripper.channels == "joints" else [])
+            for j in names:
                 lo.append(limits[j][0])
                 hi.append(limits[j][1])
-            if a.gripper:
+            if a.gripper and a.gripper.channels == "value":
                 lo.append(0.0)
                 hi.append(1.0)
         return np.array(lo), np.array(hi)
 
     def limits(self) -> dict[str, tuple[float, float]]:
+        """``{joint: (lower, upper)}``: given (a description), or read from the URDF / MJCF on first use."""
         if not self.joint_limits:
-            from echoarena.urdf import joint_limits as urdf_joint_limits
+            if self.urdf is None:
+                raise ValueError(f"embodiment {self.name!r} has neither a kinematic file nor joint limits")
+            if _is_mjcf(self.urdf):
+                self.joint_limits.update(_mjcf_limits(self.urdf))
+            else:
+                from echoarena.urdf import joint_limits as urdf_joint_limits
 
-            self.joint_limits.update(urdf_joint_limits(self.urdf))
+                self.joint_limits.update(urdf_joint_limits(self.urdf))
         return self.joint_limits
 
     def check_actions(
@@ -216,25 +272,37 @@ class Embodiment:
         return np.clip(np.asarray(actions, dtype=np.float64), lo, hi)
 
     def to_dict(self) -> dict:
-        """JSON-ready description (for dataset metadata, model configs and the service)."""
+        """JSON-ready description (for dataset metadata, model configs and the service). A robot whose limits a URDF
+        does not hold (an MJCF's, read through MuJoCo, or a description's) also lists ``joint_limits`` (None: no
+        limit), so a model folder rebuilds it from Pinocchio and the description alone."""
         d = dataclasses.asdict(self)
         d.pop("joint_limits")
-        d["urdf"] = str(self.urdf)
+        d["urdf"] = None if self.urdf is None else str(self.urdf)
         d["action_names"] = self.action_names
         lo, hi = self.action_bounds()
         d["action_lower"] = lo.tolist()
         d["action_upper"] = hi.tolist()
+        if self.urdf is None or _is_mjcf(self.urdf):
+            d["joint_limits"] = {
+                j: [None if not np.isfinite(v) else float(v) for v in lim] for j, lim in self.limits().items()
+            }
         return d
 
     @classmethod
     def from_dict(cls, d: dict, root: str | Path | None = None) -> Embodiment:
         """The embodiment ``to_dict`` described; a relative ``urdf`` is read from ``root`` (a model folder that
-        carries its robot's kinematic file, so the model works where the robot is not registered)."""
-        urdf = Path(d["urdf"])
-        if not urdf.is_absolute() and root is not None:
-            urdf = Path(root) / urdf
-        if not urdf.is_file():
-            raise FileNotFoundError(f"embodiment {d.get('name')!r}: its kinematic file {urdf} does not exist")
+        carries its robot's kinematic file, so the model works where the robot is not registered). Descriptions
+        older than gripper ``channels`` are gripper values."""
+        urdf = None
+        if d.get("urdf") is not None:
+            urdf = Path(d["urdf"])
+            if not urdf.is_absolute() and root is not None:
+                urdf = Path(root) / urdf
+            if not urdf.is_file():
+                raise FileNotFoundError(f"embodiment {d.get('name')!r}: its kinematic file {urdf} does not exist")
+            urdf = urdf.resolve()
+        elif not d.get("joint_limits"):
+            raise ValueError(f"embodiment {d.get('name')!r}: its description has neither a kinematic file nor limits")
         arms = tuple(
             Arm(
                 a["side"],
@@ -242,13 +310,21 @@ class Embodiment:
                 a["ee_frame"],
                 None
                 if not a.get("gripper")
-                else Gripper(*(tuple(a["gripper"][k]) for k in ("joints", "closed", "open"))),
+                else Gripper(
+                    *(tuple(a["gripper"][k]) for k in ("joints", "closed", "open")),
+                    channels=a["gripper"].get("channels", "value"),
+                ),
             )
             for a in d["arms"]
         )
+        limits = {
+            j: (-np.inf if lo is None else float(lo), np.inf if hi is None else float(hi))
+            for j, (lo, hi) in (d.get("joint_limits") or {}).items()
+        }
         return cls(
             name=d["name"],
-            urdf=urdf.resolve(),
+            urdf=urdf,
+            joint_limits=limits,
             arms=arms,
             cameras=tuple(d.get("cameras", ())),
             control_hz=float(d.get("control_hz", 10.0)),
@@ -270,8 +346,8 @@ def is_registered(e: Embodiment) -> bool:
 def register(e: Embodiment, *, replace: bool = False) -> Embodiment:
     if e.name in _REGISTRY and not replace:
         raise ValueError(f"an embodiment named {e.name!r} is already registered; pass replace=True to override it")
-    if not Path(e.urdf).is_file():
-        raise FileNotFoundError(f"embodiment {e.name!r}: URDF {e.urdf} does not exist")
+    if e.urdf is not None and not Path(e.urdf).is_file():
+        raise FileNotFoundError(f"embodiment {e.name!r}: kinematic file {e.urdf} does not exist")
     _REGISTRY[e.name] = e
     return e
 
@@ -281,14 +357,134 @@ def names() -> list[str]:
     return sorted(_REGISTRY)
 
 
+FROM_DATA = "from-data"  # --embodiment's spelling for "describe the robot from the dataset's metadata"
+ROBOT_FILES = (".urdf", ".xml")
+
+
 def get(name: str) -> Embodiment:
-    """Look up an embodiment by name; a path to a ``.urdf`` file is accepted too (see :func:`from_urdf`)."""
+    """Look up an embodiment by name; a path to a ``.urdf`` or MJCF ``.xml`` is accepted too (:func:`from_file`)."""
     _ensure_builtins()
     if name in _REGISTRY:
         return _REGISTRY[name]
-    if name.endswith(".urdf") and Path(name).is_file():
-        return from_urdf(name)
-    raise KeyError(f"unknown embodiment {name!r}; known: {', '.join(sorted(_REGISTRY))} (or give a path to a .urdf)")
+    if Path(name).suffix.lower() in ROBOT_FILES and Path(name).is_file():
+        return from_file(name)
+    raise KeyError(
+        f"unknown embodiment {name!r}; known: {', '.join(sorted(_REGISTRY))} (or give a path to a .urdf or MJCF "
+        f".xml file, or {FROM_DATA} to train from the dataset's joint names and limits)"
+    )
+
+
+def _is_mjcf(path: str | Path) -> bool:
+    return Path(path).suffix.lower() == ".xml"
+
+
+@cache
+def _mjcf_limits(path: Path) -> dict[str, tuple[float, float]]:
+    """``{joint: (lower, upper)}`` of an MJCF's hinge and slide joints as MuJoCo compiles them (its ``angle`` unit,
+    degrees by default, made radians; unlimited: ``±inf``). Not Pinocchio's: its MJCF reader (3.x/4.1) scales slide
+    ranges by the degree factor too, so a 0.04 m finger would read 0.0007 m."""
+    import mujoco
+
+    try:
+        m = mujoco.MjModel.from_xml_path(str(path))
+    except Exception as e:  # mujoco raises ValueError with the compiler's message
+        raise ValueError(
+            f"--embodiment {path}: MuJoCo cannot compile it ({str(e).strip().splitlines()[0]}), and an MJCF robot's "
+            "joint limits come from MuJoCo; fix the file (its meshes and includes beside it) and retry"
+        ) from e
+    out = {}
+    for j in range(m.njnt):
+        if int(m.jnt_type[j]) in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE):
+            lo, hi = m.jnt_range[j] if m.jnt_limited[j] else (-np.inf, np.inf)
+            out[mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j)] = (float(lo), float(hi))
+    return out
+
+
+def _names_list(names: str | tuple[str, ...] | list[str] | None) -> tuple[str, ...]:
+    """``"a,b"`` or ``["a", "b"]`` (what the CLI and Python give) → ``("a", "b")``."""
+    if not names:
+        return ()
+    if isinstance(names, str):
+        names = names.split(",")
+    return tuple(n.strip() for n in names if n.strip())
+
+
+def from_file(
+    path: str | Path,
+    *,
+    ee_frame: str | None = None,
+    gripper_joints: str | tuple[str, ...] | list[str] | None = None,
+    gripper_channels: Literal["value", "joints"] = "joints",
+    name: str | None = None,
+    cameras: tuple[str, ...] = (),
+    control_hz: float = 10.0,
+) -> Embodiment:
+    """A single-arm embodiment from a URDF or a MuJoCo MJCF ``.xml`` (both through Pinocchio).
+
+    The action is the file's 1-DoF joints (URDF: actuated, not mimics; MJCF: hinges and slides) in file order, the
+    ``gripper_joints`` moved to the end as the gripper: their own positions (``gripper_channels="joints"``, one
+    channel each, as a dataset records them) or one value in ``[0, 1]`` (``"value"``: closed at each joint's lower
+    limit, open at its upper). The end effector, unless ``ee_frame`` names one, is the link the (first) gripper joint
+    hangs from — the hand — or, without a gripper, the child link of the arm's last joint along the chain; the
+    embodiment's ``description`` says which was chosen and why. Errors name the flag (``--embodiment``,
+    ``--gripper-joints``, ``--ee-frame``) and the fix."""
+    from echoarena.kinematics import default_ee_frame, load_model
+
+    path = Path(path).resolve()
+    model = load_model(path)  # refuses a file Pinocchio cannot parse, naming --embodiment
+    if _is_mjcf(path):
+        joints = [model.names[j] for j in range(1, model.njoints) if model.nqs[j] == 1]
+        limits = _mjcf_limits(path)
+    else:
+        from echoarena.urdf import actuated_joints as urdf_actuated_joints
+
+        joints = list(urdf_actuated_joints(path))
+        limits = None
+    if not joints:
+        raise ValueError(f"--embodiment {path}: has no 1-DoF joints to command")
+    grip = _names_list(gripper_joints)
+    unknown = [j for j in grip if j not in joints]
+    if unknown:
+        raise ValueError(
+            f"--gripper-joints: {', '.join(unknown)} not among {path.name}'s joints ({', '.join(joints)}); name joints "
+            "from that list"
+        )
+    arm = tuple(j for j in joints if j not in grip)
+    if not arm:
+        raise ValueError(f"--gripper-joints: leaves no arm joint of {path.name}; name only the finger joints")
+    if ee_frame:
+        if not model.existFrame(ee_frame):
+            links = [f.name for f in model.frames if str(f.type).endswith("BODY")]
+            raise ValueError(f"--ee-frame {ee_frame!r} is not a frame of {path.name}; its links: {', '.join(links)}")
+        why = "--ee-frame"
+    else:
+        ee_frame, why = default_ee_frame(model, arm, grip)
+    gripper = None
+    if grip:
+        lim = limits or _urdf_limits(path)
+        lo = tuple(float(lim[j][0]) for j in grip)
+        hi = tuple(float(lim[j][1]) for j in grip)
+        if gripper_channels == "value" and not np.isfinite(lo + hi).all():
+            raise ValueError(f"--gripper-joints: {', '.join(grip)} need finite limits to map a [0, 1] gripper value")
+        gripper = Gripper(grip, lo, hi, channels=gripper_channels)
+    kind = "MJCF" if _is_mjcf(path) else "URDF"
+    emb = Embodiment(
+        name=name or path.stem,
+        urdf=path,
+        arms=(Arm("right", arm, ee_frame, gripper),),
+        cameras=cameras,
+        control_hz=control_hz,
+        description=f"user {kind} {path}; end effector {ee_frame} ({why})",
+    )
+    if limits is not None:
+        emb.joint_limits.update(limits)
+    return emb
+
+
+def _urdf_limits(path: Path) -> dict[str, tuple[float, float]]:
+    from echoarena.urdf import joint_limits
+
+    return joint_limits(path)
 
 
 def from_urdf(
@@ -299,24 +495,87 @@ def from_urdf(
     cameras: tuple[str, ...] = (),
     control_hz: float = 10.0,
 ) -> Embodiment:
-    """A single-arm embodiment from any URDF: every actuated joint is an arm joint; the end effector defaults to the
-    last frame of the kinematic tree. Grippers need an explicit :class:`Gripper`, so none is guessed here."""
-    from echoarena.urdf import actuated_joints as urdf_actuated_joints
-    from echoarena.urdf import last_frame as urdf_last_frame
+    """A single-arm embodiment from any URDF (or MJCF): every actuated joint is an arm joint and no gripper is guessed
+    (:func:`from_file` declares one); the end effector defaults as there."""
+    return from_file(urdf, ee_frame=ee_frame, name=name, cameras=cameras, control_hz=control_hz)
 
-    urdf = Path(urdf).resolve()
-    joints = tuple(urdf_actuated_joints(urdf))
-    if not joints:
-        raise ValueError(f"{urdf} has no actuated joints")
-    frame = ee_frame or urdf_last_frame(urdf)
-    return Embodiment(
-        name=name or urdf.stem,
-        urdf=urdf,
-        arms=(Arm("right", joints, frame),),
-        cameras=cameras,
-        control_hz=control_hz,
-        description=f"user URDF {urdf}",
+
+# Recorded extremes are what the data visited, not what the robot can do: a policy may command a little past them
+# (a slightly wider grasp, a joint a hair further), and an arena that aborted such an episode would rank policies by
+# how closely they copy the dataset's range. 5% of each channel's range on either side (at least 1e-3, so a
+# channel the data never moved still has room) admits that and still refuses a command far outside — a wrong
+# layout, wrong units, a policy gone wild.
+DATA_LIMIT_MARGIN = 0.05
+
+
+def from_dataset(
+    root: str | Path,
+    *,
+    gripper_joints: str | tuple[str, ...] | list[str] | None = None,
+    name: str | None = None,
+    margin: float = DATA_LIMIT_MARGIN,
+) -> Embodiment:
+    """A robot with no kinematic model, described by a LeRobot v3 dataset's metadata: the action channels' names
+    (``features.action.names`` in ``meta/info.json``; ``action_0``… where it names none) and their limits, the
+    recorded min/max of ``action`` in ``meta/stats.json`` widened by ``margin`` of the range on each side
+    (``DATA_LIMIT_MARGIN`` says why). ``gripper_joints`` name the channels that are the gripper (kept as recorded,
+    one channel each). Named after the dataset's ``robot_type``. Only the ``joint`` interface works with it: without
+    forward kinematics there is no end-effector pose."""
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+    ds = LeRobotV3Dataset(root)
+    feat = ds.info["features"].get("action") or {}
+    width = int((feat.get("shape") or [0])[0])
+    names = feat.get("names")
+    if isinstance(names, dict):  # LeRobot's older {"motors": [...]} spelling
+        names = next(iter(names.values()), None)
+    names = [str(n) for n in names] if names else [f"action_{i}" for i in range(width)]
+    if not width or len(names) != width or len(set(names)) != width:
+        raise ValueError(
+            f"--embodiment {FROM_DATA}: {ds.root}/meta/info.json's action feature needs a shape and {width} distinct "
+            f"names (has {names}); fix the metadata or pass --embodiment PATH.urdf|PATH.xml"
+        )
+    stats_path = Path(root) / "meta/stats.json"
+    try:
+        st = json.loads(stats_path.read_text())["action"]
+        lo, hi = np.asarray(st["min"], np.float64).reshape(-1), np.asarray(st["max"], np.float64).reshape(-1)
+    except (OSError, KeyError, ValueError, TypeError) as e:
+        raise ValueError(
+            f"--embodiment {FROM_DATA}: {stats_path} lacks action min/max ({e}); the limits come from there "
+            "(LeRobot's writer and `echoarena data` write it)"
+        ) from e
+    if lo.shape != (width,) or hi.shape != (width,) or not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+        raise ValueError(f"--embodiment {FROM_DATA}: {stats_path}'s action min/max are not {width} finite numbers")
+    pad = np.maximum(margin * (hi - lo), 1e-3)
+    limits = {n: (float(a - p), float(b + p)) for n, a, b, p in zip(names, lo, hi, pad, strict=True)}
+    grip = _names_list(gripper_joints)
+    unknown = [g for g in grip if g not in names]
+    if unknown:
+        raise ValueError(
+            f"--gripper-joints: {', '.join(unknown)} not among the dataset's action names ({', '.join(names)}); "
+            "name channels from that list"
+        )
+    arm = tuple(n for n in names if n not in grip)
+    if not arm:
+        raise ValueError("--gripper-joints: leaves no arm channel; name only the gripper's channels")
+    if list(arm) + list(grip) != names:
+        raise ValueError(
+            f"--gripper-joints: {', '.join(grip)} must be the last action channel(s) ({', '.join(names)}), as the "
+            "action layout puts the gripper after the arm's joints"
+        )
+    gripper = None
+    if grip:
+        gripper = Gripper(grip, tuple(limits[g][0] for g in grip), tuple(limits[g][1] for g in grip), "joints")
+    emb = Embodiment(
+        name=name or ds.robot_type or Path(root).resolve().name,
+        urdf=None,
+        arms=(Arm("right", arm, "", gripper),),
+        cameras=tuple(ds.cameras),
+        control_hz=float(ds.fps),
+        description=f"described from {Path(root).resolve()}'s metadata (no kinematic model: joint interface only)",
     )
+    emb.joint_limits.update(limits)
+    return emb
 
 
 _BUILTINS_LOADED = False

@@ -36,8 +36,8 @@ def to_unified(
             raise ValueError(f"{emb.name}: arm {arm.side} has {n} joints; the unified vector holds at most 10")
         out[..., base : base + n] = v[..., sl]
         mask[base : base + n] = True
-        if g is not None:
-            out[..., base + GRIPPER] = v[..., g]
+        if g is not None:  # the unified vector's gripper slot is how open it is
+            out[..., base + GRIPPER] = v[..., g] if isinstance(g, int) else arm.gripper.openness(v[..., g])
             mask[base + GRIPPER] = True
         if ee_poses is not None:
             p = pose_to_pos_rot6d(np.asarray(ee_poses)[..., k, :, :])
@@ -56,7 +56,7 @@ def from_unified(emb: Embodiment, unified: np.ndarray) -> np.ndarray:
         base = ARM_OFFSET[arm.side]
         out[..., sl] = u[..., base : base + len(arm.joints)]
         if g is not None:
-            out[..., g] = u[..., base + GRIPPER]
+            out[..., g] = arm.gripper.from_openness(u[..., base + GRIPPER])
     return out
 
 

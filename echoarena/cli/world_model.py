@@ -47,7 +47,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     s.add_argument("--init", help="start from this run's (or model's) DiT, e.g. the pre-training run")
     s.add_argument("--val-data", nargs="*", help="validation dataset folder(s) (default: hold out 5%% of episodes)")
-    s.add_argument("--embodiment", help="registry name (default: the preset's)")
+    s.add_argument(
+        "--embodiment",
+        help="the robot: a registry name (default: the preset's; `echoarena robots` lists them), a .urdf or MuJoCo "
+        ".xml (MJCF) path, or from-data (joint names and limits from the first --data's metadata: joint interface "
+        "only); a file or description is saved in the model",
+    )
+    s.add_argument(
+        "--gripper-joints",
+        metavar="NAME[,NAME]",
+        help="the gripper's joints in the robot file (or its action channels, with from-data): kept as their own "
+        "channels after the arm's, or one [0, 1] value where the data has a single gripper channel; "
+        "ee_pose/ee_delta carry them",
+    )
+    s.add_argument(
+        "--ee-frame",
+        metavar="LINK",
+        help="end-effector frame of the robot file (default: the link the gripper joints hang from, else the child "
+        "link of the last arm joint; train reports which)",
+    )
     s.add_argument("--steps", type=int, help="optimiser steps (default: the preset's for the stage)")
     s.add_argument("--batch-size", type=int, help="clips per step (default: the preset's)")
     s.add_argument("--lr", type=float, help="learning rate (default: the preset's for the stage)")

@@ -69,9 +69,9 @@ class EEMapper:
         floor = tcp.copy()
         floor[:, 2] = 0.0
         grip = np.ones((T, n_arms))
-        for k, (_, _, g) in enumerate(self.embodiment.arm_slices()):
+        for k, (arm, _, g) in enumerate(self.embodiment.arm_slices()):
             if g is not None:
-                grip[:, k] = np.clip(joints[:, g], 0.0, 1.0)
+                grip[:, k] = arm.gripper.openness(joints[:, g])
         out = np.zeros((T, len(self.cameras), CHANNELS, self.h, self.w), np.float32)
         for v, cam in enumerate(self.cameras):
             cal = self.calibration.get(cam)

@@ -5,9 +5,14 @@ features of them condition the frames:
 
 - ``joint``    (EchoArena): the joint targets themselves, gripper value included.
 - ``ee_pose``  (Ctrl-World style): the absolute end-effector pose ``g_t`` of each arm from Pinocchio FK, as position
-  + 6D rotation (first two columns of R), plus the gripper value.
+  + 6D rotation (first two columns of R), plus the arm's ``carried`` channels.
 - ``ee_delta`` (IRASim style): ``g[t-1]⁻¹ · g[t]`` — the step expressed in the previous end-effector frame — as
-  position + 6D rotation, plus the absolute gripper value. ``g[-1]`` is the pose at the chunk's start joints.
+  position + 6D rotation, plus the absolute ``carried`` channels. ``g[-1]`` is the pose at the chunk's start joints.
+
+The carried channels are the ones a pose does not determine: the gripper's (its value, or its finger joints), and any
+arm joint off the chain to the end-effector frame (a finger nobody declared a gripper), so no commanded channel is
+dropped from the conditioning. Models saved before ``carried`` was recorded carry the gripper's channels only.
+Task-space interfaces need forward kinematics: a robot without a kinematic model is refused by name.
 
 Features are normalised per channel (mean/std measured on the training data, stored in the checkpoint), so each
 channel reaches the action MLP at unit scale whatever its units.
@@ -28,6 +33,13 @@ __all__ = ["INTERFACES", "ActionInterface"]
 INTERFACES = ("joint", "ee_pose", "ee_delta")
 
 
+def _gripper_columns(g: int | slice | None) -> list[int]:
+    """An ``arm_slices`` gripper entry as action columns."""
+    if g is None:
+        return []
+    return [g] if isinstance(g, int) else list(range(g.start, g.stop))
+
+
 @dataclass
 class ActionInterface:
     name: str
@@ -35,15 +47,33 @@ class ActionInterface:
     mean: np.ndarray | None = None
     std: np.ndarray | None = None
 
+    # per arm, the action columns appended after its pose (None: every channel the pose does not determine)
+    carried: list[list[int]] | None = None
+
     def __post_init__(self) -> None:
         if self.name not in INTERFACES:
             raise ValueError(f"action interface {self.name!r} is unknown; choose one of {', '.join(INTERFACES)}")
+        if self.name != "joint" and not self.embodiment.has_kinematics:
+            raise ValueError(
+                f"--interface {self.name}: needs end-effector poses, and the robot {self.embodiment.name!r} has no "
+                "kinematic model (a URDF or MJCF); pass --embodiment PATH.urdf or PATH.xml, or use --interface joint"
+            )
+        if self.name != "joint" and self.carried is None:
+            self.carried = self._undetermined()
+
+    def _undetermined(self) -> list[list[int]]:
+        """Per arm: its gripper's columns and those of its joints that do not move its end-effector frame."""
+        out = []
+        for k, (arm, sl, g) in enumerate(self.embodiment.arm_slices()):
+            cols = [sl.start + i for i, j in enumerate(arm.joints) if not self.kinematics.moves_ee(k, j)]
+            out.append(cols + _gripper_columns(g))
+        return out
 
     @property
     def dim(self) -> int:
         if self.name == "joint":
             return self.embodiment.action_dim
-        return sum(9 + (1 if a.gripper else 0) for a in self.embodiment.arms)
+        return sum(9 + len(c) for c in self.carried)
 
     @property
     def kinematics(self) -> Kinematics:
@@ -64,14 +94,13 @@ class ActionInterface:
         if poses is None:
             poses = self.kinematics.fk_all(np.concatenate([s[None], a]), check=False)  # [T+1, arms, 4, 4]
         cols = []
-        for k, (arm, _, g) in enumerate(emb.arm_slices()):
+        for k, carried in enumerate(self.carried):
             g_arm = poses[:, k]
             if self.name == "ee_pose":
                 cols.append(pose_to_pos_rot6d(g_arm[1:]))
             else:
                 cols.append(pose_to_pos_rot6d(invert(g_arm[:-1]) @ g_arm[1:]))
-            if arm.gripper is not None:
-                cols.append(a[:, g : g + 1])
+            cols.append(a[:, carried])
         return np.concatenate(cols, axis=1).astype(np.float32)
 
     def fit(self, features: np.ndarray) -> ActionInterface:
@@ -98,11 +127,15 @@ class ActionInterface:
             "dim": self.dim,
             "mean": None if self.mean is None else self.mean.tolist(),
             "std": None if self.std is None else self.std.tolist(),
+            "carried": self.carried,
         }
 
     @classmethod
     def from_dict(cls, d: dict, embodiment: Embodiment) -> ActionInterface:
-        it = cls(d["name"], embodiment)
+        carried = d.get("carried")
+        if carried is None and d["name"] != "joint":  # saved before carried was recorded: the gripper's channels
+            carried = [_gripper_columns(g) for _, _, g in embodiment.arm_slices()]
+        it = cls(d["name"], embodiment, carried=carried)
         if d.get("mean") is not None:
             it.mean, it.std = np.asarray(d["mean"], np.float32), np.asarray(d["std"], np.float32)
         if it.dim != d.get("dim", it.dim):

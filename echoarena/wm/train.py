@@ -80,7 +80,9 @@ class TrainConfig:
     init: str | None = None  # a run or model folder whose DiT (and normalisation) this stage starts from
     val_data: list[str] = field(default_factory=list)  # default: the last val_fraction of the training episodes
     val_fraction: float = 0.05
-    embodiment: str | None = None  # default: the preset's
+    embodiment: str | None = None  # default: the preset's; a registry name, a .urdf / MJCF .xml path, or from-data
+    gripper_joints: str | None = None  # "NAME[,NAME]": the gripper's joints (a file) or action channels (from-data)
+    ee_frame: str | None = None  # the end-effector frame of a robot file (default: see robots.from_file)
     steps: int | None = None  # default: the preset's for the stage
     batch_size: int | None = None
     lr: float | None = None
@@ -207,6 +209,8 @@ def _check_run_folder(run: Path, rc: dict) -> None:
         "pushforward": 0,
         "context_frames": 1,
         "ee_maps": False,
+        "gripper_joints": None,
+        "ee_frame": None,
     }
     diff = {k for k in rc if k != "steps" and old.get(k, legacy.get(k)) != rc[k]}
     if diff:
@@ -1024,7 +1028,10 @@ def _validation_metrics(state: TrainerState, objective: Objective, val: _Validat
 
 
 def _robot_description(emb: robots.Embodiment) -> dict:
-    """What a model records of a robot the registry does not know: its description, the kinematic file at robot/."""
+    """What a model records of a robot the registry does not know: its description and its kinematic file (URDF or
+    MJCF) at robot/ — or, for a robot described from a dataset's metadata, the description alone (names, limits)."""
+    if emb.urdf is None:
+        return emb.to_dict()
     return dict(emb.to_dict(), urdf=f"robot/{Path(emb.urdf).name}", source_urdf=str(emb.urdf))
 
 
@@ -1038,9 +1045,7 @@ def _model_metadata(
         "embodiment": emb.name,
         # A robot the registry does not know travels with the model: its description, and its kinematic file copied
         # into robot/ (export_model), so every command that loads the model knows the robot.
-        "robot": None
-        if robots.is_registered(emb)
-        else dict(emb.to_dict(), urdf=f"robot/{Path(emb.urdf).name}", source_urdf=str(emb.urdf)),
+        "robot": None if robots.is_registered(emb) else _robot_description(emb),
         "cameras": cameras,
         "image_size": list(preset.image_size),
         "num_frames": banks.train.L,
@@ -1107,7 +1112,7 @@ def export_model(run: Path, model: ActionDiT, ema: EMAModel, codec_dir: Path, me
     shipped.load_state_dict(weights)
     shipped.half().save_pretrained(tmp / "dit", safe_serialization=True)
     shutil.copytree(codec_dir, tmp / "vae", ignore=shutil.ignore_patterns("training.json"))
-    if meta.get("robot"):  # the robot's kinematic file, where the description says it is
+    if (meta.get("robot") or {}).get("source_urdf"):  # the robot's kinematic file, where the description says it is
         (tmp / "robot").mkdir()
         shutil.copy2(meta["robot"]["source_urdf"], tmp / meta["robot"]["urdf"])
     training_scheduler(meta["objective"]["prediction_type"]).save_pretrained(tmp / "scheduler")
@@ -1236,8 +1241,50 @@ def compiled_forward(model: ActionDiT) -> Callable[..., torch.Tensor]:
 
 def _embodiment(rc: dict, preset: Preset) -> robots.Embodiment:
     """The robot the run trains for. Its action layout, not the preset's, sizes the DiT's action input: the preset
-    gives the backbone and the recipe, the robot and the data give the layout."""
-    return robots.get(rc["embodiment"])
+    gives the backbone and the recipe, the robot and the data give the layout.
+
+    A registry name; a URDF or MJCF file, with --gripper-joints and --ee-frame (``robots.from_file``; a declared
+    gripper is its joints' positions, unless the data's actions are narrower by all but one of them: then one value
+    in [0, 1]); or ``from-data``: described by the first training set's metadata (``robots.from_dataset``). Whatever
+    the robot cannot do with the run's settings is refused here, before any encoding."""
+    name, grip, frame = rc["embodiment"], rc.get("gripper_joints"), rc.get("ee_frame")
+    if name == robots.FROM_DATA:
+        if frame:
+            raise ValueError(
+                f"--ee-frame {frame}: a robot described from the data has no kinematic model, so no frames; pass "
+                "--embodiment PATH.urdf or PATH.xml to name one"
+            )
+        emb = robots.from_dataset(rc["data"][0], gripper_joints=grip)
+    elif Path(name).suffix.lower() in robots.ROBOT_FILES:
+        if not Path(name).is_file():
+            raise FileNotFoundError(f"--embodiment {name}: no such file; give the path of a .urdf or MJCF .xml")
+        from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+        emb = robots.from_file(name, gripper_joints=grip, ee_frame=frame)
+        width = (LeRobotV3Dataset(rc["data"][0]).info["features"].get("action") or {}).get("shape", [None])[0]
+        g = emb.arms[0].gripper
+        if g is not None and g.dim > 1 and width == emb.action_dim - g.dim + 1:
+            emb = robots.from_file(name, gripper_joints=grip, ee_frame=frame, gripper_channels="value")
+    else:
+        if grip or frame:
+            raise ValueError(
+                f"--gripper-joints/--ee-frame: the registry's {name!r} has its own (`echoarena robots`); they describe "
+                "a robot given as a .urdf / .xml file or from-data"
+            )
+        emb = robots.get(name)
+    ActionInterface(rc["interface"], emb)  # ee_pose / ee_delta need a kinematic model: refused by name
+    if rc["ee_maps"] and not emb.has_kinematics:
+        raise ValueError(
+            f"--ee-maps: draws end-effector poses, and {emb.name!r} has no kinematic model; pass --embodiment "
+            "PATH.urdf or PATH.xml, or drop --ee-maps"
+        )
+    if not robots.is_registered(emb):
+        print(
+            f"train: robot {emb.name}, {emb.action_dim} action channels ({', '.join(emb.action_names)}); "
+            f"{emb.description}",
+            file=sys.stderr,
+        )
+    return emb
 
 
 def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = None, command: str = "") -> dict:
