@@ -142,3 +142,115 @@ def test_unknown_embodiment_and_user_urdf(tmp_path):
     emb = robots.from_urdf(urdf, ee_frame="tool0", name="my_ur5")
     assert emb.action_dim == 6 and emb.arms[0].ee_frame == "tool0"
     assert Kinematics(emb).fk(np.zeros(6)).shape == (1, 4, 4)
+
+
+# A 3-joint arm with one slide finger, in MuJoCo's default degrees: the hinge ranges are degrees, the slide's metres.
+TINY_MJCF = """<mujoco model="tinyarm">
+  <worldbody>
+    <body name="base">
+      <geom type="cylinder" size="0.05 0.05"/>
+      <body name="link1" pos="0 0 0.1">
+        <joint name="j1" type="hinge" axis="0 0 1" range="-150 150"/>
+        <geom type="capsule" fromto="0 0 0 0 0 0.3" size="0.03"/>
+        <body name="link2" pos="0 0 0.3" euler="0 0 30">
+          <joint name="j2" type="hinge" axis="0 1 0" range="-90 90"/>
+          <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03"/>
+          <body name="link3" pos="0.3 0 0">
+            <joint name="j3" type="hinge" axis="0 1 0" range="-90 90"/>
+            <geom type="capsule" fromto="0 0 0 0.1 0 0" size="0.02"/>
+            <body name="hand" pos="0.1 0 0">
+              <geom type="box" size="0.02 0.04 0.02"/>
+              <body name="finger" pos="0.02 0 0">
+                <joint name="finger" type="slide" axis="0 1 0" range="0 0.04"/>
+                <geom type="box" size="0.01 0.005 0.02"/>
+              </body>
+            </body>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_an_mjcf_robot_loads_through_pinocchio_with_mujocos_limits(tmp_path):
+    """An MJCF file is a robot as a URDF is: Pinocchio's FK matches MuJoCo's body poses, the limits are MuJoCo's
+    (degrees made radians, a slide's metres kept — Pinocchio's own MJCF limits scale slides too), the gripper is the
+    named finger, and the default end effector is the link that finger hangs from."""
+    from echoarena.wm.interfaces import ActionInterface
+
+    xml = tmp_path / "tinyarm.xml"
+    xml.write_text(TINY_MJCF)
+    emb = robots.from_file(xml, gripper_joints="finger")
+    assert emb.action_names == ["j1", "j2", "j3", "finger"] and emb.arms[0].ee_frame == "hand"
+    assert "end effector hand (the link the gripper joint finger hangs from" in emb.description
+    lo, hi = emb.action_bounds()
+    np.testing.assert_allclose(hi, [np.radians(150), np.pi / 2, np.pi / 2, 0.04])
+    np.testing.assert_allclose(lo, [-np.radians(150), -np.pi / 2, -np.pi / 2, 0.0])
+    assert robots.get(str(xml)).action_dim == 4  # a path works wherever a registry name does
+    model = mujoco.MjModel.from_xml_path(str(xml))
+    data = mujoco.MjData(model)
+    kin = Kinematics(emb)
+    rng = np.random.default_rng(3)
+    for q in lo + (hi - lo) * rng.uniform(0.05, 0.95, size=(20, 4)):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        for body in ("hand", "finger"):
+            b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
+            np.testing.assert_allclose(kin.link_poses(q[None], [body])[body][0, :3, 3], data.xpos[b], atol=1e-9)
+    # the finger moves no end-effector pose, so the task-space features carry it as a channel of its own
+    it = ActionInterface("ee_pose", emb)
+    assert it.carried == [[3]] and it.dim == 10
+    chunk = lo + (hi - lo) * rng.uniform(0.1, 0.9, size=(5, 4))
+    np.testing.assert_allclose(it.raw_features(chunk, chunk[0])[:, 9], chunk[:, 3], atol=1e-6)
+    # its description rebuilds it: limits from the description (MuJoCo not needed), FK from the file
+    back = robots.Embodiment.from_dict(emb.to_dict())
+    assert back == emb and back.limits() == emb.limits()
+
+
+def test_a_urdf_gripper_and_end_effector_from_arguments():
+    """--gripper-joints on a URDF: the finger joint becomes the gripper, its own channel (or one [0, 1] value), and
+    the hand it hangs from the default end effector; ee_pose carries it. Without a declared gripper, a joint off the
+    chain to the end-effector frame is carried too, not dropped (old models keep their gripper-only features)."""
+    from echoarena.wm.interfaces import ActionInterface
+
+    urdf = robots.get("panda").urdf
+    emb = robots.from_file(urdf, gripper_joints="panda_finger_joint1")
+    assert emb.arms[0].ee_frame == "panda_hand" and emb.action_names[-1] == "panda_finger_joint1"
+    assert emb.action_bounds()[1][-1] == pytest.approx(0.04) and emb.arms[0].gripper.channels == "joints"
+    value = robots.from_file(urdf, gripper_joints="panda_finger_joint1", gripper_channels="value")
+    assert value.action_names[-1] == "right_gripper" and value.action_bounds()[1][-1] == 1.0
+    assert ActionInterface("ee_pose", emb).carried == [[7]] == ActionInterface("ee_delta", value).carried
+    bare = robots.from_file(urdf, ee_frame="panda_hand_tcp")  # the finger joint is an arm joint here
+    assert bare.action_dim == 8 and ActionInterface("ee_pose", bare).carried == [[7]]
+    assert robots.from_file(robots.get("ur5").urdf).arms[0].ee_frame == "wrist_3_link"  # the last joint's child
+    # a model saved before `carried` existed: the gripper's channels, as it was trained
+    legacy = {"name": "ee_pose", "dim": 10, "mean": None, "std": None}
+    assert ActionInterface.from_dict(legacy, robots.get("panda")).carried == [[7]]
+    assert robots.Embodiment.from_dict(robots.get("panda").to_dict()) == robots.get("panda")
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"gripper_joints": "nope"}, r"^--gripper-joints: nope not among tinyarm.xml's joints \(j1, j2, j3, finger\)"),
+        ({"gripper_joints": "j1,j2,j3,finger"}, r"^--gripper-joints: leaves no arm joint"),
+        ({"ee_frame": "palm"}, r"^--ee-frame 'palm' is not a frame of tinyarm.xml; its links: base, link1"),
+    ],
+)
+def test_bad_robot_arguments_name_the_flag(tmp_path, kwargs, match):
+    xml = tmp_path / "tinyarm.xml"
+    xml.write_text(TINY_MJCF)
+    with pytest.raises(ValueError, match=match) as e:
+        robots.from_file(xml, **kwargs)
+    assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("suffix, text", [(".xml", "<mujoco><worldbody><body"), (".urdf", "<robot><link")])
+def test_a_robot_file_pinocchio_cannot_parse_is_one_line(tmp_path, suffix, text):
+    path = tmp_path / f"broken{suffix}"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=r"^--embodiment .*broken.*: Pinocchio cannot read it as (MJCF|URDF)") as e:
+        robots.from_file(path)
+    assert "\n" not in str(e.value)

@@ -1098,6 +1098,141 @@ def test_a_robot_the_registry_does_not_know_travels_with_its_model(tmp_path):
     assert np.isfinite(s["psnr_model_step15"]) and "objects_model_step15" not in s  # no twin objects to measure
 
 
+def _lab_dataset(root: Path, names: list[str], robot_type: str, lo: np.ndarray, hi: np.ndarray) -> Path:
+    """A small LeRobot v3 dataset of a lab's robot (not the twin): 3 episodes of 20 frames, views front/hand at 32²,
+    joints wandering inside [lo, hi]."""
+    from echoarena.data.lerobot_v3 import DatasetWriter, EpisodeData
+
+    w = DatasetWriter(
+        root,
+        fps=10,
+        robot_type=robot_type,
+        cameras=("front", "hand"),
+        image_size=(32, 32),
+        state_names=names,
+        action_names=names,
+    )
+    rng = np.random.default_rng(0)
+    y, x = np.mgrid[:32, :32]
+    for e in range(3):
+        T = 20
+        q = (lo + (hi - lo) * (0.5 + 0.4 * np.sin(np.cumsum(rng.normal(scale=0.3, size=(T, len(names))), 0)))).astype(
+            np.float32
+        )
+        imgs = {
+            c: np.stack(
+                [
+                    np.stack([(x * 6 + 9 * t + o) % 256, (y * 5 + e * 20) % 256, np.full_like(x, 90)], -1)
+                    for t in range(T)
+                ]
+            ).astype(np.uint8)
+            for o, c in ((0, "front"), (70, "hand"))
+        }
+        w.add_episode(EpisodeData(images=imgs, state=q, action=q, task="wave", extra={"success": e % 2 == 0}))
+    return root
+
+
+def _train_cli(data: Path, vae: Path, run: Path, *extra: str) -> int:
+    from echoarena.cli import main
+
+    return main(
+        ["train", "--data", str(data), "--out", str(run), "--vae", str(vae), "--preset", "tiny", "--steps", "2"]
+        + ["--ckpt-every", "2", "--cache", str(run.parent / "cache"), "--quiet", *extra]
+    )
+
+
+def test_an_mjcf_robot_travels_with_its_model(tmp_path, capsys):
+    """`train --embodiment PATH.xml --gripper-joints finger --interface ee_pose`: the MJCF is a robot as a URDF is —
+    reported on stderr with the end effector chosen, copied into the model folder, its description (with MuJoCo's
+    limits) in echoarena.json — and the model loads and measures fidelity with the original file gone; its ee_pose
+    features carry the finger."""
+    import shutil
+
+    from test_kinematics import TINY_MJCF  # pytest puts tests/ on sys.path
+
+    xml = tmp_path / "src" / "tinyarm.xml"
+    xml.parent.mkdir()
+    xml.write_text(TINY_MJCF)
+    emb = robots.from_file(xml, gripper_joints="finger")
+    lo, hi = emb.action_bounds()
+    data = _lab_dataset(tmp_path / "lab", emb.action_names, "tinyarm", lo, hi)
+    vae = tmp_path / "vae"
+    train_vae([data], vae, TwinVAEConfig(steps=2, batch_size=4), progress=False)
+    run = tmp_path / "run"
+    assert (
+        _train_cli(data, vae, run, "--embodiment", str(xml), "--gripper-joints", "finger", "--interface", "ee_pose")
+        == 0
+    )
+    err = capsys.readouterr().err
+    assert "train: robot tinyarm, 4 action channels (j1, j2, j3, finger); user MJCF" in err
+    assert "end effector hand (the link the gripper joint finger hangs from" in err
+    meta = json.loads((run / "model" / "echoarena.json").read_text())
+    assert meta["robot"]["urdf"] == "robot/tinyarm.xml" and meta["robot"]["joint_limits"]["finger"] == [0.0, 0.04]
+    assert meta["interface"]["carried"] == [[3]] and meta["interface"]["dim"] == 10
+    assert (run / "model" / "robot" / "tinyarm.xml").read_text() == TINY_MJCF
+    shutil.rmtree(xml.parent)
+    wm = WorldModel.from_pretrained(run / "model")
+    assert wm.embodiment.action_names == emb.action_names and wm.embodiment.arms[0].gripper.channels == "joints"
+    np.testing.assert_allclose(wm.embodiment.action_bounds()[1], hi)
+    rep = run_fidelity(
+        FidelityConfig(data=str(data), out=str(tmp_path / "f.json"), model=str(run / "model"), rounds=1), progress=False
+    )
+    assert np.isfinite(rep["summary"]["psnr_model_step15"])
+
+
+def test_a_robot_described_by_its_data_alone(tmp_path, capsys):
+    """`--embodiment from-data`: no URDF or MJCF, the joint names and (widened) limits from the dataset's metadata.
+    The joint interface trains; ee_pose is refused before any encoding, naming what is missing; bad gripper or frame
+    arguments are one line naming the flag. The model carries the description, so it loads with the data gone."""
+    import shutil
+
+    names = ["waist", "shoulder", "elbow", "wrist", "grip"]
+    lo, hi = np.array([-1.0, -0.5, 0.0, -2.0, 0.0]), np.array([1.0, 0.5, 1.5, 2.0, 0.08])
+    data = _lab_dataset(tmp_path / "lab", names, "lab_arm", lo, hi)
+    vae = tmp_path / "vae"
+    train_vae([data], vae, TwinVAEConfig(steps=2, batch_size=4), progress=False)
+    run = tmp_path / "run"
+    bad = [
+        (
+            ["--interface", "ee_pose"],
+            "--interface ee_pose: needs end-effector poses, and the robot 'lab_arm' has no "
+            "kinematic model (a URDF or MJCF); pass --embodiment PATH.urdf or PATH.xml, or use --interface joint",
+        ),
+        (["--gripper-joints", "claw"], "--gripper-joints: claw not among the dataset's action names"),
+        (["--gripper-joints", "waist"], "--gripper-joints: waist must be the last action channel(s)"),
+        (["--ee-frame", "tool"], "--ee-frame tool: a robot described from the data has no kinematic model"),
+    ]
+    for args, msg in bad:
+        assert _train_cli(data, vae, run, "--embodiment", "from-data", *args) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err[-1].startswith(f"echoarena: error: {msg}"), err
+    assert not (tmp_path / "cache").exists()  # refused before encoding anything
+    assert _train_cli(data, vae, run, "--embodiment", "from-data", "--gripper-joints", "grip") == 0
+    assert "train: robot lab_arm, 5 action channels (waist, shoulder, elbow, wrist, grip)" in capsys.readouterr().err
+    meta = json.loads((run / "model" / "echoarena.json").read_text())
+    assert meta["embodiment"] == "lab_arm" and meta["robot"]["urdf"] is None and not (run / "model" / "robot").exists()
+    stats = json.loads((data / "meta" / "stats.json").read_text())["action"]
+    rmin, rmax = np.array(stats["min"]), np.array(stats["max"])
+    pad = np.maximum(robots.DATA_LIMIT_MARGIN * (rmax - rmin), 1e-3)
+    moved = tmp_path / "elsewhere"
+    shutil.move(data, moved)  # the model knows its robot without the dataset
+    wm = WorldModel.from_pretrained(run / "model")
+    emb = wm.embodiment
+    assert emb.name == "lab_arm" and emb.action_names == names and not emb.has_kinematics
+    np.testing.assert_allclose(emb.action_bounds()[0], rmin - pad, rtol=1e-6)
+    np.testing.assert_allclose(emb.action_bounds()[1], rmax + pad, rtol=1e-6)
+    assert meta["recorded_outside_limits"]["values"] == 0
+    with pytest.raises(robots.JointLimitError, match="waist"):
+        emb.check_actions(np.r_[rmax[0] + 2 * pad[0] + 0.01, rmin[1:]][None])
+    with pytest.raises(ValueError, match="no kinematic model"):
+        Kinematics.for_embodiment(emb)
+    rep = run_fidelity(
+        FidelityConfig(data=str(moved), out=str(tmp_path / "f.json"), model=str(run / "model"), rounds=1),
+        progress=False,
+    )
+    assert np.isfinite(rep["summary"]["psnr_model_step15"])
+
+
 def test_compiled_training_computes_the_same_steps(tiny):
     """--compile changes how a step is computed, not what: the same losses as eager training to float rounding; it
     is not among the settings a resumed run must share, so a compiled leg resumes an eager run and vice versa."""

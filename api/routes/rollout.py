@@ -40,7 +40,7 @@ async def rollout(request: Request, req: RolloutBody, engine: EngineDep, config:
     out = {c: res.frames[:, v] for v, c in enumerate(wm.cameras)}
     payload = {
         "model": mid,
-        "ee_poses": res.ee_poses.tolist(),
+        "ee_poses": [] if res.ee_poses is None else res.ee_poses.tolist(),  # [] for a robot without kinematics
         "rounds": state.rounds,
         "timings": {**round_timings(res), "server_s": time.perf_counter() - t0},
     }

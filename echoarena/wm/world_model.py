@@ -284,8 +284,9 @@ class WorldModel:
         """Advance each episode by its joint chunk ``[H, A]`` (any H ≥ 1: rounds of 15, the last padded by holding
         the final target and trimmed). Returns per episode the frames for its whole chunk (decoded: all, only the
         last ``decode_last``, or where ``decode[b]`` (bool [H]) is True), its latents and the FK end-effector poses
-        of the commanded joints (``fk=False``: None, for a caller that has no use for them). Decoding is most of a
-        round's cost on a CPU and does not touch the latents, so what is not decoded changes nothing that follows.
+        of the commanded joints (``fk=False``: None, for a caller that has no use for them; None too for a robot
+        without a kinematic model). Decoding is most of a round's cost on a CPU and does not touch the latents, so
+        what is not decoded changes nothing that follows.
 
         Arrays are validated against the embodiment; ``ActionChunk``s were validated where they came in and are
         trusted. Each chunk's forward kinematics runs once (``ActionChunk`` caches it) for the interface features,
@@ -370,7 +371,8 @@ class WorldModel:
                 flat = self.codec.decode(lat[pick].reshape(n * V, *lat.shape[2:])) if n else None
                 frames = flat.reshape(n, V, *flat.shape[1:]) if n else np.zeros((0, V, *self.image_size, 3), np.uint8)
                 t_vae += time.perf_counter() - t0
-            results.append(RoundResult(frames, lat, checked[b].ee_poses if fk else None))
+            poses = checked[b].ee_poses if fk and emb.has_kinematics else None  # none without a kinematic model
+            results.append(RoundResult(frames, lat, poses))
         for r_ in results:
             r_.timings = {"dit_s": t_dit, "vae_s": t_vae, "episodes": len(states)}
         return results
