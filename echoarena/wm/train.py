@@ -177,7 +177,10 @@ class TrainConfig:
         if d["patch_size"] < 1:
             raise ValueError(f"--patch-size {d['patch_size']}: must be a whole number ≥ 1 (latent cells a token spans)")
         if d["embodiment"] is None:
-            raise ValueError(f"--embodiment is required with the {p.name} preset (a registry name or URDF)")
+            raise ValueError(
+                f"--embodiment is required with the {p.name} preset (a registry name, a .urdf or MJCF .xml, or "
+                f"{robots.FROM_DATA})"
+            )
         return d
 
 
@@ -1244,8 +1247,8 @@ def _embodiment(rc: dict, preset: Preset) -> robots.Embodiment:
     gives the backbone and the recipe, the robot and the data give the layout.
 
     A registry name; a URDF or MJCF file, with --gripper-joints and --ee-frame (``robots.from_file``; a declared
-    gripper is its joints' positions, unless the data's actions are narrower by all but one of them: then one value
-    in [0, 1]); or ``from-data``: described by the first training set's metadata (``robots.from_dataset``). Whatever
+    gripper is its joints' positions, unless the data's action has a single channel for its several joints: then one
+    value in [0, 1]); or ``from-data``: described by the first training set's metadata (``robots.from_dataset``). Whatever
     the robot cannot do with the run's settings is refused here, before any encoding."""
     name, grip, frame = rc["embodiment"], rc.get("gripper_joints"), rc.get("ee_frame")
     if name == robots.FROM_DATA:
