@@ -1248,8 +1248,8 @@ def _embodiment(rc: dict, preset: Preset) -> robots.Embodiment:
 
     A registry name; a URDF or MJCF file, with --gripper-joints and --ee-frame (``robots.from_file``; a declared
     gripper is its joints' positions, unless the data's action has a single channel for its several joints: then one
-    value in [0, 1]); or ``from-data``: described by the first training set's metadata (``robots.from_dataset``). Whatever
-    the robot cannot do with the run's settings is refused here, before any encoding."""
+    value in [0, 1]); or ``from-data``: described by the first training set's metadata (``robots.from_dataset``).
+    Whatever the robot cannot do with the run's settings is refused here, before any encoding."""
     name, grip, frame = rc["embodiment"], rc.get("gripper_joints"), rc.get("ee_frame")
     if name == robots.FROM_DATA:
         if frame:
