@@ -1233,6 +1233,41 @@ def test_a_robot_described_by_its_data_alone(tmp_path, capsys):
     assert np.isfinite(rep["summary"]["psnr_model_step15"])
 
 
+TWO_FINGER_URDF = """<?xml version="1.0"?>
+<robot name="pincher">
+  <link name="base"/><link name="l1"/><link name="hand"/><link name="left"/><link name="right"/>
+  <joint name="j0" type="revolute"><parent link="base"/><child link="l1"/><origin xyz="0 0 0.1"/>
+    <axis xyz="0 0 1"/><limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+  <joint name="j1" type="revolute"><parent link="l1"/><child link="hand"/><origin xyz="0 0 0.3"/>
+    <axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+  <joint name="l_close" type="prismatic"><parent link="hand"/><child link="left"/><origin xyz="0 0.02 0.05"/>
+    <axis xyz="0 1 0"/><limit lower="0" upper="0.04" effort="1" velocity="1"/></joint>
+  <joint name="r_close" type="prismatic"><parent link="hand"/><child link="right"/><origin xyz="0 -0.02 0.05"/>
+    <axis xyz="0 -1 0"/><limit lower="0" upper="0.04" effort="1" velocity="1"/></joint>
+</robot>
+"""
+
+
+@pytest.mark.parametrize("width", [4, 3])
+def test_declared_fingers_follow_the_datas_action_layout(tmp_path, width):
+    """`--gripper-joints l_close,r_close`: data that records both fingers keeps them as two channels in metres; data
+    with one gripper channel gets one [0, 1] value mapped onto both. The hand they hang from is the end effector."""
+    from echoarena.wm.train import _embodiment
+
+    urdf = tmp_path / "pincher.urdf"
+    urdf.write_text(TWO_FINGER_URDF)
+    names = ["j0", "j1", "l_close", "r_close"] if width == 4 else ["j0", "j1", "right_gripper"]
+    lo, hi = np.r_[-1.0, -1.0, np.zeros(width - 2)], np.r_[1.0, 1.0, np.full(width - 2, 0.04 if width == 4 else 1.0)]
+    data = _lab_dataset(tmp_path / "lab", names, "pincher", lo, hi)
+    rc = {"embodiment": str(urdf), "gripper_joints": "l_close,r_close", "ee_frame": None, "data": [str(data)]}
+    emb = _embodiment(dict(rc, interface="ee_delta", ee_maps=False), None)
+    assert emb.action_names == names and emb.arms[0].ee_frame == "hand"
+    assert emb.arms[0].gripper.channels == ("joints" if width == 4 else "value")
+    assert ActionInterface("ee_delta", emb).dim == 9 + width - 2  # the gripper's channel(s) ride with the pose
+    with pytest.raises(ValueError, match=r"^--gripper-joints/--ee-frame: the registry's 'panda' has its own"):
+        _embodiment(dict(rc, embodiment="panda", interface="joint", ee_maps=False), None)
+
+
 def test_compiled_training_computes_the_same_steps(tiny):
     """--compile changes how a step is computed, not what: the same losses as eager training to float rounding; it
     is not among the settings a resumed run must share, so a compiled leg resumes an eager run and vice versa."""
