@@ -19,13 +19,18 @@ Two environments implement the same interface: ``TwinEnvironment`` (MuJoCo groun
 ``WorldModelEnvironment`` (the learned simulator, in process). Both start an episode from the twin's scene for its
 (task, seed), so the same episode runs in both from the same initial frame. Proprioception is the policy's own last
 commanded joints in both (the world model has no joint sensor), so the two differ only in who renders the frames.
+
+A world-model episode may instead start from a dataset's own episode (``EpisodeSpec.scene``, ``echoarena.scenes``):
+its recorded first frames and first state, its task text as the instruction and ``EpisodeSpec.length`` steps. Such
+an episode has no twin behind it, so no ground truth; ``camera_map`` gives each policy the model's views under the
+names it asks for.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -33,6 +38,7 @@ import numpy as np
 
 from echoarena import robots
 from echoarena.chunks import ActionChunk, ExecutedChunk
+from echoarena.scenes import SceneSet, source_view, twin_scene_problem
 from echoarena.twin.env import START_JOINTS, TwinConfig, TwinEnv, first_frames
 from echoarena.twin.tasks import get_task
 from policies.base import Policy, PolicyError, PolicyObservation
@@ -46,14 +52,31 @@ __all__ = [
     "WorldModelEnvironment",
     "run_episodes",
     "resize_frame",
+    "twin_scene_problem",
 ]
 
 
 @dataclass(frozen=True)
 class EpisodeSpec:
-    task: str
+    task: str  # a twin task; for a dataset scene its task text, which is also the instruction
     seed: int
     policy: str  # the name the policy is reported under
+    scene: int | None = None  # the dataset episode it starts from (a world model's scenes); None: the twin's scene
+    length: int | None = None  # control steps; None: the twin task's episode length
+
+    def __post_init__(self) -> None:
+        if self.scene is not None and (self.length is None or self.length < 1):
+            raise ValueError(f"scene {self.scene}: an episode from a dataset scene needs its length (≥ 1 steps)")
+
+    @property
+    def instruction(self) -> str:
+        """What the policy is told: the twin task's instruction, or a dataset scene's task text."""
+        return self.task if self.scene is not None else get_task(self.task).instruction
+
+    @property
+    def steps(self) -> int:
+        """The episode's fixed length in control steps."""
+        return self.length if self.length is not None else get_task(self.task).episode_steps
 
 
 @dataclass
@@ -80,10 +103,12 @@ class EpisodeRecord:
     def summary(self) -> dict:
         """The episode as one result row: what ran, how far, its outcome (the twin's; None elsewhere until judged),
         how it ended, and where the time went. Rollouts write it as is; the leaderboard adds its verdicts."""
+        scene = {} if self.spec.scene is None else {"scene": self.spec.scene}
         return {
             "policy": self.spec.policy,
             "task": self.spec.task,
             "seed": self.spec.seed,
+            **scene,
             "env": self.env,
             "steps": self.steps,
             "success": None if self.outcome is None else self.outcome["success"],
@@ -116,6 +141,11 @@ class Environment(Protocol):
 
     def outcome(self, index: int) -> dict | None:
         """Ground truth for the episode, where this environment knows it."""
+        ...
+
+    def start_joints(self, index: int) -> np.ndarray:
+        """The joints episode ``index`` starts at (the policy's first proprioception): the twin's home pose, or a
+        dataset scene's first state. Optional: an environment without it starts at the twin's."""
         ...
 
     def close(self) -> None:
@@ -167,6 +197,9 @@ class TwinEnvironment:
     def outcome(self, index: int) -> dict | None:
         return self._envs[index].outcome().to_dict()
 
+    def start_joints(self, index: int) -> np.ndarray:
+        return START_JOINTS.copy()
+
     def close(self) -> None:
         for e in self._envs:
             e.close()
@@ -174,32 +207,82 @@ class TwinEnvironment:
 
 
 class WorldModelEnvironment:
-    """The learned simulator: episodes start from the twin's first frame and then live in the world model."""
+    """The learned simulator: episodes start from the twin's first frame, or from a dataset scene's
+    (``scenes``, for specs with a ``scene``), and then live in the world model."""
 
-    def __init__(self, world_model, steps: int = 1, sampler: str = "ddim", twin: TwinConfig | None = None):
+    def __init__(
+        self,
+        world_model,
+        steps: int = 1,
+        sampler: str = "ddim",
+        twin: TwinConfig | None = None,
+        scenes: SceneSet | None = None,
+    ):
         self.wm = world_model
         self.name = f"wm:{world_model.interface_name}:{world_model.path}"
         self.embodiment = world_model.embodiment
         self.cameras = list(world_model.cameras)
         self.steps, self.sampler = steps, sampler
-        self.twin = twin or TwinConfig(image_size=tuple(world_model.image_size), cameras=tuple(self.cameras))
+        self._twin = twin
+        self.scenes = scenes
         self._states: list = []
+        self._joints: list[np.ndarray] = []
         self.timings = {"dit_s": 0.0, "vae_s": 0.0}  # summed over every step, for benchmarks' time splits
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return tuple(self.wm.image_size)
+
+    @property
+    def twin(self) -> TwinConfig:
+        """The twin scene this model's episodes start from, at its size and views (refused for a model the twin
+        cannot render for)."""
+        if self._twin is None:
+            problem = twin_scene_problem(self.cameras, self.embodiment)
+            if problem:
+                raise ValueError(
+                    f"{self.wm.path or 'this world model'}: {problem}; start its episodes from a dataset's scenes "
+                    "(rollout --scenes DATASET, a leaderboard's scenes)"
+                )
+            self._twin = TwinConfig(image_size=self.image_size, cameras=tuple(self.cameras))
+        return self._twin
 
     @classmethod
     def from_pretrained(
-        cls, path: str | None = None, steps: int = 1, sampler: str = "ddim", compile_dit: bool = False
+        cls,
+        path: str | None = None,
+        steps: int = 1,
+        sampler: str = "ddim",
+        compile_dit: bool = False,
+        scenes: Callable[[object], SceneSet] | None = None,
     ) -> WorldModelEnvironment:
-        """The world model in ``path`` (None: the shipped one) as an environment; ``compile_dit`` compiles its DiT."""
+        """The world model in ``path`` (None: the shipped one) as an environment; ``compile_dit`` compiles its DiT;
+        ``scenes(wm)`` builds the dataset scenes for the loaded model (its views, size and robot)."""
         from echoarena.wm.world_model import WorldModel
 
         wm = WorldModel.from_pretrained(path)
-        return cls(wm.compile() if compile_dit else wm, steps, sampler)
+        return cls(wm.compile() if compile_dit else wm, steps, sampler, scenes=scenes(wm) if scenes else None)
 
     def reset(self, specs: list[EpisodeSpec]) -> list[dict[str, np.ndarray]]:
-        firsts = [first_frames(s.task, s.seed, self.twin) for s in specs]
-        self._states = self.wm.start(firsts, [START_JOINTS] * len(specs), [s.seed for s in specs])
+        firsts, joints = [], []
+        for s in specs:
+            if s.scene is None:
+                firsts.append(first_frames(s.task, s.seed, self.twin))
+                joints.append(START_JOINTS.copy())
+                continue
+            if self.scenes is None:
+                raise ValueError(f"episode {s}: starts from dataset scene {s.scene}, and this environment has none")
+            sc = self.scenes.scene(s.scene)
+            firsts.append(dict(sc.frames))
+            joints.append(sc.joints.copy())
+        # a recorded first state is what happened: checked for shape and finiteness, not limits (as in fidelity)
+        recorded = any(s.scene is not None for s in specs)
+        self._states = self.wm.start(firsts, joints, [s.seed for s in specs], recorded=recorded)
+        self._joints = joints
         return firsts
+
+    def start_joints(self, index: int) -> np.ndarray:
+        return self._joints[index].copy()
 
     def step(
         self, indices: list[int], chunks: list[ActionChunk], render: list[np.ndarray] | None = None
@@ -227,13 +310,18 @@ def resize_frame(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return np.asarray(Image.fromarray(img).resize((size[1], size[0]), Image.BILINEAR))
 
 
-def _observation(policy: Policy, rec: EpisodeRecord, joints: np.ndarray) -> PolicyObservation:
+def _observation(
+    policy: Policy, rec: EpisodeRecord, joints: np.ndarray, camera_map: Mapping[str, str] | None = None
+) -> PolicyObservation:
+    """What the policy sees: the last frames of each view it asks for, found under its own name, the environment
+    view ``camera_map`` maps it to, or its LeRobot key's camera name (``echoarena.scenes.source_view``)."""
     spec = policy.spec
     frames, mask = {}, {}
     H, W = spec.image_size
     for view in spec.views:
-        if view in rec.frames:
-            hist = rec.frames[view][-spec.frames :]  # always rendered (see _render_mask)
+        src = source_view(view, rec.cameras, camera_map or {})
+        if src is not None:
+            hist = rec.frames[src][-spec.frames :]  # always rendered (see _render_mask)
             hist = [hist[0]] * (spec.frames - len(hist)) + hist  # repeat the first frame until history exists
             frames[view] = np.stack([resize_frame(f, (H, W)) for f in hist])
             mask[view] = True
@@ -281,6 +369,7 @@ def run_episodes(
     observers: Sequence[EpisodeObserver] = (),
     frame_every: int = 1,
     keep_steps: Callable[[EpisodeSpec, int], list[int]] | None = None,
+    camera_map: Mapping[str, str] | None = None,
 ) -> list[EpisodeRecord]:
     """Run every episode to its task's fixed length; returns their records in ``specs`` order.
 
@@ -293,16 +382,18 @@ def run_episodes(
     decoded frame; its latents are the same), so results equal ``frame_every=1``'s; only time and the logs' frame
     rate differ — except that a world model's VAE, decoding another batch of latents, may round a few pixels ±1
     (CPU kernels sum in an order that follows the batch shape).
+    ``camera_map`` {policy view name: environment view} gives a policy that names its cameras otherwise (openpi's
+    ``base_0_rgb``, LeRobot's ``observation.images.front``) the environment's views.
     """
     if frame_every < 1:
         raise ValueError(f"frame_every must be ≥ 1 (1 = every frame), got {frame_every}")
     emb = env.embodiment
     first = env.reset(specs)
     records = [
-        EpisodeRecord(s, env.name, get_task(s.task).instruction, list(env.cameras), {c: [f[c]] for c in env.cameras})
+        EpisodeRecord(s, env.name, s.instruction, list(env.cameras), {c: [f[c]] for c in env.cameras})
         for s, f in zip(specs, first, strict=True)
     ]
-    lengths = [get_task(s.task).episode_steps for s in specs]
+    lengths = [s.steps for s in specs]
     pols = [make_policy(s) for s in specs]
     keeps = [set(keep_steps(s, n)) if keep_steps else set() for s, n in zip(specs, lengths, strict=True)]
     for pol, rec in zip(pols, records, strict=True):
@@ -310,14 +401,16 @@ def run_episodes(
             pol.reset(rec.instruction)
         except Exception as e:  # an unreachable server or a bad checkpoint ends this episode only
             rec.failure = f"policy reset failed: {e}"
-    joints = [START_JOINTS.copy() for _ in specs]  # proprioception = the last commanded joints
+    # proprioception = the last commanded joints, from where the episode starts
+    start = getattr(env, "start_joints", None)
+    joints = [start(i) if start else START_JOINTS.copy() for i in range(len(specs))]
     pool = cf.ThreadPoolExecutor(max_workers=1)
     try:
         while live := [i for i, r in enumerate(records) if r.failure is None and r.steps < lengths[i]]:
             idx, chunks, policy_s = [], [], []
             for i in live:
                 rec, pol = records[i], pols[i]
-                obs = _observation(pol, rec, joints[i])
+                obs = _observation(pol, rec, joints[i], camera_map)
                 t0 = time.perf_counter()
                 try:
                     chunk = _check_chunk(pool.submit(pol.infer, obs).result(timeout=timeout_s), emb, pol.spec.horizon)

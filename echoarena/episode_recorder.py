@@ -22,7 +22,8 @@ __all__ = ["EpisodeRecorder", "episode_filename"]
 def episode_filename(policy: str, task: str, seed: int, env: str) -> str:
     """A stable, filesystem-safe name: the same episode always maps to the same file."""
     env_tag = "twin" if env == "twin" else "wm-" + env.split(":")[1] if ":" in env else env
-    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", f"{policy}__{task}__{seed}__{env_tag}")
+    # a dataset scene's task is its task text: its first 60 characters name the file (the seed tells scenes apart)
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", f"{policy}__{task[:60]}__{seed}__{env_tag}")
     return safe + ".mcap"
 
 
@@ -59,6 +60,7 @@ class EpisodeRecorder:
             "seed": rec.spec.seed,
             "env": rec.env,
             "instruction": rec.instruction,
+            **({} if rec.spec.scene is None else {"scene": rec.spec.scene}),  # the dataset episode it started from
             **self.extra_meta,
         }
         header = LogHeader(

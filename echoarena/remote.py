@@ -14,6 +14,7 @@ import numpy as np
 
 from echoarena import robots
 from echoarena.chunks import ActionChunk
+from echoarena.twin.env import START_JOINTS
 from echoarena_client import ArenaClient, ArenaError
 
 __all__ = ["HTTPEnvironment"]
@@ -42,6 +43,11 @@ class HTTPEnvironment:
 
     def reset(self, specs) -> list[dict[str, np.ndarray]]:
         self.close()
+        if any(getattr(s, "scene", None) is not None for s in specs):
+            raise ValueError(
+                f"{self.client.url}: episodes from dataset scenes run in a local world model for now; "
+                "give the world model a path"
+            )
         self._specs = list(specs)
         replies = list(
             self._pool.map(
@@ -51,7 +57,12 @@ class HTTPEnvironment:
         )
         self._sessions = [r["session"] for r in replies]
         self.episode_ids = [r["episode"] for r in replies]
+        self._joints = [np.asarray(r.get("joints", START_JOINTS), dtype=np.float64) for r in replies]
         return [r["frames"] for r in replies]
+
+    def start_joints(self, index: int) -> np.ndarray:
+        """The joints the service started the episode's session at."""
+        return self._joints[index].copy()
 
     def step(
         self, indices: list[int], chunks: list[ActionChunk], render: list[np.ndarray] | None = None

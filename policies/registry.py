@@ -14,9 +14,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from policies.base import Policy
+from policies.random_walk import RANDOM_WALK, RandomWalkPolicy
 from policies.visual_servo import ServoSkill, VisualServoPolicy
 
-__all__ = ["LEARNED_DIR", "REFERENCE", "ReferencePolicy", "get", "learned_policies", "make", "names"]
+__all__ = ["BUILTIN", "LEARNED_DIR", "REFERENCE", "ReferencePolicy", "get", "learned_policies", "make", "names"]
 
 LEARNED_DIR = Path(__file__).resolve().parent.parent / "echoarena" / "models" / "policies"
 
@@ -79,6 +80,16 @@ def learned_policies(root: Path = LEARNED_DIR) -> dict[str, ReferencePolicy]:
 
 REFERENCE.update(learned_policies())
 
+# Policies for any robot and scene, named but not among the twin's reference pool (``names()``, a leaderboard's "all").
+BUILTIN: dict[str, ReferencePolicy] = {
+    RANDOM_WALK: ReferencePolicy(
+        RANDOM_WALK,
+        "random walk from its last commanded joints, inside the robot's limits; ignores frames and instruction",
+        lambda seed: RandomWalkPolicy(seed=seed),
+        "random",
+    )
+}
+
 
 def names() -> list[str]:
     return list(REFERENCE)
@@ -89,15 +100,21 @@ def get(name: str) -> ReferencePolicy:
     a policy being trained can be rolled out and ranked before it is shipped under a name."""
     if name in REFERENCE:
         return REFERENCE[name]
+    if name in BUILTIN:
+        return BUILTIN[name]
     folder = Path(name)
     if (folder / "policy.json").is_file():
         return _learned(folder, name)
     hint = " (that folder holds no policy.json: pass a train-policy checkpoint, OUT/step-N)" if folder.is_dir() else ""
     raise ValueError(
-        f"policy {name!r} is unknown{hint}; name one `echoarena policies` lists ({', '.join(REFERENCE)}) "
+        f"policy {name!r} is unknown{hint}; name one `echoarena policies` lists ({', '.join([*REFERENCE, *BUILTIN])}) "
         "or a checkpoint folder written by `echoarena train-policy`"
     )
 
 
-def make(name: str, seed: int = 0) -> Policy:
+def make(name: str, seed: int = 0, embodiment=None) -> Policy:
+    """A fresh instance for one episode; ``embodiment`` (the environment's robot) is for the policies that act for
+    any robot (``BUILTIN``); the others know theirs."""
+    if name == RANDOM_WALK:
+        return RandomWalkPolicy(embodiment, seed=seed)
     return get(name).build(seed)

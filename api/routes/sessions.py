@@ -19,6 +19,7 @@ from api.engine import round_timings, twin_first_frames
 from api.errors import ApiError
 from api.openapi import body_doc
 from api.sessions import SessionBusy, TooManySessions
+from echoarena.scenes import twin_scene_problem
 from echoarena.twin.tasks import TASKS
 
 __all__ = ["router"]
@@ -56,6 +57,9 @@ async def create_session(
             raise ApiError(
                 422, "a twin task starts at its home pose; joints are only for uploaded frames", "body.joints"
             )
+        problem = twin_scene_problem(wm.cameras, wm.embodiment)
+        if problem:
+            raise ApiError(422, f"model {mid}: {problem}; upload its first frames instead", "body.task")
         first = await run_in_threadpool(twin_first_frames, wm, req.task, req.seed)
         instruction = TASKS[req.task].instruction
     else:

@@ -12,8 +12,8 @@ from echoarena.cli.arguments import command_line, config_from_args
 def cmd_policies(args: argparse.Namespace) -> int:
     from policies import registry
 
-    for name in registry.names():
-        spec, desc = registry.make(name).spec, registry.REFERENCE[name].description
+    for name in [*registry.names(), *registry.BUILTIN]:  # the twin's reference pool, then those for any robot
+        spec, desc = registry.make(name).spec, registry.get(name).description
         size = f"{spec.image_size[0]}x{spec.image_size[1]}"
         views = ",".join(spec.views)
         print(f"{name}\t{spec.family}, H={spec.horizon}, f={spec.frames}, {views} {size}, {spec.embodiment} — {desc}")
@@ -55,16 +55,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         "rollout",
         help="run a policy in closed loop in the twin or the world model and write the episodes",
         description="Closed-loop episodes: the policy sees frames, returns joint chunks, the environment (the twin's "
-        "ground truth, or the world model starting from the twin's first frame) renders what follows.",
+        "ground truth, or the world model starting from the twin's first frame or a dataset episode's, --scenes) "
+        "renders what follows.",
     )
     s.add_argument(
         "--policy",
         required=True,
-        help="reference policy name (see `echoarena policies`), or a train-policy checkpoint folder",
+        help="reference policy name (see `echoarena policies`; random-walk acts for any robot), or a train-policy "
+        "checkpoint folder",
     )
-    s.add_argument("--task", required=True, help="twin task (see `echoarena twin tasks`)")
+    s.add_argument("--task", help="twin task (see `echoarena twin tasks`); not with --scenes")
     s.add_argument("--env", default="twin", choices=["twin", "wm"], help="twin (ground truth) or wm (world model)")
-    s.add_argument("--episodes", type=int, default=4, help="episodes (default 4)")
+    s.add_argument("--episodes", type=int, default=4, help="episodes (default 4; with --scenes: the first N scenes)")
     s.add_argument("--seed", type=int, default=0, help="episode k uses scene seed SEED+k (default 0)")
     s.add_argument("--out", required=True, help="output folder (episodes as a LeRobot v3.0 dataset + summary)")
     s.add_argument("--model", help="world model folder for --env wm (default: the shipped twin model)")
@@ -78,6 +80,22 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=1,
         help="render/decode only every k-th frame (plus those the policy sees) — same results, faster, sparser "
         "MCAP logs (default 1: every frame)",
+    )
+    s.add_argument(
+        "--scenes",
+        help="--env wm: start each episode from an episode of this LeRobot v3.0 dataset (its first frames and state; "
+        "its task text is the instruction) instead of the twin's scene; no ground truth",
+    )
+    s.add_argument(
+        "--scene-episodes",
+        help="with --scenes: N (the first N episodes) or indices separated by commas, e.g. 0,3,5 (5, for episode 5 "
+        "alone); default: the first --episodes",
+    )
+    s.add_argument("--episode-steps", type=int, help="with --scenes: control steps per episode (required)")
+    s.add_argument(
+        "--camera-map",
+        help="NAME=MODEL_VIEW,...: a dataset camera or a policy's view (e.g. base_0_rgb, observation.images.front) "
+        "that stands for one of the model's views",
     )
     s.set_defaults(func=cmd_rollout)
 

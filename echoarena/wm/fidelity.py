@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from echoarena import robots
 from echoarena.chunks import ActionChunk
-from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+from echoarena.data.lerobot_v3 import IMAGE_KEY_PREFIX, LeRobotV3Dataset
 from echoarena.twin.colours import shows_twin_objects
 from echoarena.wm.metrics_image import object_iou, psnr, ssim
 from echoarena.wm.world_model import WorldModel
@@ -77,6 +77,13 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
     missing = [c for c in wm.cameras if c not in ds.cameras]
     if missing:
         raise ValueError(f"--data {ds.root}: lacks the model's view(s) {missing} (it has {ds.cameras})")
+    sizes = {c: tuple(ds.info["features"][IMAGE_KEY_PREFIX + c]["shape"][:2]) for c in wm.cameras}
+    wrong = {c: f"{h}x{w}" for c, (h, w) in sizes.items() if (h, w) != tuple(wm.image_size)}
+    if wrong:
+        raise ValueError(
+            f"--data {ds.root}: views {wrong}; the model takes {wm.image_size[0]}x{wm.image_size[1]} (the size of "
+            "the data it was trained on)"
+        )
     if ds.info.get("robot_type") not in (None, "", wm.embodiment.name):
         raise ValueError(
             f"--data {ds.root}: recorded on {ds.info['robot_type']!r}; the model is for {wm.embodiment.name!r}"

@@ -1,6 +1,8 @@
 """Training presets: the three settings of the paper's Table 1 (IRASim-XL/2 backbone) and a CPU-sized twin preset.
 
-Only the observation layout and the embodiment change between settings; the backbone and the recipe (16-frame clips,
+Only the observation layout and the embodiment change between settings — and a run takes its views, their image
+size and its action layout from its data and robot, not from here (``num_views``, ``image_size`` and
+``action_dim`` describe the paper's setting); the backbone and the recipe (16-frame clips,
 one masked conditioning frame, frame-level conditioning, joint actions, DDPM with 1000 linear-beta steps and epsilon
 prediction, AdamW, gradient clipping 0.1, seed 3407) are shared. The twin preset keeps the recipe's structure but
 shrinks the backbone and changes what is needed to learn anything in about two hours of a 2-core CPU (a few thousand
@@ -23,8 +25,8 @@ IRASIM_XL2 = {"hidden_size": 1152, "depth": 28, "num_heads": 16, "patch_size": 2
 class Preset:
     name: str
     description: str
-    num_views: int
-    image_size: tuple[int, int]  # per view (height, width)
+    num_views: int  # the setting's views: descriptive, a run's views are its training data's
+    image_size: tuple[int, int]  # per view (height, width), likewise descriptive: the data's size is the model's
     action_dim: int  # joint-space action size of the setting's embodiment (grippers included)
     embodiment: str | None  # registry name, or None when the user must name theirs
     model: dict = field(default_factory=dict)  # ActionDiT kwargs beyond the data layout

@@ -11,7 +11,9 @@ A run folder holds ``config.json`` (what must match to resume), ``log.jsonl`` (l
 refreshed at every checkpoint. Re-running the same command resumes; ``--max-minutes`` stops cleanly at a budget.
 
 ``train`` runs the stage in the order of this file: the run folder's settings are checked against the requested ones
-(``_check_run_folder``); the datasets are encoded and validation episodes held out (``_load_datasets``); the clip
+(``_check_run_folder``); the model's views and image size are read from the training data's metadata and every set
+checked against them (``_data_layout``: the preset gives the backbone and the recipe, not the layout); the datasets
+are encoded and validation episodes held out (``_load_datasets``); the clip
 banks, the action interface and the end-effector mapper are built (``_build_banks``), then the DiT, fresh or from
 ``--init`` (``_build_dit``). ``Objective`` holds what the DiT predicts and how the loss scores it; ``TrainerState``
 holds what a step changes and saves it to ``checkpoint/`` (or continues from an export, ``_resume``); the loop logs,
@@ -243,12 +245,74 @@ def _truncate_log(path: Path, step: int) -> None:
 # -- data: latent datasets, clip banks, the action interface -------------------------------------------------------
 
 
-def _check_data(ds: LatentDataset, preset: Preset, emb: robots.Embodiment, codec: FrameCodec) -> None:
-    where = f"--data {ds.root}"
-    if len(ds.cameras) != preset.num_views:
+@dataclass(frozen=True)
+class DataLayout:
+    """What the training data fixes about the model, not the preset: its views (names and order) and their image
+    size (height, width). The preset gives the backbone and the recipe only."""
+
+    cameras: list[str]
+    image_size: tuple[int, int]
+
+
+def _dataset_layout(root: str, cameras: list[str] | None) -> DataLayout:
+    """One dataset's views (``cameras`` where given, in that order, else all of its own) and their one image size,
+    from its metadata; refused by name where a view is missing or two views differ in size."""
+    from echoarena.data.lerobot_v3 import IMAGE_KEY_PREFIX, LeRobotV3Dataset
+
+    ds = LeRobotV3Dataset(root)
+    cams = list(cameras or ds.cameras)
+    missing = [c for c in cams if c not in ds.cameras]
+    if missing:
+        raise ValueError(f"--data {root}: lacks the view(s) {missing} (it has {ds.cameras}; this run needs {cams})")
+    sizes = {c: tuple(int(x) for x in ds.info["features"][IMAGE_KEY_PREFIX + c]["shape"][:2]) for c in cams}
+    if len(set(sizes.values())) > 1:
         raise ValueError(
-            f"{where}: has {len(ds.cameras)} views {ds.cameras}; the {preset.name} preset needs {preset.num_views}"
+            f"--data {root}: its views differ in size ({', '.join(f'{c} {h}x{w}' for c, (h, w) in sizes.items())}); "
+            "the world model takes every view at one size — resize them to one when recording"
         )
+    return DataLayout(cams, sizes[cams[0]])
+
+
+def _data_layout(rc: dict, codec: FrameCodec, init_meta: dict | None) -> DataLayout:
+    """The model's views and image size, from the training data (the first --data set; an --init model's views and
+    size where there is one), read from the metadata before anything is encoded. Every training and validation set
+    must agree with it, and the codec's downsampling must divide the image size."""
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+    cams = list(init_meta["cameras"]) if init_meta else None
+    first = _dataset_layout(rc["data"][0], cams)
+    for k, d in enumerate(rc["data"][1:] + rc["val_data"]):
+        lay = _dataset_layout(d, first.cameras)
+        extra = sorted(set(LeRobotV3Dataset(d).cameras) - set(first.cameras))
+        if k < len(rc["data"]) - 1 and extra and not init_meta:
+            raise ValueError(
+                f"--data {d}: has the view(s) {extra} beside {first.cameras}; {rc['data'][0]} has only "
+                f"{first.cameras} — every training set must have the same views"
+            )
+        if lay.image_size != first.image_size:
+            raise ValueError(
+                f"--data {d}: frames are {lay.image_size[0]}x{lay.image_size[1]}, {rc['data'][0]}'s are "
+                f"{first.image_size[0]}x{first.image_size[1]}; every training and validation set must have one size"
+            )
+    if init_meta and tuple(init_meta["image_size"]) != first.image_size:
+        h, w = init_meta["image_size"]
+        raise ValueError(
+            f"--data {rc['data'][0]}: frames are {first.image_size[0]}x{first.image_size[1]}; the --init model "
+            f"{rc['init']} was trained at {h}x{w}"
+        )
+    f = codec.downsample
+    if first.image_size[0] % f or first.image_size[1] % f:
+        raise ValueError(
+            f"--data {rc['data'][0]}: frames are {first.image_size[0]}x{first.image_size[1]}, which the codec's "
+            f"{f}x downsampling does not divide; record (or resize) to a multiple of {f} on both sides"
+        )
+    return first
+
+
+def _check_data(ds: LatentDataset, layout: DataLayout, emb: robots.Embodiment, codec: FrameCodec) -> None:
+    where = f"--data {ds.root}"
+    if ds.cameras != layout.cameras:
+        raise ValueError(f"{where}: cameras {ds.cameras} differ from {layout.cameras}")
     if ds.robot_type and ds.robot_type != emb.name:
         raise ValueError(f"{where}: was recorded on {ds.robot_type!r}; this run trains for {emb.name!r}")
     e = ds.episodes[0]
@@ -258,11 +322,10 @@ def _check_data(ds: LatentDataset, preset: Preset, emb: robots.Embodiment, codec
             f"({', '.join(emb.action_names)})"
         )
     h, w = e.latents.shape[-2:]
-    ih, iw = h * codec.downsample, w * codec.downsample
-    if (ih, iw) != tuple(preset.image_size):
+    if (h * codec.downsample, w * codec.downsample) != tuple(layout.image_size):
         raise ValueError(
-            f"{where}: frames are {ih}x{iw}; the {preset.name} preset needs "
-            f"{preset.image_size[0]}x{preset.image_size[1]}"
+            f"{where}: latents are {h}x{w}, not the {layout.image_size[0]}x{layout.image_size[1]} frames' "
+            f"{codec.downsample}x downsampling; this codec does not fit the data"
         )
 
 
@@ -284,15 +347,14 @@ def _check_recording(root: str, emb: robots.Embodiment) -> None:
 def _load_datasets(
     rc: dict,
     codec: FrameCodec,
-    cameras: list[str] | None,
+    layout: DataLayout,
     cache: str | None,
-    preset: Preset,
     emb: robots.Embodiment,
     progress: bool,
 ) -> tuple[list[LatentDataset], list[LatentDataset]]:
-    """The training and validation sets as latents (encoded once, then read from ``cache``), each checked against
-    the preset, the embodiment and the training sets' views. ``cameras`` (an --init model's) fixes the views and their
-    order, else the first training set does. Without --val-data, validation holds out training episodes."""
+    """The training and validation sets as latents (encoded once, then read from ``cache``) of ``layout``'s views in
+    its order, each checked against the layout and the embodiment. Without --val-data, validation holds out training
+    episodes."""
     for d in rc["data"] + rc["val_data"]:  # the robot is checked from the metadata, before minutes of encoding
         _check_recording(d, emb)
     others = [d for d in rc["data"] if not shows_twin_objects(d)]
@@ -302,13 +364,11 @@ def _load_datasets(
             f"{', '.join(others)} is not the twin's scenes; pass --object-weight 0"
         )
     cache_dir = Path(cache) if cache else None
-    train_sets = [encode_dataset(d, codec, cameras, cache_dir, progress) for d in rc["data"]]
-    cams = train_sets[0].cameras
+    cams = layout.cameras
+    train_sets = [encode_dataset(d, codec, cams, cache_dir, progress) for d in rc["data"]]
     val_sets = [encode_dataset(d, codec, cams, cache_dir, progress) for d in rc["val_data"]]
     for ds in train_sets + val_sets:
-        if ds.cameras != cams:
-            raise ValueError(f"--data {ds.root}: cameras {ds.cameras} differ from {cams}")
-        _check_data(ds, preset, emb, codec)
+        _check_data(ds, layout, emb, codec)
     if not val_sets:
         val_sets = _hold_out(train_sets, rc["val_fraction"])
     return train_sets, val_sets
@@ -432,6 +492,7 @@ def _build_banks(
     emb: robots.Embodiment,
     init_meta: dict | None,
     latent_hw: tuple[int, int],
+    image_size: tuple[int, int],
 ) -> _Banks:
     """Clip banks of ``context_frames`` clean frames and one round of predicted ones, their action interface (the
     --init model's normalisation, or one fitted on 512 random training windows) and, with --ee-maps, their mapper."""
@@ -448,7 +509,7 @@ def _build_banks(
     val_bank = _ClipBank(val_sets, interface, L, K) if val_sets else None
     mapper = None
     if rc["ee_maps"]:
-        mapper = _ee_mapper(rc, preset, emb, init_meta, train_sets[0].cameras, latent_hw, interface)
+        mapper = _ee_mapper(rc, image_size, emb, init_meta, train_sets[0].cameras, latent_hw, interface)
         bank.mapper = mapper
         if val_bank:
             val_bank.mapper = mapper
@@ -457,7 +518,7 @@ def _build_banks(
 
 def _ee_mapper(
     rc: dict,
-    preset: Preset,
+    image_size: tuple[int, int],
     emb: robots.Embodiment,
     init_meta: dict | None,
     cameras: list[str],
@@ -468,11 +529,11 @@ def _ee_mapper(
     if init_meta and init_meta.get("ee_maps"):
         calib = init_meta["ee_maps"]["calibration"]
     else:
-        calibs = [dataset_calibration(d, tuple(preset.image_size)) for d in rc["data"]]
+        calibs = [dataset_calibration(d, tuple(image_size)) for d in rc["data"]]
         if any(c != calibs[0] for c in calibs[1:]):
             raise ValueError("--ee-maps: the --data sets carry different camera calibrations; train on one rig")
         calib = calibs[0]
-    return EEMapper(emb, calib, cameras, tuple(preset.image_size), latent_hw, interface.kinematics)
+    return EEMapper(emb, calib, cameras, tuple(image_size), latent_hw, interface.kinematics)
 
 
 # -- the DiT: fresh, or grown from an --init model -----------------------------------------------------------------
@@ -1029,9 +1090,10 @@ def _robot_description(emb: robots.Embodiment) -> dict:
 
 
 def _model_metadata(
-    preset: Preset, emb: robots.Embodiment, cameras: list[str], banks: _Banks, interface: ActionInterface, rc: dict
+    preset: Preset, emb: robots.Embodiment, layout: DataLayout, banks: _Banks, interface: ActionInterface, rc: dict
 ) -> dict:
-    """The export's echoarena.json without its ``train`` record (filled in at each export)."""
+    """The export's echoarena.json without its ``train`` record (filled in at each export); the views and image size
+    are the training data's."""
     return {
         "format": MODEL_FORMAT,
         "preset": preset.name,
@@ -1041,8 +1103,8 @@ def _model_metadata(
         "robot": None
         if robots.is_registered(emb)
         else dict(emb.to_dict(), urdf=f"robot/{Path(emb.urdf).name}", source_urdf=str(emb.urdf)),
-        "cameras": cameras,
-        "image_size": list(preset.image_size),
+        "cameras": list(layout.cameras),
+        "image_size": list(layout.image_size),
         "num_frames": banks.train.L,
         "context_frames": rc["context_frames"],
         "ee_maps": banks.mapper.to_dict() if banks.mapper else None,
@@ -1252,12 +1314,12 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     codec_dir = Path(rc["vae"])
     codec = FrameCodec.from_pretrained(codec_dir)
     init_dir, init_meta = _initial_model(rc)
-    cams = init_meta["cameras"] if init_meta else None
-    train_sets, val_sets = _load_datasets(rc, codec, cams, cfg.cache, preset, emb, progress)
+    layout = _data_layout(rc, codec, init_meta)
+    train_sets, val_sets = _load_datasets(rc, codec, layout, cfg.cache, emb, progress)
     stray = _report_outside_limits(train_sets + val_sets, emb)
-    cams = train_sets[0].cameras
+    cams = layout.cameras
     latent_hw = tuple(train_sets[0].episodes[0].latents.shape[-2:])
-    banks = _build_banks(train_sets, val_sets, rc, preset, emb, init_meta, latent_hw)
+    banks = _build_banks(train_sets, val_sets, rc, preset, emb, init_meta, latent_hw, layout.image_size)
     model = _build_dit(rc, preset, codec, cams, latent_hw, banks, init_dir)
     state = TrainerState.start(model, banks.interface, preset, rc)
     objective = Objective.of_run(rc)
@@ -1266,7 +1328,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     net = compiled_forward(state.model) if cfg.compile else None
     _write_json_atomic(run / "config.json", rc)
     val = _ValidationBatch.draw(banks.val, cfg.val_clips, rc["anchor"]) if banks.val else None
-    meta = _model_metadata(preset, emb, cams, banks, state.interface, rc)
+    meta = _model_metadata(preset, emb, layout, banks, state.interface, rc)
     meta["recorded_outside_limits"] = stray
     export = _Export(run, codec_dir, meta, rc, preset, command, commit, len(banks.train), init_meta)
 
