@@ -7,6 +7,12 @@ world-model episode has a twin twin and A/B pairs share their scene. World-model
 by the frame judge (``echoarena/judge/``), which may abstain; a human label
 in the store overrides it.
 
+With ``scenes`` (a dataset of held-out episodes: a lab's own robot and scenes, no twin), the world-model episodes
+start from those episodes instead (``echoarena.scenes``: first frames, first state, the task text as the instruction
+and the task, ``episode_steps`` long), one per policy and scene; there is no twin ground truth (``ground_truth``
+can give measured rates) and no twin judge: only the ``judge`` the config names decides them, else they are
+recorded as undecided. ``camera_map`` gives a dataset camera or a policy's view name the model's view.
+
 Work is cut into units — one twin episode, or a batch of world-model episodes of one task stepped together through
 one DiT forward per round — and run on a local process pool (the default), Ray, or in this process. Every finished
 episode is appended to ``OUT/episodes.jsonl`` and indexed in ``OUT/index.sqlite`` at once, so an interrupted run
@@ -71,14 +77,25 @@ class LeaderboardConfig:
     # Measured success per policy and task (a CSV or JSON file, ``echoarena.ground_truth``) as the ground truth in
     # place of the twin: a lab's real-robot evaluations. Then twin_episodes must be 0.
     ground_truth: str | None = None
+    # A dataset whose (held-out) episodes are the world-model episodes' scenes, in place of the twin's: a lab's own
+    # robot and scenes. ``scene_episodes``: how many (the first N) or which episode indices; None: the first
+    # ``episodes``. Each policy runs every scene once per world model, ``episode_steps`` long; the scenes' task texts
+    # are the tasks.
+    scenes: str | None = None
+    scene_episodes: int | list[int] | None = None
+    episode_steps: int | None = None
+    # {name: model view}: a dataset camera or a policy's view name (openpi's base_0_rgb, LeRobot's
+    # observation.images.front) that stands for one of the world model's views.
+    camera_map: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         from policies import registry
 
         if self.policies == "all":
             self.policies = registry.names()
+        scene_tasks = self._scene_tasks() if self.scenes else None
         if self.tasks == "all":
-            self.tasks = list(TASKS)
+            self.tasks = sorted(set(scene_tasks.values())) if scene_tasks is not None else list(TASKS)
         if isinstance(self.policies, str) or isinstance(self.tasks, str):
             raise ValueError('policies and tasks are lists of names, or "all"')
         for p in self.policies:
@@ -87,8 +104,14 @@ class LeaderboardConfig:
             except ValueError as e:
                 raise ValueError(f"policies: {e}") from None
         for t in self.tasks:
-            if t not in TASKS:
+            if scene_tasks is not None and t not in scene_tasks.values():
+                have = sorted(set(scene_tasks.values()))
+                raise ValueError(f"tasks: {t!r} is no scene's task; the scenes of {self.scenes} have {have}")
+            if scene_tasks is None and t not in TASKS:
                 raise ValueError(f"tasks: {t!r} is unknown; the twin tasks are {sorted(TASKS)}")
+        from echoarena.scenes import parse_camera_map
+
+        self.camera_map = parse_camera_map(self.camera_map)
         if len(set(self.policies)) < 2:
             raise ValueError("policies: a leaderboard needs at least two distinct policies")
         self.world_models = [w if isinstance(w, WorldModelEntry) else WorldModelEntry(**w) for w in self.world_models]
@@ -111,6 +134,44 @@ class LeaderboardConfig:
                     "is not run beside measured rates)"
                 )
             load_ground_truth(self.ground_truth, list(self.policies), list(self.tasks))  # refused now, not at the end
+        if self.scenes:
+            if self.twin_episodes:
+                raise ValueError(
+                    f"twin_episodes: the scenes come from {self.scenes}, which the twin cannot play; set "
+                    "twin_episodes = 0 (ground_truth can give measured rates)"
+                )
+            if self.episode_steps is None or self.episode_steps < 1:
+                raise ValueError("episode_steps: give how many control steps a scene's episode runs (≥ 1)")
+            remote = [w.id for w in self.world_models if w.url]
+            if remote:
+                raise ValueError(f"world_models {remote}: episodes from dataset scenes need a local world model (path)")
+        elif self.scene_episodes is not None or self.episode_steps is not None:
+            raise ValueError(
+                "scene_episodes, episode_steps: only with scenes = DATASET (a twin task's length is fixed)"
+            )
+
+    def _scene_tasks(self) -> dict[int, str]:
+        """{scene episode index: its task text} of the chosen scenes, from the dataset's metadata."""
+        from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+        from echoarena.scenes import parse_scene_episodes
+
+        ds = LeRobotV3Dataset(self.scenes)
+        chosen = parse_scene_episodes(self.scene_episodes, self.episodes)
+        index = list(range(chosen)) if isinstance(chosen, int) else chosen
+        bad = [e for e in index if not 0 <= e < len(ds)]
+        if bad or not index:
+            raise ValueError(f"scene_episodes: {chosen} — {self.scenes} has episodes 0 to {len(ds) - 1}")
+        return {e: str((ds.episodes[e].get("tasks") or [""])[0]) for e in index}
+
+    def scene_plan(self) -> dict[str, list[int]]:
+        """{task: its scene episode indices} for this config's tasks (empty without scenes)."""
+        if not self.scenes:
+            return {}
+        out: dict[str, list[int]] = {t: [] for t in self.tasks}
+        for e, t in self._scene_tasks().items():
+            if t in out:
+                out[t].append(e)
+        return out
 
     @classmethod
     def from_file(cls, path: str | Path) -> LeaderboardConfig:
@@ -136,8 +197,9 @@ class LeaderboardConfig:
                 raise ValueError(
                     f"--config {path}: world_models entry has unknown field(s) {bad}; use {sorted(wm_known)}"
                 )
-        if isinstance(raw.get("ground_truth"), str) and not Path(raw["ground_truth"]).is_absolute():
-            raw["ground_truth"] = str(path.parent / raw["ground_truth"])  # relative to the config file
+        for key in ("ground_truth", "scenes"):  # relative to the config file
+            if isinstance(raw.get(key), str) and not Path(raw[key]).is_absolute():
+                raw[key] = str(path.parent / raw[key])
         return cls(**raw)
 
     def to_dict(self) -> dict:
@@ -151,6 +213,8 @@ def _key(row: dict) -> tuple:
 
 def plan(cfg: LeaderboardConfig, done: set[tuple]) -> list[dict]:
     """The units still to run: each a dict the worker understands (plain data, so any backend can ship it)."""
+    if cfg.scenes:
+        return _plan_scenes(cfg, done)
     units = []
     for task in cfg.tasks:
         for policy in cfg.policies:
@@ -169,12 +233,35 @@ def plan(cfg: LeaderboardConfig, done: set[tuple]) -> list[dict]:
     return units
 
 
+def _plan_scenes(cfg: LeaderboardConfig, done: set[tuple]) -> list[dict]:
+    """World-model units over the dataset scenes: each policy once per scene, its noise seeded by ``seed`` + the
+    scene's episode index (so the row key names the scene); specs are (policy, task, seed, scene)."""
+    units = []
+    for task, scenes in cfg.scene_plan().items():
+        for wm in cfg.world_models:
+            todo = [
+                (p, task, cfg.seed + e, e)
+                for e in scenes
+                for p in cfg.policies
+                if (wm.id, p, task, cfg.seed + e) not in done
+            ]
+            for b in range(0, len(todo), cfg.batch):
+                units.append({"env": wm.id, "wm": asdict(wm), "specs": todo[b : b + cfg.batch]})
+    return units
+
+
 # -- the worker ----------------------------------------------------------------------------------------------------
 _CACHE: dict[str, object] = {}
 
 
-def _world_env(entry: dict, steps: int, sampler: str, compile_dit: bool = False):
+def _world_env(entry: dict, steps: int, sampler: str, compile_dit: bool = False, scenes: dict | None = None):
+    """The world model of ``entry`` as an environment, loaded once per worker; ``scenes`` ({root, episodes,
+    camera_map}) gives it a dataset's scenes."""
     from echoarena.arena import WorldModelEnvironment
+    from echoarena.scenes import SceneSet
+
+    def scene_set(wm) -> SceneSet:
+        return SceneSet(scenes["root"], scenes["episodes"], wm.cameras, wm.image_size, wm.embodiment, scenes["map"])
 
     key = f"wm:{entry['id']}"
     if key not in _CACHE:
@@ -187,7 +274,9 @@ def _world_env(entry: dict, steps: int, sampler: str, compile_dit: bool = False)
                 raise ValueError(f"world model {entry['id']}: set ${entry.get('api_key_env')} to the service's API key")
             _CACHE[key] = HTTPEnvironment(ArenaClient(entry["url"], api_key))
         else:
-            _CACHE[key] = WorldModelEnvironment.from_pretrained(entry.get("path"), steps, sampler, compile_dit)
+            _CACHE[key] = WorldModelEnvironment.from_pretrained(
+                entry.get("path"), steps, sampler, compile_dit, scenes=scene_set if scenes else None
+            )
     return _CACHE[key]
 
 
@@ -209,7 +298,11 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
     from policies import registry
 
     t0 = time.perf_counter()
-    specs = [EpisodeSpec(task, seed, policy) for policy, task, seed in unit["specs"]]
+    scenes = ctx.get("scenes")
+    if scenes:  # (policy, task, seed, scene): a dataset scene's episode, as long as the config says
+        specs = [EpisodeSpec(t, seed, p, scene=e, length=ctx["episode_steps"]) for p, t, seed, e in unit["specs"]]
+    else:
+        specs = [EpisodeSpec(task, seed, policy) for policy, task, seed in unit["specs"]]
     twin = unit["env"] == "twin"
     if twin:
         from echoarena.twin.env import TwinConfig
@@ -217,7 +310,7 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
         size = ctx.get("twin_image_size")
         env = TwinEnvironment(TwinConfig(image_size=tuple(size)) if size else None)
     else:
-        env = _world_env(unit["wm"], ctx["steps"], ctx["sampler"], ctx.get("compile", False))
+        env = _world_env(unit["wm"], ctx["steps"], ctx["sampler"], ctx.get("compile", False), scenes)
     recorder = (
         EpisodeRecorder(
             Path(ctx["out"]) / "mcap",
@@ -229,14 +322,16 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
         if ctx["mcap"]
         else None
     )
-    judge = None if twin else _judge(ctx["judge"])
+    # A dataset scene has no twin behind it: only a judge the config names decides it (never the twin's by default)
+    judge = None if twin or (scenes and not ctx["judge"]) else _judge(ctx["judge"])
     recs = run_episodes(
         env,
         specs,
-        lambda s: registry.make(s.policy, s.seed),
+        lambda s: registry.make(s.policy, s.seed, env.embodiment),
         observers=[recorder] if recorder else [],
         frame_every=ctx.get("frame_every", 1),
         keep_steps=None if judge is None else judge.steps_read,
+        camera_map=ctx.get("camera_map") or {},
     )
     verdicts: list[dict | None] = [None] * len(recs)
     if judge is not None:
@@ -246,6 +341,8 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
     paths = recorder.finish(recs, verdicts) if recorder else [None] * len(recs)
 
     def visible(rec) -> dict[str, list[int]]:
+        if rec.spec.scene is not None:  # the twin's object colours mean nothing in another scene
+            return {}
         views = {c: (f[0], f[-1]) for c, f in rec.frames.items() if f[0] is not None and f[-1] is not None}
         return first_last_object_pixels(views, get_task(rec.spec.task).objects) if rec.steps else {}
 
@@ -256,6 +353,8 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
             success, partial, unsure = bool(rec.outcome["success"]), rec.outcome["partial_credit"], False
         elif rec.failure and not rec.steps:
             success, partial, unsure = False, 0.0, False  # the policy failed before acting: a failure, not a judgement
+        elif verdict is None:  # a dataset scene and no judge named: undecided, counted both ways in the report
+            success, partial, unsure = None, None, True
         else:
             success, partial, unsure = verdict["success"], verdict["partial_credit"], verdict["unsure"]
         if rec.failure and success:
@@ -380,8 +479,11 @@ def _model_ids(cfg: LeaderboardConfig) -> dict[str, str]:
         else:
             p = model_folder(w.path)
             ids[w.id] = f"{p} sha256:{model_digest(p)}" if p.is_dir() else str(p)
-    j = Path(cfg.judge) if cfg.judge else default_judge_path()
-    ids["judge"] = f"{j} sha256:{model_digest(j)}" if j.is_dir() else str(j)
+    if cfg.scenes and not cfg.judge:
+        ids["judge"] = "none: dataset scenes with no judge named are undecided"
+    else:
+        j = Path(cfg.judge) if cfg.judge else default_judge_path()
+        ids["judge"] = f"{j} sha256:{model_digest(j)}" if j.is_dir() else str(j)
     from policies import registry
 
     for name in cfg.policies:
@@ -430,7 +532,8 @@ def _sha(model_id: str) -> str:
 def _check_same_setting(old: dict, new: dict, out: Path) -> None:
     """Resuming must not mix episodes of two settings. World models may be added (the twin rows stay valid) and
     policies, tasks or episode counts may change; anything that changes what an existing row means may not."""
-    changed = sorted(k for k in ("seed", "steps", "sampler", "judge") if old.get(k) != new.get(k))
+    keys = ("seed", "steps", "sampler", "judge", "scenes", "episode_steps", "camera_map")
+    changed = sorted(k for k in keys if (old.get(k) or None) != (new.get(k) or None))
     old_wm = {w["id"]: w for w in old.get("world_models", [])}
     new_wm = {w["id"]: w for w in new.get("world_models", [])}
     changed += [f"world_models[{k}]" for k in old_wm if k in new_wm and old_wm[k] != new_wm[k]]
@@ -479,10 +582,19 @@ def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows) -> d
         "frame_every": cfg.frame_every,
         "compile": cfg.compile,
         "twin_image_size": twin_image_size(cfg),
+        "camera_map": dict(cfg.camera_map),
+        "episode_steps": cfg.episode_steps,
+        "scenes": None
+        if not cfg.scenes
+        else {
+            "root": cfg.scenes,
+            "episodes": sorted(e for es in cfg.scene_plan().values() for e in es),
+            "map": dict(cfg.camera_map),
+        },
     }
     index = EpisodeIndex(out / "index.sqlite")
     total = sum(len(u["specs"]) for u in units)
-    if units and cfg.judge is None:
+    if units and cfg.judge is None and not cfg.scenes:
         from echoarena.judge import default_judge_path
 
         if any(u["env"] != "twin" for u in units) and not (default_judge_path() / "config.json").is_file():

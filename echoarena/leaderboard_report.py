@@ -429,12 +429,21 @@ def _markdown(cfg, res: dict, meta: dict) -> str:
         if cfg.ground_truth
         else f"{cfg.twin_episodes} twin episodes per policy and task"
     )
+    if getattr(cfg, "scenes", None):
+        arena = (
+            f"arena: every policy once per scene in each world model, the scenes the episodes of `{cfg.scenes}` "
+            f"({cfg.episode_steps} steps each; judged by "
+            f"{f'`{cfg.judge}`' if cfg.judge else 'no judge — every episode undecided unless a person labels it'})"
+        )
+    else:
+        arena = (
+            f"arena: {cfg.episodes} per policy and task in each world model, from the same scene seeds ({cfg.seed}…)"
+        )
     L = [
         f"# Leaderboard `{cfg.name}`",
         "",
-        f"{len(cfg.policies)} policies × {len(cfg.tasks)} tasks; ground truth: {truth}; arena: {cfg.episodes} per "
-        f"policy and task in each world model, from the same scene seeds ({cfg.seed}…). Sampler {cfg.sampler}, "
-        f"{cfg.steps} step(s) per round.",
+        f"{len(cfg.policies)} policies × {len(cfg.tasks)} tasks; ground truth: {truth}; {arena}. Sampler "
+        f"{cfg.sampler}, {cfg.steps} step(s) per round.",
         "",
     ]
     L += [
@@ -580,7 +589,8 @@ def write_report(
     res = compute(cfg, rows, labels)
     meta = {
         "model_ids": model_ids,
-        "judge_quality": judge_quality(cfg.judge),
+        # dataset scenes with no judge named are undecided: the shipped twin judge does not speak for them
+        "judge_quality": None if getattr(cfg, "scenes", None) and not cfg.judge else judge_quality(cfg.judge),
         "ran": ran,
         "wall_s": wall_s,
         "rows": len(rows),

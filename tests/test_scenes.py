@@ -232,3 +232,56 @@ def test_small_parsers():
     assert source_view("observation.images.front", ["front"], {}) == "front"
     assert source_view("base_0_rgb", ["front"], {"base_0_rgb": "front"}) == "front"
     assert source_view("side", ["front"], {}) is None
+
+
+def test_leaderboard_on_dataset_scenes(lab):
+    """Held-out dataset episodes as a leaderboard's scenes: each policy once per scene, the scenes' task texts as
+    tasks, no twin and no twin judge (undecided without a named judge), measured rates as the ground truth."""
+    from echoarena.leaderboard import LeaderboardConfig, run_leaderboard
+
+    root = lab["root"] / "lb"
+    root.mkdir()
+    truth = root / "measured.csv"
+    truth.write_text(
+        "policy,task,successes,trials\n"
+        + "".join(f"{p},{t},{k},10\n" for p, k in (("random-walk", 1), ("servo-expert", 6)) for t in TASKS)
+    )
+    heldout = Path(lab["heldout"])
+    (root / "lb.toml").write_text(
+        f"""name = "lab"
+policies = ["random-walk", "servo-expert"]
+twin_episodes = 0
+ground_truth = "measured.csv"
+scenes = "{heldout}"
+scene_episodes = [0, 1, 2]
+episode_steps = 16
+backend = "inline"
+frame_every = 1
+bootstrap = 50
+camera_map = {{ base_0_rgb = "front" }}
+world_models = [{{ id = "lab", path = "{lab["model"]}" }}]
+"""
+    )
+    cfg = LeaderboardConfig.from_file(root / "lb.toml")
+    assert cfg.tasks == sorted(TASKS) and cfg.scene_plan() == {TASKS[1]: [1], TASKS[0]: [0, 2]}
+    res = run_leaderboard(cfg, root / "out", progress=False)
+    rows = [json.loads(x) for x in (root / "out" / "episodes.jsonl").read_text().splitlines()]
+    assert sorted((r["policy"], r["scene"]) for r in rows) == [
+        (p, e) for p in ("random-walk", "servo-expert") for e in range(3)
+    ]
+    walk = [r for r in rows if r["policy"] == "random-walk"]
+    assert all(r["steps"] == 16 and r["success"] is None and r["unsure"] and r["judge"] is None for r in walk)
+    servo = [r for r in rows if r["policy"] == "servo-expert"]  # it knows only the twin's tasks: refused at reset
+    assert all(r["steps"] == 0 and r["success"] is False and "twin's tasks" in r["failure"] for r in servo)
+    assert res["model_ids"]["judge"].startswith("none") and res["judge_quality"] is None
+    assert "no judge" in (root / "out" / "report.md").read_text()
+    ep = read_episode(root / "out" / walk[0]["mcap"], decode=True)
+    assert ep.meta["instruction"] == walk[0]["task"] == TASKS[walk[0]["scene"] % 2]
+    # a twin-only setting is refused by name
+    bad = dict(name="x", policies=["random-walk", "servo-expert"], scenes=str(heldout), episode_steps=5, episodes=3)
+    with pytest.raises(ValueError, match="twin_episodes: the scenes come from"):
+        LeaderboardConfig(**bad)
+    with pytest.raises(ValueError, match="tasks: 'pick_place_red' is no scene's task"):
+        LeaderboardConfig(**bad, twin_episodes=0, tasks=["pick_place_red"])
+    with pytest.raises(ValueError, match="scene_episodes: 12 — .* has episodes 0 to 2"):
+        LeaderboardConfig(**(bad | {"episodes": 12}), twin_episodes=0)
