@@ -411,50 +411,26 @@ def test_fidelity_report_and_card(tiny):
     assert "PSNR at step 15" in card and "echoarena fidelity ..." in card
 
 
-def test_bad_training_input_is_refused(tiny, monkeypatch):
-    import dataclasses
-
-    from echoarena.wm import presets
-
+def test_bad_training_input_is_refused(tiny):
     root = tiny["root"]
-    one_view = dataclasses.replace(presets.PRESETS["tiny"], name="tiny1", num_views=1)
-    monkeypatch.setitem(presets.PRESETS, "tiny1", one_view)
-    with pytest.raises(ValueError, match="2 views.*needs 1"):
-        train(
-            TrainConfig(
-                data=[str(tiny["data"])],
-                out=str(root / "x"),
-                vae=str(tiny["vae"]),
-                preset="tiny1",
-                cache=str(tiny["cache"]),
-            ),
-            progress=False,
-        )
-    # The preset gives the backbone, not the action layout: a robot of 8 channels is not refused by the simpler
-    # preset's 7 (its single view is what stops this data).
-    with pytest.raises(ValueError, match="has 2 views.*simpler preset needs 1"):
-        train(
-            TrainConfig(
-                data=[str(tiny["data"])],
-                out=str(root / "x"),
-                vae=str(tiny["vae"]),
-                preset="simpler",
-                embodiment="panda",
-                cache=str(tiny["cache"]),
-            ),
-            progress=False,
-        )
-    with pytest.raises(ValueError, match="frames are 32x32.*128x128"):
-        train(
-            TrainConfig(
-                data=[str(tiny["data"])],
-                out=str(root / "y"),
-                vae=str(tiny["vae"]),
-                preset="twin",
-                cache=str(tiny["cache"]),
-            ),
-            progress=False,
-        )
+    # The preset gives the backbone and the recipe, not the layout: the twin preset (2 views at 128²) takes this
+    # 32x32 data, and the model's size is the data's (tests/test_scenes.py trains on other views and sizes).
+    out = root / "layout-twin"
+    train(
+        TrainConfig(
+            data=[str(tiny["data"])],
+            out=str(out),
+            vae=str(tiny["vae"]),
+            preset="twin",
+            cache=str(tiny["cache"]),
+            steps=1,
+            batch_size=1,
+            val_clips=1,
+        ),
+        progress=False,
+    )
+    meta = json.loads((out / "model" / "echoarena.json").read_text())
+    assert meta["cameras"] == ["side", "wrist"] and meta["image_size"] == [32, 32] and meta["preset"] == "twin"
     run = root / "straight"
     if not (run / "model").is_dir():
         train(_cfg(tiny, run, steps=6), progress=False)
