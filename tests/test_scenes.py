@@ -285,3 +285,47 @@ world_models = [{{ id = "lab", path = "{lab["model"]}" }}]
         LeaderboardConfig(**bad, twin_episodes=0, tasks=["pick_place_red"])
     with pytest.raises(ValueError, match="scene_episodes: 12 — .* has episodes 0 to 2"):
         LeaderboardConfig(**(bad | {"episodes": 12}), twin_episodes=0)
+
+
+def test_serve_takes_the_models_views_and_refuses_a_twin_scene(lab, tmp_path):
+    """The service serves a model of non-twin views at its own size from uploaded frames; a twin task's scene is
+    refused by name (the twin cannot render those views)."""
+    import socket
+    import threading
+    import time
+
+    import uvicorn
+
+    from api.service import ServiceConfig, create_app
+    from echoarena.wm.world_model import WorldModel
+    from echoarena_client import ArenaClient, ArenaError
+    from storage import EpisodeIndex
+
+    wm = WorldModel.from_pretrained(lab["model"])
+    index = EpisodeIndex(tmp_path / "index.sqlite")
+    app = create_app({"lab": wm}, ServiceConfig(store=str(tmp_path)), index=index)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="error"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    try:
+        for _ in range(200):
+            if server.started:
+                break
+            time.sleep(0.05)
+        c = ArenaClient(f"http://127.0.0.1:{port}", index.create_key("k"))
+        [info] = c.models()
+        assert info["cameras"] == list(CAMERAS) and info["image_size"] == list(SIZE)
+        ds = LeRobotV3Dataset(lab["heldout"])
+        first = {cam: ds.video(0, cam)[0] for cam in CAMERAS}
+        s = c.create_session(frames=first, joints=ds.arrays(0)["observation.state"][0], instruction=TASKS[0])
+        r = c.step(s["session"], ds.arrays(0)["action"][:15])
+        assert {k: np.asarray(v).shape for k, v in r["frames"].items()} == {cam: (15, *SIZE, 3) for cam in CAMERAS}
+        with pytest.raises(ArenaError) as e:
+            c.create_session(task="pick_place_red")
+        assert e.value.status == 422 and "side and wrist cameras" in str(e.value)
+    finally:
+        server.should_exit = True
+        thread.join(timeout=30)
