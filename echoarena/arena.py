@@ -452,6 +452,11 @@ def run_episodes(
                     o.on_chunk(i, rec, done)
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
+        for pol in pols:  # a served policy's connection ends with its episode, not when it is collected
+            try:
+                getattr(pol, "close", lambda: None)()
+            except Exception:  # closing a connection that already broke: nothing left to release
+                pass
     for i, rec in enumerate(records):
         rec.outcome = env.outcome(i)
     env.close()  # a remote world model finishes and indexes its episodes here

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from policies.base import Policy
 from policies.random_walk import RANDOM_WALK, RandomWalkPolicy
+from policies.remote import is_remote, remote_policy
 from policies.visual_servo import ServoSkill, VisualServoPolicy
 
 __all__ = ["BUILTIN", "LEARNED_DIR", "REFERENCE", "ReferencePolicy", "get", "learned_policies", "make", "names"]
@@ -102,13 +103,16 @@ def get(name: str) -> ReferencePolicy:
         return REFERENCE[name]
     if name in BUILTIN:
         return BUILTIN[name]
+    if is_remote(name):  # a policy server's address: ws://HOST:PORT?views=… (openpi) or http://… (policies.remote)
+        return remote_policy(name)
     folder = Path(name)
     if (folder / "policy.json").is_file():
         return _learned(folder, name)
     hint = " (that folder holds no policy.json: pass a train-policy checkpoint, OUT/step-N)" if folder.is_dir() else ""
     raise ValueError(
         f"policy {name!r} is unknown{hint}; name one `echoarena policies` lists ({', '.join([*REFERENCE, *BUILTIN])}) "
-        "or a checkpoint folder written by `echoarena train-policy`"
+        "or a checkpoint folder written by `echoarena train-policy`, or a policy server's address "
+        "(ws://HOST:PORT?views=… for openpi, http://HOST:PORT?… for EchoArena's HTTP protocol)"
     )
 
 

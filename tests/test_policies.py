@@ -1,6 +1,7 @@
 """Policies and the closed loop: msgpack-numpy, the openpi protocol on loopback, failure handling, VITA padding."""
 
 import json
+import re
 import urllib.request
 from pathlib import Path
 
@@ -474,3 +475,30 @@ def test_train_policy_vision_init_starts_from_another_policys_encoder(tmp_path):
         train_policy(unet, progress=False)
     with pytest.raises(ValueError, match="--vision-init .*no trained policy there"):
         PolicyTrainConfig("dp", out=str(tmp_path / "x"), vision_init=str(tmp_path), **common)
+
+
+def test_a_policy_server_is_named_by_its_address():
+    """``ws://HOST:PORT?…`` (openpi) and ``http://HOST:PORT?…`` name a served policy; the query is its spec, checked
+    before any episode, and is not part of the address it connects to."""
+    from policies import registry
+    from policies.openpi import OpenPIPolicy
+
+    name = "ws://127.0.0.1:8000/?views=base_0_rgb,wrist_0_rgb&size=224x224&horizon=10&format=droid&timeout=5"
+    pol = registry.make(name, seed=3)
+    assert isinstance(pol, OpenPIPolicy) and pol.uri == "ws://127.0.0.1:8000/" and pol.fmt == "droid"
+    assert pol.spec.views == ("base_0_rgb", "wrist_0_rgb") and pol.spec.image_size == (224, 224)
+    assert pol.spec.horizon == 10 and pol.timeout == 5.0 and pol.seed == 3
+    assert registry.make("http://localhost:9000?views=front").spec.views == ("front",)
+    bad = {
+        "ws://127.0.0.1?views=front": "host and port",
+        "ws://127.0.0.1:8000?view=front": "unknown query key(s) ['view']",
+        "ws://127.0.0.1:8000?size=224": "give HxW",
+        "ws://127.0.0.1:8000?horizon=0": "horizon=0 must be at least 1",
+        "ws://127.0.0.1:8000?format=json": "format='json'",
+        "http://127.0.0.1:8000?format=droid": "format= is for openpi",
+        "ws://127.0.0.1:8000?state=pixels": "PolicySpec.state",
+        "ws://127.0.0.1:8000?timeout=-1": "timeout=-1",
+    }
+    for n, message in bad.items():
+        with pytest.raises(ValueError, match=re.escape(message)):
+            registry.get(n)
