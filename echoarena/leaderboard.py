@@ -281,11 +281,16 @@ def _world_env(entry: dict, steps: int, sampler: str, compile_dit: bool = False,
 
 
 def _judge(path: str | None):
-    if "judge" not in _CACHE:
-        from echoarena.judge import FrameJudge, default_judge_path
+    """The frame judge in ``path`` (None: the shipped one), loaded once per process, path and version: one process
+    may run leaderboards with different (or retrained) judges one after another."""
+    from echoarena.judge import FrameJudge, default_judge_path
 
-        _CACHE["judge"] = FrameJudge.from_pretrained(path or default_judge_path())
-    return _CACHE["judge"]
+    folder = Path(path or default_judge_path()).resolve()
+    cfg = folder / "config.json"
+    key = f"judge:{folder}:{cfg.stat().st_mtime_ns if cfg.is_file() else 0}"
+    if key not in _CACHE:
+        _CACHE[key] = FrameJudge.from_pretrained(path or default_judge_path())
+    return _CACHE[key]
 
 
 def _check_judge_tasks(cfg: LeaderboardConfig, tasks: set[str]) -> None:
