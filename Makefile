@@ -94,7 +94,7 @@ twin-world-model: twin-vae
 LONG_RUN ?= $(RUNS)/wm-long/pretrain
 LONG_STEPS ?= 20000
 LONG_MINUTES ?= 140
-# torch.compile: ~1.5x faster steps on CPU after a ~2 min compile (needs g++); LONG_COMPILE= trains eagerly
+# torch.compile (needs g++; ~70 s per leg): 1.0-1.1x per step (benchmarks.train_step); LONG_COMPILE= trains eagerly
 LONG_COMPILE ?= --compile
 LONG_EXPORT := echoarena/models/twin-joint-pretrain
 twin-world-model-long: twin-data

@@ -6,14 +6,16 @@ The DiT is the long pre-training run's (``echoarena/models/twin-joint-pretrain``
 latents, patch 4, end-effector maps, hidden 160, depth 8), at the run's batch of 8 clips of 16 frames, freshly
 initialised; a step is what ``train`` times: forward, the masked MSE on the predicted frames, backward, gradient
 clipping and an AdamW step. The two step functions alternate so that machine noise hits both alike; medians and
-their ratio are reported, and the compile's own cost (its first call; less where inductor's on-disk cache already
-holds the kernels from an earlier run).
+their ratio are reported at each thread count, and the compile's own cost: the first compiled step, with inductor's
+on-disk cache emptied (a new machine's first leg; a resumed leg on the same machine reuses the kernels).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
@@ -86,31 +88,38 @@ def main() -> None:
     ap.add_argument("--model", type=Path, default=MODEL, help="a world model whose DiT config is timed")
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--repeats", type=int, default=7)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="thread counts to measure at")
     add_pause(ap)
     add_write(ap, "write the section into this markdown file (BENCHMARKS.md)")
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    with paused(args.pause):
-        r = measure(args.model, args.batch, args.repeats)
+    rows = []
+    with paused(args.pause), tempfile.TemporaryDirectory() as cache:
+        os.environ["TORCHINDUCTOR_CACHE_DIR"] = cache  # a cold compile for the first thread count, as on a new machine
+        for n in args.threads:
+            torch.set_num_threads(n)
+            rows.append((n, measure(args.model, args.batch, args.repeats)))
+    params = rows[0][1]["params"]
     body = "\n".join(
         [
             "## A world-model training step, eager vs `torch.compile`",
             "",
-            f"The long pre-training run's DiT (`{args.model.name}` config, {r['params'] / 1e6:.2f}M parameters), batch "
-            f"{args.batch}, fp32, {args.threads} threads; forward + loss + backward + clipping + AdamW. Medians of "
-            f"{args.repeats} alternating steps.",
+            f"The long pre-training run's DiT (`{args.model.name}` config, {params / 1e6:.2f}M parameters), batch "
+            f"{args.batch}, fp32; forward + loss + backward + clipping + AdamW. Medians of {args.repeats} alternating "
+            "steps; the first step's time is the compile (cold for the first row, inductor's kernels cached after).",
             "",
-            "| step | eager (s) | compiled (s) | compiled speed ÷ eager |",
-            "|---|---|---|---|",
-            f"| training step | {r['median']['eager']:.2f} | {r['median']['compiled']:.2f} | {r['speedup']:.2f}× |",
-            f"| first step (compiled: includes the compile) | {r['first']['eager']:.1f} | "
-            f"{r['first']['compiled']:.1f} | — |",
+            "| threads | eager step (s) | compiled step (s) | compiled speed ÷ eager | first compiled step (s) |",
+            "|---|---|---|---|---|",
+            *(
+                f"| {n} | {r['median']['eager']:.2f} | {r['median']['compiled']:.2f} | {r['speedup']:.2f}× | "
+                f"{r['first']['compiled']:.0f} |"
+                for n, r in rows
+            ),
         ]
     )
     print(body)
     if args.write:
-        cmd = f"python -m benchmarks.train_step --batch {args.batch} --repeats {args.repeats}"
+        threads = " ".join(str(n) for n in args.threads)
+        cmd = f"python -m benchmarks.train_step --batch {args.batch} --repeats {args.repeats} --threads {threads}"
         write_section(args.write, "train-step", body, cmd)
 
 

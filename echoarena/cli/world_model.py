@@ -142,8 +142,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument(
         "--compile",
         action="store_true",
-        help="run the training step through torch.compile (~1.5x faster per step on CPU after a ~2 min compile; "
-        "needs a C++ compiler); how a step is computed, not a setting a resumed run must share",
+        help="run the training step through torch.compile (needs a C++ compiler; ~70 s to compile; 1.0-1.1x per step "
+        "on the twin recipe, BENCHMARKS.md); how a step is computed, not a setting a resumed "
+        "run must share",
     )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_train)

@@ -106,9 +106,11 @@ class TrainConfig:
     # A world model this very run exported (fp16 EMA DiT), to continue from when OUT has no checkpoint: a fresh
     # machine resumes a long recipe from the small committed export instead of the run folder it no longer has.
     resume_from: str | None = None
-    # Run the training forward/backward through torch.compile (inductor): the same model and loss, fused kernels —
-    # about 1.5× faster per step on the twin recipe on 2 CPU cores, after a ~2-minute compile at the first step.
-    # How the step is computed, not what it computes: not a setting a resumed run must share.
+    # Run the training forward/backward through torch.compile (inductor): the same model and loss, fused kernels.
+    # On the twin recipe (benchmarks.train_step, BENCHMARKS.md) a step is 1.10× as fast at 1 thread and as fast at
+    # 2, alone on the machine (fused kernels touch memory less, which matters more where other jobs share the cores);
+    # the compile costs ~70 s at the first step of each leg. How the step is computed, not what it computes: not a
+    # setting a resumed run must share.
     compile: bool = False
 
     def resolved(self) -> dict:
