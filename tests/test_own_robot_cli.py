@@ -3,12 +3,14 @@ that is not the twin's Panda (a 3-joint MJCF arm with one finger: 4 action chann
 ``cam_high`` at 32×48 and two task texts, then ``data info`` → ``train-vae`` → ``train`` (tiny) → ``fidelity`` →
 ``train-judge`` → ``rollout --env wm --scenes`` with a policy served over the openpi protocol (a real websocket
 server on loopback, asking for openpi's camera name) → a leaderboard with measured real-world rates as its ground
-truth → ``serve`` loading the model in its own process."""
+truth → ``serve`` loading the model in its own process and publishing the leaderboard's episodes for people to
+label."""
 
 from __future__ import annotations
 
 import json
 import signal
+import urllib.request
 
 import numpy as np
 import pytest
@@ -141,11 +143,30 @@ world_models = [{{ id = "lab", path = "{model}" }}]
     assert "measured.csv" in report and "Pearson" in report
 
     port, store = free_port(), tmp_path / "store"
-    proc = start_service(store, port, "lab", tmp_path / "key", "--model", str(model), timeout_s=120)
+    extra = ("--model", str(model), "--leaderboard", str(lb / "out"))
+    proc = start_service(store, port, "lab", tmp_path / "key", *extra, timeout_s=120)
     try:
-        c = ArenaClient(f"http://127.0.0.1:{port}", (tmp_path / "key").read_text().strip())
+        key = (tmp_path / "key").read_text().strip()
+        c = ArenaClient(f"http://127.0.0.1:{port}", key)
         [served] = c.models()
         assert served["cameras"] == [CAMERA] and served["image_size"] == list(SIZE)
+        # the annotation page's list: the lab's tasks, scored success or not, blind to the policy
+        req = urllib.request.Request(
+            f"http://127.0.0.1:{port}/v1/leaderboards/out/episodes", headers={"Authorization": f"Bearer {key}"}
+        )
+        with urllib.request.urlopen(req) as r:
+            listed = json.loads(r.read())
+        assert len(listed) == 8 and {e["rubric"] for e in listed} == {"binary"}
+        assert {e["instruction"] for e in listed} == set(TASKS) and policy not in json.dumps(listed)
+        label = json.dumps({"rubric": "binary", "stage": 1}).encode()
+        req = urllib.request.Request(
+            f"http://127.0.0.1:{port}/v1/leaderboards/out/episodes/{listed[0]['id']}/labels",
+            data=label,
+            headers={"Authorization": f"Bearer {key}", "Content-Type": "application/json"},
+            method="POST",
+        )
+        with urllib.request.urlopen(req) as r:
+            assert r.status == 200
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=60)

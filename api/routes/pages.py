@@ -143,8 +143,9 @@ async def episodes(name: str, request: Request) -> list[dict]:
                     "id": ep_id,
                     "task": r["task"],
                     "steps": r["steps"],
-                    "rubric": TASKS[r["task"]].rubric,
-                    "instruction": TASKS[r["task"]].instruction,
+                    # a twin task's own rubric; a dataset scene's task is its text, scored success or not
+                    "rubric": TASKS[r["task"]].rubric if r["task"] in TASKS else "binary",
+                    "instruction": TASKS[r["task"]].instruction if r["task"] in TASKS else r["task"],
                     "labels": len(labels),
                     "_needs_label": bool(r.get("unsure") or r.get("success") is None) and not labels,
                 }
