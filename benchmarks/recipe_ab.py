@@ -6,6 +6,12 @@ last step, beside the repeat-the-first-frame baseline and the codec's ceiling �
 ``<!-- recipe-ab:begin -->`` and ``<!-- recipe-ab:end -->``.
 
     python -m benchmarks.recipe_ab --runs runs/ab-recipe [--write README.md]
+    python -m benchmarks.recipe_ab --long benchmarks/results/wm-long [--write README.md]
+
+``--long`` tables the long run's fidelity reports instead (``DIR/fidelity-STEP-stepsK.json``: the export of step
+STEP measured with K sampler steps; the summaries are committed under ``benchmarks/results/wm-long``, a few KB each),
+between ``<!-- long-run:begin -->`` and ``<!-- long-run:end -->``, so its sampler-step sweep reads off the files that
+measured it on any checkout.
 """
 
 from __future__ import annotations
@@ -76,22 +82,65 @@ def table(runs: Path) -> str:
     return "\n".join(lines)
 
 
+def _long_reports(folder: Path) -> list[tuple[int, int, dict]]:
+    """(model step, sampler steps, report) of each ``fidelity-STEP-stepsK.json`` in ``folder``, in that order."""
+    out = []
+    for rep in folder.glob("fidelity-*-steps*.json"):
+        m = re.fullmatch(r"fidelity-(\d+)-steps(\d+)\.json", rep.name)
+        if m:
+            d = json.loads(rep.read_text())
+            out.append((d["summary"].get("model_step") or int(m[1]), d["summary"]["steps"], d))
+    return sorted(out, key=lambda r: (r[0], r[1]))
+
+
+def long_table(folder: Path) -> str:
+    reports = _long_reports(folder)
+    lines = [
+        f"From `{folder}` (`python -m benchmarks.recipe_ab --long {folder}`): the long run's exports, each measured "
+        "by the `echoarena fidelity` command below the table on the same held-out episodes (3 rounds of 15 frames, "
+        "DDIM); each cell is model / repeat-the-first-frame, and for object IoU (the codec's ceiling) after it.",
+        "",
+        "| training step | sampler steps | PSNR step 15 (dB) | PSNR rollout | PSNR step 45 | object IoU step 15 "
+        "| IoU rollout | IoU step 45 | episodes |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for step, k, d in reports:
+        s = d["summary"]
+        R, T = s["round_len"], s["round_len"] * s["rounds"]
+
+        def pair(metric: str, key: str, ceiling: bool = False, _s=s) -> str:
+            out = f"{_fmt(_s.get(f'{metric}_model_{key}'))} / {_fmt(_s.get(f'{metric}_repeat_{key}'))}"
+            return out + (f" ({_fmt(_s.get(f'{metric}_vae_{key}'))})" if ceiling else "")
+
+        lines.append(
+            f"| {step} | {k} | {pair('psnr', f'step{R}')} | {pair('psnr', 'rollout')} | {pair('psnr', f'step{T}')} | "
+            f"{pair('objects', f'step{R}', True)} | {pair('objects', 'rollout', True)} | "
+            f"{pair('objects', f'step{T}', True)} | {s['episodes']} |"
+        )
+    lines += ["", "Commands:", ""] + [f"- `{d['command']}`" for _, _, d in reports]
+    return "\n".join(lines)
+
+
+def _write(path: Path, name: str, text: str) -> None:
+    doc = path.read_text()
+    pattern = rf"<!-- {name}:begin -->.*<!-- {name}:end -->"
+    if not re.search(pattern, doc, flags=re.S):
+        raise SystemExit(f"--write {path}: no <!-- {name}:begin --> … <!-- {name}:end --> markers")
+    path.write_text(re.sub(pattern, lambda _: f"<!-- {name}:begin -->\n{text}\n<!-- {name}:end -->", doc, flags=re.S))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", default="runs/ab-recipe", help="the A/B folder (scripts/recipe-ab.sh's OUT)")
-    ap.add_argument("--write", help="replace the table between the recipe-ab markers in this file")
+    ap.add_argument(
+        "--long", help="table the long run's fidelity reports in this folder instead (benchmarks/results/wm-long)"
+    )
+    ap.add_argument("--write", help="replace the table between its markers (recipe-ab or long-run) in this file")
     args = ap.parse_args()
-    text = table(Path(args.runs))
+    name, text = ("long-run", long_table(Path(args.long))) if args.long else ("recipe-ab", table(Path(args.runs)))
     print(text)
     if args.write:
-        path = Path(args.write)
-        doc = path.read_text()
-        pattern = r"<!-- recipe-ab:begin -->.*<!-- recipe-ab:end -->"
-        if not re.search(pattern, doc, flags=re.S):
-            raise SystemExit(f"--write {path}: no <!-- recipe-ab:begin --> … <!-- recipe-ab:end --> markers")
-        path.write_text(
-            re.sub(pattern, lambda _: f"<!-- recipe-ab:begin -->\n{text}\n<!-- recipe-ab:end -->", doc, flags=re.S)
-        )
+        _write(Path(args.write), name, text)
 
 
 if __name__ == "__main__":

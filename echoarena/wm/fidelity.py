@@ -270,6 +270,7 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True, update_card_: bool 
     ev = evaluate(wm, ds, cfg, progress)
     summary = summarise(ev["rows"], wm.cameras, wm.round_len, cfg.rounds)
     summary["model"] = wm.path
+    summary["model_step"] = (wm.meta.get("train") or {}).get("step")  # which export of a run this measured
     summary["interface"] = wm.interface_name
     summary["sampler"], summary["steps"], summary["strength"] = cfg.sampler, cfg.steps, cfg.strength
     summary["cond_noise_level"] = cfg.cond_noise_level
