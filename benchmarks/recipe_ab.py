@@ -48,6 +48,19 @@ def _fmt(x: float | None, nd: int = 2) -> str:
     return "–" if x is None else f"{x:.{nd}f}"
 
 
+def _cells(s: dict) -> str:
+    """A fidelity summary's six table cells: PSNR and object IoU at the end of the first round, over the rollout and
+    at its last step, each as model / repeat-the-first-frame (object IoU with the codec's ceiling after it)."""
+    R, T = s["round_len"], s["round_len"] * s["rounds"]
+
+    def pair(metric: str, key: str, ceiling: bool = False) -> str:
+        out = f"{_fmt(s.get(f'{metric}_model_{key}'))} / {_fmt(s.get(f'{metric}_repeat_{key}'))}"
+        return out + (f" ({_fmt(s.get(f'{metric}_vae_{key}'))})" if ceiling else "")
+
+    keys = (f"step{R}", "rollout", f"step{T}")
+    return " | ".join([pair("psnr", k) for k in keys] + [pair("objects", k, True) for k in keys])
+
+
 def table(runs: Path) -> str:
     lines = [
         f"From `{runs}` (`python -m benchmarks.recipe_ab --runs {runs}`); fidelity on the 24 held-out episodes, "
@@ -67,18 +80,7 @@ def table(runs: Path) -> str:
         sps = _seconds_per_step(run)
         for rep in reports:
             s = json.loads(rep.read_text())["summary"]
-            R, T = s["round_len"], s["round_len"] * s["rounds"]
-
-            def pair(metric: str, key: str, ceiling: bool = False, _s=s) -> str:
-                out = f"{_fmt(_s.get(f'{metric}_model_{key}'))} / {_fmt(_s.get(f'{metric}_repeat_{key}'))}"
-                return out + (f" ({_fmt(_s.get(f'{metric}_vae_{key}'))})" if ceiling else "")
-
-            lines.append(
-                f"| {what} | {meta['train']['step']} | {_fmt(sps, 1)} | {s['steps']} | "
-                f"{pair('psnr', f'step{R}')} | {pair('psnr', 'rollout')} | {pair('psnr', f'step{T}')} | "
-                f"{pair('objects', f'step{R}', True)} | {pair('objects', 'rollout', True)} | "
-                f"{pair('objects', f'step{T}', True)} |"
-            )
+            lines.append(f"| {what} | {meta['train']['step']} | {_fmt(sps, 1)} | {s['steps']} | {_cells(s)} |")
     return "\n".join(lines)
 
 
@@ -105,18 +107,7 @@ def long_table(folder: Path) -> str:
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for step, k, d in reports:
-        s = d["summary"]
-        R, T = s["round_len"], s["round_len"] * s["rounds"]
-
-        def pair(metric: str, key: str, ceiling: bool = False, _s=s) -> str:
-            out = f"{_fmt(_s.get(f'{metric}_model_{key}'))} / {_fmt(_s.get(f'{metric}_repeat_{key}'))}"
-            return out + (f" ({_fmt(_s.get(f'{metric}_vae_{key}'))})" if ceiling else "")
-
-        lines.append(
-            f"| {step} | {k} | {pair('psnr', f'step{R}')} | {pair('psnr', 'rollout')} | {pair('psnr', f'step{T}')} | "
-            f"{pair('objects', f'step{R}', True)} | {pair('objects', 'rollout', True)} | "
-            f"{pair('objects', f'step{T}', True)} | {s['episodes']} |"
-        )
+        lines.append(f"| {step} | {k} | {_cells(d['summary'])} | {d['summary']['episodes']} |")
     lines += ["", "Commands:", ""] + [f"- `{d['command']}`" for _, _, d in reports]
     return "\n".join(lines)
 

@@ -400,6 +400,27 @@ def _mjcf_limits(path: Path) -> dict[str, tuple[float, float]]:
     return out
 
 
+def _split_gripper(
+    gripper_joints: str | tuple[str, ...] | list[str] | None,
+    names: list[str],
+    among: str,
+    kind: str,
+    no_arm: str,
+) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """``names`` split into (arm, gripper) by ``--gripper-joints``, refused by the flag where a gripper name is not
+    one of ``names`` (``among`` says whose, ``kind`` what to name) or where no arm would be left (``no_arm``)."""
+    grip = _names_list(gripper_joints)
+    unknown = [g for g in grip if g not in names]
+    if unknown:
+        raise ValueError(
+            f"--gripper-joints: {', '.join(unknown)} not among {among} ({', '.join(names)}); name {kind} from that list"
+        )
+    arm = tuple(n for n in names if n not in grip)
+    if not arm:
+        raise ValueError(f"--gripper-joints: {no_arm}")
+    return arm, grip
+
+
 def _names_list(names: str | tuple[str, ...] | list[str] | None) -> tuple[str, ...]:
     """``"a,b"`` or ``["a", "b"]`` (what the CLI and Python give) → ``("a", "b")``."""
     if not names:
@@ -442,16 +463,13 @@ def from_file(
         limits = None
     if not joints:
         raise ValueError(f"--embodiment {path}: has no 1-DoF joints to command")
-    grip = _names_list(gripper_joints)
-    unknown = [j for j in grip if j not in joints]
-    if unknown:
-        raise ValueError(
-            f"--gripper-joints: {', '.join(unknown)} not among {path.name}'s joints ({', '.join(joints)}); name joints "
-            "from that list"
-        )
-    arm = tuple(j for j in joints if j not in grip)
-    if not arm:
-        raise ValueError(f"--gripper-joints: leaves no arm joint of {path.name}; name only the finger joints")
+    arm, grip = _split_gripper(
+        gripper_joints,
+        joints,
+        f"{path.name}'s joints",
+        "joints",
+        f"leaves no arm joint of {path.name}; name only the finger joints",
+    )
     if ee_frame:
         if not model.existFrame(ee_frame):
             links = [f.name for f in model.frames if str(f.type).endswith("BODY")]
@@ -548,16 +566,13 @@ def from_dataset(
         raise ValueError(f"--embodiment {FROM_DATA}: {stats_path}'s action min/max are not {width} finite numbers")
     pad = np.maximum(margin * (hi - lo), 1e-3)
     limits = {n: (float(a - p), float(b + p)) for n, a, b, p in zip(names, lo, hi, pad, strict=True)}
-    grip = _names_list(gripper_joints)
-    unknown = [g for g in grip if g not in names]
-    if unknown:
-        raise ValueError(
-            f"--gripper-joints: {', '.join(unknown)} not among the dataset's action names ({', '.join(names)}); "
-            "name channels from that list"
-        )
-    arm = tuple(n for n in names if n not in grip)
-    if not arm:
-        raise ValueError("--gripper-joints: leaves no arm channel; name only the gripper's channels")
+    arm, grip = _split_gripper(
+        gripper_joints,
+        names,
+        "the dataset's action names",
+        "channels",
+        "leaves no arm channel; name only the gripper's channels",
+    )
     if list(arm) + list(grip) != names:
         raise ValueError(
             f"--gripper-joints: {', '.join(grip)} must be the last action channel(s) ({', '.join(names)}), as the "

@@ -31,18 +31,16 @@ def _episode(rng: np.random.Generator, success: bool, task: str, T: int = 10) ->
     )
 
 
+def _writer(root) -> DatasetWriter:
+    names = [f"q{i}" for i in range(4)]
+    return DatasetWriter(
+        root, fps=10, robot_type="lab_arm", cameras=("front",), image_size=SIZE, state_names=names, action_names=names
+    )
+
+
 def _dataset(root, seed: int, n: int = 12):
     rng = np.random.default_rng(seed)
-    names = [f"q{i}" for i in range(4)]
-    w = DatasetWriter(
-        root,
-        fps=10,
-        robot_type="lab_arm",
-        cameras=("front",),
-        image_size=SIZE,
-        state_names=names,
-        action_names=names,
-    )
+    w = _writer(root)
     for i in range(n):
         w.add_episode(_episode(rng, success=i % 2 == 0, task=TASKS[(i // 2) % 2]))
     return root
@@ -87,16 +85,7 @@ def test_judge_input_errors_name_the_fix(lab, tmp_path):
             JudgeTrainConfig(data=[str(lab["train"])], val_data=[str(lab["val"])], out=str(tmp_path), cameras=["side"]),
             progress=False,
         )
-    names = [f"q{i}" for i in range(4)]
-    w = DatasetWriter(
-        tmp_path / "unlabelled",
-        fps=10,
-        robot_type="lab_arm",
-        cameras=("front",),
-        image_size=SIZE,
-        state_names=names,
-        action_names=names,
-    )
+    w = _writer(tmp_path / "unlabelled")
     ep = _episode(np.random.default_rng(0), True, TASKS[0])
     ep.extra = {}
     w.add_episode(ep)
