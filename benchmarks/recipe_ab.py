@@ -12,6 +12,13 @@ last step, beside the repeat-the-first-frame baseline and the codec's ceiling �
 STEP measured with K sampler steps; the summaries are committed under ``benchmarks/results/wm-long``, a few KB each),
 between ``<!-- long-run:begin -->`` and ``<!-- long-run:end -->``, so its sampler-step sweep reads off the files that
 measured it on any checkout.
+
+``--continued`` tables a continuation A/B (``scripts/continue-ab.sh``: arms trained on from the long run's export,
+each differing in one setting; ``DIR/ARM.json`` their fidelity reports, ``start.json`` the export they started
+from), between ``<!-- continue-ab:begin -->`` and ``<!-- continue-ab:end -->``. Its reports carry how each model was
+trained (``summary.model_training``), so the table needs nothing but the committed files. Both long tables split
+object IoU by view as well: the side view (which the judge and the servos' first look use) and, with the arm held
+still (``fidelity --still``), side / wrist — where a model drifts shows there, not in the mean.
 """
 
 from __future__ import annotations
@@ -61,6 +68,18 @@ def _cells(s: dict) -> str:
     return " | ".join([pair("psnr", k) for k in keys] + [pair("objects", k, True) for k in keys])
 
 
+def _view_cells(s: dict) -> str:
+    """Object IoU by view: the side view over the rollout (model / repeat), and held still (side / wrist, rollout)."""
+    side = s.get("objects_model_per_view_rollout", {}).get("side")
+    rep = s.get("objects_repeat_per_view_rollout", {}).get("side")
+    still = s.get("objects_still_per_view_rollout") or {}
+    still_cell = f"{_fmt(still.get('side'))} / {_fmt(still.get('wrist'))}" if still else "–"
+    return f"{_fmt(side)} / {_fmt(rep)} | {still_cell}"
+
+
+VIEW_HEADER = "| side-view IoU rollout | still IoU side / wrist |"
+
+
 def table(runs: Path) -> str:
     lines = [
         f"From `{runs}` (`python -m benchmarks.recipe_ab --runs {runs}`); fidelity on the 24 held-out episodes, "
@@ -103,13 +122,51 @@ def long_table(folder: Path) -> str:
         "DDIM); each cell is model / repeat-the-first-frame, and for object IoU (the codec's ceiling) after it.",
         "",
         "| training step | sampler steps | PSNR step 15 (dB) | PSNR rollout | PSNR step 45 | object IoU step 15 "
-        "| IoU rollout | IoU step 45 | episodes |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| IoU rollout | IoU step 45 " + VIEW_HEADER + " episodes |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for step, k, d in reports:
-        lines.append(f"| {step} | {k} | {_cells(d['summary'])} | {d['summary']['episodes']} |")
+        s = d["summary"]
+        lines.append(f"| {step} | {k} | {_cells(s)} | {_view_cells(s)} | {s['episodes']} |")
     lines += ["", "Commands:", ""] + [f"- `{d['command']}`" for _, _, d in reports]
     return "\n".join(lines)
+
+
+CONTINUED = {  # report name → the arm (scripts/continue-ab.sh's), in the table's order
+    "start": "the long run's export it starts from (`echoarena/models/twin-joint-pretrain`)",
+    "plain": "plain MSE, as the long run trains",
+    "objw20": "object cells weighted 21× (`--object-weight 20`)",
+}
+
+
+def continued_table(folder: Path) -> str:
+    lines = [
+        f"From `{folder}` (`python -m benchmarks.recipe_ab --continued {folder}`, after "
+        "`bash scripts/continue-ab.sh`): every arm trained on from the same export, at one thread, side by side, "
+        "for the same wall time; fidelity on the same 12 held-out episodes (3 rounds of 15 frames, one DDIM step); "
+        "each cell is model / repeat-the-first-frame, and for object IoU (the codec's ceiling) after it. "
+        "Object-cell MSE: the EMA model's plain latent MSE on the validation clips' object cells (the training "
+        "log's `val_object_loss`).",
+        "",
+        "| arm | steps added | minutes | object-cell MSE | PSNR step 15 (dB) | PSNR rollout | PSNR step 45 "
+        "| object IoU step 15 | IoU rollout | IoU step 45 " + VIEW_HEADER,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    commands = []
+    for name, what in CONTINUED.items():
+        rep = folder / f"{name}.json"
+        if not rep.is_file():
+            continue
+        d = json.loads(rep.read_text())
+        s, tr = d["summary"], d["summary"].get("model_training") or {}
+        added = "–" if name == "start" else _fmt(tr.get("step"), 0)
+        minutes = "–" if name == "start" else _fmt(tr.get("minutes"), 0)
+        mse = _fmt(tr.get("val_object_loss"), 3)
+        lines.append(f"| {what} | {added} | {minutes} | {mse} | {_cells(s)} | {_view_cells(s)} |")
+        if tr.get("command"):
+            commands.append(f"- {name}: `{tr['command']}`")
+        commands.append(f"- {name}, fidelity: `{d['command']}`")
+    return "\n".join(lines + ["", "Commands:", ""] + commands)
 
 
 def _write(path: Path, name: str, text: str) -> None:
@@ -126,9 +183,19 @@ def main() -> None:
     ap.add_argument(
         "--long", help="table the long run's fidelity reports in this folder instead (benchmarks/results/wm-long)"
     )
-    ap.add_argument("--write", help="replace the table between its markers (recipe-ab or long-run) in this file")
+    ap.add_argument(
+        "--continued", help="table a continuation A/B's reports in this folder instead (benchmarks/results/wm-continue)"
+    )
+    ap.add_argument(
+        "--write", help="replace the table between its markers (recipe-ab, long-run or continue-ab) in this file"
+    )
     args = ap.parse_args()
-    name, text = ("long-run", long_table(Path(args.long))) if args.long else ("recipe-ab", table(Path(args.runs)))
+    if args.continued:
+        name, text = "continue-ab", continued_table(Path(args.continued))
+    elif args.long:
+        name, text = "long-run", long_table(Path(args.long))
+    else:
+        name, text = "recipe-ab", table(Path(args.runs))
     print(text)
     if args.write:
         _write(Path(args.write), name, text)

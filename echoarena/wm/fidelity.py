@@ -270,7 +270,10 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True, update_card_: bool 
     ev = evaluate(wm, ds, cfg, progress)
     summary = summarise(ev["rows"], wm.cameras, wm.round_len, cfg.rounds)
     summary["model"] = wm.path
-    summary["model_step"] = (wm.meta.get("train") or {}).get("step")  # which export of a run this measured
+    train = wm.meta.get("train") or {}
+    summary["model_step"] = train.get("step")  # which export of a run this measured
+    # … and how it was trained, so a table of reports (benchmarks.recipe_ab) needs nothing but the reports
+    summary["model_training"] = {k: train.get(k) for k in ("step", "minutes", "commit", "command", "val_object_loss")}
     summary["interface"] = wm.interface_name
     summary["sampler"], summary["steps"], summary["strength"] = cfg.sampler, cfg.steps, cfg.strength
     summary["cond_noise_level"] = cfg.cond_noise_level

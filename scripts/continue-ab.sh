@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# The continuation A/B (README, "The long run"): arms trained on from the long run's committed export, each
+# differing from the plain arm in one setting, two at once at one thread each on a 2-core machine for the same wall
+# time; then each arm's open-loop fidelity on the same 12 held-out episodes as the long run's table (`--still` too),
+# written under RESULTS, and the table (`python -m benchmarks.recipe_ab --continued RESULTS`).
+#   bash scripts/continue-ab.sh [RUNS] [RESULTS]   # RUNS defaults to runs, RESULTS to benchmarks/results/wm-continue
+# Env: STEPS (1000), MINUTES (95: the wall-time cap that makes the arms equal in CPU time), INIT (the export).
+# Needs data/twin_play, data/twin_train and data/twin_heldout (make twin-data). Every arm starts from INIT's weights
+# with a fresh optimiser and EMA (`--init`), so the arms differ only in their flag.
+set -euo pipefail
+RUNS=${1:-runs}
+RESULTS=${2:-benchmarks/results/wm-continue}
+STEPS=${STEPS:-1000}
+MINUTES=${MINUTES:-95}
+INIT=${INIT:-echoarena/models/twin-joint-pretrain}
+E="${PYTHON:-.venv/bin/python} -m echoarena"
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 MUJOCO_GL=${MUJOCO_GL:-egl}
+mkdir -p "$RESULTS"
+arm() {  # name, then the flags that make it differ
+    local name=$1
+    shift
+    mkdir -p "$RUNS/wm-$name"
+    $E train --stage pretrain --init "$INIT" --data data/twin_play data/twin_train --val-data data/twin_heldout \
+        --vae echoarena/models/twin-codec --patch-size 4 --ee-maps "$@" --steps "$STEPS" --ckpt-every 100 \
+        --max-minutes "$MINUTES" --compile --quiet --out "$RUNS/wm-$name/pretrain" \
+        > "$RUNS/wm-$name/train.out" 2> "$RUNS/wm-$name/train.err"
+}
+arm plain &
+arm objw --object-weight 20 &
+wait
+# The export both arms start from, measured by the same command (the long run's table has it at its step).
+cp benchmarks/results/wm-long/fidelity-2957-steps1.json "$RESULTS/start.json"
+for pair in plain:plain objw:objw20; do  # one thread each, side by side
+    $E fidelity --model "$RUNS/wm-${pair%%:*}/pretrain/model" --data data/twin_heldout --episodes 12 --still \
+        --summary-only --quiet --out "$RESULTS/${pair#*:}.json" &
+done
+wait
+rm -f "$RESULTS"/*.png  # the plots stay with the runs; the table reads the JSON
+${PYTHON:-.venv/bin/python} -m benchmarks.recipe_ab --continued "$RESULTS"

@@ -1,0 +1,63 @@
+"""The README's generated tables are what their commands make of the committed files — nothing typed in by hand.
+
+Each block between ``<!-- NAME:begin -->`` and ``<!-- NAME:end -->`` is regenerated here from the files it cites
+(``benchmarks/results/…``, committed) and compared with the README; a block that has drifted fails with the command
+that rewrites it.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from benchmarks import recipe_ab
+
+ROOT = Path(__file__).resolve().parent.parent
+README = ROOT / "README.md"
+
+BLOCKS = {  # marker → (the table its command makes, the command that rewrites it)
+    "long-run": (
+        lambda: recipe_ab.long_table(Path("benchmarks/results/wm-long")),
+        "python -m benchmarks.recipe_ab --long benchmarks/results/wm-long --write README.md",
+    ),
+    "continue-ab": (
+        lambda: recipe_ab.continued_table(Path("benchmarks/results/wm-continue")),
+        "python -m benchmarks.recipe_ab --continued benchmarks/results/wm-continue --write README.md",
+    ),
+}
+
+
+def _block(doc: str, name: str) -> str | None:
+    m = re.search(rf"<!-- {name}:begin -->\n(.*)\n<!-- {name}:end -->", doc, flags=re.S)
+    return None if m is None else m[1]
+
+
+@pytest.mark.parametrize("name", sorted(BLOCKS))
+def test_readme_table_is_regenerated_from_its_files(name, monkeypatch):
+    monkeypatch.chdir(ROOT)  # the tables name their folders relative to the checkout, as the README shows them
+    make, command = BLOCKS[name]
+    shown = _block(README.read_text(), name)
+    if shown is None and name == "continue-ab" and not Path("benchmarks/results/wm-continue").is_dir():
+        pytest.skip("no continuation A/B committed yet (scripts/continue-ab.sh writes it)")
+    assert shown is not None, f"README.md has no <!-- {name}:begin --> … <!-- {name}:end --> block"
+    assert shown == make(), f"README.md's {name} table has drifted from its files: rerun `{command}`"
+
+
+def test_a_changed_number_is_caught(tmp_path, monkeypatch):
+    """The comparison above is not vacuous: one digit changed in a committed report changes the table."""
+    import json
+    import shutil
+
+    monkeypatch.chdir(ROOT)
+    src = Path("benchmarks/results/wm-long")
+    before = recipe_ab.long_table(src)
+    copy = tmp_path / "wm-long"
+    shutil.copytree(src, copy)
+    rep = sorted(copy.glob("fidelity-*.json"))[0]
+    d = json.loads(rep.read_text())
+    d["summary"]["psnr_model_rollout"] += 1.0
+    rep.write_text(json.dumps(d))
+    after = recipe_ab.long_table(copy).replace(str(copy), str(src))
+    assert after != before
