@@ -1256,3 +1256,83 @@ def test_compiled_training_computes_the_same_steps(tiny):
     np.testing.assert_allclose([e["loss"] for e in log_c], [e["loss"] for e in log_e], rtol=2e-3, atol=1e-5)
     np.testing.assert_allclose(compiled["val_loss"], eager["val_loss"], rtol=2e-3)
     assert _cfg(tiny, root / "eager", compile=True).resolved() == _cfg(tiny, root / "eager").resolved()
+
+
+def test_state_conditioning_and_still_clips(tiny):
+    """--state-conditioning: every frame's features carry the chunk start's, grown with zero weights onto a plain
+    --init model (which then predicts what it did), recorded in the interface so the closed loop feeds it; and
+    --still-clips: a fraction of each batch holds a resting arm still (its latent repeated, its joints commanded)."""
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+    from echoarena.wm.dit import ActionDiT
+    from echoarena.wm.train import Objective, _build_banks, _ClipBank
+
+    root = tiny["root"]
+    if not (root / "straight" / "model").is_dir():
+        train(_cfg(tiny, root / "straight", steps=2), progress=False)
+    plain = ActionDiT.from_pretrained(root / "straight" / "model" / "dit", low_cpu_mem_usage=False)
+    grown = plain.grown(action_dim=2 * plain.config.action_dim)
+    x = torch.randn(2, 16, 2, plain.config.in_channels, plain.config.latent_height, plain.config.latent_width)
+    a = torch.randn(2, 15, plain.config.action_dim)
+    s = torch.randn(2, 15, plain.config.action_dim)
+    t = torch.tensor([10, 900])
+    torch.testing.assert_close(grown(x, t, torch.cat([a, s], -1)), plain(x, t, a))
+    with pytest.raises(ValueError, match="action_dim can only grow"):
+        grown.grown(action_dim=plain.config.action_dim)
+
+    cfg = _cfg(tiny, root / "state", steps=4, init=str(root / "straight"), state_conditioning=True, still_clips=0.5)
+    train(cfg, progress=False)
+    model = root / "state" / "model"
+    meta = json.loads((model / "echoarena.json").read_text())
+    dim = meta["interface"]["dim"]
+    assert meta["interface"]["with_start"] and dim == 2 * len(meta["interface"]["mean"])
+    assert json.loads((model / "dit" / "config.json").read_text())["action_dim"] == dim
+    card = (model / "README.md").read_text()
+    assert "- State: every frame's action features" in card and "- Held-still clips: 50% of each batch" in card
+    with pytest.raises(ValueError, match="reads the chunk's start joints; pass --state-conditioning"):
+        train(_cfg(tiny, root / "state-ft", steps=2, init=str(model)), progress=False)
+    for bad, match in ((0.7, "--still-clips 0.7"), (float("nan"), "--still-clips nan")):
+        with pytest.raises(ValueError, match=match):
+            _cfg(tiny, root / "bad", still_clips=bad).resolved()
+    with pytest.raises(ValueError, match="--pushforward: not available with --state-conditioning"):
+        _cfg(tiny, root / "bad", state_conditioning=True, pushforward=1).resolved()
+
+    # The closed loop hands the model the start: holding the first joints, the features say "no motion".
+    wm = WorldModel.from_pretrained(model)
+    ds = LeRobotV3Dataset(tiny["data"])
+    arr = ds.arrays(0)
+    j0 = arr["observation.state"][0]
+    f = wm.interface.features(np.repeat(j0[None], 15, 0), j0)
+    half = f.shape[1] // 2
+    np.testing.assert_allclose(f[:, :half], f[:, half:], atol=1e-6)
+    moving = wm.interface.features(arr["action"][:15], j0)
+    np.testing.assert_allclose(moving[:, half:], f[:, half:], atol=1e-6)  # the start is the same on every row
+    assert not np.allclose(moving[:, :half], moving[:, half:])
+    st = wm.start([{c: ds.video(0, c)[0] for c in wm.cameras}], [j0], [3])
+    assert wm.step(st, [arr["action"][:20]], steps=1)[0].frames.shape == (20, 2, 32, 32, 3)
+
+    # Held-still clips: the rest frame's latent throughout, features equal to the start's, drawn at the rate asked.
+    rc = cfg.resolved()
+    from echoarena.wm.latents import FrameCodec
+    from echoarena.wm.presets import get_preset
+    from echoarena.wm.train import _data_layout, _embodiment, _load_datasets
+
+    codec = FrameCodec.from_pretrained(tiny["vae"])
+    layout = _data_layout(rc, codec, meta)
+    emb = _embodiment(rc, get_preset("tiny"))
+    sets, _ = _load_datasets(rc, codec, layout, cfg.cache, emb, False)
+    banks = _build_banks(sets, [], rc, get_preset("tiny"), emb, meta, sets[0].episodes[0].latents.shape[-2:], (32, 32))
+    bank: _ClipBank = banks.train
+    rest = bank.rest_frames()
+    assert len(rest) >= len(bank.eps) and set(rest[:, 0]) == set(range(len(bank.eps)))
+    idx = bank.draw(np.random.default_rng(0), 400, still=0.25)
+    assert 0.15 < float(np.mean(idx >= len(bank))) < 0.35
+    assert np.array_equal(bank.draw(np.random.default_rng(0), 8), np.random.default_rng(0).integers(len(bank), size=8))
+    held = int(idx[idx >= len(bank)][0])
+    lat, feats, obj = bank.batch(np.array([held]))
+    assert torch.equal(lat[0, 0], lat[0, -1]) and torch.equal(obj[0, 0], obj[0, -1])
+    np.testing.assert_allclose(feats[0, :, :half], feats[0, :, half:], atol=1e-6)
+    assert (
+        Objective.of_run(rc)
+        .batch_loss(wm.dit.float().train(), bank, idx[:4], np.random.default_rng(1), torch.Generator().manual_seed(1))
+        .isfinite()
+    )

@@ -130,6 +130,20 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="draw the commanded tool-centre point into each calibrated view as a per-frame DiT input (EnerVerse-AC; "
         "the twin's calibration, or the dataset's meta/camera_calibration.json; default: the preset's)",
     )
+    s.add_argument(
+        "--state-conditioning",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="every frame's action features also carry the chunk's start (the joints last commanded), so the model "
+        "can tell a held arm from a moving one (grown with zero weights onto an --init model; default: the preset's)",
+    )
+    s.add_argument(
+        "--still-clips",
+        type=float,
+        metavar="P",
+        help="make this fraction of each batch held-still clips: a frame where the recorded arm rests, repeated, its "
+        "joints commanded throughout (0–0.5; default: the preset's, 0)",
+    )
     s.add_argument("--ckpt-every", type=int, default=200, help="checkpoint and validate every N steps (default 200)")
     s.add_argument("--max-minutes", type=float, help="stop cleanly after this many minutes (resume later)")
     s.add_argument(

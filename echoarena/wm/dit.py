@@ -175,20 +175,25 @@ class ActionDiT(ModelMixin, ConfigMixin):
 
     def grown(self, **flags: bool) -> ActionDiT:
         """A copy with extra conditioning inputs switched on (``anchor_condition=True``, ``cond_noise_conditioning=
-        True``) whose new weights are zero: it predicts exactly what this model does until it is trained further."""
-        allowed = {"anchor_condition", "cond_noise_conditioning", "map_channels"}
+        True``, ``map_channels=M``, or a wider ``action_dim`` whose extra channels come after the old ones: the
+        chunk start's features of ``--state-conditioning``) whose new weights are zero: it predicts exactly what
+        this model does until it is trained further."""
+        allowed = {"anchor_condition", "cond_noise_conditioning", "map_channels", "action_dim"}
         if set(flags) - allowed:
             raise ValueError(f"grown: only {sorted(allowed)} can be added to a trained DiT, got {sorted(flags)}")
         if self.map_channels and flags.get("anchor_condition"):
             raise ValueError("grown: add the anchor before the end-effector maps (their patch columns come last)")
+        if flags.get("action_dim", self.config.action_dim) < self.config.action_dim:
+            raise ValueError(f"grown: action_dim can only grow (from {self.config.action_dim})")
         kw = {k: v for k, v in self.config.items() if not k.startswith("_")}
         new = ActionDiT(**dict(kw, **flags))
         state = dict(self.state_dict())
-        old_w, new_w = state["patch.weight"], new.patch.weight
-        if old_w.shape != new_w.shape:  # the new latent group's columns come last in the patch layer: zeros
-            w = torch.zeros_like(new_w)
-            w[:, : old_w.shape[1]] = old_w
-            state["patch.weight"] = w
+        for name in ("patch.weight", "action_embed.0.weight"):  # new input columns come last: zeros
+            old_w, new_w = state[name], new.state_dict()[name]
+            if old_w.shape != new_w.shape:
+                w = torch.zeros_like(new_w)
+                w[:, : old_w.shape[1]] = old_w
+                state[name] = w
         missing, unexpected = new.load_state_dict(state, strict=False)
         if unexpected or any(not k.startswith("cond_level_embed.") for k in missing):
             raise RuntimeError(f"grown: unexpected state mismatch (missing {missing}, unexpected {unexpected})")

@@ -16,6 +16,12 @@ Task-space interfaces need forward kinematics: a robot without a kinematic model
 
 Features are normalised per channel (mean/std measured on the training data, stored in the checkpoint), so each
 channel reaches the action MLP at unit scale whatever its units.
+
+``with_start`` (``echoarena train --state-conditioning``): every frame's features also carry those of the chunk's
+*start* — the joints the arm was last commanded to (the episode's first joints at its start), in the interface's own
+layout and normalisation. Absolute features alone (``joint``, ``ee_pose``) do not say where the arm is, so a model
+must guess it from the picture; with the start beside every target, "hold still" is a target equal to the start
+(the difference is one linear map away), and the wrist view of an arm that holds still is told it does not move.
 """
 
 from __future__ import annotations
@@ -49,6 +55,8 @@ class ActionInterface:
 
     # per arm, the action columns appended after its pose (None: every channel the pose does not determine)
     carried: list[list[int]] | None = None
+    # every frame's features followed by the chunk start's (module docstring); the normalisation is per frame row
+    with_start: bool = False
 
     def __post_init__(self) -> None:
         if self.name not in INTERFACES:
@@ -70,10 +78,16 @@ class ActionInterface:
         return out
 
     @property
-    def dim(self) -> int:
+    def frame_dim(self) -> int:
+        """Channels of one command's features (what ``raw_features`` gives per row, and the normalisation's size)."""
         if self.name == "joint":
             return self.embodiment.action_dim
         return sum(9 + len(c) for c in self.carried)
+
+    @property
+    def dim(self) -> int:
+        """Channels the DiT reads per frame: a command's, and with ``with_start`` the chunk start's after them."""
+        return self.frame_dim * (2 if self.with_start else 1)
 
     @property
     def kinematics(self) -> Kinematics:
@@ -115,11 +129,33 @@ class ActionInterface:
             raise RuntimeError(f"action interface {self.name!r} has no normalisation; call fit() or load a checkpoint")
         return ((features - self.mean) / self.std).astype(np.float32)
 
+    def start_features(self, start: np.ndarray, pose: np.ndarray | None = None) -> np.ndarray:
+        """Raw features ``[frame_dim]`` of the start joints themselves (``pose`` [arms, 4, 4]: their FK, if known):
+        the start as a command that holds it (for ``ee_delta`` the identity step)."""
+        s = np.asarray(start, np.float64).reshape(1, -1)
+        poses = None if pose is None else np.concatenate([pose[None], pose[None]])
+        return self.raw_features(s, s[0], check=False, poses=poses)[0]
+
+    def conditioning(self, raw: np.ndarray, start_raw: np.ndarray | None = None) -> np.ndarray:
+        """Raw features ``[T, frame_dim]`` → what the DiT reads ``[T, dim]``: normalised, and with ``with_start``
+        followed on every row by the normalised ``start_raw`` [frame_dim] (required then)."""
+        out = self.normalize(raw)
+        if not self.with_start:
+            return out
+        if start_raw is None:
+            raise ValueError(f"the {self.name} interface conditions on the chunk's start: pass its features")
+        start = np.broadcast_to(self.normalize(np.asarray(start_raw).reshape(1, -1)), out.shape)
+        return np.concatenate([out, start], axis=-1)
+
     def features(
         self, joints: np.ndarray, start: np.ndarray, check: bool = True, poses: np.ndarray | None = None
     ) -> np.ndarray:
-        """Normalised conditioning features ``[T, dim]`` of a joint chunk (``poses``: see ``raw_features``)."""
-        return self.normalize(self.raw_features(joints, start, check=check, poses=poses))
+        """Normalised conditioning features ``[T, dim]`` of a joint chunk (``poses``: see ``raw_features``; with
+        ``with_start`` its first row is the start's pose)."""
+        raw = self.raw_features(joints, start, check=check, poses=poses)
+        if not self.with_start:
+            return self.normalize(raw)
+        return self.conditioning(raw, self.start_features(start, None if poses is None else poses[0]))
 
     def to_dict(self) -> dict:
         return {
@@ -128,6 +164,7 @@ class ActionInterface:
             "mean": None if self.mean is None else self.mean.tolist(),
             "std": None if self.std is None else self.std.tolist(),
             "carried": self.carried,
+            "with_start": self.with_start,
         }
 
     @classmethod
@@ -135,7 +172,7 @@ class ActionInterface:
         carried = d.get("carried")
         if carried is None and d["name"] != "joint":  # saved before carried was recorded: the gripper's channels
             carried = [_gripper_columns(g) for _, _, g in embodiment.arm_slices()]
-        it = cls(d["name"], embodiment, carried=carried)
+        it = cls(d["name"], embodiment, carried=carried, with_start=bool(d.get("with_start", False)))
         if d.get("mean") is not None:
             it.mean, it.std = np.asarray(d["mean"], np.float32), np.asarray(d["std"], np.float32)
         if it.dim != d.get("dim", it.dim):

@@ -48,6 +48,12 @@ class Preset:
     # conditioning latent).
     context_frames: int = 1  # clean frames that condition a round (IRASim: 1; DIAMOND stacks 4, the first repeated)
     ee_maps: bool = False  # the commanded tool-centre point drawn into each calibrated view (EnerVerse-AC)
+    # Every frame's action features followed by the chunk start's (the joints last commanded): absolute actions alone
+    # do not say where the arm is, so "hold still" is not something the model can read off them.
+    state_conditioning: bool = False
+    # Fraction of each training batch made of held-still clips (a rest frame repeated, its start commanded
+    # throughout): what ``fidelity --still`` probes, taught from frames where the recorded arm was at rest.
+    still_clips: float = 0.0
     # Extra loss weight on latent cells that hold a task object (in the target or the conditioning frame, so both
     # where an object goes and where it was count); 0 is the paper's plain MSE.
     object_weight: float = 0.0

@@ -99,6 +99,8 @@ class TrainConfig:
     residual: bool | None = None  # default: the preset's (diffuse frames as differences from the conditioning latent)
     context_frames: int | None = None  # default: the preset's (clean frames a round is conditioned on; IRASim: 1)
     ee_maps: bool | None = None  # default: the preset's (end-effector maps in each calibrated view as DiT input)
+    state_conditioning: bool | None = None  # default: the preset's (every frame also reads the chunk's start joints)
+    still_clips: float | None = None  # default: the preset's (fraction of each batch that holds a resting arm still)
     ckpt_every: int = 200
     val_every: int = 200
     val_clips: int = 32
@@ -151,6 +153,10 @@ class TrainConfig:
             },
             context_frames=int(p.context_frames if self.context_frames is None else self.context_frames),
             ee_maps=bool(p.ee_maps if self.ee_maps is None else self.ee_maps),
+            state_conditioning=bool(
+                p.state_conditioning if self.state_conditioning is None else self.state_conditioning
+            ),
+            still_clips=float(p.still_clips if self.still_clips is None else self.still_clips),
         )
         if d["objective"]["prediction_type"] not in PREDICTION_TYPES:
             raise ValueError(
@@ -164,6 +170,15 @@ class TrainConfig:
             )
         if d["ee_maps"] and d["pushforward"]:
             raise ValueError("--pushforward: not available with --ee-maps yet; drop one of the two")
+        if d["pushforward"] and (d["state_conditioning"] or d["still_clips"]):
+            raise ValueError(
+                "--pushforward: not available with --state-conditioning or --still-clips yet; drop one of them"
+            )
+        if not (np.isfinite(d["still_clips"]) and 0.0 <= d["still_clips"] <= 0.5):
+            raise ValueError(
+                f"--still-clips {d['still_clips']:g}: give the fraction of each batch made of held-still clips, "
+                "between 0 (off) and 0.5"
+            )
         if d["context_frames"] > 1 and d["pushforward"]:
             raise ValueError("--pushforward: works with one context frame only; pass --context-frames 1 or drop it")
         if d["object_weight"] < 0 or not np.isfinite(d["object_weight"]):
@@ -420,12 +435,64 @@ class _ClipBank:
         self.cum = np.cumsum(self.windows)
         self.it, self.L, self.k = interface, clip_len, context
         self.mapper = None  # an EEMapper: batches then carry end-effector maps
+        self._rest: np.ndarray | None = None  # (episode, frame) where the arm rests: the held-still clips' frames
 
     def __len__(self) -> int:
+        """Windows of the recorded episodes; an index past them (``draw``) is a held-still clip (``rest_frames``)."""
         return int(self.cum[-1])
 
+    def rest_frames(self) -> np.ndarray:
+        """[N, 2] (episode, frame) where the arm is at rest: every episode's first frame, and frames whose joints
+        moved less than 2e-3 since the one before and match the command that led there to 5e-3 (rad, or the
+        gripper's unit). Held still from such a frame — its latent repeated, its start commanded throughout — the
+        scene does not change: what ``echoarena fidelity --still`` asks of a model, taught from the data itself."""
+        if self._rest is None:
+            rows = []
+            for k, e in enumerate(self.eps):
+                st, ac = np.asarray(e.state, np.float64), np.asarray(e.actions, np.float64)
+                n = min(len(st), len(ac) + 1, e.latents.shape[0])
+                calm = np.zeros(n, bool)
+                calm[0] = True
+                if n > 1:
+                    moved = np.abs(st[1:n] - st[: n - 1]).max(1)
+                    lag = np.abs(ac[: n - 1] - st[1:n]).max(1)
+                    calm[1:] = (moved < 2e-3) & (lag < 5e-3)
+                rows += [(k, c) for c in np.flatnonzero(calm)]
+            self._rest = np.asarray(rows, np.int64).reshape(-1, 2)
+        return self._rest
+
+    def draw(self, rng: np.random.Generator, size: int, still: float = 0.0) -> np.ndarray:
+        """A batch of clip indices; with ``still`` > 0 each is, with that probability, a held-still clip instead (an
+        index ``len(self) + r`` into ``rest_frames``). ``still`` 0 draws exactly what earlier runs drew."""
+        idx = rng.integers(len(self), size=size)
+        if still > 0:
+            held = rng.random(size) < still
+            idx[held] = len(self) + rng.integers(len(self.rest_frames()), size=int(held.sum()))
+        return idx
+
+    def _held(self, i: int) -> tuple[int, int] | None:
+        """(episode, rest frame) of a held-still clip index; None for a recorded window."""
+        return None if i < len(self) else tuple(int(v) for v in self.rest_frames()[i - len(self)])
+
+    def _start(self, k: int, c: int) -> np.ndarray:
+        """The chunk start at context frame ``c``: the joints last commanded before it (the episode's first joints at
+        its start) — what the arena hands a round as its start."""
+        e = self.eps[k]
+        return np.asarray(e.actions[c - 1] if c >= 1 else e.state[0], np.float64)
+
+    def _context_frame(self, i: int) -> tuple[int, int]:
+        """(episode, last context frame) of clip ``i``."""
+        k, s = self.locate(i)
+        return k, s + self.k - 1
+
+    def _start_raw(self, k: int, c: int) -> np.ndarray | None:
+        return self.it.start_features(self._start(k, c)) if self.it.with_start else None
+
     def locate(self, i: int) -> tuple[int, int]:
-        """(episode, first frame) of window ``i``."""
+        """(episode, first frame) of window ``i`` (of a held-still clip: its rest frame, less the context)."""
+        held = self._held(i)
+        if held is not None:
+            return held[0], held[1] - self.k + 1
         k = int(np.searchsorted(self.cum, i, side="right"))
         return k, int(i - (self.cum[k - 1] if k else 0))
 
@@ -439,21 +506,35 @@ class _ClipBank:
         e, c = self.eps[k], s + self.k - 1
         return self.it.raw_features(e.actions[c : s + self.L - 1], e.state[c], check=False)
 
+    def _commands(self, i: int) -> np.ndarray:
+        """The joint targets that move clip ``i`` past its context frames [L-context, A] (a held clip: its start)."""
+        k, s = self.locate(i)
+        c = s + self.k - 1
+        if self._held(i) is not None:
+            return np.repeat(self._start(k, c)[None], self.L - self.k, 0)
+        return np.asarray(self.eps[k].actions[c : s + self.L - 1])
+
     def clip(self, i: int) -> tuple[torch.Tensor, np.ndarray, torch.Tensor]:
+        held = self._held(i)
         k, s = self.locate(i)
         e = self.eps[k]
-        lat = e.latents[s : s + self.L].float()
-        raw = self._raw(k, s)
-        if e.objects is not None:
-            obj = e.objects[s : s + self.L]
+        if held is not None:  # the rest frame's latent throughout, its start commanded throughout
+            c = held[1]
+            lat = e.latents[c : c + 1].float().expand(self.L, *e.latents.shape[1:]).clone()
+            raw = self.it.raw_features(self._commands(i), self._start(k, c), check=False)
+            objs = e.objects[c : c + 1].expand(self.L, *e.objects.shape[1:]) if e.objects is not None else None
         else:
-            obj = torch.zeros(lat.shape[:2] + lat.shape[3:], dtype=torch.bool)
+            lat = e.latents[s : s + self.L].float()
+            raw = self._raw(k, s)
+            objs = e.objects[s : s + self.L] if e.objects is not None else None
+        obj = objs.clone() if objs is not None else torch.zeros(lat.shape[:2] + lat.shape[3:], dtype=torch.bool)
         return lat, raw, obj
 
     def batch(self, idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Latents [B, T, V, C, h, w], normalised features [B, T-context, D], object cells bool [B, T, V, h, w]."""
         lats, feats, objs = zip(*(self.clip(int(i)) for i in idx), strict=True)
-        feats = torch.from_numpy(np.stack([self.it.normalize(f) for f in feats]))
+        starts = [self._start_raw(*self._context_frame(int(i))) for i in idx]
+        feats = torch.from_numpy(np.stack([self.it.conditioning(f, st) for f, st in zip(feats, starts, strict=True)]))
         return torch.stack(lats), feats, torch.stack(objs)
 
     def maps(self, idx: np.ndarray) -> torch.Tensor | None:
@@ -462,9 +543,7 @@ class _ClipBank:
             return None
         out = []
         for i in idx:
-            k, s = self.locate(int(i))
-            targets = self.eps[k].actions[s + self.k - 1 : s + self.L - 1]
-            m = self.mapper.maps(targets)
+            m = self.mapper.maps(self._commands(int(i)))
             out.append(np.concatenate([np.zeros((self.k, *m.shape[1:]), m.dtype), m]))
         return torch.from_numpy(np.stack(out))
 
@@ -507,8 +586,14 @@ def _build_banks(
     --init model's normalisation, or one fitted on 512 random training windows) and, with --ee-maps, their mapper."""
     if init_meta:
         interface = ActionInterface.from_dict(init_meta["interface"], emb)
+        if interface.with_start and not rc["state_conditioning"]:
+            raise ValueError(
+                f"--init {rc['init']}: its DiT reads the chunk's start joints; pass --state-conditioning to continue "
+                "from it"
+            )
+        interface.with_start = rc["state_conditioning"]  # grown onto it (the DiT's new input columns start at zero)
     else:
-        interface = ActionInterface(rc["interface"], emb)
+        interface = ActionInterface(rc["interface"], emb, with_start=rc["state_conditioning"])
     K = rc["context_frames"]
     L = preset.num_frames + K - 1  # K clean frames, then a round of num_frames - 1 predicted ones
     bank = _ClipBank(train_sets, interface, L, K)
@@ -617,7 +702,9 @@ def _dit_from_init(
     grows from. An input it has cannot be dropped."""
     lat_h, lat_w = latent_hw
     model = ActionDiT.from_pretrained(init_dir / "dit", torch_dtype=torch.float32, low_cpu_mem_usage=False)
-    want = {"num_views": len(cameras), "latent_height": lat_h, "latent_width": lat_w, "action_dim": interface.dim}
+    want = {"num_views": len(cameras), "latent_height": lat_h, "latent_width": lat_w}
+    if model.config["action_dim"] not in (interface.dim, interface.frame_dim):
+        want["action_dim"] = interface.dim
     bad = {k: (model.config[k], v) for k, v in want.items() if model.config[k] != v}
     if bad:
         raise ValueError(f"--init {rc['init']}: its DiT does not fit this data: {bad} (model, data)")
@@ -646,6 +733,8 @@ def _dit_from_init(
         raise ValueError(f"--init {rc['init']}: its DiT reads end-effector maps; pass --ee-maps to continue from it")
     if rc["ee_maps"] and not has_maps:
         grow["map_channels"] = EE_MAP_CHANNELS
+    if model.config["action_dim"] != interface.dim:  # --state-conditioning grown on: the start's columns
+        grow["action_dim"] = interface.dim
     if grow:
         torch.manual_seed(rc["seed"])
         model = model.grown(**grow)
@@ -1269,6 +1358,22 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
             else []
         ),
         *(
+            [
+                "- State: every frame's action features are followed by the chunk start's (the joints last "
+                "commanded), so holding still reads as a target equal to the start"
+            ]
+            if cfg.get("state_conditioning")
+            else []
+        ),
+        *(
+            [
+                f"- Held-still clips: {cfg['still_clips']:.0%} of each batch, a frame where the recorded arm rests "
+                "repeated with its joints commanded throughout (the scene must not change)"
+            ]
+            if cfg.get("still_clips")
+            else []
+        ),
+        *(
             [f"- DiT tokens: patch size {cfg['patch_size']} (latent cells a token spans a side)"]
             if "patch_size" in cfg
             else []
@@ -1396,7 +1501,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     loss_avg = None
     with (run / "log.jsonl").open("a") as log:
         while state.step < total:
-            idx = state.rng.integers(len(banks.train), size=rc["batch_size"])
+            idx = banks.train.draw(state.rng, rc["batch_size"], rc["still_clips"])
             loss = objective.batch_loss(state.model, banks.train, idx, state.rng, state.gen, net=net)
             if not torch.isfinite(loss):
                 raise RuntimeError(f"loss became {float(loss)} at step {state.step}; lower --lr (now {rc['lr']:g})")
