@@ -136,6 +136,8 @@ CONTINUED = {  # report name → the arm (scripts/continue-ab.sh's), in the tabl
     "start": "the long run's export it starts from (`echoarena/models/twin-joint-pretrain`)",
     "plain": "plain MSE, as the long run trains",
     "objw20": "object cells weighted 21× (`--object-weight 20`)",
+    "state-still": "the chunk's start beside every frame's action, 10% held-still clips "
+    "(`--state-conditioning --still-clips 0.1`)",
 }
 
 

@@ -1,17 +1,17 @@
 #!/usr/bin/env bash
 # The continuation A/B (README, "The long run"): arms trained on from the long run's committed export, each
-# differing from the plain arm in one setting, two at once at one thread each on a 2-core machine for the same wall
-# time; then each arm's open-loop fidelity on the same 12 held-out episodes as the long run's table (`--still` too),
-# written under RESULTS, and the table (`python -m benchmarks.recipe_ab --continued RESULTS`).
+# differing from the plain arm in its flags, all three at once at one thread each on a 2-core machine for the same
+# wall time; then each arm's open-loop fidelity on the same 12 held-out episodes as the long run's table (`--still`
+# too), written under RESULTS, and the table (`python -m benchmarks.recipe_ab --continued RESULTS`).
 #   bash scripts/continue-ab.sh [RUNS] [RESULTS]   # RUNS defaults to runs, RESULTS to benchmarks/results/wm-continue
-# Env: STEPS (1000), MINUTES (95: the wall-time cap that makes the arms equal in CPU time), INIT (the export).
+# Env: STEPS (1000), MINUTES (115: the wall-time cap that makes the arms equal in CPU time), INIT (the export).
 # Needs data/twin_play, data/twin_train and data/twin_heldout (make twin-data). Every arm starts from INIT's weights
 # with a fresh optimiser and EMA (`--init`), so the arms differ only in their flag.
 set -euo pipefail
 RUNS=${1:-runs}
 RESULTS=${2:-benchmarks/results/wm-continue}
 STEPS=${STEPS:-1000}
-MINUTES=${MINUTES:-95}
+MINUTES=${MINUTES:-115}
 INIT=${INIT:-echoarena/models/twin-joint-pretrain}
 E="${PYTHON:-.venv/bin/python} -m echoarena"
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 MUJOCO_GL=${MUJOCO_GL:-egl}
@@ -27,10 +27,11 @@ arm() {  # name, then the flags that make it differ
 }
 arm plain &
 arm objw --object-weight 20 &
+arm state --state-conditioning --still-clips 0.1 &
 wait
 # The export both arms start from, measured by the same command (the long run's table has it at its step).
 cp benchmarks/results/wm-long/fidelity-2957-steps1.json "$RESULTS/start.json"
-for pair in plain:plain objw:objw20; do  # one thread each, side by side
+for pair in plain:plain objw:objw20 state:state-still; do  # one thread each, side by side
     $E fidelity --model "$RUNS/wm-${pair%%:*}/pretrain/model" --data data/twin_heldout --episodes 12 --still \
         --summary-only --quiet --out "$RESULTS/${pair#*:}.json" &
 done
