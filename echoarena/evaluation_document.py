@@ -3,7 +3,9 @@ should trust EchoArena, with the evidence where it falls short.
 
 Everything is read from files the project's commands wrote: the leaderboard's ``results.json`` and
 ``episodes.jsonl`` (``make headline``), each world model's ``fidelity.json`` (``echoarena fidelity``) and the
-judge's ``judge_eval.json`` (``echoarena judge-eval``). Nothing is typed in by hand; rerun to refresh.
+judge's ``judge_eval.json`` (``echoarena judge-eval``), and how much each policy's commands depend on its frames
+(``benchmarks/results/frame-dependence.json``, ``python -m benchmarks.frame_dependence``). Nothing is typed in by
+hand; rerun to refresh.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from echoarena.leaderboard_report import BOUNDS_HEADER, INTERVALS_NOTE, RANK_HEA
 __all__ = ["write_evaluation"]
 
 TARGETS = {"pearson": 0.9, "mmrv": 0.05}
+FRAME_DEPENDENCE = Path(__file__).resolve().parent.parent / "benchmarks" / "results" / "frame-dependence.json"
 
 
 def _shown(path: str) -> str:
@@ -405,6 +408,36 @@ def _episode_strips(rows: list[dict], run: Path, envs: list[str], image: Path) -
     ]
 
 
+def _frame_dependence(policies: list[str], path: Path = FRAME_DEPENDENCE) -> list[str]:
+    """How far each ranked policy's commands move when it is shown only its first frame (the benchmark's rows):
+    where they do not move, the arena's frames reach that policy only through the judge."""
+    L = ["", "### How much each policy's commands depend on the frames it is shown", ""]
+    if not path.is_file():
+        return L + [f"Not measured yet (`python -m benchmarks.frame_dependence --json {_shown(str(path))}`)."]
+    d = json.loads(path.read_text())
+    rows = {r["policy"]: r for r in d["rows"]}
+    L += [
+        f"From `{_shown(str(path))}` (`{d['command']}`): twin episodes ({d['episodes']} per task) run as they are "
+        "and with every observation after the first replaced by the first. Gap: how far apart the two runs' "
+        "commanded end effectors are (mean over the steps, median over episodes). A policy with no gap plans from "
+        "its first look, a real render in every arena, so what a world model shows afterwards reaches it only "
+        "through the judge.",
+        "",
+        "| policy | twin success | first look only | gap (cm) | steps > 1 cm apart |",
+        "|---|---|---|---|---|",
+    ]
+    for p in policies:
+        r = rows.get(p)
+        if r is None:
+            L.append(f"| {p} | — | — | — | not measured |")
+            continue
+        L.append(
+            f"| {p} | {fmt(r['success'])} | {fmt(r['success_first_look'])} | {fmt(r['gap_cm'], 1)} | "
+            f"{r['steps_apart']:.0%} |"
+        )
+    return L
+
+
 def _labels_line(res: dict) -> str:
     """How many human labels the run's report used (world-model episodes only; ground truth takes none)."""
     n, eps = res.get("human_labels", 0), res.get("labelled_episodes")
@@ -522,6 +555,7 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
     detail = _detail_ratios([r for r in rows if r["policy"] in cfg.policies], run, _codecs(cfg))
     L += _sharpness(detail, ["twin", *wms])
     L += _episode_strips(rows, run, ["twin", *wms], Path(out).with_name(Path(out).stem + "-frames.jpg"))
+    L += _frame_dependence(list(cfg.policies))
     jq = _judge_quality_of_run(res)
     o = jq.get("overall") or {}
     L += [

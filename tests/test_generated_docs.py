@@ -39,7 +39,7 @@ def test_readme_table_is_regenerated_from_its_files(name, monkeypatch):
     monkeypatch.chdir(ROOT)  # the tables name their folders relative to the checkout, as the README shows them
     make, command = BLOCKS[name]
     shown = _block(README.read_text(), name)
-    if shown is None and name == "continue-ab" and not Path("benchmarks/results/wm-continue").is_dir():
+    if shown is None and name == "continue-ab" and not list(Path("benchmarks/results/wm-continue").glob("*.json")):
         pytest.skip("no continuation A/B committed yet (scripts/continue-ab.sh writes it)")
     assert shown is not None, f"README.md has no <!-- {name}:begin --> … <!-- {name}:end --> block"
     assert shown == make(), f"README.md's {name} table has drifted from its files: rerun `{command}`"
@@ -61,3 +61,49 @@ def test_a_changed_number_is_caught(tmp_path, monkeypatch):
     rep.write_text(json.dumps(d))
     after = recipe_ab.long_table(copy).replace(str(copy), str(src))
     assert after != before
+
+
+def test_evaluation_tables_frame_dependence_from_its_file(tmp_path):
+    """EVALUATION.md's frame-dependence section is the benchmark's rows for the ranked policies (a policy the file
+    lacks is marked, not invented), and says how to measure it where the file is missing."""
+    import json
+
+    from echoarena.evaluation_document import _frame_dependence
+
+    f = tmp_path / "fd.json"
+    row = {"policy": "servo-expert", "success": 0.9, "success_first_look": 0.85, "gap_cm": 0.64, "steps_apart": 0.3}
+    f.write_text(json.dumps({"command": "python -m benchmarks.frame_dependence", "episodes": 4, "rows": [row]}))
+    text = "\n".join(_frame_dependence(["servo-expert", "act-6000"], f))
+    assert "| servo-expert | 0.90 | 0.85 | 0.6 | 30% |" in text
+    assert "| act-6000 | — | — | — | not measured |" in text
+    assert "Not measured yet" in "\n".join(_frame_dependence(["servo-expert"], tmp_path / "missing.json"))
+
+
+def test_first_look_shows_a_policy_only_its_first_frames():
+    """The benchmark's FirstLook: every call gets the episode's first frames (state and step still current)."""
+    import numpy as np
+
+    from benchmarks.frame_dependence import FirstLook
+    from policies.base import PolicyObservation, PolicySpec
+
+    class Recorder:  # the instrument: a policy that keeps what it was shown
+        spec = PolicySpec(family="scripted", horizon=2)
+
+        def __init__(self):
+            self.seen = []
+
+        def reset(self, instruction):
+            self.seen.clear()
+
+        def infer(self, obs):
+            self.seen.append((obs.frames["side"][-1, 0, 0, 0], obs.step))
+            return np.zeros((2, 8))
+
+    rec = Recorder()
+    pol = FirstLook(rec)
+    for ep in range(2):
+        pol.reset("x")
+        for step in range(3):
+            frame = np.full((1, 4, 4, 3), 10 * ep + step, np.uint8)
+            pol.infer(PolicyObservation({"side": frame}, np.zeros(8), "x", step))
+        assert rec.seen == [(10 * ep, 0), (10 * ep, 1), (10 * ep, 2)]
