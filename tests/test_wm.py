@@ -1296,6 +1296,18 @@ def test_state_conditioning_and_still_clips(tiny):
     with pytest.raises(ValueError, match="--pushforward: not available with --state-conditioning"):
         _cfg(tiny, root / "bad", state_conditioning=True, pushforward=1).resolved()
 
+    # An export made before these settings existed still resumes (they count as off), and refuses them turned on.
+    from echoarena.wm.train import _check_resumable
+
+    straight = root / "straight" / "model"
+    meta_old = json.loads((straight / "echoarena.json").read_text())
+    for k in ("state_conditioning", "still_clips"):
+        meta_old["train"]["config"].pop(k, None)
+    rc_old = _cfg(tiny, root / "straight-again", steps=9).resolved()
+    _check_resumable(straight, meta_old, rc_old)
+    with pytest.raises(ValueError, match="other settings \\(state_conditioning\\)"):
+        _check_resumable(straight, meta_old, _cfg(tiny, root / "x", steps=9, state_conditioning=True).resolved())
+
     # The closed loop hands the model the start: holding the first joints, the features say "no motion".
     wm = WorldModel.from_pretrained(model)
     ds = LeRobotV3Dataset(tiny["data"])

@@ -214,15 +214,9 @@ def _preset_patch(name: str | None) -> int | None:
         return None
 
 
-def _check_run_folder(run: Path, rc: dict) -> None:
-    """Refuse to resume a run folder whose checkpoint another recipe made: every setting but ``steps`` must match.
-    A setting added to the recipe after a run started counts as what that run used (its legacy default)."""
-    cfg_path = run / "config.json"
-    if not (cfg_path.is_file() and (run / "checkpoint").is_dir()):
-        return
-    old = json.loads(cfg_path.read_text())
-    # settings added later: what older runs used
-    legacy = {
+def _legacy_settings(old: dict) -> dict:
+    """Settings added to the recipe after a run started: what that run used, for a config that lacks them."""
+    return {
         "object_weight": 0.0,
         "concat_condition": False,
         "patch_size": _preset_patch(old.get("preset")),
@@ -233,7 +227,19 @@ def _check_run_folder(run: Path, rc: dict) -> None:
         "ee_maps": False,
         "gripper_joints": None,
         "ee_frame": None,
+        "state_conditioning": False,
+        "still_clips": 0.0,
     }
+
+
+def _check_run_folder(run: Path, rc: dict) -> None:
+    """Refuse to resume a run folder whose checkpoint another recipe made: every setting but ``steps`` must match.
+    A setting added to the recipe after a run started counts as what that run used (its legacy default)."""
+    cfg_path = run / "config.json"
+    if not (cfg_path.is_file() and (run / "checkpoint").is_dir()):
+        return
+    old = json.loads(cfg_path.read_text())
+    legacy = _legacy_settings(old)
     diff = {k for k in rc if k != "steps" and old.get(k, legacy.get(k)) != rc[k]}
     if diff:
         raise ValueError(
@@ -1073,6 +1079,7 @@ def _check_resumable(export: Path, meta: dict, rc: dict) -> None:
             return None
         return [Path(x).name for x in v] if isinstance(v, list) else Path(v).name
 
+    old = {**_legacy_settings(old), **old}  # settings newer than the export: what it was trained with
     diff = sorted(
         k
         for k in rc
