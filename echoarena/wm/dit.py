@@ -188,8 +188,9 @@ class ActionDiT(ModelMixin, ConfigMixin):
         kw = {k: v for k, v in self.config.items() if not k.startswith("_")}
         new = ActionDiT(**dict(kw, **flags))
         state = dict(self.state_dict())
+        fresh = new.state_dict()
         for name in ("patch.weight", "action_embed.0.weight"):  # new input columns come last: zeros
-            old_w, new_w = state[name], new.state_dict()[name]
+            old_w, new_w = state[name], fresh[name]
             if old_w.shape != new_w.shape:
                 w = torch.zeros_like(new_w)
                 w[:, : old_w.shape[1]] = old_w

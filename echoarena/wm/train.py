@@ -509,16 +509,18 @@ class _ClipBank:
     def _raw(self, k: int, s: int) -> np.ndarray:
         """The actions of episode ``k``'s window from frame ``s`` that move it past its context frames, as the
         interface's raw features [L-context, D] (from the state at the last context frame)."""
-        e, c = self.eps[k], s + self.k - 1
-        return self.it.raw_features(e.actions[c : s + self.L - 1], e.state[c], check=False)
+        return self.it.raw_features(self._window_commands(k, s), self.eps[k].state[s + self.k - 1], check=False)
+
+    def _window_commands(self, k: int, s: int) -> np.ndarray:
+        """The recorded joint targets that move episode ``k``'s window from frame ``s`` past its context frames."""
+        return np.asarray(self.eps[k].actions[s + self.k - 1 : s + self.L - 1])
 
     def _commands(self, i: int) -> np.ndarray:
         """The joint targets that move clip ``i`` past its context frames [L-context, A] (a held clip: its start)."""
         k, s = self.locate(i)
-        c = s + self.k - 1
         if self._held(i) is not None:
-            return np.repeat(self._start(k, c)[None], self.L - self.k, 0)
-        return np.asarray(self.eps[k].actions[c : s + self.L - 1])
+            return np.repeat(self._start(k, s + self.k - 1)[None], self.L - self.k, 0)
+        return self._window_commands(k, s)
 
     def clip(self, i: int) -> tuple[torch.Tensor, np.ndarray, torch.Tensor]:
         held = self._held(i)
