@@ -87,21 +87,26 @@ twin-world-model: twin-vae
 	$(ECHO) fidelity --model $(WM_RUN) --data $(DATA)/twin_heldout \
 		--out $(WM_RUN)/fidelity.json --card --summary-only --quiet
 
-# The re-framed twin's long world-model pre-training, in legs of LONG_MINUTES (the recipe A/B's end-effector-map
-# arm on the shipped codec). The same command resumes the run in LONG_RUN; on a new machine, where LONG_RUN is gone,
-# it continues from the committed fp16 export (echoarena/models/twin-joint-pretrain, `make ship-twin-pretrain`)
-# with a fresh optimiser. The first leg encodes the datasets' latents (about 25 minutes on 2 cores).
-LONG_RUN ?= $(RUNS)/wm-long/pretrain
+# The re-framed twin's long world-model pre-training, in legs of LONG_MINUTES: the continuation A/B's two levers at
+# once (README, "continue-ab": --object-weight 20 keeps the objects, --state-conditioning with held-still clips holds
+# a still arm), started from the plain long run's step-2957 export (commit 07df288) with `--init`. The same command
+# resumes the run in LONG_RUN; on a new machine, where LONG_RUN is gone, it continues from the committed fp16 export
+# (`make ship-twin-pretrain`), which replaced that init model under the same name: the folder is both the --init the
+# run recorded and the --resume-from. The first leg encodes the datasets' latents (about 25 minutes on 2 cores).
+LONG_RUN ?= $(RUNS)/wm-objects/pretrain
 LONG_STEPS ?= 20000
 LONG_MINUTES ?= 140
+LONG_FLAGS := --object-weight 20 --state-conditioning --still-clips 0.1
 # torch.compile (needs g++; ~70 s per leg): 1.0-1.1x per step (benchmarks.train_step); LONG_COMPILE= trains eagerly
 LONG_COMPILE ?= --compile
 LONG_EXPORT := echoarena/models/twin-joint-pretrain
+# The committed export is this run's once it reads the chunk start (before that it is the plain run's, the init).
+LONG_RESUMES := $(shell grep -qs '"with_start": true' $(LONG_EXPORT)/echoarena.json && echo yes)
 twin-world-model-long: twin-data
 	$(ECHO) train --stage pretrain --data $(DATA)/twin_play $(DATA)/twin_train --val-data $(DATA)/twin_heldout \
-		--vae echoarena/models/twin-codec --patch-size 4 --ee-maps --steps $(LONG_STEPS) --ckpt-every 100 \
-		--max-minutes $(LONG_MINUTES) --quiet --out $(LONG_RUN) $(LONG_COMPILE) \
-		$(if $(wildcard $(LONG_EXPORT)/echoarena.json),--resume-from $(LONG_EXPORT))
+		--vae echoarena/models/twin-codec --patch-size 4 --ee-maps $(LONG_FLAGS) --init $(LONG_EXPORT) \
+		--steps $(LONG_STEPS) --ckpt-every 100 --max-minutes $(LONG_MINUTES) --quiet --out $(LONG_RUN) $(LONG_COMPILE) \
+		$(if $(LONG_RESUMES),--resume-from $(LONG_EXPORT))
 
 # Commit point of the long run: its latest export (EMA DiT in fp16, codec, card; no optimiser state).
 ship-twin-pretrain:

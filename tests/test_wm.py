@@ -1308,6 +1308,21 @@ def test_state_conditioning_and_still_clips(tiny):
     with pytest.raises(ValueError, match="other settings \\(state_conditioning\\)"):
         _check_resumable(straight, meta_old, _cfg(tiny, root / "x", steps=9, state_conditioning=True).resolved())
 
+    # A new machine (`make twin-world-model-long`): the committed export replaced the plain --init model under the
+    # same folder name, so that folder is both the --init (its name is what the run recorded) and the --resume-from;
+    # the grown DiT is not grown again and the run goes on from the export's step.
+    import shutil
+
+    machine2 = root / "machine2" / "straight"
+    shutil.copytree(model, machine2)
+    again = _cfg(tiny, root / "machine2" / "run", steps=6, init=str(machine2), state_conditioning=True, still_clips=0.5)
+    again.resume_from = str(machine2)
+    last = train(again, progress=False)
+    assert last["step"] == 6
+    log = [json.loads(x) for x in (root / "machine2" / "run" / "log.jsonl").read_text().splitlines()]
+    assert log[0]["step"] == 4 and log[0]["resumed_from"] == str(machine2)
+    assert json.loads((root / "machine2" / "run" / "model" / "dit" / "config.json").read_text())["action_dim"] == dim
+
     # The closed loop hands the model the start: holding the first joints, the features say "no motion".
     wm = WorldModel.from_pretrained(model)
     ds = LeRobotV3Dataset(tiny["data"])
