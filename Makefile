@@ -11,7 +11,7 @@ STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
 .PHONY: twin-world-model-long ship-twin-pretrain demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
-	ship-twin-judge policy-data twin-policies ship-twin-policies twin-policy-dpt ship-twin-policy-dpt headline evaluation
+	ship-twin-judge policy-data twin-policies ship-twin-policies headline evaluation
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -142,48 +142,33 @@ ship-twin-judge:
 	rm -rf echoarena/models/twin-judge
 	cp -r $(JUDGE_RUN) echoarena/models/twin-judge
 
-# Learned reference policies: compact DP and ACT by behaviour cloning on successful twin episodes (twin_train's 25 per
-# task plus policy_train's 100 per task: 25 demos per task left ACT 2× worse on held-out scenes than on its own), a
-# checkpoint at each budget (POLICY_BUDGETS, plus the final step); both families train at once, one thread each.
-# DP_ENCODER: the shipped dp-6000's observation encoder (the pooled 4×4 map), which predates the paper's
-# spatial-softmax default; empty trains the default.
-POLICY_STEPS ?= 6000
-DP_ENCODER ?= --pool avg --downsample 16
-POLICY_BUDGETS ?= 500,2000
+# Learned reference policies: a compact ACT, then DP-T (the transformer-denoiser DP over the observation tokens) with
+# its vision CNN started from that ACT run's last checkpoint (`--vision-init`: trained from scratch, DP never learned
+# to look at the cube here; BENCHMARKS.md, "Does a policy look?"), both by behaviour cloning on successful twin
+# episodes (twin_train's 25 per task plus policy_train's 100 per task: 25 demos per task left ACT 2x worse on held-out
+# scenes than on its own), a checkpoint at each budget (the BUDGETS, plus the final step) so that one run gives
+# policies of several skill levels. One after the other (DP-T needs ACT's encoder), one thread each, resumable.
+POLICY_STEPS ?= 8000
+POLICY_BUDGETS ?= 1000,2000,4000,6000
+DPT_STEPS ?= 8000
+DPT_BUDGETS ?= 1000,2000,4000,6000
 policy-data: $(STAMP)
 	$(ECHO) twin generate --task all --episodes 100 --success-ratio 1.0 --seed 300000 --out $(DATA)/policy_train --quiet
 
 twin-policies: twin-data policy-data
-	OMP_NUM_THREADS=1 $(ECHO) train-policy --family dp --data $(DATA)/twin_train $(DATA)/policy_train \
-		--out $(RUNS)/policy-dp --steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) $(DP_ENCODER) --quiet \
-		> $(RUNS)/policy-dp.json & dp=$$!; \
 	OMP_NUM_THREADS=1 $(ECHO) train-policy --family act --data $(DATA)/twin_train $(DATA)/policy_train \
-		--out $(RUNS)/policy-act --steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) --quiet > $(RUNS)/policy-act.json & act=$$!; \
-	wait $$dp && wait $$act
+		--out $(RUNS)/policy-act --steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) --quiet
+	OMP_NUM_THREADS=1 $(ECHO) train-policy --family dp --backbone transformer \
+		--vision-init $(RUNS)/policy-act/step-$(POLICY_STEPS) --data $(DATA)/twin_train $(DATA)/policy_train \
+		--out $(RUNS)/policy-dpt --steps $(DPT_STEPS) --save-at $(DPT_BUDGETS) --quiet
 
-# Copy the shipped budgets' checkpoints into the package: runs/policy-dp/step-6000 → echoarena/models/policies/dp-6000
-# (POLICY_SHIP: the 500- and 2000-step budgets scored 0/32 in the twin and are left in runs/).
-POLICY_SHIP ?= 6000
+# Copy the checkpoints the headline ranks into the package (FAMILY-STEP: runs/policy-act/step-2000 → act-2000), in
+# place of the earlier ones; the others stay in runs/.
+POLICY_SHIP ?= act-8000 dpt-8000
 ship-twin-policies:
 	mkdir -p echoarena/models/policies
-	for fam in dp act; do for n in $(POLICY_SHIP); do \
-		rm -rf echoarena/models/policies/$$fam-$$n; cp -r $(RUNS)/policy-$$fam/step-$$n echoarena/models/policies/$$fam-$$n; \
-	done; done
-
-# DP-T: the transformer-denoiser DP over the observation tokens, its vision CNN started from act-6000's
-# (`--vision-init`): trained from scratch, DP never learns to look at the cube (BENCHMARKS.md, "Does a policy look?").
-# About an hour on one core; resumable. ship-twin-policy-dpt copies the DPT_SHIP budget into the package.
-DPT_RUN ?= $(RUNS)/policy-dpt-actvis
-DPT_STEPS ?= 10000
-DPT_SHIP ?= 10000
-twin-policy-dpt: twin-data policy-data
-	OMP_NUM_THREADS=1 $(ECHO) train-policy --family dp --backbone transformer \
-		--vision-init echoarena/models/policies/act-6000 --data $(DATA)/twin_train $(DATA)/policy_train \
-		--out $(DPT_RUN) --steps $(DPT_STEPS) --save-at 4000,6000,8000 --quiet
-
-ship-twin-policy-dpt:
-	rm -rf echoarena/models/policies/dpt-$(DPT_SHIP)
-	cp -r $(DPT_RUN)/step-$(DPT_SHIP) echoarena/models/policies/dpt-$(DPT_SHIP)
+	rm -rf echoarena/models/policies/*/
+	for p in $(POLICY_SHIP); do cp -r $(RUNS)/policy-$${p%-*}/step-$${p##*-} echoarena/models/policies/$$p || exit 1; done
 
 # The headline experiment (EVALUATION.md): twin ground truth + the joint, ee_pose and ee_delta arenas; resumable.
 # The two baselines are shipped beside the joint model (echoarena/models/twin-ee_pose, twin-ee_delta), trained on its
