@@ -7,10 +7,12 @@ last step, beside the repeat-the-first-frame baseline and the codec's ceiling �
 
     python -m benchmarks.recipe_ab --runs runs/ab-recipe [--write README.md]
     python -m benchmarks.recipe_ab --long benchmarks/results/wm-long [--write README.md]
+    python -m benchmarks.recipe_ab --long benchmarks/results/wm-objects --marker long-run-objects [--write README.md]
 
 ``--long`` tables the long run's fidelity reports instead (``DIR/fidelity-STEP-stepsK.json``: the export of step
 STEP measured with K sampler steps; the summaries are committed under ``benchmarks/results/wm-long``, a few KB each),
-between ``<!-- long-run:begin -->`` and ``<!-- long-run:end -->``, so its sampler-step sweep reads off the files that
+between ``<!-- long-run:begin -->`` and ``<!-- long-run:end -->`` (``--marker NAME``: another block, one per long
+run), so its sampler-step sweep reads off the files that
 measured it on any checkout.
 
 ``--continued`` tables a continuation A/B (``scripts/continue-ab.sh``: arms trained on from the long run's export,
@@ -114,10 +116,11 @@ def _long_reports(folder: Path) -> list[tuple[int, int, dict]]:
     return sorted(out, key=lambda r: (r[0], r[1]))
 
 
-def long_table(folder: Path) -> str:
+def long_table(folder: Path, marker: str = "long-run") -> str:
     reports = _long_reports(folder)
+    flag = "" if marker == "long-run" else f" --marker {marker}"
     lines = [
-        f"From `{folder}` (`python -m benchmarks.recipe_ab --long {folder}`): the long run's exports, each measured "
+        f"From `{folder}` (`python -m benchmarks.recipe_ab --long {folder}{flag}`): the run's exports, each measured "
         "by the `echoarena fidelity` command below the table on the same held-out episodes (3 rounds of 15 frames, "
         "DDIM); each cell is model / repeat-the-first-frame, and for object IoU (the codec's ceiling) after it.",
         "",
@@ -133,8 +136,9 @@ def long_table(folder: Path) -> str:
 
 
 CONTINUED = {  # report name → the arm (scripts/continue-ab.sh's), in the table's order
-    "start": "the long run's export it starts from (`echoarena/models/twin-joint-pretrain`)",
-    "plain": "plain MSE, as the long run trains",
+    "start": "the plain long run's step-2957 export they start from "
+    "(`echoarena/models/twin-joint-pretrain` at 07df288)",
+    "plain": "plain MSE, as the first long run trained",
     "objw20": "object cells weighted 21× (`--object-weight 20`)",
     "state-still": "the chunk's start beside every frame's action, 10% held-still clips "
     "(`--state-conditioning --still-clips 0.1`)",
@@ -191,11 +195,14 @@ def main() -> None:
     ap.add_argument(
         "--write", help="replace the table between its markers (recipe-ab, long-run or continue-ab) in this file"
     )
+    ap.add_argument(
+        "--marker", default="long-run", help="with --long: the markers to write between (one block per long run)"
+    )
     args = ap.parse_args()
     if args.continued:
         name, text = "continue-ab", continued_table(Path(args.continued))
     elif args.long:
-        name, text = "long-run", long_table(Path(args.long))
+        name, text = args.marker, long_table(Path(args.long), args.marker)
     else:
         name, text = "recipe-ab", table(Path(args.runs))
     print(text)
