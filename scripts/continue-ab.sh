@@ -4,7 +4,10 @@
 # wall time; then each arm's open-loop fidelity on the same 12 held-out episodes as the long run's table (`--still`
 # too), written under RESULTS, and the table (`python -m benchmarks.recipe_ab --continued RESULTS`).
 #   bash scripts/continue-ab.sh [RUNS] [RESULTS]   # RUNS defaults to runs, RESULTS to benchmarks/results/wm-continue
-# Env: STEPS (1000), MINUTES (115: the wall-time cap that makes the arms equal in CPU time), INIT (the export).
+# Env: STEPS (1000), MINUTES (115: the wall-time cap that makes the arms equal in CPU time), INIT (the export),
+# START (INIT's own fidelity report). The committed results started from the plain long run's step-2957 export, which
+# was echoarena/models/twin-joint-pretrain until commit 07df288 (`git show 07df288:…` or `git worktree add … 07df288`
+# gives it back); once the combined long run ships its export there, pass INIT and START to rerun the A/B as it was.
 # Needs data/twin_play, data/twin_train and data/twin_heldout (make twin-data). Every arm starts from INIT's weights
 # with a fresh optimiser and EMA (`--init`), so the arms differ only in their flag.
 set -euo pipefail
@@ -13,6 +16,7 @@ RESULTS=${2:-benchmarks/results/wm-continue}
 STEPS=${STEPS:-1000}
 MINUTES=${MINUTES:-115}
 INIT=${INIT:-echoarena/models/twin-joint-pretrain}
+START=${START:-benchmarks/results/wm-long/fidelity-2957-steps1.json}
 E="${PYTHON:-.venv/bin/python} -m echoarena"
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 MUJOCO_GL=${MUJOCO_GL:-egl}
 mkdir -p "$RESULTS"
@@ -30,7 +34,7 @@ arm objw --object-weight 20 &
 arm state --state-conditioning --still-clips 0.1 &
 wait
 # The export both arms start from, measured by the same command (the long run's table has it at its step).
-cp benchmarks/results/wm-long/fidelity-2957-steps1.json "$RESULTS/start.json"
+cp "$START" "$RESULTS/start.json"
 for pair in plain:plain objw:objw20 state:state-still; do  # one thread each, side by side
     $E fidelity --model "$RUNS/wm-${pair%%:*}/pretrain/model" --data data/twin_heldout --episodes 12 --still \
         --summary-only --quiet --out "$RESULTS/${pair#*:}.json" &
