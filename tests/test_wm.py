@@ -1363,3 +1363,32 @@ def test_state_conditioning_and_still_clips(tiny):
         .batch_loss(wm.dit.float().train(), bank, idx[:4], np.random.default_rng(1), torch.Generator().manual_seed(1))
         .isfinite()
     )
+
+
+def test_another_interfaces_model_gives_its_video_layers(tiny):
+    """--init with a model of another interface (the baselines from the joint pre-training): every weight carries
+    over but the action input layer, which starts at zero (so the copy is the old model shown its mean action) and
+    reads the new interface's features in a freshly fitted normalisation; the card says so."""
+    from echoarena.wm.dit import ActionDiT
+
+    root = tiny["root"]
+    if not (root / "straight" / "model").is_dir():
+        train(_cfg(tiny, root / "straight", steps=2), progress=False)
+    plain = ActionDiT.from_pretrained(root / "straight" / "model" / "dit", low_cpu_mem_usage=False)
+    re = plain.reembedded(9)
+    x = torch.randn(2, 16, 2, plain.config.in_channels, plain.config.latent_height, plain.config.latent_width)
+    t = torch.tensor([10, 900])
+    torch.testing.assert_close(
+        re(x, t, torch.randn(2, 15, 9)), plain(x, t, torch.zeros(2, 15, plain.config.action_dim))
+    )
+
+    train(_cfg(tiny, root / "from-joint", steps=2, interface="ee_pose", init=str(root / "straight")), progress=False)
+    model = root / "from-joint" / "model"
+    meta = json.loads((model / "echoarena.json").read_text())
+    joint = json.loads((root / "straight" / "model" / "echoarena.json").read_text())
+    assert meta["interface"]["name"] == "ee_pose" and meta["interface"]["dim"] != joint["interface"]["dim"]
+    assert meta["interface"]["mean"] != joint["interface"]["mean"]  # fitted on this run's ee_pose features
+    card = (model / "README.md").read_text()
+    assert "a `joint` model, whose action input layer this stage learned anew (zero weights) for `ee_pose`" in card
+    wm = WorldModel.from_pretrained(model)
+    assert wm.interface.name == "ee_pose" and wm.dit.config.action_dim == meta["interface"]["dim"]

@@ -200,6 +200,17 @@ class ActionDiT(ModelMixin, ConfigMixin):
             raise RuntimeError(f"grown: unexpected state mismatch (missing {missing}, unexpected {unexpected})")
         return new if self.dtype == new.dtype else new.to(self.dtype)
 
+    def reembedded(self, action_dim: int) -> ActionDiT:
+        """A copy that reads actions of another interface (``action_dim`` channels): every weight kept but the action
+        MLP's input layer, whose weights start at zero (its bias kept), so the copy starts as this model shown its
+        mean action and learns the new interface's actions from there; the video layers carry over."""
+        kw = {k: v for k, v in self.config.items() if not k.startswith("_")}
+        new = ActionDiT(**dict(kw, action_dim=int(action_dim)))
+        state = dict(self.state_dict())
+        state["action_embed.0.weight"] = torch.zeros_like(new.state_dict()["action_embed.0.weight"])
+        new.load_state_dict(state)
+        return new if self.dtype == new.dtype else new.to(self.dtype)
+
     def frame_conditioning(
         self, timestep: torch.Tensor, actions: torch.Tensor, cond_level: torch.Tensor | None = None
     ) -> torch.Tensor:

@@ -592,7 +592,7 @@ def _build_banks(
 ) -> _Banks:
     """Clip banks of ``context_frames`` clean frames and one round of predicted ones, their action interface (the
     --init model's normalisation, or one fitted on 512 random training windows) and, with --ee-maps, their mapper."""
-    if init_meta:
+    if _same_interface(init_meta, rc):
         interface = ActionInterface.from_dict(init_meta["interface"], emb)
         if interface.with_start and not rc["state_conditioning"]:
             raise ValueError(
@@ -651,16 +651,16 @@ def _load_init(init: str) -> tuple[Path, dict]:
 
 
 def _initial_model(rc: dict) -> tuple[Path | None, dict | None]:
-    """The --init model's folder and metadata (None, None without --init); it must share this run's interface."""
+    """The --init model's folder and metadata (None, None without --init). A model of another interface gives its
+    video layers: its action input layer is learned anew (``ActionDiT.reembedded``), its normalisation refitted, so
+    every interface of a comparison can start from the same pre-training."""
     if not rc["init"]:
         return None, None
-    init_dir, init_meta = _load_init(rc["init"])
-    if init_meta["interface"]["name"] != rc["interface"]:
-        raise ValueError(
-            f"--init {rc['init']} is a {init_meta['interface']['name']!r} model; this run trains "
-            f"the {rc['interface']!r} interface — initialise from a model of the same interface"
-        )
-    return init_dir, init_meta
+    return _load_init(rc["init"])
+
+
+def _same_interface(init_meta: dict | None, rc: dict) -> bool:
+    return bool(init_meta) and init_meta["interface"]["name"] == rc["interface"]
 
 
 def _build_dit(
@@ -710,6 +710,9 @@ def _dit_from_init(
     grows from. An input it has cannot be dropped."""
     lat_h, lat_w = latent_hw
     model = ActionDiT.from_pretrained(init_dir / "dit", torch_dtype=torch.float32, low_cpu_mem_usage=False)
+    theirs = json.loads((init_dir / "echoarena.json").read_text())["interface"]
+    if theirs["name"] != interface.name:  # another interface's pre-training: its action input is learned anew
+        model = model.reembedded(interface.dim)
     want = {"num_views": len(cameras), "latent_height": lat_h, "latent_width": lat_w}
     if model.config["action_dim"] not in (interface.dim, interface.frame_dim):
         want["action_dim"] = interface.dim
@@ -1311,6 +1314,12 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
                 f"- Previous stage ({init_meta['train']['config']['stage']}, {init_meta['train']['step']} steps, "
                 f"{init_meta['train']['minutes']:.1f} min): `{init_meta['train'].get('command', '')}` on "
                 f"{', '.join(f'`{d}`' for d in init_meta['train']['config']['data'])}"
+                + (
+                    f"; a `{init_meta['interface']['name']}` model, whose action input layer this stage learned anew "
+                    f"(zero weights) for `{cfg['interface']}`"
+                    if init_meta["interface"]["name"] != cfg["interface"]
+                    else ""
+                )
             ]
             if init_meta
             else []
