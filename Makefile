@@ -147,9 +147,11 @@ ship-twin-judge:
 # to look at the cube here; BENCHMARKS.md, "Does a policy look?"), both by behaviour cloning on successful twin
 # episodes (twin_train's 25 per task plus policy_train's 100 per task: 25 demos per task left ACT 2x worse on held-out
 # scenes than on its own), a checkpoint at each budget (the BUDGETS, plus the final step) so that one run gives
-# policies of several skill levels. One after the other (DP-T needs ACT's encoder), one thread each, resumable.
-POLICY_STEPS ?= 8000
-POLICY_BUDGETS ?= 1000,2000,4000,6000
+# policies of several skill levels. One after the other (DP-T needs ACT's encoder), one thread each, resumable (the
+# learning rate is constant, so a run resumed with more --steps is the longer run; ACT: ~4.3 min per 1000 steps).
+POLICY_STEPS ?= 16000
+POLICY_BUDGETS ?= 1000,2000,4000,6000,8000,10000,12000,14000
+DPT_VISION ?= 8000
 DPT_STEPS ?= 8000
 DPT_BUDGETS ?= 1000,2000,4000,6000
 policy-data: $(STAMP)
@@ -159,7 +161,7 @@ twin-policies: twin-data policy-data
 	OMP_NUM_THREADS=1 $(ECHO) train-policy --family act --data $(DATA)/twin_train $(DATA)/policy_train \
 		--out $(RUNS)/policy-act --steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) --quiet
 	OMP_NUM_THREADS=1 $(ECHO) train-policy --family dp --backbone transformer \
-		--vision-init $(RUNS)/policy-act/step-$(POLICY_STEPS) --data $(DATA)/twin_train $(DATA)/policy_train \
+		--vision-init $(RUNS)/policy-act/step-$(DPT_VISION) --data $(DATA)/twin_train $(DATA)/policy_train \
 		--out $(RUNS)/policy-dpt --steps $(DPT_STEPS) --save-at $(DPT_BUDGETS) --quiet
 
 # Copy the checkpoints the headline ranks into the package (FAMILY-STEP: runs/policy-act/step-2000 → act-2000), in

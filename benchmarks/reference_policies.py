@@ -26,15 +26,24 @@ def main() -> None:
     ap.add_argument("--run", type=Path, default=Path("runs/headline"), help="a leaderboard output folder")
     add_write(ap)
     ap.add_argument("--cards", action="store_true", help="write the rates into the shipped learned policies' cards")
+    ap.add_argument(
+        "--section",
+        default="reference-policies",
+        help="the section of --write to replace (another name: another table, e.g. learned-policy-screen)",
+    )
+    ap.add_argument("--title", default="Reference policies in the twin", help="the table's heading")
     args = ap.parse_args()
     rows = load_rows(args.run)
     command = f"python -m benchmarks.reference_policies --run {args.run}" + (
         f" --write {args.write}" if args.write else ""
     )
+    if args.section != "reference-policies":
+        command += f" --section {args.section} --title '{args.title}'"
     twin = [r for r in rows if r["env"] == "twin"]
     if not twin:
         raise SystemExit(f"{args.run}: no twin episodes (run the leaderboard command in this module's docstring)")
-    pols = [p for p in registry.names() if any(r["policy"] == p for r in twin)]
+    ran = list(dict.fromkeys(r["policy"] for r in twin))  # checkpoint folders (by path) too, in the order run
+    pols = [p for p in registry.names() if p in ran] + sorted(p for p in ran if p not in registry.REFERENCE)
     tasks = sorted({r["task"] for r in twin})
     cell = defaultdict(list)
     for r in twin:
@@ -43,7 +52,7 @@ def main() -> None:
     n_max = max(len(v) for v in cell.values())
     seeds = sorted({r["seed"] for r in twin})
     lines = [
-        "## Reference policies in the twin",
+        f"## {args.title}",
         "",
         f"{n_min}{'' if n_min == n_max else f'–{n_max}'} episodes per policy and task run so far "
         f"(scene seeds {seeds[0]}…{seeds[-1]}, the same for every policy); success rate with its 95% Wilson "
@@ -60,7 +69,7 @@ def main() -> None:
             rate, lo, hi = wilson(sum(v), len(v))
             cells.append(f"{rate:.2f} [{lo:.2f}, {hi:.2f}]" if v else "— (not run yet)")
         rate, lo, hi = wilson(s_all, n_all)
-        skill = registry.REFERENCE[p].skill if p in registry.REFERENCE else "(not in the registry now)"
+        skill = registry.get(p).skill if p in registry.REFERENCE or Path(p, "policy.json").is_file() else "(gone)"
         lines.append(f"| {p} | {skill} | " + " | ".join(cells) + f" | **{rate:.2f}** [{lo:.2f}, {hi:.2f}] |")
         if args.cards and (registry.LEARNED_DIR / p / "policy.json").is_file():
             table = [f"| {t} | {c} |" for t, c in zip(tasks, cells, strict=True)]
@@ -104,7 +113,7 @@ def main() -> None:
     body = "\n".join(lines)
     print(body)
     if args.write:
-        write_section(args.write, "reference-policies", body, command + (" --cards" if args.cards else ""))
+        write_section(args.write, args.section, body, command + (" --cards" if args.cards else ""))
 
 
 if __name__ == "__main__":
