@@ -11,6 +11,7 @@ into its model card (``echoarena/models/policies/NAME/README.md``), so a checkpo
 
 from __future__ import annotations
 
+import re
 import statistics
 from collections import defaultdict
 from pathlib import Path
@@ -42,8 +43,11 @@ def main() -> None:
     twin = [r for r in rows if r["env"] == "twin"]
     if not twin:
         raise SystemExit(f"{args.run}: no twin episodes (run the leaderboard command in this module's docstring)")
-    ran = list(dict.fromkeys(r["policy"] for r in twin))  # checkpoint folders (by path) too, in the order run
-    pols = [p for p in registry.names() if p in ran] + sorted(p for p in ran if p not in registry.REFERENCE)
+    ran = {r["policy"] for r in twin}  # checkpoint folders (by path) too, their budgets in numeric order
+    folders = sorted(
+        ran - set(registry.REFERENCE), key=lambda p: [int(x) if x.isdigit() else x for x in re.split(r"(\d+)", p)]
+    )
+    pols = [p for p in registry.names() if p in ran] + folders
     tasks = sorted({r["task"] for r in twin})
     cell = defaultdict(list)
     for r in twin:

@@ -22,6 +22,11 @@ BLOCKS = {  # marker → (the table its command makes, the command that rewrites
         lambda: recipe_ab.long_table(Path("benchmarks/results/wm-long")),
         "python -m benchmarks.recipe_ab --long benchmarks/results/wm-long --write README.md",
     ),
+    "long-run-objects": (
+        lambda: recipe_ab.long_table(Path("benchmarks/results/wm-objects"), "long-run-objects"),
+        "python -m benchmarks.recipe_ab --long benchmarks/results/wm-objects --marker long-run-objects "
+        "--write README.md",
+    ),
     "continue-ab": (
         lambda: recipe_ab.continued_table(Path("benchmarks/results/wm-continue")),
         "python -m benchmarks.recipe_ab --continued benchmarks/results/wm-continue --write README.md",
