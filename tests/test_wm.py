@@ -431,11 +431,8 @@ def test_bad_training_input_is_refused(tiny):
     )
     meta = json.loads((out / "model" / "echoarena.json").read_text())
     assert meta["cameras"] == ["side", "wrist"] and meta["image_size"] == [32, 32] and meta["preset"] == "twin"
-    run = root / "straight"
-    if not (run / "model").is_dir():
-        train(_cfg(tiny, run, steps=6), progress=False)
-    with pytest.raises(ValueError, match="'joint' model.*ee_pose"):
-        train(_cfg(tiny, root / "z", steps=2, init=str(run), interface="ee_pose"), progress=False)
+    # (an --init model of another interface is not refused: it gives its video layers, see
+    # test_another_interfaces_model_gives_its_video_layers)
 
 
 def test_cli_errors_are_one_line(tiny):
