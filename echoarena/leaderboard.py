@@ -305,6 +305,36 @@ def _check_judge_tasks(cfg: LeaderboardConfig, tasks: set[str]) -> None:
         )
 
 
+def _check_judge_views(cfg: LeaderboardConfig, envs: set[str]) -> None:
+    """Refuse, before any episode runs, a local world model whose views the judge cannot read (other cameras or
+    another image size: a judge trained on another framing), rather than fail when its first batch is judged."""
+    judge = _judge(cfg.judge)
+    size = tuple(int(x) for x in judge.net.config.image_size)
+    for wm in cfg.world_models:
+        if wm.id not in envs or wm.url:
+            continue  # a service's views are checked when its frames arrive
+        folder = Path(wm.path) if wm.path else None
+        meta_path = next(
+            (
+                f / "echoarena.json"
+                for f in ([folder, folder / "model"] if folder else [])
+                if (f / "echoarena.json").is_file()
+            ),
+            None,
+        )
+        if meta_path is None:
+            continue  # the shipped model, or one the world-model loader will refuse by name
+        meta = json.loads(meta_path.read_text())
+        theirs = tuple(int(x) for x in meta["image_size"])
+        missing = [c for c in judge.cameras if c not in meta["cameras"]]
+        if theirs != size or missing:
+            raise ValueError(
+                f"world_models[{wm.id}]: {wm.path} renders {meta['cameras']} at {theirs[0]}x{theirs[1]}; the judge "
+                f"{cfg.judge or 'shipped with EchoArena'} reads {judge.cameras} at {size[0]}x{size[1]}; train a "
+                "judge on this model's framing (`echoarena train-judge --world-model …`) and set judge = PATH"
+            )
+
+
 def run_unit(unit: dict, ctx: dict) -> list[dict]:
     """Run one unit's episodes; write their MCAP files; return one result row per episode."""
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -620,6 +650,7 @@ def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows) -> d
             )
     if any(u["env"] != "twin" for u in units) and not (cfg.scenes and not cfg.judge):  # (then: undecided)
         _check_judge_tasks(cfg, {spec[1] for u in units if u["env"] != "twin" for spec in u["specs"]})
+        _check_judge_views(cfg, {u["env"] for u in units if u["env"] != "twin"})
     runner = {
         "inline": lambda: _inline(units, ctx),
         "process": lambda: _process_pool(units, ctx, cfg.workers),

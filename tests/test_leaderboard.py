@@ -285,6 +285,21 @@ def test_config_errors_name_the_field(tmp_path, judge_dir):
         LeaderboardConfig.from_file(bad)
     with pytest.raises(ValueError, match="twin"):
         LeaderboardConfig(world_models=[WorldModelEntry("twin")])
+    # A world model of another framing than the judge's (the re-framed twin's 128² export, a 96² judge) is refused
+    # before any episode runs, naming both sizes and the fix — not when its first batch is judged.
+    reframed = Path(__file__).resolve().parents[1] / "echoarena" / "models" / "twin-joint-pretrain"
+    cfg = LeaderboardConfig(
+        policies=POLICIES[:2],
+        tasks=["push_blue_target"],
+        episodes=1,
+        twin_episodes=1,
+        world_models=[WorldModelEntry("new", path=str(reframed))],
+        judge=str(judge_dir),
+        backend="inline",
+    )
+    with pytest.raises(ValueError, match=r"world_models\[new\]: .* at 128x128; the judge .* at 96x96; train a judge"):
+        run_leaderboard(cfg, tmp_path / "lb", progress=False)
+    assert not (tmp_path / "lb" / "episodes.jsonl").is_file() or not load_rows(tmp_path / "lb")
 
 
 def test_process_pool_backend(judge_dir, tmp_path):
