@@ -1,0 +1,144 @@
+"""Do a world model's task objects survive closed loop? The same episodes in the twin and in each model, read for
+the objects.
+
+    python -m benchmarks.closed_loop_objects --model old=echoarena/models/twin-joint \
+        --model new=echoarena/models/twin-joint-pretrain --episodes 2 \
+        --json benchmarks/results/closed-loop-objects.json --write BENCHMARKS.md
+
+Open-loop fidelity (``echoarena fidelity``) replays recorded actions; in the arena the policy acts on the model's own
+frames, so an object lost is lost for good. Every policy of ``--policies`` runs ``--episodes`` episodes of each twin
+task (scene seeds 100000…, the headline's) in the twin (ground truth, at each model's image size) and in each
+``--model`` (ID=FOLDER), which starts from the twin's first frame of the same scene. Reported per environment: the
+share of episodes whose task objects are gone from the last side-view frame (under a quarter of their first-frame
+pixels: EVALUATION.md's measure, with the reference policies' colour masks), and the median ratio. No judge is
+needed (and none is used): this measures the frames, not the verdicts. The default pool is the servos that re-look
+every chunk (``benchmarks.frame_dependence``: their commands follow the frames) and one that plans from its first
+frame alone.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.common import add_write, parser, write_section
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+POLICIES = ["servo-expert", "servo-slow", "servo-shaky", "servo-lost"]
+LOST_BELOW = 0.25  # EVALUATION.md's "gone": under a quarter of the first frame's object pixels
+MIN_OBJECT_PIXELS = 8  # episodes with fewer object pixels at the start are not counted (EVALUATION.md's rule)
+
+
+def side_ratios(records) -> list[float]:
+    """Each episode's task-object pixels in its last side-view frame over its first (those with enough at the start)."""
+    from echoarena.twin.tasks import get_task
+    from echoarena.wm.metrics_image import first_last_object_pixels
+
+    out = []
+    for r in records:
+        frames = [f for f in r.frames["side"] if f is not None]
+        first, last = first_last_object_pixels({"side": (frames[0], frames[-1])}, get_task(r.spec.task).objects)["side"]
+        if first >= MIN_OBJECT_PIXELS:
+            out.append(last / first)
+    return out
+
+
+def measure(env, specs, policies_seeded) -> dict:
+    from echoarena.arena import run_episodes
+
+    t0 = time.perf_counter()
+    recs = run_episodes(env, specs, policies_seeded)
+    bad = [r for r in recs if r.failure]
+    if bad:
+        raise SystemExit(f"{env.name}: {bad[0].spec.policy} on {bad[0].spec.task} failed: {bad[0].failure}")
+    ratios = np.array(side_ratios(recs))
+    success = [bool(r.outcome["success"]) for r in recs if r.outcome is not None]
+    return {
+        "episodes": len(recs),
+        "objects_counted": int(len(ratios)),
+        "objects_lost": float((ratios < LOST_BELOW).mean()) if len(ratios) else None,
+        "objects_ratio_median": float(np.median(ratios)) if len(ratios) else None,
+        "success": float(np.mean(success)) if success else None,
+        "minutes": round((time.perf_counter() - t0) / 60, 1),
+    }
+
+
+def table(rows: list[dict], policies: list[str], episodes: int, tasks: list[str]) -> str:
+    L = [
+        "## Do the objects survive closed loop?",
+        "",
+        f"{', '.join(policies)} × {len(tasks)} tasks × {episodes} episodes (scene seeds 100000…) in the twin and in "
+        "each world model, which starts from the twin's first frame of the same scene (at the model's image size; "
+        "the twin's row is at that size too). Objects gone: the share of episodes whose task objects keep under a "
+        "quarter of their first-frame pixels in the last side-view frame (EVALUATION.md's measure). No judge.",
+        "",
+        "| environment | model | image size | objects gone | median last / first | twin success | minutes |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        pct = "–" if r["objects_lost"] is None else f"{100 * r['objects_lost']:.0f}% of {r['objects_counted']}"
+        med = "–" if r["objects_ratio_median"] is None else f"{r['objects_ratio_median']:.2f}"
+        succ = "–" if r["success"] is None else f"{r['success']:.2f}"
+        L.append(f"| {r['env']} | {r['model']} | {r['size']} | {pct} | {med} | {succ} | {r['minutes']} |")
+    return "\n".join(L)
+
+
+def main() -> None:
+    from echoarena.arena import EpisodeSpec, TwinEnvironment, WorldModelEnvironment
+    from echoarena.twin.env import TwinConfig
+    from echoarena.twin.tasks import TASKS
+    from policies import registry
+
+    ap = parser(__doc__)
+    ap.add_argument("--model", action="append", required=True, help="ID=FOLDER: a world model to run (repeatable)")
+    ap.add_argument("--policies", nargs="+", default=POLICIES, help=f"reference policies (default {POLICIES})")
+    ap.add_argument("--episodes", type=int, default=2, help="episodes per policy and task in each environment")
+    ap.add_argument("--json", type=Path, help="also write the rows here")
+    add_write(ap)
+    args = ap.parse_args()
+    models: dict[str, str] = {}
+    for m in args.model:
+        mid, sep, folder = m.partition("=")
+        if not sep or not mid or not folder:
+            raise SystemExit(f"--model {m!r}: give ID=FOLDER, e.g. new=echoarena/models/twin-joint-pretrain")
+        if not any((Path(folder) / sub / "echoarena.json").is_file() for sub in (".", "model")):
+            raise SystemExit(f"--model {m!r}: no world model in {folder} (expected echoarena.json)")
+        models[mid] = folder
+    tasks = sorted(TASKS)
+    specs = [EpisodeSpec(t, 100000 + k, p) for p in args.policies for t in tasks for k in range(args.episodes)]
+
+    def make(s):
+        return registry.make(s.policy, s.seed)
+
+    rows, twins_done = [], {}
+    for mid, folder in models.items():
+        env = WorldModelEnvironment.from_pretrained(folder)
+        size = tuple(env.image_size)
+        if size not in twins_done:  # the ground truth at this model's size, once per size
+            twin = TwinEnvironment(TwinConfig(image_size=size, cameras=tuple(env.cameras)))
+            twins_done[size] = measure(twin, specs, make)
+            rows.append({"env": "twin", "model": "MuJoCo (ground truth)", "size": f"{size[0]}²", **twins_done[size]})
+            print(json.dumps(rows[-1]), flush=True)
+        rows.append({"env": mid, "model": f"`{folder}`", "size": f"{size[0]}²", **measure(env, specs, make)})
+        print(json.dumps(rows[-1]), flush=True)
+    command = "python -m benchmarks.closed_loop_objects " + " ".join(f"--model {m}" for m in args.model)
+    if list(args.policies) != POLICIES:
+        command += " --policies " + " ".join(args.policies)
+    command += f" --episodes {args.episodes}"
+    if args.json:
+        command += f" --json {args.json}"
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"command": command, "rows": rows}, indent=1))
+    body = table(rows, list(args.policies), args.episodes, tasks)
+    print(body)
+    if args.write:
+        write_section(args.write, "closed-loop-objects", body, command + (f" --write {args.write}"))
+
+
+if __name__ == "__main__":
+    main()
