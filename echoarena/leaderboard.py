@@ -313,23 +313,20 @@ def _check_judge_views(cfg: LeaderboardConfig, envs: set[str]) -> None:
     for wm in cfg.world_models:
         if wm.id not in envs or wm.url:
             continue  # a service's views are checked when its frames arrive
-        folder = Path(wm.path) if wm.path else None
+        from echoarena.wm.model_files import default_model_path
+
+        folder = Path(wm.path) if wm.path else default_model_path()
         meta_path = next(
-            (
-                f / "echoarena.json"
-                for f in ([folder, folder / "model"] if folder else [])
-                if (f / "echoarena.json").is_file()
-            ),
-            None,
+            (f / "echoarena.json" for f in (folder, folder / "model") if (f / "echoarena.json").is_file()), None
         )
         if meta_path is None:
-            continue  # the shipped model, or one the world-model loader will refuse by name
+            continue  # no model there: the world-model loader refuses it by name
         meta = json.loads(meta_path.read_text())
         theirs = tuple(int(x) for x in meta["image_size"])
         missing = [c for c in judge.cameras if c not in meta["cameras"]]
         if theirs != size or missing:
             raise ValueError(
-                f"world_models[{wm.id}]: {wm.path} renders {meta['cameras']} at {theirs[0]}x{theirs[1]}; the judge "
+                f"world_models[{wm.id}]: {folder} renders {meta['cameras']} at {theirs[0]}x{theirs[1]}; the judge "
                 f"{cfg.judge or 'shipped with EchoArena'} reads {judge.cameras} at {size[0]}x{size[1]}; train a "
                 "judge on this model's framing (`echoarena train-judge --world-model …`) and set judge = PATH"
             )
