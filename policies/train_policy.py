@@ -62,6 +62,8 @@ class PolicyTrainConfig:
             raise ValueError(f"--steps must be at least 1, got {self.steps}")
         if self.ckpt_every < 1:
             raise ValueError(f"--ckpt-every must be at least 1, got {self.ckpt_every}")
+        if self.image_size % 16 or not 32 <= self.image_size <= 256:
+            raise ValueError(f"--image-size {self.image_size}: give a multiple of 16 in [32, 256] (default 64)")
         if not 0 <= self.shift < self.image_size // 4:
             raise ValueError(f"--shift {self.shift}: give 0 (off) up to {self.image_size // 4 - 1} pixels")
         if self.family == "act":

@@ -306,6 +306,14 @@ def test_train_policy_cli_names_a_bad_budget(tmp_path):
     assert r.returncode == 2 and r.stderr.strip() == "echoarena: error: --shift 99: give 0 (off) up to 15 pixels"
     r = subprocess.run(
         [sys.executable, "-m", "echoarena", "train-policy", "--family", "act", "--data", str(tmp_path)]
+        + ["--out", str(tmp_path / "p"), "--image-size", "50"],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2
+    assert r.stderr.strip() == "echoarena: error: --image-size 50: give a multiple of 16 in [32, 256] (default 64)"
+    r = subprocess.run(
+        [sys.executable, "-m", "echoarena", "train-policy", "--family", "act", "--data", str(tmp_path)]
         + ["--out", str(tmp_path / "p"), "--pool", "avg"],
         capture_output=True,
         text=True,

@@ -117,6 +117,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--hidden", type=int, default=96, help="model width (default 96)")
     s.add_argument("--shift", type=int, default=4, help="random-shift augmentation in pixels (default 4; 0 = off)")
     s.add_argument(
+        "--image-size",
+        type=int,
+        default=64,
+        help="square input size every view is resized to, a multiple of 16 in [32, 256] (default 64)",
+    )
+    s.add_argument(
         "--pool",
         choices=["spatial_softmax", "avg"],
         help="DP: image features as spatial-softmax keypoints (default, Chi et al.) or the pooled map",
