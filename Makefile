@@ -143,7 +143,7 @@ ship-twin-judge:
 	cp -r $(JUDGE_RUN) echoarena/models/twin-judge
 
 # Learned reference policies: a compact ACT, then DP-T (the transformer-denoiser DP over the observation tokens) with
-# its vision CNN started from that ACT run's last checkpoint (`--vision-init`: trained from scratch, DP never learned
+# its vision CNN started from that ACT run's DPT_VISION checkpoint (`--vision-init`: from scratch, DP never learned
 # to look at the cube here; BENCHMARKS.md, "Does a policy look?"), both by behaviour cloning on successful twin
 # episodes (twin_train's 25 per task plus policy_train's 100 per task: 25 demos per task left ACT 2x worse on held-out
 # scenes than on its own), a checkpoint at each budget (the BUDGETS, plus the final step) so that one run gives
@@ -168,6 +168,8 @@ twin-policies: twin-data policy-data
 # place of the earlier ones; the others stay in runs/.
 POLICY_SHIP ?= act-8000 dpt-8000
 ship-twin-policies:
+	for p in $(POLICY_SHIP); do test -f $(RUNS)/policy-$${p%-*}/step-$${p##*-}/policy.json || \
+		{ echo "POLICY_SHIP: no checkpoint $(RUNS)/policy-$${p%-*}/step-$${p##*-} (make twin-policies)"; exit 1; }; done
 	mkdir -p echoarena/models/policies
 	rm -rf echoarena/models/policies/*/
 	for p in $(POLICY_SHIP); do cp -r $(RUNS)/policy-$${p%-*}/step-$${p##*-} echoarena/models/policies/$$p || exit 1; done
