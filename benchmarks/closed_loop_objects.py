@@ -31,11 +31,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 POLICIES = ["servo-expert", "servo-slow", "servo-shaky", "servo-lost"]
 LOST_BELOW = 0.25  # EVALUATION.md's "gone": under a quarter of the first frame's object pixels
-MIN_OBJECT_PIXELS = 8  # episodes with fewer object pixels at the start are not counted (EVALUATION.md's rule)
 
 
 def side_ratios(records) -> list[float]:
     """Each episode's task-object pixels in its last side-view frame over its first (those with enough at the start)."""
+    from echoarena.evaluation_document import MIN_OBJECT_PIXELS  # EVALUATION.md's rule for which episodes count
     from echoarena.twin.tasks import get_task
     from echoarena.wm.metrics_image import first_last_object_pixels
 
@@ -92,6 +92,7 @@ def main() -> None:
     from echoarena.arena import EpisodeSpec, TwinEnvironment, WorldModelEnvironment
     from echoarena.twin.env import TwinConfig
     from echoarena.twin.tasks import TASKS
+    from echoarena.wm.model_files import model_folder
     from policies import registry
 
     ap = parser(__doc__)
@@ -106,7 +107,7 @@ def main() -> None:
         mid, sep, folder = m.partition("=")
         if not sep or not mid or not folder:
             raise SystemExit(f"--model {m!r}: give ID=FOLDER, e.g. new=echoarena/models/twin-joint-pretrain")
-        if not any((Path(folder) / sub / "echoarena.json").is_file() for sub in (".", "model")):
+        if not (model_folder(folder) / "echoarena.json").is_file():
             raise SystemExit(f"--model {m!r}: no world model in {folder} (expected echoarena.json)")
         models[mid] = folder
     tasks = sorted(TASKS)

@@ -313,13 +313,11 @@ def _check_judge_views(cfg: LeaderboardConfig, envs: set[str]) -> None:
     for wm in cfg.world_models:
         if wm.id not in envs or wm.url:
             continue  # a service's views are checked when its frames arrive
-        from echoarena.wm.model_files import default_model_path
+        from echoarena.wm.model_files import model_folder
 
-        folder = Path(wm.path) if wm.path else default_model_path()
-        meta_path = next(
-            (f / "echoarena.json" for f in (folder, folder / "model") if (f / "echoarena.json").is_file()), None
-        )
-        if meta_path is None:
+        folder = model_folder(wm.path)  # None: the shipped model
+        meta_path = folder / "echoarena.json"
+        if not meta_path.is_file():
             continue  # no model there: the world-model loader refuses it by name
         meta = json.loads(meta_path.read_text())
         theirs = tuple(int(x) for x in meta["image_size"])
