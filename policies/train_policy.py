@@ -14,6 +14,7 @@ every ``--ckpt-every`` steps, and the same command resumes it (with more ``--ste
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -54,6 +55,8 @@ class PolicyTrainConfig:
     backbone: str | None = None  # DP only: unet (DP-C, default) or transformer (DP-T, reads observation tokens)
     ckpt_every: int = 500  # resumable state every N steps (and at each budget); the same command resumes
     vision_init: str | None = None  # a trained policy folder whose vision encoder this one starts from
+    init: str | None = None  # a trained policy folder (same family and shape) whose weights this run starts from
+    lr_schedule: str = "constant"  # or "cosine": lr decays to 0 at --steps (a cool-down of a constant-lr run)
 
     def __post_init__(self) -> None:
         if self.family not in MODEL_CLASSES:
@@ -72,6 +75,17 @@ class PolicyTrainConfig:
             self.backbone, self.pool, self.downsample, self.state_steps = resolve_dp_options(
                 self.backbone, self.pool, self.downsample, self.state_steps, self.image_size
             )
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ValueError(f"--lr-schedule {self.lr_schedule!r}: choose constant or cosine")
+        if self.init is not None:
+            self.init = str(Path(self.init))
+            if not (Path(self.init) / "policy.json").is_file():
+                raise ValueError(
+                    f"--init {self.init}: no trained policy there (expected policy.json); pass a folder written by "
+                    "`echoarena train-policy` (its OUT/step-N)"
+                )
+            if self.vision_init is not None:
+                raise ValueError("--init already gives every weight, the vision encoder's too; drop --vision-init")
         if self.vision_init is not None:
             self.vision_init = str(Path(self.vision_init))
             if not (Path(self.vision_init) / "policy.json").is_file():
@@ -218,6 +232,8 @@ def _save(
             else ""
         )
         + (f"; vision encoder initialised from `{cfg.vision_init}`" if cfg.vision_init else "")
+        + (f"; every weight and the normalisation initialised from `{cfg.init}`" if cfg.init else "")
+        + ("; lr cosine to 0 at the last step" if cfg.lr_schedule == "cosine" else "")
         + "\n"
         f"- Tasks (one learned embedding each): {'; '.join(samples.tasks)}\n"
         f"- Training loss at this budget: {loss:.4f} ({minutes:.1f} min)\n"
@@ -259,6 +275,32 @@ def _init_vision(model, folder: Path) -> None:
     model.vision.load_state_dict(theirs)
 
 
+def _init_weights(model, samples: _Samples, folder: Path) -> None:
+    """Start every weight from a trained policy of the same family and shape, and keep its normalisation (the
+    weights read actions in its units): a second stage, e.g. a cosine cool-down of a constant-lr run."""
+    meta = json.loads((folder / "policy.json").read_text())
+    src = MODEL_CLASSES[meta["family"]].from_pretrained(folder, torch_dtype=torch.float32, low_cpu_mem_usage=False)
+    ours = {k: v for k, v in model.config.items() if not k.startswith("_")}
+    theirs = {k: src.config.get(k) for k in ours}
+    diff = sorted(k for k in ours if theirs[k] != ours[k])
+    if MODEL_CLASSES[meta["family"]] is not type(model) or diff or meta["cameras"] != samples.cameras:
+        what = ", ".join(f"{k} {theirs[k]!r} here {ours[k]!r}" for k in diff) or f"cameras {meta['cameras']}"
+        raise ValueError(
+            f"--init {folder}: a {meta['family']} policy of another shape ({what}); pass the same --family, "
+            "--hidden, --image-size, DP options and data tasks/cameras as its run, or use --vision-init"
+        )
+    model.load_state_dict(src.state_dict())
+    samples.mean = np.asarray(meta["action_mean"], np.float32)
+    samples.std = np.asarray(meta["action_std"], np.float32)
+
+
+def _lr_at(cfg: PolicyTrainConfig, step: int) -> float:
+    """The learning rate of optimiser step ``step`` (1-based): constant, or a cosine from --lr to 0 at --steps."""
+    if cfg.lr_schedule == "constant":
+        return cfg.lr
+    return cfg.lr * 0.5 * (1 + math.cos(math.pi * min(step - 1, cfg.steps) / cfg.steps))
+
+
 # Settings that may differ between the legs of one run: how long it goes and how often it saves.
 _LEG_SETTINGS = ("steps", "save_at", "ckpt_every")
 
@@ -281,7 +323,8 @@ def train_policy(
     st = None
     if state_path.is_file():  # a resume: refuse other settings before the minutes of loading the data
         old = json.loads(cfg_path.read_text())
-        diff = sorted(k for k, v in _settings(cfg).items() if old.get(k) != v)
+        defaults = asdict(PolicyTrainConfig(cfg.family, cfg.data, cfg.out))  # a field newer than the run
+        diff = sorted(k for k, v in _settings(cfg).items() if old.get(k, defaults[k]) != v)
         if diff:
             raise ValueError(
                 f"--out {out} holds a run with other settings ({', '.join(diff)}); resume it with the same "
@@ -310,6 +353,8 @@ def train_policy(
         )
     if cfg.vision_init and st is None:
         _init_vision(model, Path(cfg.vision_init))
+    if cfg.init:  # on a resume too: the normalisation is the init's (its weights come from train_state.pt)
+        _init_weights(model, samples, Path(cfg.init))
     horizon = model.config.horizon
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=1e-4)
     # Diffusion Policy samples from an EMA of its weights (Chi et al.: warm-up power 0.75, decay up to 0.9999);
@@ -353,6 +398,8 @@ def train_policy(
     bar = tqdm(range(start + 1, cfg.steps + 1), desc=f"train-policy {cfg.family}", disable=not progress)
     for step in bar:
         imgs, state, target, task = samples.batch(rng, cfg.batch_size, cfg.family, horizon)
+        for group in opt.param_groups:
+            group["lr"] = _lr_at(cfg, step)
         loss = model.loss(imgs, state, target, task)
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -485,6 +485,44 @@ def test_train_policy_vision_init_starts_from_another_policys_encoder(tmp_path):
         PolicyTrainConfig("dp", out=str(tmp_path / "x"), vision_init=str(tmp_path), **common)
 
 
+def test_train_policy_init_continues_a_policy_and_cosine_cools_it(tmp_path):
+    """--init starts every weight and the normalisation from a trained policy (lr 0: it saves what it loaded); a
+    policy of another shape is refused by name; --lr-schedule cosine runs from --lr down to 0 at --steps."""
+    from safetensors.torch import load_file
+
+    from echoarena.twin.generate import GenerateConfig, generate
+    from policies.train_policy import PolicyTrainConfig, _lr_at, train_policy
+
+    data = tmp_path / "data"
+    generate(
+        GenerateConfig(tasks=("push_blue_target",), episodes=1, out=data, image_size=(32, 32), workers=1),
+        progress=False,
+    )
+    common = dict(data=[str(data)], batch_size=2, image_size=32, all_episodes=True, hidden=32)
+    src = train_policy(PolicyTrainConfig("act", out=str(tmp_path / "act"), steps=2, **common), progress=False)
+    src = src["saved"][-1]
+    cool = PolicyTrainConfig("act", out=str(tmp_path / "cool"), steps=1, lr=0.0, init=src, **common)
+    out = Path(train_policy(cool, progress=False)["saved"][-1])
+    weights = "diffusion_pytorch_model.safetensors"
+    a, b = load_file(Path(src) / weights), load_file(out / weights)
+    assert set(a) == set(b)
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    theirs, ours = json.loads((Path(src) / "policy.json").read_text()), json.loads((out / "policy.json").read_text())
+    assert ours["action_mean"] == theirs["action_mean"] and ours["action_std"] == theirs["action_std"]
+    assert f"initialised from `{src}`" in (out / "README.md").read_text()
+    wide = PolicyTrainConfig("act", out=str(tmp_path / "wide"), steps=1, init=src, **{**common, "hidden": 64})
+    with pytest.raises(ValueError, match="--init .*another shape.*hidden 32 here 64"):
+        train_policy(wide, progress=False)
+    with pytest.raises(ValueError, match="--init .*no trained policy there"):
+        PolicyTrainConfig("act", out=str(tmp_path / "x"), init=str(tmp_path), **common)
+    with pytest.raises(ValueError, match="--lr-schedule 'linear'"):
+        PolicyTrainConfig("act", out=str(tmp_path / "x"), lr_schedule="linear", **common)
+    cos = PolicyTrainConfig("act", out=str(tmp_path / "x"), steps=100, lr=1e-3, lr_schedule="cosine", **common)
+    assert _lr_at(cos, 1) == 1e-3 and abs(_lr_at(cos, 51) - 5e-4) < 1e-12 and _lr_at(cos, 100) < 1e-6
+    assert _lr_at(PolicyTrainConfig("act", out="x", steps=100, lr=1e-3, **common), 100) == 1e-3
+
+
 def test_a_policy_server_is_named_by_its_address():
     """``ws://HOST:PORT?…`` (openpi) and ``http://HOST:PORT?…`` name a served policy; the query is its spec, checked
     before any episode, and is not part of the address it connects to."""

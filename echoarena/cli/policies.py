@@ -143,5 +143,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="start the vision encoder from this trained policy folder's (e.g. an ACT checkpoint; same width and "
         "stride)",
     )
+    s.add_argument(
+        "--init",
+        help="start every weight (and the action normalisation) from this trained policy folder of the same family "
+        "and shape: a second stage, e.g. a cosine cool-down of a constant-lr run",
+    )
+    s.add_argument(
+        "--lr-schedule",
+        choices=["constant", "cosine"],
+        default="constant",
+        help="constant --lr (default), or cosine from --lr to 0 at --steps",
+    )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_train_policy)
