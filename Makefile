@@ -10,7 +10,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
-.PHONY: twin-world-model-long ship-twin-pretrain demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
+.PHONY: twin-world-model-long ship-twin-pretrain twin-baselines demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
 	ship-twin-judge policy-data twin-policies ship-twin-policies headline evaluation
 
 $(STAMP): pyproject.toml
@@ -114,6 +114,18 @@ ship-twin-pretrain:
 	rm -rf $(LONG_EXPORT)
 	cp -r $(LONG_RUN)/model $(LONG_EXPORT)
 
+# The headline's two baselines on the re-framed twin (Ctrl-World-style absolute poses, IRASim-style deltas): the long
+# run's committed export with its action input layer learned anew for each interface (`--init` across interfaces:
+# the video layers carry over, the normalisation is refitted), then BASE_STEPS of the same recipe on the same data, so
+# that all three arenas share the pre-training and the codec (~30 min each at 2 threads; each resumes in its run).
+BASE_RUN ?= $(RUNS)/wm-objects
+BASE_STEPS ?= 600
+twin-baselines: twin-data
+	for i in ee_pose ee_delta; do $(ECHO) train --stage pretrain --interface $$i --data $(DATA)/twin_play \
+		$(DATA)/twin_train --val-data $(DATA)/twin_heldout --vae echoarena/models/twin-codec --patch-size 4 --ee-maps \
+		$(LONG_FLAGS) --init $(LONG_EXPORT) --steps $(BASE_STEPS) --ckpt-every 100 --quiet --out $(BASE_RUN)/$$i \
+		$(LONG_COMPILE) || exit 1; done
+
 # Copy a trained twin model (with its card and fidelity report) into the package as the shipped default.
 ship-twin-model:
 	rm -rf echoarena/models/twin-$(INTERFACE)
@@ -147,22 +159,35 @@ ship-twin-judge:
 # to look at the cube here; BENCHMARKS.md, "Does a policy look?"), both by behaviour cloning on successful twin
 # episodes (twin_train's 25 per task plus policy_train's 100 per task: 25 demos per task left ACT 2x worse on held-out
 # scenes than on its own), a checkpoint at each budget (the BUDGETS, plus the final step) so that one run gives
-# policies of several skill levels. One after the other (DP-T needs ACT's encoder), one thread each, resumable (the
-# learning rate is constant, so a run resumed with more --steps is the longer run; ACT: ~4.3 min per 1000 steps).
+# policies of several skill levels. Their learning rate is constant (a run resumed with more --steps is the longer
+# run); then each is cooled down, a second stage from one of its checkpoints (`--init`) whose learning rate falls
+# from 1e-4 to 0 on a cosine over COOL_STEPS (ACT-14000: 0.46 in the screen; cooled 4000 steps: 0.71). One stage after
+# the other (DP-T needs ACT's encoder), one thread each, each skipped once its last checkpoint exists, each resumable
+# (ACT: ~4.3 min per 1000 steps at 64², DP-T ~11).
 POLICY_STEPS ?= 16000
 POLICY_BUDGETS ?= 1000,2000,4000,6000,8000,10000,12000,14000
 DPT_VISION ?= 8000
 DPT_STEPS ?= 8000
 DPT_BUDGETS ?= 1000,2000,4000,6000
+ACT_COOL_FROM ?= 14000
+COOL_STEPS ?= 4000
+COOL_BUDGETS ?= 1000,2000,3000
+POLICY_DATA := --data $(DATA)/twin_train $(DATA)/policy_train
 policy-data: $(STAMP)
 	$(ECHO) twin generate --task all --episodes 100 --success-ratio 1.0 --seed 300000 --out $(DATA)/policy_train --quiet
 
 twin-policies: twin-data policy-data
-	OMP_NUM_THREADS=1 $(ECHO) train-policy --family act --data $(DATA)/twin_train $(DATA)/policy_train \
-		--out $(RUNS)/policy-act --steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) --quiet
-	OMP_NUM_THREADS=1 $(ECHO) train-policy --family dp --backbone transformer \
-		--vision-init $(RUNS)/policy-act/step-$(DPT_VISION) --data $(DATA)/twin_train $(DATA)/policy_train \
+	test -f $(RUNS)/policy-act/step-$(POLICY_STEPS)/policy.json || OMP_NUM_THREADS=1 $(ECHO) train-policy \
+		--family act $(POLICY_DATA) --out $(RUNS)/policy-act --steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) --quiet
+	test -f $(RUNS)/policy-dpt/step-$(DPT_STEPS)/policy.json || OMP_NUM_THREADS=1 $(ECHO) train-policy --family dp \
+		--backbone transformer --vision-init $(RUNS)/policy-act/step-$(DPT_VISION) $(POLICY_DATA) \
 		--out $(RUNS)/policy-dpt --steps $(DPT_STEPS) --save-at $(DPT_BUDGETS) --quiet
+	test -f $(RUNS)/policy-dpt-cool/step-$(COOL_STEPS)/policy.json || OMP_NUM_THREADS=1 $(ECHO) train-policy \
+		--family dp --backbone transformer --init $(RUNS)/policy-dpt/step-$(DPT_STEPS) --lr 1e-4 --lr-schedule cosine \
+		$(POLICY_DATA) --out $(RUNS)/policy-dpt-cool --steps $(COOL_STEPS) --save-at $(COOL_BUDGETS) --quiet
+	test -f $(RUNS)/policy-act-cool/step-$(COOL_STEPS)/policy.json || OMP_NUM_THREADS=1 $(ECHO) train-policy \
+		--family act --init $(RUNS)/policy-act/step-$(ACT_COOL_FROM) --lr 1e-4 --lr-schedule cosine $(POLICY_DATA) \
+		--out $(RUNS)/policy-act-cool --steps $(COOL_STEPS) --save-at $(COOL_BUDGETS) --quiet
 
 # Copy the checkpoints the headline ranks into the package (FAMILY-STEP: runs/policy-act/step-2000 → act-2000), in
 # place of the earlier ones; the others stay in runs/.

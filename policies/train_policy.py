@@ -194,6 +194,7 @@ def _save(
     minutes: float,
     command: str,
     commit: str,
+    init_steps: int = 0,
 ):
     import copy
 
@@ -207,6 +208,7 @@ def _save(
         "action_mean": samples.mean.tolist(),
         "action_std": samples.std.tolist(),
         "step": step,
+        "init_steps": init_steps,  # steps the --init weights had trained before this run's (0 without --init)
         "train": asdict(cfg),
         "loss": loss,
         "minutes": round(minutes, 1),
@@ -232,7 +234,11 @@ def _save(
             else ""
         )
         + (f"; vision encoder initialised from `{cfg.vision_init}`" if cfg.vision_init else "")
-        + (f"; every weight and the normalisation initialised from `{cfg.init}`" if cfg.init else "")
+        + (
+            f"; every weight and the normalisation initialised from `{cfg.init}` ({init_steps} steps before this run's)"
+            if cfg.init
+            else ""
+        )
         + ("; lr cosine to 0 at the last step" if cfg.lr_schedule == "cosine" else "")
         + "\n"
         f"- Tasks (one learned embedding each): {'; '.join(samples.tasks)}\n"
@@ -275,7 +281,7 @@ def _init_vision(model, folder: Path) -> None:
     model.vision.load_state_dict(theirs)
 
 
-def _init_weights(model, samples: _Samples, folder: Path) -> None:
+def _init_weights(model, samples: _Samples, folder: Path) -> int:
     """Start every weight from a trained policy of the same family and shape, and keep its normalisation (the
     weights read actions in its units): a second stage, e.g. a cosine cool-down of a constant-lr run."""
     meta = json.loads((folder / "policy.json").read_text())
@@ -292,6 +298,7 @@ def _init_weights(model, samples: _Samples, folder: Path) -> None:
     model.load_state_dict(src.state_dict())
     samples.mean = np.asarray(meta["action_mean"], np.float32)
     samples.std = np.asarray(meta["action_std"], np.float32)
+    return int(meta["step"]) + int(meta.get("init_steps", 0))  # the steps those weights had seen
 
 
 def _lr_at(cfg: PolicyTrainConfig, step: int) -> float:
@@ -353,8 +360,9 @@ def train_policy(
         )
     if cfg.vision_init and st is None:
         _init_vision(model, Path(cfg.vision_init))
+    init_steps = 0
     if cfg.init:  # on a resume too: the normalisation is the init's (its weights come from train_state.pt)
-        _init_weights(model, samples, Path(cfg.init))
+        init_steps = _init_weights(model, samples, Path(cfg.init))
     horizon = model.config.horizon
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=1e-4)
     # Diffusion Policy samples from an EMA of its weights (Chi et al.: warm-up power 0.75, decay up to 0.9999);
@@ -415,7 +423,7 @@ def train_policy(
                 ema.store(model.parameters())
                 ema.copy_to(model.parameters())
             minutes = (elapsed + time.time() - t0) / 60
-            _save(model, samples, cfg, out / f"step-{step}", step, avg, minutes, command, commit)
+            _save(model, samples, cfg, out / f"step-{step}", step, avg, minutes, command, commit, init_steps)
             if ema is not None:
                 ema.restore(model.parameters())
             model.train()

@@ -510,7 +510,8 @@ def test_train_policy_init_continues_a_policy_and_cosine_cools_it(tmp_path):
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
     theirs, ours = json.loads((Path(src) / "policy.json").read_text()), json.loads((out / "policy.json").read_text())
     assert ours["action_mean"] == theirs["action_mean"] and ours["action_std"] == theirs["action_std"]
-    assert f"initialised from `{src}`" in (out / "README.md").read_text()
+    assert f"initialised from `{src}` (2 steps before this run's)" in (out / "README.md").read_text()
+    assert ours["init_steps"] == 2 and theirs["init_steps"] == 0
     wide = PolicyTrainConfig("act", out=str(tmp_path / "wide"), steps=1, init=src, **{**common, "hidden": 64})
     with pytest.raises(ValueError, match="--init .*another shape.*hidden 32 here 64"):
         train_policy(wide, progress=False)

@@ -1389,3 +1389,13 @@ def test_another_interfaces_model_gives_its_video_layers(tiny):
     assert "a `joint` model, whose action input layer this stage learned anew (zero weights) for `ee_pose`" in card
     wm = WorldModel.from_pretrained(model)
     assert wm.interface.name == "ee_pose" and wm.dit.config.action_dim == meta["interface"]["dim"]
+
+    # the recipe the baselines use: from the state-conditioned joint model, with the start pose carried over too
+    state = root / "state-src"
+    if not (state / "model").is_dir():
+        train(_cfg(tiny, state, steps=2, state_conditioning=True), progress=False)
+    cfg = _cfg(tiny, root / "from-state", steps=2, interface="ee_delta", init=str(state), state_conditioning=True)
+    train(cfg, progress=False)
+    wm = WorldModel.from_pretrained(root / "from-state" / "model")
+    assert wm.interface.name == "ee_delta" and wm.interface.with_start
+    assert wm.dit.config.action_dim == wm.interface.dim == 2 * wm.interface.frame_dim
