@@ -145,10 +145,22 @@ CONTINUED = {  # report name → the arm (scripts/continue-ab.sh's), in the tabl
 }
 
 
-def continued_table(folder: Path) -> str:
+REPROJECTED = {  # report name → the arm (scripts/reproject-ab.sh's)
+    "start": "the objects long run's step-1401 export they start from "
+    "(`echoarena/models/twin-joint-pretrain` at 96c8f01)",
+    "objects": "the long run's recipe (`--object-weight 20 --state-conditioning --still-clips 0.1`)",
+    "reproject": "the same, with the wrist view's conditioning latent reprojected into every frame's pose "
+    "(`--reproject`)",
+}
+ARMS = {"continue": (CONTINUED, "scripts/continue-ab.sh"), "reproject": (REPROJECTED, "scripts/reproject-ab.sh")}
+
+
+def continued_table(folder: Path, arms: str = "continue") -> str:
+    table, script = ARMS[arms]
+    flag = "" if arms == "continue" else f" --arms {arms}"
     lines = [
-        f"From `{folder}` (`python -m benchmarks.recipe_ab --continued {folder}`, after "
-        "`bash scripts/continue-ab.sh`): every arm trained on from the same export, at one thread, side by side, "
+        f"From `{folder}` (`python -m benchmarks.recipe_ab --continued {folder}{flag}`, after "
+        f"`bash {script}`): every arm trained on from the same export, at one thread, side by side, "
         "for the same wall time; fidelity on the same 12 held-out episodes (3 rounds of 15 frames, one DDIM step); "
         "each cell is model / repeat-the-first-frame, and for object IoU (the codec's ceiling) after it. "
         "Object-cell MSE: the EMA model's plain latent MSE on the validation clips' object cells (the training "
@@ -159,7 +171,7 @@ def continued_table(folder: Path) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     commands = []
-    for name, what in CONTINUED.items():
+    for name, what in table.items():
         rep = folder / f"{name}.json"
         if not rep.is_file():
             continue
@@ -193,16 +205,21 @@ def main() -> None:
         "--continued", help="table a continuation A/B's reports in this folder instead (benchmarks/results/wm-continue)"
     )
     ap.add_argument(
+        "--arms", choices=sorted(ARMS), default="continue", help="with --continued: which A/B's arms (default continue)"
+    )
+    ap.add_argument(
         "--write", help="replace the table between its markers (recipe-ab, long-run or continue-ab) in this file"
     )
     ap.add_argument(
-        "--marker", default="long-run", help="with --long: the markers to write between (one block per long run)"
+        "--marker", help="the markers to write between (default: long-run, continue-ab or reproject-ab)"
     )
     args = ap.parse_args()
     if args.continued:
-        name, text = "continue-ab", continued_table(Path(args.continued))
+        default = "continue-ab" if args.arms == "continue" else f"{args.arms}-ab"
+        name, text = args.marker or default, continued_table(Path(args.continued), args.arms)
     elif args.long:
-        name, text = args.marker, long_table(Path(args.long), args.marker)
+        marker = args.marker or "long-run"
+        name, text = marker, long_table(Path(args.long), marker)
     else:
         name, text = "recipe-ab", table(Path(args.runs))
     print(text)

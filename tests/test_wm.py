@@ -11,8 +11,10 @@ import torch
 from diffusers import DDPMScheduler
 
 from echoarena import robots
+from echoarena.data.lerobot_v3 import LeRobotV3Dataset
 from echoarena.geometry import compose_deltas, pos_rot6d_to_pose
 from echoarena.kinematics import Kinematics
+from echoarena.twin.env import START_JOINTS
 from echoarena.twin.generate import GenerateConfig, generate
 from echoarena.wm.fidelity import FidelityConfig, run_fidelity
 from echoarena.wm.interfaces import ActionInterface
@@ -1399,3 +1401,93 @@ def test_another_interfaces_model_gives_its_video_layers(tiny):
     wm = WorldModel.from_pretrained(root / "from-state" / "model")
     assert wm.interface.name == "ee_delta" and wm.interface.with_start
     assert wm.dit.config.action_dim == wm.interface.dim == 2 * wm.interface.frame_dim
+
+
+def test_reprojection_puts_the_wrist_views_objects_where_they_go(tmp_path):
+    """The wrist camera's mount is rigid in the FK end-effector frame (MuJoCo's camera vs Pinocchio's FK at random
+    poses), and warping an episode's first wrist frame through the table plane into each later frame's commanded
+    pose lands its objects far closer to where the twin renders them than repeating the frame does."""
+    import mujoco
+
+    from echoarena.twin.calibration import twin_mounts
+    from echoarena.twin.scene import SceneConfig, build_scene
+    from echoarena.wm.metrics_image import object_iou
+    from echoarena.wm.reprojection import OUTSIDE, Reprojector, warp_latent
+
+    mounts = twin_mounts((96, 96))
+    assert set(mounts) == {"wrist"}
+    m = build_scene(SceneConfig(objects=()))
+    d = mujoco.MjData(m)
+    emb = robots.get("panda")
+    kin = Kinematics.for_embodiment(emb)
+    cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "wrist")
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        q = np.asarray(START_JOINTS, np.float64).copy()
+        q[:7] += rng.normal(0, 0.3, 7)
+        for j, v in zip(emb.arms[0].joints, q, strict=False):
+            d.qpos[m.jnt_qposadr[m.joint(j).id]] = v
+        mujoco.mj_forward(m, d)
+        T = np.eye(4)
+        T[:3, :3] = d.cam_xmat[cam].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
+        T[:3, 3] = d.cam_xpos[cam]
+        pred = kin.fk_all(q[None], check=False)[0, 0] @ np.asarray(mounts["wrist"]["T_ee_cam"])
+        np.testing.assert_allclose(pred, T, atol=1e-6)
+
+    data = tmp_path / "data"
+    generate(
+        GenerateConfig(tasks=("pick_place_red",), episodes=2, out=data, image_size=(96, 96), workers=1, seed=3),
+        progress=False,
+    )
+    ds = LeRobotV3Dataset(data)
+    rp = Reprojector(emb, mounts, ds.cameras, (96, 96), (96, 96), kin)
+    wi = ds.cameras.index("wrist")
+    warped_iou, repeat_iou = [], []
+    for e in range(len(ds)):
+        arr = ds.arrays(e)
+        views = [ds.video(e, c)[:16] for c in ds.cameras]
+        g = rp.grids(arr["observation.state"][0], arr["action"][:15])
+        assert g.shape == (15, 2, 96, 96, 2) and (g[:, 1 - wi] == OUTSIDE).all()  # the side camera does not move
+        first = torch.from_numpy(np.stack([v[0] for v in views])).permute(0, 3, 1, 2).float()[None]
+        w = warp_latent(first, torch.from_numpy(g)[None])[0]  # [15, V, 4, H, W]
+        assert float(w[:, 1 - wi].abs().max()) == 0.0 and 0.5 < float(w[:, wi, 3].mean()) <= 1.0
+        img = w[:, wi, :3].permute(0, 2, 3, 1).numpy().clip(0, 255).astype(np.uint8)
+        truth = views[wi][1:16]
+        warped_iou.append(np.nanmean(object_iou(img[5:], truth[5:])))
+        repeat_iou.append(np.nanmean(object_iou(np.repeat(views[wi][:1], 10, 0), truth[5:])))
+    assert np.mean(warped_iou) > 0.3 and np.mean(warped_iou) > np.mean(repeat_iou) + 0.2, (warped_iou, repeat_iou)
+
+
+def test_reproject_trains_grows_and_runs_closed_loop(tiny):
+    """--reproject: a plain --init model grown with zero weights (it predicts what it did), the mounts recorded in
+    the export and named on its card, the closed loop feeding every round its warps; an --init model that reads
+    them refuses a run without --reproject."""
+    from echoarena.wm.dit import ActionDiT
+
+    root = tiny["root"]
+    if not (root / "straight" / "model").is_dir():
+        train(_cfg(tiny, root / "straight", steps=2), progress=False)
+    plain = ActionDiT.from_pretrained(root / "straight" / "model" / "dit", low_cpu_mem_usage=False)
+    grown = plain.grown(reproject_condition=True)
+    c = plain.config
+    x = torch.randn(2, 16, 2, c.in_channels, c.latent_height, c.latent_width)
+    a, t = torch.randn(2, 15, c.action_dim), torch.tensor([10, 900])
+    grids = torch.rand(2, 16, 2, c.latent_height, c.latent_width, 2) * 2 - 1
+    torch.testing.assert_close(grown(x, t, a, reproject=grids), plain(x, t, a))
+    with pytest.raises(ValueError, match="reproject: this DiT reads the conditioning latent reprojected"):
+        grown(x, t, a)
+
+    train(_cfg(tiny, root / "warp", steps=2, init=str(root / "straight"), reproject=True), progress=False)
+    model = root / "warp" / "model"
+    meta = json.loads((model / "echoarena.json").read_text())
+    assert set(meta["reprojection"]["mounts"]) == {"wrist"}
+    assert "- Reprojected context: for the camera(s) on the arm (wrist)" in (model / "README.md").read_text()
+    wm = WorldModel.from_pretrained(model)
+    assert wm.reprojector is not None and wm.dit.reprojects
+    ds = LeRobotV3Dataset(tiny["data"])
+    arr = ds.arrays(0)
+    st = wm.start([np.stack([ds.video(0, cam)[0] for cam in wm.cameras])], [arr["observation.state"][0]], [0])
+    (res,) = wm.step(st, [arr["action"][:20]])  # two rounds, the second from its own last frame and pose
+    assert res.frames.shape == (20, 2, 32, 32, 3)
+    with pytest.raises(ValueError, match="reads reprojected context; pass --reproject"):
+        train(_cfg(tiny, root / "warp-off", steps=2, init=str(model)), progress=False)

@@ -131,6 +131,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "the twin's calibration, or the dataset's meta/camera_calibration.json; default: the preset's)",
     )
     s.add_argument(
+        "--reproject",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="give the DiT, for each camera on the arm (the wrist), the conditioning latent warped into every frame's "
+        "camera pose through the table plane (FK, the camera's mount, its intrinsics: the twin's, or T_ee_cam in the "
+        "dataset's meta/camera_calibration.json; grown with zero weights onto an --init model; default: the preset's)",
+    )
+    s.add_argument(
         "--state-conditioning",
         action=argparse.BooleanOptionalAction,
         default=None,

@@ -34,6 +34,11 @@ trained model with zero weights, so the grown model starts out predicting exactl
 With ``map_channels`` > 0 every frame also carries end-effector maps (``echoarena.wm.ee_maps``: the commanded
 tool-centre point drawn into each calibrated view, EnerVerse-AC's action maps), concatenated to its latent channels:
 the action then reaches the tokens where the arm will be, rather than only through the per-frame adaLN vector.
+
+With ``reproject_condition`` every predicted frame also carries, for the views whose camera rides on the arm, the
+conditioning latent warped into that frame's camera pose through the table plane, and the warp's validity
+(``echoarena.wm.reprojection``; C + 1 channels after the maps): where a table object will be seen from the moving
+wrist is geometry, read off at its token instead of learnt from joint vectors.
 """
 
 from __future__ import annotations
@@ -43,6 +48,8 @@ from diffusers import ConfigMixin, ModelMixin
 from diffusers.configuration_utils import register_to_config
 from diffusers.models.embeddings import TimestepEmbedding, Timesteps, get_1d_sincos_pos_embed_from_grid
 from torch import nn
+
+from echoarena.wm.reprojection import warp_latent
 
 __all__ = ["ActionDiT"]
 
@@ -121,6 +128,7 @@ class ActionDiT(ModelMixin, ConfigMixin):
         mlp_activation: str = "gelu_tanh",
         context_frames: int = 1,
         map_channels: int = 0,
+        reproject_condition: bool = False,
     ):
         super().__init__()
         if not 1 <= context_frames < num_frames:
@@ -134,7 +142,8 @@ class ActionDiT(ModelMixin, ConfigMixin):
         p = patch_size
         self.gh, self.gw = latent_height // p, latent_width // p
         self.out_channels = in_channels * (2 if learn_sigma else 1)
-        self.patch = nn.Linear((in_channels * self.input_groups + map_channels) * p * p, hidden_size)
+        extra = map_channels + (in_channels + 1 if reproject_condition else 0)
+        self.patch = nn.Linear((in_channels * self.input_groups + extra) * p * p, hidden_size)
         self.register_buffer("pos_space", _sincos_2d(hidden_size, self.gh, self.gw), persistent=False)
         t_pos = get_1d_sincos_pos_embed_from_grid(hidden_size, torch.arange(num_frames, dtype=torch.float64), "pt")
         self.register_buffer("pos_time", t_pos.float(), persistent=False)
@@ -169,6 +178,11 @@ class ActionDiT(ModelMixin, ConfigMixin):
         return int(self.config.get("map_channels", 0))
 
     @property
+    def reprojects(self) -> bool:
+        """Whether tokens also read the conditioning latent reprojected into each frame's camera pose."""
+        return bool(self.config.get("reproject_condition", False))
+
+    @property
     def input_groups(self) -> int:
         """Latents a token is patchified from: the frame itself, then the conditioning latent, then the anchor."""
         return 1 + int(self.config.concat_condition) + int(self.config.get("anchor_condition", False))
@@ -178,11 +192,13 @@ class ActionDiT(ModelMixin, ConfigMixin):
         True``, ``map_channels=M``, or a wider ``action_dim`` whose extra channels come after the old ones: the
         chunk start's features of ``--state-conditioning``) whose new weights are zero: it predicts exactly what
         this model does until it is trained further."""
-        allowed = {"anchor_condition", "cond_noise_conditioning", "map_channels", "action_dim"}
+        allowed = {"anchor_condition", "cond_noise_conditioning", "map_channels", "action_dim", "reproject_condition"}
         if set(flags) - allowed:
             raise ValueError(f"grown: only {sorted(allowed)} can be added to a trained DiT, got {sorted(flags)}")
         if self.map_channels and flags.get("anchor_condition"):
             raise ValueError("grown: add the anchor before the end-effector maps (their patch columns come last)")
+        if self.reprojects and (flags.get("anchor_condition") or flags.get("map_channels")):
+            raise ValueError("grown: add the anchor and maps before the reprojection (its patch columns come last)")
         if flags.get("action_dim", self.config.action_dim) < self.config.action_dim:
             raise ValueError(f"grown: action_dim can only grow (from {self.config.action_dim})")
         kw = {k: v for k, v in self.config.items() if not k.startswith("_")}
@@ -234,11 +250,15 @@ class ActionDiT(ModelMixin, ConfigMixin):
         cond_level: torch.Tensor | None = None,
         anchor: torch.Tensor | None = None,
         maps: torch.Tensor | None = None,
+        reproject: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``cond_level`` [B] or scalar: the std of the noise added to the conditioning latent(s); only a model built
         with ``cond_noise_conditioning`` takes one that is not zero. ``anchor`` [B, V, C, h, w]: the episode's first
         latent, required by (and only by) a model built with ``anchor_condition``. ``maps`` [B, F, V, map_channels,
-        h, w]: every frame's end-effector maps, required by (and only by) a model built with ``map_channels`` > 0."""
+        h, w]: every frame's end-effector maps, required by (and only by) a model built with ``map_channels`` > 0.
+        ``reproject`` [B, F, V, h, w, 2]: each frame's grid_sample coordinates into the last context frame
+        (``Reprojector.grids``; outside [-1, 1] where there is none), required by (and only by) a model built with
+        ``reproject_condition``."""
         cfg = self.config
         has_anchor = bool(cfg.get("anchor_condition", False))
         if has_anchor != (anchor is not None):
@@ -276,15 +296,27 @@ class ActionDiT(ModelMixin, ConfigMixin):
             )
         if maps is not None and maps.shape != (B, Fr, V, M, h, w):
             raise ValueError(f"maps: expected [{B}, {Fr}, {V}, {M}, {h}, {w}], got {list(maps.shape)}")
+        if self.reprojects != (reproject is not None):
+            raise ValueError(
+                f"reproject: this DiT reads the conditioning latent reprojected per frame; pass grids [B, F, V, {h}, "
+                f"{w}, 2] (Reprojector.grids)"
+                if self.reprojects
+                else "reproject: this DiT has no reprojection input (reproject_condition=False); pass none"
+            )
+        if reproject is not None and reproject.shape != (B, Fr, V, h, w, 2):
+            raise ValueError(f"reproject: expected [{B}, {Fr}, {V}, {h}, {w}, 2], got {list(reproject.shape)}")
         groups = [x]
         if cfg.concat_condition:  # every frame also carries the (last) clean conditioning latent
             groups.append(x[:, k - 1 : k].expand_as(x))
         if anchor is not None:  # … and the episode's first latent
             groups.append(anchor[:, None].to(x.dtype).expand_as(x))
         C = len(groups) * C
-        if maps is not None:  # … and the end-effector maps (their patch columns come last)
+        if maps is not None:  # … and the end-effector maps
             groups.append(maps.to(x.dtype))
             C += M
+        if reproject is not None:  # … and the last context latent warped into each frame's pose (columns last)
+            groups.append(warp_latent(x[:, k - 1], reproject))
+            C += cfg.in_channels + 1
         if len(groups) > 1:  # [B, F, V, groups*C (+ maps), h, w]
             x = torch.cat(groups, dim=3)
         # Patchify: [B, F, V, C, h, w] → tokens [B, F, V*gh*gw, D]
@@ -315,5 +347,6 @@ class ActionDiT(ModelMixin, ConfigMixin):
         attn_spatial = 2 * Fr * N * N * D
         attn_temporal = 2 * N * Fr * Fr * D
         per_block_attn = [attn_spatial if i % 2 == 0 else attn_temporal for i in range(cfg.depth)]
-        patch_io = L * D * cfg.patch_size**2 * (cfg.in_channels * (self.input_groups + 1) + self.map_channels)
+        extra = self.map_channels + (cfg.in_channels + 1 if self.reprojects else 0)
+        patch_io = L * D * cfg.patch_size**2 * (cfg.in_channels * (self.input_groups + 1) + extra)
         return 2.0 * (cfg.depth * linear + sum(per_block_attn) + patch_io)

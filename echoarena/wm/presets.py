@@ -48,6 +48,9 @@ class Preset:
     # conditioning latent).
     context_frames: int = 1  # clean frames that condition a round (IRASim: 1; DIAMOND stacks 4, the first repeated)
     ee_maps: bool = False  # the commanded tool-centre point drawn into each calibrated view (EnerVerse-AC)
+    # The conditioning latent warped into each frame's camera pose for the cameras on the arm (wrist), through the
+    # table plane (``echoarena.wm.reprojection``): where a table object lands in a moving view is geometry.
+    reproject: bool = False
     # Every frame's action features followed by the chunk start's (the joints last commanded): absolute actions alone
     # do not say where the arm is, so "hold still" is not something the model can read off them.
     state_conditioning: bool = False

@@ -49,6 +49,7 @@ def denoise(
     anchor: torch.Tensor | None = None,
     generators: list[torch.Generator] | None = None,
     maps: torch.Tensor | None = None,
+    reproject: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Run ``sched`` over ``timesteps`` from ``x`` [B, F, V, C, h, w]; the first frame(s) are ``cond`` ([B, V, C, h, w],
     or [B, k, V, C, h, w] for a model with k context frames), re-imposed after every step as in training. Returns the
@@ -64,6 +65,8 @@ def denoise(
         kw["anchor"] = anchor
     if maps is not None:  # [B, F, V, M, h, w] end-effector maps of every frame
         kw["maps"] = maps
+    if reproject is not None:  # [B, F, V, h, w, 2] each frame's warp into the conditioning frame
+        kw["reproject"] = reproject
     x[:, :k] = cond
     for t in timesteps:
         out = forward(x, t.reshape(1).expand(B), actions, **kw)

@@ -39,7 +39,7 @@ from tqdm import tqdm
 
 from echoarena import robots
 from echoarena.provenance import git_commit, machine
-from echoarena.twin.calibration import dataset_calibration
+from echoarena.twin.calibration import dataset_calibration, dataset_mounts
 from echoarena.twin.colours import shows_twin_objects
 from echoarena.wm.dit import ActionDiT
 from echoarena.wm.ee_maps import CHANNELS as EE_MAP_CHANNELS
@@ -48,6 +48,7 @@ from echoarena.wm.interfaces import ActionInterface
 from echoarena.wm.latents import LatentDataset, encode_dataset
 from echoarena.wm.model_files import MODEL_FORMAT, model_folder
 from echoarena.wm.presets import Preset, get_preset
+from echoarena.wm.reprojection import OUTSIDE, Reprojector
 from echoarena.wm.sampling import DEFAULT_SAMPLER, DEFAULT_STEPS, denoise, make_sampler
 from echoarena.wm.vae import FrameCodec
 
@@ -99,6 +100,7 @@ class TrainConfig:
     residual: bool | None = None  # default: the preset's (diffuse frames as differences from the conditioning latent)
     context_frames: int | None = None  # default: the preset's (clean frames a round is conditioned on; IRASim: 1)
     ee_maps: bool | None = None  # default: the preset's (end-effector maps in each calibrated view as DiT input)
+    reproject: bool | None = None  # default: the preset's (the conditioning latent warped into each wrist pose)
     state_conditioning: bool | None = None  # default: the preset's (every frame also reads the chunk's start joints)
     still_clips: float | None = None  # default: the preset's (fraction of each batch that holds a resting arm still)
     ckpt_every: int = 200
@@ -153,6 +155,7 @@ class TrainConfig:
             },
             context_frames=int(p.context_frames if self.context_frames is None else self.context_frames),
             ee_maps=bool(p.ee_maps if self.ee_maps is None else self.ee_maps),
+            reproject=bool(p.reproject if self.reproject is None else self.reproject),
             state_conditioning=bool(
                 p.state_conditioning if self.state_conditioning is None else self.state_conditioning
             ),
@@ -168,8 +171,8 @@ class TrainConfig:
                 f"--context-frames {d['context_frames']}: give how many clean frames condition a round, 1–4 "
                 "(1: IRASim's single conditioning frame)"
             )
-        if d["ee_maps"] and d["pushforward"]:
-            raise ValueError("--pushforward: not available with --ee-maps yet; drop one of the two")
+        if (d["ee_maps"] or d["reproject"]) and d["pushforward"]:
+            raise ValueError("--pushforward: not available with --ee-maps or --reproject yet; drop one of them")
         if d["pushforward"] and (d["state_conditioning"] or d["still_clips"]):
             raise ValueError(
                 "--pushforward: not available with --state-conditioning or --still-clips yet; drop one of them"
@@ -225,6 +228,7 @@ def _legacy_settings(old: dict) -> dict:
         "pushforward": 0,
         "context_frames": 1,
         "ee_maps": False,
+        "reproject": False,
         "gripper_joints": None,
         "ee_frame": None,
         "state_conditioning": False,
@@ -441,6 +445,7 @@ class _ClipBank:
         self.cum = np.cumsum(self.windows)
         self.it, self.L, self.k = interface, clip_len, context
         self.mapper = None  # an EEMapper: batches then carry end-effector maps
+        self.reprojector: Reprojector | None = None  # batches then carry each frame's warp into the context frame
         self._rest: np.ndarray | None = None  # (episode, frame) where the arm rests: the held-still clips' frames
 
     def __len__(self) -> int:
@@ -555,6 +560,17 @@ class _ClipBank:
             out.append(np.concatenate([np.zeros((self.k, *m.shape[1:]), m.dtype), m]))
         return torch.from_numpy(np.stack(out))
 
+    def grids(self, idx: np.ndarray) -> torch.Tensor | None:
+        """Reprojection grids [B, T, V, h, w, 2] of the windows: each predicted frame's camera pose (its commanded
+        joints) warped back into the last context frame's (the chunk start's); the context frames get none."""
+        if self.reprojector is None:
+            return None
+        out = []
+        for i in idx:
+            g = self.reprojector.grids(self._start(*self._context_frame(int(i))), self._commands(int(i)))
+            out.append(np.concatenate([np.full((self.k, *g.shape[1:]), OUTSIDE, g.dtype), g]))
+        return torch.from_numpy(np.stack(out))
+
     def anchors(self, idx: np.ndarray) -> torch.Tensor:
         """The first latent of each window's episode [B, V, C, h, w] (what the arena has: the first observation)."""
         return torch.stack([self.eps[self.locate(int(i))[0]].latents[0].float() for i in idx])
@@ -568,6 +584,7 @@ class _Banks:
     train: _ClipBank
     val: _ClipBank | None
     mapper: EEMapper | None
+    reprojector: Reprojector | None = None
 
     @property
     def interface(self) -> ActionInterface:
@@ -615,7 +632,13 @@ def _build_banks(
         bank.mapper = mapper
         if val_bank:
             val_bank.mapper = mapper
-    return _Banks(bank, val_bank, mapper)
+    reprojector = None
+    if rc["reproject"]:
+        reprojector = _reprojector(rc, image_size, emb, init_meta, train_sets[0].cameras, latent_hw, interface)
+        bank.reprojector = reprojector
+        if val_bank:
+            val_bank.reprojector = reprojector
+    return _Banks(bank, val_bank, mapper, reprojector)
 
 
 def _ee_mapper(
@@ -636,6 +659,26 @@ def _ee_mapper(
             raise ValueError("--ee-maps: the --data sets carry different camera calibrations; train on one rig")
         calib = calibs[0]
     return EEMapper(emb, calib, cameras, tuple(image_size), latent_hw, interface.kinematics)
+
+
+def _reprojector(
+    rc: dict,
+    image_size: tuple[int, int],
+    emb: robots.Embodiment,
+    init_meta: dict | None,
+    cameras: list[str],
+    latent_hw: tuple[int, int],
+    interface: ActionInterface,
+) -> Reprojector:
+    """The warps of --reproject, in the --init model's camera mounts or the ones all --data sets share."""
+    if init_meta and init_meta.get("reprojection"):
+        mounts = init_meta["reprojection"]["mounts"]
+    else:
+        all_mounts = [dataset_mounts(d, tuple(image_size)) for d in rc["data"]]
+        if any(m != all_mounts[0] for m in all_mounts[1:]):
+            raise ValueError("--reproject: the --data sets carry different camera mounts; train on one rig")
+        mounts = all_mounts[0]
+    return Reprojector(emb, mounts, cameras, tuple(image_size), latent_hw, interface.kinematics)
 
 
 # -- the DiT: fresh, or grown from an --init model -----------------------------------------------------------------
@@ -698,6 +741,7 @@ def _build_dit(
             anchor_condition=rc["anchor"],
             context_frames=rc["context_frames"],
             map_channels=EE_MAP_CHANNELS if rc["ee_maps"] else 0,
+            reproject_condition=rc["reproject"],
         ),
     )
 
@@ -744,6 +788,11 @@ def _dit_from_init(
         raise ValueError(f"--init {rc['init']}: its DiT reads end-effector maps; pass --ee-maps to continue from it")
     if rc["ee_maps"] and not has_maps:
         grow["map_channels"] = EE_MAP_CHANNELS
+    has_warp = bool(model.config.get("reproject_condition", False))
+    if has_warp and not rc["reproject"]:
+        raise ValueError(f"--init {rc['init']}: its DiT reads reprojected context; pass --reproject to go on from it")
+    if rc["reproject"] and not has_warp:
+        grow["reproject_condition"] = True
     if model.config["action_dim"] != interface.dim:  # --state-conditioning grown on: the start's columns
         grow["action_dim"] = interface.dim
     if grow:
@@ -812,6 +861,7 @@ class Objective:
         anchor: torch.Tensor | None = None,
         cond: torch.Tensor | None = None,
         maps: torch.Tensor | None = None,
+        reproject: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The DiT's prediction and its target for the predicted frames (the conditioning frames are not scored).
 
@@ -834,6 +884,8 @@ class Objective:
         kw = {} if anchor is None else {"anchor": anchor}
         if maps is not None:
             kw["maps"] = maps
+        if reproject is not None:
+            kw["reproject"] = reproject
         pred = net(zt, t, a, **kw) if level is None else net(zt, t, a, cond_level=level, **kw)
         if self.prediction_type == "epsilon":
             target = noise
@@ -889,6 +941,7 @@ class Objective:
             anchor=anchor,
             cond=cond,
             maps=bank.maps(idx),
+            reproject=bank.grids(idx),
         )
         return self.weighted(pred, target, obj)
 
@@ -1143,6 +1196,7 @@ class _ValidationBatch:
     noise: torch.Tensor
     anchors: torch.Tensor | None
     maps: torch.Tensor | None
+    grids: torch.Tensor | None = None
 
     @classmethod
     def draw(cls, bank: _ClipBank, clips: int, anchor: bool) -> _ValidationBatch:
@@ -1151,7 +1205,7 @@ class _ValidationBatch:
         vg = torch.Generator().manual_seed(12345)
         vt = torch.randint(0, 1000, (len(vx),), generator=vg)
         vn = torch.randn(vx.shape, generator=vg)
-        return cls(vx, va, vo, vt, vn, bank.anchors(vidx) if anchor else None, bank.maps(vidx))
+        return cls(vx, va, vo, vt, vn, bank.anchors(vidx) if anchor else None, bank.maps(vidx), bank.grids(vidx))
 
 
 @torch.no_grad()
@@ -1177,6 +1231,7 @@ def _validation_metrics(state: TrainerState, objective: Objective, val: _Validat
                 val.noise[sl],
                 anchor=None if val.anchors is None else val.anchors[sl],
                 maps=None if val.maps is None else val.maps[sl],
+                reproject=None if val.grids is None else val.grids[sl],
             )
             losses.append(float(objective.weighted(pred, target, val.objects[sl])))
             cells = objective.object_cells(val.objects[sl])
@@ -1219,6 +1274,7 @@ def _model_metadata(
         "num_frames": banks.train.L,
         "context_frames": rc["context_frames"],
         "ee_maps": banks.mapper.to_dict() if banks.mapper else None,
+        "reprojection": banks.reprojector.to_dict() if banks.reprojector else None,
         "interface": interface.to_dict(),
         "objective": {
             "prediction_type": rc["objective"]["prediction_type"],
@@ -1373,6 +1429,16 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
                 "predicted frame, concatenated to its latent (EnerVerse-AC)"
             ]
             if meta.get("ee_maps")
+            else []
+        ),
+        *(
+            [
+                "- Reprojected context: for the camera(s) on the arm "
+                f"({', '.join(meta['reprojection']['mounts'])}), the conditioning latent warped through the table "
+                "plane into every predicted frame's camera pose (FK of its commanded joints), with the warp's "
+                "validity, concatenated to its latent"
+            ]
+            if meta.get("reprojection")
             else []
         ),
         *(

@@ -91,6 +91,19 @@ class WorldModel:
                 (c.latent_height, c.latent_width),
                 self.interface.kinematics,
             )
+        self.reprojector = None  # the context latent warped into each frame's wrist pose, for a model that reads it
+        if self.dit.config.get("reproject_condition", False):
+            from echoarena.wm.reprojection import Reprojector
+
+            c = self.dit.config
+            self.reprojector = Reprojector(
+                self.embodiment,
+                meta["reprojection"]["mounts"],
+                self.cameras,
+                self.image_size,
+                (c.latent_height, c.latent_width),
+                self.interface.kinematics,
+            )
         self._forward = self.dit  # the DiT call the sampler makes; compile() swaps in a compiled one
 
     def compile(self) -> WorldModel:
@@ -189,11 +202,13 @@ class WorldModel:
         cond_noise_level: float = 0.0,
         anchor: torch.Tensor | None = None,
         maps: torch.Tensor | None = None,
+        reproject: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``cond`` [B, V, C, h, w] (or [B, k, V, C, h, w], the last k latents, for a model with k context frames),
         ``features`` [B, R, dim] → sampled latents [B, R, V, C, h, w] (R = ``round_len``); ``anchor`` [B, V, C, h, w],
         the episodes' first latents, for a model with an anchor input (``has_anchor``); ``maps`` [B, R, V, M, h, w],
-        the end-effector maps of the round's commanded joints, for a model that reads them (``mapper``).
+        the end-effector maps of the round's commanded joints, for a model that reads them (``mapper``);
+        ``reproject`` [B, R, V, h, w, 2], each frame's warp into the conditioning frame (``reprojector``).
 
         ``cond_noise_level`` > 0 (a model trained with ``--cond-noise``): noise of that std is added to the
         conditioning latent and the DiT is told so — it then treats the context as something to repair.
@@ -211,6 +226,12 @@ class WorldModel:
                 f"{self.path or 'this model'} reads end-effector maps: pass maps (WorldModel.step makes them)"
                 if self.mapper is not None
                 else "maps: this model has no end-effector map input"
+            )
+        if (self.reprojector is not None) != (reproject is not None):
+            raise ValueError(
+                f"{self.path or 'this model'} reads reprojected context: pass reproject (WorldModel.step makes it)"
+                if self.reprojector is not None
+                else "reproject: this model has no reprojection input"
             )
         if not 0.0 < strength <= 1.0:
             raise ValueError(f"strength must lie in (0, 1] (1 = from pure noise), got {strength:g}")
@@ -254,6 +275,11 @@ class WorldModel:
             x = sched.add_noise(still, x, timesteps[:1].expand(B))
         if maps is not None:  # the context frames get none (they show the arm already), as in training
             maps = torch.cat([torch.zeros((B, k, *maps.shape[2:]), dtype=dtype), maps.to(dtype)], dim=1)
+        if reproject is not None:  # nor a warp, as in training
+            from echoarena.wm.reprojection import OUTSIDE
+
+            none = torch.full((B, k, *reproject.shape[2:]), OUTSIDE, dtype=reproject.dtype)
+            reproject = torch.cat([none, reproject], dim=1)
         x = denoise(
             self._forward,
             sched,
@@ -265,6 +291,7 @@ class WorldModel:
             anchor.to(dtype) if self.has_anchor else None,
             generators,
             maps,
+            reproject,
         )
         out = x[:, k:].float()
         return out + cond[:, -1:].float() if self.residual else out
@@ -309,7 +336,7 @@ class WorldModel:
         t_dit = 0.0
         for r in range(max(n_rounds)):
             live = [b for b in range(len(states)) if r < n_rounds[b]]
-            feats, conds, anchors, maps = [], [], [], []
+            feats, conds, anchors, maps, grids = [], [], [], [], []
             for b in live:
                 part = chunks[b][r * R : (r + 1) * R]
                 pad = R - len(part)
@@ -317,7 +344,7 @@ class WorldModel:
                     part = np.concatenate([part, np.repeat(part[-1:], pad, 0)])
                 start = states[b].joints if r == 0 else chunks[b][r * R - 1]
                 poses = None
-                if task_space or self.mapper is not None:
+                if task_space or self.mapper is not None or self.reprojector is not None:
                     ee = checked[b].ee_poses[r * R : (r + 1) * R]
                     ee = np.concatenate([ee, np.repeat(ee[-1:], pad, 0)]) if pad else ee
                     prev = (
@@ -329,6 +356,8 @@ class WorldModel:
                 feats.append(self.interface.features(part, start, check=False, poses=poses))
                 if self.mapper is not None:
                     maps.append(self.mapper.maps(part, poses=poses[1:]))
+                if self.reprojector is not None:
+                    grids.append(self.reprojector.grids(start, part, poses=poses))
                 conds.append(states[b].context())
                 anchors.append(states[b].anchor)
             t0 = time.perf_counter()
@@ -342,6 +371,7 @@ class WorldModel:
                 cond_noise_level,
                 torch.stack(anchors) if self.has_anchor else None,
                 torch.from_numpy(np.stack(maps)) if maps else None,
+                torch.from_numpy(np.stack(grids)) if grids else None,
             )
             t_dit += time.perf_counter() - t0
             for i, b in enumerate(live):

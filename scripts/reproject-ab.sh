@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# The reprojection A/B (README, "The long run"): two arms trained on from the long run's committed export with its
+# recipe (--object-weight 20 --state-conditioning --still-clips 0.1), one of them with --reproject (the wrist view's
+# conditioning latent warped into every frame's camera pose, echoarena/wm/reprojection.py), side by side at one thread
+# each for the same wall time; then both arms' open-loop fidelity on the long run's 12 held-out episodes (`--still`
+# too), written under RESULTS, and the table (`python -m benchmarks.recipe_ab --continued RESULTS`).
+#   bash scripts/reproject-ab.sh [RUNS] [RESULTS]   # RUNS defaults to runs, RESULTS to benchmarks/results/wm-reproject
+# Env: STEPS (2000), MINUTES (75: the wall-time cap that makes the arms equal in CPU time), INIT (the export: the long
+# run's step-1401, committed at 96c8f01), START (INIT's own fidelity report). Needs data/twin_play, data/twin_train and
+# data/twin_heldout (make twin-data). Both arms start from INIT's weights with a fresh optimiser and EMA (`--init`;
+# the reprojection's input columns grown on with zero weights), so they differ only in the flag.
+set -euo pipefail
+RUNS=${1:-runs}
+RESULTS=${2:-benchmarks/results/wm-reproject}
+STEPS=${STEPS:-2000}
+MINUTES=${MINUTES:-75}
+INIT=${INIT:-echoarena/models/twin-joint-pretrain}
+START=${START:-benchmarks/results/wm-objects/fidelity-1401-steps1.json}
+E="${PYTHON:-.venv/bin/python} -m echoarena"
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 MUJOCO_GL=${MUJOCO_GL:-egl}
+mkdir -p "$RESULTS"
+arm() {  # name, then the flags that make it differ
+    local name=$1
+    shift
+    mkdir -p "$RUNS/wm-$name"
+    $E train --stage pretrain --init "$INIT" --data data/twin_play data/twin_train --val-data data/twin_heldout \
+        --vae echoarena/models/twin-codec --patch-size 4 --ee-maps --object-weight 20 --state-conditioning \
+        --still-clips 0.1 "$@" --steps "$STEPS" --ckpt-every 100 --max-minutes "$MINUTES" --compile --quiet \
+        --out "$RUNS/wm-$name/pretrain" > "$RUNS/wm-$name/train.out" 2> "$RUNS/wm-$name/train.err"
+}
+arm objects &
+arm reproject --reproject &
+wait
+cp "$START" "$RESULTS/start.json"
+for pair in objects:objects reproject:reproject; do  # one thread each, side by side
+    $E fidelity --model "$RUNS/wm-${pair%%:*}/pretrain/model" --data data/twin_heldout --episodes 12 --still \
+        --summary-only --quiet --out "$RESULTS/${pair#*:}.json" &
+done
+wait
+rm -f "$RESULTS"/*.png  # the plots stay with the runs; the table reads the JSON
+${PYTHON:-.venv/bin/python} -m benchmarks.recipe_ab --continued "$RESULTS"
