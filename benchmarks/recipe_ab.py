@@ -210,9 +210,7 @@ def main() -> None:
     ap.add_argument(
         "--write", help="replace the table between its markers (recipe-ab, long-run or continue-ab) in this file"
     )
-    ap.add_argument(
-        "--marker", help="the markers to write between (default: long-run, continue-ab or reproject-ab)"
-    )
+    ap.add_argument("--marker", help="the markers to write between (default: long-run, continue-ab or reproject-ab)")
     args = ap.parse_args()
     if args.continued:
         default = "continue-ab" if args.arms == "continue" else f"{args.arms}-ab"
