@@ -28,11 +28,11 @@ arm() {  # name, then the flags that make it differ
         --still-clips 0.1 "$@" --steps "$STEPS" --ckpt-every 100 --max-minutes "$MINUTES" --compile --quiet \
         --out "$RUNS/wm-$name/pretrain" > "$RUNS/wm-$name/train.out" 2> "$RUNS/wm-$name/train.err"
 }
-arm objects &
-arm reproject --reproject &
+arm ab-objects &  # (runs/wm-objects is the long run's own folder)
+arm ab-reproject --reproject &
 wait
 cp "$START" "$RESULTS/start.json"
-for pair in objects:objects reproject:reproject; do  # one thread each, side by side
+for pair in ab-objects:objects ab-reproject:reproject; do  # one thread each, side by side
     $E fidelity --model "$RUNS/wm-${pair%%:*}/pretrain/model" --data data/twin_heldout --episodes 12 --still \
         --summary-only --quiet --out "$RESULTS/${pair#*:}.json" &
 done
