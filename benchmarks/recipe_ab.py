@@ -71,15 +71,18 @@ def _cells(s: dict) -> str:
 
 
 def _view_cells(s: dict) -> str:
-    """Object IoU by view: the side view over the rollout (model / repeat), and held still (side / wrist, rollout)."""
+    """Object IoU by view over the rollout (model / repeat: the side view, then the wrist view), and held still
+    (side / wrist, rollout)."""
     side = s.get("objects_model_per_view_rollout", {}).get("side")
     rep = s.get("objects_repeat_per_view_rollout", {}).get("side")
+    wrist = s.get("objects_model_per_view_rollout", {}).get("wrist")
+    wrist_rep = s.get("objects_repeat_per_view_rollout", {}).get("wrist")
     still = s.get("objects_still_per_view_rollout") or {}
     still_cell = f"{_fmt(still.get('side'))} / {_fmt(still.get('wrist'))}" if still else "–"
-    return f"{_fmt(side)} / {_fmt(rep)} | {still_cell}"
+    return f"{_fmt(side)} / {_fmt(rep)} | {_fmt(wrist)} / {_fmt(wrist_rep)} | {still_cell}"
 
 
-VIEW_HEADER = "| side-view IoU rollout | still IoU side / wrist |"
+VIEW_HEADER = "| side-view IoU rollout | wrist-view IoU rollout | still IoU side / wrist |"
 
 
 def table(runs: Path) -> str:
@@ -126,7 +129,7 @@ def long_table(folder: Path, marker: str = "long-run") -> str:
         "",
         "| training step | sampler steps | PSNR step 15 (dB) | PSNR rollout | PSNR step 45 | object IoU step 15 "
         "| IoU rollout | IoU step 45 " + VIEW_HEADER + " episodes |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for step, k, d in reports:
         s = d["summary"]
@@ -152,11 +155,11 @@ REPROJECTED = {  # report name → the arm (scripts/reproject-ab.sh's)
     "reproject": "the same, with the wrist view's conditioning latent reprojected into every frame's pose "
     "(`--reproject`)",
 }
-ARMS = {"continue": (CONTINUED, "scripts/continue-ab.sh"), "reproject": (REPROJECTED, "scripts/reproject-ab.sh")}
+AB_ARMS = {"continue": (CONTINUED, "scripts/continue-ab.sh"), "reproject": (REPROJECTED, "scripts/reproject-ab.sh")}
 
 
 def continued_table(folder: Path, arms: str = "continue") -> str:
-    table, script = ARMS[arms]
+    table, script = AB_ARMS[arms]
     flag = "" if arms == "continue" else f" --arms {arms}"
     lines = [
         f"From `{folder}` (`python -m benchmarks.recipe_ab --continued {folder}{flag}`, after "
@@ -168,7 +171,7 @@ def continued_table(folder: Path, arms: str = "continue") -> str:
         "",
         "| arm | steps added | minutes | object-cell MSE | PSNR step 15 (dB) | PSNR rollout | PSNR step 45 "
         "| object IoU step 15 | IoU rollout | IoU step 45 " + VIEW_HEADER,
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     commands = []
     for name, what in table.items():
@@ -205,7 +208,10 @@ def main() -> None:
         "--continued", help="table a continuation A/B's reports in this folder instead (benchmarks/results/wm-continue)"
     )
     ap.add_argument(
-        "--arms", choices=sorted(ARMS), default="continue", help="with --continued: which A/B's arms (default continue)"
+        "--arms",
+        choices=sorted(AB_ARMS),
+        default="continue",
+        help="with --continued: whose arms (default continue)",
     )
     ap.add_argument(
         "--write", help="replace the table between its markers (recipe-ab, long-run or continue-ab) in this file"

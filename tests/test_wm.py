@@ -548,6 +548,23 @@ def test_shipped_model_beats_repeating_the_first_frame(tmp_path):
     assert s["psnr_model_step15"] > s["psnr_repeat_step15"] + 2.0, s
 
 
+def test_fidelity_summary_splits_object_iou_by_view_and_step():
+    """The summary's per-view, per-step object IoU (where the wrist view loses objects the side view keeps) is the
+    mean over episodes of each view's own column; NaN (no object in view) is left out, not counted as 0."""
+    from echoarena.wm.fidelity import summarise
+
+    side, wrist = [0.9, 0.8], [0.5, float("nan")]
+    rows = [
+        {"task": "t", "objects_model": [[side[t], wrist[t]] for t in range(2)]},
+        {"task": "t", "objects_model": [[side[t] - 0.2, 0.1] for t in range(2)]},
+    ]
+    for r in rows:
+        r["psnr_model"] = r["psnr_repeat"] = [[20.0, 20.0]] * 2
+    s = summarise(rows, ["side", "wrist"], 1, 2)
+    assert s["objects_model_per_view_per_step"] == {"side": [0.8, 0.7], "wrist": [0.3, 0.1]}
+    assert s["objects_model_per_step"] == [round((0.9 + 0.5 + 0.7 + 0.1) / 4, 3), round((0.8 + 0.6 + 0.1) / 3, 3)]
+
+
 def test_object_iou_sees_what_psnr_misses():
     """A frame with the cube blurred away keeps most of its PSNR but loses all of its object IoU."""
     from echoarena.wm.metrics_image import object_iou, psnr

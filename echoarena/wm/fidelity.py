@@ -164,6 +164,10 @@ def summarise(rows: list[dict], cameras: list[str], R: int, rounds: int) -> dict
             out[f"{metric}_{name}_rollout"] = m(a)  # every frame of all rounds
             out[f"{metric}_{name}_step{T}"] = m(a[:, T - 1])
             out[f"{metric}_{name}_per_view_rollout"] = {c: m(a[:, :, v]) for v, c in enumerate(cameras)}
+            if metric == "objects":  # where the objects go, view by view (a moving wrist view loses them first)
+                out[f"{metric}_{name}_per_view_per_step"] = {
+                    c: [m(a[:, t, v]) for t in range(a.shape[1])] for v, c in enumerate(cameras)
+                }
     tasks = sorted({r["task"] for r in rows})
     out["per_task"] = {
         t: {
