@@ -189,9 +189,11 @@ twin-policies: twin-data policy-data
 		--family act --init $(RUNS)/policy-act/step-$(ACT_COOL_FROM) --lr 1e-4 --lr-schedule cosine $(POLICY_DATA) \
 		--out $(RUNS)/policy-act-cool --steps $(COOL_STEPS) --save-at $(COOL_BUDGETS) --quiet
 
-# Copy the checkpoints the headline ranks into the package (FAMILY-STEP: runs/policy-act/step-2000 → act-2000), in
-# place of the earlier ones; the others stay in runs/.
-POLICY_SHIP ?= act-8000 dpt-8000
+# Copy the checkpoints the headline ranks into the package (RUN-STEP: runs/policy-act/step-2000 → act-2000,
+# runs/policy-act-cool/step-1000 → act-cool-1000), in place of the earlier ones; the others stay in runs/. The default
+# is the pool the screen chose (BENCHMARKS.md, "Learned checkpoints on the re-framed twin": twin success from 0.06 to
+# 0.71 there, both families, spread apart).
+POLICY_SHIP ?= act-6000 act-8000 act-cool-1000 act-cool-4000 dpt-8000 dpt-cool-4000
 ship-twin-policies:
 	for p in $(POLICY_SHIP); do test -f $(RUNS)/policy-$${p%-*}/step-$${p##*-}/policy.json || \
 		{ echo "POLICY_SHIP: no checkpoint $(RUNS)/policy-$${p%-*}/step-$${p##*-} (make twin-policies)"; exit 1; }; done
