@@ -62,8 +62,8 @@ def _learned(folder: Path, name: str) -> ReferencePolicy:
     if meta.get("train", {}).get("backbone") == "transformer":
         family += "-T"  # the transformer-backbone DP: the same family, another denoiser
     prior = int(meta.get("init_steps", 0))  # a second stage (`train-policy --init`): the steps before it
-    cool = ", cosine" if meta.get("train", {}).get("lr_schedule") == "cosine" else ""
-    steps = f"{prior} + {meta['step']}{cool}" if prior else f"{meta['step']}{cool}"
+    cool = " (cosine)" if meta.get("train", {}).get("lr_schedule") == "cosine" else ""
+    steps = (f"{prior} + {meta['step']}" if prior else f"{meta['step']}") + cool
     skill = f"{family}, {steps} steps on {meta['episodes']} demos"
     if meta.get("train", {}).get("vision_init"):
         skill += f", vision from {Path(meta['train']['vision_init']).name}"
