@@ -93,10 +93,13 @@ twin-world-model: twin-vae
 # resumes the run in LONG_RUN; on a new machine, where LONG_RUN is gone, it continues from the committed fp16 export
 # (`make ship-twin-pretrain`), which replaced that init model under the same name: the folder is both the --init the
 # run recorded and the --resume-from. The first leg encodes the datasets' latents (about 25 minutes on 2 cores).
-LONG_RUN ?= $(RUNS)/wm-objects/pretrain
+# Since the reprojection A/B (README, "reproject-ab") the run goes on from that A/B's --reproject arm, which started from
+# the objects run's step-1401 export (the objects run itself, runs/wm-objects/pretrain, stopped at step 2400; its
+# state was never committed): the same command and folder as the arm, more steps.
+LONG_RUN ?= $(RUNS)/wm-ab-reproject/pretrain
 LONG_STEPS ?= 20000
 LONG_MINUTES ?= 140
-LONG_FLAGS := --object-weight 20 --state-conditioning --still-clips 0.1
+LONG_FLAGS := --object-weight 20 --state-conditioning --still-clips 0.1 --reproject
 # torch.compile (needs g++; ~70 s per leg): 1.0-1.1x per step (benchmarks.train_step); LONG_COMPILE= trains eagerly
 LONG_COMPILE ?= --compile
 LONG_EXPORT := echoarena/models/twin-joint-pretrain

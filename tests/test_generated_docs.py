@@ -31,6 +31,10 @@ BLOCKS = {  # marker → (the table its command makes, the command that rewrites
         lambda: recipe_ab.continued_table(Path("benchmarks/results/wm-continue")),
         "python -m benchmarks.recipe_ab --continued benchmarks/results/wm-continue --write README.md",
     ),
+    "reproject-ab": (
+        lambda: recipe_ab.continued_table(Path("benchmarks/results/wm-reproject"), "reproject"),
+        "python -m benchmarks.recipe_ab --continued benchmarks/results/wm-reproject --arms reproject --write README.md",
+    ),
 }
 
 
