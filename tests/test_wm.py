@@ -1508,3 +1508,25 @@ def test_reproject_trains_grows_and_runs_closed_loop(tiny):
     assert res.frames.shape == (20, 2, 32, 32, 3)
     with pytest.raises(ValueError, match="reads reprojected context; pass --reproject"):
         train(_cfg(tiny, root / "warp-off", steps=2, init=str(model)), progress=False)
+
+
+def test_a_datasets_mounted_cameras_are_read_and_checked(tmp_path):
+    """meta/camera_calibration.json: entries with T_ee_cam are cameras on the arm (the reprojection's mounts; arm 0
+    unless said), the others fixed cameras; a mount without a 3×3 K is refused by name; none at all is refused by
+    --reproject with the fix."""
+    from echoarena.twin.calibration import CALIBRATION_FILE, dataset_calibration, dataset_mounts
+    from echoarena.wm.reprojection import Reprojector
+
+    (tmp_path / "meta").mkdir()
+    K = [[100.0, 0.0, 48.0], [0.0, 100.0, 48.0], [0.0, 0.0, 1.0]]
+    calib = {"front": {"K": K, "T_cam_base": np.eye(4).tolist()}, "hand": {"K": K, "T_ee_cam": np.eye(4).tolist()}}
+    (tmp_path / CALIBRATION_FILE).write_text(json.dumps(calib))
+    assert set(dataset_calibration(tmp_path, (96, 96))) == {"front"}
+    mounts = dataset_mounts(tmp_path, (96, 96))
+    assert set(mounts) == {"hand"} and mounts["hand"]["arm"] == 0
+    calib["hand"]["K"] = [1.0, 2.0]
+    (tmp_path / CALIBRATION_FILE).write_text(json.dumps(calib))
+    with pytest.raises(ValueError, match="camera 'hand' needs 'K'.*'T_ee_cam'"):
+        dataset_mounts(tmp_path, (96, 96))
+    with pytest.raises(ValueError, match="--reproject: none of the views .* is a camera on the arm.*T_ee_cam"):
+        Reprojector(robots.get("panda"), {}, ["front"], (96, 96), (24, 24))

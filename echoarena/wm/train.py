@@ -1534,6 +1534,11 @@ def _embodiment(rc: dict, preset: Preset) -> robots.Embodiment:
             f"--ee-maps: draws end-effector poses, and {emb.name!r} has no kinematic model; pass --embodiment "
             "PATH.urdf or PATH.xml, or drop --ee-maps"
         )
+    if rc["reproject"] and not emb.has_kinematics:
+        raise ValueError(
+            f"--reproject: moves the wrist camera by forward kinematics, and {emb.name!r} has no kinematic model; "
+            "pass --embodiment PATH.urdf or PATH.xml, or drop --reproject"
+        )
     if not robots.is_registered(emb):
         print(
             f"train: robot {emb.name}, {emb.action_dim} action channels ({', '.join(emb.action_names)}); "
