@@ -641,6 +641,17 @@ def _build_banks(
     return _Banks(bank, val_bank, mapper, reprojector)
 
 
+def _rig(rc: dict, image_size: tuple[int, int], init_meta: dict | None, key: str, field: str, read, flag: str) -> dict:
+    """The cameras' geometry a run's inputs need (``read``: the calibration or the mounts of a dataset): the --init
+    model's (its ``meta[key][field]``), or the one all --data sets share."""
+    if init_meta and init_meta.get(key):
+        return init_meta[key][field]
+    rigs = [read(d, tuple(image_size)) for d in rc["data"]]
+    if any(r != rigs[0] for r in rigs[1:]):
+        raise ValueError(f"{flag}: the --data sets carry different camera {field}; train on one rig")
+    return rigs[0]
+
+
 def _ee_mapper(
     rc: dict,
     image_size: tuple[int, int],
@@ -651,13 +662,7 @@ def _ee_mapper(
     interface: ActionInterface,
 ) -> EEMapper:
     """The end-effector maps of --ee-maps, in the --init model's camera calibration or the one all --data sets share."""
-    if init_meta and init_meta.get("ee_maps"):
-        calib = init_meta["ee_maps"]["calibration"]
-    else:
-        calibs = [dataset_calibration(d, tuple(image_size)) for d in rc["data"]]
-        if any(c != calibs[0] for c in calibs[1:]):
-            raise ValueError("--ee-maps: the --data sets carry different camera calibrations; train on one rig")
-        calib = calibs[0]
+    calib = _rig(rc, image_size, init_meta, "ee_maps", "calibration", dataset_calibration, "--ee-maps")
     return EEMapper(emb, calib, cameras, tuple(image_size), latent_hw, interface.kinematics)
 
 
@@ -671,13 +676,7 @@ def _reprojector(
     interface: ActionInterface,
 ) -> Reprojector:
     """The warps of --reproject, in the --init model's camera mounts or the ones all --data sets share."""
-    if init_meta and init_meta.get("reprojection"):
-        mounts = init_meta["reprojection"]["mounts"]
-    else:
-        all_mounts = [dataset_mounts(d, tuple(image_size)) for d in rc["data"]]
-        if any(m != all_mounts[0] for m in all_mounts[1:]):
-            raise ValueError("--reproject: the --data sets carry different camera mounts; train on one rig")
-        mounts = all_mounts[0]
+    mounts = _rig(rc, image_size, init_meta, "reprojection", "mounts", dataset_mounts, "--reproject")
     return Reprojector(emb, mounts, cameras, tuple(image_size), latent_hw, interface.kinematics)
 
 
