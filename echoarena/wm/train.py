@@ -1533,7 +1533,7 @@ def _embodiment(rc: dict, preset: Preset) -> robots.Embodiment:
             f"--ee-maps: draws end-effector poses, and {emb.name!r} has no kinematic model; pass --embodiment "
             "PATH.urdf or PATH.xml, or drop --ee-maps"
         )
-    if rc["reproject"] and not emb.has_kinematics:
+    if rc.get("reproject") and not emb.has_kinematics:
         raise ValueError(
             f"--reproject: moves the wrist camera by forward kinematics, and {emb.name!r} has no kinematic model; "
             "pass --embodiment PATH.urdf or PATH.xml, or drop --reproject"
