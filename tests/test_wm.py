@@ -397,9 +397,28 @@ def test_fidelity_report_and_card(tiny):
     if not (run / "model").is_dir():
         train(_cfg(tiny, run, steps=6), progress=False)
     out = tiny["root"] / "fid" / "f.json"
-    cfg = FidelityConfig(data=str(tiny["data"]), out=str(out), model=str(run / "model"), rounds=2, steps=2, still=True)
+    cfg = FidelityConfig(
+        data=str(tiny["data"]), out=str(out), model=str(run / "model"), rounds=2, steps=2, still=True, frames=2
+    )
     rep = run_fidelity(cfg, progress=False, update_card_=True, command="echoarena fidelity ...")
     s = rep["summary"]
+    # --frames 2: the first two episodes drawn, per view the recorded row above the predicted one, every 3rd step
+    from PIL import Image
+
+    from echoarena.wm.fidelity import frames_path
+
+    assert s["frames"]["path"] == "f-frames.jpg" and s["frames"]["steps"] == list(range(0, 31, 3))
+    sheet = np.asarray(Image.open(frames_path(out)))
+    ds = LeRobotV3Dataset(tiny["data"])
+    e0, cams = s["frames"]["episodes"][0], s["frames"]["views"]
+    H, W = ds.video(e0, cams[0]).shape[1:3]
+    assert sheet.shape == (2 * (2 * len(cams) * H) + 6, 11 * W, 3)
+    for row, view in ((0, cams[0]), (2, cams[1])):  # recorded rows: the episode's own frames, step 0 and step 3
+        for col, step in ((0, 0), (1, 3)):
+            tile = sheet[row * H : (row + 1) * H, col * W : (col + 1) * W].astype(float)
+            assert np.abs(tile - ds.video(e0, view)[step]).mean() < 8  # JPEG
+    with pytest.raises(ValueError, match="--frames"):
+        run_fidelity(FidelityConfig(data=str(tiny["data"]), out=str(out), model=str(run / "model"), frames=-1))
     assert s["episodes"] == 3 and len(s["psnr_model_per_step"]) == 30
     # The still-arm probe: scored against the first frame, a frame per step; the rows keep it per episode and view.
     assert len(s["psnr_still_per_step"]) == 30 and np.isfinite(s["psnr_still_step30"])

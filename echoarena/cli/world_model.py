@@ -207,5 +207,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="also roll each episode out with the arm holding still and score it against the first frame (drift)",
     )
+    s.add_argument(
+        "--frames",
+        type=int,
+        default=0,
+        metavar="N",
+        help="draw the first N episodes: per view, the recorded frames above the predicted ones every 3rd step, "
+        "in OUT's name + -frames.jpg (default 0: none)",
+    )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_fidelity)

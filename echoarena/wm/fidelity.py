@@ -11,6 +11,10 @@ With ``--still`` each episode is also rolled out with the arm commanded to hold 
 scene moves then, so every generated frame should equal the first one. What it loses there (``still``: PSNR and
 object IoU against the first frame) is drift — the model's own errors fed back round after round — apart from
 whatever it gets wrong about the arm and the objects it touches.
+
+With ``--frames N`` the first N episodes are also drawn (``frames_path``: a JPEG beside the report): per episode and
+view, the recorded frames above the predicted ones at every ``FRAME_STRIDE``-th step — what the numbers summarise
+(the arm a blur, an object smeared into the hand), seen before anything is tuned.
 """
 
 from __future__ import annotations
@@ -32,7 +36,9 @@ from echoarena.twin.colours import shows_twin_objects
 from echoarena.wm.metrics_image import object_iou, psnr, ssim
 from echoarena.wm.world_model import WorldModel
 
-__all__ = ["FidelityConfig", "run_fidelity"]
+__all__ = ["FRAME_STRIDE", "FidelityConfig", "frames_path", "run_fidelity"]
+
+FRAME_STRIDE = 3  # steps between the columns of the --frames sheet (16 columns for 3 rounds of 15)
 
 
 @dataclass
@@ -50,6 +56,7 @@ class FidelityConfig:
     batch_size: int = 8
     summary_only: bool = False  # leave the per-episode rows out of the JSON (what a shipped card keeps)
     still: bool = False  # also roll each episode out with the arm holding still (the drift probe, module docstring)
+    frames: int = 0  # write the first N episodes' recorded and predicted frames side by side (``frames_path``)
 
 
 def _mean(x: list[float]) -> float:
@@ -96,7 +103,7 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
             f"--data {ds.root}: no episode has the {T + 1} frames that {cfg.rounds} rounds need; pass fewer --rounds"
         )
     objects = shows_twin_objects(ds.root)  # object IoU needs the twin's colour masks; PSNR/SSIM apply everywhere
-    rows, strays = [], []
+    rows, strays, sheets = [], [], []
     t_model = 0.0
     bar = tqdm(total=len(eligible), desc="fidelity", disable=not progress, dynamic_ncols=True)
     for i in range(0, len(eligible), cfg.batch_size):
@@ -137,6 +144,8 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
                 if objects:
                     row["objects_still"] = object_iou(still.frames, np.ascontiguousarray(first)).tolist()
             rows.append(row)
+            if len(sheets) < cfg.frames:
+                sheets.append(_sheet(gt, res.frames))
         bar.update(len(batch))
     bar.close()
     return {
@@ -144,7 +153,31 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
         "model_seconds": t_model,
         "frames": len(eligible) * T * len(wm.cameras),
         "recorded_outside_limits": robots.merge_limit_reports(strays),
+        "sheets": sheets,
     }
+
+
+def _sheet(recorded: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+    """One episode's block of the --frames sheet: for each view, its recorded frames [T+1, V, H, W, 3] in one row
+    and the predicted ones [T, V, H, W, 3] (after the shared first frame) below, every FRAME_STRIDE-th step."""
+    pred = np.concatenate([recorded[:1], np.asarray(predicted)], 0)
+    cols = list(range(0, len(pred), FRAME_STRIDE))
+    rows = [np.concatenate([x[s, v] for s in cols], 1) for v in range(recorded.shape[1]) for x in (recorded, pred)]
+    return np.concatenate(rows, 0).astype(np.uint8)
+
+
+def frames_path(out: str | Path) -> Path:
+    """Where ``--frames`` writes its sheet: beside the JSON report, as the plot is."""
+    out = Path(out)
+    return out.with_name(out.stem + "-frames.jpg")
+
+
+def _write_sheets(sheets: list[np.ndarray], path: Path) -> None:
+    from PIL import Image
+
+    gap = np.full((6, sheets[0].shape[1], 3), 255, np.uint8)
+    img = np.concatenate([x for b in sheets for x in (b, gap)][:-1], 0)
+    Image.fromarray(img).save(path, quality=90)
 
 
 def summarise(rows: list[dict], cameras: list[str], R: int, rounds: int) -> dict:
@@ -268,6 +301,8 @@ def update_card(model_dir: Path, summary: dict, cfg: FidelityConfig, command: st
 def run_fidelity(cfg: FidelityConfig, progress: bool = True, update_card_: bool = False, command: str = "") -> dict:
     if cfg.rounds < 1:
         raise ValueError(f"--rounds must be at least 1, got {cfg.rounds}")
+    if cfg.frames < 0:
+        raise ValueError(f"--frames must be 0 (no sheet) or a number of episodes to draw, got {cfg.frames}")
     wm = WorldModel.from_pretrained(cfg.model)
     ds = LeRobotV3Dataset(cfg.data)
     t0 = time.time()
@@ -293,6 +328,14 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True, update_card_: bool 
     out = Path(cfg.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     report = {"config": asdict(cfg), "command": command, "summary": summary}
+    if ev["sheets"]:
+        _write_sheets(ev["sheets"], frames_path(out))
+        summary["frames"] = {
+            "path": frames_path(out).name,
+            "episodes": [r["episode"] for r in ev["rows"][: len(ev["sheets"])]],
+            "views": list(wm.cameras),
+            "steps": list(range(0, cfg.rounds * wm.round_len + 1, FRAME_STRIDE)),
+        }
     if not cfg.summary_only:
         report["episodes"] = ev["rows"]
     out.write_text(json.dumps(report, indent=1))
