@@ -10,7 +10,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
-.PHONY: twin-world-model-long ship-twin-pretrain twin-baselines demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
+.PHONY: twin-world-model-long ship-twin-pretrain twin-baselines ship-twin-baselines demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
 	ship-twin-judge policy-data twin-policies ship-twin-policies headline evaluation
 
 $(STAMP): pyproject.toml
@@ -120,14 +120,26 @@ ship-twin-pretrain:
 # The headline's two baselines on the re-framed twin (Ctrl-World-style absolute poses, IRASim-style deltas): the long
 # run's committed export with its action input layer learned anew for each interface (`--init` across interfaces:
 # the video layers carry over, the normalisation is refitted), then BASE_STEPS of the same recipe on the same data, so
-# that all three arenas share the pre-training and the codec (~30 min each at 2 threads; each resumes in its run).
+# that all three arenas share the pre-training and the codec (~30 min each at 2 threads alone; each resumes in its
+# run), then each one's fidelity on its card. BASE_ONLY=ee_pose trains one (two jobs side by side: one thread each).
 BASE_RUN ?= $(RUNS)/wm-objects
 BASE_STEPS ?= 600
+BASE_ONLY ?= ee_pose ee_delta
 twin-baselines: twin-data
-	for i in ee_pose ee_delta; do $(ECHO) train --stage pretrain --interface $$i --data $(DATA)/twin_play \
+	for i in $(BASE_ONLY); do $(ECHO) train --stage pretrain --interface $$i --data $(DATA)/twin_play \
 		$(DATA)/twin_train --val-data $(DATA)/twin_heldout --vae echoarena/models/twin-codec --patch-size 4 --ee-maps \
 		$(LONG_FLAGS) --init $(LONG_EXPORT) --steps $(BASE_STEPS) --ckpt-every 100 --quiet --out $(BASE_RUN)/$$i \
-		$(LONG_COMPILE) || exit 1; done
+		$(LONG_COMPILE) || exit 1; \
+		test -f $(BASE_RUN)/$$i/model/fidelity.json || $(ECHO) fidelity --model $(BASE_RUN)/$$i/model \
+		--data $(DATA)/twin_heldout --episodes 12 --still --card --summary-only --quiet \
+		--out $(BASE_RUN)/$$i/model/fidelity.json > /dev/null || exit 1; done
+
+# The baselines' exports (with their cards and fidelity) in place of the shipped ones.
+ship-twin-baselines:
+	for i in ee_pose ee_delta; do test -f $(BASE_RUN)/$$i/model/fidelity.json || \
+		{ echo "no $(BASE_RUN)/$$i/model/fidelity.json: make twin-baselines first"; exit 1; }; done
+	for i in ee_pose ee_delta; do rm -rf echoarena/models/twin-$$i && \
+		cp -r $(BASE_RUN)/$$i/model echoarena/models/twin-$$i || exit 1; done
 
 # Copy a trained twin model (with its card and fidelity report) into the package as the shipped default.
 ship-twin-model:
@@ -147,10 +159,10 @@ judge-data: $(STAMP)
 # twin's outcome; judge-eval scores it on the held-out episodes as rendered and as each model replays them.
 JUDGE_RUN ?= $(RUNS)/judge
 JUDGE_WMS ?= echoarena/models/twin-joint echoarena/models/twin-ee_pose echoarena/models/twin-ee_delta
-twin-judge: judge-data twin-vae
+twin-judge: judge-data
 	test -f $(JUDGE_RUN)/config.json || $(ECHO) train-judge --data $(DATA)/twin_train $(DATA)/judge_train \
-		--val-data $(DATA)/twin_heldout --vae $(VAE) --world-model $(JUDGE_WMS) --replay-data $(DATA)/judge_train \
-		--out $(JUDGE_RUN) --steps 800 --quiet
+		--val-data $(DATA)/twin_heldout --vae echoarena/models/twin-codec --world-model $(JUDGE_WMS) \
+		--replay-data $(DATA)/judge_train --out $(JUDGE_RUN) --steps 800 --quiet
 	$(ECHO) judge-eval --judge $(JUDGE_RUN) --data $(DATA)/judge_heldout --world-model $(JUDGE_WMS) --card > /dev/null
 
 ship-twin-judge:
@@ -205,13 +217,13 @@ ship-twin-policies:
 	for p in $(POLICY_SHIP); do cp -r $(RUNS)/policy-$${p%-*}/step-$${p##*-} echoarena/models/policies/$$p || exit 1; done
 
 # The headline experiment (EVALUATION.md): twin ground truth + the joint, ee_pose and ee_delta arenas; resumable.
-# The two baselines are shipped beside the joint model (echoarena/models/twin-ee_pose, twin-ee_delta), trained on its
-# codec so all three arenas see the same latents; one missing there is trained first (about two hours on 2 CPU cores)
-# and shipped.
-BASELINE_VAE ?= echoarena/models/twin-joint/vae
+# The two baselines are shipped beside the joint model (echoarena/models/twin-ee_pose, twin-ee_delta), trained from its
+# pre-training on its codec so all three arenas see the same latents (`make twin-baselines ship-twin-baselines`).
 headline: $(STAMP)
-	for i in ee_pose ee_delta; do test -f echoarena/models/twin-$$i/echoarena.json || { \
-		$(MAKE) twin-world-model INTERFACE=$$i VAE=$(BASELINE_VAE) && $(MAKE) ship-twin-model INTERFACE=$$i; } || exit 1; done
+	for i in ee_pose ee_delta; do $(PY) -c "import json; a, b = (json.load(open(f'echoarena/models/twin-{i}/echoarena.json'))\
+		['image_size'] for i in ('joint', '$$i')); raise SystemExit(a != b)" 2>/dev/null || { echo "echoarena/models/\
+		twin-$$i is missing or made for other frames than twin-joint's: make twin-baselines ship-twin-baselines"; \
+		exit 1; }; done
 	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline.toml --out $(RUNS)/headline --quiet
 	$(MAKE) evaluation
 
