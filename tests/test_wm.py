@@ -1357,6 +1357,19 @@ def test_state_conditioning_and_still_clips(tiny):
     log = [json.loads(x) for x in (root / "machine2" / "run" / "log.jsonl").read_text().splitlines()]
     assert log[0]["step"] == 4 and log[0]["resumed_from"] == str(machine2)
     assert json.loads((root / "machine2" / "run" / "model" / "dit" / "config.json").read_text())["action_dim"] == dim
+    # Shipped under another name (the default model's folder): that folder as --init and --resume-from goes on, from
+    # the export on a new machine and from the run folder's checkpoint here; another --init is still refused.
+    shipped = root / "machine2" / "twin-default"
+    shutil.copytree(root / "machine2" / "run" / "model", shipped)
+    for out in (root / "machine3" / "run", root / "machine2" / "run"):
+        moved = _cfg(tiny, out, steps=8, init=str(shipped), state_conditioning=True, still_clips=0.5)
+        moved.resume_from = str(shipped)
+        assert train(moved, progress=False)["step"] == 8
+    elsewhere = _cfg(
+        tiny, root / "machine2" / "run", steps=9, init=str(machine2), state_conditioning=True, still_clips=0.5
+    )
+    with pytest.raises(ValueError, match="different settings \\(init\\)"):
+        train(elsewhere, progress=False)
 
     # The closed loop hands the model the start: holding the first joints, the features say "no motion".
     wm = WorldModel.from_pretrained(model)

@@ -236,15 +236,24 @@ def _legacy_settings(old: dict) -> dict:
     }
 
 
-def _check_run_folder(run: Path, rc: dict) -> None:
-    """Refuse to resume a run folder whose checkpoint another recipe made: every setting but ``steps`` must match.
-    A setting added to the recipe after a run started counts as what that run used (its legacy default)."""
+def _own_export(rc: dict, resume_from: str | Path | None) -> bool:
+    """Whether --init names the --resume-from export itself: a run whose committed export moved to a new folder
+    (a default model shipped under its own name) goes on from there; where it first started is history then (its
+    card keeps the stages), and the export's weights replace the init's anyway."""
+    return bool(rc.get("init") and resume_from) and Path(rc["init"]).resolve() == Path(resume_from).resolve()
+
+
+def _check_run_folder(run: Path, rc: dict, resume_from: str | None = None) -> None:
+    """Refuse to resume a run folder whose checkpoint another recipe made: every setting but ``steps`` must match
+    (``init`` too, unless it is the --resume-from export: ``_own_export``). A setting added to the recipe after a run
+    started counts as what that run used (its legacy default)."""
     cfg_path = run / "config.json"
     if not (cfg_path.is_file() and (run / "checkpoint").is_dir()):
         return
     old = json.loads(cfg_path.read_text())
     legacy = _legacy_settings(old)
-    diff = {k for k in rc if k != "steps" and old.get(k, legacy.get(k)) != rc[k]}
+    free = {"steps"} | ({"init"} if _own_export(rc, resume_from) else set())
+    diff = {k for k in rc if k not in free and old.get(k, legacy.get(k)) != rc[k]}
     if diff:
         raise ValueError(
             f"--out {run} holds a run with different settings ({', '.join(sorted(diff))}); "
@@ -1137,10 +1146,11 @@ def _check_resumable(export: Path, meta: dict, rc: dict) -> None:
         return [Path(x).name for x in v] if isinstance(v, list) else Path(v).name
 
     old = {**_legacy_settings(old), **old}  # settings newer than the export: what it was trained with
+    free = {"steps", "out", "ckpt_every", "val_every"} | ({"init"} if _own_export(rc, export) else set())
     diff = sorted(
         k
         for k in rc
-        if k not in ("steps", "out", "ckpt_every", "val_every")  # cadence, not the result
+        if k not in free  # cadence, not the result; the init when it is this export (_own_export)
         and (names(old.get(k)) != names(rc[k]) if k in _PATH_SETTINGS else old.get(k) != rc[k])
     )
     if diff:
@@ -1555,7 +1565,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     emb = _embodiment(rc, preset)
     run = Path(cfg.out)
     run.mkdir(parents=True, exist_ok=True)
-    _check_run_folder(run, rc)
+    _check_run_folder(run, rc, cfg.resume_from)
     codec_dir = Path(rc["vae"])
     codec = FrameCodec.from_pretrained(codec_dir)
     init_dir, init_meta = _initial_model(rc)
