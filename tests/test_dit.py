@@ -178,3 +178,29 @@ def test_a_dit_grown_an_anchor_predicts_what_it_did_until_trained():
         assert (grown(x, t, a, anchor=anchor) - plain(x, t, a)).abs().max() > 1e-4
     with pytest.raises(ValueError, match="only"):
         plain.grown(concat_condition=False)
+
+
+def test_a_dit_grown_more_maps_keeps_every_input_in_its_place():
+    """More map channels grown onto a DiT that reads end-effector maps and the reprojection (robot maps after the
+    end-effector ones, both before the reprojection's columns): the grown model predicts what it did whatever the
+    new maps hold, still follows the old maps and the warp as before, and the new maps matter once trained."""
+    plain = _perturbed(ActionDiT(**dict(SMALL, map_channels=3, reproject_condition=True))).eval()
+    grown = plain.grown(map_channels=3 + 5, anchor_condition=True).eval()
+    assert grown.map_channels == 8 and grown.reprojects and grown.config.anchor_condition
+    torch.manual_seed(1)
+    x, a, t = torch.randn(2, 5, 2, 4, 4, 6), torch.randn(2, 4, 8), torch.tensor([100])
+    old_maps, new_maps = torch.randn(2, 5, 2, 3, 4, 6), torch.randn(2, 5, 2, 5, 4, 6)
+    grids = torch.rand(2, 5, 2, 4, 6, 2) * 2 - 1
+    anchor = torch.randn(2, 2, 4, 4, 6)
+    with torch.no_grad():
+        ref = plain(x, t, a, maps=old_maps, reproject=grids)
+        out = grown(x, t, a, anchor=anchor, maps=torch.cat([old_maps, new_maps], 3), reproject=grids)
+        torch.testing.assert_close(out, ref)
+        assert (plain(x, t, a, maps=old_maps, reproject=grids.flip(-1)) - ref).abs().max() > 1e-4  # the warp counts
+        pp = grown.config.patch_size**2
+        first_new = (4 * grown.input_groups + 3) * pp  # the first new map channel's columns
+        grown.patch.weight[:, first_new : first_new + pp] += 0.5 * torch.randn(grown.patch.weight.shape[0], pp)
+        out = grown(x, t, a, anchor=anchor, maps=torch.cat([old_maps, new_maps], 3), reproject=grids)
+        assert (out - ref).abs().max() > 1e-4
+    with pytest.raises(ValueError, match="map_channels can only grow"):
+        plain.grown(map_channels=2)

@@ -187,30 +187,42 @@ class ActionDiT(ModelMixin, ConfigMixin):
         """Latents a token is patchified from: the frame itself, then the conditioning latent, then the anchor."""
         return 1 + int(self.config.concat_condition) + int(self.config.get("anchor_condition", False))
 
+    def _input_blocks(self) -> tuple[int, int, int]:
+        """Channels of the patch input's blocks, in order: the latent groups, the per-frame maps, the reprojection."""
+        C = self.config.in_channels
+        return C * self.input_groups, self.map_channels, (C + 1 if self.reprojects else 0)
+
     def grown(self, **flags: bool) -> ActionDiT:
         """A copy with extra conditioning inputs switched on (``anchor_condition=True``, ``cond_noise_conditioning=
-        True``, ``map_channels=M``, or a wider ``action_dim`` whose extra channels come after the old ones: the
-        chunk start's features of ``--state-conditioning``) whose new weights are zero: it predicts exactly what
-        this model does until it is trained further."""
+        True``, ``reproject_condition=True``, more ``map_channels`` — maps of another kind after the ones it reads —
+        or a wider ``action_dim`` whose extra channels come after the old ones: the chunk start's features of
+        ``--state-conditioning``) whose new weights are zero: it predicts exactly what this model does until it is
+        trained further."""
         allowed = {"anchor_condition", "cond_noise_conditioning", "map_channels", "action_dim", "reproject_condition"}
         if set(flags) - allowed:
             raise ValueError(f"grown: only {sorted(allowed)} can be added to a trained DiT, got {sorted(flags)}")
-        if self.map_channels and flags.get("anchor_condition"):
-            raise ValueError("grown: add the anchor before the end-effector maps (their patch columns come last)")
-        if self.reprojects and (flags.get("anchor_condition") or flags.get("map_channels")):
-            raise ValueError("grown: add the anchor and maps before the reprojection (its patch columns come last)")
         if flags.get("action_dim", self.config.action_dim) < self.config.action_dim:
             raise ValueError(f"grown: action_dim can only grow (from {self.config.action_dim})")
+        if flags.get("map_channels", self.map_channels) < self.map_channels:
+            raise ValueError(f"grown: map_channels can only grow (from {self.map_channels}): maps cannot be dropped")
         kw = {k: v for k, v in self.config.items() if not k.startswith("_")}
         new = ActionDiT(**dict(kw, **flags))
         state = dict(self.state_dict())
         fresh = new.state_dict()
-        for name in ("patch.weight", "action_embed.0.weight"):  # new input columns come last: zeros
-            old_w, new_w = state[name], fresh[name]
-            if old_w.shape != new_w.shape:
-                w = torch.zeros_like(new_w)
-                w[:, : old_w.shape[1]] = old_w
-                state[name] = w
+        # Patch input columns, channel-major: each input's block keeps its place in the order (latent groups, maps,
+        # reprojection) and its old channels first; what is new within or between the blocks reads zero weights.
+        pp = self.config.patch_size**2
+        old_w, w = state["patch.weight"], torch.zeros_like(fresh["patch.weight"])
+        o = n = 0
+        for oc, nc in zip(self._input_blocks(), new._input_blocks(), strict=True):
+            w[:, n * pp : (n + oc) * pp] = old_w[:, o * pp : (o + oc) * pp]
+            o, n = o + oc, n + nc
+        state["patch.weight"] = w
+        old_a, new_a = state["action_embed.0.weight"], fresh["action_embed.0.weight"]
+        if old_a.shape != new_a.shape:  # the chunk start's features come after the frame's: zeros
+            a = torch.zeros_like(new_a)
+            a[:, : old_a.shape[1]] = old_a
+            state["action_embed.0.weight"] = a
         missing, unexpected = new.load_state_dict(state, strict=False)
         if unexpected or any(not k.startswith("cond_level_embed.") for k in missing):
             raise RuntimeError(f"grown: unexpected state mismatch (missing {missing}, unexpected {unexpected})")
