@@ -155,7 +155,16 @@ REPROJECTED = {  # report name → the arm (scripts/reproject-ab.sh's)
     "reproject": "the same, with the wrist view's conditioning latent reprojected into every frame's pose "
     "(`--reproject`)",
 }
-AB_ARMS = {"continue": (CONTINUED, "scripts/continue-ab.sh"), "reproject": (REPROJECTED, "scripts/reproject-ab.sh")}
+ROBOT_MAPS = {  # report name → the arm (scripts/robot-maps-ab.sh's)
+    "start": "the long run's step-1000 export they start from (`echoarena/models/twin-joint-pretrain` at 442b101)",
+    "recipe": "the long run's recipe (`--object-weight 20 --state-conditioning --still-clips 0.1 --reproject`)",
+    "robot-maps": "the same, with the robot drawn at every frame's commanded joints into each view (`--robot-maps`)",
+}
+AB_ARMS = {
+    "continue": (CONTINUED, "scripts/continue-ab.sh"),
+    "reproject": (REPROJECTED, "scripts/reproject-ab.sh"),
+    "robot-maps": (ROBOT_MAPS, "scripts/robot-maps-ab.sh"),
+}
 
 
 def continued_table(folder: Path, arms: str = "continue") -> str:

@@ -77,9 +77,9 @@ def test_robot_maps_match_the_twins_cameras_and_fold_the_silhouette():
         np.testing.assert_array_equal(maps[t, v, dy * 4 + dx], mask[t, v, dy::4, dx::4])
     cell = mask[t, v].reshape(32, 4, 32, 4).sum((1, 3))
     y, x = np.argwhere(cell == 16)[0]
-    np.testing.assert_allclose(
-        maps[t, v, 16, y, x], depth[t, v, 4 * y : 4 * y + 4, 4 * x : 4 * x + 4].mean() / DEPTH_SCALE
-    )
+    want = depth[t, v, 4 * y : 4 * y + 4, 4 * x : 4 * x + 4].mean() / DEPTH_SCALE
+    np.testing.assert_allclose(maps[t, v, 16, y, x], want, atol=0.5 / 255 + 1e-7)  # in steps of 1/255
+    np.testing.assert_array_equal(np.round(maps[:, :, 16:] * 255), maps[:, :, 16:] * 255)
     empty = cell == 0
     assert empty.any() and (maps[t, v, 16][empty] == 0).all() and (maps[t, v, 17][empty] == 0).all()
 

@@ -1562,3 +1562,55 @@ def test_a_datasets_mounted_cameras_are_read_and_checked(tmp_path):
         dataset_mounts(tmp_path, (96, 96))
     with pytest.raises(ValueError, match="--reproject: none of the views .* is a camera on the arm.*T_ee_cam"):
         Reprojector(robots.get("panda"), {}, ["front"], (96, 96), (24, 24))
+
+
+def test_robot_maps_train_grow_and_feed_the_closed_loop_what_training_saw(tiny):
+    """--robot-maps (with --ee-maps and --reproject) grown onto a plain --init model: the export records the rig and
+    the card says so; the DiT's map input is the EE maps then the robot maps; the closed loop draws, for a round's
+    commands, exactly the maps the training cache holds for those frames; the cache is drawn once; a model that
+    reads them refuses a run without --robot-maps, and a robot without a URDF is refused by name."""
+    from echoarena.wm.ee_maps import CHANNELS
+    from echoarena.wm.latents import encode_dataset
+    from echoarena.wm.robot_maps import RobotMapper, channels, frame_commands, frame_maps
+
+    root = tiny["root"]
+    if not (root / "straight" / "model").is_dir():
+        train(_cfg(tiny, root / "straight", steps=2), progress=False)
+    flags = dict(ee_maps=True, reproject=True, robot_maps=True)
+    train(_cfg(tiny, root / "robot", steps=2, init=str(root / "straight"), **flags), progress=False)
+    model = root / "robot" / "model"
+    meta = json.loads((model / "echoarena.json").read_text())
+    assert set(meta["robot_maps"]["calibration"]) == {"side"} and set(meta["robot_maps"]["mounts"]) == {"wrist"}
+    assert "- Robot maps: the robot drawn by MuJoCo" in (model / "README.md").read_text()
+    wm = WorldModel.from_pretrained(model)
+    c = wm.dit.config
+    fold = 32 // c.latent_height
+    assert c.map_channels == CHANNELS + channels(fold) and wm.dit.reprojects
+    robot = wm.mapper.parts[1]
+    assert isinstance(robot, RobotMapper)
+
+    ds = LeRobotV3Dataset(tiny["data"])
+    arr = ds.arrays(0)
+    # Training's cache and the closed loop agree on the maps of the same commands (frames 1–15: actions 0–14).
+    from echoarena.wm.vae import FrameCodec
+
+    lat = encode_dataset(tiny["data"], FrameCodec.from_pretrained(tiny["vae"]), wm.cameras, tiny["cache"], False)
+    before = set(tiny["cache"].glob("*-robot-*.pt"))
+    assert len(before) == 2  # the training episodes' and the held-out validation episode's
+    ep0 = frame_maps(lat, robot, tiny["cache"], progress=False)[0]
+    (drawn,) = set(tiny["cache"].glob("*-robot-*.pt")) - before  # all three episodes: a selection of its own
+    stamp = drawn.stat().st_mtime_ns
+    np.testing.assert_array_equal(frame_maps(lat, robot, tiny["cache"], progress=False)[0], ep0)
+    assert drawn.stat().st_mtime_ns == stamp  # read, not drawn again
+    live = wm.mapper.maps(arr["action"][:15])[:, :, CHANNELS:]
+    np.testing.assert_allclose(live, ep0[1:16].astype(np.float32) / 255, atol=1e-6)
+    np.testing.assert_array_equal(frame_commands(arr["observation.state"], arr["action"], 3)[1], arr["action"][0])
+    assert live[:, 0, : fold * fold].any()  # the arm is in the side view
+
+    st = wm.start([np.stack([ds.video(0, cam)[0] for cam in wm.cameras])], [arr["observation.state"][0]], [0])
+    (res,) = wm.step(st, [arr["action"][:20]])  # two rounds
+    assert res.frames.shape == (20, 2, 32, 32, 3)
+    with pytest.raises(ValueError, match="reads robot maps; pass --robot-maps"):
+        train(_cfg(tiny, root / "robot-off", steps=3, init=str(model), ee_maps=True, reproject=True), progress=False)
+    with pytest.raises(ValueError, match="--robot-maps: draws the robot from its URDF"):
+        train(_cfg(tiny, root / "robot-x", steps=2, embodiment="from-data", robot_maps=True), progress=False)

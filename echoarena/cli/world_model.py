@@ -139,6 +139,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "dataset's meta/camera_calibration.json; grown with zero weights onto an --init model; default: the preset's)",
     )
     s.add_argument(
+        "--robot-maps",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="draw the robot itself (MuJoCo, from its URDF) at every frame's commanded joints into each calibrated or "
+        "mounted view — silhouette, depth, link — as per-frame DiT input after any --ee-maps (the twin's rig, or the "
+        "dataset's meta/camera_calibration.json; grown with zero weights onto an --init model; default: the preset's)",
+    )
+    s.add_argument(
         "--state-conditioning",
         action=argparse.BooleanOptionalAction,
         default=None,

@@ -28,6 +28,8 @@ CHANNELS = 3
 class EEMapper:
     """Joint targets → maps [T, V, CHANNELS, h, w] for the views ``cameras`` (in model order)."""
 
+    channels = CHANNELS
+
     def __init__(
         self,
         embodiment: Embodiment,

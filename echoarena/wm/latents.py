@@ -37,6 +37,7 @@ class LatentEpisode:
     task: str
     index: int
     objects: torch.Tensor | None = None  # bool [T, V, h, w]: latent cells that hold task-object pixels
+    robot: np.ndarray | None = None  # uint8 [T, V, R, h, w]: robot maps ×255 (--robot-maps; cached on their own)
 
 
 def latent_object_mask(frames: np.ndarray, factor: int) -> torch.Tensor:
@@ -118,5 +119,5 @@ def encode_dataset(
 def _save(path: Path, episodes: list[LatentEpisode]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
-    torch.save({"episodes": [e.__dict__ for e in episodes]}, tmp)
+    torch.save({"episodes": [{k: v for k, v in e.__dict__.items() if k != "robot"} for e in episodes]}, tmp)
     tmp.replace(path)

@@ -51,6 +51,9 @@ class Preset:
     # The conditioning latent warped into each frame's camera pose for the cameras on the arm (wrist), through the
     # table plane (``echoarena.wm.reprojection``): where a table object lands in a moving view is geometry.
     reproject: bool = False
+    # Robot maps: the robot drawn at every frame's commanded joints into each calibrated or mounted view
+    # (``echoarena.wm.robot_maps``), so the arm's look is read off a render rather than learned from joints.
+    robot_maps: bool = False
     # Every frame's action features followed by the chunk start's (the joints last commanded): absolute actions alone
     # do not say where the arm is, so "hold still" is not something the model can read off them.
     state_conditioning: bool = False

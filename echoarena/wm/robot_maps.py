@@ -20,14 +20,18 @@ neither gets zeros.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import threading
+from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from echoarena.kinematics import Kinematics
 from echoarena.robots import Embodiment
 
-__all__ = ["DEPTH_SCALE", "RobotMapper", "channels"]
+__all__ = ["DEPTH_SCALE", "RobotMapper", "StackedMaps", "channels", "frame_maps"]
 
 DEPTH_SCALE = 2.0  # metres per unit of the depth channel: a tabletop view's robot lies within ~2 m
 
@@ -203,8 +207,74 @@ class RobotMapper:
         fold = m.transpose(0, 1, 3, 5, 2, 4).reshape(T, V, f * f, h, w)  # channel dy * f + dx
         n = m.sum((3, 5))
         mean = lambda x: np.where(n > 0, x.reshape(T, V, h, f, w, f).sum((3, 5)) / np.maximum(n, 1), 0.0)  # noqa: E731
-        out = np.concatenate([fold, mean(depth)[:, :, None] / DEPTH_SCALE, mean(link)[:, :, None]], axis=2)
+        scalars = np.stack([np.clip(mean(depth) / DEPTH_SCALE, 0, 1), mean(link)], axis=2)
+        # In steps of 1/255, so the maps a run caches as bytes (``frame_maps``) are the ones the closed loop draws.
+        out = np.concatenate([fold, np.round(scalars * 255) / 255], axis=2)
         return out.astype(np.float32)
+
+    def key(self) -> str:
+        """What the maps depend on, hashed: the robot file, the rig, the views and the sizes (a cache key)."""
+        blob = {
+            "robot": [self.embodiment.name, Path(self.embodiment.urdf).name, Path(self.embodiment.urdf).stat().st_size],
+            "rig": self.to_dict(),
+            "cameras": self.cameras,
+            "sizes": [self.image_size, self.latent_size],
+            "version": 1,
+        }
+        return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     def to_dict(self) -> dict:
         return {"calibration": self.calibration, "mounts": self.mounts, "channels": self.channels, "fold": self.fold}
+
+
+class StackedMaps:
+    """Per-frame map inputs read as one: each part's channels in turn (end-effector maps first, then robot maps), as
+    the DiT's map input is laid out."""
+
+    def __init__(self, parts: list):
+        if not parts:
+            raise ValueError("StackedMaps: no maps to stack")
+        self.parts = list(parts)
+
+    @property
+    def channels(self) -> int:
+        return sum(int(p.channels) for p in self.parts)
+
+    def maps(self, joints: np.ndarray, poses: np.ndarray | None = None) -> np.ndarray:
+        return np.concatenate([p.maps(joints, poses=poses) for p in self.parts], axis=2)
+
+
+def frame_commands(state: np.ndarray, actions: np.ndarray, n: int) -> np.ndarray:
+    """The joints commanded at each of an episode's ``n`` frames: its first state at frame 0, then the action that
+    led to each frame — a predicted frame's command in training, as a round's commands in the closed loop."""
+    return np.concatenate([np.asarray(state[:1]), np.asarray(actions[: n - 1])]).astype(np.float64)
+
+
+def frame_maps(dataset, mapper: RobotMapper, cache: Path | None = None, progress: bool = True) -> list[np.ndarray]:
+    """Robot maps of every frame's command (``frame_commands``) of every episode of a ``LatentDataset``, uint8
+    [T, V, channels, h, w] (the maps ×255), drawn once and then read from the cache beside the latents: a batch of
+    clips needs hundreds of renders, a training step cannot wait for them."""
+    import torch
+
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+    from echoarena.wm.latents import _dataset_fingerprint, cache_dir
+
+    which = hashlib.sha256(json.dumps([int(e.index) for e in dataset.episodes]).encode()).hexdigest()[:8]
+    fp = _dataset_fingerprint(LeRobotV3Dataset(dataset.root))
+    path = (cache or cache_dir()) / f"{fp}-{which}-robot-{mapper.key()}.pt"  # episodes held out: another file
+    if path.is_file():
+        out = torch.load(path, weights_only=False)
+        if len(out) == len(dataset.episodes) and all(
+            len(m) == e.latents.shape[0] for m, e in zip(out, dataset.episodes, strict=True)
+        ):
+            return out
+    out = []
+    name = Path(dataset.root).name
+    for e in tqdm(dataset.episodes, desc=f"robot maps {name}", disable=not progress, dynamic_ncols=True):
+        joints = frame_commands(e.state, e.actions, e.latents.shape[0])
+        out.append(np.round(mapper.maps(joints) * 255).astype(np.uint8))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save(out, tmp)
+    tmp.replace(path)
+    return out

@@ -49,6 +49,8 @@ from echoarena.wm.latents import LatentDataset, encode_dataset
 from echoarena.wm.model_files import MODEL_FORMAT, model_folder
 from echoarena.wm.presets import Preset, get_preset
 from echoarena.wm.reprojection import OUTSIDE, Reprojector
+from echoarena.wm.robot_maps import RobotMapper, frame_maps
+from echoarena.wm.robot_maps import channels as robot_map_channels
 from echoarena.wm.sampling import DEFAULT_SAMPLER, DEFAULT_STEPS, denoise, make_sampler
 from echoarena.wm.vae import FrameCodec
 
@@ -101,6 +103,7 @@ class TrainConfig:
     context_frames: int | None = None  # default: the preset's (clean frames a round is conditioned on; IRASim: 1)
     ee_maps: bool | None = None  # default: the preset's (end-effector maps in each calibrated view as DiT input)
     reproject: bool | None = None  # default: the preset's (the conditioning latent warped into each wrist pose)
+    robot_maps: bool | None = None  # default: the preset's (the robot drawn at its commanded joints in each view)
     state_conditioning: bool | None = None  # default: the preset's (every frame also reads the chunk's start joints)
     still_clips: float | None = None  # default: the preset's (fraction of each batch that holds a resting arm still)
     ckpt_every: int = 200
@@ -156,6 +159,7 @@ class TrainConfig:
             context_frames=int(p.context_frames if self.context_frames is None else self.context_frames),
             ee_maps=bool(p.ee_maps if self.ee_maps is None else self.ee_maps),
             reproject=bool(p.reproject if self.reproject is None else self.reproject),
+            robot_maps=bool(p.robot_maps if self.robot_maps is None else self.robot_maps),
             state_conditioning=bool(
                 p.state_conditioning if self.state_conditioning is None else self.state_conditioning
             ),
@@ -171,8 +175,10 @@ class TrainConfig:
                 f"--context-frames {d['context_frames']}: give how many clean frames condition a round, 1–4 "
                 "(1: IRASim's single conditioning frame)"
             )
-        if (d["ee_maps"] or d["reproject"]) and d["pushforward"]:
-            raise ValueError("--pushforward: not available with --ee-maps or --reproject yet; drop one of them")
+        if (d["ee_maps"] or d["reproject"] or d["robot_maps"]) and d["pushforward"]:
+            raise ValueError(
+                "--pushforward: not available with --ee-maps, --reproject or --robot-maps yet; drop one of them"
+            )
         if d["pushforward"] and (d["state_conditioning"] or d["still_clips"]):
             raise ValueError(
                 "--pushforward: not available with --state-conditioning or --still-clips yet; drop one of them"
@@ -229,6 +235,7 @@ def _legacy_settings(old: dict) -> dict:
         "context_frames": 1,
         "ee_maps": False,
         "reproject": False,
+        "robot_maps": False,
         "gripper_joints": None,
         "ee_frame": None,
         "state_conditioning": False,
@@ -455,6 +462,7 @@ class _ClipBank:
         self.it, self.L, self.k = interface, clip_len, context
         self.mapper = None  # an EEMapper: batches then carry end-effector maps
         self.reprojector: Reprojector | None = None  # batches then carry each frame's warp into the context frame
+        self.robot_maps = False  # batches then carry each frame's robot maps (episodes' ``robot``; after EE maps)
         self._rest: np.ndarray | None = None  # (episode, frame) where the arm rests: the held-still clips' frames
 
     def __len__(self) -> int:
@@ -560,14 +568,30 @@ class _ClipBank:
         return torch.stack(lats), feats, torch.stack(objs)
 
     def maps(self, idx: np.ndarray) -> torch.Tensor | None:
-        """End-effector maps [B, T, V, M, h, w] of the windows (zero on the context frames, which show the arm)."""
-        if self.mapper is None:
+        """Per-frame maps [B, T, V, M, h, w] of the windows — end-effector maps, then robot maps (``StackedMaps``'s
+        order) — zero on the context frames, which show the arm."""
+        if self.mapper is None and not self.robot_maps:
             return None
         out = []
         for i in idx:
-            m = self.mapper.maps(self._commands(int(i)))
+            parts = [self.mapper.maps(self._commands(int(i)))] if self.mapper is not None else []
+            if self.robot_maps:
+                parts.append(self._robot(int(i)))
+            m = np.concatenate(parts, axis=2) if len(parts) > 1 else parts[0]
             out.append(np.concatenate([np.zeros((self.k, *m.shape[1:]), m.dtype), m]))
         return torch.from_numpy(np.stack(out))
+
+    def _robot(self, i: int) -> np.ndarray:
+        """Robot maps [L-context, V, R, h, w] of clip ``i``'s predicted frames, from its episode's cached ones (frame
+        f: the robot at the command that led to f); a held-still clip: its rest frame's, throughout."""
+        held = self._held(i)
+        if held is not None:
+            e, c = self.eps[held[0]], held[1]
+            m = np.repeat(e.robot[c : c + 1], self.L - self.k, 0)
+        else:
+            k, s = self.locate(i)
+            m = self.eps[k].robot[s + self.k : s + self.L]
+        return m.astype(np.float32) / 255.0
 
     def grids(self, idx: np.ndarray) -> torch.Tensor | None:
         """Reprojection grids [B, T, V, h, w, 2] of the windows: each predicted frame's camera pose (its commanded
@@ -594,6 +618,7 @@ class _Banks:
     val: _ClipBank | None
     mapper: EEMapper | None
     reprojector: Reprojector | None = None
+    robot_mapper: RobotMapper | None = None
 
     @property
     def interface(self) -> ActionInterface:
@@ -615,6 +640,8 @@ def _build_banks(
     init_meta: dict | None,
     latent_hw: tuple[int, int],
     image_size: tuple[int, int],
+    cache: Path | None = None,
+    progress: bool = False,
 ) -> _Banks:
     """Clip banks of ``context_frames`` clean frames and one round of predicted ones, their action interface (the
     --init model's normalisation, or one fitted on 512 random training windows) and, with --ee-maps, their mapper."""
@@ -647,7 +674,16 @@ def _build_banks(
         bank.reprojector = reprojector
         if val_bank:
             val_bank.reprojector = reprojector
-    return _Banks(bank, val_bank, mapper, reprojector)
+    robot_mapper = None
+    if rc["robot_maps"]:
+        robot_mapper = _robot_mapper(rc, image_size, emb, init_meta, train_sets[0].cameras, latent_hw, interface)
+        for ds in train_sets + val_sets:
+            for e, m in zip(ds.episodes, frame_maps(ds, robot_mapper, cache, progress), strict=True):
+                e.robot = m
+        for b in (bank, val_bank):
+            if b is not None:
+                b.robot_maps = True
+    return _Banks(bank, val_bank, mapper, reprojector, robot_mapper)
 
 
 def _rig(rc: dict, image_size: tuple[int, int], init_meta: dict | None, key: str, field: str, read, flag: str) -> dict:
@@ -689,6 +725,31 @@ def _reprojector(
     return Reprojector(emb, mounts, cameras, tuple(image_size), latent_hw, interface.kinematics)
 
 
+def _robot_mapper(
+    rc: dict,
+    image_size: tuple[int, int],
+    emb: robots.Embodiment,
+    init_meta: dict | None,
+    cameras: list[str],
+    latent_hw: tuple[int, int],
+    interface: ActionInterface,
+) -> RobotMapper:
+    """The robot maps of --robot-maps: the --init model's rig, or the fixed cameras' calibration and the mounted
+    cameras' mounts that all --data sets share."""
+    if init_meta and init_meta.get("robot_maps"):
+        calib, mounts = init_meta["robot_maps"]["calibration"], init_meta["robot_maps"]["mounts"]
+    else:
+        calib = _rig(rc, image_size, None, "robot_maps", "calibration", dataset_calibration, "--robot-maps")
+        mounts = _rig(rc, image_size, None, "robot_maps", "mounts", dataset_mounts, "--robot-maps")
+    return RobotMapper(emb, calib, mounts, cameras, tuple(image_size), latent_hw, interface.kinematics)
+
+
+def _map_channels(rc: dict, latent_hw: tuple[int, int], image_size: tuple[int, int]) -> int:
+    """The DiT's per-frame map channels this run's inputs fill: end-effector maps, then robot maps."""
+    fold = int(image_size[0]) // int(latent_hw[0])
+    return (EE_MAP_CHANNELS if rc["ee_maps"] else 0) + (robot_map_channels(fold) if rc["robot_maps"] else 0)
+
+
 # -- the DiT: fresh, or grown from an --init model -----------------------------------------------------------------
 
 
@@ -722,6 +783,7 @@ def _build_dit(
     latent_hw: tuple[int, int],
     banks: _Banks,
     init_dir: Path | None,
+    image_size: tuple[int, int] = (0, 0),
 ) -> ActionDiT:
     """The DiT this stage trains on latents [V, C, h, w] of ``cameras``: the --init model's (grown by the inputs
     this run adds), or a fresh one of the preset's architecture with this run's settings, seeded."""
@@ -732,7 +794,7 @@ def _build_dit(
             "pick a divisor of both"
         )
     if init_dir is not None:
-        return _dit_from_init(init_dir, rc, cameras, latent_hw, banks.interface)
+        return _dit_from_init(init_dir, rc, cameras, latent_hw, banks.interface, image_size)
     torch.manual_seed(rc["seed"])
     return ActionDiT(
         in_channels=codec.latent_channels,
@@ -748,21 +810,27 @@ def _build_dit(
             cond_noise_conditioning=rc["cond_noise"] > 0,
             anchor_condition=rc["anchor"],
             context_frames=rc["context_frames"],
-            map_channels=EE_MAP_CHANNELS if rc["ee_maps"] else 0,
+            map_channels=_map_channels(rc, latent_hw, image_size),
             reproject_condition=rc["reproject"],
         ),
     )
 
 
 def _dit_from_init(
-    init_dir: Path, rc: dict, cameras: list[str], latent_hw: tuple[int, int], interface: ActionInterface
+    init_dir: Path,
+    rc: dict,
+    cameras: list[str],
+    latent_hw: tuple[int, int],
+    interface: ActionInterface,
+    image_size: tuple[int, int] = (0, 0),
 ) -> ActionDiT:
     """The --init model's DiT, refused by name where it does not fit this data or run; the conditioning inputs this
     run adds (--cond-noise, --anchor, --ee-maps) are grown onto it with zero weights, so it starts as the model it
     grows from. An input it has cannot be dropped."""
     lat_h, lat_w = latent_hw
     model = ActionDiT.from_pretrained(init_dir / "dit", torch_dtype=torch.float32, low_cpu_mem_usage=False)
-    theirs = json.loads((init_dir / "echoarena.json").read_text())["interface"]
+    init_meta = json.loads((init_dir / "echoarena.json").read_text())
+    theirs = init_meta["interface"]
     if theirs["name"] != interface.name:  # another interface's pre-training: its action input is learned anew
         model = model.reembedded(interface.dim)
     want = {"num_views": len(cameras), "latent_height": lat_h, "latent_width": lat_w}
@@ -792,10 +860,19 @@ def _dit_from_init(
     if rc["anchor"] and not has_anchor:
         grow["anchor_condition"] = True
     has_maps = int(model.config.get("map_channels", 0)) > 0
-    if has_maps and not rc["ee_maps"]:
+    has_robot = bool(init_meta.get("robot_maps"))
+    has_ee = has_maps and (bool(init_meta.get("ee_maps")) or not has_robot)  # (older models: maps were EE maps)
+    if has_ee and not rc["ee_maps"]:
         raise ValueError(f"--init {rc['init']}: its DiT reads end-effector maps; pass --ee-maps to continue from it")
-    if rc["ee_maps"] and not has_maps:
-        grow["map_channels"] = EE_MAP_CHANNELS
+    if has_robot and not rc["robot_maps"]:
+        raise ValueError(f"--init {rc['init']}: its DiT reads robot maps; pass --robot-maps to continue from it")
+    if rc["ee_maps"] and not has_ee and has_robot:
+        raise ValueError(
+            f"--ee-maps: --init {rc['init']} reads robot maps but no end-effector maps, and those come first in the "
+            "map input; train from a model with end-effector maps, or drop --ee-maps"
+        )
+    if (rc["ee_maps"] and not has_ee) or (rc["robot_maps"] and not has_robot):
+        grow["map_channels"] = _map_channels(rc, latent_hw, image_size)
     has_warp = bool(model.config.get("reproject_condition", False))
     if has_warp and not rc["reproject"]:
         raise ValueError(f"--init {rc['init']}: its DiT reads reprojected context; pass --reproject to go on from it")
@@ -1284,6 +1361,7 @@ def _model_metadata(
         "context_frames": rc["context_frames"],
         "ee_maps": banks.mapper.to_dict() if banks.mapper else None,
         "reprojection": banks.reprojector.to_dict() if banks.reprojector else None,
+        "robot_maps": banks.robot_mapper.to_dict() if banks.robot_mapper else None,
         "interface": interface.to_dict(),
         "objective": {
             "prediction_type": rc["objective"]["prediction_type"],
@@ -1452,6 +1530,16 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
         ),
         *(
             [
+                "- Robot maps: the robot drawn by MuJoCo from its URDF at every predicted frame's commanded joints "
+                f"into the view(s) {', '.join([*meta['robot_maps']['calibration'], *meta['robot_maps']['mounts']])} "
+                "(its silhouette at full resolution folded into each latent cell, its depth and which link), "
+                "concatenated to its latent after any end-effector maps"
+            ]
+            if meta.get("robot_maps")
+            else []
+        ),
+        *(
+            [
                 "- State: every frame's action features are followed by the chunk start's (the joints last "
                 "commanded), so holding still reads as a target equal to the start"
             ]
@@ -1543,6 +1631,11 @@ def _embodiment(rc: dict, preset: Preset) -> robots.Embodiment:
             f"--ee-maps: draws end-effector poses, and {emb.name!r} has no kinematic model; pass --embodiment "
             "PATH.urdf or PATH.xml, or drop --ee-maps"
         )
+    if rc.get("robot_maps") and emb.urdf is None:
+        raise ValueError(
+            f"--robot-maps: draws the robot from its URDF, and {emb.name!r} has none; pass --embodiment "
+            "PATH.urdf or PATH.xml, or drop --robot-maps"
+        )
     if rc.get("reproject") and not emb.has_kinematics:
         raise ValueError(
             f"--reproject: moves the wrist camera by forward kinematics, and {emb.name!r} has no kinematic model; "
@@ -1574,8 +1667,11 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     stray = _report_outside_limits(train_sets + val_sets, emb)
     cams = layout.cameras
     latent_hw = tuple(train_sets[0].episodes[0].latents.shape[-2:])
-    banks = _build_banks(train_sets, val_sets, rc, preset, emb, init_meta, latent_hw, layout.image_size)
-    model = _build_dit(rc, preset, codec, cams, latent_hw, banks, init_dir)
+    cache = Path(cfg.cache) if cfg.cache else None
+    banks = _build_banks(
+        train_sets, val_sets, rc, preset, emb, init_meta, latent_hw, layout.image_size, cache, progress
+    )
+    model = _build_dit(rc, preset, codec, cams, latent_hw, banks, init_dir, layout.image_size)
     state = TrainerState.start(model, banks.interface, preset, rc)
     objective = Objective.of_run(rc)
     _resume(state, run, cfg.resume_from, rc, preset, emb)

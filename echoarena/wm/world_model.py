@@ -78,19 +78,9 @@ class WorldModel:
         self.context_frames = int(self.dit.config.get("context_frames", 1))
         self.round_len = int(meta["num_frames"]) - self.context_frames
         self.residual = bool(meta.get("objective", {}).get("residual", False))
-        self.mapper = None  # end-effector maps of the commanded joints, for a model that reads them
+        self.mapper = None  # per-frame maps of the commanded joints (end-effector, robot), for a model that reads them
         if int(self.dit.config.get("map_channels", 0)):
-            from echoarena.wm.ee_maps import EEMapper
-
-            c = self.dit.config
-            self.mapper = EEMapper(
-                self.embodiment,
-                meta["ee_maps"]["calibration"],
-                self.cameras,
-                self.image_size,
-                (c.latent_height, c.latent_width),
-                self.interface.kinematics,
-            )
+            self.mapper = self._frame_maps(meta)
         self.reprojector = None  # the context latent warped into each frame's wrist pose, for a model that reads it
         if self.dit.config.get("reproject_condition", False):
             from echoarena.wm.reprojection import Reprojector
@@ -105,6 +95,38 @@ class WorldModel:
                 self.interface.kinematics,
             )
         self._forward = self.dit  # the DiT call the sampler makes; compile() swaps in a compiled one
+
+    def _frame_maps(self, meta: dict):
+        """The map input the DiT was trained with, in its order: end-effector maps, then robot maps."""
+        from echoarena.wm.ee_maps import EEMapper
+        from echoarena.wm.robot_maps import RobotMapper, StackedMaps
+
+        c = self.dit.config
+        latent = (c.latent_height, c.latent_width)
+        parts = []
+        if meta.get("ee_maps") or not meta.get("robot_maps"):  # (models before robot maps: the maps were EE maps)
+            calib, kin = meta["ee_maps"]["calibration"], self.interface.kinematics
+            parts.append(EEMapper(self.embodiment, calib, self.cameras, self.image_size, latent, kin))
+        if meta.get("robot_maps"):
+            rig = meta["robot_maps"]
+            parts.append(
+                RobotMapper(
+                    self.embodiment,
+                    rig["calibration"],
+                    rig["mounts"],
+                    self.cameras,
+                    self.image_size,
+                    latent,
+                    self.interface.kinematics,
+                )
+            )
+        maps = parts[0] if len(parts) == 1 else StackedMaps(parts)
+        if maps.channels != int(c.map_channels):
+            raise ValueError(
+                f"{self.path}: its DiT reads {c.map_channels} map channels, its echoarena.json describes "
+                f"{maps.channels}; the export is inconsistent — export it again"
+            )
+        return maps
 
     def compile(self) -> WorldModel:
         """Compile the DiT forward with ``torch.compile`` (inductor; a C++ compiler must be installed): on this 2-core
