@@ -109,3 +109,18 @@ def test_robot_maps_follow_the_intrinsics_and_refuse_what_they_cannot_draw():
     described = robots.Embodiment(name="joints-only", urdf=None, arms=emb.arms, cameras=("side",))
     with pytest.raises(ValueError, match="has none; pass --embodiment"):
         RobotMapper(described, calib, {}, ["side"], SIZE, (32, 32))
+
+
+MESHLESS = """<robot name="lost"><link name="base"/><link name="arm"><collision><geometry>
+<mesh filename="{mesh}"/></geometry></collision></link>
+<joint name="j0" type="revolute"><parent link="base"/><child link="arm"/><axis xyz="0 0 1"/>
+<limit lower="-1" upper="1" effort="1" velocity="1"/></joint></robot>"""
+
+
+def test_a_robot_whose_meshes_cannot_be_found_is_refused_by_name(tmp_path):
+    urdf = tmp_path / "lost.urdf"
+    urdf.write_text(MESHLESS.format(mesh=str(tmp_path / "gone.stl")))
+    emb = robots.from_file(urdf)
+    calib = twin_calibration(SIZE)
+    with pytest.raises(ValueError, match=r"--robot-maps: MuJoCo could not (load|build) .*lost\.urdf"):
+        RobotMapper(emb, calib, {}, ["side"], SIZE, (32, 32))

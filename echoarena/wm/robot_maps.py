@@ -96,7 +96,14 @@ class RobotMapper:
         return channels(self.fold)
 
     def _check_frames(self) -> None:
-        names = {b.name for b in self._spec().bodies}
+        """Refuse, now and by name, what would otherwise fail at the first frame drawn: a file MuJoCo cannot build
+        (a mesh it cannot find), a mounted camera on a frame MuJoCo does not keep."""
+        spec = self._spec()
+        try:
+            spec.compile()
+        except Exception as e:  # mujoco raises ValueError with the compiler's message
+            raise ValueError(f"--robot-maps: MuJoCo could not build {self.embodiment.urdf}: {e}") from e
+        names = {b.name for b in spec.bodies}
         for cam, m in self.mounts.items():
             frame = self.embodiment.arms[int(m.get("arm", 0))].ee_frame
             if frame not in names:
@@ -112,7 +119,12 @@ class RobotMapper:
         from echoarena.urdf import mujoco_spec
 
         path = self.embodiment.urdf
-        return mujoco.MjSpec.from_file(str(path)) if str(path).lower().endswith(".xml") else mujoco_spec(path)
+        if not str(path).lower().endswith(".xml"):
+            return mujoco_spec(path)  # refuses a file MuJoCo cannot read (a mesh it cannot find), naming it
+        try:
+            return mujoco.MjSpec.from_file(str(path))
+        except Exception as e:  # mujoco raises ValueError with the parser's message
+            raise ValueError(f"--robot-maps: MuJoCo could not load {path}: {e}") from e
 
     def _scene(self):
         """This thread's MuJoCo model of the robot alone with the rig's cameras, its data and renderer."""
