@@ -35,6 +35,11 @@ BLOCKS = {  # marker → (the table its command makes, the command that rewrites
         lambda: recipe_ab.continued_table(Path("benchmarks/results/wm-reproject"), "reproject"),
         "python -m benchmarks.recipe_ab --continued benchmarks/results/wm-reproject --arms reproject --write README.md",
     ),
+    "robot-maps-ab": (
+        lambda: recipe_ab.continued_table(Path("benchmarks/results/wm-robot-maps"), "robot-maps"),
+        "python -m benchmarks.recipe_ab --continued benchmarks/results/wm-robot-maps --arms robot-maps "
+        "--write README.md",
+    ),
 }
 
 
