@@ -736,11 +736,8 @@ def _robot_mapper(
 ) -> RobotMapper:
     """The robot maps of --robot-maps: the --init model's rig, or the fixed cameras' calibration and the mounted
     cameras' mounts that all --data sets share."""
-    if init_meta and init_meta.get("robot_maps"):
-        calib, mounts = init_meta["robot_maps"]["calibration"], init_meta["robot_maps"]["mounts"]
-    else:
-        calib = _rig(rc, image_size, None, "robot_maps", "calibration", dataset_calibration, "--robot-maps")
-        mounts = _rig(rc, image_size, None, "robot_maps", "mounts", dataset_mounts, "--robot-maps")
+    calib = _rig(rc, image_size, init_meta, "robot_maps", "calibration", dataset_calibration, "--robot-maps")
+    mounts = _rig(rc, image_size, init_meta, "robot_maps", "mounts", dataset_mounts, "--robot-maps")
     return RobotMapper(emb, calib, mounts, cameras, tuple(image_size), latent_hw, interface.kinematics)
 
 
