@@ -1356,7 +1356,9 @@ def test_state_conditioning_and_still_clips(tiny):
     assert last["step"] == 6
     log = [json.loads(x) for x in (root / "machine2" / "run" / "log.jsonl").read_text().splitlines()]
     assert log[0]["step"] == 4 and log[0]["resumed_from"] == str(machine2)
-    assert json.loads((root / "machine2" / "run" / "model" / "dit" / "config.json").read_text())["action_dim"] == dim
+    resumed_cfg = json.loads((root / "machine2" / "run" / "model" / "dit" / "config.json").read_text())
+    assert resumed_cfg["action_dim"] == dim
+    assert "_name_or_path" not in resumed_cfg  # the folder it was loaded from, a path on this machine, does not ship
     # Shipped under another name (the default model's folder): that folder as --init and --resume-from goes on, from
     # the export on a new machine and from the run folder's checkpoint here; another --init is still refused.
     shipped = root / "machine2" / "twin-default"

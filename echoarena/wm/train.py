@@ -1413,7 +1413,8 @@ def export_model(run: Path, model: ActionDiT, ema: EMAModel, codec_dir: Path, me
     tmp, out = run / "model.tmp", run / "model"
     shutil.rmtree(tmp, ignore_errors=True)
     # A separate copy holds the EMA weights in fp16, so the live model and its optimiser are never touched.
-    shipped = ActionDiT.from_config(model.config)
+    # without the folder a resumed model was loaded from (diffusers keeps it as _name_or_path): no machine's path ships
+    shipped = ActionDiT.from_config({k: v for k, v in model.config.items() if k != "_name_or_path"})
     weights = dict(model.state_dict())
     for (name, _), shadow in zip(model.named_parameters(), ema.shadow_params, strict=True):
         weights[name] = shadow
