@@ -346,14 +346,17 @@ STRIP_FRAMES = 8  # evenly spaced frames after the first, per episode row
 
 def _episode_strips(rows: list[dict], run: Path, envs: list[str], image: Path) -> list[str]:
     """The same scene in the twin and in every arena, side view, frame by frame: for each task, the episode of the
-    policy with the highest twin success rate on the first scene seed that every env ran. Written from the MCAP files
-    (what Foxglove shows) to ``image`` (a JPEG); returns the section that names its rows."""
+    policy with the highest twin success rate on the first scene seed whose episode every env has an MCAP file of.
+    Written from the MCAP files (what Foxglove shows) to ``image`` (a JPEG); returns the section that names its rows."""
     from PIL import Image
 
     from echoarena.arena import resize_frame
     from storage.recover import decode_image, read_episode
 
-    by = {(r["env"], r["policy"], r["task"], r["seed"]): r for r in rows if r.get("mcap")}
+    # only episodes whose MCAP file is here: rows carried over from another machine (its episodes.jsonl) have none
+    by = {
+        (r["env"], r["policy"], r["task"], r["seed"]): r for r in rows if r.get("mcap") and (run / r["mcap"]).is_file()
+    }
     rate: dict[tuple[str, str], list[bool]] = defaultdict(list)
     for r in rows:
         if r["env"] == "twin":

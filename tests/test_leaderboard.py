@@ -195,6 +195,13 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     assert "![the same scenes in the twin and in each arena](EVALUATION-frames.jpg)" in ev
     best = min(POLICIES, key=lambda p: (-np.mean([r["success"] for r in twin if r["policy"] == p]), p))
     assert f"push_blue_target (`{best}`, seed 300)" in ev
+    # a row carried over from another machine has no MCAP file here: the strip takes a scene whose files all are
+    gone = out / next(r for r in twin if r["policy"] == best and r["seed"] == 300)["mcap"]
+    kept = gone.read_bytes()
+    gone.unlink()
+    ev_carried = write_evaluation(out, tmp_path / "EVALUATION-carried.md")
+    assert f"(`{best}`, seed 300)" not in ev_carried and "push_blue_target (`" in ev_carried
+    gone.write_bytes(kept)
     rank = ev.split("## Rank agreement with the twin")[1].split("##")[0]
     assert f"| joint | {c['policies']} | {c['twin_trials']} / {c['arena_trials']} |" in rank
     section = ev.split("stay in the picture?")[1].split("###")[0]
