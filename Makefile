@@ -11,7 +11,7 @@ STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
 .PHONY: twin-world-model-long ship-twin-pretrain twin-baselines ship-twin-baselines demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
-	ship-twin-judge policy-data twin-policies ship-twin-policies headline evaluation
+	ship-twin-judge policy-data twin-policies ship-twin-policies headline headline-carry evaluation
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -219,13 +219,27 @@ ship-twin-policies:
 # The headline experiment (EVALUATION.md): twin ground truth + the joint, ee_pose and ee_delta arenas; resumable.
 # The two baselines are shipped beside the joint model (echoarena/models/twin-ee_pose, twin-ee_delta), trained from its
 # pre-training on its codec so all three arenas see the same latents (`make twin-baselines ship-twin-baselines`).
+# It runs for hours (about 7 on 2 cores): HEADLINE_MINUTES=N stops it cleanly after N minutes (exit status 75, no
+# report), and `make headline-carry` keeps what it has done in git (its episode rows and the ids of the weights that
+# made them; no MCAP files) under HEADLINE_CARRY, which a machine without runs/headline starts from: the same command
+# goes on with what is missing there (the run refuses rows made by other weights or settings).
+HEADLINE_CARRY := benchmarks/results/headline-carry
+HEADLINE_FILES := episodes.jsonl config.json model_ids.json
 headline: $(STAMP)
 	for i in ee_pose ee_delta; do $(PY) -c "import json; a, b = (json.load(open(f'echoarena/models/twin-{i}/echoarena.json'))\
 		['image_size'] for i in ('joint', '$$i')); raise SystemExit(a != b)" 2>/dev/null || { echo "echoarena/models/\
 		twin-$$i is missing or made for other frames than twin-joint's: make twin-baselines ship-twin-baselines"; \
 		exit 1; }; done
-	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline.toml --out $(RUNS)/headline --quiet
+	test -f $(RUNS)/headline/episodes.jsonl || ! test -f $(HEADLINE_CARRY)/episodes.jsonl || { mkdir -p \
+		$(RUNS)/headline && for f in $(HEADLINE_FILES); do cp $(HEADLINE_CARRY)/$$f $(RUNS)/headline/ || exit 1; done; }
+	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline.toml --out $(RUNS)/headline --quiet \
+		$(if $(HEADLINE_MINUTES),--max-minutes $(HEADLINE_MINUTES))
 	$(MAKE) evaluation
+
+headline-carry:
+	test -f $(RUNS)/headline/episodes.jsonl
+	mkdir -p $(HEADLINE_CARRY)
+	for f in $(HEADLINE_FILES); do cp $(RUNS)/headline/$$f $(HEADLINE_CARRY)/ || exit 1; done
 
 # EVALUATION.md from the headline run: the shipped judge scored again on the held-out judge episodes as rendered and
 # as each of the three arenas replays them (its agreement, in the report), then the report and its frame strips.

@@ -487,11 +487,29 @@ def load_rows(out: str | Path) -> list[dict]:
     if not path.is_file():
         return []
     rows = {}
-    for line in path.read_text().splitlines():
+    text = path.read_text()
+    lines = text.splitlines()
+    if lines and not text.endswith("\n"):
+        lines = lines[:-1]  # a row cut off mid-line (the job killed while writing) is not a finished episode
+    for line in lines:
         if line.strip():
             r = json.loads(line)
             rows[_key(r)] = r  # the last line of an episode wins (a relabel appends)
     return list(rows.values())
+
+
+def _drop_torn_row(path: Path) -> None:
+    """Cut off a last row the job was killed while writing, so the next row starts on its own line and that episode
+    runs again (``load_rows`` already ignores it); every whole row stays as it was."""
+    if not path.is_file() or path.stat().st_size == 0:
+        return
+    data = path.read_bytes()
+    if data.endswith(b"\n"):
+        return
+    keep = data.rfind(b"\n") + 1
+    with path.open("r+b") as f:
+        f.truncate(keep)
+    print(f"{path}: dropped a cut-off last row ({len(data) - keep} bytes); that episode runs again", flush=True)
 
 
 # Files in a model folder that report on the model rather than define it: rewritten by later commands (a card's
@@ -587,9 +605,17 @@ def _check_same_setting(old: dict, new: dict, out: Path) -> None:
 
 
 def run_leaderboard(
-    cfg: LeaderboardConfig, out: str | Path, progress: bool = True, on_rows: Callable[[list[dict]], None] | None = None
+    cfg: LeaderboardConfig,
+    out: str | Path,
+    progress: bool = True,
+    on_rows: Callable[[list[dict]], None] | None = None,
+    max_minutes: float | None = None,
 ) -> dict:
-    """Run what is missing, then write the report; returns the results (also in ``OUT/results.json``)."""
+    """Run what is missing, then write the report; returns the results (also in ``OUT/results.json``).
+
+    With ``max_minutes``, no new unit of work starts after that long (units in flight are dropped and run again on
+    resume): then no report is written, and the result is ``{"stopped": True, "ran": …, "missing": …}`` — a run too
+    long for one sitting (the headline: hours) goes on where it stopped with the same command."""
     from storage.reconcile import StoreLock
 
     out = Path(out)
@@ -597,12 +623,12 @@ def run_leaderboard(
     # One job per run folder: a second `leaderboard --out` on a folder in use would race the first on its files.
     lock = StoreLock(out, "leaderboard run folder")
     try:
-        return _run_locked(cfg, out, progress, on_rows)
+        return _run_locked(cfg, out, progress, on_rows, max_minutes)
     finally:
         lock.release()
 
 
-def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows) -> dict:
+def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows, max_minutes: float | None) -> dict:
     from echoarena.leaderboard_report import write_report
     from storage import EpisodeIndex
 
@@ -611,6 +637,7 @@ def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows) -> d
         _check_same_setting(json.loads(cfg_path.read_text()), cfg.to_dict(), out)
     ids = _check_same_models(out, _model_ids(cfg))
     cfg_path.write_text(json.dumps(cfg.to_dict(), indent=2))
+    _drop_torn_row(out / "episodes.jsonl")
     done = {_key(r) for r in load_rows(out)}
     units = plan(cfg, done)
     ctx = {
@@ -654,11 +681,13 @@ def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows) -> d
     from tqdm import tqdm
 
     t0 = time.perf_counter()
+    ran = 0
     with (
         tqdm(total=total, disable=not progress, desc=f"leaderboard {cfg.name}", unit="ep") as bar,
         (out / "episodes.jsonl").open("a") as f,
     ):
-        for rows in runner():
+        work = runner()
+        for rows in work:
             for r in rows:
                 r["episode_id"] = index.add_episode(
                     owner="leaderboard",
@@ -681,8 +710,12 @@ def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows) -> d
                 )
                 f.write(json.dumps(r) + "\n")
             f.flush()
+            ran += len(rows)
             bar.update(len(rows))
             if on_rows:
                 on_rows(rows)
+            if max_minutes is not None and time.perf_counter() - t0 > max_minutes * 60 and ran < total:
+                work.close()  # the pool's workers are stopped; what they were running is run again on resume
+                return {"stopped": True, "ran": ran, "missing": total - ran, "minutes": max_minutes}
     results = write_report(out, cfg, load_rows(out), ids, index=index, wall_s=time.perf_counter() - t0, ran=total)
     return results

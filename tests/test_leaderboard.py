@@ -144,9 +144,19 @@ def _cfg(judge_dir, **kw) -> LeaderboardConfig:
 
 def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     out = tmp_path / "lb"
+    # a run too long for one sitting stops after max_minutes, with no report, and goes on where it stopped
+    part = run_leaderboard(_cfg(judge_dir), out, progress=False, max_minutes=0)
+    assert part["stopped"] and part["ran"] >= 1 and part["ran"] + part["missing"] == 12
+    assert not (out / "results.json").exists() and len(load_rows(out)) == part["ran"]
+    # ... and a last row cut off mid-line (the job killed while writing it) is not an episode: it is dropped
+    with (out / "episodes.jsonl").open("a") as f:
+        f.write(json.dumps(load_rows(out)[0])[:40])
+    assert len(load_rows(out)) == part["ran"]
     res = run_leaderboard(_cfg(judge_dir), out, progress=False)
+    assert res["ran"] == 12 - part["ran"]
     rows = load_rows(out)
     assert len(rows) == 12 and {r["env"] for r in rows} == {"twin", "joint"}
+    assert all(line.startswith("{") for line in (out / "episodes.jsonl").read_text().splitlines())
     twin = [r for r in rows if r["env"] == "twin"]
     assert all(r["truth"] is not None and r["success"] in (True, False) for r in twin)
     arena = [r for r in rows if r["env"] == "joint"]

@@ -8,12 +8,20 @@ from pathlib import Path
 
 from echoarena.cli.arguments import config_from_args
 
+STOPPED_EARLY = 75  # EX_TEMPFAIL: not finished, not failed; a Makefile's next step (the report) must not run
+
 
 def cmd_leaderboard(args: argparse.Namespace) -> int:
     from echoarena.leaderboard import LeaderboardConfig, run_leaderboard
 
     cfg = config_from_args(LeaderboardConfig, args, base=LeaderboardConfig.from_file(args.config), optional=True)
-    res = run_leaderboard(cfg, args.out, progress=not args.quiet)
+    res = run_leaderboard(cfg, args.out, progress=not args.quiet, max_minutes=args.max_minutes)
+    if res.get("stopped"):
+        print(
+            f"stopped after {args.max_minutes:g} min: {res['ran']} episodes ran, {res['missing']} to go; the same "
+            "command resumes (no report until every episode has run)"
+        )
+        return STOPPED_EARLY
     print(Path(args.out, "report.md").read_text())
     print(
         f"report: {Path(args.out, 'report.html')}  results: {Path(args.out, 'results.json')}  "
@@ -43,6 +51,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--backend", choices=["process", "ray", "inline"], help="override the config's backend")
     s.add_argument("--workers", type=int, help="override the config's worker count")
     s.add_argument("--judge", help="override the config's frame judge folder")
+    s.add_argument(
+        "--max-minutes",
+        type=float,
+        help="start no new episodes after this many minutes and exit with status 75, no report (the same command "
+        "resumes)",
+    )
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_leaderboard)
 
