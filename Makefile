@@ -191,18 +191,27 @@ POLICY_DATA := --data $(DATA)/twin_train $(DATA)/policy_train
 policy-data: $(STAMP)
 	$(ECHO) twin generate --task all --episodes 100 --success-ratio 1.0 --seed 300000 --out $(DATA)/policy_train --quiet
 
+# On a machine without runs/, a shipped checkpoint (echoarena/models/policies/NAME, the same fp16 weights as its run's
+# folder) stands in for the run folder: a stage whose product is shipped is skipped, and the next stage starts from
+# the shipped copy (DP-T's vision from act-8000, its cool-down from dpt-8000).
+SHIPPED_POLICIES := echoarena/models/policies
 twin-policies: twin-data policy-data
-	test -f $(RUNS)/policy-act/step-$(POLICY_STEPS)/policy.json || OMP_NUM_THREADS=1 $(ECHO) train-policy \
-		--family act $(POLICY_DATA) --out $(RUNS)/policy-act --steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) --quiet
-	test -f $(RUNS)/policy-dpt/step-$(DPT_STEPS)/policy.json || OMP_NUM_THREADS=1 $(ECHO) train-policy --family dp \
-		--backbone transformer --vision-init $(RUNS)/policy-act/step-$(DPT_VISION) $(POLICY_DATA) \
-		--out $(RUNS)/policy-dpt --steps $(DPT_STEPS) --save-at $(DPT_BUDGETS) --quiet
-	test -f $(RUNS)/policy-dpt-cool/step-$(COOL_STEPS)/policy.json || OMP_NUM_THREADS=1 $(ECHO) train-policy \
-		--family dp --backbone transformer --init $(RUNS)/policy-dpt/step-$(DPT_STEPS) --lr 1e-4 --lr-schedule cosine \
-		$(POLICY_DATA) --out $(RUNS)/policy-dpt-cool --steps $(COOL_STEPS) --save-at $(COOL_BUDGETS) --quiet
-	test -f $(RUNS)/policy-act-cool/step-$(COOL_STEPS)/policy.json || OMP_NUM_THREADS=1 $(ECHO) train-policy \
-		--family act --init $(RUNS)/policy-act/step-$(ACT_COOL_FROM) --lr 1e-4 --lr-schedule cosine $(POLICY_DATA) \
-		--out $(RUNS)/policy-act-cool --steps $(COOL_STEPS) --save-at $(COOL_BUDGETS) --quiet
+	@have() { test -f $(RUNS)/policy-$$1/step-$$2/policy.json || test -f $(SHIPPED_POLICIES)/$$1-$$2/policy.json; }; \
+	from() { if test -f $(RUNS)/policy-$$1/step-$$2/policy.json; then echo $(RUNS)/policy-$$1/step-$$2; \
+		else echo $(SHIPPED_POLICIES)/$$1-$$2; fi; }; \
+	run() { echo "$$*"; OMP_NUM_THREADS=1 "$$@" || exit 1; }; \
+	PD="--data $(DATA)/twin_train $(DATA)/policy_train"; \
+	{ have act $(POLICY_STEPS) || { have act $(DPT_VISION) && { have dpt $(DPT_STEPS) || have dpt-cool $(COOL_STEPS); } \
+		&& have act-cool $(COOL_STEPS); }; } || run $(ECHO) train-policy --family act $$PD --out $(RUNS)/policy-act \
+		--steps $(POLICY_STEPS) --save-at $(POLICY_BUDGETS) --quiet; \
+	have dpt $(DPT_STEPS) || have dpt-cool $(COOL_STEPS) || run $(ECHO) train-policy --family dp --backbone transformer \
+		--vision-init $$(from act $(DPT_VISION)) $$PD --out $(RUNS)/policy-dpt --steps $(DPT_STEPS) \
+		--save-at $(DPT_BUDGETS) --quiet; \
+	have dpt-cool $(COOL_STEPS) || run $(ECHO) train-policy --family dp --backbone transformer \
+		--init $$(from dpt $(DPT_STEPS)) --lr 1e-4 --lr-schedule cosine $$PD --out $(RUNS)/policy-dpt-cool \
+		--steps $(COOL_STEPS) --save-at $(COOL_BUDGETS) --quiet; \
+	have act-cool $(COOL_STEPS) || run $(ECHO) train-policy --family act --init $$(from act $(ACT_COOL_FROM)) --lr 1e-4 \
+		--lr-schedule cosine $$PD --out $(RUNS)/policy-act-cool --steps $(COOL_STEPS) --save-at $(COOL_BUDGETS) --quiet
 
 # Copy the checkpoints the headline ranks into the package (RUN-STEP: runs/policy-act/step-2000 → act-2000,
 # runs/policy-act-cool/step-1000 → act-cool-1000), in place of the earlier ones; the others stay in runs/. The default
