@@ -39,11 +39,14 @@ def rgb_to_hsv(img: np.ndarray) -> np.ndarray:
     return np.stack([h, s, mx], -1)
 
 
-def colour_mask(img: np.ndarray, name: str, ignore: np.ndarray | None = None) -> np.ndarray:
+def colour_mask(
+    img: np.ndarray | None, name: str, ignore: np.ndarray | None = None, hsv: np.ndarray | None = None
+) -> np.ndarray:
     """Where the object ``name`` of :data:`COLOURS` shows: uint8 [..., H, W, 3] → bool [..., H, W] (``ignore``: pixels
-    to leave out)."""
+    to leave out). ``hsv``: the image's :func:`rgb_to_hsv`, where the caller masks several objects in one image (the
+    conversion is most of the cost)."""
     c = COLOURS[name]
-    hsv = rgb_to_hsv(img)
+    hsv = rgb_to_hsv(img) if hsv is None else hsv
     h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
     if c.get("white"):
         m = (s < c["sat"]) & (v > c["val"])

@@ -68,11 +68,12 @@ def object_mask(frames: np.ndarray) -> np.ndarray:
 
     The one segmentation that the VAE's and the DiT's object-weighted losses and :func:`object_iou` share.
     """
-    from echoarena.twin.colours import colour_mask
+    from echoarena.twin.colours import colour_mask, rgb_to_hsv
 
+    hsv = rgb_to_hsv(frames)
     m = np.zeros(frames.shape[:-1], bool)
     for name in OBJECTS:
-        m |= colour_mask(frames, name)
+        m |= colour_mask(None, name, hsv=hsv)
     return m
 
 
@@ -80,12 +81,13 @@ def object_pixels(frames: np.ndarray, objects: tuple[str, ...] | list[str]) -> n
     """How many pixels of the given task objects show (their colour masks, :data:`OBJECTS` only: the white plate's
     mask also takes in the white arm). uint8 [..., H, W, 3] → int [...]. A world model that loses the objects shows
     it here long before a judge or a policy trips over it."""
-    from echoarena.twin.colours import colour_mask
+    from echoarena.twin.colours import colour_mask, rgb_to_hsv
 
+    hsv = rgb_to_hsv(frames)
     n = np.zeros(frames.shape[:-3], np.int64)
     for name in objects:
         if name in OBJECTS:
-            n += colour_mask(frames, name).sum(axis=(-1, -2))
+            n += colour_mask(None, name, hsv=hsv).sum(axis=(-1, -2))
     return n
 
 
@@ -104,18 +106,20 @@ def object_iou(pred: np.ndarray, target: np.ndarray, min_pixels: int = 4) -> np.
     PSNR is dominated by table and arm pixels, so a model that blurs the 4–8 px cubes away still scores well on it;
     this measures what a judge or a policy needs. uint8 [..., H, W, 3] → [...] (NaN where no object is visible).
     """
-    from echoarena.twin.colours import colour_mask
+    from echoarena.twin.colours import colour_mask, rgb_to_hsv
 
     if pred.shape != target.shape:
         raise ValueError(f"object_iou: shapes differ, {pred.shape} vs {target.shape}")
     total = np.zeros(target.shape[:-3])
     count = np.zeros(target.shape[:-3])
+    hsv_target, hsv_pred = rgb_to_hsv(target), None
     for name in OBJECTS:
-        g = colour_mask(target, name)
+        g = colour_mask(None, name, hsv=hsv_target)
         present = g.sum(axis=(-1, -2)) >= min_pixels
         if not present.any():
             continue
-        p = colour_mask(pred, name)
+        hsv_pred = rgb_to_hsv(pred) if hsv_pred is None else hsv_pred
+        p = colour_mask(None, name, hsv=hsv_pred)
         inter = (g & p).sum(axis=(-1, -2))
         union = (g | p).sum(axis=(-1, -2))
         total += np.where(present, inter / np.maximum(union, 1), 0.0)
