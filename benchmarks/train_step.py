@@ -1,4 +1,5 @@
-"""One world-model training step, eager against ``torch.compile`` (``echoarena train --compile``), side by side.
+"""One world-model training step, eager against ``torch.compile`` (``echoarena train --compile``) and each in mixed
+precision (``--bf16``: the forward pass under CPU autocast to bfloat16), side by side.
 
     python -m benchmarks.train_step --write BENCHMARKS.md
 
@@ -7,7 +8,9 @@ latents, patch 4, end-effector maps, hidden 160, depth 8), at the run's batch of
 initialised; a step is what ``train`` times: forward, the masked MSE on the predicted frames, backward, gradient
 clipping and an AdamW step. The two step functions alternate so that machine noise hits both alike; medians and
 their ratio are reported at each thread count, and the compile's own cost: the first compiled step, with inductor's
-on-disk cache emptied (a new machine's first leg; a resumed leg on the same machine reuses the kernels).
+on-disk cache emptied (a new machine's first leg; a resumed leg on the same machine reuses the kernels). bfloat16
+pays where the CPU has matrix units for it (AMX; ``amx`` in the table's machine check), so the CPU's flags are printed
+with the table.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import torch
 
 from benchmarks.common import add_pause, add_write, parser, paused, write_section
 from echoarena.wm.dit import ActionDiT
-from echoarena.wm.train import compiled_forward
+from echoarena.wm.train import bf16_forward, compiled_forward
 
 MODEL = Path(__file__).resolve().parents[1] / "echoarena" / "models" / "twin-joint-pretrain"
 
@@ -42,11 +45,15 @@ def _step_fn(model: ActionDiT, net, batch: int):
     t = torch.randint(0, 1000, (batch,))
     a = torch.randn(batch, F - k, c.action_dim)
     maps = torch.rand(batch, F, V, model.map_channels, h, w) if model.map_channels else None
+    # a reprojecting DiT (--reproject) also reads each frame's sampling grid into the conditioning frame
+    grids = torch.rand(batch, F, V, h, w, 2) * 2.4 - 1.2 if model.reprojects else None
     target = torch.randn(batch, F - k, V, C, h, w)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
 
     def step():
         kw = {"maps": maps} if maps is not None else {}
+        if grids is not None:
+            kw["reproject"] = grids
         loss = torch.nn.functional.mse_loss(net(x, t, a, **kw)[:, k:], target)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -57,10 +64,12 @@ def _step_fn(model: ActionDiT, net, batch: int):
 
 
 def measure(model: Path, batch: int, repeats: int) -> dict:
-    eager_model, compiled_model = _dit(model), _dit(model)
+    eager_model, compiled_model, bf16_model, bf16_compiled = _dit(model), _dit(model), _dit(model), _dit(model)
     runs = {
         "eager": _step_fn(eager_model, eager_model, batch),
         "compiled": _step_fn(compiled_model, compiled_forward(compiled_model), batch),
+        "bf16": _step_fn(bf16_model, bf16_forward(bf16_model), batch),
+        "bf16_compiled": _step_fn(bf16_compiled, bf16_forward(compiled_forward(bf16_compiled)), batch),
     }
     first = {}
     for name, fn in runs.items():
@@ -79,8 +88,20 @@ def measure(model: Path, batch: int, repeats: int) -> dict:
         "first": first,
         "median": med,
         "speedup": med["eager"] / med["compiled"],
+        "speedup_bf16": med["eager"] / med["bf16"],
+        "speedup_bf16_compiled": med["eager"] / med["bf16_compiled"],
         "params": eager_model.num_parameters(),
     }
+
+
+def _cpu_flags() -> str:
+    """Whether this CPU has bfloat16 matrix units (AMX) or only AVX-512 bfloat16 dot products."""
+    have = [
+        name
+        for name, probe in (("AMX", "_is_amx_tile_supported"), ("AVX-512 BF16", "_is_avx512_bf16_supported"))
+        if getattr(torch.cpu, probe, lambda: False)()
+    ]
+    return ", ".join(have) if have else "no bfloat16 units (AMX, AVX-512 BF16)"
 
 
 def main() -> None:
@@ -101,17 +122,21 @@ def main() -> None:
     params = rows[0][1]["params"]
     body = "\n".join(
         [
-            "## A world-model training step, eager vs `torch.compile`",
+            "## A world-model training step, eager vs `torch.compile`, float32 vs bfloat16 autocast",
             "",
             f"The long pre-training run's DiT (`{args.model.name}` config, {params / 1e6:.2f}M parameters), batch "
-            f"{args.batch}, fp32; forward + loss + backward + clipping + AdamW. Medians of {args.repeats} alternating "
-            "steps; the first step's time is the compile (cold for the first row, inductor's kernels cached after).",
+            f"{args.batch}; forward + loss + backward + clipping + AdamW, the weights and optimiser in float32 and, "
+            "for bf16 (`train --bf16`), the forward pass under CPU autocast to bfloat16. Medians of "
+            f"{args.repeats} alternating steps, each speed as a ratio to the eager float32 step; the first step's "
+            "time is the compile (cold for the first row, inductor's kernels cached after). CPU: "
+            f"{_cpu_flags()}.",
             "",
-            "| threads | eager step (s) | compiled step (s) | compiled speed ÷ eager | first compiled step (s) |",
-            "|---|---|---|---|---|",
+            "| threads | eager step (s) | compiled ÷ eager | bf16 step (s) | bf16 ÷ eager | bf16 compiled ÷ eager | "
+            "first compiled step (s) |",
+            "|---|---|---|---|---|---|---|",
             *(
-                f"| {n} | {r['median']['eager']:.2f} | {r['median']['compiled']:.2f} | {r['speedup']:.2f}× | "
-                f"{r['first']['compiled']:.0f} |"
+                f"| {n} | {r['median']['eager']:.2f} | {r['speedup']:.2f}× | {r['median']['bf16']:.2f} | "
+                f"{r['speedup_bf16']:.2f}× | {r['speedup_bf16_compiled']:.2f}× | {r['first']['compiled']:.0f} |"
                 for n, r in rows
             ),
         ]

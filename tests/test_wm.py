@@ -1293,6 +1293,31 @@ def test_compiled_training_computes_the_same_steps(tiny):
     assert _cfg(tiny, root / "eager", compile=True).resolved() == _cfg(tiny, root / "eager").resolved()
 
 
+def test_bf16_training_computes_nearly_the_same_steps(tiny):
+    """--bf16 (the forward pass under CPU autocast): the losses within bfloat16's rounding of float32 training's, the
+    weights and optimiser float32; how a step is computed, not a setting, so a bf16 leg resumes a float32 run."""
+    root = tiny["root"]
+    fp32 = train(_cfg(tiny, root / "fp32", steps=2), progress=False)
+    mixed = train(_cfg(tiny, root / "bf16", steps=2, bf16=True), progress=False)
+    log_f = [json.loads(x) for x in (root / "fp32" / "log.jsonl").read_text().splitlines()]
+    log_b = [json.loads(x) for x in (root / "bf16" / "log.jsonl").read_text().splitlines()]
+    assert [e["step"] for e in log_f] == [e["step"] for e in log_b]
+    np.testing.assert_allclose([e["loss"] for e in log_b], [e["loss"] for e in log_f], rtol=3e-2)
+    np.testing.assert_allclose(mixed["val_loss"], fp32["val_loss"], rtol=3e-2)
+    from echoarena.wm.dit import ActionDiT
+    from echoarena.wm.train import bf16_forward
+
+    layer, x = torch.nn.Linear(64, 64), torch.randn(8, 64)
+    out = bf16_forward(layer)(x)  # computed in bfloat16, handed back in float32
+    assert out.dtype == torch.float32 and not torch.equal(out, layer(x))
+    torch.testing.assert_close(out, layer(x), rtol=0, atol=5e-2)
+
+    saved = ActionDiT.from_pretrained(root / "bf16" / "checkpoint" / "dit")
+    assert {p.dtype for p in saved.parameters()} == {torch.float32}
+    assert _cfg(tiny, root / "fp32", bf16=True).resolved() == _cfg(tiny, root / "fp32").resolved()
+    assert train(_cfg(tiny, root / "fp32", steps=3, bf16=True), progress=False)["step"] == 3
+
+
 def test_state_conditioning_and_still_clips(tiny):
     """--state-conditioning: every frame's features carry the chunk start's, grown with zero weights onto a plain
     --init model (which then predicts what it did), recorded in the interface so the closed loop feeds it; and

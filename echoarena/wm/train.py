@@ -119,6 +119,11 @@ class TrainConfig:
     # the compile costs ~70 s at the first step of each leg. How the step is computed, not what it computes: not a
     # setting a resumed run must share.
     compile: bool = False
+    # The forward pass's matmuls and attention in bfloat16 (torch.autocast on the CPU), its output, the loss, the
+    # weights, gradients, optimiser and EMA in float32 (mixed precision). 2.2x per step at 1 thread on a CPU with AMX
+    # (benchmarks.train_step); the gradient's direction the same to 1e-3 on the long run's export. How a step is
+    # computed (a leg's command says it), not a setting a resumed run must share.
+    bf16: bool = False
 
     def resolved(self) -> dict:
         """Everything that decides the run's result (what a resumed run must share)."""
@@ -134,6 +139,7 @@ class TrainConfig:
         d.pop("cache")
         d.pop("resume_from")
         d.pop("compile")
+        d.pop("bf16")
         d.update(
             steps=self.steps or (p.steps_pretrain if self.stage == "pretrain" else p.steps_finetune),
             batch_size=self.batch_size or p.batch_size,
@@ -1578,6 +1584,18 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
 # -- the stage -----------------------------------------------------------------------------------------------------
 
 
+def bf16_forward(net: Callable[..., torch.Tensor]) -> Callable[..., torch.Tensor]:
+    """``net`` run under CPU autocast to bfloat16 (matmuls, attention), its prediction handed back in float32 so the
+    loss and everything after it stay float32; the parameters it reads are the float32 ones the optimiser steps."""
+
+    def forward(*args, **kwargs) -> torch.Tensor:
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            out = net(*args, **kwargs)
+        return out.float()
+
+    return forward
+
+
 def compiled_forward(model: ActionDiT) -> Callable[..., torch.Tensor]:
     """``model``'s forward through torch.compile: it shares the model's parameters, so the optimiser, the EMA and the
     checkpoints keep working on ``model`` itself. Inductor writes C++ kernels on a CPU: refused, by name, where
@@ -1675,6 +1693,8 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     _resume(state, run, cfg.resume_from, rc, preset, emb)
     banks.use(state.interface)
     net = compiled_forward(state.model) if cfg.compile else None
+    if cfg.bf16:
+        net = bf16_forward(net or state.model)
     _write_json_atomic(run / "config.json", rc)
     val = _ValidationBatch.draw(banks.val, cfg.val_clips, rc["anchor"]) if banks.val else None
     meta = _model_metadata(preset, emb, layout, banks, state.interface, rc)
