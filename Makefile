@@ -102,13 +102,16 @@ LONG_MINUTES ?= 140
 LONG_FLAGS := --object-weight 20 --state-conditioning --still-clips 0.1 --reproject
 # torch.compile (needs g++; ~70 s per leg): 1.0-1.1x per step (benchmarks.train_step); LONG_COMPILE= trains eagerly
 LONG_COMPILE ?= --compile
+# Mixed precision (`--bf16`: the forward pass in bfloat16) where the CPU has AMX matrix units (2.2x per step on one;
+# BENCHMARKS.md, "train-step"), float32 elsewhere; LONG_BF16= trains in float32 everywhere.
+LONG_BF16 ?= $(shell $(PY) -c "import torch; print('--bf16' if torch.cpu._is_amx_tile_supported() else '')" 2>/dev/null)
 LONG_EXPORT := echoarena/models/twin-joint-pretrain
 # The committed export is this run's once it reads the chunk start (before that it is the plain run's, the init).
 LONG_RESUMES := $(shell grep -qs '"with_start": true' $(LONG_EXPORT)/echoarena.json && echo yes)
 twin-world-model-long: twin-data
 	$(ECHO) train --stage pretrain --data $(DATA)/twin_play $(DATA)/twin_train --val-data $(DATA)/twin_heldout \
 		--vae echoarena/models/twin-codec --patch-size 4 --ee-maps $(LONG_FLAGS) --init $(LONG_EXPORT) \
-		--steps $(LONG_STEPS) --ckpt-every 100 --max-minutes $(LONG_MINUTES) --quiet --out $(LONG_RUN) $(LONG_COMPILE) \
+		--steps $(LONG_STEPS) --ckpt-every 100 --max-minutes $(LONG_MINUTES) --quiet --out $(LONG_RUN) $(LONG_COMPILE) $(LONG_BF16) \
 		$(if $(LONG_RESUMES),--resume-from $(LONG_EXPORT))
 
 # Commit point of the long run: its latest export (EMA DiT in fp16, codec, card; no optimiser state).
@@ -129,7 +132,7 @@ twin-baselines: twin-data
 	for i in $(BASE_ONLY); do $(ECHO) train --stage pretrain --interface $$i --data $(DATA)/twin_play \
 		$(DATA)/twin_train --val-data $(DATA)/twin_heldout --vae echoarena/models/twin-codec --patch-size 4 --ee-maps \
 		$(LONG_FLAGS) --init $(LONG_EXPORT) --steps $(BASE_STEPS) --ckpt-every 100 --quiet --out $(BASE_RUN)/$$i \
-		$(LONG_COMPILE) || exit 1; \
+		$(LONG_COMPILE) $(LONG_BF16) || exit 1; \
 		test -f $(BASE_RUN)/$$i/model/fidelity.json || $(ECHO) fidelity --model $(BASE_RUN)/$$i/model \
 		--data $(DATA)/twin_heldout --episodes 12 --still --card --summary-only --quiet \
 		--out $(BASE_RUN)/$$i/model/fidelity.json > /dev/null || exit 1; done
