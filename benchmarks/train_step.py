@@ -26,7 +26,8 @@ import torch
 
 from benchmarks.common import add_pause, add_write, parser, paused, write_section
 from echoarena.wm.dit import ActionDiT
-from echoarena.wm.train import bf16_forward, compiled_forward
+from echoarena.wm.precision import bf16_forward
+from echoarena.wm.train import compiled_forward
 
 MODEL = Path(__file__).resolve().parents[1] / "echoarena" / "models" / "twin-joint-pretrain"
 

@@ -74,6 +74,9 @@ class LeaderboardConfig:
     # results are identical to 1 (see arena.run_episodes), the MCAP logs' images are at control rate / k.
     frame_every: int = 3
     compile: bool = False  # torch.compile the DiT in each worker (compiles once, then faster forwards: BENCHMARKS.md)
+    # "bf16": the world models' DiT and codec in bfloat16 under CPU autocast (about 2x on a CPU with AMX; frames within
+    # bfloat16's rounding of float32's, echoarena.wm.precision): a setting, as a run's rows must share it
+    precision: str = "fp32"
     # Measured success per policy and task (a CSV or JSON file, ``echoarena.ground_truth``) as the ground truth in
     # place of the twin: a lab's real-robot evaluations. Then twin_episodes must be 0.
     ground_truth: str | None = None
@@ -148,6 +151,15 @@ class LeaderboardConfig:
         elif self.scene_episodes is not None or self.episode_steps is not None:
             raise ValueError(
                 "scene_episodes, episode_steps: only with scenes = DATASET (a twin task's length is fixed)"
+            )
+        from echoarena.wm.precision import check_precision
+
+        check_precision(self.precision)
+        remote = [w.id for w in self.world_models if w.url]
+        if self.precision != "fp32" and remote:
+            raise ValueError(
+                f"precision: {self.precision!r} applies to local world models; {remote} run in a service, which "
+                'computes as it was started (echoarena serve); leave precision = "fp32" or use local paths'
             )
 
     def _scene_tasks(self) -> dict[int, str]:
@@ -254,7 +266,14 @@ def _plan_scenes(cfg: LeaderboardConfig, done: set[tuple]) -> list[dict]:
 _CACHE: dict[str, object] = {}
 
 
-def _world_env(entry: dict, steps: int, sampler: str, compile_dit: bool = False, scenes: dict | None = None):
+def _world_env(
+    entry: dict,
+    steps: int,
+    sampler: str,
+    compile_dit: bool = False,
+    scenes: dict | None = None,
+    precision: str = "fp32",
+):
     """The world model of ``entry`` as an environment, loaded once per worker; ``scenes`` ({root, episodes,
     camera_map}) gives it a dataset's scenes."""
     from echoarena.arena import WorldModelEnvironment
@@ -275,7 +294,12 @@ def _world_env(entry: dict, steps: int, sampler: str, compile_dit: bool = False,
             _CACHE[key] = HTTPEnvironment(ArenaClient(entry["url"], api_key))
         else:
             _CACHE[key] = WorldModelEnvironment.from_pretrained(
-                entry.get("path"), steps, sampler, compile_dit, scenes=scene_set if scenes else None
+                entry.get("path"),
+                steps,
+                sampler,
+                compile_dit,
+                scenes=scene_set if scenes else None,
+                precision=precision,
             )
     return _CACHE[key]
 
@@ -352,7 +376,9 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
         size = ctx.get("twin_image_size")
         env = TwinEnvironment(TwinConfig(image_size=tuple(size)) if size else None)
     else:
-        env = _world_env(unit["wm"], ctx["steps"], ctx["sampler"], ctx.get("compile", False), scenes)
+        env = _world_env(
+            unit["wm"], ctx["steps"], ctx["sampler"], ctx.get("compile", False), scenes, ctx.get("precision", "fp32")
+        )
     recorder = (
         EpisodeRecorder(
             Path(ctx["out"]) / "mcap",
@@ -594,6 +620,8 @@ def _check_same_setting(old: dict, new: dict, out: Path) -> None:
     policies, tasks or episode counts may change; anything that changes what an existing row means may not."""
     keys = ("seed", "steps", "sampler", "judge", "scenes", "episode_steps", "camera_map")
     changed = sorted(k for k in keys if (old.get(k) or None) != (new.get(k) or None))
+    if old.get("precision", "fp32") != new.get("precision", "fp32"):  # runs from before the setting were fp32
+        changed.append("precision")
     old_wm = {w["id"]: w for w in old.get("world_models", [])}
     new_wm = {w["id"]: w for w in new.get("world_models", [])}
     changed += [f"world_models[{k}]" for k in old_wm if k in new_wm and old_wm[k] != new_wm[k]]
@@ -650,6 +678,7 @@ def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows, max_
         "mcap": cfg.mcap,
         "frame_every": cfg.frame_every,
         "compile": cfg.compile,
+        "precision": cfg.precision,
         "twin_image_size": twin_image_size(cfg),
         "camera_map": dict(cfg.camera_map),
         "episode_steps": cfg.episode_steps,

@@ -302,6 +302,17 @@ def test_config_errors_name_the_field(tmp_path, judge_dir):
         LeaderboardConfig.from_file(bad)
     with pytest.raises(ValueError, match="twin"):
         LeaderboardConfig(world_models=[WorldModelEntry("twin")])
+    bad.write_text('precision = "fp16"\n')
+    with pytest.raises(ValueError, match=r"precision: 'fp16' is not one of"):
+        LeaderboardConfig.from_file(bad)
+    with pytest.raises(ValueError, match="precision: 'bf16' applies to local world models"):
+        LeaderboardConfig(precision="bf16", world_models=[WorldModelEntry("far", url="http://127.0.0.1:1")])
+    # rows of one precision are not mixed with another's; a run from before the setting counts as fp32
+    from echoarena.leaderboard import _check_same_setting
+
+    _check_same_setting({"seed": 1}, {"seed": 1, "precision": "fp32"}, tmp_path)
+    with pytest.raises(ValueError, match=r"other \['precision'\]"):
+        _check_same_setting({"seed": 1}, {"seed": 1, "precision": "bf16"}, tmp_path)
     # A world model of another framing than the judge's (the re-framed twin's 128² export, a 96² judge) is refused
     # before any episode runs, naming both sizes and the fix — not when its first batch is judged.
     reframed = Path(__file__).resolve().parents[1] / "echoarena" / "models" / "twin-joint-pretrain"

@@ -392,6 +392,25 @@ def test_world_model_rounds_are_deterministic_and_batch_independent(tiny):
         wm.start([{"side": first["side"]}], [arr["observation.state"][0]], [0])
 
 
+def test_bf16_world_model_gives_the_float32_frames_within_rounding(tiny):
+    """with_precision("bf16"): the DiT and the codec under CPU autocast — other bits, the same frames to within
+    bfloat16's rounding; a compiled DiT keeps it; an unknown precision is refused by name."""
+    wm, arr, first = _straight_model(tiny)
+    chunk = arr["action"][:15]
+
+    def frames(model):
+        states = model.start([first], [arr["observation.state"][0]], [5])
+        return model.step(states, [chunk], steps=2, sampler="ddim")[0].frames.astype(int)
+
+    fp32 = frames(wm)
+    bf16 = frames(WorldModel.from_pretrained(tiny["root"] / "straight").with_precision("bf16"))
+    assert not np.array_equal(fp32, bf16) and np.abs(fp32 - bf16).mean() < 2.0
+    assert wm.with_precision("bf16").compile().precision == "bf16" and wm._forward is not wm._compiled
+    assert wm.with_precision("fp32")._forward is wm._compiled
+    with pytest.raises(ValueError, match=r"precision: 'fp16' is not one of \['fp32', 'bf16'\]"):
+        wm.with_precision("fp16")
+
+
 def test_fidelity_report_and_card(tiny):
     run = tiny["root"] / "straight"
     if not (run / "model").is_dir():
@@ -1305,7 +1324,7 @@ def test_bf16_training_computes_nearly_the_same_steps(tiny):
     np.testing.assert_allclose([e["loss"] for e in log_b], [e["loss"] for e in log_f], rtol=3e-2)
     np.testing.assert_allclose(mixed["val_loss"], fp32["val_loss"], rtol=3e-2)
     from echoarena.wm.dit import ActionDiT
-    from echoarena.wm.train import bf16_forward
+    from echoarena.wm.precision import bf16_forward
 
     layer, x = torch.nn.Linear(64, 64), torch.randn(8, 64)
     out = bf16_forward(layer)(x)  # computed in bfloat16, handed back in float32

@@ -230,5 +230,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="draw the first N episodes: per view, the recorded frames above the predicted ones every 3rd step, "
         "in OUT's name + -frames.jpg (default 0: none)",
     )
+    s.add_argument(
+        "--precision",
+        choices=["fp32", "bf16"],
+        default="fp32",
+        help="bf16: the DiT and the codec under CPU autocast to bfloat16 (about 2x on a CPU with AMX; frames within "
+        "bfloat16's rounding)",
+    )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_fidelity)

@@ -57,6 +57,7 @@ class FidelityConfig:
     summary_only: bool = False  # leave the per-episode rows out of the JSON (what a shipped card keeps)
     still: bool = False  # also roll each episode out with the arm holding still (the drift probe, module docstring)
     frames: int = 0  # write the first N episodes' recorded and predicted frames side by side (``frames_path``)
+    precision: str = "fp32"  # bf16: the DiT and codec under CPU autocast (WorldModel.with_precision)
 
 
 def _mean(x: list[float]) -> float:
@@ -303,7 +304,7 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True, update_card_: bool 
         raise ValueError(f"--rounds must be at least 1, got {cfg.rounds}")
     if cfg.frames < 0:
         raise ValueError(f"--frames must be 0 (no sheet) or a number of episodes to draw, got {cfg.frames}")
-    wm = WorldModel.from_pretrained(cfg.model)
+    wm = WorldModel.from_pretrained(cfg.model).with_precision(cfg.precision)
     ds = LeRobotV3Dataset(cfg.data)
     t0 = time.time()
     ev = evaluate(wm, ds, cfg, progress)

@@ -47,6 +47,7 @@ from echoarena.wm.ee_maps import EEMapper
 from echoarena.wm.interfaces import ActionInterface
 from echoarena.wm.latents import LatentDataset, encode_dataset
 from echoarena.wm.model_files import MODEL_FORMAT, model_folder
+from echoarena.wm.precision import bf16_forward
 from echoarena.wm.presets import Preset, get_preset
 from echoarena.wm.reprojection import OUTSIDE, Reprojector
 from echoarena.wm.robot_maps import RobotMapper, frame_maps
@@ -1582,18 +1583,6 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
 
 
 # -- the stage -----------------------------------------------------------------------------------------------------
-
-
-def bf16_forward(net: Callable[..., torch.Tensor]) -> Callable[..., torch.Tensor]:
-    """``net`` run under CPU autocast to bfloat16 (matmuls, attention), its prediction handed back in float32 so the
-    loss and everything after it stay float32; the parameters it reads are the float32 ones the optimiser steps."""
-
-    def forward(*args, **kwargs) -> torch.Tensor:
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            out = net(*args, **kwargs)
-        return out.float()
-
-    return forward
 
 
 def compiled_forward(model: ActionDiT) -> Callable[..., torch.Tensor]:

@@ -94,7 +94,9 @@ class WorldModel:
                 (c.latent_height, c.latent_width),
                 self.interface.kinematics,
             )
-        self._forward = self.dit  # the DiT call the sampler makes; compile() swaps in a compiled one
+        self._forward = self.dit  # the DiT call the sampler makes; compile() and with_precision() rewire it
+        self._compiled = None
+        self.precision = "fp32"
 
     def _frame_maps(self, meta: dict):
         """The map input the DiT was trained with, in its order: end-effector maps, then robot maps."""
@@ -136,8 +138,26 @@ class WorldModel:
         import torch._dynamo
 
         torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 32)
-        self._forward = torch.compile(self.dit, dynamic=False)
+        self._compiled = torch.compile(self.dit, dynamic=False)
+        self._wire_forward()
         return self
+
+    def with_precision(self, precision: str) -> WorldModel:
+        """``"bf16"``: the DiT's forward and the codec's convolutions in bfloat16 under CPU autocast, weights and
+        every output float32 (``echoarena.wm.precision``): about twice as fast on a CPU with AMX, frames within
+        bfloat16's rounding of float32's. ``"fp32"``: as loaded."""
+        from echoarena.wm.precision import check_precision
+
+        self.precision = check_precision(precision)
+        self.codec.precision = precision
+        self._wire_forward()
+        return self
+
+    def _wire_forward(self) -> None:
+        from echoarena.wm.precision import bf16_forward
+
+        net = self._compiled if self._compiled is not None else self.dit
+        self._forward = bf16_forward(net) if self.precision == "bf16" else net
 
     @classmethod
     def from_pretrained(

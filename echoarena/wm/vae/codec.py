@@ -10,6 +10,8 @@ import numpy as np
 import torch
 from diffusers import AutoencoderKL
 
+from echoarena.wm.precision import autocast, check_precision
+
 __all__ = ["FrameCodec", "twin_vae"]
 
 
@@ -40,9 +42,11 @@ def twin_vae(
 class FrameCodec:
     """uint8 frames ↔ scaled latents, in batches, without gradients; the one place that knows the VAE's conventions."""
 
-    def __init__(self, vae: AutoencoderKL, batch_size: int = 64):
+    def __init__(self, vae: AutoencoderKL, batch_size: int = 64, precision: str = "fp32"):
         self.vae = vae.eval().requires_grad_(False)
         self.batch_size = batch_size
+        # "bf16": the convolutions under CPU autocast (echoarena.wm.precision), latents and frames as in float32
+        self.precision = check_precision(precision)
 
     @classmethod
     def from_pretrained(cls, path: str | Path, **kw) -> FrameCodec:
@@ -75,8 +79,10 @@ class FrameCodec:
         for i in range(0, len(frames), self.batch_size):
             x = torch.from_numpy(np.ascontiguousarray(frames[i : i + self.batch_size])).permute(0, 3, 1, 2)
             x = x.float().div_(127.5).sub_(1.0)
-            dist = self.vae.encode(x).latent_dist
-            out.append(dist.sample(generator) if sample else dist.mean)
+            with autocast(self.precision):
+                dist = self.vae.encode(x).latent_dist
+                z = dist.sample(generator) if sample else dist.mean
+            out.append(z.float())
         return torch.cat(out) * self.scaling_factor
 
     @torch.no_grad()
@@ -85,6 +91,7 @@ class FrameCodec:
         out = []
         for i in range(0, len(latents), self.batch_size):
             z = latents[i : i + self.batch_size].float() / self.scaling_factor
-            x = self.vae.decode(z).sample
+            with autocast(self.precision):
+                x = self.vae.decode(z).sample.float()
             out.append(((x.clamp(-1, 1) + 1) * 127.5).round().to(torch.uint8).permute(0, 2, 3, 1).numpy())
         return np.concatenate(out) if out else np.zeros((0,), np.uint8)
