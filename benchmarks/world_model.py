@@ -5,9 +5,10 @@
 1. This machine's matmul ceiling (fp32 and bf16 GEMM, 2048² and the DiT's own MLP shape), measured in the same run.
 2. The default model's DiT forward at batch 1, 4, 16: median time, achieved GFLOP/s (counted FLOPs) and share of
    the fp32 ceiling.
-3. Generation end to end (sampler + VAE decode of every frame) at each sampler step count, batch 1 and 16: generated
-   view-frames per second; and open-loop fidelity (PSNR at step 15 and over a 3-round rollout) on held-out episodes
-   at the same step counts, so that speed and quality are read side by side.
+3. Generation end to end (sampler + VAE decode of every frame) at each sampler step count and precision (fp32, and
+   bf16: the DiT and the codec under CPU autocast, ``WorldModel.with_precision``), batch 1 and 16: generated
+   view-frames per second; and open-loop fidelity (PSNR at step 15 and over a 3-round rollout, object IoU over the
+   rollout) on held-out episodes at the same settings, so that speed and quality are read side by side.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ def main() -> None:
     ap.add_argument("--batches", default="1,16")
     ap.add_argument("--episodes", type=int, default=12, help="held-out episodes for fidelity")
     ap.add_argument("--sampler", default="ddim")
+    ap.add_argument("--precisions", default="fp32", help="comma-separated: fp32, bf16 (rows for each)")
     add_pause(ap)
     ap.add_argument("--repeats", type=int, default=3)
     add_write(ap, "write the section into this BENCHMARKS.md")
@@ -87,8 +89,8 @@ def _measure(args) -> str:
         "### DiT forward",
         "",
         "fp32 eager (the default), fp32 `torch.compile` (`WorldModel.compile()`, inductor; compile time not "
-        "included: it is paid once per batch size), and eager under bf16 autocast (for reference: not used, its "
-        "effect on fidelity is not measured here).",
+        "included: it is paid once per batch size), and eager under bf16 autocast (`WorldModel.with_precision"
+        "('bf16')`; its effect on fidelity is in the generation table's bf16 rows, where measured).",
         "",
         "| batch | mode | median ms | GFLOP/s | share of fp32 2048³ ceiling |",
         "|---|---|---|---|---|",
@@ -97,14 +99,19 @@ def _measure(args) -> str:
     for B in (1, 4, 16):
         x = torch.randn(B, cfg.num_frames, cfg.num_views, cfg.in_channels, cfg.latent_height, cfg.latent_width)
         a, t = torch.randn(B, cfg.num_frames - cfg.get("context_frames", 1), cfg.action_dim), torch.full((B,), 500)
+        kw = {}  # the per-frame inputs a model trained with them reads (end-effector/robot maps, reprojection grids)
+        if dit.map_channels:
+            kw["maps"] = torch.rand(B, cfg.num_frames, cfg.num_views, dit.map_channels, *x.shape[-2:])
+        if dit.reprojects:
+            kw["reproject"] = torch.rand(B, cfg.num_frames, cfg.num_views, *x.shape[-2:], 2) * 2.4 - 1.2
         with torch.inference_mode():
-            err = (compiled(x, t, a) - dit(x, t, a)).abs().max().item()
+            err = (compiled(x, t, a, **kw) - dit(x, t, a, **kw)).abs().max().item()
         if err > 1e-3:
             raise RuntimeError(f"compiled DiT differs from eager by {err:.2e} at batch {B}")
         for mode in ("fp32 eager", "fp32 compiled", "bf16 autocast eager"):
             fn = compiled if mode == "fp32 compiled" else dit
             with torch.inference_mode(), torch.autocast("cpu", torch.bfloat16, enabled=mode.startswith("bf16")):
-                med = median_time(lambda x=x, a=a, t=t, fn=fn: fn(x, t, a), args.repeats)
+                med = median_time(lambda x=x, a=a, t=t, fn=fn, kw=kw: fn(x, t, a, **kw), args.repeats)
             gf = dit.flops_per_sample() * B / med / 1e9
             lines.append(f"| {B} | {mode} | {med * 1e3:.0f} | {gf:.1f} | {gf / fp32_peak:.0%} |")
 
@@ -115,16 +122,18 @@ def _measure(args) -> str:
     chunk = arr["action"][:15]
     steps_list = [int(s) for s in args.steps.split(",")]
     batches = [int(b) for b in args.batches.split(",")]
-    head = "| sampler steps | " + " | ".join(f"view-frames/s at batch {b}" for b in batches)
+    precisions = args.precisions.split(",")
+    head = "| sampler steps | precision | " + " | ".join(f"view-frames/s at batch {b}" for b in batches)
     lines += [
         "",
         f"### Generation ({args.sampler}, one round of 15 frames × {len(wm.cameras)} views, all decoded)",
         "",
-        head + " | PSNR step 15 (dB) | PSNR 3-round rollout (dB) | SSIM rollout |",
-        "|---" * (len(batches) + 4) + "|",
+        head + " | PSNR step 15 (dB) | PSNR 3-round rollout (dB) | SSIM rollout | object IoU rollout |",
+        "|---" * (len(batches) + 6) + "|",
     ]
     base = None
-    for steps in steps_list:
+    for steps, precision in [(st, pr) for st in steps_list for pr in precisions]:
+        wm.with_precision(precision)
         rates = []
         for B in batches:
 
@@ -138,6 +147,7 @@ def _measure(args) -> str:
             data=args.data,
             out="",
             model=args.model,
+            precision=precision,
             rounds=3,
             episodes=args.episodes,
             sampler=args.sampler,
@@ -147,9 +157,10 @@ def _measure(args) -> str:
         s = summarise(evaluate(wm, ds, fc, progress=False)["rows"], wm.cameras, wm.round_len, 3)
         base = base or s
         lines.append(
-            f"| {steps} | "
+            f"| {steps} | {precision} | "
             + " | ".join(f"{r:.1f}" for r in rates)
-            + f" | {s['psnr_model_step15']:.2f} | {s['psnr_model_rollout']:.2f} | {s['ssim_model_rollout']:.3f} |"
+            + f" | {s['psnr_model_step15']:.2f} | {s['psnr_model_rollout']:.2f} | {s['ssim_model_rollout']:.3f} | "
+            f"{s['objects_model_rollout']:.3f} |"
         )
     lines += [
         "",
