@@ -472,7 +472,9 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         f"- Ground truth: the MuJoCo twin, {cfg.twin_episodes} episodes per policy and task "
         f"({len(twin_rows)} episodes in the run so far).",
         f"- Arenas: {', '.join(wms)}; {cfg.episodes} episodes per policy and task each, from the same scene seeds "
-        f"({cfg.seed}…), sampler {cfg.sampler} × {cfg.steps}; judged from the generated frames by the frame judge.",
+        f"({cfg.seed}…), sampler {cfg.sampler} × {cfg.steps}"
+        + (f", DiT and codec in {cfg.precision} (CPU autocast)" if cfg.precision != "fp32" else "")
+        + "; judged from the generated frames by the frame judge.",
         "",
         "## Rank agreement with the twin",
         "",

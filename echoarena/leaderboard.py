@@ -282,7 +282,8 @@ def _world_env(
     def scene_set(wm) -> SceneSet:
         return SceneSet(scenes["root"], scenes["episodes"], wm.cameras, wm.image_size, wm.embodiment, scenes["map"])
 
-    key = f"wm:{entry['id']}"
+    # per process: the same id may come back with other weights or another precision in a later leaderboard
+    key = f"wm:{entry['id']}:{entry.get('path') or entry.get('url')}:{precision}:{compile_dit}"
     if key not in _CACHE:
         if entry.get("url"):
             from echoarena.remote import HTTPEnvironment

@@ -443,7 +443,8 @@ def _markdown(cfg, res: dict, meta: dict) -> str:
         f"# Leaderboard `{cfg.name}`",
         "",
         f"{len(cfg.policies)} policies × {len(cfg.tasks)} tasks; ground truth: {truth}; {arena}. Sampler "
-        f"{cfg.sampler}, {cfg.steps} step(s) per round.",
+        f"{cfg.sampler}, {cfg.steps} step(s) per round"
+        + (f", the world models in {cfg.precision} (CPU autocast)." if cfg.precision != "fp32" else "."),
         "",
     ]
     L += [
