@@ -249,3 +249,6 @@ class ModelInfo(BaseModel):
     joint_names: list[str]
     round_frames: int
     tasks: list[str]
+    precision: Literal["fp32", "bf16"] = Field(
+        "fp32", description="how the server computes the DiT and the codec (bf16: CPU autocast, `serve --precision`)"
+    )

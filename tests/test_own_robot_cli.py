@@ -143,13 +143,14 @@ world_models = [{{ id = "lab", path = "{model}" }}]
     assert "measured.csv" in report and "Pearson" in report
 
     port, store = free_port(), tmp_path / "store"
-    extra = ("--model", str(model), "--leaderboard", str(lb / "out"))
+    extra = ("--model", str(model), "--leaderboard", str(lb / "out"), "--precision", "bf16")
     proc = start_service(store, port, "lab", tmp_path / "key", *extra, timeout_s=120)
     try:
         key = (tmp_path / "key").read_text().strip()
         c = ArenaClient(f"http://127.0.0.1:{port}", key)
         [served] = c.models()
         assert served["cameras"] == [CAMERA] and served["image_size"] == list(SIZE)
+        assert served["precision"] == "bf16"  # `serve --precision bf16`, said where a client can see it
         # the annotation page's list: the lab's tasks, scored success or not, blind to the policy
         req = urllib.request.Request(
             f"http://127.0.0.1:{port}/v1/leaderboards/out/episodes", headers={"Authorization": f"Bearer {key}"}

@@ -27,6 +27,7 @@ async def list_models(engine: EngineDep):
             joint_names=m.embodiment.action_names,
             round_frames=m.round_len,
             tasks=sorted(TASKS),
+            precision=m.precision,
         )
         for k, m in engine.models.items()
     ]

@@ -19,7 +19,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     paths = args.model or [None]
     models = {}
     for p in paths:
-        wm = WorldModel.from_pretrained(p)
+        wm = WorldModel.from_pretrained(p).with_precision(args.precision)
         mid = Path(wm.path).name if Path(wm.path).name != "model" else Path(wm.path).parent.name
         if mid in models:
             raise ValueError(f"--model {p}: two models would share the id {mid!r}; rename one folder")
@@ -78,6 +78,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--steps", type=int, default=1, help="sampler steps per round (default 1: BENCHMARKS.md)")
     s.add_argument("--sampler", default="ddim", help="ddim, dpmsolver++ or ddpm (default ddim)")
     s.add_argument("--max-batch", type=int, default=16, help="sessions batched into one forward (default 16)")
+    s.add_argument(
+        "--precision",
+        choices=["fp32", "bf16"],
+        default="fp32",
+        help="bf16: the DiT and the codec under CPU autocast (about 2x on a CPU with AMX; GET /v1/models says which)",
+    )
     s.add_argument("--max-wait-ms", type=float, default=20.0, help="longest wait for a batch to fill (default 20)")
     s.add_argument("--session-ttl", type=float, default=900.0, help="seconds an idle session lives (default 900)")
     s.add_argument("--leaderboard", action="append", help="publish a leaderboard output folder (repeatable)")
