@@ -1335,6 +1335,9 @@ def test_bf16_training_computes_nearly_the_same_steps(tiny):
     assert {p.dtype for p in saved.parameters()} == {torch.float32}
     assert _cfg(tiny, root / "fp32", bf16=True).resolved() == _cfg(tiny, root / "fp32").resolved()
     assert train(_cfg(tiny, root / "fp32", steps=3, bf16=True), progress=False)["step"] == 3
+    # ... and with --compile (the long run's pair): the compiled forward under autocast
+    both = train(_cfg(tiny, root / "bf16-compiled", steps=2, bf16=True, compile=True), progress=False)
+    np.testing.assert_allclose(both["val_loss"], fp32["val_loss"], rtol=3e-2)
 
 
 def test_state_conditioning_and_still_clips(tiny):

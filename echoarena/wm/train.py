@@ -1683,7 +1683,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     banks.use(state.interface)
     net = compiled_forward(state.model) if cfg.compile else None
     if cfg.bf16:
-        net = bf16_forward(net or state.model)
+        net = bf16_forward(net if net is not None else state.model)  # (a compiled module has no truth value)
     _write_json_atomic(run / "config.json", rc)
     val = _ValidationBatch.draw(banks.val, cfg.val_clips, rc["anchor"]) if banks.val else None
     meta = _model_metadata(preset, emb, layout, banks, state.interface, rc)
