@@ -27,6 +27,11 @@ BLOCKS = {  # marker → (the table its command makes, the command that rewrites
         "python -m benchmarks.recipe_ab --long benchmarks/results/wm-objects --marker long-run-objects "
         "--write README.md",
     ),
+    "long-run-reproject": (
+        lambda: recipe_ab.long_table(Path("benchmarks/results/wm-long-reproject"), "long-run-reproject"),
+        "python -m benchmarks.recipe_ab --long benchmarks/results/wm-long-reproject --marker long-run-reproject "
+        "--write README.md",
+    ),
     "continue-ab": (
         lambda: recipe_ab.continued_table(Path("benchmarks/results/wm-continue")),
         "python -m benchmarks.recipe_ab --continued benchmarks/results/wm-continue --write README.md",
