@@ -102,7 +102,7 @@ LONG_MINUTES ?= 140
 LONG_FLAGS := --object-weight 20 --state-conditioning --still-clips 0.1 --reproject
 # torch.compile (needs g++; ~70 s per leg): 1.0-1.1x per step (benchmarks.train_step); LONG_COMPILE= trains eagerly
 LONG_COMPILE ?= --compile
-# Mixed precision (`--bf16`: the forward pass in bfloat16) where the CPU has AMX matrix units (2.2x per step on one;
+# Mixed precision (`--bf16`: the forward pass in bfloat16) where the CPU has AMX matrix units (2.3x per step on one, 2.7x compiled;
 # BENCHMARKS.md, "train-step"), float32 elsewhere; LONG_BF16= trains in float32 everywhere.
 LONG_BF16 ?= $(shell $(PY) -c "import torch; print('--bf16' if torch.cpu._is_amx_tile_supported() else '')" 2>/dev/null)
 LONG_EXPORT := echoarena/models/twin-joint-pretrain

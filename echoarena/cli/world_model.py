@@ -180,8 +180,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--bf16",
         action="store_true",
         help="mixed precision: the forward pass in bfloat16 (CPU autocast), weights, loss and optimiser in float32; "
-        "2.2x per step on a CPU with AMX (BENCHMARKS.md); how a step is computed, not a setting a resumed run must "
-        "share",
+        "2.3x per step on a CPU with AMX, 2.7x with --compile (BENCHMARKS.md); how a step is computed, not a "
+        "setting a resumed run must share",
     )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_train)

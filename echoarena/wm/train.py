@@ -121,7 +121,7 @@ class TrainConfig:
     # setting a resumed run must share.
     compile: bool = False
     # The forward pass's matmuls and attention in bfloat16 (torch.autocast on the CPU), its output, the loss, the
-    # weights, gradients, optimiser and EMA in float32 (mixed precision). 2.2x per step at 1 thread on a CPU with AMX
+    # weights, gradients, optimiser and EMA in float32 (mixed precision). 2.3x per step at 1 thread on a CPU with AMX
     # (benchmarks.train_step); the gradient's direction the same to 1e-3 on the long run's export. How a step is
     # computed (a leg's command says it), not a setting a resumed run must share.
     bf16: bool = False
