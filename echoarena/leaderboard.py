@@ -619,10 +619,13 @@ def _sha(model_id: str) -> str:
 def _check_same_setting(old: dict, new: dict, out: Path) -> None:
     """Resuming must not mix episodes of two settings. World models may be added (the twin rows stay valid) and
     policies, tasks or episode counts may change; anything that changes what an existing row means may not."""
-    keys = ("seed", "steps", "sampler", "judge", "scenes", "episode_steps", "camera_map")
-    changed = sorted(k for k in keys if (old.get(k) or None) != (new.get(k) or None))
-    if old.get("precision", "fp32") != new.get("precision", "fp32"):  # runs from before the setting were fp32
-        changed.append("precision")
+    keys = ("seed", "steps", "sampler", "judge", "scenes", "episode_steps", "camera_map", "precision")
+    defaults = {"precision": "fp32"}  # a run from before a setting existed ran with its default
+
+    def value(d: dict, k: str):
+        return d.get(k, defaults.get(k)) or None
+
+    changed = sorted(k for k in keys if value(old, k) != value(new, k))
     old_wm = {w["id"]: w for w in old.get("world_models", [])}
     new_wm = {w["id"]: w for w in new.get("world_models", [])}
     changed += [f"world_models[{k}]" for k in old_wm if k in new_wm and old_wm[k] != new_wm[k]]

@@ -1298,16 +1298,20 @@ def test_declared_fingers_follow_the_datas_action_layout(tmp_path, width):
         _embodiment(dict(rc, embodiment="panda", interface="joint", ee_maps=False), None)
 
 
+def _assert_same_steps(run_a, run_b, rtol: float, atol: float = 0.0) -> None:
+    """Two runs' logs: the same steps logged, their losses equal to ``rtol``/``atol``."""
+    log_a, log_b = ([json.loads(x) for x in (r / "log.jsonl").read_text().splitlines()] for r in (run_a, run_b))
+    assert [e["step"] for e in log_a] == [e["step"] for e in log_b]
+    np.testing.assert_allclose([e["loss"] for e in log_b], [e["loss"] for e in log_a], rtol=rtol, atol=atol)
+
+
 def test_compiled_training_computes_the_same_steps(tiny):
     """--compile changes how a step is computed, not what: the same losses as eager training to float rounding; it
     is not among the settings a resumed run must share, so a compiled leg resumes an eager run and vice versa."""
     root = tiny["root"]
     eager = train(_cfg(tiny, root / "eager", steps=2), progress=False)
     compiled = train(_cfg(tiny, root / "compiled", steps=2, compile=True), progress=False)
-    log_e = [json.loads(x) for x in (root / "eager" / "log.jsonl").read_text().splitlines()]
-    log_c = [json.loads(x) for x in (root / "compiled" / "log.jsonl").read_text().splitlines()]
-    assert [e["step"] for e in log_e] == [e["step"] for e in log_c]
-    np.testing.assert_allclose([e["loss"] for e in log_c], [e["loss"] for e in log_e], rtol=2e-3, atol=1e-5)
+    _assert_same_steps(root / "eager", root / "compiled", rtol=2e-3, atol=1e-5)
     np.testing.assert_allclose(compiled["val_loss"], eager["val_loss"], rtol=2e-3)
     assert _cfg(tiny, root / "eager", compile=True).resolved() == _cfg(tiny, root / "eager").resolved()
 
@@ -1318,10 +1322,7 @@ def test_bf16_training_computes_nearly_the_same_steps(tiny):
     root = tiny["root"]
     fp32 = train(_cfg(tiny, root / "fp32", steps=2), progress=False)
     mixed = train(_cfg(tiny, root / "bf16", steps=2, bf16=True), progress=False)
-    log_f = [json.loads(x) for x in (root / "fp32" / "log.jsonl").read_text().splitlines()]
-    log_b = [json.loads(x) for x in (root / "bf16" / "log.jsonl").read_text().splitlines()]
-    assert [e["step"] for e in log_f] == [e["step"] for e in log_b]
-    np.testing.assert_allclose([e["loss"] for e in log_b], [e["loss"] for e in log_f], rtol=3e-2)
+    _assert_same_steps(root / "fp32", root / "bf16", rtol=3e-2)
     np.testing.assert_allclose(mixed["val_loss"], fp32["val_loss"], rtol=3e-2)
     from echoarena.wm.dit import ActionDiT
     from echoarena.wm.precision import bf16_forward

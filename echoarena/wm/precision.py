@@ -1,10 +1,10 @@
 """Mixed precision on the CPU: the DiT's and the codec's matrix multiplies in bfloat16, everything around them float32.
 
 On a CPU with AMX matrix units a bfloat16 matmul is several times a float32 one (BENCHMARKS.md: a training step
-2.3x, 2.7x compiled; an arena round's DiT forward and frame decode about 2x each); the weights stay float32 and each
-output is handed back in float32, so what a caller sees is a float32 result within bfloat16's rounding (~1%
-relative). It is a setting of
-an evaluation (a leaderboard's ``precision``, fidelity's ``--bf16``), because its frames differ in the last bits.
+2.3x, 2.7x compiled; a batch-16 DiT forward 1.7x, a whole round with its frame decoding 1.9x); the weights stay
+float32 and each output is handed back in float32, so what a caller sees is a float32 result within bfloat16's
+rounding (~1% relative). It is a setting of an evaluation (a leaderboard's ``precision``, ``fidelity --precision``,
+``serve --precision``), because its frames differ in the last bits.
 """
 
 from __future__ import annotations
