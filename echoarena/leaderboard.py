@@ -616,10 +616,15 @@ def _sha(model_id: str) -> str:
     return model_id.rsplit(" sha256:", 1)[-1]
 
 
-def _check_same_setting(old: dict, new: dict, out: Path) -> None:
+def _check_same_setting(old: dict, new: dict, out: Path, arena_rows: bool = True) -> None:
     """Resuming must not mix episodes of two settings. World models may be added (the twin rows stay valid) and
-    policies, tasks or episode counts may change; anything that changes what an existing row means may not."""
-    keys = ("seed", "steps", "sampler", "judge", "scenes", "episode_steps", "camera_map", "precision")
+    policies, tasks or episode counts may change; anything that changes what an existing row means may not.
+
+    The sampler, its steps, the judge and the precision shape world-model episodes only: a folder holding twin rows
+    alone (``arena_rows`` false: the headline's ground truth run first on its own) may go on under any of them."""
+    keys = ("seed", "scenes", "episode_steps", "camera_map")
+    if arena_rows:
+        keys += ("steps", "sampler", "judge", "precision")
     defaults = {"precision": "fp32"}  # a run from before a setting existed ran with its default
 
     def value(d: dict, k: str):
@@ -666,7 +671,8 @@ def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows, max_
 
     cfg_path = out / "config.json"
     if cfg_path.is_file():
-        _check_same_setting(json.loads(cfg_path.read_text()), cfg.to_dict(), out)
+        arena_rows = any(r["env"] != "twin" for r in load_rows(out))
+        _check_same_setting(json.loads(cfg_path.read_text()), cfg.to_dict(), out, arena_rows)
     ids = _check_same_models(out, _model_ids(cfg))
     cfg_path.write_text(json.dumps(cfg.to_dict(), indent=2))
     _drop_torn_row(out / "episodes.jsonl")

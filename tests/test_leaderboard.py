@@ -313,6 +313,14 @@ def test_config_errors_name_the_field(tmp_path, judge_dir):
     _check_same_setting({"seed": 1}, {"seed": 1, "precision": "fp32"}, tmp_path)
     with pytest.raises(ValueError, match=r"other \['precision'\]"):
         _check_same_setting({"seed": 1}, {"seed": 1, "precision": "bf16"}, tmp_path)
+    # ... unless the folder holds twin rows only (the headline's ground truth run on its own first): the arena-only
+    # settings never touched them, while a setting the twin rows depend on is still refused
+    arena_only = {"seed": 1, "precision": "bf16", "steps": 4, "sampler": "ddpm", "judge": "j"}
+    _check_same_setting({"seed": 1, "steps": 1}, arena_only, tmp_path, arena_rows=False)
+    with pytest.raises(ValueError, match=r"other \['seed'\]"):
+        _check_same_setting({"seed": 1}, {**arena_only, "seed": 2}, tmp_path, arena_rows=False)
+    with pytest.raises(ValueError, match=r"other \['judge', 'precision', 'sampler', 'steps'\]"):
+        _check_same_setting({"seed": 1, "steps": 1}, arena_only, tmp_path, arena_rows=True)
     # A world model of another framing than the judge's (the re-framed twin's 128² export, a 96² judge) is refused
     # before any episode runs, naming both sizes and the fix — not when its first batch is judged.
     reframed = Path(__file__).resolve().parents[1] / "echoarena" / "models" / "twin-joint-pretrain"
