@@ -252,3 +252,8 @@ class ModelInfo(BaseModel):
     precision: Literal["fp32", "bf16"] = Field(
         "fp32", description="how the server computes the DiT and the codec (bf16: CPU autocast, `serve --precision`)"
     )
+    detail_carry: float = Field(
+        0.0,
+        description="decoded frames keep the first observation's detail where they still match its codec round trip, "
+        "faded out by this difference × 255 (0: frames as decoded; `serve --detail-carry`)",
+    )

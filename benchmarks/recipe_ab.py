@@ -109,14 +109,15 @@ def table(runs: Path) -> str:
 
 
 def _long_reports(folder: Path) -> list[tuple[int, int, dict]]:
-    """(model step, sampler steps, report) of each ``fidelity-STEP-stepsK.json`` in ``folder``, in that order."""
+    """(model step, sampler steps, report) of each ``fidelity-STEP-stepsK[-carryT].json`` in ``folder``, in that
+    order (a report's detail carry, ``echoarena.wm.detail_carry``, after its sampler steps; before it existed, 0)."""
     out = []
     for rep in folder.glob("fidelity-*-steps*.json"):
-        m = re.fullmatch(r"fidelity-(\d+)-steps(\d+)\.json", rep.name)
+        m = re.fullmatch(r"fidelity-(\d+)-steps(\d+)(-carry[\d.]+)?\.json", rep.name)
         if m:
             d = json.loads(rep.read_text())
             out.append((d["summary"].get("model_step") or int(m[1]), d["summary"]["steps"], d))
-    return sorted(out, key=lambda r: (r[0], r[1]))
+    return sorted(out, key=lambda r: (r[0], r[1], r[2]["summary"].get("detail_carry", 0.0)))
 
 
 def long_table(folder: Path, marker: str = "long-run") -> str:
@@ -127,13 +128,14 @@ def long_table(folder: Path, marker: str = "long-run") -> str:
         "by the `echoarena fidelity` command below the table on the same held-out episodes (3 rounds of 15 frames, "
         "DDIM); each cell is model / repeat-the-first-frame, and for object IoU (the codec's ceiling) after it.",
         "",
-        "| training step | sampler steps | PSNR step 15 (dB) | PSNR rollout | PSNR step 45 | object IoU step 15 "
-        "| IoU rollout | IoU step 45 " + VIEW_HEADER + " episodes |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| training step | sampler steps | detail carry | PSNR step 15 (dB) | PSNR rollout | PSNR step 45 "
+        "| object IoU step 15 | IoU rollout | IoU step 45 " + VIEW_HEADER + " episodes |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for step, k, d in reports:
         s = d["summary"]
-        lines.append(f"| {step} | {k} | {_cells(s)} | {_view_cells(s)} | {s['episodes']} |")
+        carry = s.get("detail_carry", 0.0)
+        lines.append(f"| {step} | {k} | {carry:g} | {_cells(s)} | {_view_cells(s)} | {s['episodes']} |")
     lines += ["", "Commands:", ""] + [f"- `{d['command']}`" for _, _, d in reports]
     return "\n".join(lines)
 

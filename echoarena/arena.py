@@ -256,13 +256,17 @@ class WorldModelEnvironment:
         compile_dit: bool = False,
         scenes: Callable[[object], SceneSet] | None = None,
         precision: str = "fp32",
+        detail_carry: float | None = None,
     ) -> WorldModelEnvironment:
         """The world model in ``path`` (None: the shipped one) as an environment; ``compile_dit`` compiles its DiT;
         ``scenes(wm)`` builds the dataset scenes for the loaded model (its views, size and robot); ``precision``
-        (``WorldModel.with_precision``) is fp32 or bf16."""
+        (``WorldModel.with_precision``) is fp32 or bf16; ``detail_carry`` (``WorldModel.with_detail_carry``) None keeps
+        the default."""
         from echoarena.wm.world_model import WorldModel
 
         wm = WorldModel.from_pretrained(path).with_precision(precision)
+        if detail_carry is not None:
+            wm.with_detail_carry(detail_carry)
         return cls(wm.compile() if compile_dit else wm, steps, sampler, scenes=scenes(wm) if scenes else None)
 
     def reset(self, specs: list[EpisodeSpec]) -> list[dict[str, np.ndarray]]:

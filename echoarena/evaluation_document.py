@@ -455,7 +455,7 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
     if not (run / "results.json").is_file():
         raise FileNotFoundError(f"{run}: no results.json (run `make headline` first)")
     res = json.loads((run / "results.json").read_text())
-    cfg = LeaderboardConfig(**res["config"])
+    cfg = LeaderboardConfig.from_stored(res["config"])
     rows = load_rows(run)
     fid = _fidelity(cfg)
     wms = [w.id for w in cfg.world_models]
@@ -474,6 +474,12 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         f"- Arenas: {', '.join(wms)}; {cfg.episodes} episodes per policy and task each, from the same scene seeds "
         f"({cfg.seed}…), sampler {cfg.sampler} × {cfg.steps}"
         + (f", DiT and codec in {cfg.precision} (CPU autocast)" if cfg.precision != "fp32" else "")
+        + (
+            f", decoded frames keeping the first observation's detail where unchanged (detail carry "
+            f"{cfg.detail_carry:g})"
+            if cfg.detail_carry
+            else ""
+        )
         + "; judged from the generated frames by the frame judge.",
         "",
         "## Rank agreement with the twin",

@@ -33,6 +33,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 from echoarena.twin.tasks import TASKS
+from echoarena.wm.detail_carry import DEFAULT_DETAIL_CARRY, check_detail_carry
 
 __all__ = ["WorldModelEntry", "LeaderboardConfig", "run_leaderboard", "load_rows", "plan"]
 
@@ -77,6 +78,9 @@ class LeaderboardConfig:
     # "bf16": the world models' DiT and codec in bfloat16 under CPU autocast (about 2x on a CPU with AMX; frames within
     # bfloat16's rounding of float32's, echoarena.wm.precision): a setting, as a run's rows must share it
     precision: str = "fp32"
+    # Decoded frames keep the first observation's detail where they have not changed from it (0: off; the threshold,
+    # echoarena.wm.detail_carry): a setting, as a run's rows must share it
+    detail_carry: float = DEFAULT_DETAIL_CARRY
     # Measured success per policy and task (a CSV or JSON file, ``echoarena.ground_truth``) as the ground truth in
     # place of the twin: a lab's real-robot evaluations. Then twin_episodes must be 0.
     ground_truth: str | None = None
@@ -155,11 +159,18 @@ class LeaderboardConfig:
         from echoarena.wm.precision import check_precision
 
         check_precision(self.precision)
+        self.detail_carry = check_detail_carry(self.detail_carry)
         remote = [w.id for w in self.world_models if w.url]
         if self.precision != "fp32" and remote:
             raise ValueError(
                 f"precision: {self.precision!r} applies to local world models; {remote} run in a service, which "
                 'computes as it was started (echoarena serve); leave precision = "fp32" or use local paths'
+            )
+        if self.detail_carry != DEFAULT_DETAIL_CARRY and remote:
+            raise ValueError(
+                f"detail_carry: {self.detail_carry:g} applies to local world models; {remote} run in a service, "
+                f"which decodes as it was started (echoarena serve --detail-carry); leave the default "
+                f"{DEFAULT_DETAIL_CARRY:g} or use local paths"
             )
 
     def _scene_tasks(self) -> dict[int, str]:
@@ -217,6 +228,12 @@ class LeaderboardConfig:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    @classmethod
+    def from_stored(cls, d: dict) -> LeaderboardConfig:
+        """The config a run folder stored (``config.json``, ``results.json``'s ``config``); a run from before a
+        setting existed ran without it (frames decoded as they are), not with today's default."""
+        return cls(**{"detail_carry": 0.0, **d})
+
 
 # -- planning ------------------------------------------------------------------------------------------------------
 def _key(row: dict) -> tuple:
@@ -273,6 +290,7 @@ def _world_env(
     compile_dit: bool = False,
     scenes: dict | None = None,
     precision: str = "fp32",
+    detail_carry: float = DEFAULT_DETAIL_CARRY,
 ):
     """The world model of ``entry`` as an environment, loaded once per worker; ``scenes`` ({root, episodes,
     camera_map}) gives it a dataset's scenes."""
@@ -283,7 +301,7 @@ def _world_env(
         return SceneSet(scenes["root"], scenes["episodes"], wm.cameras, wm.image_size, wm.embodiment, scenes["map"])
 
     # per process: the same id may come back with other weights or another precision in a later leaderboard
-    key = f"wm:{entry['id']}:{entry.get('path') or entry.get('url')}:{precision}:{compile_dit}"
+    key = f"wm:{entry['id']}:{entry.get('path') or entry.get('url')}:{precision}:{detail_carry}:{compile_dit}"
     if key not in _CACHE:
         if entry.get("url"):
             from echoarena.remote import HTTPEnvironment
@@ -301,6 +319,7 @@ def _world_env(
                 compile_dit,
                 scenes=scene_set if scenes else None,
                 precision=precision,
+                detail_carry=detail_carry,
             )
     return _CACHE[key]
 
@@ -378,7 +397,13 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
         env = TwinEnvironment(TwinConfig(image_size=tuple(size)) if size else None)
     else:
         env = _world_env(
-            unit["wm"], ctx["steps"], ctx["sampler"], ctx.get("compile", False), scenes, ctx.get("precision", "fp32")
+            unit["wm"],
+            ctx["steps"],
+            ctx["sampler"],
+            ctx.get("compile", False),
+            scenes,
+            ctx.get("precision", "fp32"),
+            ctx.get("detail_carry", DEFAULT_DETAIL_CARRY),
         )
     recorder = (
         EpisodeRecorder(
@@ -620,12 +645,14 @@ def _check_same_setting(old: dict, new: dict, out: Path, arena_rows: bool = True
     """Resuming must not mix episodes of two settings. World models may be added (the twin rows stay valid) and
     policies, tasks or episode counts may change; anything that changes what an existing row means may not.
 
-    The sampler, its steps, the judge and the precision shape world-model episodes only: a folder holding twin rows
-    alone (``arena_rows`` false: the headline's ground truth run first on its own) may go on under any of them."""
+    The sampler, its steps, the judge, the precision and the detail carry shape world-model episodes only: a folder
+    holding twin rows alone (``arena_rows`` false: the headline's ground truth run first on its own) may go on under
+    any of them."""
     keys = ("seed", "scenes", "episode_steps", "camera_map")
     if arena_rows:
-        keys += ("steps", "sampler", "judge", "precision")
-    defaults = {"precision": "fp32"}  # a run from before a setting existed ran with its default
+        keys += ("steps", "sampler", "judge", "precision", "detail_carry")
+    # a run from before a setting existed ran as that setting's "off": fp32, frames decoded as they are
+    defaults = {"precision": "fp32", "detail_carry": 0.0}
 
     def value(d: dict, k: str):
         return d.get(k, defaults.get(k)) or None
@@ -689,6 +716,7 @@ def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows, max_
         "frame_every": cfg.frame_every,
         "compile": cfg.compile,
         "precision": cfg.precision,
+        "detail_carry": cfg.detail_carry,
         "twin_image_size": twin_image_size(cfg),
         "camera_map": dict(cfg.camera_map),
         "episode_steps": cfg.episode_steps,

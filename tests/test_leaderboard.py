@@ -321,6 +321,17 @@ def test_config_errors_name_the_field(tmp_path, judge_dir):
         _check_same_setting({"seed": 1}, {**arena_only, "seed": 2}, tmp_path, arena_rows=False)
     with pytest.raises(ValueError, match=r"other \['judge', 'precision', 'sampler', 'steps'\]"):
         _check_same_setting({"seed": 1, "steps": 1}, arena_only, tmp_path, arena_rows=True)
+    # the detail carry likewise: a run from before it decoded its frames as they were, and is not continued with it
+    with pytest.raises(ValueError, match=r"other \['detail_carry'\]"):
+        _check_same_setting({"seed": 1}, {"seed": 1, "detail_carry": 0.2}, tmp_path)
+    _check_same_setting({"seed": 1}, {"seed": 1, "detail_carry": 0.0}, tmp_path)
+    assert LeaderboardConfig.from_stored({"seed": 1}).detail_carry == 0.0
+    assert LeaderboardConfig().detail_carry == 0.2
+    bad.write_text("detail_carry = 3\n")
+    with pytest.raises(ValueError, match=r"detail_carry: expected a number in \[0, 1\]"):
+        LeaderboardConfig.from_file(bad)
+    with pytest.raises(ValueError, match="detail_carry: 0.5 applies to local world models"):
+        LeaderboardConfig(detail_carry=0.5, world_models=[WorldModelEntry("far", url="http://127.0.0.1:1")])
     # A world model of another framing than the judge's (the re-framed twin's 128² export, a 96² judge) is refused
     # before any episode runs, naming both sizes and the fix — not when its first batch is judged.
     reframed = Path(__file__).resolve().parents[1] / "echoarena" / "models" / "twin-joint-pretrain"

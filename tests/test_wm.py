@@ -411,6 +411,64 @@ def test_bf16_world_model_gives_the_float32_frames_within_rounding(tiny):
         wm.with_precision("fp16")
 
 
+def test_detail_carry_gives_back_the_first_frame_where_nothing_changed():
+    """carry_detail: a prediction equal to the first frame's round trip becomes the first frame itself; one that
+    differs by the threshold or more is left as decoded; in between the residual fades linearly; 0 is off."""
+    from echoarena.wm.detail_carry import carry_detail, check_detail_carry
+
+    rng = np.random.default_rng(0)
+    first = rng.integers(0, 256, (2, 8, 8, 3), dtype=np.uint8)
+    dec = np.clip(first.astype(int) + rng.integers(-6, 7, first.shape), 0, 255).astype(np.uint8)  # codec's loss
+    kept = np.stack([dec, np.clip(dec.astype(int) + 100, 0, 255).astype(np.uint8)])  # [n=2]: unchanged, changed
+    out = carry_detail(kept, first, dec, 0.2)
+    np.testing.assert_array_equal(out[0], first)  # nothing changed: the real first frame, not its round trip
+    moved = np.abs(kept[1].astype(int) - dec.astype(int)).max(-1) >= 0.2 * 255
+    assert moved.mean() > 0.9
+    np.testing.assert_array_equal(out[1][moved], kept[1][moved])  # the model changed these: left as it drew them
+    half = np.clip(dec.astype(int) + 25, 0, 255).astype(np.uint8)[None]  # ~half the threshold away: half the residual
+    got = carry_detail(half, first, dec, 0.2).astype(int) - half.astype(int)
+    inside = (np.abs(half[0].astype(int) - dec.astype(int)).max(-1) == 25) & (half[0] < 249).all(-1)
+    want = (1 - 25 / 51) * (first.astype(int) - dec.astype(int))
+    assert np.abs(got[0][inside] - want[inside]).max() <= 0.5 + 1e-9
+    np.testing.assert_array_equal(carry_detail(kept, first, dec, 0.0), kept)
+    for bad in (-0.1, 1.5, float("nan"), "x"):
+        with pytest.raises(ValueError, match=r"detail_carry: expected a number in \[0, 1\]"):
+            check_detail_carry(bad)
+
+
+def test_world_model_carries_the_first_frames_detail_into_every_decoded_frame(tiny):
+    """The wiring: ``start`` keeps each episode's first observation and its codec round trip, ``step`` applies the
+    carry to whatever it decodes (all frames, or only the last few), the latents — and so later rounds — are the same
+    with and without it, and ``with_detail_carry(0)`` decodes as before."""
+    from echoarena.wm.detail_carry import DEFAULT_DETAIL_CARRY, carry_detail
+
+    wm, arr, first = _straight_model(tiny)
+    chunk = arr["action"][:20]
+    views = np.stack([first[c] for c in wm.cameras])
+
+    def run(t, **kw):
+        wm.with_detail_carry(t)
+        states = wm.start([first], [arr["observation.state"][0]], [4])
+        return states[0], wm.step(states, [chunk], steps=2, sampler="ddim", **kw)[0]
+
+    assert wm.with_detail_carry(DEFAULT_DETAIL_CARRY).detail_carry == DEFAULT_DETAIL_CARRY > 0
+    plain_state, plain = run(0.0)
+    assert plain_state.first is None  # off at the start: nothing kept
+    state, carried = run(DEFAULT_DETAIL_CARRY)
+    torch.testing.assert_close(carried.latents, plain.latents, rtol=0, atol=0)
+    np.testing.assert_array_equal(state.first, views)
+    round_trip = wm.codec.decode(wm.codec.encode(views))
+    np.testing.assert_array_equal(state.first_decoded, round_trip)
+    np.testing.assert_array_equal(carried.frames, carry_detail(plain.frames, views, round_trip, DEFAULT_DETAIL_CARRY))
+    _, tail = run(DEFAULT_DETAIL_CARRY, decode_last=3)
+    _, plain_tail = run(0.0, decode_last=3)
+    want = carry_detail(plain_tail.frames, views, round_trip, DEFAULT_DETAIL_CARRY)
+    np.testing.assert_array_equal(tail.frames, want)
+    with pytest.raises(ValueError, match="detail_carry"):
+        wm.with_detail_carry(2.0)
+    wm.with_detail_carry(DEFAULT_DETAIL_CARRY)
+
+
 def test_fidelity_report_and_card(tiny):
     run = tiny["root"] / "straight"
     if not (run / "model").is_dir():

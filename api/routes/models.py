@@ -28,6 +28,7 @@ async def list_models(engine: EngineDep):
             round_frames=m.round_len,
             tasks=sorted(TASKS),
             precision=m.precision,
+            detail_carry=m.detail_carry,
         )
         for k, m in engine.models.items()
     ]

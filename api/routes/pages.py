@@ -207,7 +207,7 @@ async def label(name: str, episode: str, body: LabelRequest, request: Request) -
     )
 
     def rebuild():
-        cfg = LeaderboardConfig(**json.loads((folder / "config.json").read_text()))
+        cfg = LeaderboardConfig.from_stored(json.loads((folder / "config.json").read_text()))
         old = json.loads((folder / "results.json").read_text()) if (folder / "results.json").is_file() else {}
         write_report(folder, cfg, load_rows(folder), old.get("model_ids", {}), index=index)
 

@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 from echoarena.cli.arguments import config_from_args
+from echoarena.wm.detail_carry import DEFAULT_DETAIL_CARRY
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -19,7 +20,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     paths = args.model or [None]
     models = {}
     for p in paths:
-        wm = WorldModel.from_pretrained(p).with_precision(args.precision)
+        wm = WorldModel.from_pretrained(p).with_precision(args.precision).with_detail_carry(args.detail_carry)
         mid = Path(wm.path).name if Path(wm.path).name != "model" else Path(wm.path).parent.name
         if mid in models:
             raise ValueError(f"--model {p}: two models would share the id {mid!r}; rename one folder")
@@ -83,6 +84,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=["fp32", "bf16"],
         default="fp32",
         help="bf16: the DiT and the codec under CPU autocast (about 2x on a CPU with AMX; GET /v1/models says which)",
+    )
+    s.add_argument(
+        "--detail-carry",
+        type=float,
+        default=DEFAULT_DETAIL_CARRY,
+        metavar="T",
+        help="decoded frames keep the first observation's detail where they still match its codec round trip "
+        f"(default {DEFAULT_DETAIL_CARRY:g}; 0: frames as decoded; GET /v1/models says which)",
     )
     s.add_argument("--max-wait-ms", type=float, default=20.0, help="longest wait for a batch to fill (default 20)")
     s.add_argument("--session-ttl", type=float, default=900.0, help="seconds an idle session lives (default 900)")

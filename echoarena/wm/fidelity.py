@@ -33,6 +33,7 @@ from echoarena import robots
 from echoarena.chunks import ActionChunk
 from echoarena.data.lerobot_v3 import IMAGE_KEY_PREFIX, LeRobotV3Dataset
 from echoarena.twin.colours import shows_twin_objects
+from echoarena.wm.detail_carry import DEFAULT_DETAIL_CARRY
 from echoarena.wm.metrics_image import object_iou, psnr, ssim
 from echoarena.wm.world_model import WorldModel
 
@@ -58,6 +59,8 @@ class FidelityConfig:
     still: bool = False  # also roll each episode out with the arm holding still (the drift probe, module docstring)
     frames: int = 0  # write the first N episodes' recorded and predicted frames side by side (``frames_path``)
     precision: str = "fp32"  # bf16: the DiT and codec under CPU autocast (WorldModel.with_precision)
+    # decoded frames keep the first observation's detail where unchanged (WorldModel.with_detail_carry; 0: off)
+    detail_carry: float = DEFAULT_DETAIL_CARRY
 
 
 def _mean(x: list[float]) -> float:
@@ -264,6 +267,7 @@ def update_card(model_dir: Path, summary: dict, cfg: FidelityConfig, command: st
             f"Fidelity on `{cfg.data}` ({summary['episodes']} held-out episodes, {cfg.sampler} {cfg.steps} steps"
             + (f" at strength {cfg.strength:g}" if cfg.strength < 1 else "")
             + (f", conditioning noised to std {cfg.cond_noise_level:g}" if cfg.cond_noise_level else "")
+            + (f", detail carry {cfg.detail_carry:g}" if cfg.detail_carry else ", frames as decoded (no detail carry)")
             + ", "
             f"seed {cfg.seed}), from `{command}`:",
             "",
@@ -304,7 +308,7 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True, update_card_: bool 
         raise ValueError(f"--rounds must be at least 1, got {cfg.rounds}")
     if cfg.frames < 0:
         raise ValueError(f"--frames must be 0 (no sheet) or a number of episodes to draw, got {cfg.frames}")
-    wm = WorldModel.from_pretrained(cfg.model).with_precision(cfg.precision)
+    wm = WorldModel.from_pretrained(cfg.model).with_precision(cfg.precision).with_detail_carry(cfg.detail_carry)
     ds = LeRobotV3Dataset(cfg.data)
     t0 = time.time()
     ev = evaluate(wm, ds, cfg, progress)
@@ -317,6 +321,7 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True, update_card_: bool 
     summary["interface"] = wm.interface_name
     summary["sampler"], summary["steps"], summary["strength"] = cfg.sampler, cfg.steps, cfg.strength
     summary["cond_noise_level"] = cfg.cond_noise_level
+    summary["detail_carry"] = cfg.detail_carry
     summary["generated_view_frames_per_s"] = round(ev["frames"] / ev["model_seconds"], 2)
     summary["wall_s"] = round(time.time() - t0, 1)
     stray = summary["recorded_outside_limits"] = ev["recorded_outside_limits"]

@@ -7,6 +7,7 @@ scheduler class can be passed instead); the conditioning frame is re-imposed aft
 generated latent conditions the next round, so rounds chain without a decode/encode trip. Frames are decoded only
 where asked (all of them for logging, or only the last few that a policy looks at). A model trained with
 ``--anchor`` also reads each episode's first latent, kept in its ``EpisodeState`` from ``start`` to the end.
+Decoded frames keep the first observation's own detail where they have not changed from it (``detail_carry``).
 
 Every episode owns its noise generator, so an episode's frames depend on its seed, not on which other episodes
 share its batch.
@@ -24,6 +25,7 @@ from diffusers import DDPMScheduler, SchedulerMixin
 
 from echoarena import robots
 from echoarena.chunks import ActionChunk
+from echoarena.wm.detail_carry import DEFAULT_DETAIL_CARRY, carry_detail, check_detail_carry
 from echoarena.wm.dit import ActionDiT
 from echoarena.wm.interfaces import ActionInterface
 from echoarena.wm.model_files import MODEL_FORMAT, default_model_path, model_folder
@@ -45,6 +47,10 @@ class EpisodeState:
     # [k-1, V, C, h, w] the latents before ``latent`` (oldest first) for a model with k > 1 context frames; an episode
     # starts with its first latent repeated, as it knows nothing earlier
     history: torch.Tensor | None = None
+    # the first observation uint8 [V, H, W, 3] and its codec round trip, for ``WorldModel.detail_carry`` (None: off
+    # when the episode started)
+    first: np.ndarray | None = None
+    first_decoded: np.ndarray | None = None
 
     def context(self) -> torch.Tensor:
         """The next round's conditioning latents [k, V, C, h, w] (k = 1 without history)."""
@@ -97,6 +103,7 @@ class WorldModel:
         self._forward = self.dit  # the DiT call the sampler makes; compile() and with_precision() rewire it
         self._compiled = None
         self.precision = "fp32"
+        self.detail_carry = DEFAULT_DETAIL_CARRY
 
     def _frame_maps(self, meta: dict):
         """The map input the DiT was trained with, in its order: end-effector maps, then robot maps."""
@@ -151,6 +158,13 @@ class WorldModel:
         self.precision = check_precision(precision)
         self.codec.precision = precision
         self._wire_forward()
+        return self
+
+    def with_detail_carry(self, threshold: float) -> WorldModel:
+        """Decoded frames get the first observation's residual where they still match its codec round trip, faded
+        out by a difference of ``threshold`` × 255 (``echoarena.wm.detail_carry``); 0 decodes the latents as they are.
+        Latents, and so every later round, are the same either way."""
+        self.detail_carry = check_detail_carry(threshold)
         return self
 
     def _wire_forward(self) -> None:
@@ -213,6 +227,10 @@ class WorldModel:
         views = np.stack([self._frames_to_views(f, f"frames[{i}]") for i, f in enumerate(frames)])
         B, V = views.shape[:2]
         lat = self.codec.encode(views.reshape(B * V, *views.shape[2:])).reshape(B, V, *self._latent_shape())
+        # the round trip of the first frames, where decoded frames take back the detail the codec loses in them
+        decoded = (
+            self.codec.decode(lat.reshape(B * V, *lat.shape[2:])).reshape(views.shape) if self.detail_carry else None
+        )
         states = []
         for b in range(B):
             j = self.embodiment.check_actions(joints[b], f"joints[{b}]", limits=not recorded)[0]
@@ -220,7 +238,8 @@ class WorldModel:
             k = self.context_frames
             history = lat[b][None].repeat(k - 1, 1, 1, 1, 1) if k > 1 else None
             gen = torch.Generator().manual_seed(int(seeds[b]))
-            states.append(EpisodeState(lat[b], j, gen, anchor=anchor, history=history))
+            carry = {} if decoded is None else {"first": views[b].copy(), "first_decoded": decoded[b]}
+            states.append(EpisodeState(lat[b], j, gen, anchor=anchor, history=history, **carry))
         return states
 
     @property
@@ -442,6 +461,8 @@ class WorldModel:
                 V, n = lat.shape[1], len(pick)
                 flat = self.codec.decode(lat[pick].reshape(n * V, *lat.shape[2:])) if n else None
                 frames = flat.reshape(n, V, *flat.shape[1:]) if n else np.zeros((0, V, *self.image_size, 3), np.uint8)
+                if n and self.detail_carry and st.first is not None:
+                    frames = carry_detail(frames, st.first, st.first_decoded, self.detail_carry)
                 t_vae += time.perf_counter() - t0
             poses = checked[b].ee_poses if fk and emb.has_kinematics else None  # none without a kinematic model
             results.append(RoundResult(frames, lat, poses))
