@@ -81,4 +81,6 @@ def test_world_model_sparse_decoding_changes_nothing():
     specs = [EpisodeSpec("push_blue_target", 3, "servo-expert"), EpisodeSpec("push_blue_target", 4, "servo-slow")]
     dense = _run(WorldModelEnvironment(wm), specs, 1)
     sparse = _run(WorldModelEnvironment(wm), specs, 3, keep=lambda s, n: [1, 29, 50])
-    _same_except_skipped(dense, sparse, [1, 29, 50], lsb=1)
+    # the codec decodes other batch sizes to within 1 LSB; the detail carry (echoarena.wm.detail_carry) can turn that
+    # into 2-3 where its fade weight moves with it, still on under a thousandth of the pixels
+    _same_except_skipped(dense, sparse, [1, 29, 50], lsb=3)
