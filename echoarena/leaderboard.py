@@ -166,12 +166,6 @@ class LeaderboardConfig:
                 f"precision: {self.precision!r} applies to local world models; {remote} run in a service, which "
                 'computes as it was started (echoarena serve); leave precision = "fp32" or use local paths'
             )
-        if self.detail_carry != DEFAULT_DETAIL_CARRY and remote:
-            raise ValueError(
-                f"detail_carry: {self.detail_carry:g} applies to local world models; {remote} run in a service, "
-                f"which decodes as it was started (echoarena serve --detail-carry); leave the default "
-                f"{DEFAULT_DETAIL_CARRY:g} or use local paths"
-            )
 
     def _scene_tasks(self) -> dict[int, str]:
         """{scene episode index: its task text} of the chosen scenes, from the dataset's metadata."""
@@ -310,7 +304,14 @@ def _world_env(
             api_key = os.environ.get(entry.get("api_key_env") or "ECHOARENA_API_KEY")
             if not api_key:
                 raise ValueError(f"world model {entry['id']}: set ${entry.get('api_key_env')} to the service's API key")
-            _CACHE[key] = HTTPEnvironment(ArenaClient(entry["url"], api_key))
+            env = HTTPEnvironment(ArenaClient(entry["url"], api_key))
+            if env.detail_carry != detail_carry:  # the service decodes as it was started: the run must say so
+                raise ValueError(
+                    f"world model {entry['id']}: {entry['url']} decodes with detail carry {env.detail_carry:g} (its "
+                    f"`serve --detail-carry`), this leaderboard's detail_carry is {detail_carry:g}: set detail_carry "
+                    f"= {env.detail_carry:g}, or serve the model with --detail-carry {detail_carry:g}"
+                )
+            _CACHE[key] = env
         else:
             _CACHE[key] = WorldModelEnvironment.from_pretrained(
                 entry.get("path"),

@@ -32,6 +32,7 @@ class HTTPEnvironment:
         self.name = f"wm:{info['action_interface']}:{client.url}/{self.model}"
         self.embodiment = robots.get(info["embodiment"])
         self.cameras = list(info["cameras"])
+        self.detail_carry = float(info.get("detail_carry", 0.0))  # how the service decodes (a service before it: 0)
         self.episode_ids: list[str | None] = []
         # Sums over this environment's step requests: the client's wall time and the server's own report (world
         # model dit_s / vae_s, round_s, MCAP log_s), so a benchmark can split a round into its parts.

@@ -359,7 +359,7 @@ def test_idle_sessions_expire(wm, tmp_path):
         srv.stop()
 
 
-def test_a_server_killed_mid_episode_leaves_every_finished_round(tmp_path):
+def test_a_server_killed_mid_episode_leaves_every_finished_round(tmp_path, monkeypatch):
     from api.local_service import start_service
 
     port = _free_port()
@@ -370,6 +370,13 @@ def test_a_server_killed_mid_episode_leaves_every_finished_round(tmp_path):
     try:
         url = f"http://127.0.0.1:{port}"
         c = ArenaClient(url, keyfile.read_text().strip())
+        # a leaderboard that asks the service for another decoding than it serves is refused, naming both and the fix
+        from echoarena.leaderboard import _world_env
+
+        monkeypatch.setenv("ECHOARENA_T_KEY", keyfile.read_text().strip())
+        far = {"id": "far", "url": url, "api_key_env": "ECHOARENA_T_KEY"}
+        with pytest.raises(ValueError, match=r"far: .* decodes with detail carry 0.2 .* detail_carry is 0: set"):
+            _world_env(far, 1, "ddim", detail_carry=0.0)
         s = c.create_session(task="pick_place_red", seed=2)
         c.step(s["session"], _chunk(15, 1))
         c.step(s["session"], _chunk(15, 2))

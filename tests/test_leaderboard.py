@@ -330,8 +330,6 @@ def test_config_errors_name_the_field(tmp_path, judge_dir):
     bad.write_text("detail_carry = 3\n")
     with pytest.raises(ValueError, match=r"detail_carry: expected a number in \[0, 1\]"):
         LeaderboardConfig.from_file(bad)
-    with pytest.raises(ValueError, match="detail_carry: 0.5 applies to local world models"):
-        LeaderboardConfig(detail_carry=0.5, world_models=[WorldModelEntry("far", url="http://127.0.0.1:1")])
     # A world model of another framing than the judge's (the re-framed twin's 128² export, a 96² judge) is refused
     # before any episode runs, naming both sizes and the fix — not when its first batch is judged.
     reframed = Path(__file__).resolve().parents[1] / "echoarena" / "models" / "twin-joint-pretrain"

@@ -152,6 +152,7 @@ world_models = [{{ id = "lab", path = "{model}" }}]
         assert served["cameras"] == [CAMERA] and served["image_size"] == list(SIZE)
         assert served["precision"] == "bf16"  # `serve --precision bf16`, said where a client can see it
         assert served["detail_carry"] == 0.2  # the default decoding, said the same way
+        assert served["detail_carry"] == 0.2  # the default decoding, said the same way
         # the annotation page's list: the lab's tasks, scored success or not, blind to the policy
         req = urllib.request.Request(
             f"http://127.0.0.1:{port}/v1/leaderboards/out/episodes", headers={"Authorization": f"Bearer {key}"}
