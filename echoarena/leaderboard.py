@@ -619,13 +619,14 @@ def twin_image_size(cfg: LeaderboardConfig) -> list[int] | None:
     return list(sizes.pop()) if len(sizes) == 1 else None
 
 
-def _check_same_models(out: Path, ids: dict[str, str]) -> dict[str, str]:
+def _check_same_models(out: Path, ids: dict[str, str], arena_rows: bool = True) -> dict[str, str]:
     """A finished episode is never run again, so its row must still mean what it says: refuse to resume when a
     world model, the judge or a learned policy now has other weights under the same name (a retrained checkpoint
-    copied over the old one), and record the ids of whatever is new."""
+    copied over the old one), and record the ids of whatever is new. The judge reads world-model episodes only: a
+    folder of twin rows alone (``arena_rows`` false) takes a retrained judge."""
     path = out / "model_ids.json"
     old = json.loads(path.read_text()) if path.is_file() else {}
-    changed = sorted(k for k in ids if k in old and _sha(old[k]) != _sha(ids[k]))
+    changed = sorted(k for k in ids if k in old and _sha(old[k]) != _sha(ids[k]) and (arena_rows or k != "judge"))
     if changed:
         lines = "; ".join(f"{k}: {old[k]} → {ids[k]}" for k in changed)
         raise ValueError(
@@ -698,10 +699,10 @@ def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows, max_
     from storage import EpisodeIndex
 
     cfg_path = out / "config.json"
+    arena_rows = any(r["env"] != "twin" for r in load_rows(out))
     if cfg_path.is_file():
-        arena_rows = any(r["env"] != "twin" for r in load_rows(out))
         _check_same_setting(json.loads(cfg_path.read_text()), cfg.to_dict(), out, arena_rows)
-    ids = _check_same_models(out, _model_ids(cfg))
+    ids = _check_same_models(out, _model_ids(cfg), arena_rows)
     cfg_path.write_text(json.dumps(cfg.to_dict(), indent=2))
     _drop_torn_row(out / "episodes.jsonl")
     done = {_key(r) for r in load_rows(out)}

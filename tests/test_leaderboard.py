@@ -326,6 +326,15 @@ def test_config_errors_name_the_field(tmp_path, judge_dir):
         _check_same_setting({"seed": 1}, {"seed": 1, "detail_carry": 0.2}, tmp_path)
     _check_same_setting({"seed": 1}, {"seed": 1, "detail_carry": 0.0}, tmp_path)
     assert LeaderboardConfig.from_stored({"seed": 1}).detail_carry == 0.0
+    # a folder of twin rows alone takes a retrained judge (it judged none of them), never a policy's new weights
+    from echoarena.leaderboard import _check_same_models
+
+    (tmp_path / "gt").mkdir()
+    (tmp_path / "gt" / "model_ids.json").write_text(json.dumps({"judge": "j sha256:aa", "policy p": "p sha256:bb"}))
+    merged = _check_same_models(tmp_path / "gt", {"judge": "j sha256:cc", "policy p": "p sha256:bb"}, arena_rows=False)
+    assert merged["judge"] == "j sha256:cc"
+    with pytest.raises(ValueError, match=r"other weights \(policy p: p sha256:bb → p sha256:dd\)"):
+        _check_same_models(tmp_path / "gt", {"policy p": "p sha256:dd"}, arena_rows=False)
     assert LeaderboardConfig().detail_carry == 0.2
     bad.write_text("detail_carry = 3\n")
     with pytest.raises(ValueError, match=r"detail_carry: expected a number in \[0, 1\]"):
