@@ -41,6 +41,7 @@ from echoarena.chunks import ActionChunk, ExecutedChunk
 from echoarena.scenes import SceneSet, source_view, twin_scene_problem
 from echoarena.twin.env import START_JOINTS, TwinConfig, TwinEnv, first_frames
 from echoarena.twin.tasks import get_task
+from echoarena.wm.detail_carry import DEFAULT_DETAIL_CARRY
 from policies.base import Policy, PolicyError, PolicyObservation
 
 __all__ = [
@@ -256,17 +257,15 @@ class WorldModelEnvironment:
         compile_dit: bool = False,
         scenes: Callable[[object], SceneSet] | None = None,
         precision: str = "fp32",
-        detail_carry: float | None = None,
+        detail_carry: float = DEFAULT_DETAIL_CARRY,
     ) -> WorldModelEnvironment:
         """The world model in ``path`` (None: the shipped one) as an environment; ``compile_dit`` compiles its DiT;
         ``scenes(wm)`` builds the dataset scenes for the loaded model (its views, size and robot); ``precision``
-        (``WorldModel.with_precision``) is fp32 or bf16; ``detail_carry`` (``WorldModel.with_detail_carry``) None keeps
-        the default."""
+        (``WorldModel.with_precision``) is fp32 or bf16; ``detail_carry`` is ``WorldModel.with_detail_carry``'s
+        threshold."""
         from echoarena.wm.world_model import WorldModel
 
-        wm = WorldModel.from_pretrained(path).with_precision(precision)
-        if detail_carry is not None:
-            wm.with_detail_carry(detail_carry)
+        wm = WorldModel.from_pretrained(path).with_precision(precision).with_detail_carry(detail_carry)
         return cls(wm.compile() if compile_dit else wm, steps, sampler, scenes=scenes(wm) if scenes else None)
 
     def reset(self, specs: list[EpisodeSpec]) -> list[dict[str, np.ndarray]]:

@@ -15,6 +15,7 @@ import numpy as np
 from echoarena import robots
 from echoarena.chunks import ActionChunk
 from echoarena.twin.env import START_JOINTS
+from echoarena.wm.detail_carry import check_detail_carry
 from echoarena_client import ArenaClient, ArenaError
 
 __all__ = ["HTTPEnvironment"]
@@ -32,7 +33,8 @@ class HTTPEnvironment:
         self.name = f"wm:{info['action_interface']}:{client.url}/{self.model}"
         self.embodiment = robots.get(info["embodiment"])
         self.cameras = list(info["cameras"])
-        self.detail_carry = float(info.get("detail_carry", 0.0))  # how the service decodes (a service before it: 0)
+        # how the service decodes (a service from before the setting: 0), checked like any number from the wire
+        self.detail_carry = check_detail_carry(info.get("detail_carry", 0.0), f"{client.url} /v1/models detail_carry")
         self.episode_ids: list[str | None] = []
         # Sums over this environment's step requests: the client's wall time and the server's own report (world
         # model dit_s / vae_s, round_s, MCAP log_s), so a benchmark can split a round into its parts.

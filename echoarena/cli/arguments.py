@@ -32,6 +32,26 @@ def ratio(text: str) -> float | None:
         raise argparse.ArgumentTypeError(f"expected a number in [0, 1] or 'natural', got {text!r}") from None
 
 
+def add_detail_carry(parser: argparse.ArgumentParser, where: str = "") -> None:
+    """``--detail-carry T`` (``echoarena.wm.detail_carry``), checked where it is parsed so the error names the flag."""
+    from echoarena.wm.detail_carry import DEFAULT_DETAIL_CARRY, check_detail_carry
+
+    def threshold(text: str) -> float:
+        try:
+            return check_detail_carry(text, "--detail-carry")
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e).removeprefix("--detail-carry: ")) from None
+
+    parser.add_argument(
+        "--detail-carry",
+        type=threshold,
+        default=DEFAULT_DETAIL_CARRY,
+        metavar="T",
+        help="decoded frames keep the first observation's detail where they still match its codec round trip, "
+        f"faded out by a difference of T x 255 (default {DEFAULT_DETAIL_CARRY:g}; 0: frames as decoded{where})",
+    )
+
+
 def config_from_args(
     cls: type[C],
     args: argparse.Namespace,

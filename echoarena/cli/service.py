@@ -6,8 +6,7 @@ import argparse
 import os
 from pathlib import Path
 
-from echoarena.cli.arguments import config_from_args
-from echoarena.wm.detail_carry import DEFAULT_DETAIL_CARRY
+from echoarena.cli.arguments import add_detail_carry, config_from_args
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -85,14 +84,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="fp32",
         help="bf16: the DiT and the codec under CPU autocast (about 2x on a CPU with AMX; GET /v1/models says which)",
     )
-    s.add_argument(
-        "--detail-carry",
-        type=float,
-        default=DEFAULT_DETAIL_CARRY,
-        metavar="T",
-        help="decoded frames keep the first observation's detail where they still match its codec round trip "
-        f"(default {DEFAULT_DETAIL_CARRY:g}; 0: frames as decoded; GET /v1/models says which)",
-    )
+    add_detail_carry(s, "; GET /v1/models says which")
     s.add_argument("--max-wait-ms", type=float, default=20.0, help="longest wait for a batch to fill (default 20)")
     s.add_argument("--session-ttl", type=float, default=900.0, help="seconds an idle session lives (default 900)")
     s.add_argument("--leaderboard", action="append", help="publish a leaderboard output folder (repeatable)")

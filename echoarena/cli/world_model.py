@@ -6,8 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from echoarena.cli.arguments import command_line, config_from_args
-from echoarena.wm.detail_carry import DEFAULT_DETAIL_CARRY
+from echoarena.cli.arguments import add_detail_carry, command_line, config_from_args
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -238,13 +237,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="bf16: the DiT and the codec under CPU autocast to bfloat16 (about 2x on a CPU with AMX; frames within "
         "bfloat16's rounding)",
     )
-    s.add_argument(
-        "--detail-carry",
-        type=float,
-        default=DEFAULT_DETAIL_CARRY,
-        metavar="T",
-        help="decoded frames keep the first observation's detail where they still match its codec round trip, "
-        f"faded out by a difference of T x 255 (default {DEFAULT_DETAIL_CARRY:g}; 0: frames as decoded)",
-    )
+    add_detail_carry(s)
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_fidelity)
