@@ -40,8 +40,9 @@ lint: $(STAMP)
 clean-venv:
 	rm -rf $(VENV)
 
-# The shipped twin world model, end to end, with the project's own commands (about two hours on 2 CPU cores):
-#   make twin-world-model                      # joint interface (the default model)
+# The first twin world-model recipe, end to end (about two hours on 2 CPU cores), now the recipe A/Bs' baseline: the
+# shipped models come from the long run below (`twin-world-model-long`, `twin-baselines`).
+#   make twin-world-model                      # joint interface
 #   make twin-world-model INTERFACE=ee_pose    # Ctrl-World-style baseline; INTERFACE=ee_delta for IRASim-style
 # Each step resumes if interrupted; data and the VAE are shared between interfaces.
 INTERFACE ?= joint
@@ -91,8 +92,9 @@ twin-world-model: twin-vae
 # once (README, "continue-ab": --object-weight 20 keeps the objects, --state-conditioning with held-still clips holds
 # a still arm), started from the plain long run's step-2957 export (commit 07df288) with `--init`. The same command
 # resumes the run in LONG_RUN; on a new machine, where LONG_RUN is gone, it continues from the committed fp16 export
-# (`make ship-twin-pretrain`), which replaced that init model under the same name: the folder is both the --init the
-# run recorded and the --resume-from. The first leg encodes the datasets' latents (about 25 minutes on 2 cores).
+# (`make ship-twin-pretrain`), which replaced that init model: the folder is both the --init and the --resume-from (the
+# run recorded echoarena/models/twin-joint-pretrain, the export's folder until step 7300; since then the export is the
+# shipped default `joint` model, echoarena/models/twin-joint, and the 96-px model that folder held is gone). The first leg encodes the datasets' latents (about 25 minutes on 2 cores).
 # Since the reprojection A/B (README, "reproject-ab") the run goes on from that A/B's --reproject arm, which started from
 # the objects run's step-1401 export (the objects run itself, runs/wm-objects/pretrain, stopped at step 2400; its
 # state was never committed): the same command and folder as the arm, more steps.
@@ -105,7 +107,7 @@ LONG_COMPILE ?= --compile
 # Mixed precision (`--bf16`: the forward pass in bfloat16) where the CPU has AMX matrix units (2.3x per step on one, 2.7x compiled;
 # BENCHMARKS.md, "train-step"), float32 elsewhere; LONG_BF16= trains in float32 everywhere.
 LONG_BF16 ?= $(shell $(PY) -c "import torch; print('--bf16' if torch.cpu._is_amx_tile_supported() else '')" 2>/dev/null)
-LONG_EXPORT := echoarena/models/twin-joint-pretrain
+LONG_EXPORT := echoarena/models/twin-joint
 # The committed export is this run's once it reads the chunk start (before that it is the plain run's, the init).
 LONG_RESUMES := $(shell grep -qs '"with_start": true' $(LONG_EXPORT)/echoarena.json && echo yes)
 twin-world-model-long: twin-data
@@ -114,7 +116,8 @@ twin-world-model-long: twin-data
 		--steps $(LONG_STEPS) --ckpt-every 100 --max-minutes $(LONG_MINUTES) --quiet --out $(LONG_RUN) $(LONG_COMPILE) $(LONG_BF16) \
 		$(if $(LONG_RESUMES),--resume-from $(LONG_EXPORT))
 
-# Commit point of the long run: its latest export (EMA DiT in fp16, codec, card; no optimiser state).
+# Commit point of the long run: its latest export (EMA DiT in fp16, codec, card; no optimiser state), the shipped
+# default `joint` model.
 ship-twin-pretrain:
 	test -f $(LONG_RUN)/model/echoarena.json
 	rm -rf $(LONG_EXPORT)
@@ -144,7 +147,7 @@ ship-twin-baselines:
 	for i in ee_pose ee_delta; do rm -rf echoarena/models/twin-$$i && \
 		cp -r $(BASE_RUN)/$$i/model echoarena/models/twin-$$i || exit 1; done
 
-# Copy a trained twin model (with its card and fidelity report) into the package as the shipped default.
+# Copy a model of the first recipe (with its card and fidelity report) into the package in place of the shipped one.
 ship-twin-model:
 	rm -rf echoarena/models/twin-$(INTERFACE)
 	mkdir -p echoarena/models

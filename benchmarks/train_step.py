@@ -3,7 +3,7 @@ precision (``--bf16``: the forward pass under CPU autocast to bfloat16), side by
 
     python -m benchmarks.train_step --write BENCHMARKS.md
 
-The DiT is the long pre-training run's (``echoarena/models/twin-joint-pretrain``'s config: 2 views of 8×32×32
+The DiT is the long pre-training run's (``echoarena/models/twin-joint``'s config: 2 views of 8×32×32
 latents, patch 4, end-effector maps, hidden 160, depth 8), at the run's batch of 8 clips of 16 frames, freshly
 initialised; a step is what ``train`` times: forward, the masked MSE on the predicted frames, backward, gradient
 clipping and an AdamW step. The two step functions alternate so that machine noise hits both alike; medians and
@@ -29,7 +29,7 @@ from echoarena.wm.dit import ActionDiT
 from echoarena.wm.precision import bf16_forward
 from echoarena.wm.train import compiled_forward
 
-MODEL = Path(__file__).resolve().parents[1] / "echoarena" / "models" / "twin-joint-pretrain"
+MODEL = Path(__file__).resolve().parents[1] / "echoarena" / "models" / "twin-joint"
 
 
 def _dit(model: Path) -> ActionDiT:

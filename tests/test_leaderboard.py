@@ -341,7 +341,7 @@ def test_config_errors_name_the_field(tmp_path, judge_dir):
         LeaderboardConfig.from_file(bad)
     # A world model of another framing than the judge's (the re-framed twin's 128² export, a 96² judge) is refused
     # before any episode runs, naming both sizes and the fix — not when its first batch is judged.
-    reframed = Path(__file__).resolve().parents[1] / "echoarena" / "models" / "twin-joint-pretrain"
+    reframed = Path(__file__).resolve().parents[1] / "echoarena" / "models" / "twin-joint"
     cfg = LeaderboardConfig(
         policies=POLICIES[:2],
         tasks=["push_blue_target"],
