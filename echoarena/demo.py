@@ -18,9 +18,40 @@ import subprocess
 import time
 from pathlib import Path
 
-__all__ = ["run_demo", "DEMO_POLICIES"]
+__all__ = ["run_demo", "ranking_notes", "DEMO_POLICIES"]
 
 DEMO_POLICIES = ["servo-expert", "servo-biased", "servo-lost"]
+
+
+def ranking_notes(twin: dict[str, float | None], arena: dict[str, float | None]) -> list[str]:
+    """Where the arena's order of the policies differs from the twin's, pair by pair, in words: a demo of a few
+    episodes must say so rather than leave a reader to spot it in the table. A pair the twin ties, or that either side
+    could not rate (every arena episode undecided), is no disagreement and is named as unrated where it is."""
+    names = list(twin)
+    unrated = [p for p in names if twin[p] is None or arena.get(p) is None]
+    swapped = []
+    for i, p in enumerate(names):
+        for q in names[i + 1 :]:
+            if p in unrated or q in unrated or twin[p] == twin[q]:
+                continue
+            hi, lo = (p, q) if twin[p] > twin[q] else (q, p)
+            if arena[hi] < arena[lo]:
+                swapped.append(
+                    f"  {lo} above {hi} (twin {twin[lo]:.2f} < {twin[hi]:.2f}; arena {arena[lo]:.2f} > {arena[hi]:.2f})"
+                )
+            elif arena[hi] == arena[lo]:
+                swapped.append(
+                    f"  {hi} and {lo} tied (twin {twin[hi]:.2f} > {twin[lo]:.2f}; arena both {arena[hi]:.2f})"
+                )
+    lines = []
+    if swapped:
+        lines.append("where the arena's order differs from the twin's:")
+        lines += swapped
+    elif len(names) - len(unrated) >= 2:
+        lines.append("the arena orders the rated policies as the twin does")
+    if unrated:
+        lines.append(f"no rate on one side for {', '.join(unrated)} (no episodes, or all undecided by the judge)")
+    return lines
 
 
 def run_demo(out: Path, episodes: int = 4, task: str = "push_blue_target", seed: int = 0) -> dict:
@@ -84,6 +115,11 @@ def run_demo(out: Path, episodes: int = 4, task: str = "push_blue_target", seed:
             f"\narena vs twin: Pearson {num(c['pearson'])}, Spearman {num(c['spearman'])}, MMRV "
             f"{num(c['mmrv'], 3)}; {c['undecided']} episode(s) the judge left undecided"
         )
+    for line in ranking_notes(
+        {p: res["rates"]["twin"][p]["all"]["rate"] for p in DEMO_POLICIES},
+        {p: res["rates"]["joint"][p]["all"]["rate"] for p in DEMO_POLICIES},
+    ):
+        print(line)
     mcaps = sorted((lb / "mcap").glob("*.mcap"))
     print(f"\nwrote {out.resolve()}/ in {time.perf_counter() - t0:.0f} s:")
     print(f"  report:   {lb / 'report.md'}  and  {lb / 'report.html'}")

@@ -45,3 +45,22 @@ def test_demo_refuses_a_folder_it_did_not_write(tmp_path):
     )
     assert r.returncode == 2 and "choose another --out" in r.stderr
     assert (tmp_path / "precious.txt").read_text() == "keep me"
+
+
+def test_ranking_notes_name_every_pair_the_arena_orders_otherwise():
+    from echoarena.demo import ranking_notes
+
+    twin = {"a": 0.9, "b": 0.5, "c": 0.1}
+    assert ranking_notes(twin, {"a": 0.8, "b": 0.4, "c": 0.0}) == [
+        "the arena orders the rated policies as the twin does"
+    ]
+    notes = ranking_notes(twin, {"a": 0.3, "b": 0.4, "c": 0.3})
+    assert notes[0].startswith("where the arena's order differs")
+    assert "b above a (twin 0.50 < 0.90; arena 0.40 > 0.30)" in notes[1]
+    assert "a and c tied" in notes[2] and len(notes) == 3  # b over c agrees
+    # a twin tie is no disagreement; an arena side with no decided episode is said, not guessed
+    notes = ranking_notes({"a": 0.5, "b": 0.5, "c": 0.1}, {"a": 0.2, "b": 0.6, "c": None})
+    assert notes == [
+        "the arena orders the rated policies as the twin does",
+        "no rate on one side for c (no episodes, or all undecided by the judge)",
+    ]

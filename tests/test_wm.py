@@ -620,12 +620,6 @@ def test_non_finite_actions_in_data_are_refused(tiny):
         )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the shipped world model predates the re-framed twin (2026-12-17): on the new framing, at its own 96² "
-    "size, it beats repeating the first frame by 1.0 dB at step 15 (15.7 vs 14.7), not 2; strict, so the suite "
-    "fails once a retrained model passes and this mark must go",
-)
 def test_shipped_model_beats_repeating_the_first_frame(tmp_path):
     """The default twin model, on twin episodes it never saw, predicts better than "nothing moves"."""
     from echoarena.data.lerobot_v3 import LeRobotV3Dataset
