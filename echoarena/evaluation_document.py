@@ -11,6 +11,7 @@ hand; rerun to refresh.
 from __future__ import annotations
 
 import json
+import shutil
 from collections import defaultdict
 from pathlib import Path
 
@@ -616,6 +617,11 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         "",
     ]
     L[why_at:why_at] = _what_bounds_it(res["comparisons"], wms, ratios, gen_agreement, fid, detail)
+    # The run's results.json beside the document (rates, comparisons, settings and model ids; no episode files), so a
+    # reader can recompute every figure without the run's folder.
+    carried = Path(out).with_name(Path(out).stem + "-results.json")
+    shutil.copyfile(run / "results.json", carried)
+    L[2] += f" That run's `results.json` is committed beside this file as `{carried.name}`."
     text = "\n".join(L)
     Path(out).write_text(text)
     return text

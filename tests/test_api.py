@@ -104,12 +104,12 @@ def test_health_needs_no_key_and_everything_else_does(service):
 def test_session_round_trip_mcap_and_in_process_equality(service, wm, tmp_path):
     c = ArenaClient(service.url, service.keys["alice"])
     s = c.create_session(task="pick_place_red", seed=7, policy="unit")
-    assert s["cameras"] == wm.cameras and s["frames"]["wrist"].shape == (96, 96, 3)
+    assert s["cameras"] == wm.cameras and s["frames"]["wrist"].shape == (*wm.image_size, 3)
     a1, a2 = _chunk(15, 1), _chunk(20, 2)
     r1 = c.step(s["session"], a1)
-    assert r1["frames"]["side"].shape == (15, 96, 96, 3) and r1["steps"] == 15 and r1["rounds"] == 1
+    assert r1["frames"]["side"].shape == (15, *wm.image_size, 3) and r1["steps"] == 15 and r1["rounds"] == 1
     r2 = c.step(s["session"], a2, decode_last=3)
-    assert r2["frames"]["side"].shape == (3, 96, 96, 3) and r2["steps"] == 35 and r2["rounds"] == 3
+    assert r2["frames"]["side"].shape == (3, *wm.image_size, 3) and r2["steps"] == 35 and r2["rounds"] == 3
     assert np.asarray(r2["ee_poses"]).shape == (20, 1, 4, 4)
     closed = c.close_session(s["session"], label="looks right")
     ep = c.episode(closed["episode"])
@@ -138,7 +138,7 @@ def test_session_round_trip_mcap_and_in_process_equality(service, wm, tmp_path):
 def test_json_and_msgpack_agree_and_rollout_is_deterministic(service, wm):
     from echoarena.twin.env import TwinConfig, TwinEnv
 
-    with TwinEnv("stack_green_yellow", TwinConfig(image_size=(96, 96), cameras=tuple(wm.cameras))) as env:
+    with TwinEnv("stack_green_yellow", TwinConfig(image_size=tuple(wm.image_size), cameras=tuple(wm.cameras))) as env:
         first = env.reset(3).images
     a = _chunk(15, 5)
     out = []
@@ -271,7 +271,7 @@ def test_malformed_requests_are_4xx_naming_the_field(service):
     assert sum(s >= 400 for s in statuses) > 30
 
 
-def test_sixteen_concurrent_sessions_are_batched_and_every_episode_is_intact(service):
+def test_sixteen_concurrent_sessions_are_batched_and_every_episode_is_intact(service, wm):
     n_clients, n_steps = 16, 2
     clients = [ArenaClient(service.url, service.keys["alice"]) for _ in range(n_clients)]
     before = sum(k * v for k, v in service.app.state.batchers["twin-joint"].batch_sizes.items() if k > 1)
@@ -281,7 +281,7 @@ def test_sixteen_concurrent_sessions_are_batched_and_every_episode_is_intact(ser
         s = c.create_session(task="pick_place_red", seed=100 + k, policy=f"conc-{k}")
         for j in range(n_steps):
             r = c.step(s["session"], _chunk(15, k * 10 + j))
-            assert r["frames"]["side"].shape == (15, 96, 96, 3)
+            assert r["frames"]["side"].shape == (15, *wm.image_size, 3)
         return c.close_session(s["session"])["episode"]
 
     t0 = time.perf_counter()
