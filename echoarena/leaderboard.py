@@ -567,7 +567,7 @@ def _drop_torn_row(path: Path) -> None:
 
 # Files in a model folder that report on the model rather than define it: rewritten by later commands (a card's
 # metrics, a fidelity or judge-agreement report), so they must not change the model's id.
-REPORT_FILES = frozenset({"README.md", "fidelity.json", "fidelity.png", "judge_eval.json"})
+REPORT_FILES = frozenset({"README.md", "fidelity.json", "fidelity.png", "fidelity-frames.jpg", "judge_eval.json"})
 
 
 def model_digest(folder: Path) -> str:
