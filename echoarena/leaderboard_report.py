@@ -92,6 +92,20 @@ def pooled(cells: dict[str, list[bool | None]], tasks: list[str]) -> dict:
     return out
 
 
+def _is_learned(name: str) -> bool:
+    """A policy from a checkpoint (a shipped learned reference policy or a train-policy folder), not a scripted servo,
+    a built-in or a policy server."""
+    from policies import registry
+    from policies.remote import is_remote
+
+    if is_remote(name):
+        return False
+    try:
+        return registry.get(name).folder is not None
+    except ValueError:
+        return False
+
+
 def truth_env(cfg) -> str:
     """The env name of a leaderboard's ground truth in its rows and results: ``twin``, or ``real`` (measured)."""
     return REAL_ENV if cfg.ground_truth else "twin"
@@ -246,6 +260,32 @@ def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
                     a, b = np.array(ok).T
                     per_task[t] = {"pearson": pearson(a, b), "mmrv": mmrv(a, b), "bias": float((b - a).mean())}
             comp["per_task"] = per_task
+            # the same figures on the learned checkpoints alone: what a lab ranking its own runs needs the arena to
+            # get right, which the scripted servos' wide spread can hide
+            learned = [p for p in pols if _is_learned(p)]
+            if 3 <= len(learned) < len(pols):
+                agree = [
+                    outcome[gt][p][k] == v for p in learned for k, v in outcome[e][p].items() if k in outcome[gt][p]
+                ]
+                rl = rank_agreement(
+                    [twin_cells[p] for p in learned], [arena_cells["decided"][p] for p in learned], n_boot=cfg.bootstrap
+                )
+                comp["learned"] = {
+                    "policies": len(learned),
+                    "names": learned,
+                    "twin_trials": sum(len(outcome[gt][p]) for p in learned),
+                    "arena_trials": sum(len(outcome[e][p]) for p in learned),
+                    "undecided": sum(v is None for p in learned for vs in cells[e][p].values() for v in vs),
+                    "pearson": rl.pearson,
+                    "spearman": rl.spearman,
+                    "kendall": rl.kendall,
+                    "mmrv": rl.mmrv,
+                    "intervals": rl.intervals,
+                    "bootstrap_nan_fraction": rl.nan_fraction,
+                    "noise_floor": rl.noise_floor,
+                    "bias": float(np.mean([rates[e][p]["all"]["rate"] - rates[gt][p]["all"]["rate"] for p in learned])),
+                    "paired_episode_agreement": float(np.mean(agree)) if agree else None,
+                }
         comparisons[e] = comp
 
     ab = {}
@@ -357,10 +397,12 @@ def floor_cell(floor: dict | None, missing: str = "—") -> str:
 
 def rank_rows(comparisons: dict, wms: list[str], missing: str = "—") -> list[str]:
     """One table row per world model: the rank metrics with their bootstrap intervals and the noise floor beside
-    them (report and EVALUATION.md)."""
+    them (report and EVALUATION.md); then, where the pool mixes learned checkpoints with scripted policies, a row per
+    world model on the learned ones alone."""
     out = []
-    for e in wms:
-        c = comparisons.get(e, {})
+    rows = [(e, comparisons.get(e, {})) for e in wms]
+    rows += [(f"{e}, learned only", comparisons[e]["learned"]) for e in wms if comparisons.get(e, {}).get("learned")]
+    for e, c in rows:
         iv = c.get("intervals", {})
 
         def cell(k, nd=2, c=c, iv=iv):

@@ -287,3 +287,41 @@ def test_measured_rates_replace_the_twin_as_ground_truth(tmp_path):
         'twin_episodes = 0\nground_truth = "real.csv"\n'
     )
     assert LeaderboardConfig.from_file(toml).ground_truth == str(tmp_path / "real.csv")
+
+
+def test_learned_checkpoints_get_their_own_rank_line(tmp_path):
+    """A pool of scripted servos and learned checkpoints: the comparison is also computed on the learned ones alone
+    (the servos' wide spread can carry a Pearson that the checkpoints a lab ranks do not earn), and shown as its own
+    row; the figures are those of a leaderboard of the learned policies only."""
+    learned = ["act-6000", "act-8000", "act-cool-4000"]
+    pols = ["servo-expert", "servo-lost", *learned]
+    twin_rate = {"servo-expert": 1.0, "servo-lost": 0.0, "act-6000": 0.5, "act-8000": 2 / 3, "act-cool-4000": 5 / 6}
+    arena_rate = {"servo-expert": 1.0, "servo-lost": 0.0, "act-6000": 5 / 6, "act-8000": 0.5, "act-cool-4000": 2 / 3}
+    rows = []
+    for p in pols:
+        for seed in range(6):
+            for env, r in (("twin", twin_rate), ("joint", arena_rate)):
+                rows.append(
+                    {
+                        "env": env,
+                        "policy": p,
+                        "task": TASKS[0],
+                        "seed": seed,
+                        "success": seed < round(6 * r[p]),
+                        "unsure": False,
+                        "episode_id": f"{env}-{p}-{seed}",
+                    }
+                )
+    res = compute(_cfg(policies=pols, tasks=TASKS[:1]), rows, {})
+    c = res["comparisons"]["joint"]
+    only = compute(_cfg(policies=learned, tasks=TASKS[:1]), [r for r in rows if r["policy"] in learned], {})
+    ref = only["comparisons"]["joint"]
+    lo = c["learned"]
+    assert lo["names"] == learned and lo["policies"] == 3 and lo["arena_trials"] == 18
+    assert lo["pearson"] == pytest.approx(ref["pearson"]) and lo["mmrv"] == pytest.approx(ref["mmrv"])
+    assert lo["pearson"] < 0 < c["pearson"]  # the learned order is reversed; the servos' spread hides it
+    assert "learned" not in ref  # a pool of learned checkpoints alone has no second line
+    from echoarena.leaderboard_report import rank_rows
+
+    lines = rank_rows(res["comparisons"], ["joint"])
+    assert len(lines) == 2 and lines[1].startswith("| joint, learned only | 3 | 18 / 18 |")
