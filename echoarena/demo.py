@@ -4,7 +4,10 @@
    a fresh API key.
 2. Run a small leaderboard through it in closed loop: three reference policies of different skill on one twin task,
    a few episodes each — in the world model over HTTP (judged from the generated frames by the shipped frame judge)
-   and in the twin (ground truth), from the same scene seeds.
+   and in the twin (ground truth), from the same scene seeds. The task and policies are ones the shipped arena
+   orders as the twin does in the headline run (EVALUATION.md's per-task rates: on ``stack_green_yellow``, the
+   scripted expert above the ACT checkpoint act-cool-1000 above the Diffusion Policy checkpoint dpt-8000, in both);
+   with a few episodes the demo's own rates can still cross, and it prints where they do.
 3. Print the table and name what it wrote: the report (markdown and HTML), the results, one MCAP file per episode
    (open them in Foxglove, or ``echoarena inspect``), and the server's own episode store.
 """
@@ -18,9 +21,10 @@ import subprocess
 import time
 from pathlib import Path
 
-__all__ = ["run_demo", "ranking_notes", "DEMO_POLICIES"]
+__all__ = ["run_demo", "ranking_notes", "DEMO_POLICIES", "DEMO_TASK"]
 
-DEMO_POLICIES = ["servo-expert", "servo-biased", "servo-lost"]
+DEMO_POLICIES = ["servo-expert", "act-cool-1000", "dpt-8000"]
+DEMO_TASK = "stack_green_yellow"
 
 
 def ranking_notes(twin: dict[str, float | None], arena: dict[str, float | None]) -> list[str]:
@@ -54,7 +58,7 @@ def ranking_notes(twin: dict[str, float | None], arena: dict[str, float | None])
     return lines
 
 
-def run_demo(out: Path, episodes: int = 4, task: str = "push_blue_target", seed: int = 0) -> dict:
+def run_demo(out: Path, episodes: int = 4, task: str = DEMO_TASK, seed: int = 0) -> dict:
     from api.local_service import free_port, start_service
     from echoarena.leaderboard import LeaderboardConfig, WorldModelEntry, run_leaderboard
 

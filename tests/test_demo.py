@@ -24,7 +24,7 @@ def test_demo_runs_the_main_job_in_miniature(tmp_path):
         timeout=1200,
     )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    for line in ("| servo-expert |", "report:", "MCAP files"):
+    for line in ("| servo-expert |", "| act-cool-1000 |", "report:", "MCAP files", "stack_green_yellow"):
         assert line in r.stdout, r.stdout
     lb = out / "leaderboard"
     assert (lb / "report.html").is_file() and (lb / "results.json").is_file()
@@ -34,7 +34,8 @@ def test_demo_runs_the_main_job_in_miniature(tmp_path):
         assert verify(lb / row["mcap"]) == []
     # the server logged its own side of every world-model episode, and closed them cleanly
     served = EpisodeIndex(out / "store" / "index.sqlite").list(owner="demo")
-    assert len(served) == 3 and all(e["status"] == "finished" and e["steps"] == 60 for e in served)
+    steps = {r_["steps"] for r_ in rows if r_["env"] == "joint"}  # the task's episode length, as the arena ran it
+    assert len(served) == 3 and all(e["status"] == "finished" and {e["steps"]} == steps for e in served)
     assert all(verify(e["path"]) == [] for e in served)
 
 
