@@ -18,11 +18,19 @@ from pathlib import Path
 import numpy as np
 
 from echoarena.leaderboard import LeaderboardConfig, load_rows
-from echoarena.leaderboard_report import BOUNDS_HEADER, INTERVALS_NOTE, RANK_HEADER, bounds_rows, fmt, rank_rows
+from echoarena.leaderboard_report import (
+    BOUNDS_HEADER,
+    INTERVALS_NOTE,
+    RANK_HEADER,
+    bounds_rows,
+    floor_cell,
+    fmt,
+    rank_rows,
+)
 
 __all__ = ["write_evaluation"]
 
-TARGETS = {"pearson": 0.9, "mmrv": 0.05}
+TARGETS = {"pearson": 0.9, "mmrv": 0.05, "undecided": 0.10}  # issue "The headline, again": judge-undecided ≤ 10%
 FRAME_DEPENDENCE = Path(__file__).resolve().parent.parent / "benchmarks" / "results" / "frame-dependence.json"
 
 
@@ -527,9 +535,37 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
                 f"MMRV {fmt(nf['mmrv']['median'], 3)} (the noise floor): of the gap to the targets, that much is "
                 "sampling."
             )
+        lj = joint.get("learned")
+        if lj and lj.get("pearson") is not None:
+            ok = lj["pearson"] >= TARGETS["pearson"] and lj["mmrv"] <= TARGETS["mmrv"]
+            L.append(
+                f"- The same targets on the {lj['policies']} learned checkpoints alone: {'met' if ok else 'missed'} "
+                f"(Pearson {fmt(lj['pearson'])}, MMRV {fmt(lj['mmrv'], 3)}; the noise floor "
+                f"{floor_cell(lj.get('noise_floor'))})."
+            )
+        total = joint.get("arena_trials", 0) + joint.get("undecided", 0)
+        if total:
+            share = joint.get("undecided", 0) / total
+            met = "met" if share <= TARGETS["undecided"] else "missed"
+            L.append(
+                f"- Judge-undecided episodes ≤ {TARGETS['undecided']:.0%}: {met} ({joint.get('undecided', 0)} of "
+                f"{total}, {share:.0%})."
+            )
         pending = [e for e, c in others.items() if c.get("pearson") is None]
+
+        def overlap(k: str, c: dict) -> bool:
+            a, b = joint.get("intervals", {}).get(k), c.get("intervals", {}).get(k)
+            return bool(a and b and None not in (*a, *b) and a[0] <= b[1] and b[0] <= a[1])
+
+        apart = [
+            f"{e}: Pearson {fmt(c['pearson'])}, MMRV {fmt(c['mmrv'], 3)}"
+            + (", intervals overlapping" if overlap("pearson", c) or overlap("mmrv", c) else ", intervals apart")
+            for e, c in others.items()
+            if c.get("pearson") is not None
+        ]
         L.append(
             f"- Beats the baselines on both metrics: {', '.join(beats) or 'none'}"
+            + (f" ({'; '.join(apart)})" if apart else "")
             + (f"; pending: {', '.join(pending)}" if pending else "")
             + "."
         )

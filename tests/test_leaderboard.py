@@ -201,6 +201,10 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     # ... with the run's results.json beside it, from which a reader recomputes the rank figures without the run
     carried = json.loads((tmp_path / "EVALUATION-results.json").read_text())
     assert carried == json.loads((out / "results.json").read_text()) and "`EVALUATION-results.json`" in ev
+    j = carried["comparisons"]["joint"]
+    n = j["arena_trials"] + j["undecided"]
+    met = "met" if j["undecided"] <= 0.1 * n else "missed"
+    assert f"- Judge-undecided episodes ≤ 10%: {met} ({j['undecided']} of {n}," in ev
     pols = [p for p in POLICIES if carried["rates"]["joint"][p]["all"]["rate"] is not None]
     twin_r, arena_r = ([carried["rates"][e][p]["all"]["rate"] for p in pols] for e in ("twin", "joint"))
     assert carried["comparisons"]["joint"]["pearson"] == pytest.approx(np.corrcoef(twin_r, arena_r)[0, 1])
