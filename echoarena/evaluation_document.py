@@ -538,10 +538,21 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         lj = joint.get("learned")
         if lj and lj.get("pearson") is not None:
             ok = lj["pearson"] >= TARGETS["pearson"] and lj["mmrv"] <= TARGETS["mmrv"]
+            rates = res["rates"]
+            moves = ", ".join(
+                f"{p} {fmt(rates['twin'][p]['all']['rate'])} → {fmt(rates['joint'][p]['all']['rate'])}"
+                for p in lj["names"]
+            )
+            conf = _episode_confusion([r for r in rows if r["policy"] in lj["names"]], "joint")
+            wrong_yes = sum(c["arena_only"] for c in conf.values())
+            wrong_no = sum(c["twin_only"] for c in conf.values())
+            decided = sum(c["both"] + c["neither"] + c["arena_only"] + c["twin_only"] for c in conf.values())
             L.append(
                 f"- The same targets on the {lj['policies']} learned checkpoints alone: {'met' if ok else 'missed'} "
                 f"(Pearson {fmt(lj['pearson'])}, MMRV {fmt(lj['mmrv'], 3)}; the noise floor "
-                f"{floor_cell(lj.get('noise_floor'))})."
+                f"{floor_cell(lj.get('noise_floor'))}). Success rate, twin → `joint`: {moves}; of their {decided} "
+                f"decided `joint` episodes the arena calls {wrong_yes} a success that failed in the twin's same scene "
+                f"and {wrong_no} a failure that succeeded there."
             )
         total = joint.get("arena_trials", 0) + joint.get("undecided", 0)
         if total:
