@@ -88,12 +88,10 @@ def test_judge_learns_from_and_is_scored_on_world_model_replays(judge_dir, tmp_p
         model_db.append(float(np.mean(psnr(gen, real))))
         repeat_db.append(float(np.mean(psnr(repeat, real))))
         flat_db.append(float(np.mean(psnr(np.full_like(real, int(real.mean())), real))))  # one colour: no scene
-    # Baselines measured here, on these episodes. The shipped model predates the re-framed twin and only matches
-    # repeating the first frame on it (measured 14.6 vs 14.8 dB on these two; tests/test_wm.py holds the gap to a
-    # retrained model as a strict xfail), so what this guards is the pipeline: frames of this scene, aligned with
-    # its actions. Noise scores ~8.5 dB here, a flat frame of the scene's mean colour ~12.6 dB, another episode's
-    # frames ~1 dB below the model's.
-    assert np.mean(model_db) >= np.mean(repeat_db) - 1.0, (model_db, repeat_db)
+    # Baselines measured here, on these episodes: the shipped model must predict them better than "nothing moves"
+    # (repeating the first frame) and than a flat frame of the scene's mean colour, so frames of another scene or
+    # out of step with the actions fail (measured at 3f874ea: 16.7 vs 14.7 and 12.6 dB).
+    assert np.mean(model_db) >= np.mean(repeat_db) + 1.0, (model_db, repeat_db)
     assert np.mean(model_db) >= np.mean(flat_db) + 1.5, (model_db, flat_db)
 
     out = tmp_path / "judge-wm"
