@@ -162,7 +162,13 @@ ROBOT_MAPS = {  # report name → the arm (scripts/robot-maps-ab.sh's)
     "recipe": "the long run's recipe (`--object-weight 20 --state-conditioning --still-clips 0.1 --reproject`)",
     "robot-maps": "the same, with the robot drawn at every frame's commanded joints into each view (`--robot-maps`)",
 }
+ANCHOR = {  # report name → the arm (scripts/anchor-ab.sh's)
+    "start": "the shipped joint model they start from (`echoarena/models/twin-joint`, the long run's step 7300)",
+    "recipe": "the long run's recipe (`--object-weight 20 --state-conditioning --still-clips 0.1 --reproject`)",
+    "anchor": "the same, with every frame also shown the episode's first latent (`--anchor`)",
+}
 AB_ARMS = {
+    "anchor": (ANCHOR, "scripts/anchor-ab.sh"),
     "continue": (CONTINUED, "scripts/continue-ab.sh"),
     "reproject": (REPROJECTED, "scripts/reproject-ab.sh"),
     "robot-maps": (ROBOT_MAPS, "scripts/robot-maps-ab.sh"),
