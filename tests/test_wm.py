@@ -1,6 +1,7 @@
 """World model: action interfaces, image metrics, VAE + DiT training (exact resume), sampling, fidelity, bad input."""
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -325,6 +326,10 @@ def test_latent_cache_holds_object_masks_and_upgrades_old_files(tiny, tmp_path):
     for a, b in zip(ds.episodes, again.episodes, strict=True):
         assert torch.equal(a.objects, b.objects) and torch.equal(a.latents, b.latents)
     assert "objects" in torch.load(path, weights_only=False)["episodes"][0]
+    # the same codec copied to another folder (another checkout, a worktree) finds that cache: no second file
+    moved = FrameCodec.from_pretrained(shutil.copytree(tiny["vae"], tmp_path / "elsewhere" / "vae"))
+    encode_dataset(tiny["data"], moved, cache=tmp_path, progress=False)
+    assert list(tmp_path.glob("*.pt")) == [path]
 
 
 def test_object_weighted_loss_is_a_setting_of_the_run(tiny):
