@@ -5,9 +5,9 @@
 2. Run a small leaderboard through it in closed loop: three reference policies of different skill on one twin task,
    a few episodes each — in the world model over HTTP (judged from the generated frames by the shipped frame judge)
    and in the twin (ground truth), from the same scene seeds. The task and policies are ones the shipped arena
-   orders as the twin does in the headline run (EVALUATION.md's per-task rates: on ``stack_green_yellow``, the
-   scripted expert above the ACT checkpoint act-cool-1000 above the Diffusion Policy checkpoint dpt-8000, in both);
-   with a few episodes the demo's own rates can still cross, and it prints where they do.
+   orders as the twin does in the headline run (its per-task rates, in EVALUATION-results.json: on
+   ``stack_green_yellow`` the scripted expert above the ACT checkpoint act-cool-1000 above the Diffusion Policy
+   checkpoint dpt-8000, in both); with a few episodes the demo's own rates can still cross, and it prints where.
 3. Print the table and name what it wrote: the report (markdown and HTML), the results, one MCAP file per episode
    (open them in Foxglove, or ``echoarena inspect``), and the server's own episode store.
 """
