@@ -17,27 +17,11 @@ STEPS=${STEPS:-2000}
 MINUTES=${MINUTES:-60}
 INIT=${INIT:-echoarena/models/twin-joint}
 START=${START:-echoarena/models/twin-joint/fidelity.json}
-E="${PYTHON:-.venv/bin/python} -m echoarena"
-BF16=$(${PYTHON:-.venv/bin/python} -c "import torch; print('--bf16' if torch.cpu._is_amx_tile_supported() else '')")
-export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 MUJOCO_GL=${MUJOCO_GL:-egl}
-mkdir -p "$RESULTS"
-arm() {  # name, then the flags that make it differ
-    local name=$1
-    shift
-    mkdir -p "$RUNS/wm-$name"
-    $E train --stage pretrain --init "$INIT" --data data/twin_play data/twin_train --val-data data/twin_heldout \
-        --vae echoarena/models/twin-codec --patch-size 4 --ee-maps --object-weight 20 --state-conditioning \
-        --still-clips 0.1 --reproject "$@" --steps "$STEPS" --ckpt-every 100 --max-minutes "$MINUTES" --compile $BF16 \
-        --quiet --out "$RUNS/wm-$name/pretrain" > "$RUNS/wm-$name/train.out" 2> "$RUNS/wm-$name/train.err"
-}
+BASE_FLAGS=(--object-weight 20 --state-conditioning --still-clips 0.1 --reproject)
+TRAIN_EXTRA=$(${PYTHON:-.venv/bin/python} -c "import torch; print('--bf16' if torch.cpu._is_amx_tile_supported() else '')")
+source "$(dirname "$0")/ab-arms.sh"
 arm ab-recipe7300 &
 arm ab-anchor --anchor &
 wait
-cp "$START" "$RESULTS/start.json"
-for pair in ab-recipe7300:recipe ab-anchor:anchor; do  # one thread each, side by side
-    $E fidelity --model "$RUNS/wm-${pair%%:*}/pretrain/model" --data data/twin_heldout --episodes 12 --still \
-        --summary-only --quiet --out "$RESULTS/${pair#*:}.json" &
-done
-wait
-rm -f "$RESULTS"/*.png  # the plots stay with the runs; the table reads the JSON
+arms_fidelity ab-recipe7300:recipe ab-anchor:anchor
 ${PYTHON:-.venv/bin/python} -m benchmarks.recipe_ab --continued "$RESULTS" --arms anchor

@@ -17,28 +17,11 @@ STEPS=${STEPS:-1000}
 MINUTES=${MINUTES:-115}
 INIT=${INIT:-echoarena/models/twin-joint-pretrain}
 START=${START:-benchmarks/results/wm-long/fidelity-2957-steps1.json}
-E="${PYTHON:-.venv/bin/python} -m echoarena"
-export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 MUJOCO_GL=${MUJOCO_GL:-egl}
-mkdir -p "$RESULTS"
-arm() {  # name, then the flags that make it differ
-    local name=$1
-    shift
-    mkdir -p "$RUNS/wm-$name"
-    $E train --stage pretrain --init "$INIT" --data data/twin_play data/twin_train --val-data data/twin_heldout \
-        --vae echoarena/models/twin-codec --patch-size 4 --ee-maps "$@" --steps "$STEPS" --ckpt-every 100 \
-        --max-minutes "$MINUTES" --compile --quiet --out "$RUNS/wm-$name/pretrain" \
-        > "$RUNS/wm-$name/train.out" 2> "$RUNS/wm-$name/train.err"
-}
+BASE_FLAGS=()
+source "$(dirname "$0")/ab-arms.sh"
 arm plain &
 arm objw --object-weight 20 &
 arm state --state-conditioning --still-clips 0.1 &
 wait
-# The export both arms start from, measured by the same command (the long run's table has it at its step).
-cp "$START" "$RESULTS/start.json"
-for pair in plain:plain objw:objw20 state:state-still; do  # one thread each, side by side
-    $E fidelity --model "$RUNS/wm-${pair%%:*}/pretrain/model" --data data/twin_heldout --episodes 12 --still \
-        --summary-only --quiet --out "$RESULTS/${pair#*:}.json" &
-done
-wait
-rm -f "$RESULTS"/*.png  # the plots stay with the runs; the table reads the JSON
+arms_fidelity plain:plain objw:objw20 state:state-still
 ${PYTHON:-.venv/bin/python} -m benchmarks.recipe_ab --continued "$RESULTS"

@@ -19,28 +19,13 @@ STEPS=${STEPS:-2000}
 MINUTES=${MINUTES:-75}
 INIT=${INIT:-echoarena/models/twin-joint-pretrain}
 START=${START:-echoarena/models/twin-joint-pretrain/fidelity.json}
-E="${PYTHON:-.venv/bin/python} -m echoarena"
-export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 MUJOCO_GL=${MUJOCO_GL:-egl}
-mkdir -p "$RESULTS"
-arm() {  # name, steps, then the flags that make it differ
-    local name=$1 steps=$2
-    shift 2
-    mkdir -p "$RUNS/wm-$name"
-    $E train --stage pretrain --init "$INIT" --data data/twin_play data/twin_train --val-data data/twin_heldout \
-        --vae echoarena/models/twin-codec --patch-size 4 --ee-maps --object-weight 20 --state-conditioning \
-        --still-clips 0.1 --reproject "$@" --steps "$steps" --ckpt-every 100 --max-minutes "$MINUTES" --compile \
-        --quiet --out "$RUNS/wm-$name/pretrain" > "$RUNS/wm-$name/train.out" 2> "$RUNS/wm-$name/train.err"
-}
-arm ab-robot-cache 1 --robot-maps  # draws the maps into the cache; the one-step run itself is thrown away
+BASE_FLAGS=(--object-weight 20 --state-conditioning --still-clips 0.1 --reproject)
+FIDELITY_EXTRA="--frames 1"
+source "$(dirname "$0")/ab-arms.sh"
+ARM_STEPS=1 arm ab-robot-cache --robot-maps  # draws the maps into the cache; the one-step run itself is thrown away
 rm -rf "$RUNS/wm-ab-robot-cache"
-arm ab-recipe1000 "$STEPS" &
-arm ab-robot-maps "$STEPS" --robot-maps &
+arm ab-recipe1000 &
+arm ab-robot-maps --robot-maps &
 wait
-cp "$START" "$RESULTS/start.json"
-for pair in ab-recipe1000:recipe ab-robot-maps:robot-maps; do  # one thread each, side by side
-    $E fidelity --model "$RUNS/wm-${pair%%:*}/pretrain/model" --data data/twin_heldout --episodes 12 --still \
-        --frames 1 --summary-only --quiet --out "$RESULTS/${pair#*:}.json" &
-done
-wait
-rm -f "$RESULTS"/*.png  # the plots stay with the runs; the table reads the JSON (the frame sheets stay)
+arms_fidelity ab-recipe1000:recipe ab-robot-maps:robot-maps  # (the frame sheets stay)
 ${PYTHON:-.venv/bin/python} -m benchmarks.recipe_ab --continued "$RESULTS" --arms robot-maps
