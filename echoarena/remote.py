@@ -31,7 +31,14 @@ class HTTPEnvironment:
             raise ValueError(f"model {model!r} is not served at {client.url}")
         self.model = info["id"]
         self.name = f"wm:{info['action_interface']}:{client.url}/{self.model}"
-        self.embodiment = robots.get(info["embodiment"])
+        try:
+            self.embodiment = robots.get(info["embodiment"])
+        except KeyError:
+            raise ValueError(
+                f"model {self.model!r} at {client.url} drives the robot {info['embodiment']!r}, which this client does "
+                "not know: episodes over HTTP run on the built-in robots (the twin's scenes); give the world model "
+                "as a local path to run its episodes (dataset scenes, your own robot)"
+            ) from None
         self.cameras = list(info["cameras"])
         # how the service decodes (a service from before the setting: 0), checked like any number from the wire
         self.detail_carry = check_detail_carry(info.get("detail_carry", 0.0), f"{client.url} /v1/models detail_carry")

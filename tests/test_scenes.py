@@ -4,6 +4,7 @@ the dataset's own episodes — first frames, first state, task text — with cam
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -297,6 +298,7 @@ def test_serve_takes_the_models_views_and_refuses_a_twin_scene(lab, tmp_path):
     import uvicorn
 
     from api.service import ServiceConfig, create_app
+    from echoarena.remote import HTTPEnvironment
     from echoarena.wm.world_model import WorldModel
     from echoarena_client import ArenaClient, ArenaError
     from storage import EpisodeIndex
@@ -326,6 +328,10 @@ def test_serve_takes_the_models_views_and_refuses_a_twin_scene(lab, tmp_path):
         with pytest.raises(ArenaError) as e:
             c.create_session(task="pick_place_red")
         assert e.value.status == 422 and "side and wrist cameras" in str(e.value)
+        # a leaderboard over HTTP needs a robot this client knows; a model of another one is refused by name
+        wm.embodiment = dataclasses.replace(wm.embodiment, name="lab-arm")
+        with pytest.raises(ValueError, match="drives the robot 'lab-arm'.*local path"):
+            HTTPEnvironment(c)
     finally:
         server.should_exit = True
         thread.join(timeout=30)

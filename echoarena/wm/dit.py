@@ -63,7 +63,9 @@ def _sincos_2d(dim: int, h: int, w: int) -> torch.Tensor:
 
 
 def _modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-    return x * (1 + scale) + shift
+    """``x * (1 + scale) + shift`` in one pass over ``x`` (``addcmul``): eager, each elementwise pass over the
+    tokens costs about as much as a small matmul on CPU (``benchmarks.dit_vs_irasim``)."""
+    return torch.addcmul(shift, x, 1 + scale)
 
 
 def _attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -100,8 +102,8 @@ class _Block(nn.Module):
         n = h.numel() // (L * d)
         q, k, v = self.qkv(h).view(n, L, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
         a = _attention(q, k, v).transpose(1, 2).reshape(*lead, L, d)
-        x = x + g1 * self.proj(a)
-        return x + g2 * self.mlp(_modulate(self.norm2(x), s2, sc2))
+        x = torch.addcmul(x, g1, self.proj(a))  # x + g1 * proj(a), one pass
+        return torch.addcmul(x, g2, self.mlp(_modulate(self.norm2(x), s2, sc2)))
 
 
 class ActionDiT(ModelMixin, ConfigMixin):
