@@ -204,3 +204,20 @@ def test_a_dit_grown_more_maps_keeps_every_input_in_its_place():
         assert (out - ref).abs().max() > 1e-4
     with pytest.raises(ValueError, match="map_channels can only grow"):
         plain.grown(map_channels=2)
+
+
+@pytest.mark.parametrize("activation", ["gelu_tanh", "gelu"])
+def test_inference_in_place_computes_what_training_does(activation):
+    """With gradients off the blocks work in place (no new buffer per elementwise pass); the result must be the
+    autograd path's, and the input latents must be left as they were."""
+    m = _perturbed(ActionDiT(**dict(SMALL, depth=4), mlp_activation=activation))
+    x = torch.randn(2, 5, 2, 4, 4, 6)
+    t, a = torch.tensor([10, 700]), torch.randn(2, 4, 8)
+    keep = x.clone()
+    trained = m(x, t, a)
+    assert trained.requires_grad
+    with torch.no_grad():
+        served = m(x, t, a)
+    torch.testing.assert_close(served, trained.detach(), rtol=1e-5, atol=1e-6)
+    assert torch.equal(x, keep)
+    assert torch.count_nonzero(served) > 0  # a perturbed model predicts something: the comparison is not 0 == 0

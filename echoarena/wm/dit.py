@@ -62,10 +62,11 @@ def _sincos_2d(dim: int, h: int, w: int) -> torch.Tensor:
     return torch.cat([ey, ex], dim=1).float()
 
 
-def _modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-    """``x * (1 + scale) + shift`` in one pass over ``x`` (``addcmul``): eager, each elementwise pass over the
-    tokens costs about as much as a small matmul on CPU (``benchmarks.dit_vs_irasim``)."""
-    return torch.addcmul(shift, x, 1 + scale)
+def _modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor, inplace: bool = False) -> torch.Tensor:
+    """``x * (1 + scale) + shift``. Eager on a CPU each elementwise pass over the tokens costs about as much as a
+    small matmul (``benchmarks.dit_vs_irasim``): ``inplace`` (inference, ``x`` a fresh LayerNorm output) overwrites
+    ``x``, no new buffer; otherwise one ``addcmul`` pass, which autograd can differentiate."""
+    return x.mul_(1 + scale).add_(shift) if inplace else torch.addcmul(shift, x, 1 + scale)
 
 
 def _attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -80,7 +81,7 @@ class _Block(nn.Module):
 
     def __init__(self, dim: int, heads: int, mlp_ratio: float, activation: str = "gelu_tanh"):
         super().__init__()
-        self.heads = heads
+        self.heads, self.activation = heads, activation
         self.norm1 = nn.LayerNorm(dim, elementwise_affine=False, eps=1e-6)
         self.qkv = nn.Linear(dim, 3 * dim)
         self.proj = nn.Linear(dim, dim)
@@ -92,16 +93,30 @@ class _Block(nn.Module):
         nn.init.zeros_(self.ada[1].weight)  # adaLN-Zero: every block starts as the identity
         nn.init.zeros_(self.ada[1].bias)
 
-    def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        """``x`` [..., L, D]: sequences of L tokens, attended over L; ``c`` conditioning that broadcasts against
-        ``x`` ([..., 1, D] per sequence, or with size-1 leading axes where it is shared). The modulation is computed
-        on ``c`` as it is, then broadcast: per frame in the temporal blocks, not once per token."""
+    def forward(self, x: torch.Tensor, c: torch.Tensor, over_frames: bool = False) -> torch.Tensor:
+        """``x`` [B, F, N, D]: F frames of N tokens; attention runs over a frame's N tokens (spatial) or, with
+        ``over_frames``, over the F frames at each token position (temporal). ``c`` [B, F, 1, D], each frame's
+        conditioning: the modulation is computed per frame, then broadcast over its tokens. Everything but the
+        attention is token-wise, so the temporal block needs no transposed copy of ``x``: only q, k, v are
+        regrouped, as the attention's matmuls would copy them anyway. With gradients off (inference) the block
+        works in place, ``x`` included: the caller passes a tensor it no longer needs (``t = block(t, …)``)."""
+        inplace = not torch.is_grad_enabled()
         s1, sc1, g1, s2, sc2, g2 = self.ada(c).chunk(6, dim=-1)
-        h = _modulate(self.norm1(x), s1, sc1)
-        *lead, L, d = h.shape
-        n = h.numel() // (L * d)
-        q, k, v = self.qkv(h).view(n, L, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
-        a = _attention(q, k, v).transpose(1, 2).reshape(*lead, L, d)
+        h = _modulate(self.norm1(x), s1, sc1, inplace)
+        B, F, N, d = h.shape
+        qkv = self.qkv(h).view(B, F, N, 3, self.heads, d // self.heads)
+        if over_frames:  # [3, B, N, heads, F, dh]: sequences are token positions across frames
+            q, k, v = qkv.permute(3, 0, 2, 4, 1, 5)
+            a = _attention(q, k, v).permute(0, 3, 1, 2, 4).reshape(B, F, N, d)
+        else:  # [3, B, F, heads, N, dh]: sequences are frames
+            q, k, v = qkv.permute(3, 0, 1, 4, 2, 5)
+            a = _attention(q, k, v).transpose(2, 3).reshape(B, F, N, d)
+        if inplace:  # the same sums without a new buffer for each: x += g1 * proj(a); x += g2 * mlp(…)
+            x = x.addcmul_(g1, self.proj(a))
+            fc1, _, fc2 = self.mlp
+            hidden = fc1(_modulate(self.norm2(x), s2, sc2, inplace=True))
+            gelu = torch.ops.aten.gelu_(hidden, approximate="tanh" if self.activation == "gelu_tanh" else "none")
+            return x.addcmul_(g2, fc2(gelu))
         x = torch.addcmul(x, g1, self.proj(a))  # x + g1 * proj(a), one pass
         return torch.addcmul(x, g2, self.mlp(_modulate(self.norm2(x), s2, sc2)))
 
@@ -340,11 +355,8 @@ class ActionDiT(ModelMixin, ConfigMixin):
         N = V * gh * gw
         t = t.reshape(B, Fr, N, D)
         c = self.frame_conditioning(timestep, actions, cond_level)  # [B, F, D]
-        for i, blk in enumerate(self.blocks):
-            if i % 2 == 0:  # spatial: sequences are frames [B, F, N, D], conditioning is that frame's [B, F, 1, D]
-                t = blk(t, c[:, :, None])
-            else:  # temporal: sequences are token positions across frames [B, N, F, D], conditioning [B, 1, F, D]
-                t = blk(t.transpose(1, 2), c[:, None]).transpose(1, 2)
+        for i, blk in enumerate(self.blocks):  # spatial, temporal, spatial, …; each frame's conditioning [B, F, 1, D]
+            t = blk(t, c[:, :, None], over_frames=i % 2 == 1)
         shift, scale = self.final_ada(c).chunk(2, dim=-1)
         t = self.final(_modulate(self.final_norm(t), shift[:, :, None], scale[:, :, None]))
         out = t.reshape(B, Fr, V, gh, gw, self.out_channels, p, p).permute(0, 1, 2, 5, 3, 6, 4, 7)
