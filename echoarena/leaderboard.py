@@ -583,6 +583,7 @@ def model_digest(folder: Path) -> str:
 def _model_ids(cfg: LeaderboardConfig) -> dict[str, str]:
     """A content hash of every model, so a report names exactly which weights produced it."""
     from echoarena.judge import default_judge_path
+    from echoarena.provenance import shown_path
     from echoarena.wm.world_model import model_folder
 
     ids = {}
@@ -591,18 +592,18 @@ def _model_ids(cfg: LeaderboardConfig) -> dict[str, str]:
             ids[w.id] = w.url
         else:
             p = model_folder(w.path)
-            ids[w.id] = f"{p} sha256:{model_digest(p)}" if p.is_dir() else str(p)
+            ids[w.id] = f"{shown_path(p)} sha256:{model_digest(p)}" if p.is_dir() else str(p)
     if cfg.scenes and not cfg.judge:
         ids["judge"] = "none: dataset scenes with no judge named are undecided"
     else:
         j = Path(cfg.judge) if cfg.judge else default_judge_path()
-        ids["judge"] = f"{j} sha256:{model_digest(j)}" if j.is_dir() else str(j)
+        ids["judge"] = f"{shown_path(j)} sha256:{model_digest(j)}" if j.is_dir() else str(j)
     from policies import registry
 
     for name in cfg.policies:
         folder = registry.get(name).folder
         if folder is not None:
-            ids[f"policy {name}"] = f"{folder} sha256:{model_digest(folder)}"
+            ids[f"policy {name}"] = f"{shown_path(folder)} sha256:{model_digest(folder)}"
     return ids
 
 

@@ -118,6 +118,7 @@ def fmt(x, nd=2) -> str:
 def judge_quality(judge_dir: str | None) -> dict | None:
     """What the judge in ``judge_dir`` (the shipped one if None) is known to get right, from its evaluation file."""
     from echoarena.judge import default_judge_path
+    from echoarena.provenance import shown_path
 
     d = Path(judge_dir) if judge_dir else default_judge_path()
     for name in ("judge_eval.json", "judge.json"):
@@ -125,7 +126,7 @@ def judge_quality(judge_dir: str | None) -> dict | None:
         if f.is_file():
             data = json.loads(f.read_text())
             return {
-                "file": str(f),
+                "file": shown_path(f),
                 "overall": data.get("overall") or data.get("metrics", {}).get("val_raw"),
                 "per_task": data.get("per_task"),
                 "generated": data.get("generated") or {},  # world model folder → agreement on its replays

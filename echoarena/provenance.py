@@ -8,9 +8,19 @@ import platform
 import subprocess
 from pathlib import Path
 
-__all__ = ["git_commit", "machine"]
+__all__ = ["git_commit", "machine", "shown_path"]
 
 _ROOT = Path(__file__).resolve().parents[1]
+
+
+def shown_path(path: str | Path) -> str:
+    """``path`` as a record names it: relative to the checkout when inside it (``echoarena/models/twin-joint``), so a
+    committed report or results file names the repository's files, not the folder one machine or worktree had it in;
+    other paths as they are."""
+    try:
+        return Path(path).resolve().relative_to(_ROOT).as_posix()
+    except (ValueError, OSError):
+        return str(path)
 
 
 def git_commit() -> str:

@@ -186,6 +186,10 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     ids_path = out / "model_ids.json"
     ids = json.loads(ids_path.read_text())
     assert set(ids) >= {"joint", "judge"} and ids == res["model_ids"]
+    # the repository's models by their place in it (a committed results file names no machine's folders); others
+    # by their own path
+    assert ids["joint"].startswith("echoarena/models/twin-joint sha256:")
+    assert ids["judge"].startswith(f"{judge_dir} sha256:")
     ids_path.write_text(json.dumps(dict(ids, judge=ids["judge"].rsplit(":", 1)[0] + ":0123456789abcdef")))
     with pytest.raises(ValueError, match=r"other weights \(judge: .*sha256:0123456789abcdef → .*; use a new --out"):
         run_leaderboard(_cfg(judge_dir), out, progress=False)
