@@ -227,12 +227,12 @@ def main() -> None:
         command += f" --json {args.json}"
     if args.write:
         command += f" --write {args.write}"
-    body = table(
-        summary, args.episodes, args.tasks, args.arena, args.detail_carry, "no codec" if args.plain else shown_codec
-    )
+    shown = None if args.plain else shown_codec
+    body = table(summary, args.episodes, args.tasks, args.arena, args.detail_carry, shown)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"command": command, "summary": summary, "rows": rows}, indent=1))
+        record = {"command": command, "arena": args.arena, "codec": shown, "summary": summary, "rows": rows}
+        args.json.write_text(json.dumps(record, indent=1))
     print(body)
     if args.write:
         write_section(args.write, "codec-twin", body, command)

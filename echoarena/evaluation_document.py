@@ -4,8 +4,9 @@ should trust EchoArena, with the evidence where it falls short.
 Everything is read from files the project's commands wrote: the leaderboard's ``results.json`` and
 ``episodes.jsonl`` (``make headline``), each world model's ``fidelity.json`` (``echoarena fidelity``) and the
 judge's ``judge_eval.json`` (``echoarena judge-eval``), and how much each policy's commands depend on its frames
-(``benchmarks/results/frame-dependence.json``, ``python -m benchmarks.frame_dependence``). Nothing is typed in by
-hand; rerun to refresh.
+(``benchmarks/results/frame-dependence.json``, ``python -m benchmarks.frame_dependence``), and what the learned
+checkpoints do when the twin's own frames reach them through the arena's codec (``benchmarks/results/
+codec-twin-learned.json``, ``python -m benchmarks.codec_twin``). Nothing is typed in by hand; rerun to refresh.
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ __all__ = ["write_evaluation"]
 
 TARGETS = {"pearson": 0.9, "mmrv": 0.05, "undecided": 0.10}  # issue "The headline, again": judge-undecided ≤ 10%
 FRAME_DEPENDENCE = Path(__file__).resolve().parent.parent / "benchmarks" / "results" / "frame-dependence.json"
+# the learned checkpoints only: the scripted servos find the objects by colour masks that survive a blur
+CODEC_TWIN = FRAME_DEPENDENCE.with_name("codec-twin-learned.json")
 
 
 def _shown(path: str) -> str:
@@ -450,6 +453,76 @@ def _frame_dependence(policies: list[str], path: Path = FRAME_DEPENDENCE) -> lis
     return L
 
 
+def _pearson(a: list[float], b: list[float]) -> float | None:
+    if len(a) < 3 or np.std(a) == 0 or np.std(b) == 0:
+        return None
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+def _codec_alone(path: Path = CODEC_TWIN) -> tuple[list[str], dict | None]:
+    """The benchmark's rows (the twin's episodes, every later frame the arena codec's round trip: an arena with
+    perfect dynamics) as an evidence section, and their totals for "what bounds it" (None when not measured)."""
+    L = ["", "### The codec alone: the twin's own episodes seen through it (learned checkpoints)", ""]
+    if not path.is_file():
+        return L + [f"Not measured yet (`python -m benchmarks.codec_twin --json {_shown(str(path))} …`)."], None
+    d = json.loads(path.read_text())
+    rows = [r for r in d["summary"] if r.get("arena") is not None]
+    L += [
+        f"From `{_shown(str(path))}` (`{d['command']}`): twin episodes on the headline's scenes, MuJoCo stepping the "
+        "scene and deciding the outcome, but every frame after the first that the policy sees is the codec's round "
+        "trip of the twin's render (with the arena's detail carry): what an arena whose dynamics were perfect would "
+        "show. Beside it the headline's twin and arena rates on the same scenes (the arena's: the episodes its judge "
+        "decided). Lost / gained: episodes the codec alone turned from success to failure / failure to success.",
+        "",
+        f"| policy | twin | through the codec | {d.get('arena', 'joint')} arena (decided) | lost | gained | episodes |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in d["summary"]:
+        arena = "—" if r.get("arena") is None else f"{fmt(r['arena'])} ({r['arena_decided']})"
+        L.append(
+            f"| {r['policy']} | {fmt(r['twin'])} | {fmt(r['codec'])} | {arena} | {r['lost']} | {r['gained']} | "
+            f"{r['episodes']} |"
+        )
+    twin, codec, arena = ([r[k] for r in rows] for k in ("twin", "codec", "arena"))
+    totals = {
+        "policies": len(rows),
+        "episodes": sum(r["episodes"] for r in rows),
+        "lost": sum(r["lost"] for r in rows),
+        "gained": sum(r["gained"] for r in rows),
+        "pearson_codec": _pearson(twin, codec),
+        "pearson_arena": _pearson(twin, arena),
+        "twin": float(np.mean(twin)) if rows else None,
+        "codec": float(np.mean(codec)) if rows else None,
+        "arena": float(np.mean(arena)) if rows else None,
+        "file": _shown(str(path)),
+        "arena_env": d.get("arena", "joint"),
+    }
+    return L, totals
+
+
+def _codec_bound_line(t: dict | None) -> list[str]:
+    """Whether the learned checkpoints' shortfall is the codec's or the dynamics', from ``_codec_alone``'s totals."""
+    if not t or not t["policies"]:
+        return []
+    flips = t["lost"] + t["gained"]
+    pc, pa = t["pearson_codec"], t["pearson_arena"]
+    whose = (
+        "the codec's pictures alone keep their order and most of their outcomes, so what the arena loses is its "
+        "dynamics' (and its judge's reading of them), not its codec's"
+        if pc is not None and pc >= 0.8 and flips <= 0.2 * t["episodes"]
+        else "the codec's pictures alone already change what they do: a sharper codec is part of the fix"
+    )
+    return [
+        "",
+        f"Seen through the codec alone (`{t['file']}`: the twin's own episodes, every later frame the codec's round "
+        f"trip, as an arena with perfect dynamics would show them) the {t['policies']} learned checkpoints succeed on "
+        f"{fmt(t['codec'])} of their scenes on average (twin {fmt(t['twin'])}, `{t['arena_env']}` {fmt(t['arena'])}); "
+        f"{flips} "
+        f"of {t['episodes']} episodes change outcome ({t['lost']} lost, {t['gained']} gained), and the rates follow "
+        f"the twin's with Pearson {fmt(pc)} (`{t['arena_env']}`'s: {fmt(pa)}): {whose}.",
+    ]
+
+
 def _labels_line(res: dict) -> str:
     """How many human labels the run's report used (world-model episodes only; ground truth takes none)."""
     n, eps = res.get("human_labels", 0), res.get("labelled_episodes")
@@ -615,6 +688,8 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
     L += _sharpness(detail, ["twin", *wms])
     L += _episode_strips(rows, run, ["twin", *wms], Path(out).with_name(Path(out).stem + "-frames.jpg"))
     L += _frame_dependence(list(cfg.policies))
+    codec_lines, codec_totals = _codec_alone()
+    L += codec_lines
     jq = _judge_quality_of_run(res)
     o = jq.get("overall") or {}
     L += [
@@ -663,7 +738,9 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         "and disputed ones, and the report is rebuilt with their labels.",
         "",
     ]
-    L[why_at:why_at] = _what_bounds_it(res["comparisons"], wms, ratios, gen_agreement, fid, detail)
+    L[why_at:why_at] = _what_bounds_it(res["comparisons"], wms, ratios, gen_agreement, fid, detail) + (
+        _codec_bound_line(codec_totals)
+    )
     # The run's results.json beside the document (rates, comparisons, settings and model ids; no episode files), so a
     # reader can recompute every figure without the run's folder.
     carried = Path(out).with_name(Path(out).stem + "-results.json")

@@ -98,6 +98,42 @@ def test_evaluation_tables_frame_dependence_from_its_file(tmp_path):
     assert "Not measured yet" in "\n".join(_frame_dependence(["servo-expert"], tmp_path / "missing.json"))
 
 
+def test_evaluation_says_whose_shortfall_from_the_codec_alone_rows(tmp_path):
+    """The codec-alone section tables the benchmark's rows, and "what bounds it" says whose the learned checkpoints'
+    shortfall is from those numbers: the dynamics' where the codec's pictures keep the twin's order and outcomes,
+    the codec's where they do not."""
+    import json
+
+    from echoarena.evaluation_document import _codec_alone, _codec_bound_line
+
+    def write(codec_rates, lost):
+        summary = [
+            {
+                "policy": f"p{i}",
+                "episodes": 48,
+                "twin": t,
+                "codec": c,
+                "arena": 0.3,
+                "arena_decided": 40,
+                "lost": lost,
+                "gained": 0,
+            }
+            for i, (t, c) in enumerate(zip([0.1, 0.3, 0.6], codec_rates, strict=True))
+        ]
+        f = tmp_path / "ct.json"
+        f.write_text(json.dumps({"command": "python -m benchmarks.codec_twin", "arena": "joint", "summary": summary}))
+        return _codec_alone(f)
+
+    lines, totals = write([0.12, 0.28, 0.62], 2)
+    assert "| p2 | 0.60 | 0.62 | 0.30 (40) | 2 | 0 | 48 |" in "\n".join(lines)
+    assert totals["episodes"] == 144 and totals["lost"] == 6 and totals["pearson_codec"] > 0.99
+    assert "not its codec's" in "\n".join(_codec_bound_line(totals))
+    _, totals = write([0.3, 0.1, 0.2], 20)
+    assert "a sharper codec is part of the fix" in "\n".join(_codec_bound_line(totals))
+    lines, totals = _codec_alone(tmp_path / "missing.json")
+    assert totals is None and "Not measured yet" in lines[-1] and _codec_bound_line(totals) == []
+
+
 def test_first_look_shows_a_policy_only_its_first_frames():
     """The benchmark's FirstLook: every call gets the episode's first frames (state and step still current)."""
     import numpy as np
