@@ -76,7 +76,8 @@ class LeaderboardConfig:
     frame_every: int = 3
     compile: bool = False  # torch.compile the DiT in each worker (compiles once, then faster forwards: BENCHMARKS.md)
     # "bf16": the world models' DiT and codec in bfloat16 under CPU autocast (about 2x on a CPU with AMX; frames within
-    # bfloat16's rounding of float32's, echoarena.wm.precision): a setting, as a run's rows must share it
+    # bfloat16's rounding of float32's, echoarena.wm.precision): a setting, as a run's rows must share it. "auto":
+    # bf16 on a CPU with AMX, fp32 elsewhere, resolved when the config is read.
     precision: str = "fp32"
     # Decoded frames keep the first observation's detail where they have not changed from it (0: off; the threshold,
     # echoarena.wm.detail_carry): a setting, as a run's rows must share it
@@ -156,11 +157,14 @@ class LeaderboardConfig:
             raise ValueError(
                 "scene_episodes, episode_steps: only with scenes = DATASET (a twin task's length is fixed)"
             )
-        from echoarena.wm.precision import check_precision
+        from echoarena.wm.precision import resolve_precision
 
-        check_precision(self.precision)
-        self.detail_carry = check_detail_carry(self.detail_carry)
         remote = [w.id for w in self.world_models if w.url]
+        # "auto": bf16 where the CPU has AMX, else fp32 (served models compute as their service was started: fp32
+        # here); the config then holds what it resolved to, which the run's stored settings record and compare
+        auto = self.precision == "auto"
+        self.precision = "fp32" if auto and remote else resolve_precision(self.precision)
+        self.detail_carry = check_detail_carry(self.detail_carry)
         if self.precision != "fp32" and remote:
             raise ValueError(
                 f"precision: {self.precision!r} applies to local world models; {remote} run in a service, which "

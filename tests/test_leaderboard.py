@@ -320,6 +320,12 @@ def test_config_errors_name_the_field(tmp_path, judge_dir):
         LeaderboardConfig.from_file(bad)
     with pytest.raises(ValueError, match="precision: 'bf16' applies to local world models"):
         LeaderboardConfig(precision="bf16", world_models=[WorldModelEntry("far", url="http://127.0.0.1:1")])
+    # "auto" is read as what this CPU runs fast (bf16 where it has AMX), fp32 for a served model
+    import torch
+
+    assert LeaderboardConfig(precision="auto").precision == ("bf16" if torch.cpu._is_amx_tile_supported() else "fp32")
+    far = [WorldModelEntry("far", url="http://127.0.0.1:1")]
+    assert LeaderboardConfig(precision="auto", world_models=far).precision == "fp32"
     # rows of one precision are not mixed with another's; a run from before the setting counts as fp32
     from echoarena.leaderboard import _check_same_setting
 

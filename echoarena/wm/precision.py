@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 import torch
 
-__all__ = ["PRECISIONS", "autocast", "bf16_forward", "check_precision"]
+__all__ = ["PRECISIONS", "autocast", "bf16_forward", "check_precision", "resolve_precision"]
 
 PRECISIONS = ("fp32", "bf16")
 
@@ -22,6 +22,19 @@ PRECISIONS = ("fp32", "bf16")
 def check_precision(value: str, field: str = "precision") -> str:
     if value not in PRECISIONS:
         raise ValueError(f"{field}: {value!r} is not one of {list(PRECISIONS)} (bf16 pays on a CPU with AMX)")
+    return value
+
+
+def resolve_precision(value: str, field: str = "precision") -> str:
+    """``"auto"`` → ``"bf16"`` on a CPU with AMX matrix units (where it pays: BENCHMARKS.md), ``"fp32"`` elsewhere;
+    ``"fp32"`` and ``"bf16"`` as they are. A run records what it resolved to, so its rows say how they were made."""
+    if value == "auto":
+        return "bf16" if torch.cpu._is_amx_tile_supported() else "fp32"
+    if value not in PRECISIONS:
+        raise ValueError(
+            f"{field}: {value!r} is not one of {[*PRECISIONS, 'auto']} (bf16 pays on a CPU with AMX; auto picks it "
+            "there and fp32 elsewhere)"
+        )
     return value
 
 
