@@ -13,9 +13,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from api.service import ServiceConfig, create_app
+    from echoarena.wm.precision import resolve_precision
     from echoarena.wm.world_model import WorldModel
     from storage import EpisodeIndex
 
+    args.precision = resolve_precision(args.precision, "--precision")  # GET /v1/models reports what it resolved to
     paths = args.model or [None]
     models = {}
     for p in paths:
@@ -80,9 +82,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--max-batch", type=int, default=16, help="sessions batched into one forward (default 16)")
     s.add_argument(
         "--precision",
-        choices=["fp32", "bf16"],
+        choices=["fp32", "bf16", "auto"],
         default="fp32",
-        help="bf16: the DiT and the codec under CPU autocast (about 2x on a CPU with AMX; GET /v1/models says which)",
+        help="bf16: the DiT and the codec under CPU autocast (about 2x on a CPU with AMX; GET /v1/models says which); "
+        "auto: bf16 where the CPU has AMX, else fp32",
     )
     add_detail_carry(s, "; GET /v1/models says which")
     s.add_argument("--max-wait-ms", type=float, default=20.0, help="longest wait for a batch to fill (default 20)")

@@ -20,7 +20,9 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_fidelity(args: argparse.Namespace) -> int:
     from echoarena.wm.fidelity import FidelityConfig, run_fidelity
+    from echoarena.wm.precision import resolve_precision
 
+    args.precision = resolve_precision(args.precision, "--precision")  # the report records what ran
     cfg = config_from_args(FidelityConfig, args)
     report = run_fidelity(cfg, progress=not args.quiet, update_card_=args.card, command=command_line())
     print(json.dumps(report["summary"], indent=1))
@@ -232,10 +234,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     s.add_argument(
         "--precision",
-        choices=["fp32", "bf16"],
+        choices=["fp32", "bf16", "auto"],
         default="fp32",
         help="bf16: the DiT and the codec under CPU autocast to bfloat16 (about 2x on a CPU with AMX; frames within "
-        "bfloat16's rounding)",
+        "bfloat16's rounding); auto: bf16 where the CPU has AMX, else fp32",
     )
     add_detail_carry(s)
     s.add_argument("--quiet", action="store_true", help="no progress bar")
