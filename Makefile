@@ -10,7 +10,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
-.PHONY: twin-world-model-long ship-twin-pretrain twin-baselines ship-twin-baselines demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
+.PHONY: twin-world-model-long ship-twin-pretrain ship-twin-joint twin-baselines ship-twin-baselines demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
 	ship-twin-judge policy-data twin-policies ship-twin-policies headline headline-carry evaluation
 
 $(STAMP): pyproject.toml
@@ -90,15 +90,16 @@ twin-world-model: twin-vae
 
 # The re-framed twin's long world-model pre-training, in legs of LONG_MINUTES: the continuation A/B's two levers at
 # once (README, "continue-ab": --object-weight 20 keeps the objects, --state-conditioning with held-still clips holds
-# a still arm), started from the plain long run's step-2957 export (commit 07df288) with `--init`. The same command
-# resumes the run in LONG_RUN; on a new machine, where LONG_RUN is gone, it continues from the committed fp16 export
-# (`make ship-twin-pretrain`), which replaced that init model: the folder is both the --init and the --resume-from (the
-# run recorded echoarena/models/twin-joint-pretrain, the export's folder until step 7300; since then the export is the
-# shipped default `joint` model, echoarena/models/twin-joint, and the 96-px model that folder held is gone). The first leg encodes the datasets' latents (about 25 minutes on 2 cores).
-# Since the reprojection A/B (README, "reproject-ab") the run goes on from that A/B's --reproject arm, which started from
-# the objects run's step-1401 export (the objects run itself, runs/wm-objects/pretrain, stopped at step 2400; its
-# state was never committed): the same command and folder as the arm, more steps.
-LONG_RUN ?= $(RUNS)/wm-ab-reproject/pretrain
+# a still arm) and the reprojection A/B's --reproject (README, "reproject-ab"). Its history, in run folders: the plain
+# long run (runs/wm-long, to step 2957), the objects run (runs/wm-objects, from that export), the reprojection A/B's
+# arm (runs/wm-ab-reproject, to step 7300: that export is the shipped default `joint` model, JOINT_MODEL, which the
+# headline ran); since then the anchor A/B's recipe arm (README, "anchor-ab"): the same recipe trained on from
+# JOINT_MODEL with `--init` (a fresh optimiser), the run this target goes on with. The same command resumes it in
+# LONG_RUN; on a new machine, where LONG_RUN is gone, it continues from the run's committed fp16 export LONG_EXPORT
+# (`make ship-twin-pretrain`: its latest export, card included; no optimiser state), or starts from JOINT_MODEL where
+# none is committed yet. The first leg on a machine encodes the datasets' latents (about 25 minutes on 2 cores).
+JOINT_MODEL := echoarena/models/twin-joint
+LONG_RUN ?= $(RUNS)/wm-ab-recipe7300/pretrain
 LONG_STEPS ?= 20000
 LONG_MINUTES ?= 140
 LONG_FLAGS := --object-weight 20 --state-conditioning --still-clips 0.1 --reproject
@@ -107,21 +108,25 @@ LONG_COMPILE ?= --compile
 # Mixed precision (`--bf16`: the forward pass in bfloat16) where the CPU has AMX matrix units (2.3x per step on one, 2.7x compiled;
 # BENCHMARKS.md, "train-step"), float32 elsewhere; LONG_BF16= trains in float32 everywhere.
 LONG_BF16 ?= $(shell $(PY) -c "import torch; print('--bf16' if torch.cpu._is_amx_tile_supported() else '')" 2>/dev/null)
-LONG_EXPORT := echoarena/models/twin-joint
-# The committed export is this run's once it reads the chunk start (before that it is the plain run's, the init).
-LONG_RESUMES := $(shell grep -qs '"with_start": true' $(LONG_EXPORT)/echoarena.json && echo yes)
+LONG_EXPORT := echoarena/models/twin-joint-next
 twin-world-model-long: twin-data
-	$(ECHO) train --stage pretrain --data $(DATA)/twin_play $(DATA)/twin_train --val-data $(DATA)/twin_heldout \
-		--vae echoarena/models/twin-codec --patch-size 4 --ee-maps $(LONG_FLAGS) --init $(LONG_EXPORT) \
-		--steps $(LONG_STEPS) --ckpt-every 100 --max-minutes $(LONG_MINUTES) --quiet --out $(LONG_RUN) $(LONG_COMPILE) $(LONG_BF16) \
-		$(if $(LONG_RESUMES),--resume-from $(LONG_EXPORT))
+	$(ECHO) train --stage pretrain --init $(JOINT_MODEL) --data $(DATA)/twin_play $(DATA)/twin_train --val-data $(DATA)/twin_heldout \
+		--vae echoarena/models/twin-codec --patch-size 4 --ee-maps $(LONG_FLAGS) \
+		--steps $(LONG_STEPS) --ckpt-every 100 --max-minutes $(LONG_MINUTES) $(LONG_COMPILE) $(LONG_BF16) --quiet --out $(LONG_RUN) \
+		$(if $(wildcard $(LONG_EXPORT)/echoarena.json),--resume-from $(LONG_EXPORT))
 
-# Commit point of the long run: its latest export (EMA DiT in fp16, codec, card; no optimiser state), the shipped
-# default `joint` model.
+# Commit point of the long run: its latest export (EMA DiT in fp16, codec, card), what a new machine resumes from.
 ship-twin-pretrain:
 	test -f $(LONG_RUN)/model/echoarena.json
 	rm -rf $(LONG_EXPORT)
 	cp -r $(LONG_RUN)/model $(LONG_EXPORT)
+
+# The long run's export as the shipped default `joint` model: then the baselines, the judge and the headline's arena
+# episodes are made again from it (make twin-baselines ship-twin-baselines twin-judge ship-twin-judge headline).
+ship-twin-joint:
+	test -f $(LONG_EXPORT)/fidelity.json
+	rm -rf $(JOINT_MODEL)
+	cp -r $(LONG_EXPORT) $(JOINT_MODEL)
 
 # The headline's two baselines on the re-framed twin (Ctrl-World-style absolute poses, IRASim-style deltas): the long
 # run's committed export with its action input layer learned anew for each interface (`--init` across interfaces:
@@ -134,7 +139,7 @@ BASE_ONLY ?= ee_pose ee_delta
 twin-baselines: twin-data
 	for i in $(BASE_ONLY); do $(ECHO) train --stage pretrain --interface $$i --data $(DATA)/twin_play \
 		$(DATA)/twin_train --val-data $(DATA)/twin_heldout --vae echoarena/models/twin-codec --patch-size 4 --ee-maps \
-		$(LONG_FLAGS) --init $(LONG_EXPORT) --steps $(BASE_STEPS) --ckpt-every 100 --quiet --out $(BASE_RUN)/$$i \
+		$(LONG_FLAGS) --init $(JOINT_MODEL) --steps $(BASE_STEPS) --ckpt-every 100 --quiet --out $(BASE_RUN)/$$i \
 		$(LONG_COMPILE) $(LONG_BF16) || exit 1; \
 		test -f $(BASE_RUN)/$$i/model/fidelity.json || $(ECHO) fidelity --model $(BASE_RUN)/$$i/model \
 		--data $(DATA)/twin_heldout --episodes 12 --still --card --summary-only --quiet \

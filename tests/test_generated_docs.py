@@ -40,6 +40,10 @@ BLOCKS = {  # marker → (the table its command makes, the command that rewrites
         lambda: recipe_ab.continued_table(Path("benchmarks/results/wm-reproject"), "reproject"),
         "python -m benchmarks.recipe_ab --continued benchmarks/results/wm-reproject --arms reproject --write README.md",
     ),
+    "anchor-ab": (
+        lambda: recipe_ab.continued_table(Path("benchmarks/results/wm-anchor"), "anchor"),
+        "python -m benchmarks.recipe_ab --continued benchmarks/results/wm-anchor --arms anchor --write README.md",
+    ),
     "robot-maps-ab": (
         lambda: recipe_ab.continued_table(Path("benchmarks/results/wm-robot-maps"), "robot-maps"),
         "python -m benchmarks.recipe_ab --continued benchmarks/results/wm-robot-maps --arms robot-maps "
