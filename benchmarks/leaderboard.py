@@ -67,7 +67,8 @@ def main() -> None:
         f"`echoarena leaderboard --config {args.config}`: {len(cfg['policies'])} policies × {len(cfg['tasks'])} "
         f"tasks × {cfg['episodes']} episodes in each of {len(cfg['world_models'])} world model(s) and "
         f"{cfg['twin_episodes']} in the twin; backend `{cfg['backend']}` with {cfg['workers']} workers, world-model "
-        f"batch {cfg['batch']}, {cfg['steps']} {cfg['sampler']} step(s), `frame_every = {cfg.get('frame_every', 1)}`.",
+        f"batch {cfg['batch']}, {cfg['steps']} {cfg['sampler']} step(s), `frame_every = {cfg.get('frame_every', 1)}`, "
+        f"world models in {cfg.get('precision', 'fp32')}.",
         "",
         f"**Wall time: {wall / 60:.1f} min** for {len(rows)} episodes (target ≤ 30 min).",
         "",
