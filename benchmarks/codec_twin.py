@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import add_write, parser, write_section
+from benchmarks.common import add_write, command_of, parser, write_section
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -166,11 +166,9 @@ def table(summary: list[dict], episodes: int, tasks: list[str], arena_env: str, 
     return "\n".join(lines)
 
 
-def main() -> None:
+def build_parser():
     from echoarena.twin.tasks import TASKS
     from echoarena.wm.detail_carry import DEFAULT_DETAIL_CARRY
-    from echoarena.wm.world_model import default_model_path
-    from policies import registry
 
     ap = parser(__doc__)
     ap.add_argument("--rows", type=Path, required=True, help="the headline's episodes.jsonl (twin and arena rows)")
@@ -191,6 +189,14 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", type=Path, help="also write the rows and the summary here")
     add_write(ap)
+    return ap
+
+
+def main() -> None:
+    from echoarena.wm.world_model import default_model_path
+    from policies import registry
+
+    ap = build_parser()
     args = ap.parse_args()
     if not args.rows.is_file():
         raise SystemExit(f"--rows {args.rows}: no such file (the headline's: benchmarks/results/headline-carry)")
@@ -209,24 +215,7 @@ def main() -> None:
             print(f"{p} {t}: {sum(r['success'] for r in rows[-args.episodes :])}/{args.episodes}", flush=True)
     summary = summarise(rows, twin, arena)
     shown_codec = f"{args.model or 'echoarena/models/twin-joint'}/vae"
-    command = f"python -m benchmarks.codec_twin --rows {args.rows}"
-    for flag, value, default in (
-        ("--arena", args.arena, "joint"),
-        ("--model", args.model, None),
-        ("--episodes", args.episodes, 12),
-        ("--detail-carry", args.detail_carry, DEFAULT_DETAIL_CARRY),
-        ("--plain", args.plain or None, None),
-    ):
-        if value != default:
-            command += f" {flag}" if value is True else f" {flag} {value}"
-    if args.tasks != list(TASKS):
-        command += " --tasks " + " ".join(args.tasks)
-    if args.policies:
-        command += " --policies " + " ".join(args.policies)
-    if args.json:
-        command += f" --json {args.json}"
-    if args.write:
-        command += f" --write {args.write}"
+    command = command_of("benchmarks.codec_twin", ap, args)
     shown = None if args.plain else shown_codec
     body = table(summary, args.episodes, args.tasks, args.arena, args.detail_carry, shown)
     if args.json:

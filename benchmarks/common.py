@@ -32,6 +32,26 @@ def add_write(ap: argparse.ArgumentParser, help: str | None = None) -> None:
     ap.add_argument("--write", type=Path, help=help)
 
 
+def command_of(module: str, ap: argparse.ArgumentParser, args: argparse.Namespace, always: tuple[str, ...] = ()) -> str:
+    """The command line that reproduces ``args``: ``python -m module`` and every option whose value is not its default
+    (and those named in ``always``), in the parser's order, so a record's command is derived, not retyped."""
+    parts = [f"python -m {module}"]
+    for action in ap._actions:
+        if not action.option_strings or action.dest == "help":
+            continue
+        value = getattr(args, action.dest)
+        flag = max(action.option_strings, key=len)
+        if value == action.default and flag not in always:
+            continue
+        if isinstance(action, argparse._StoreTrueAction):
+            parts.append(flag)
+        elif isinstance(value, list | tuple):
+            parts.append(" ".join([flag, *map(str, value)]))
+        elif value is not None:
+            parts.append(f"{flag} {value}")
+    return " ".join(parts)
+
+
 def median_time(fn: Callable[[], object], repeats: int) -> float:
     """The median wall time of ``repeats`` calls of ``fn``, after one untimed warm-up call."""
     fn()

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import add_write, parser, write_section
+from benchmarks.common import add_write, command_of, parser, write_section
 from policies.base import Policy, PolicyObservation
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -113,9 +113,8 @@ def table(rows: list[dict], episodes: int, tasks: list[str], command: str) -> st
     return "\n".join(lines)
 
 
-def main() -> None:
+def build_parser():
     from echoarena.twin.tasks import TASKS
-    from policies import registry
 
     ap = parser(__doc__)
     ap.add_argument("--episodes", type=int, default=4, help="twin episodes per task and policy (default 4)")
@@ -128,6 +127,14 @@ def main() -> None:
     )
     ap.add_argument("--json", type=Path, help="also write the rows here (what EVALUATION.md's section reads)")
     add_write(ap)
+    return ap
+
+
+def main() -> None:
+    from echoarena.twin.tasks import TASKS
+    from policies import registry
+
+    ap = build_parser()
     args = ap.parse_args()
     if args.episodes < 1:
         raise SystemExit(f"--episodes {args.episodes}: give at least 1")
@@ -139,17 +146,10 @@ def main() -> None:
     for p in pols:
         rows.append(measure(p, args.tasks, args.episodes))
         print(json.dumps(rows[-1]), flush=True)
-    command = "python -m benchmarks.frame_dependence --episodes " + str(args.episodes)
-    if args.tasks != list(TASKS):
-        command += " --tasks " + " ".join(args.tasks)
-    if args.policies:
-        command += " --policies " + " ".join(args.policies)
+    command = command_of("benchmarks.frame_dependence", ap, args, always=("--episodes",))
     if args.json:
-        command += f" --json {args.json}"
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"command": command, "episodes": args.episodes, "rows": rows}, indent=1))
-    if args.write:
-        command += f" --write {args.write}"
     body = table(rows, args.episodes, args.tasks, command)
     print(body)
     if args.write:

@@ -6,7 +6,9 @@ Everything is read from files the project's commands wrote: the leaderboard's ``
 judge's ``judge_eval.json`` (``echoarena judge-eval``), and how much each policy's commands depend on its frames
 (``benchmarks/results/frame-dependence.json``, ``python -m benchmarks.frame_dependence``), and what the learned
 checkpoints do when the twin's own frames reach them through the arena's codec (``benchmarks/results/
-codec-twin-learned.json``, ``python -m benchmarks.codec_twin``). Nothing is typed in by hand; rerun to refresh.
+codec-twin-learned.json``, ``python -m benchmarks.codec_twin``), and what the arena makes of the twin's own actions
+replayed through it (``benchmarks/results/replay-split.json``, ``python -m benchmarks.replay_split``). Nothing is
+typed in by hand; rerun to refresh.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from echoarena.leaderboard_report import (
     BOUNDS_HEADER,
     INTERVALS_NOTE,
     RANK_HEADER,
+    _is_learned,
     bounds_rows,
     floor_cell,
     fmt,
@@ -35,6 +38,7 @@ TARGETS = {"pearson": 0.9, "mmrv": 0.05, "undecided": 0.10}  # issue "The headli
 FRAME_DEPENDENCE = Path(__file__).resolve().parent.parent / "benchmarks" / "results" / "frame-dependence.json"
 # the learned checkpoints only: the scripted servos find the objects by colour masks that survive a blur
 CODEC_TWIN = FRAME_DEPENDENCE.with_name("codec-twin-learned.json")
+REPLAY_SPLIT = FRAME_DEPENDENCE.with_name("replay-split.json")
 
 
 def _shown(path: str) -> str:
@@ -523,6 +527,96 @@ def _codec_bound_line(t: dict | None) -> list[str]:
     ]
 
 
+def _replay_split(path: Path = REPLAY_SPLIT) -> tuple[list[str], dict | None]:
+    """The benchmark's rows (each twin episode's own commands replayed through the arena and judged; the judge on
+    the twin's frames) as an evidence section, and its agreement figures for "what bounds it" (None: not measured)."""
+    L = ["", "### The twin's actions replayed through the arena: the policies' reactions taken out", ""]
+    if not path.is_file():
+        return L + [
+            f"Not measured yet (`python -m benchmarks.replay_split --run runs/headline --json {_shown(str(path))}`)."
+        ], None
+    d = json.loads(path.read_text())
+    L += [
+        f"From `{_shown(str(path))}` (`{d['command']}`): each of the headline's twin episodes on the arena's scenes, "
+        f"its recorded joint commands sent to the `{d['arena']}` world model chunk by chunk as the twin executed them "
+        "and the judge's verdict on the frames it generates — the same actions, so the twin's outcome is the right "
+        "answer, and the policy's reactions to generated frames are taken out. Beside it the judge on the twin's own "
+        "logged frames (the judge alone) and the closed-loop arena episodes on the same scenes. Rates over each "
+        "column's decided episodes (decided in brackets); agrees: the replay's decided verdicts that are the twin's "
+        "outcome; objects kept: side-view episodes whose task objects keep ≥ a quarter of their first-frame pixels.",
+        "",
+        "| policy | twin | judge, twin frames | replay (decided) | closed loop (decided) | replay agrees | "
+        "objects kept: twin / replay / closed loop |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for s in d["summary"]:
+        L.append(
+            f"| {s['policy']} | {fmt(s['twin'])} | {fmt(s['judge_on_twin'])} | {fmt(s['replay'])} "
+            f"({s['replay_decided']}) | {fmt(s['closed_loop'])} ({s['closed_loop_decided']}) | "
+            f"{fmt(s['replay_agrees'])} | {fmt(s['twin_kept'])} / {fmt(s['replay_kept'])} / "
+            f"{fmt(s['closed_loop_kept'])} |"
+        )
+    a = d["agreement"]
+    L += ["", "| against the twin | judge, twin frames | replay | closed loop |", "|---|---|---|---|"]
+    for group, label in (("all", "every policy"), ("learned", "learned checkpoints")):
+        n = a[f"{group}:replay"]["policies"]
+        for metric, name in (("pearson", "Pearson"), ("mmrv", "MMRV")):
+            cells = [fmt(a[f"{group}:{c}"][metric]) for c in ("judge_on_twin", "replay", "closed_loop")]
+            L.append(f"| {name}, {label} ({n}) | " + " | ".join(cells) + " |")
+    rows = d.get("rows", [])
+    fails = [r for r in rows if not r["twin"] and r["replay"] is not None]
+    learned = {s["policy"] for s in d["summary"] if _is_learned(s["policy"])}
+
+    def gap(pols: list[dict]) -> float | None:  # replay vs closed loop, per policy: what the reactions change
+        v = [
+            abs(s["replay"] - s["closed_loop"])
+            for s in pols
+            if s["replay"] is not None and s["closed_loop"] is not None
+        ]
+        return float(np.mean(v)) if v else None
+
+    totals = {
+        "file": _shown(str(path)),
+        "arena": d["arena"],
+        "agreement": a,
+        "false_success": sum(bool(r["replay"]) for r in fails),
+        "failures_decided": len(fails),
+        "gap_learned": gap([s for s in d["summary"] if s["policy"] in learned]),
+        "gap_other": gap([s for s in d["summary"] if s["policy"] not in learned]),
+    }
+    return L, totals
+
+
+def _replay_bound_line(t: dict | None) -> list[str]:
+    """Whose the learned checkpoints' shortfall is, from ``_replay_split``'s figures: the closed loop's (the policies
+    reacting to generated frames) where the replay keeps their order, the world model's or the judge's where not."""
+    if not t:
+        return []
+    a = t["agreement"]
+    lj, lr, ll = (a[f"learned:{c}"] for c in ("judge_on_twin", "replay", "closed_loop"))
+    if lr["pearson"] is None:
+        return []
+    whose = (
+        "the arena renders what their actions did well enough for the judge to keep their order; it is their "
+        "reactions to generated frames, closed loop, that lose it"
+        if lr["pearson"] >= 0.8 and (ll["pearson"] is None or ll["pearson"] < lr["pearson"] - 0.2)
+        else "even their own twin actions, replayed, come back out of order: the world model does not render what "
+        "the actions did (or the judge misreads it), whatever the policy does"
+    )
+    fs = t["false_success"] / t["failures_decided"] if t["failures_decided"] else None
+    return [
+        "",
+        f"Replayed through `{t['arena']}` (`{t['file']}`: each twin episode's own commands, the generated frames "
+        f"judged) the {lr['policies']} learned checkpoints' rates follow the twin's with Pearson {fmt(lr['pearson'])} "
+        f"and MMRV {fmt(lr['mmrv'])} (the judge on the twin's own frames: {fmt(lj['pearson'])} / {fmt(lj['mmrv'])}; "
+        f"closed loop: {fmt(ll['pearson'])} / {fmt(ll['mmrv'])}): {whose}. Closing the loop moves a learned "
+        f"checkpoint's rate by {fmt(t['gap_learned'])} on average from its replay's, the other policies' by "
+        f"{fmt(t['gap_other'])}. On generated frames the judge calls "
+        f"{fmt(fs)} of the twin's decided failures successes, which lifts every failing policy's rate toward that "
+        "floor.",
+    ]
+
+
 def _labels_line(res: dict) -> str:
     """How many human labels the run's report used (world-model episodes only; ground truth takes none)."""
     n, eps = res.get("human_labels", 0), res.get("labelled_episodes")
@@ -690,6 +784,8 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
     L += _frame_dependence(list(cfg.policies))
     codec_lines, codec_totals = _codec_alone()
     L += codec_lines
+    replay_lines, replay_totals = _replay_split()
+    L += replay_lines
     jq = _judge_quality_of_run(res)
     o = jq.get("overall") or {}
     L += [
@@ -738,8 +834,10 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         "and disputed ones, and the report is rebuilt with their labels.",
         "",
     ]
-    L[why_at:why_at] = _what_bounds_it(res["comparisons"], wms, ratios, gen_agreement, fid, detail) + (
-        _codec_bound_line(codec_totals)
+    L[why_at:why_at] = (
+        _what_bounds_it(res["comparisons"], wms, ratios, gen_agreement, fid, detail)
+        + _codec_bound_line(codec_totals)
+        + _replay_bound_line(replay_totals)
     )
     # The run's results.json beside the document (rates, comparisons, settings and model ids; no episode files), so a
     # reader can recompute every figure without the run's folder.

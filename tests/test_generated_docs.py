@@ -166,3 +166,92 @@ def test_first_look_shows_a_policy_only_its_first_frames():
             frame = np.full((1, 4, 4, 3), 10 * ep + step, np.uint8)
             pol.infer(PolicyObservation({"side": frame}, np.zeros(8), "x", step))
         assert rec.seen == [(10 * ep, 0), (10 * ep, 1), (10 * ep, 2)]
+
+
+@pytest.mark.parametrize(
+    "module, argv",
+    [
+        ("benchmarks.codec_twin", ["--rows", "r.jsonl"]),
+        ("benchmarks.codec_twin", ["--rows", "r.jsonl", "--plain", "--tasks", "pick_place_red", "--workers", "1"]),
+        ("benchmarks.frame_dependence", []),
+        ("benchmarks.frame_dependence", ["--policies", "servo-expert", "act-6000", "--json", "x.json"]),
+        ("benchmarks.replay_split", ["--run", "runs/headline", "--episodes", "4", "--write", "B.md"]),
+    ],
+)
+def test_a_benchmarks_recorded_command_parses_back_to_what_it_ran(module, argv):
+    """The command a benchmark records is derived from its parsed arguments: run again, it parses to the same ones
+    (defaults left out, the rest in the parser's order)."""
+    import importlib
+    import shlex
+
+    ap = importlib.import_module(module).build_parser()
+    from benchmarks.common import command_of
+
+    args = ap.parse_args(argv)
+    command = command_of(module, ap, args, always=("--episodes",) if module.endswith("dependence") else ())
+    words = shlex.split(command)
+    assert words[:3] == ["python", "-m", module]
+    assert ap.parse_args(words[3:]) == args
+    assert ("--tasks" in words) == ("--tasks" in argv)  # a default is not written out
+
+
+def test_evaluation_says_whose_shortfall_from_the_replay_split(tmp_path):
+    """The replay section tables the benchmark's rows, and "what bounds it" says from those numbers whether the
+    learned checkpoints' order is lost closed loop (the replay keeps it) or already by the arena's rendering."""
+    import json
+
+    from echoarena.evaluation_document import _replay_bound_line, _replay_split
+
+    def write(replay_pearson, loop_pearson):
+        cell = {"pearson": None, "mmrv": None, "policies": 3}
+        agreement = {
+            f"{g}:{c}": dict(cell) for g in ("all", "learned") for c in ("judge_on_twin", "replay", "closed_loop")
+        }
+        agreement["learned:replay"]["pearson"], agreement["learned:closed_loop"]["pearson"] = (
+            replay_pearson,
+            loop_pearson,
+        )
+        summary = [
+            {
+                "policy": p,
+                "episodes": 48,
+                "twin": 0.5,
+                "twin_decided": 48,
+                "judge_on_twin": 0.5,
+                "replay": r,
+                "replay_decided": 40,
+                "closed_loop": c,
+                "closed_loop_decided": 44,
+                "replay_agrees": 0.8,
+                "twin_kept": 1.0,
+                "replay_kept": 0.8,
+                "closed_loop_kept": 0.7,
+            }
+            for p, r, c in (("act-6000", 0.5, 0.2), ("servo-expert", 0.6, 0.6))
+        ]
+        rows = [{"twin": False, "replay": v} for v in (True, False, False, None)]
+        f = tmp_path / "rs.json"
+        f.write_text(
+            json.dumps(
+                {
+                    "command": "python -m benchmarks.replay_split",
+                    "arena": "joint",
+                    "summary": summary,
+                    "agreement": agreement,
+                    "rows": rows,
+                }
+            )
+        )
+        return _replay_split(f)
+
+    lines, totals = write(0.95, 0.04)
+    assert "| act-6000 | 0.50 | 0.50 | 0.50 (40) | 0.20 (44) | 0.80 | 1.00 / 0.80 / 0.70 |" in "\n".join(lines)
+    line = "\n".join(_replay_bound_line(totals))
+    assert (
+        "closed loop, that lose it" in line and "by 0.30 on average" in line and "the other policies' by 0.00" in line
+    )
+    assert "calls 0.33 of the twin's decided failures successes" in line
+    _, totals = write(0.3, 0.04)
+    assert "the world model does not render what the actions did" in "\n".join(_replay_bound_line(totals))
+    lines, totals = _replay_split(tmp_path / "missing.json")
+    assert totals is None and "Not measured yet" in lines[-1] and _replay_bound_line(totals) == []

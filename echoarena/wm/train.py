@@ -38,7 +38,7 @@ from diffusers.training_utils import EMAModel
 from tqdm import tqdm
 
 from echoarena import robots
-from echoarena.provenance import git_commit, machine
+from echoarena.provenance import git_commit, machine, shown_path
 from echoarena.twin.calibration import dataset_calibration, dataset_mounts
 from echoarena.twin.colours import shows_twin_objects
 from echoarena.wm.dit import ActionDiT
@@ -1456,12 +1456,12 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
         "## How it was made",
         f"- Command: `{command}`",
         f"- Commit: `{meta['train']['commit']}`",
-        f"- Stage: {cfg['stage']}" + (f", initialised from `{cfg['init']}`" if cfg["init"] else ""),
+        f"- Stage: {cfg['stage']}" + (f", initialised from `{shown_path(cfg['init'])}`" if cfg["init"] else ""),
         *(
             [
                 f"- Previous stage ({init_meta['train']['config']['stage']}, {init_meta['train']['step']} steps, "
                 f"{init_meta['train']['minutes']:.1f} min): `{init_meta['train'].get('command', '')}` on "
-                f"{', '.join(f'`{d}`' for d in init_meta['train']['config']['data'])}"
+                f"{', '.join(f'`{shown_path(d)}`' for d in init_meta['train']['config']['data'])}"
                 + (
                     f"; a `{init_meta['interface']['name']}` model, whose action input layer this stage learned anew "
                     f"(zero weights) for `{cfg['interface']}`"
@@ -1478,7 +1478,7 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
             f"`{leg.get('commit') or '?'}`"
             for leg in (meta["train"].get("resumed_from") or [])
         ),
-        f"- Data: {', '.join(f'`{d}`' for d in cfg['data'])} ({meta['train']['train_clips']} clip windows)",
+        f"- Data: {', '.join(f'`{shown_path(d)}`' for d in cfg['data'])} ({meta['train']['train_clips']} clip windows)",
         f"- Seed {cfg['seed']}, {meta['train']['step']}/{cfg['steps']} steps of batch {cfg['batch_size']}, "
         f"lr {cfg['lr']:g}, grad clip {meta['train']['grad_clip']}, EMA {meta['train']['ema_decay']}",
         f"- Objective: DDPM, {meta['objective']['prediction_type']}"

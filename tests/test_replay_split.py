@@ -1,0 +1,83 @@
+"""``benchmarks.replay_split``: a logged episode's joint commands, replayed chunk by chunk, are that episode again.
+
+The benchmark's premise is that replaying a twin episode's recorded commands reproduces what the twin did, so the
+twin's outcome is the right answer for the replay's frames. Checked on the real twin from a real MCAP log: the chunk
+sizes read back from its round markers, the commands, and the outcome must all be the original episode's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from benchmarks.replay_split import ReplayPolicy, _chunks, agreement, summarise
+from echoarena.arena import EpisodeSpec, TwinEnvironment, run_episodes
+from echoarena.episode_recorder import EpisodeRecorder
+from policies import registry
+from storage import read_episode
+
+
+@pytest.mark.slow
+def test_a_logged_twin_episode_replayed_from_its_mcap_is_the_same_episode(tmp_path):
+    specs = [EpisodeSpec("push_blue_target", 11 + k, p) for k, p in enumerate(["servo-expert", "servo-shaky"])]
+    env = TwinEnvironment()
+    rec = EpisodeRecorder(tmp_path / "mcap", env.embodiment)
+    first = run_episodes(env, specs, lambda s: registry.make(s.policy, s.seed), frame_every=3, observers=[rec])
+    paths = rec.finish(first)
+    logs = {}
+    for spec, r, path in zip(specs, first, paths, strict=True):
+        c = read_episode(path)
+        assert _chunks(c.round_markers, len(c.commands)) == r.chunks
+        np.testing.assert_array_equal(c.commands, np.stack(r.commands))
+        logs[spec] = (c.commands, r.chunks)
+    env = TwinEnvironment()
+    emb = env.embodiment.name
+    again = run_episodes(env, specs, lambda s: ReplayPolicy(*logs[s], emb, ("side", "wrist"), (96, 96)), frame_every=3)
+    for a, b in zip(first, again, strict=True):
+        assert b.failure is None and b.chunks == a.chunks
+        np.testing.assert_array_equal(np.stack(b.commands), np.stack(a.commands))
+        assert b.outcome == a.outcome
+
+
+def test_round_markers_that_do_not_cover_the_episode_are_refused():
+    assert _chunks([{"steps": 15}, {"steps": 30}], 30) == [15, 15]
+    with pytest.raises(ValueError, match="do not cover"):
+        _chunks([{"steps": 15}, {"steps": 30}], 45)
+    with pytest.raises(ValueError, match="do not cover"):
+        _chunks([{"steps": 15}, {"steps": 15}, {"steps": 30}], 30)
+    with pytest.raises(ValueError, match="chunks sum"):
+        ReplayPolicy(np.zeros((10, 8)), [5, 4], "panda", ("side",), (96, 96))
+
+
+def test_summary_rates_count_decided_episodes_and_agreement_compares_each_column_with_the_twin():
+    """Per policy, a column's rate is over its decided episodes; the replay agrees where its verdict is the twin's
+    outcome; Pearson/MMRV rank each column's rates against the twin's (a perfect column: 1 and 0)."""
+
+    def row(p, seed, twin, replay, judge):
+        return {
+            "policy": p,
+            "task": "t",
+            "seed": seed,
+            "twin": twin,
+            "judge_on_twin": judge,
+            "replay": replay,
+            "replay_p": 0.5,
+            "twin_kept": True,
+            "replay_kept": None,
+        }
+
+    rows, closed = [], {}
+    for p, n_success in [("a", 0), ("b", 1), ("c", 3), ("d", 4)]:
+        for s in range(4):
+            success = s < n_success
+            rows.append(row(p, s, success, None if s == 3 else success, success))
+            closed[(p, "t", s)] = {"success": not success if p == "a" else success, "kept": s % 2 == 0}
+    summary = summarise(rows, closed)
+    by = {s["policy"]: s for s in summary}
+    assert by["c"]["twin"] == 0.75 and by["c"]["replay"] == 1.0 and by["c"]["replay_decided"] == 3
+    assert by["a"]["closed_loop"] == 1.0 and by["a"]["closed_loop_kept"] == 0.5 and by["a"]["replay_kept"] is None
+    assert all(s["replay_agrees"] == 1.0 for s in summary)
+    agree = agreement(summary, learned={"b", "c", "d"})
+    assert agree["all:judge_on_twin"]["pearson"] == pytest.approx(1.0) and agree["all:judge_on_twin"]["mmrv"] == 0
+    assert agree["all:closed_loop"]["mmrv"] > 0  # policy a: never succeeds, always does in the closed loop
+    assert agree["learned:replay"]["policies"] == 3
