@@ -39,6 +39,9 @@ FRAME_DEPENDENCE = Path(__file__).resolve().parent.parent / "benchmarks" / "resu
 # the learned checkpoints only: the scripted servos find the objects by colour masks that survive a blur
 CODEC_TWIN = FRAME_DEPENDENCE.with_name("codec-twin-learned.json")
 REPLAY_SPLIT = FRAME_DEPENDENCE.with_name("replay-split.json")
+VIEW_SWAP = FRAME_DEPENDENCE.with_name("view-swap.json")
+VIEW_SWAP_JUDGED = FRAME_DEPENDENCE.with_name("view-swap-judged.json")
+VIEW_CONDITIONS = {"both": "both generated", "side": "side generated only", "wrist": "wrist generated only"}
 
 
 def _shown(path: str) -> str:
@@ -617,6 +620,149 @@ def _replay_bound_line(t: dict | None) -> list[str]:
     ]
 
 
+def _view_swap(rows: list[dict], path: Path = VIEW_SWAP) -> tuple[list[str], dict | None]:
+    """The benchmark's rates (the twin and the arena in lockstep, the policy shown a mix of their views, MuJoCo's
+    outcome) beside the headline's twin rates on the same scenes; totals for "what bounds it" (None: not measured)."""
+    L = ["", "### Which generated view misleads the learned checkpoints (the twin and the arena in lockstep)", ""]
+    if not path.is_file():
+        return L + [
+            f"Not measured yet (`python -m benchmarks.view_swap --policies … --json {_shown(str(path))}`)."
+        ], None
+    d = json.loads(path.read_text())
+    runs = defaultdict(list)
+    for r in d["rows"]:
+        runs[r["policy"], r["condition"]].append(r)
+    twin = {(r["policy"], r["task"], r["seed"]): bool(r["success"]) for r in rows if r["env"] == "twin"}
+    conds = [c for c in VIEW_CONDITIONS if any(k[1] == c for k in runs)]
+    L += [
+        f"From `{_shown(str(path))}` (`{d['command']}`): each episode runs in the twin and in the arena's world model "
+        "at once, on the same scene and the same actions; the policy sees the views named from the world model and "
+        "the other from the twin, and MuJoCo decides the outcome — no judge. Each rate is what the policy really "
+        "achieves when it acts on those frames; the twin column is the headline's twin episodes on the same scenes.",
+        "",
+        "| policy | twin | " + " | ".join(VIEW_CONDITIONS[c] for c in conds) + " |",
+        "|---|---|" + "---|" * len(conds),
+    ]
+    drops: dict[str, list[float]] = defaultdict(list)
+    for policy in dict.fromkeys(r["policy"] for r in d["rows"]):
+        keys = [(r["policy"], r["task"], r["seed"]) for r in runs[policy, conds[0]]]
+        if any(k not in twin for k in keys):
+            L.append(f"| {policy} | — (no twin episode on these scenes in the run) |" + " |" * len(conds))
+            continue
+        base = float(np.mean([twin[k] for k in keys]))
+        cells = []
+        for c in conds:
+            v = float(np.mean([r["success"] for r in runs[policy, c]])) if runs[policy, c] else None
+            cells.append(fmt(v))
+            if v is not None and _is_learned(policy):
+                drops[c].append(base - v)
+        L.append(f"| {policy} | {fmt(base)} | " + " | ".join(cells) + " |")
+    totals = {
+        "file": _shown(str(path)),
+        "drop": {c: float(np.mean(v)) for c, v in drops.items()},
+        "n": max(map(len, drops.values()), default=0),
+    }
+    return L, totals
+
+
+def _view_bound_line(t: dict | None) -> list[str]:
+    """Which generated view takes the learned checkpoints' real success away, from ``_view_swap``'s totals."""
+    if not t or not t["n"]:
+        return []
+    drop = t["drop"]
+    parts = [f"{VIEW_CONDITIONS[c]}: {fmt(v)}" for c, v in drop.items()]
+    worst = max((c for c in drop if c != "both"), key=drop.get, default=None)
+    return [
+        "",
+        f"In lockstep with the twin (`{t['file']}`: the policy acting on the arena's frames, MuJoCo deciding what its "
+        f"actions did) the {t['n']} learned checkpoints lose, on average, this much of their twin success rate — "
+        + "; ".join(parts)
+        + (f": the generated {worst} view is the one that misleads them most" if worst else "")
+        + ".",
+    ]
+
+
+def _closed_loop_truth(rows: list[dict], path: Path = VIEW_SWAP_JUDGED) -> tuple[list[str], dict | None]:
+    """The arena's closed loop with MuJoCo deciding what its actions did (the lockstep benchmark, every view
+    generated), beside the judge's verdicts on the same episodes' frames: the judge's share of the ranking's loss."""
+    from echoarena.metrics import mmrv, pearson
+
+    L = ["", "### The arena's closed loop, judged by MuJoCo and by the judge (learned checkpoints)", ""]
+    if not path.is_file():
+        return L + [
+            f"Not measured yet (`python -m benchmarks.view_swap --conditions both --json {_shown(str(path))} …`)."
+        ], None
+    d = json.loads(path.read_text())
+    twin = {(r["policy"], r["task"], r["seed"]): bool(r["success"]) for r in rows if r["env"] == "twin"}
+    by = defaultdict(list)
+    for r in d["rows"]:
+        if r["condition"] == "both" and (r["policy"], r["task"], r["seed"]) in twin:
+            by[r["policy"]].append(r)
+    L += [
+        f"From `{_shown(str(path))}` (`{d['command']}`): arena episodes (both views generated) run in lockstep with "
+        "the twin, so each has MuJoCo's outcome of the very actions the policy took on the arena's frames (\"what it "
+        'did"), and the judge\'s verdict on those frames ("judged", decided episodes). False successes: judged a '
+        "success where MuJoCo says the actions failed; missed: the other way.",
+        "",
+        "| policy | twin | what it did in the arena | judged (decided) | false successes | missed successes |",
+        "|---|---|---|---|---|---|",
+    ]
+    stats = []
+    for policy, rs in by.items():
+        t = float(np.mean([twin[(r["policy"], r["task"], r["seed"])] for r in rs]))
+        did = float(np.mean([r["success"] for r in rs]))
+        decided = [r for r in rs if r.get("judged") is not None]
+        judged = float(np.mean([r["judged"] for r in decided])) if decided else None
+        fs = sum(r["judged"] and not r["success"] for r in decided)
+        ms = sum(r["success"] and not r["judged"] for r in decided)
+        stats.append((policy, t, did, judged, fs, ms, len(decided), len(rs)))
+        L.append(f"| {policy} | {fmt(t)} | {fmt(did)} | {fmt(judged)} ({len(decided)}) | {fs} | {ms} |")
+    if len(stats) < 3:
+        return L, None
+    tw, did = [x[1] for x in stats], [x[2] for x in stats]
+    jd = [x[3] for x in stats]
+    totals = {
+        "file": _shown(str(path)),
+        "policies": len(stats),
+        "did": {"pearson": pearson(tw, did), "mmrv": mmrv(tw, did)},
+        "judged": {"pearson": pearson(tw, jd), "mmrv": mmrv(tw, jd)} if None not in jd else None,
+        "false_success": sum(x[4] for x in stats),
+        "decided": sum(x[6] for x in stats),
+        "episodes": sum(x[7] for x in stats),
+    }
+    return L, totals
+
+
+def _defined(x: float | None, at_least: float = -1.0) -> bool:
+    """A correlation that exists (not None, not NaN: a constant side has none) and is at least ``at_least``."""
+    return x is not None and x == x and x >= at_least
+
+
+def _closed_loop_truth_line(t: dict | None) -> list[str]:
+    """Whose the learned checkpoints' ranking loss is, from ``_closed_loop_truth``: the arena's dynamics (what the
+    policies really did on its frames) or its reading of its own frames."""
+    if not t or t["judged"] is None:
+        return []
+    did, jd = t["did"], t["judged"]
+    if not _defined(did["pearson"], 0.8):
+        whose = "what the policies really do on the arena's frames is already out of the twin's order"
+    elif not _defined(jd["pearson"], did["pearson"] - 0.2):
+        whose = (
+            "the arena's closed loop itself keeps their order — what loses it is reading the outcome from the "
+            "generated frames: the frames show successes the actions did not achieve (or the judge sees them there)"
+        )
+    else:
+        whose = "the closed loop keeps their order and the judge's reading of its frames keeps it too"
+    return [
+        "",
+        f"With MuJoCo deciding what the policies' actions on the arena's frames did (`{t['file']}`, the twin in "
+        f"lockstep) the {t['policies']} learned checkpoints' rates follow the twin's with Pearson "
+        f"{fmt(did['pearson'])} and MMRV {fmt(did['mmrv'])}; the judge's verdicts on the same episodes give "
+        f"{fmt(jd['pearson'])} / {fmt(jd['mmrv'])}, calling {t['false_success']} of the {t['decided']} decided "
+        f"episodes successes that failed: {whose}.",
+    ]
+
+
 def _labels_line(res: dict) -> str:
     """How many human labels the run's report used (world-model episodes only; ground truth takes none)."""
     n, eps = res.get("human_labels", 0), res.get("labelled_episodes")
@@ -786,6 +932,10 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
     L += codec_lines
     replay_lines, replay_totals = _replay_split()
     L += replay_lines
+    view_lines, view_totals = _view_swap(rows)
+    L += view_lines
+    truth_lines, truth_totals = _closed_loop_truth(rows)
+    L += truth_lines
     jq = _judge_quality_of_run(res)
     o = jq.get("overall") or {}
     L += [
@@ -838,6 +988,8 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         _what_bounds_it(res["comparisons"], wms, ratios, gen_agreement, fid, detail)
         + _codec_bound_line(codec_totals)
         + _replay_bound_line(replay_totals)
+        + _view_bound_line(view_totals)
+        + _closed_loop_truth_line(truth_totals)
     )
     # The run's results.json beside the document (rates, comparisons, settings and model ids; no episode files), so a
     # reader can recompute every figure without the run's folder.

@@ -255,3 +255,51 @@ def test_evaluation_says_whose_shortfall_from_the_replay_split(tmp_path):
     assert "the world model does not render what the actions did" in "\n".join(_replay_bound_line(totals))
     lines, totals = _replay_split(tmp_path / "missing.json")
     assert totals is None and "Not measured yet" in lines[-1] and _replay_bound_line(totals) == []
+
+
+def test_evaluation_tables_the_lockstep_runs_and_says_whose_loss_it_is(tmp_path):
+    """The lockstep sections: each condition's real success beside the headline's twin rate on the same scenes,
+    which generated view costs the learned checkpoints most, and — with the judge's verdicts on the all-generated
+    episodes — whether the closed loop or the reading of its frames loses the order."""
+    import json
+
+    from echoarena.evaluation_document import (
+        _closed_loop_truth,
+        _closed_loop_truth_line,
+        _view_bound_line,
+        _view_swap,
+    )
+
+    twin_rates = {"act-6000": 0.25, "act-cool-1000": 0.5, "act-cool-4000": 0.75}
+    headline = [
+        {"env": "twin", "policy": p, "task": "t", "seed": s, "success": s < 4 * r}
+        for p, r in twin_rates.items()
+        for s in range(4)
+    ]
+    rows = []
+    for p, r in twin_rates.items():
+        for s in range(4):
+            ok = s < 4 * r
+            rows += [
+                {"policy": p, "task": "t", "seed": s, "condition": "side", "success": ok},
+                {"policy": p, "task": "t", "seed": s, "condition": "wrist", "success": ok and s == 0},
+                # what it did in the arena keeps the order; the judge says success everywhere
+                {"policy": p, "task": "t", "seed": s, "condition": "both", "success": ok and s < 2, "judged": True},
+            ]
+    f = tmp_path / "vs.json"
+    f.write_text(json.dumps({"command": "python -m benchmarks.view_swap", "rows": rows}))
+    lines, totals = _view_swap(headline, f)
+    assert "| act-cool-4000 | 0.75 | 0.50 | 0.75 | 0.25 |" in "\n".join(lines)
+    line = "\n".join(_view_bound_line(totals))
+    assert "side generated only: 0.00" in line and "the generated wrist view is the one that misleads them most" in line
+    lines, totals = _closed_loop_truth(headline, f)
+    assert "| act-6000 | 0.25 | 0.25 | 1.00 (4) | 3 | 0 |" in "\n".join(lines)
+    line = "\n".join(_closed_loop_truth_line(totals))
+    assert "the arena's closed loop itself keeps their order" in line and "calling 7 of the 12 decided" in line
+    for r in rows:
+        r["judged"] = r["success"]  # a judge that reads every episode right: nothing to blame on the reading
+    f.write_text(json.dumps({"command": "python -m benchmarks.view_swap", "rows": rows}))
+    assert "the judge's reading of its frames keeps it too" in "\n".join(
+        _closed_loop_truth_line(_closed_loop_truth(headline, f)[1])
+    )
+    assert _closed_loop_truth(headline, tmp_path / "none.json")[1] is None

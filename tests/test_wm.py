@@ -1645,6 +1645,23 @@ def test_reproject_trains_grows_and_runs_closed_loop(tiny):
     st = wm.start([np.stack([ds.video(0, cam)[0] for cam in wm.cameras])], [arr["observation.state"][0]], [0])
     (res,) = wm.step(st, [arr["action"][:20]])  # two rounds, the second from its own last frame and pose
     assert res.frames.shape == (20, 2, 32, 32, 3)
+    # the warp from the first observation: the first round is the same (its conditioning latent is that
+    # observation), the second warps the real first frame instead of the model's own last one
+    first = WorldModel.from_pretrained(model).with_reproject_from("first")
+    st = first.start([np.stack([ds.video(0, cam)[0] for cam in wm.cameras])], [arr["observation.state"][0]], [0])
+    (res_first,) = first.step(st, [arr["action"][:20]])
+    torch.testing.assert_close(res_first.latents[:15], res.latents[:15], rtol=0, atol=0)
+    assert not torch.equal(res_first.latents[15:], res.latents[15:])
+    k = wm.dit.context_frames
+    x = torch.randn(1, 16, 2, c.in_channels, c.latent_height, c.latent_width)
+    g = torch.rand(1, 16, 2, c.latent_height, c.latent_width, 2) * 2 - 1
+    torch.testing.assert_close(
+        wm.dit(x, t[:1], a[:1], reproject=g, reproject_source=x[:, k - 1]), wm.dit(x, t[:1], a[:1], reproject=g)
+    )
+    with pytest.raises(ValueError, match="reproject_from 'last'"):
+        wm.with_reproject_from("last")
+    with pytest.raises(ValueError, match="reads no reprojected context"):
+        WorldModel.from_pretrained(root / "straight" / "model").with_reproject_from("first")
     with pytest.raises(ValueError, match="reads reprojected context; pass --reproject"):
         train(_cfg(tiny, root / "warp-off", steps=2, init=str(model)), progress=False)
 

@@ -240,5 +240,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "bfloat16's rounding); auto: bf16 where the CPU has AMX, else fp32",
     )
     add_detail_carry(s)
+    s.add_argument(
+        "--reproject-from",
+        choices=["round", "first"],
+        default="round",
+        help="a model trained with --reproject: warp the round's conditioning latent into each frame's camera pose "
+        "(round, as trained) or the episode's first observation from the pose it was seen from (first)",
+    )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_fidelity)

@@ -280,6 +280,7 @@ class ActionDiT(ModelMixin, ConfigMixin):
         anchor: torch.Tensor | None = None,
         maps: torch.Tensor | None = None,
         reproject: torch.Tensor | None = None,
+        reproject_source: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``cond_level`` [B] or scalar: the std of the noise added to the conditioning latent(s); only a model built
         with ``cond_noise_conditioning`` takes one that is not zero. ``anchor`` [B, V, C, h, w]: the episode's first
@@ -287,7 +288,8 @@ class ActionDiT(ModelMixin, ConfigMixin):
         h, w]: every frame's end-effector maps, required by (and only by) a model built with ``map_channels`` > 0.
         ``reproject`` [B, F, V, h, w, 2]: each frame's grid_sample coordinates into the last context frame
         (``Reprojector.grids``; outside [-1, 1] where there is none), required by (and only by) a model built with
-        ``reproject_condition``."""
+        ``reproject_condition``. ``reproject_source`` [B, V, C, h, w]: the latent those grids sample instead of the
+        last context frame (an earlier real observation, the grids made from its camera pose)."""
         cfg = self.config
         has_anchor = bool(cfg.get("anchor_condition", False))
         if has_anchor != (anchor is not None):
@@ -334,6 +336,11 @@ class ActionDiT(ModelMixin, ConfigMixin):
             )
         if reproject is not None and reproject.shape != (B, Fr, V, h, w, 2):
             raise ValueError(f"reproject: expected [{B}, {Fr}, {V}, {h}, {w}, 2], got {list(reproject.shape)}")
+        if reproject_source is not None and (reproject is None or reproject_source.shape != (B, V, C, h, w)):
+            raise ValueError(
+                f"reproject_source: expected [{B}, {V}, {C}, {h}, {w}] beside reproject grids, got "
+                f"{list(reproject_source.shape)}" + ("" if reproject is not None else " and no grids")
+            )
         groups = [x]
         if cfg.concat_condition:  # every frame also carries the (last) clean conditioning latent
             groups.append(x[:, k - 1 : k].expand_as(x))
@@ -344,7 +351,8 @@ class ActionDiT(ModelMixin, ConfigMixin):
             groups.append(maps.to(x.dtype))
             C += M
         if reproject is not None:  # … and the last context latent warped into each frame's pose (columns last)
-            groups.append(warp_latent(x[:, k - 1], reproject))
+            source = x[:, k - 1] if reproject_source is None else reproject_source.to(x.dtype)
+            groups.append(warp_latent(source, reproject))
             C += cfg.in_channels + 1
         if len(groups) > 1:  # [B, F, V, groups*C (+ maps), h, w]
             x = torch.cat(groups, dim=3)

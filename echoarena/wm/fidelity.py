@@ -61,6 +61,8 @@ class FidelityConfig:
     precision: str = "fp32"  # bf16: the DiT and codec under CPU autocast (WorldModel.with_precision)
     # decoded frames keep the first observation's detail where unchanged (WorldModel.with_detail_carry; 0: off)
     detail_carry: float = DEFAULT_DETAIL_CARRY
+    # a reprojecting model's warp source each round: "round" (as trained) or "first" (WorldModel.with_reproject_from)
+    reproject_from: str = "round"
 
 
 def _mean(x: list[float]) -> float:
@@ -268,6 +270,7 @@ def update_card(model_dir: Path, summary: dict, cfg: FidelityConfig, command: st
             + (f" at strength {cfg.strength:g}" if cfg.strength < 1 else "")
             + (f", conditioning noised to std {cfg.cond_noise_level:g}" if cfg.cond_noise_level else "")
             + (f", detail carry {cfg.detail_carry:g}" if cfg.detail_carry else ", frames as decoded (no detail carry)")
+            + (", the wrist warp from the first observation" if cfg.reproject_from == "first" else "")
             + ", "
             f"seed {cfg.seed}), from `{command}`:",
             "",
@@ -309,6 +312,7 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True, update_card_: bool 
     if cfg.frames < 0:
         raise ValueError(f"--frames must be 0 (no sheet) or a number of episodes to draw, got {cfg.frames}")
     wm = WorldModel.from_pretrained(cfg.model).with_precision(cfg.precision).with_detail_carry(cfg.detail_carry)
+    wm.with_reproject_from(cfg.reproject_from)
     ds = LeRobotV3Dataset(cfg.data)
     t0 = time.time()
     ev = evaluate(wm, ds, cfg, progress)
@@ -322,6 +326,7 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True, update_card_: bool 
     summary["sampler"], summary["steps"], summary["strength"] = cfg.sampler, cfg.steps, cfg.strength
     summary["cond_noise_level"] = cfg.cond_noise_level
     summary["detail_carry"] = cfg.detail_carry
+    summary["reproject_from"] = cfg.reproject_from
     summary["generated_view_frames_per_s"] = round(ev["frames"] / ev["model_seconds"], 2)
     summary["wall_s"] = round(time.time() - t0, 1)
     stray = summary["recorded_outside_limits"] = ev["recorded_outside_limits"]

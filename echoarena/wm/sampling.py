@@ -50,6 +50,7 @@ def denoise(
     generators: list[torch.Generator] | None = None,
     maps: torch.Tensor | None = None,
     reproject: torch.Tensor | None = None,
+    reproject_source: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Run ``sched`` over ``timesteps`` from ``x`` [B, F, V, C, h, w]; the first frame(s) are ``cond`` ([B, V, C, h, w],
     or [B, k, V, C, h, w] for a model with k context frames), re-imposed after every step as in training. Returns the
@@ -67,6 +68,8 @@ def denoise(
         kw["maps"] = maps
     if reproject is not None:  # [B, F, V, h, w, 2] each frame's warp into the conditioning frame
         kw["reproject"] = reproject
+    if reproject_source is not None:  # [B, V, C, h, w] the latent the warp samples (default: the last context)
+        kw["reproject_source"] = reproject_source
     x[:, :k] = cond
     for t in timesteps:
         out = forward(x, t.reshape(1).expand(B), actions, **kw)

@@ -32,7 +32,19 @@ from echoarena.wm.model_files import MODEL_FORMAT, default_model_path, model_fol
 from echoarena.wm.sampling import DEFAULT_SAMPLER, DEFAULT_STEPS, SAMPLERS, denoise, make_sampler
 from echoarena.wm.vae import FrameCodec
 
-__all__ = ["WorldModel", "EpisodeState", "RoundResult", "make_sampler", "SAMPLERS", "default_model_path"]
+__all__ = [
+    "WorldModel",
+    "EpisodeState",
+    "RoundResult",
+    "make_sampler",
+    "SAMPLERS",
+    "default_model_path",
+    "REPROJECT_FROM",
+]
+
+# what a reprojecting model's warp samples each round: the round's conditioning latent (training's), or the episode's
+# first observation (``WorldModel.with_reproject_from``)
+REPROJECT_FROM = ("round", "first")
 
 
 @dataclass
@@ -51,6 +63,9 @@ class EpisodeState:
     # when the episode started)
     first: np.ndarray | None = None
     first_decoded: np.ndarray | None = None
+    # the first observation's latent and the joints it was seen from, for ``WorldModel.reproject_from == "first"``
+    first_latent: torch.Tensor | None = None
+    first_joints: np.ndarray | None = None
 
     def context(self) -> torch.Tensor:
         """The next round's conditioning latents [k, V, C, h, w] (k = 1 without history)."""
@@ -100,6 +115,7 @@ class WorldModel:
                 (c.latent_height, c.latent_width),
                 self.interface.kinematics,
             )
+        self.reproject_from = "round"
         self._forward = self.dit  # the DiT call the sampler makes; compile() and with_precision() rewire it
         self._compiled = None
         self.precision = "fp32"
@@ -158,6 +174,17 @@ class WorldModel:
         self.precision = check_precision(precision)
         self.codec.precision = precision
         self._wire_forward()
+        return self
+
+    def with_reproject_from(self, source: str) -> WorldModel:
+        """Which latent a reprojecting model's warp samples in every round: ``"round"`` (the round's conditioning
+        latent, as in training: after the first round the model's own last frame) or ``"first"`` (the episode's
+        first observation, a real frame, warped from the pose it was seen from; the same in the first round)."""
+        if source not in REPROJECT_FROM:
+            raise ValueError(f"reproject_from {source!r}: choose one of {', '.join(REPROJECT_FROM)}")
+        if source != "round" and self.reprojector is None:
+            raise ValueError(f"reproject_from {source!r}: {self.path or 'this model'} reads no reprojected context")
+        self.reproject_from = source
         return self
 
     def with_detail_carry(self, threshold: float) -> WorldModel:
@@ -239,6 +266,8 @@ class WorldModel:
             history = lat[b][None].repeat(k - 1, 1, 1, 1, 1) if k > 1 else None
             gen = torch.Generator().manual_seed(int(seeds[b]))
             carry = {} if decoded is None else {"first": views[b].copy(), "first_decoded": decoded[b]}
+            if self.reprojector is not None:
+                carry |= {"first_latent": lat[b].clone(), "first_joints": j.copy()}
             states.append(EpisodeState(lat[b], j, gen, anchor=anchor, history=history, **carry))
         return states
 
@@ -264,12 +293,14 @@ class WorldModel:
         anchor: torch.Tensor | None = None,
         maps: torch.Tensor | None = None,
         reproject: torch.Tensor | None = None,
+        reproject_source: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``cond`` [B, V, C, h, w] (or [B, k, V, C, h, w], the last k latents, for a model with k context frames),
         ``features`` [B, R, dim] → sampled latents [B, R, V, C, h, w] (R = ``round_len``); ``anchor`` [B, V, C, h, w],
         the episodes' first latents, for a model with an anchor input (``has_anchor``); ``maps`` [B, R, V, M, h, w],
         the end-effector maps of the round's commanded joints, for a model that reads them (``mapper``);
-        ``reproject`` [B, R, V, h, w, 2], each frame's warp into the conditioning frame (``reprojector``).
+        ``reproject`` [B, R, V, h, w, 2], each frame's warp into the conditioning frame (``reprojector``), or into
+        ``reproject_source`` [B, V, C, h, w] where given (``reproject_from == "first"``).
 
         ``cond_noise_level`` > 0 (a model trained with ``--cond-noise``): noise of that std is added to the
         conditioning latent and the DiT is told so — it then treats the context as something to repair.
@@ -353,6 +384,7 @@ class WorldModel:
             generators,
             maps,
             reproject,
+            None if reproject_source is None else reproject_source.to(dtype),
         )
         out = x[:, k:].float()
         return out + cond[:, -1:].float() if self.residual else out
@@ -397,7 +429,8 @@ class WorldModel:
         t_dit = 0.0
         for r in range(max(n_rounds)):
             live = [b for b in range(len(states)) if r < n_rounds[b]]
-            feats, conds, anchors, maps, grids = [], [], [], [], []
+            feats, conds, anchors, maps, grids, sources = [], [], [], [], [], []
+            from_first = self.reprojector is not None and self.reproject_from == "first"
             for b in live:
                 part = chunks[b][r * R : (r + 1) * R]
                 pad = R - len(part)
@@ -417,7 +450,12 @@ class WorldModel:
                 feats.append(self.interface.features(part, start, check=False, poses=poses))
                 if self.mapper is not None:
                     maps.append(self.mapper.maps(part, poses=poses[1:]))
-                if self.reprojector is not None:
+                if from_first:  # the first observation, warped from where it was seen
+                    st = states[b]
+                    seen = self.interface.kinematics.fk_all(st.first_joints, check=False)
+                    grids.append(self.reprojector.grids(st.first_joints, part, poses=np.concatenate([seen, poses[1:]])))
+                    sources.append(st.first_latent)
+                elif self.reprojector is not None:
                     grids.append(self.reprojector.grids(start, part, poses=poses))
                 conds.append(states[b].context())
                 anchors.append(states[b].anchor)
@@ -433,6 +471,7 @@ class WorldModel:
                 torch.stack(anchors) if self.has_anchor else None,
                 torch.from_numpy(np.stack(maps)) if maps else None,
                 torch.from_numpy(np.stack(grids)) if grids else None,
+                torch.stack(sources) if sources else None,
             )
             t_dit += time.perf_counter() - t0
             for i, b in enumerate(live):
