@@ -10,7 +10,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
-.PHONY: twin-world-model-long ship-twin-pretrain ship-twin-joint twin-baselines ship-twin-baselines demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
+.PHONY: headline-first twin-world-model-long ship-twin-pretrain ship-twin-joint twin-baselines ship-twin-baselines demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
 	ship-twin-judge policy-data twin-policies ship-twin-policies headline headline-carry evaluation
 
 $(STAMP): pyproject.toml
@@ -255,6 +255,13 @@ headline: $(STAMP)
 	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline.toml --out $(RUNS)/headline --quiet \
 		$(if $(HEADLINE_MINUTES),--max-minutes $(HEADLINE_MINUTES))
 	$(MAKE) evaluation
+
+# The headline's arenas with the wrist warp from each episode's first observation (reproject_from = "first"), against
+# the headline's own twin episodes (--twin-from: they depend on no world-model setting): ~30 min on 2 cores.
+headline-first: $(STAMP)
+	test -f $(RUNS)/headline/config.json
+	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline-first.toml --out $(RUNS)/headline-first \
+		--twin-from $(RUNS)/headline --quiet
 
 headline-carry:
 	test -f $(RUNS)/headline/episodes.jsonl

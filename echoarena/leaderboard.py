@@ -26,6 +26,7 @@ import hashlib
 import json
 import multiprocessing as mp
 import os
+import shutil
 import time
 import tomllib
 from collections.abc import Callable, Iterator
@@ -82,6 +83,10 @@ class LeaderboardConfig:
     # Decoded frames keep the first observation's detail where they have not changed from it (0: off; the threshold,
     # echoarena.wm.detail_carry): a setting, as a run's rows must share it
     detail_carry: float = DEFAULT_DETAIL_CARRY
+    # What a reprojecting model's wrist warp samples each round (WorldModel.with_reproject_from): "round", its
+    # conditioning latent as in training, or "first", the episode's real first observation: a setting, as a run's rows
+    # must share it
+    reproject_from: str = "round"
     # Measured success per policy and task (a CSV or JSON file, ``echoarena.ground_truth``) as the ground truth in
     # place of the twin: a lab's real-robot evaluations. Then twin_episodes must be 0.
     ground_truth: str | None = None
@@ -165,6 +170,10 @@ class LeaderboardConfig:
         auto = self.precision == "auto"
         self.precision = "fp32" if auto and remote else resolve_precision(self.precision)
         self.detail_carry = check_detail_carry(self.detail_carry)
+        from echoarena.wm.world_model import REPROJECT_FROM
+
+        if self.reproject_from not in REPROJECT_FROM:
+            raise ValueError(f"reproject_from {self.reproject_from!r}: choose one of {', '.join(REPROJECT_FROM)}")
         if self.precision != "fp32" and remote:
             raise ValueError(
                 f"precision: {self.precision!r} applies to local world models; {remote} run in a service, which "
@@ -289,6 +298,7 @@ def _world_env(
     scenes: dict | None = None,
     precision: str = "fp32",
     detail_carry: float = DEFAULT_DETAIL_CARRY,
+    reproject_from: str = "round",
 ):
     """The world model of ``entry`` as an environment, loaded once per worker; ``scenes`` ({root, episodes,
     camera_map}) gives it a dataset's scenes."""
@@ -299,7 +309,10 @@ def _world_env(
         return SceneSet(scenes["root"], scenes["episodes"], wm.cameras, wm.image_size, wm.embodiment, scenes["map"])
 
     # per process: the same id may come back with other weights or another precision in a later leaderboard
-    key = f"wm:{entry['id']}:{entry.get('path') or entry.get('url')}:{precision}:{detail_carry}:{compile_dit}"
+    key = (
+        f"wm:{entry['id']}:{entry.get('path') or entry.get('url')}:{precision}:{detail_carry}:{reproject_from}:"
+        f"{compile_dit}"
+    )
     if key not in _CACHE:
         if entry.get("url"):
             from echoarena.remote import HTTPEnvironment
@@ -315,6 +328,11 @@ def _world_env(
                     f"`serve --detail-carry`), this leaderboard's detail_carry is {detail_carry:g}: set detail_carry "
                     f"= {env.detail_carry:g}, or serve the model with --detail-carry {detail_carry:g}"
                 )
+            if reproject_from != "round":  # the service's model samples as it was started
+                raise ValueError(
+                    f"world model {entry['id']}: reproject_from {reproject_from!r} applies to local world models; "
+                    f"{entry['url']} is served"
+                )
             _CACHE[key] = env
         else:
             _CACHE[key] = WorldModelEnvironment.from_pretrained(
@@ -326,6 +344,8 @@ def _world_env(
                 precision=precision,
                 detail_carry=detail_carry,
             )
+            if reproject_from != "round":
+                _CACHE[key].wm.with_reproject_from(reproject_from)
     return _CACHE[key]
 
 
@@ -409,6 +429,7 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
             scenes,
             ctx.get("precision", "fp32"),
             ctx.get("detail_carry", DEFAULT_DETAIL_CARRY),
+            ctx.get("reproject_from", "round"),
         )
     recorder = (
         EpisodeRecorder(
@@ -657,9 +678,9 @@ def _check_same_setting(old: dict, new: dict, out: Path, arena_rows: bool = True
     any of them."""
     keys = ("seed", "scenes", "episode_steps", "camera_map")
     if arena_rows:
-        keys += ("steps", "sampler", "judge", "precision", "detail_carry")
+        keys += ("steps", "sampler", "judge", "precision", "detail_carry", "reproject_from")
     # a run from before a setting existed ran as that setting's "off": fp32, frames decoded as they are
-    defaults = {"precision": "fp32", "detail_carry": 0.0}
+    defaults = {"precision": "fp32", "detail_carry": 0.0, "reproject_from": "round"}
 
     def value(d: dict, k: str):
         return d.get(k, defaults.get(k)) or None
@@ -675,18 +696,84 @@ def _check_same_setting(old: dict, new: dict, out: Path, arena_rows: bool = True
         )
 
 
+def _index_row(index, r: dict, out: Path, name: str) -> None:
+    """Register a result row's episode in the run's episode store (and give the row its id)."""
+    r["episode_id"] = index.add_episode(
+        owner="leaderboard",
+        policy=r["policy"],
+        task=r["task"],
+        seed=r["seed"],
+        env=r["env"],
+        model=r["env"],
+        path=str(out / r["mcap"]) if r["mcap"] else None,
+        status="failed" if r["failure"] else "finished",
+        extra={"leaderboard": name},
+    )
+    index.update_episode(
+        r["episode_id"],
+        steps=r["steps"],
+        success=None if r["success"] is None else int(r["success"]),
+        partial_credit=r["partial_credit"],
+        failure=r["failure"],
+        judge=r["judge"] or r["truth"],
+    )
+
+
+# what the twin's episodes depend on: a run that agrees on these has the same ground truth
+TWIN_SETTINGS = ("seed", "twin_episodes", "scenes", "episode_steps", "camera_map", "ground_truth", "frame_every")
+
+
+def seed_twin_rows(cfg: LeaderboardConfig, out: Path, source: Path) -> int:
+    """Give a new run folder another run's twin episodes (their rows, MCAP files and the learned policies' ids): the
+    twin's episodes depend on no world-model setting, so an arena setting can be measured against the same ground
+    truth without running it again. Only into a folder with no rows yet, from a run with the same twin settings
+    (``TWIN_SETTINGS`` and the twin's image size); returns how many episodes were taken."""
+    from storage import EpisodeIndex
+
+    if load_rows(out):
+        raise ValueError(f"--twin-from: {out} already holds episodes; give a new --out")
+    src_cfg = source / "config.json"
+    if not src_cfg.is_file():
+        raise ValueError(f"--twin-from {source}: not a leaderboard run folder (no config.json)")
+    theirs = LeaderboardConfig.from_stored(json.loads(src_cfg.read_text()))
+    differ = [k for k in TWIN_SETTINGS if getattr(theirs, k) != getattr(cfg, k)]
+    if twin_image_size(theirs) != twin_image_size(cfg):
+        differ.append("twin image size")
+    if differ:
+        raise ValueError(f"--twin-from {source}: its twin episodes were made with other {differ}; run them anew")
+    rows = [
+        r for r in load_rows(source) if r["env"] == "twin" and r["policy"] in cfg.policies and r["task"] in cfg.tasks
+    ]
+    ids = json.loads((source / "model_ids.json").read_text()) if (source / "model_ids.json").is_file() else {}
+    (out / "mcap").mkdir(parents=True, exist_ok=True)
+    for r in rows:
+        if r.get("mcap"):
+            shutil.copy2(source / r["mcap"], out / r["mcap"])
+    kept = {k: v for k, v in ids.items() if k.startswith("policy ") and k[len("policy ") :] in cfg.policies}
+    (out / "model_ids.json").write_text(json.dumps(kept, indent=1))
+    index = EpisodeIndex(out / "index.sqlite")
+    with (out / "episodes.jsonl").open("a") as f:
+        for r in rows:
+            r = {k: v for k, v in r.items() if k != "episode_id"}
+            _index_row(index, r, out, cfg.name)
+            f.write(json.dumps(r) + "\n")
+    return len(rows)
+
+
 def run_leaderboard(
     cfg: LeaderboardConfig,
     out: str | Path,
     progress: bool = True,
     on_rows: Callable[[list[dict]], None] | None = None,
     max_minutes: float | None = None,
+    twin_from: str | Path | None = None,
 ) -> dict:
     """Run what is missing, then write the report; returns the results (also in ``OUT/results.json``).
 
     With ``max_minutes``, no new unit of work starts after that long (units in flight are dropped and run again on
     resume): then no report is written, and the result is ``{"stopped": True, "ran": …, "missing": …}`` — a run too
-    long for one sitting (the headline: hours) goes on where it stopped with the same command."""
+    long for one sitting (the headline: hours) goes on where it stopped with the same command. ``twin_from``: a run
+    folder whose twin episodes a new ``out`` starts with (``seed_twin_rows``)."""
     from storage.reconcile import StoreLock
 
     out = Path(out)
@@ -694,6 +781,8 @@ def run_leaderboard(
     # One job per run folder: a second `leaderboard --out` on a folder in use would race the first on its files.
     lock = StoreLock(out, "leaderboard run folder")
     try:
+        if twin_from is not None and not (out / "config.json").is_file():
+            seed_twin_rows(cfg, out, Path(twin_from))
         return _run_locked(cfg, out, progress, on_rows, max_minutes)
     finally:
         lock.release()
@@ -724,6 +813,7 @@ def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows, max_
         "compile": cfg.compile,
         "precision": cfg.precision,
         "detail_carry": cfg.detail_carry,
+        "reproject_from": cfg.reproject_from,
         "twin_image_size": twin_image_size(cfg),
         "camera_map": dict(cfg.camera_map),
         "episode_steps": cfg.episode_steps,
@@ -763,25 +853,7 @@ def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows, max_
         work = runner()
         for rows in work:
             for r in rows:
-                r["episode_id"] = index.add_episode(
-                    owner="leaderboard",
-                    policy=r["policy"],
-                    task=r["task"],
-                    seed=r["seed"],
-                    env=r["env"],
-                    model=r["env"],
-                    path=str(out / r["mcap"]) if r["mcap"] else None,
-                    status="failed" if r["failure"] else "finished",
-                    extra={"leaderboard": cfg.name},
-                )
-                index.update_episode(
-                    r["episode_id"],
-                    steps=r["steps"],
-                    success=None if r["success"] is None else int(r["success"]),
-                    partial_credit=r["partial_credit"],
-                    failure=r["failure"],
-                    judge=r["judge"] or r["truth"],
-                )
+                _index_row(index, r, out, cfg.name)
                 f.write(json.dumps(r) + "\n")
             f.flush()
             ran += len(rows)

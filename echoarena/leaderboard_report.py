@@ -488,7 +488,12 @@ def _markdown(cfg, res: dict, meta: dict) -> str:
         f"{len(cfg.policies)} policies × {len(cfg.tasks)} tasks; ground truth: {truth}; {arena}. Sampler "
         f"{cfg.sampler}, {cfg.steps} step(s) per round"
         + (f", the world models in {cfg.precision} (CPU autocast)" if cfg.precision != "fp32" else "")
-        + (f", detail carry {cfg.detail_carry:g} (echoarena.wm.detail_carry)." if cfg.detail_carry else "."),
+        + (f", detail carry {cfg.detail_carry:g} (echoarena.wm.detail_carry)" if cfg.detail_carry else "")
+        + (
+            ", the wrist warp from each episode's first observation (reproject_from = first)."
+            if getattr(cfg, "reproject_from", "round") == "first"
+            else "."
+        ),
         "",
     ]
     L += [

@@ -566,3 +566,29 @@ def test_a_run_folder_in_use_is_refused_with_a_message(judge_dir, tmp_path):
     )
     assert not (out / "config.json").exists()  # refused before it touched anything
     StoreLock(out).release()  # and free again once the holder let go
+
+
+def test_a_new_arena_setting_runs_against_another_runs_twin_episodes(judge_dir, tmp_path):
+    """--twin-from: a new run folder starts with another run's twin rows and MCAP files (their ground truth depends
+    on no world-model setting), so only the arena's episodes run — here with the wrist warp from the first
+    observation, which the run records and a resume under the other setting refuses; a run whose twin settings
+    differ is refused by name."""
+    src = tmp_path / "round"
+    run_leaderboard(_cfg(judge_dir, policies=POLICIES[:2], episodes=1, twin_episodes=2), src, progress=False)
+    cfg = _cfg(judge_dir, policies=POLICIES[:2], episodes=1, twin_episodes=2, reproject_from="first")
+    out = tmp_path / "first"
+    res = run_leaderboard(cfg, out, progress=False, twin_from=src)
+    assert res["ran"] == 2  # the arena's episodes alone: the twin's four came from src
+    twin = lambda d: sorted(  # noqa: E731
+        (r["policy"], r["seed"], r["success"]) for r in load_rows(d) if r["env"] == "twin"
+    )
+    assert twin(out) == twin(src) and len(twin(out)) == 4
+    assert all(verify(out / r["mcap"]) == [] for r in load_rows(out))
+    assert json.loads((out / "config.json").read_text())["reproject_from"] == "first"
+    assert "reproject_from = first" in (out / "report.md").read_text()
+    with pytest.raises(ValueError, match="reproject_from"):
+        run_leaderboard(_cfg(judge_dir, policies=POLICIES[:2], episodes=1, twin_episodes=2), out, progress=False)
+    with pytest.raises(ValueError, match=r"other \['seed'\]"):
+        run_leaderboard(_cfg(judge_dir, seed=301, policies=POLICIES[:2]), tmp_path / "x", progress=False, twin_from=src)
+    with pytest.raises(ValueError, match="reproject_from 'last'"):
+        _cfg(judge_dir, reproject_from="last")

@@ -15,7 +15,9 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
     from echoarena.leaderboard import LeaderboardConfig, run_leaderboard
 
     cfg = config_from_args(LeaderboardConfig, args, base=LeaderboardConfig.from_file(args.config), optional=True)
-    res = run_leaderboard(cfg, args.out, progress=not args.quiet, max_minutes=args.max_minutes)
+    res = run_leaderboard(
+        cfg, args.out, progress=not args.quiet, max_minutes=args.max_minutes, twin_from=args.twin_from
+    )
     if res.get("stopped"):
         print(
             f"stopped after {args.max_minutes:g} min: {res['ran']} episodes ran, {res['missing']} to go; the same "
@@ -56,6 +58,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=float,
         help="start no new episodes after this many minutes and exit with status 75, no report (the same command "
         "resumes)",
+    )
+    s.add_argument(
+        "--twin-from",
+        metavar="RUN",
+        help="start a new --out with RUN's twin episodes (rows, MCAP files), which depend on no world-model "
+        "setting: the same ground truth for another arena setting, without running it again",
     )
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_leaderboard)
