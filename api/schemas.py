@@ -257,3 +257,8 @@ class ModelInfo(BaseModel):
         description="decoded frames keep the first observation's detail where they still match its codec round trip, "
         "faded out by this difference × 255 (0: frames as decoded; `serve --detail-carry`)",
     )
+    reproject_from: Literal["round", "first"] = Field(
+        "round",
+        description="what a reprojecting model's wrist warp samples each round: the round's conditioning latent "
+        "(round) or the episode's first observation (first; `serve --reproject-from`)",
+    )

@@ -328,10 +328,11 @@ def _world_env(
                     f"`serve --detail-carry`), this leaderboard's detail_carry is {detail_carry:g}: set detail_carry "
                     f"= {env.detail_carry:g}, or serve the model with --detail-carry {detail_carry:g}"
                 )
-            if reproject_from != "round":  # the service's model samples as it was started
+            if env.reproject_from != reproject_from:  # the service's model warps as it was started
                 raise ValueError(
-                    f"world model {entry['id']}: reproject_from {reproject_from!r} applies to local world models; "
-                    f"{entry['url']} is served"
+                    f"world model {entry['id']}: {entry['url']} warps from {env.reproject_from!r} (its `serve "
+                    f"--reproject-from`), this leaderboard's reproject_from is {reproject_from!r}: set reproject_from "
+                    f"= {env.reproject_from!r}, or serve the model with --reproject-from {reproject_from}"
                 )
             _CACHE[key] = env
         else:

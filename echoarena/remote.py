@@ -42,6 +42,9 @@ class HTTPEnvironment:
         self.cameras = list(info["cameras"])
         # how the service decodes (a service from before the setting: 0), checked like any number from the wire
         self.detail_carry = check_detail_carry(info.get("detail_carry", 0.0), f"{client.url} /v1/models detail_carry")
+        self.reproject_from = info.get("reproject_from", "round")  # a service from before the setting: round
+        if self.reproject_from not in ("round", "first"):
+            raise ValueError(f"{client.url} /v1/models reproject_from {self.reproject_from!r}: expected round or first")
         self.episode_ids: list[str | None] = []
         # Sums over this environment's step requests: the client's wall time and the server's own report (world
         # model dit_s / vae_s, round_s, MCAP log_s), so a benchmark can split a round into its parts.

@@ -377,6 +377,8 @@ def test_a_server_killed_mid_episode_leaves_every_finished_round(tmp_path, monke
         far = {"id": "far", "url": url, "api_key_env": "ECHOARENA_T_KEY"}
         with pytest.raises(ValueError, match=r"far: .* decodes with detail carry 0.2 .* detail_carry is 0: set"):
             _world_env(far, 1, "ddim", detail_carry=0.0)
+        with pytest.raises(ValueError, match=r"far: .* warps from 'round' .* reproject_from is 'first': set"):
+            _world_env(far, 1, "ddim", reproject_from="first")
         s = c.create_session(task="pick_place_red", seed=2)
         c.step(s["session"], _chunk(15, 1))
         c.step(s["session"], _chunk(15, 2))

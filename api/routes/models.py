@@ -29,6 +29,7 @@ async def list_models(engine: EngineDep):
             tasks=sorted(TASKS),
             precision=m.precision,
             detail_carry=m.detail_carry,
+            reproject_from=m.reproject_from,
         )
         for k, m in engine.models.items()
     ]

@@ -22,6 +22,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     models = {}
     for p in paths:
         wm = WorldModel.from_pretrained(p).with_precision(args.precision).with_detail_carry(args.detail_carry)
+        if args.reproject_from != "round":
+            wm.with_reproject_from(args.reproject_from)
         mid = Path(wm.path).name if Path(wm.path).name != "model" else Path(wm.path).parent.name
         if mid in models:
             raise ValueError(f"--model {p}: two models would share the id {mid!r}; rename one folder")
@@ -88,6 +90,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "auto: bf16 where the CPU has AMX, else fp32",
     )
     add_detail_carry(s, "; GET /v1/models says which")
+    s.add_argument(
+        "--reproject-from",
+        choices=["round", "first"],
+        default="round",
+        help="models trained with --reproject: warp the round's conditioning latent (round, as trained) or the "
+        "episode's first observation (first) into each frame's wrist pose; GET /v1/models says which",
+    )
     s.add_argument("--max-wait-ms", type=float, default=20.0, help="longest wait for a batch to fill (default 20)")
     s.add_argument("--session-ttl", type=float, default=900.0, help="seconds an idle session lives (default 900)")
     s.add_argument("--leaderboard", action="append", help="publish a leaderboard output folder (repeatable)")
