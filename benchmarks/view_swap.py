@@ -35,48 +35,11 @@ SEED = 100000  # the headline's scene seeds
 CONDITIONS = {"none": (), "side": ("side",), "wrist": ("wrist",), "both": ("side", "wrist")}
 
 
-class LockstepEnvironment:
-    """The twin and a world model stepping the same episodes with the same chunks; the views named in ``generated``
-    come from the world model, the others from the twin; the outcome is the twin's."""
-
-    def __init__(self, twin, world_model, generated: tuple[str, ...]):
-        unknown = [c for c in generated if c not in world_model.cameras]
-        if unknown or list(twin.cameras) != list(world_model.cameras):
-            raise ValueError(
-                f"views {list(generated)}: the world model has {world_model.cameras}, the twin {twin.cameras}"
-            )
-        self.twin, self.wm, self.generated = twin, world_model, set(generated)
-        self.name = "lockstep:" + ("+".join(generated) or "twin")
-        self.embodiment, self.cameras = twin.embodiment, list(twin.cameras)
-
-    def reset(self, specs) -> list[dict[str, np.ndarray]]:
-        real, generated = self.twin.reset(specs), self.wm.reset(specs)
-        return [self._mix(r, g) for r, g in zip(real, generated, strict=True)]
-
-    def _mix(self, real: dict, generated: dict) -> dict:
-        return {c: generated[c] if c in self.generated else real[c] for c in self.cameras}
-
-    def step(self, indices, chunks, render=None) -> list[dict[str, np.ndarray]]:
-        real = self.twin.step(indices, chunks, render)
-        generated = self.wm.step(indices, chunks, render) if self.generated else real
-        return [self._mix(r, g) for r, g in zip(real, generated, strict=True)]
-
-    def outcome(self, index: int):
-        return self.twin.outcome(index)
-
-    def start_joints(self, index: int) -> np.ndarray:
-        return self.twin.start_joints(index)
-
-    def close(self) -> None:
-        self.twin.close()
-        self.wm.close()
-
-
 def run_cell(policy: str, task: str, episodes: int, condition: str, ctx: dict) -> list[dict]:
     """One policy's episodes on one task under one condition: one row per scene seed."""
     import torch
 
-    from echoarena.arena import EpisodeSpec, TwinEnvironment, WorldModelEnvironment, run_episodes
+    from echoarena.arena import EpisodeSpec, LockstepEnvironment, TwinEnvironment, WorldModelEnvironment, run_episodes
     from echoarena.twin.env import TwinConfig
     from policies import registry
 

@@ -19,6 +19,8 @@ Two environments implement the same interface: ``TwinEnvironment`` (MuJoCo groun
 ``WorldModelEnvironment`` (the learned simulator, in process). Both start an episode from the twin's scene for its
 (task, seed), so the same episode runs in both from the same initial frame. Proprioception is the policy's own last
 commanded joints in both (the world model has no joint sensor), so the two differ only in who renders the frames.
+``LockstepEnvironment`` runs both at once on the same actions, each view from the one it is asked from and the
+outcome the twin's: what a policy really does when it acts on generated frames.
 
 A world-model episode may instead start from a dataset's own episode (``EpisodeSpec.scene``, ``echoarena.scenes``):
 its recorded first frames and first state, its task text as the instruction and ``EpisodeSpec.length`` steps. Such
@@ -51,6 +53,7 @@ __all__ = [
     "EpisodeObserver",
     "TwinEnvironment",
     "WorldModelEnvironment",
+    "LockstepEnvironment",
     "run_episodes",
     "resize_frame",
     "twin_scene_problem",
@@ -304,6 +307,43 @@ class WorldModelEnvironment:
 
     def close(self) -> None:
         self._states = []
+
+
+class LockstepEnvironment:
+    """The twin and a world model stepping the same episodes with the same chunks; the views named in ``generated``
+    come from the world model, the others from the twin; the outcome is the twin's."""
+
+    def __init__(self, twin, world_model, generated: tuple[str, ...]):
+        unknown = [c for c in generated if c not in world_model.cameras]
+        if unknown or list(twin.cameras) != list(world_model.cameras):
+            raise ValueError(
+                f"views {list(generated)}: the world model has {world_model.cameras}, the twin {twin.cameras}"
+            )
+        self.twin, self.wm, self.generated = twin, world_model, set(generated)
+        self.name = "lockstep:" + ("+".join(generated) or "twin")
+        self.embodiment, self.cameras = twin.embodiment, list(twin.cameras)
+
+    def reset(self, specs) -> list[dict[str, np.ndarray]]:
+        real, generated = self.twin.reset(specs), self.wm.reset(specs)
+        return [self._mix(r, g) for r, g in zip(real, generated, strict=True)]
+
+    def _mix(self, real: dict, generated: dict) -> dict:
+        return {c: generated[c] if c in self.generated else real[c] for c in self.cameras}
+
+    def step(self, indices, chunks, render=None) -> list[dict[str, np.ndarray]]:
+        real = self.twin.step(indices, chunks, render)
+        generated = self.wm.step(indices, chunks, render) if self.generated else real
+        return [self._mix(r, g) for r, g in zip(real, generated, strict=True)]
+
+    def outcome(self, index: int):
+        return self.twin.outcome(index)
+
+    def start_joints(self, index: int) -> np.ndarray:
+        return self.twin.start_joints(index)
+
+    def close(self) -> None:
+        self.twin.close()
+        self.wm.close()
 
 
 def resize_frame(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:

@@ -13,8 +13,7 @@ import numpy as np
 import pytest
 
 from benchmarks.replay_split import ReplayPolicy
-from benchmarks.view_swap import LockstepEnvironment
-from echoarena.arena import EpisodeSpec, TwinEnvironment, WorldModelEnvironment, run_episodes
+from echoarena.arena import EpisodeSpec, LockstepEnvironment, TwinEnvironment, WorldModelEnvironment, run_episodes
 from echoarena.twin.env import TwinConfig
 from echoarena.wm.world_model import WorldModel
 from policies import registry

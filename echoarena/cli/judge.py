@@ -36,7 +36,44 @@ def cmd_judge_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_judge_episodes(args: argparse.Namespace) -> int:
+    from echoarena.judge.closed_loop_episodes import write_closed_loop_episodes
+    from echoarena.twin.tasks import TASKS
+    from echoarena.wm.precision import resolve_precision
+
+    tasks = list(TASKS) if args.task == ["all"] else args.task
+    r = write_closed_loop_episodes(
+        args.out,
+        args.policies,
+        tasks,
+        args.episodes,
+        args.seed,
+        world_model=args.world_model,
+        precision=resolve_precision(args.precision, "--precision"),
+        progress=not args.quiet,
+    )
+    print(json.dumps(r))
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
+    s = sub.add_parser(
+        "judge-episodes",
+        help="closed-loop arena episodes labelled by the twin in lockstep: training data for the judge",
+        description="Policies act on a world model's frames while the twin executes the same actions; each episode's "
+        "generated frames are written with MuJoCo's outcome (its latched stages) as a LeRobot v3 episode that "
+        "`echoarena train-judge --data` reads. Resumable: episodes already in --out are not run again.",
+    )
+    s.add_argument("--policies", nargs="+", required=True, help="registry names or policy folders")
+    s.add_argument("--task", nargs="+", default=["all"], help="twin tasks, or all (default)")
+    s.add_argument("--episodes", type=int, default=10, help="scenes per policy and task (default 10)")
+    s.add_argument("--seed", type=int, required=True, help="first scene seed (keep clear of the ranking's seeds)")
+    s.add_argument("--world-model", help="the world model folder (default: the shipped joint model)")
+    s.add_argument("--precision", choices=["fp32", "bf16", "auto"], default="auto")
+    s.add_argument("--out", required=True, help="the dataset folder (created, or appended to)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_judge_episodes)
+
     s = sub.add_parser(
         "train-judge",
         help="train the frame-reading judge of world-model episodes on labelled episodes (the twin's, or your own)",
