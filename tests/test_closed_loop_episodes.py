@@ -39,5 +39,5 @@ def test_closed_loop_episodes_are_written_labelled_by_the_twin_and_resume(tmp_pa
     assert len(eps) == 2 and eps[0]["task"] == "push_blue_target" and eps[0]["y"].shape == (4,)
     again = write_closed_loop_episodes(out, ["servo-expert"], ["push_blue_target"], 2, 910000, progress=False)
     assert again["written"] == 0 and len(LeRobotV3Dataset(out)) == 2
-    with pytest.raises(ValueError, match="--tasks: unknown"):
+    with pytest.raises(ValueError, match="--task: unknown"):
         write_closed_loop_episodes(out, ["servo-expert"], ["fold_towel"], 1, 910000, progress=False)

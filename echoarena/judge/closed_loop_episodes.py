@@ -63,7 +63,7 @@ def write_closed_loop_episodes(
 
     unknown = [t for t in tasks if t not in TASKS]
     if unknown:
-        raise ValueError(f"--tasks: unknown {unknown}; choose from {', '.join(TASKS)}")
+        raise ValueError(f"--task: unknown {unknown}; choose from {', '.join(TASKS)}")
     if episodes < 1:
         raise ValueError(f"--episodes {episodes}: give at least 1")
     for p in policies:
