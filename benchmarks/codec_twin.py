@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import add_write, command_of, parser, write_section
+from benchmarks.common import add_write, command_of, parser, publish
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -218,13 +218,8 @@ def main() -> None:
     command = command_of("benchmarks.codec_twin", ap, args)
     shown = None if args.plain else shown_codec
     body = table(summary, args.episodes, args.tasks, args.arena, args.detail_carry, shown)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        record = {"command": command, "arena": args.arena, "codec": shown, "summary": summary, "rows": rows}
-        args.json.write_text(json.dumps(record, indent=1))
-    print(body)
-    if args.write:
-        write_section(args.write, "codec-twin", body, command)
+    record = {"arena": args.arena, "codec": shown, "summary": summary, "rows": rows}
+    publish(args, "codec-twin", body, command, record)
 
 
 if __name__ == "__main__":

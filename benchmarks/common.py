@@ -5,6 +5,7 @@ numbers come from the command that measured them."""
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import signal
@@ -50,6 +51,17 @@ def command_of(module: str, ap: argparse.ArgumentParser, args: argparse.Namespac
         elif value is not None:
             parts.append(f"{flag} {value}")
     return " ".join(parts)
+
+
+def publish(args: argparse.Namespace, section: str, body: str, command: str, record: dict) -> None:
+    """A result's three outlets: ``record`` (with its command first) as JSON at ``--json``, the table printed, and
+    the table as ``section`` of ``--write``'s file, stamped with the command."""
+    if getattr(args, "json", None):
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"command": command, **record}, indent=1))
+    print(body)
+    if getattr(args, "write", None):
+        write_section(args.write, section, body, command)
 
 
 def median_time(fn: Callable[[], object], repeats: int) -> float:

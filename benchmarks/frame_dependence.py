@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import add_write, command_of, parser, write_section
+from benchmarks.common import add_write, command_of, parser, publish
 from policies.base import Policy, PolicyObservation
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -147,13 +147,8 @@ def main() -> None:
         rows.append(measure(p, args.tasks, args.episodes))
         print(json.dumps(rows[-1]), flush=True)
     command = command_of("benchmarks.frame_dependence", ap, args, always=("--episodes",))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"command": command, "episodes": args.episodes, "rows": rows}, indent=1))
     body = table(rows, args.episodes, args.tasks, command)
-    print(body)
-    if args.write:
-        write_section(args.write, "frame-dependence", body, command)
+    publish(args, "frame-dependence", body, command, {"episodes": args.episodes, "rows": rows})
 
 
 if __name__ == "__main__":

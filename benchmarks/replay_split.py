@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import add_write, command_of, parser, write_section
+from benchmarks.common import add_write, command_of, parser, publish
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -317,13 +317,8 @@ def main() -> None:
     agree = agreement(summary, {p for p in pols if _is_learned(p)})
     command = command_of("benchmarks.replay_split", ap, args)
     body = table(summary, agree, args.arena, args.episodes, args.tasks)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        record = {"command": command, "arena": args.arena, "summary": summary, "agreement": agree, "rows": out}
-        args.json.write_text(json.dumps(record, indent=1))
-    print(body)
-    if args.write:
-        write_section(args.write, "replay-split", body, command)
+    record = {"arena": args.arena, "summary": summary, "agreement": agree, "rows": out}
+    publish(args, "replay-split", body, command, record)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,6 @@ its own closed loop is from what the policy did.
 
 from __future__ import annotations
 
-import json
 import os
 from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor
@@ -27,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import add_write, command_of, parser, write_section
+from benchmarks.common import add_write, command_of, parser, publish
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -183,12 +182,7 @@ def main() -> None:
     command = command_of("benchmarks.view_swap", ap, args)
     model = args.model or "echoarena/models/twin-joint"
     body = table(summary, args.conditions, args.episodes, args.tasks, model, args.reproject_from)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"command": command, "summary": summary, "rows": rows}, indent=1))
-    print(body)
-    if args.write:
-        write_section(args.write, "view-swap", body, command)
+    publish(args, "view-swap", body, command, {"summary": summary, "rows": rows})
 
 
 if __name__ == "__main__":
