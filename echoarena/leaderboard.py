@@ -728,7 +728,8 @@ def seed_twin_rows(cfg: LeaderboardConfig, out: Path, source: Path) -> int:
     """Give a new run folder another run's twin episodes (their rows, MCAP files and the learned policies' ids): the
     twin's episodes depend on no world-model setting, so an arena setting can be measured against the same ground
     truth without running it again. Only into a folder with no rows yet, from a run with the same twin settings
-    (``TWIN_SETTINGS`` and the twin's image size); returns how many episodes were taken."""
+    (``TWIN_SETTINGS`` and the twin's image size); returns how many episodes were taken. A source whose MCAP files are
+    gone (``make headline``'s carried rows on a new machine) gives its rows without them."""
     from storage import EpisodeIndex
 
     if load_rows(out):
@@ -748,8 +749,10 @@ def seed_twin_rows(cfg: LeaderboardConfig, out: Path, source: Path) -> int:
     ids = json.loads((source / "model_ids.json").read_text()) if (source / "model_ids.json").is_file() else {}
     (out / "mcap").mkdir(parents=True, exist_ok=True)
     for r in rows:
-        if r.get("mcap"):
+        if r.get("mcap") and (source / r["mcap"]).is_file():
             shutil.copy2(source / r["mcap"], out / r["mcap"])
+        elif r.get("mcap"):  # a carried run (rows without their MCAP files): the row must not point at nothing
+            r["mcap"] = None
     kept = {k: v for k, v in ids.items() if k.startswith("policy ") and k[len("policy ") :] in cfg.policies}
     (out / "model_ids.json").write_text(json.dumps(kept, indent=1))
     index = EpisodeIndex(out / "index.sqlite")

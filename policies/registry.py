@@ -18,7 +18,17 @@ from policies.random_walk import RANDOM_WALK, RandomWalkPolicy
 from policies.remote import is_remote, remote_policy
 from policies.visual_servo import ServoSkill, VisualServoPolicy
 
-__all__ = ["BUILTIN", "LEARNED_DIR", "REFERENCE", "ReferencePolicy", "get", "learned_policies", "make", "names"]
+__all__ = [
+    "BUILTIN",
+    "LEARNED_DIR",
+    "REFERENCE",
+    "ReferencePolicy",
+    "get",
+    "learned_policies",
+    "make",
+    "names",
+    "servo_from_spec",
+]
 
 LEARNED_DIR = Path(__file__).resolve().parent.parent / "echoarena" / "models" / "policies"
 
@@ -95,6 +105,53 @@ BUILTIN: dict[str, ReferencePolicy] = {
 }
 
 
+SERVO_SPEC = "servo:"  # a scripted servo with knobs given in its name: servo:noise=0.01,bias=0.015,servo=off
+# What each numeric knob may be: noise (rad) and bias (m) up to where the arm no longer reaches the table's objects,
+# slowness as a factor on every segment's duration, confusion a probability, pixel_noise in pixels.
+SERVO_KNOB_RANGES = {
+    "noise": (0.0, 0.2),
+    "bias": (0.0, 0.2),
+    "slowness": (0.2, 5.0),
+    "confusion": (0.0, 1.0),
+    "pixel_noise": (0.0, 50.0),
+}
+
+
+def _knob(key: str, text: str, name: str) -> float | bool:
+    """One ``key=value`` of a ``servo:`` name, checked against the range the servo can act with."""
+    fields = ServoSkill.__dataclass_fields__
+    if key not in fields:
+        raise ValueError(f"policy {name!r}: unknown servo knob {key!r}; knobs are {', '.join(fields)}")
+    if key == "servo":
+        if text.lower() not in ("on", "off", "true", "false", "1", "0"):
+            raise ValueError(f"policy {name!r}: servo={text!r}; write servo=on or servo=off")
+        return text.lower() in ("on", "true", "1")
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"policy {name!r}: {key}={text!r} is not a number") from None
+    low, high = SERVO_KNOB_RANGES[key]
+    if not (low <= value <= high):  # also refuses nan
+        raise ValueError(f"policy {name!r}: {key}={text} is outside [{low}, {high}]")
+    return value
+
+
+def servo_from_spec(name: str) -> ReferencePolicy:
+    """A visual servo whose skill knobs the name spells (``servo:noise=0.01,confusion=0.3,servo=off``), so a sweep
+    of skill levels — off-pool policies for judge data, or a controlled ranking experiment — needs no code change.
+    The knobs are ``ServoSkill``'s fields; one left out keeps its default (the expert's)."""
+    body = name[len(SERVO_SPEC) :]
+    skill: dict[str, float | bool] = {}
+    for part in filter(None, body.split(",")):
+        key, eq, text = part.partition("=")
+        if not eq:
+            raise ValueError(f"policy {name!r}: {part!r} is not key=value (e.g. servo:noise=0.01,servo=off)")
+        if key.strip() in skill:
+            raise ValueError(f"policy {name!r}: knob {key.strip()!r} given twice")
+        skill[key.strip()] = _knob(key.strip(), text.strip(), name)
+    return _servo(name, "a visual servo with the knobs its name gives", **skill)
+
+
 def names() -> list[str]:
     return list(REFERENCE)
 
@@ -106,6 +163,8 @@ def get(name: str) -> ReferencePolicy:
         return REFERENCE[name]
     if name in BUILTIN:
         return BUILTIN[name]
+    if name.startswith(SERVO_SPEC):
+        return servo_from_spec(name)
     if is_remote(name):  # a policy server's address: ws://HOST:PORT?views=… (openpi) or http://… (policies.remote)
         return remote_policy(name)
     folder = Path(name)
@@ -114,7 +173,8 @@ def get(name: str) -> ReferencePolicy:
     hint = " (that folder holds no policy.json: pass a train-policy checkpoint, OUT/step-N)" if folder.is_dir() else ""
     raise ValueError(
         f"policy {name!r} is unknown{hint}; name one `echoarena policies` lists ({', '.join([*REFERENCE, *BUILTIN])}) "
-        "or a checkpoint folder written by `echoarena train-policy`, or a policy server's address "
+        "or a checkpoint folder written by `echoarena train-policy`, a servo with knobs (servo:noise=0.01,servo=off), "
+        "or a policy server's address "
         "(ws://HOST:PORT?views=… for openpi, http://HOST:PORT?… for EchoArena's HTTP protocol)"
     )
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from echoarena.judge import FrameJudge, JudgeTrainConfig, evaluate_judge, train_judge
-from echoarena.leaderboard import LeaderboardConfig, WorldModelEntry, load_rows, run_leaderboard
+from echoarena.leaderboard import LeaderboardConfig, WorldModelEntry, load_rows, run_leaderboard, seed_twin_rows
 from echoarena.twin.generate import GenerateConfig, generate
 from storage import EpisodeIndex
 from storage.episode_inspect import verify
@@ -592,3 +592,9 @@ def test_a_new_arena_setting_runs_against_another_runs_twin_episodes(judge_dir, 
         run_leaderboard(_cfg(judge_dir, seed=301, policies=POLICIES[:2]), tmp_path / "x", progress=False, twin_from=src)
     with pytest.raises(ValueError, match="reproject_from 'last'"):
         _cfg(judge_dir, reproject_from="last")
+    # a carried run (make headline's rows without their MCAP files, on a new machine): its rows come without them
+    shutil.rmtree(src / "mcap")
+    carried = tmp_path / "carried"
+    assert seed_twin_rows(cfg, carried, src) == 4
+    rows = load_rows(carried)
+    assert twin(carried) == twin(src) and all(r["mcap"] is None for r in rows)

@@ -549,3 +549,28 @@ def test_a_policy_server_is_named_by_its_address():
     for n, message in bad.items():
         with pytest.raises(ValueError, match=re.escape(message)):
             registry.get(n)
+
+
+def test_servo_spec_names_its_knobs_and_acts_as_the_named_servo_with_them():
+    """``servo:noise=0.02`` is servo-shaky's skill by another name: the same commands on the same scene; bad knobs
+    are refused with the knob named."""
+    spec = registry.get("servo:noise=0.02,servo=on")
+    assert spec.skill == "noise=0.02, servo=True"
+    env = TwinEnvironment()
+    named, knobs = (
+        run_episodes(env, [EpisodeSpec("pick_place_red", 1002, p)], lambda s: registry.make(s.policy, s.seed))[0]
+        for p in ("servo-shaky", "servo:noise=0.02")
+    )
+    np.testing.assert_array_equal(np.stack(named.commands), np.stack(knobs.commands))
+    assert registry.get("servo:confusion=0.85,servo=off").build(0).skill == registry.get("servo-lost").build(0).skill
+    for bad, says in [
+        ("servo:nois=0.1", "unknown servo knob 'nois'"),
+        ("servo:noise=lots", "noise='lots' is not a number"),
+        ("servo:noise=nan", "outside"),
+        ("servo:confusion=1.5", "confusion=1.5 is outside [0.0, 1.0]"),
+        ("servo:servo=maybe", "servo=on or servo=off"),
+        ("servo:noise", "is not key=value"),
+        ("servo:noise=0.1,noise=0.2", "given twice"),
+    ]:
+        with pytest.raises(ValueError, match=re.escape(says)):
+            registry.get(bad)

@@ -1,0 +1,176 @@
+"""How well a judge reads the arena's own closed loop: its verdicts on closed-loop episodes whose real outcome MuJoCo
+knows, per policy, as rates and as a ranking.
+
+    python -m benchmarks.judge_closed_loop --data data/judge_closed_loop_headline \
+        --judges echoarena/models/twin-judge runs/judge-cl --json benchmarks/results/judge-closed-loop.json
+
+``--data`` holds episodes written by ``echoarena judge-episodes``: each ran in the twin and in the world model on
+the same actions, the policy shown only the world model's frames (an arena episode), MuJoCo's outcome recorded.
+Each judge reads the same stored frames, so judges are compared on identical episodes, and the world model runs
+once for all of them. Per policy: the real closed-loop success rate (MuJoCo's), each judge's rate over its decided
+episodes and its undecided share; over all episodes, its false and missed successes; and the Pearson and MMRV of
+its per-policy rates against the real ones, for every policy and for the learned checkpoints alone. A judge that
+reads the closed loop right turns the arena's ranking into the ranking of what the policies did on its frames.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.common import add_write, command_of, parser, publish
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def judge_rows(data: list[Path], judges: dict[str, object]) -> list[dict]:
+    """One row per stored episode: policy, task, seed, MuJoCo's outcome and each judge's verdict (None: undecided).
+    Episodes are read one at a time, so a large dataset never sits in memory whole."""
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+    rows = []
+    for root in data:
+        ds = LeRobotV3Dataset(root)
+        for i in range(len(ds)):
+            e = ds.episode(i)
+            if "policy" not in e.extra or "twin_task" not in e.extra:
+                raise ValueError(f"--data {root}: episode {i} is not a judge-episodes one (no policy/twin_task)")
+            task = e.extra["twin_task"]
+            row = {
+                "policy": e.extra["policy"],
+                "task": task,
+                "seed": int(e.extra["seed"]),
+                "success": bool(e.extra["success"]),
+            }
+            for name, judge in judges.items():
+                v = judge.judge([(e.images, task)])[0]
+                row[name] = None if v["unsure"] else bool(v["success"])
+            rows.append(row)
+    return rows
+
+
+def summarise(rows: list[dict], judges: list[str]) -> list[dict]:
+    """Per policy: the real rate and each judge's rate over its decided episodes."""
+    by = defaultdict(list)
+    for r in rows:
+        by[r["policy"]].append(r)
+    out = []
+    for policy, rs in by.items():
+        s = {"policy": policy, "episodes": len(rs), "real": float(np.mean([r["success"] for r in rs]))}
+        for j in judges:
+            decided = [r[j] for r in rs if r[j] is not None]
+            s[j] = float(np.mean(decided)) if decided else None
+            s[f"{j}:decided"] = len(decided)
+        out.append(s)
+    return out
+
+
+def judge_totals(rows: list[dict], judges: list[str]) -> dict[str, dict]:
+    """Over every episode: each judge's undecided share, false successes and missed successes."""
+    out = {}
+    for j in judges:
+        decided = [r for r in rows if r[j] is not None]
+        out[j] = {
+            "episodes": len(rows),
+            "undecided": 1 - len(decided) / len(rows) if rows else None,
+            "false_successes": sum(r[j] and not r["success"] for r in decided),
+            "missed_successes": sum((not r[j]) and r["success"] for r in decided),
+            "accuracy_decided": float(np.mean([r[j] == r["success"] for r in decided])) if decided else None,
+        }
+    return out
+
+
+def agreement(summary: list[dict], judges: list[str], learned: set[str]) -> dict[str, dict]:
+    """Pearson and MMRV of each judge's per-policy rates against the real ones: every policy, and learned alone."""
+    from echoarena.metrics import mmrv, pearson
+
+    out = {}
+    for group, pols in (("all", summary), ("learned", [s for s in summary if s["policy"] in learned])):
+        for j in judges:
+            have = [s for s in pols if s[j] is not None]
+            if len(have) < 3:
+                out[f"{group}:{j}"] = {"pearson": None, "mmrv": None, "policies": len(have)}
+                continue
+            real, proxy = [s["real"] for s in have], [s[j] for s in have]
+            out[f"{group}:{j}"] = {"pearson": pearson(real, proxy), "mmrv": mmrv(real, proxy), "policies": len(have)}
+    return out
+
+
+def _f(x: float | None, d: int = 2) -> str:
+    return "—" if x is None or x != x else f"{x:.{d}f}"
+
+
+def table(summary: list[dict], totals: dict, agree: dict, judges: list[str], data: list[str]) -> str:
+    lines = [
+        "## The judge on the arena's own closed loop",
+        "",
+        f"Closed-loop arena episodes from `{'`, `'.join(data)}` (`echoarena judge-episodes`: the policy sees only "
+        "the world model's frames; MuJoCo, in lockstep on the same actions, gives the real outcome). Real rate and "
+        "each judge's rate over its decided episodes (decided episodes in brackets).",
+        "",
+        "| policy | episodes | real | " + " | ".join(f"`{j}`" for j in judges) + " |",
+        "|---|---|---|" + "---|" * len(judges),
+    ]
+    for s in summary:
+        cells = [f"{_f(s[j])} ({s[f'{j}:decided']})" for j in judges]
+        lines.append(f"| {s['policy']} | {s['episodes']} | {_f(s['real'])} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "| judge | undecided | false successes | missed successes | accuracy when decided | "
+        "Pearson / MMRV, every policy | Pearson / MMRV, learned |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for j in judges:
+        t, a, lrn = totals[j], agree[f"all:{j}"], agree[f"learned:{j}"]
+        lines.append(
+            f"| `{j}` | {_f(t['undecided'])} | {t['false_successes']} | {t['missed_successes']} | "
+            f"{_f(t['accuracy_decided'])} | {_f(a['pearson'])} / {_f(a['mmrv'], 3)} ({a['policies']}) | "
+            f"{_f(lrn['pearson'])} / {_f(lrn['mmrv'], 3)} ({lrn['policies']}) |"
+        )
+    return "\n".join(lines)
+
+
+def build_parser():
+    ap = parser(__doc__)
+    ap.add_argument("--data", nargs="+", type=Path, required=True, help="datasets written by echoarena judge-episodes")
+    ap.add_argument("--judges", nargs="+", default=None, help="judge folders (default: the shipped judge)")
+    ap.add_argument("--json", type=Path, help="also write the rows and the summary here")
+    add_write(ap, "the markdown file whose section this result replaces (e.g. BENCHMARKS.md)")
+    return ap
+
+
+def main() -> None:
+    from echoarena.judge import FrameJudge, default_judge_path
+    from echoarena.leaderboard_report import _is_learned
+    from echoarena.provenance import shown_path
+
+    ap = build_parser()
+    args = ap.parse_args()
+    for d in args.data:
+        if not (d / "meta" / "info.json").is_file():
+            ap.error(f"--data {d}: no LeRobot dataset there (write one with `echoarena judge-episodes --out {d}`)")
+    paths = args.judges or [str(default_judge_path())]
+    judges = {shown_path(p): FrameJudge.from_pretrained(p) for p in paths}
+    names = list(judges)
+    rows = judge_rows(args.data, judges)
+    if not rows:
+        ap.error(f"--data {[str(d) for d in args.data]}: no episodes")
+    summary = summarise(rows, names)
+    totals = judge_totals(rows, names)
+    agree = agreement(summary, names, {s["policy"] for s in summary if _is_learned(s["policy"])})
+    body = table(summary, totals, agree, names, [str(d) for d in args.data])
+    command = command_of("benchmarks.judge_closed_loop", ap, args)
+    publish(
+        args,
+        "The judge on the arena's own closed loop",
+        body,
+        command,
+        {"summary": summary, "totals": totals, "agreement": agree, "rows": rows},
+    )
+
+
+if __name__ == "__main__":
+    main()
