@@ -1,0 +1,66 @@
+"""``benchmarks.judge_closed_loop``: judges scored on stored closed-loop episodes, per policy and as a ranking.
+
+The aggregation on hand-made rows whose figures are known; then, on episodes written by ``echoarena judge-episodes``
+with the shipped world model, every stored episode gets one row with MuJoCo's outcome and each judge's verdict.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from benchmarks.judge_closed_loop import agreement, judge_rows, judge_totals, summarise
+from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+from echoarena.judge import FrameJudge, default_judge_path
+from echoarena.judge.closed_loop_episodes import write_closed_loop_episodes
+
+
+def _rows(policy: str, real: list[bool], judged: list[bool | None]) -> list[dict]:
+    return [
+        {"policy": policy, "task": "t", "seed": k, "success": s, "j": v}
+        for k, (s, v) in enumerate(zip(real, judged, strict=True))
+    ]
+
+
+def test_rates_totals_and_ranking_of_a_judge_from_known_rows():
+    rows = (
+        _rows("a", [True, True, False, False], [True, True, None, False])  # real 0.5, judged 2/3 of 3 decided
+        + _rows("b", [False, False, False, False], [True, None, None, None])  # real 0, judged 1/1 — a false success
+        + _rows("c", [True, True, True, False], [True, True, False, False])  # real 0.75, judged 0.5 — one missed
+    )
+    s = {x["policy"]: x for x in summarise(rows, ["j"])}
+    assert s["a"]["real"] == 0.5 and s["a"]["j"] == pytest.approx(2 / 3) and s["a"]["j:decided"] == 3
+    assert s["b"]["real"] == 0 and s["b"]["j"] == 1 and s["b"]["j:decided"] == 1
+    assert s["c"]["real"] == 0.75 and s["c"]["j"] == 0.5
+    t = judge_totals(rows, ["j"])["j"]
+    assert t["undecided"] == pytest.approx(4 / 12) and t["false_successes"] == 1 and t["missed_successes"] == 1
+    assert t["accuracy_decided"] == pytest.approx(6 / 8)
+    a = agreement(list(s.values()), ["j"], learned={"a", "b"})
+    assert a["all:j"]["policies"] == 3 and a["all:j"]["pearson"] < 0  # b, worst in truth, judged best
+    assert a["all:j"]["mmrv"] > 0
+    assert a["learned:j"] == {"pearson": None, "mmrv": None, "policies": 2}  # too few to rank
+
+
+@pytest.mark.slow
+def test_stored_closed_loop_episodes_get_one_row_each_with_the_real_outcome(tmp_path):
+    out = tmp_path / "cl"
+    write_closed_loop_episodes(out, ["servo:bias=0.03,servo=off"], ["pick_place_red"], 2, 930000, progress=False)
+    judge = FrameJudge.from_pretrained(default_judge_path())
+    rows = judge_rows([out], {"shipped": judge})
+    ds = LeRobotV3Dataset(out)
+    assert [(r["policy"], r["seed"], r["success"]) for r in rows] == [
+        ("servo:bias=0.03,servo=off", 930000 + i, bool(ds.episode(i).extra["success"])) for i in range(2)
+    ]
+    for i, r in enumerate(rows):
+        v = judge.judge([(ds.episode(i).images, "pick_place_red")])[0]
+        assert r["shipped"] == (None if v["unsure"] else v["success"])
+    with pytest.raises(ValueError, match="not a judge-episodes one"):
+        judge_rows([_twin_dataset(tmp_path)], {"shipped": judge})
+
+
+def _twin_dataset(tmp_path):
+    """A twin dataset (no policy column): not what the benchmark reads."""
+    from echoarena.twin.generate import GenerateConfig, generate
+
+    d = tmp_path / "twin"
+    generate(GenerateConfig(("pick_place_red",), 1, d, success_ratio=None, seed=5, workers=1))
+    return d
