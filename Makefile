@@ -180,6 +180,38 @@ ship-twin-judge:
 	rm -rf echoarena/models/twin-judge
 	cp -r $(JUDGE_RUN) echoarena/models/twin-judge
 
+# The judge on the arena's own closed loop (EVALUATION.md, "What bounds it": on the headline's scenes the learned
+# checkpoints' real closed-loop rates follow the twin, the judge's reading of those frames does not). Off-pool servo
+# variants (`servo:KNOB=V` names, none of the headline's pool) act on the shipped joint model's frames while MuJoCo
+# executes the same actions in lockstep and labels each episode (`echoarena judge-episodes`): training episodes
+# from seed 910000, calibration episodes from 920000 (the headline's scenes are 100000+). Two halves, so
+# `make -j2 judge-closed-loop-data` runs one per core; each resumes where it stopped.
+JUDGE_CL_A := servo:noise=0.003 servo:bias=0.008 servo:bias=0.015,servo=off servo:bias=0.022,servo=off \
+	servo:bias=0.035,servo=off servo:noise=0.012 servo:noise=0.03
+JUDGE_CL_B := servo:confusion=0.3 servo:confusion=0.7,servo=off servo:slowness=1.1,noise=0.004 servo:slowness=1.35 \
+	servo:noise=0.018,bias=0.018,servo=off servo:pixel_noise=4 servo:noise=0.04,bias=0.03,servo=off
+JUDGE_CL_VAL_A := servo:noise=0.008 servo:bias=0.028,servo=off servo:confusion=0.4
+JUDGE_CL_VAL_B := servo:slowness=1.25,noise=0.01 servo:noise=0.022,bias=0.01,servo=off servo:pixel_noise=2,bias=0.012
+.PHONY: judge-closed-loop-data judge-cl-a judge-cl-b judge-closed-loop-headline
+judge-closed-loop-data: judge-cl-a judge-cl-b
+judge-cl-a: $(STAMP)
+	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies $(JUDGE_CL_A) --episodes 3 --seed 910000 \
+		--out $(DATA)/judge_cl_train_a --quiet
+	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies $(JUDGE_CL_VAL_A) --episodes 2 --seed 920000 \
+		--out $(DATA)/judge_cl_val_a --quiet
+judge-cl-b: $(STAMP)
+	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies $(JUDGE_CL_B) --episodes 3 --seed 910000 \
+		--out $(DATA)/judge_cl_train_b --quiet
+	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies $(JUDGE_CL_VAL_B) --episodes 2 --seed 920000 \
+		--out $(DATA)/judge_cl_val_b --quiet
+
+# The headline's learned checkpoints on the headline's own scenes (seeds 100000+, 12 per task), closed loop with
+# MuJoCo in lockstep: the test set on which `benchmarks.judge_closed_loop` compares judges (never trained on).
+HEADLINE_LEARNED := act-6000 act-8000 act-cool-1000 act-cool-4000 dpt-8000 dpt-cool-4000
+judge-closed-loop-headline: $(STAMP)
+	$(ECHO) judge-episodes --policies $(HEADLINE_LEARNED) --episodes 12 --seed 100000 \
+		--out $(DATA)/judge_cl_headline --quiet
+
 # Learned reference policies: a compact ACT, then DP-T (the transformer-denoiser DP over the observation tokens) with
 # its vision CNN started from that ACT run's DPT_VISION checkpoint (`--vision-init`: from scratch, DP never learned
 # to look at the cube here; BENCHMARKS.md, "Does a policy look?"), both by behaviour cloning on successful twin
