@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
-from echoarena.judge.closed_loop_episodes import write_closed_loop_episodes
+from echoarena.judge.closed_loop_episodes import closed_loop_origin, write_closed_loop_episodes
 from echoarena.judge.episodes import load_episodes
 from echoarena.twin.env import TwinConfig, first_frames
 
@@ -39,5 +39,9 @@ def test_closed_loop_episodes_are_written_labelled_by_the_twin_and_resume(tmp_pa
     assert len(eps) == 2 and eps[0]["task"] == "push_blue_target" and eps[0]["y"].shape == (4,)
     again = write_closed_loop_episodes(out, ["servo-expert"], ["push_blue_target"], 2, 910000, progress=False)
     assert again["written"] == 0 and len(LeRobotV3Dataset(out)) == 2
+    # how it was made, once per distinct call, in the words a judge's card uses for its training data
+    said = closed_loop_origin(out)
+    assert said.count("echoarena judge-episodes --policies servo-expert --episodes 2 --seed 910000") == 1, said
+    assert "labelled by MuJoCo in lockstep" in said and closed_loop_origin(tmp_path) is None
     with pytest.raises(ValueError, match="--task: unknown"):
         write_closed_loop_episodes(out, ["servo-expert"], ["fold_towel"], 1, 910000, progress=False)

@@ -51,6 +51,7 @@ def cmd_judge_episodes(args: argparse.Namespace) -> int:
         world_model=args.world_model,
         precision=resolve_precision(args.precision, "--precision"),
         progress=not args.quiet,
+        command=command_line(),
     )
     print(json.dumps(r))
     return 0

@@ -23,8 +23,15 @@ def write_card(judge_dir: str | Path, evaluation: dict, command: str) -> Path:
             if gen.is_file()
             else []
         )
+        from echoarena.judge.closed_loop_episodes import closed_loop_origin
+
+        closed = closed_loop_origin(root)
+        if closed:
+            return closed
         if not keys:  # the folder is gone (a later checkout re-scoring the judge): keep how the card described it
-            said = re.search(rf"`{re.escape(root)}` \(`echoarena twin generate [^`]*`[^)]*\)", old_card)
+            said = re.search(
+                rf"`{re.escape(root)}` \((`echoarena (twin generate|judge-episodes) [^`]*`[^)]*)\)", old_card
+            )
             return said.group(0) if said else f"`{root}`"
         k = keys[0]
         from echoarena.twin.generate import GenerateConfig

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_closed_loop_episodes"]
+__all__ = ["closed_loop_origin", "write_closed_loop_episodes"]
 
 
 def _episodes_done(out: Path) -> set[tuple[str, str, int]]:
@@ -49,6 +49,7 @@ def write_closed_loop_episodes(
     precision: str = "fp32",
     detail_carry: float | None = None,
     progress: bool = True,
+    command: str = "",
 ) -> dict:
     """Run ``episodes`` closed-loop arena episodes per policy and task (scene seeds ``seed``, ``seed + 1``, …) in
     lockstep with the twin and append them to the dataset ``out``; returns what was written."""
@@ -124,4 +125,48 @@ def write_closed_loop_episodes(
                     f"{policy} {task}: {sum(bool(r.outcome['success']) for r in recs)}/{len(recs)} succeeded",
                     flush=True,
                 )
+    _record_origin(
+        out,
+        {
+            "command": command,
+            "policies": list(policies),
+            "tasks": list(tasks),
+            "episodes": episodes,
+            "seed": seed,
+            "world_model": shown_path(wm.wm.path),
+            "precision": precision,
+        },
+    )
     return {"out": str(out), "written": written, "skipped": len(done)}
+
+
+ORIGIN_FILE = "echoarena_closed_loop.json"  # under meta/: the calls that wrote the dataset, for a judge's card
+
+
+def _record_origin(out: Path, call: dict) -> None:
+    """Add this call to the dataset's record of how it was made (once per distinct call), so a judge trained on it
+    can say in its card which policies, seeds and world model its closed-loop episodes came from."""
+    from echoarena.provenance import git_commit
+
+    path = out / "meta" / ORIGIN_FILE
+    calls = json.loads(path.read_text()) if path.is_file() else []
+    key = {k: v for k, v in call.items() if k != "command"}
+    if not any({k: v for k, v in c.items() if k not in ("command", "commit")} == key for c in calls):
+        calls.append({**call, "commit": git_commit()})
+        path.write_text(json.dumps(calls, indent=1))
+
+
+def closed_loop_origin(root: str | Path) -> str | None:
+    """How a judge-episodes dataset was made, in a card's words (None: not one, or made before this was recorded)."""
+    path = Path(root) / "meta" / ORIGIN_FILE
+    if not path.is_file():
+        return None
+    calls = json.loads(path.read_text())
+    said = "; ".join(
+        f"`echoarena judge-episodes --policies {' '.join(c['policies'])} --episodes {c['episodes']} "
+        f"--seed {c['seed']}`" + ("" if c["world_model"].endswith("twin-joint") else f" on `{c['world_model']}`")
+        for c in calls
+    )
+    return (
+        f"`{Path(root).as_posix()}` ({said}; closed loop on the world model's frames, labelled by MuJoCo in lockstep)"
+    )
