@@ -205,6 +205,16 @@ judge-cl-b: $(STAMP)
 	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies $(JUDGE_CL_VAL_B) --episodes 2 --seed 920000 \
 		--out $(DATA)/judge_cl_val_b --quiet
 
+# The judge as twin-judge's recipe with those closed-loop episodes added to its training and calibration data.
+JUDGE_CL_RUN ?= $(RUNS)/judge-cl
+.PHONY: twin-judge-closed-loop
+twin-judge-closed-loop: judge-data judge-closed-loop-data
+	test -f $(JUDGE_CL_RUN)/config.json || $(ECHO) train-judge --data $(DATA)/twin_train $(DATA)/judge_train \
+		$(DATA)/judge_cl_train_a $(DATA)/judge_cl_train_b --val-data $(DATA)/twin_heldout $(DATA)/judge_cl_val_a \
+		$(DATA)/judge_cl_val_b --vae echoarena/models/twin-codec --world-model $(JUDGE_WMS) \
+		--replay-data $(DATA)/judge_train --out $(JUDGE_CL_RUN) --steps 800 --quiet
+	$(ECHO) judge-eval --judge $(JUDGE_CL_RUN) --data $(DATA)/judge_heldout --world-model $(JUDGE_WMS) --card > /dev/null
+
 # The headline's learned checkpoints on the headline's own scenes (seeds 100000+, 12 per task), closed loop with
 # MuJoCo in lockstep: the test set on which `benchmarks.judge_closed_loop` compares judges (never trained on).
 HEADLINE_LEARNED := act-6000 act-8000 act-cool-1000 act-cool-4000 dpt-8000 dpt-cool-4000

@@ -78,6 +78,23 @@ def test_judge_learns_from_and_is_scored_on_world_model_replays(judge_dir, tmp_p
     replay_through(eps, wm, k=6)
     first = [e.pop("generated") for e in eps]
     replay_through(eps, wm, k=6)
+    # kept between trainings: a cached replay is read, not regenerated (a planted one comes back as planted); a
+    # torn file is generated again, as it would have been
+    cache = tmp_path / "replays"
+    replay_through(eps, wm, k=6, cache=cache)
+    files = sorted(cache.glob("*.npy"))
+    assert len(files) == 2 and all(np.array_equal(e["generated"], g) for e, g in zip(eps, first, strict=True))
+    planted = np.zeros_like(first[0])
+    for f in files:
+        if np.array_equal(np.load(f), first[0]):
+            np.save(f, planted)
+        else:
+            f.write_bytes(b"torn")
+    replay_through(eps, wm, k=6, cache=cache)
+    assert np.array_equal(eps[0]["generated"], planted)
+    # generated alone rather than in a batch of two: the same replay up to float rounding (measured: max 1 level)
+    assert np.abs(eps[1]["generated"].astype(int) - first[1]).max() <= 2
+    replay_through(eps, wm, k=6)  # uncached again, for the checks below
     model_db, repeat_db, flat_db = [], [], []
     for e, gen in zip(eps, first, strict=True):
         real = e["frames"][frame_positions(len(e["frames"]), 6)]

@@ -104,6 +104,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="the --data datasets whose episodes are replayed (default: all); leave out the world models' own "
         "training data",
     )
+    s.add_argument(
+        "--replay-cache",
+        help="folder keeping the replays between trainings (default: $ECHOARENA_CACHE/judge-replays, "
+        "~/.cache/echoarena/judge-replays); keyed by the world model's weights and each episode's content",
+    )
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--steps", type=int, default=800, help="optimiser steps (default 800)")
     s.add_argument("--batch-size", type=int, default=32)

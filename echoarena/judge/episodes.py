@@ -17,6 +17,7 @@ __all__ = [
     "dataset_cameras",
     "judge_world_model",
     "load_episodes",
+    "replay_cache_dir",
     "replay_through",
     "rubric_of",
     "vae_roundtrip",
@@ -121,7 +122,31 @@ def judge_world_model(path: str | Path, cameras: tuple[str, ...] = ("side", "wri
     return wm
 
 
-def replay_through(eps: list[dict], world_model, k: int, seed: int = 0, batch: int = 16) -> None:
+REPLAY_CACHE_VERSION = "1"  # bump when replay_through's generation changes: older cached replays then miss
+
+
+def replay_cache_dir() -> Path:
+    """Where open-loop replays are kept between judge trainings (``ECHOARENA_CACHE``, as the latent cache)."""
+    import os
+
+    return Path(os.environ.get("ECHOARENA_CACHE", Path.home() / ".cache" / "echoarena")) / "judge-replays"
+
+
+def _replay_key(digest: str, e: dict, k: int, seed: int) -> str:
+    """An episode's replay is fixed by the world model's content, the first frame and joints, the actions, the
+    frames read and the noise seed: hash exactly those, so a cached replay is the one this call would make."""
+    import hashlib
+
+    n = len(e["frames"])
+    h = hashlib.sha256(f"{REPLAY_CACHE_VERSION}|{digest}|{k}|{seed}|{n}".encode())
+    for a in (e["frames"][0], e["state0"], e["action"][: n - 1]):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def replay_through(
+    eps: list[dict], world_model, k: int, seed: int = 0, batch: int = 16, cache: str | Path | None = None
+) -> None:
     """Each episode's recorded joint targets replayed open loop through ``world_model`` from its recorded first
     frame and joints, decoding only the ``k`` frames the judge reads (``e["generated"]``, [k, V, H, W, 3]).
 
@@ -129,11 +154,22 @@ def replay_through(eps: list[dict], world_model, k: int, seed: int = 0, batch: i
     fades, a grasp that is not drawn), a judge trained on it learns to be unsure there instead of guessing from the
     blur. Open loop is the closest thing to a closed-loop arena episode that has ground truth."""
     wm = judge_world_model(world_model) if isinstance(world_model, (str, Path)) else world_model
-    for b in range(0, len(eps), batch):
-        part = eps[b : b + batch]
-        states = wm.start(
-            [e["frames"][0] for e in part], [e["state0"] for e in part], [seed + b + i for i in range(len(part))]
-        )
+    seeds = {id(e): seed + i for i, e in enumerate(eps)}  # by position, whatever is cached
+    todo, keys = list(eps), {}
+    if cache is not None and getattr(wm, "path", None):
+        from echoarena.leaderboard import model_digest
+
+        digest = model_digest(Path(wm.path))
+        todo = []
+        for e in eps:
+            keys[id(e)] = Path(cache) / f"{_replay_key(digest, e, k, seeds[id(e)])}.npy"
+            try:
+                e["generated"] = np.load(keys[id(e)])
+            except (OSError, ValueError):  # not cached (or a torn file from a killed run): generate it
+                todo.append(e)
+    for b in range(0, len(todo), batch):
+        part = todo[b : b + batch]
+        states = wm.start([e["frames"][0] for e in part], [e["state0"] for e in part], [seeds[id(e)] for e in part])
         chunks, masks = [], []
         for e in part:
             n = len(e["frames"])
@@ -144,3 +180,8 @@ def replay_through(eps: list[dict], world_model, k: int, seed: int = 0, batch: i
             masks.append(mask)
         for e, res in zip(part, wm.step(states, chunks, decode=masks, fk=False), strict=True):
             e["generated"] = np.asarray(res.frames)  # frames at the judge's positions, in order
+            if id(e) in keys:
+                keys[id(e)].parent.mkdir(parents=True, exist_ok=True)
+                tmp = keys[id(e)].with_suffix(".tmp.npy")
+                np.save(tmp, e["generated"])
+                tmp.replace(keys[id(e)])  # whole or absent: a killed run leaves no half replay behind

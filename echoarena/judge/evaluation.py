@@ -3,7 +3,7 @@ rendered frames and on world-model replays of held-out episodes, overall and per
 
 from __future__ import annotations
 
-from echoarena.judge.episodes import judge_world_model, load_episodes, replay_through
+from echoarena.judge.episodes import judge_world_model, load_episodes, replay_cache_dir, replay_through
 from echoarena.judge.inference import FrameJudge, predict_stages
 
 __all__ = ["agreement", "evaluate_judge"]
@@ -59,6 +59,6 @@ def evaluate_judge(judge: FrameJudge, datasets: list[str], world_models: list[st
         w: judge_world_model(w, tuple(judge.cameras)) for w in world_models or []
     }  # all refused before any replay runs
     for wm, model in models.items():
-        replay_through(eps, model, k)
+        replay_through(eps, model, k, cache=replay_cache_dir())
         out.setdefault("generated", {})[wm] = scored("generated")
     return out

@@ -19,6 +19,7 @@ from echoarena.judge.episodes import (
     dataset_cameras,
     judge_world_model,
     load_episodes,
+    replay_cache_dir,
     replay_through,
     rubric_of,
     vae_roundtrip,
@@ -52,6 +53,9 @@ class JudgeTrainConfig:
     # The training datasets whose episodes are replayed (default: all of ``data``). Leave out the world models' own
     # training data: their replays of it are truer than anything an arena episode gets.
     replay_data: list[str] | None = None
+    # Where the replays are kept between trainings (None: ECHOARENA_CACHE's judge-replays); keyed by the world
+    # model's weights, the episode's first frame, joints and actions, and the seed, so a hit is the same replay.
+    replay_cache: str | None = None
     target_accuracy: float = 0.95  # of the confident verdicts on the validation episodes
     jitter: int = 3  # frames a sampled position may move in training
     cameras: list[str] | None = None  # the views the judge reads (default: the first training dataset's)
@@ -108,8 +112,9 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
     if cfg.vae:
         vae_roundtrip(train + val, cfg.vae, cfg.num_frames)
     replayed = [e for e in train if e["root"] in replay] + val
+    cache = replay_cache_dir()
     for m, wm in enumerate(wms):
-        replay_through(replayed[m :: len(wms)], wm, cfg.num_frames, seed=cfg.seed)
+        replay_through(replayed[m :: len(wms)], wm, cfg.num_frames, seed=cfg.seed, cache=cfg.replay_cache or cache)
     net = JudgeNet(
         num_views=len(cams),
         num_frames=cfg.num_frames,
