@@ -46,7 +46,7 @@ def judge_rows(data: list[Path], judges: dict[str, object]) -> list[dict]:
                 "success": bool(e.extra["success"]),
             }
             for name, judge in judges.items():
-                v = judge.judge([(e.images, task)])[0]
+                v = judge.judge([(e.images, task, np.asarray(e.action)[: e.length - 1])])[0]
                 row[name] = None if v["unsure"] else bool(v["success"])
             rows.append(row)
     return rows

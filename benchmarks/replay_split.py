@@ -105,7 +105,7 @@ def run_unit(items: list[dict], ctx: dict) -> list[dict]:
             raise RuntimeError(f"{it['mcap']}: the episode log is incomplete ({c.error})")
         logs.append((c.commands, _chunks(c.round_markers, len(c.commands))))
         twin_frames.append({cam: [c.initial_frames[cam], *c.frames[cam]] for cam in c.cameras})
-    on_twin = judge.judge([(f, it["task"]) for f, it in zip(twin_frames, items, strict=True)])
+    on_twin = judge.judge([(f, it["task"], log[0]) for f, it, log in zip(twin_frames, items, logs, strict=True)])
     specs = [EpisodeSpec(it["task"], it["seed"], it["policy"]) for it in items]
     by_spec = dict(zip(specs, logs, strict=True))
     emb = env.embodiment.name
@@ -116,7 +116,7 @@ def run_unit(items: list[dict], ctx: dict) -> list[dict]:
         frame_every=ctx["frame_every"],
         keep_steps=judge.steps_read,
     )
-    replayed = judge.judge([(r.frames, r.spec.task) for r in recs])
+    replayed = judge.judge([(r.frames, r.spec.task, r.commands) for r in recs])
     rows = []
     for it, rec, tf, vt, vr in zip(items, recs, twin_frames, on_twin, replayed, strict=True):
         if rec.failure:

@@ -59,7 +59,7 @@ def run_cell(policy: str, task: str, episodes: int, condition: str, ctx: dict) -
         frame_every=3,
         keep_steps=judge.steps_read if judge else None,
     )
-    verdicts = judge.judge([(r.frames, r.spec.task) for r in recs]) if judge else [None] * len(recs)
+    verdicts = judge.judge([(r.frames, r.spec.task, r.commands) for r in recs]) if judge else [None] * len(recs)
     rows = []
     for r, v in zip(recs, verdicts, strict=True):
         if r.failure:

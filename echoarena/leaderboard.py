@@ -457,7 +457,9 @@ def run_unit(unit: dict, ctx: dict) -> list[dict]:
     verdicts: list[dict | None] = [None] * len(recs)
     if judge is not None:
         live = [i for i, r in enumerate(recs) if r.steps]
-        for i, v in zip(live, judge.judge([(recs[i].frames, recs[i].spec.task) for i in live]), strict=True):
+        for i, v in zip(
+            live, judge.judge([(recs[i].frames, recs[i].spec.task, recs[i].commands) for i in live]), strict=True
+        ):
             verdicts[i] = v
     paths = recorder.finish(recs, verdicts) if recorder else [None] * len(recs)
 

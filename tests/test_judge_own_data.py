@@ -94,3 +94,43 @@ def test_judge_input_errors_name_the_fix(lab, tmp_path):
             JudgeTrainConfig(data=[str(tmp_path / "unlabelled")], val_data=[str(lab["val"])], out=str(tmp_path / "j")),
             progress=False,
         )
+
+
+def _blind_dataset(root, seed: int, n: int = 24):
+    """Episodes whose frames say nothing about the outcome: success is where the commands took the arm (the last
+    joint's final target high), as when a world model draws the same picture whatever the actions did."""
+    rng = np.random.default_rng(seed)
+    w = _writer(root)
+    for i in range(n):
+        ok = i % 2 == 0
+        ep = _episode(rng, success=False, task=TASKS[0])
+        ep.action[:, 3] = np.linspace(0, 1.5 if ok else -1.5, len(ep.action)) + rng.normal(0, 0.1, len(ep.action))
+        ep.extra = {"success": ok}
+        w.add_episode(ep)
+    return root
+
+
+def test_a_judge_that_reads_the_commands_tells_outcomes_the_frames_do_not_show(tmp_path, capsys):
+    train, val = _blind_dataset(tmp_path / "train", 1), _blind_dataset(tmp_path / "val", 2)
+    common = ["--data", str(train), "--val-data", str(val), "--steps", "150", "--batch-size", "8", "--quiet"]
+    assert main(["train-judge", *common, "--out", str(tmp_path / "frames")]) == 0
+    assert main(["train-judge", *common, "--out", str(tmp_path / "cmd"), "--command-steps", "8"]) == 0
+    capsys.readouterr()
+    frames_only, reads = (FrameJudge.from_pretrained(tmp_path / j) for j in ("frames", "cmd"))
+    assert reads.reads_commands and not frames_only.reads_commands
+    forced = {j.path: evaluate_judge(j, [str(val)])["overall"]["accuracy_all_forced"] for j in (frames_only, reads)}
+    assert forced[reads.path] >= 0.9 and forced[frames_only.path] <= 0.75, forced  # chance is 0.5
+    ep = _blind_dataset(tmp_path / "one", 3, n=1)
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+    e = LeRobotV3Dataset(ep).episode(0)
+    (v,) = reads.judge([(e.images, TASKS[0], e.action[:-1])])
+    assert v["p_success"] > 0.5  # the one episode succeeded
+    with pytest.raises(ValueError, match="reads each episode's commanded joints too"):
+        reads.judge([(e.images, TASKS[0])])
+    frames_only.judge([(e.images, TASKS[0], e.action[:-1])])  # a frames-only judge ignores them
+    with pytest.raises(ValueError, match="--command-steps -1"):
+        train_judge(
+            JudgeTrainConfig(data=[str(train)], val_data=[str(val)], out=str(tmp_path / "x"), command_steps=-1),
+            progress=False,
+        )

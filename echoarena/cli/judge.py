@@ -114,6 +114,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--batch-size", type=int, default=32)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--target-accuracy", type=float, default=0.95, help="of confident verdicts (default 0.95)")
+    s.add_argument(
+        "--command-steps",
+        type=int,
+        default=0,
+        help="also read this many of each episode's commanded joint vectors, spread over it (default 0: frames "
+        "alone); such a judge is then given the commands wherever it judges",
+    )
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_train_judge)
 

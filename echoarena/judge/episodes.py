@@ -21,6 +21,7 @@ __all__ = [
     "replay_through",
     "rubric_of",
     "vae_roundtrip",
+    "with_commands",
 ]
 
 # The rubric of a judge trained on episodes that record only whether they succeeded (a lab's own dataset).
@@ -81,6 +82,15 @@ def load_episodes(datasets: list[str], cameras: tuple[str, ...], stages: tuple[s
     for e in eps:
         e["y"] = _labels(e, rubric_of(eps) if stages is None else stages)
     return eps
+
+
+def with_commands(eps: list[dict], k: int) -> None:
+    """``e["commands"]``: ``k`` of each episode's commanded joints, what a judge that reads them sees beside its
+    frames (the recorded actions before the last frame; the dataset's last row only pads the episode)."""
+    from echoarena.judge.model import command_samples
+
+    for e in eps:
+        e["commands"] = command_samples(e["action"][: max(1, len(e["frames"]) - 1)], k)
 
 
 def rubric_of(eps: list[dict]) -> tuple[str, ...]:

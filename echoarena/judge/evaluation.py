@@ -3,7 +3,7 @@ rendered frames and on world-model replays of held-out episodes, overall and per
 
 from __future__ import annotations
 
-from echoarena.judge.episodes import judge_world_model, load_episodes, replay_cache_dir, replay_through
+from echoarena.judge.episodes import judge_world_model, load_episodes, replay_cache_dir, replay_through, with_commands
 from echoarena.judge.inference import FrameJudge, predict_stages
 
 __all__ = ["agreement", "evaluate_judge"]
@@ -43,6 +43,8 @@ def evaluate_judge(judge: FrameJudge, datasets: list[str], world_models: list[st
     unknown = sorted({e["task"] for e in eps} - set(judge.tasks))
     if unknown:
         raise ValueError(f"--data {datasets}: tasks {unknown} are not this judge's ({judge.tasks})")
+    if judge.reads_commands:
+        with_commands(eps, judge.net.config.command_steps)
     truth = [bool(e["y"][-1]) for e in eps]
     k = judge.net.config.num_frames
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from echoarena.judge.model import JudgeNet, frame_positions
+from echoarena.judge.model import JudgeNet, command_samples, frame_positions
 
 __all__ = ["default_judge_path", "FrameJudge", "predict_stages", "rendered_at"]
 
@@ -72,15 +72,33 @@ class FrameJudge:
             views.append(v)
         return np.stack(views, axis=1)  # [T, V, H, W, 3]
 
+    @property
+    def reads_commands(self) -> bool:
+        """Whether this judge also reads the episode's commanded joints (``train-judge --command-steps``)."""
+        return self.net.reads_commands
+
+    def _commands(self, episode: tuple) -> np.ndarray:
+        commands = episode[2] if len(episode) > 2 else None
+        if commands is None:
+            raise ValueError(
+                f"the judge {self.path or ''} reads each episode's commanded joints too: pass (frames, task, commands)"
+            )
+        c = command_samples(commands, self.net.config.command_steps)
+        if c.shape[1] != self.net.config.command_dim:
+            raise ValueError(f"commands have {c.shape[1]} joints; the judge reads {self.net.config.command_dim}")
+        return c
+
     @torch.no_grad()
-    def judge(self, episodes: list[tuple[dict[str, list | np.ndarray], str]], batch: int = 32) -> list[dict]:
-        """``episodes``: (camera → frames in time order, task) each → one verdict each."""
+    def judge(self, episodes: list[tuple], batch: int = 32) -> list[dict]:
+        """``episodes``: (camera → frames in time order, task[, the commanded joints, [steps, dof]]) each → one
+        verdict each; the commands are read by a judge trained to read them, and ignored by one that is not."""
         out = []
         for b in range(0, len(episodes), batch):
             part = episodes[b : b + batch]
-            x = torch.from_numpy(np.stack([self._clip(f, t) for f, t in part]))
-            task = torch.tensor([self.tasks.index(t) for _, t in part])
-            p = torch.sigmoid(self.net(x, task)).numpy()
+            x = torch.from_numpy(np.stack([self._clip(ep[0], ep[1]) for ep in part]))
+            task = torch.tensor([self.tasks.index(ep[1]) for ep in part])
+            cmd = torch.from_numpy(np.stack([self._commands(ep) for ep in part])) if self.reads_commands else None
+            p = torch.sigmoid(self.net(x, task, cmd)).numpy()
             out += [self.verdict(row) for row in p]
         return out
 
@@ -110,5 +128,6 @@ def predict_stages(net: JudgeNet, eps: list[dict], k: int, source: str = "frames
                 [e[source] if source != "frames" else e["frames"][frame_positions(len(e["frames"]), k)] for e in part]
             )
             t = torch.tensor([tasks.index(e["task"]) for e in part])
-            out.append(torch.sigmoid(net(torch.from_numpy(x), t)).numpy())
+            c = torch.from_numpy(np.stack([e["commands"] for e in part])) if net.reads_commands else None
+            out.append(torch.sigmoid(net(torch.from_numpy(x), t, c)).numpy())
     return np.concatenate(out)

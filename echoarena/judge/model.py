@@ -13,12 +13,23 @@ from diffusers.configuration_utils import register_to_config
 
 from echoarena.twin.tasks import STAGES, TASKS
 
-__all__ = ["frame_positions", "JudgeNet"]
+__all__ = ["command_samples", "frame_positions", "JudgeNet"]
 
 
 def frame_positions(n_frames: int, k: int) -> np.ndarray:
     """``k`` indices spread over an episode of ``n_frames`` frames (0 is the initial observation), the last included."""
     return np.clip(np.round(np.linspace(1 / k, 1, k) * (n_frames - 1)).astype(int), 0, n_frames - 1)
+
+
+def command_samples(commands, k: int) -> np.ndarray:
+    """``k`` of an episode's commanded joint vectors spread evenly from its first action to its last ([k, dof]).
+
+    Why a judge reads them: in closed loop a world model can draw a grasp the actions never made, and frames alone
+    cannot tell; the commands say where the gripper went and when it closed, whatever the video shows."""
+    c = np.asarray(commands, np.float32)
+    if c.ndim != 2 or len(c) == 0:
+        raise ValueError(f"commands: expected [steps, dof] with at least one step, got shape {c.shape}")
+    return c[np.round(np.linspace(0, len(c) - 1, k)).astype(int)]
 
 
 class JudgeNet(ModelMixin, ConfigMixin):
@@ -34,6 +45,10 @@ class JudgeNet(ModelMixin, ConfigMixin):
         cameras: tuple[str, ...] = ("side", "wrist"),
         threshold: float = 0.8,
         stages: tuple[str, ...] = tuple(STAGES),
+        command_steps: int = 0,  # commanded joint vectors read beside the frames (0: frames alone)
+        command_dim: int = 0,
+        command_mean: tuple[float, ...] | None = None,  # the training commands' statistics, to normalise them
+        command_std: tuple[float, ...] | None = None,
     ):
         super().__init__()
         if not stages or stages[-1] != "complete":
@@ -47,14 +62,36 @@ class JudgeNet(ModelMixin, ConfigMixin):
         self.view_proj = nn.Linear(num_views * 4 * w, hidden)
         self.task_embed = nn.Embedding(len(tasks), hidden)
         self.time_embed = nn.Parameter(torch.zeros(num_frames, hidden))
-        self.head = nn.Sequential(nn.Linear(2 * hidden, hidden), nn.GELU(), nn.Linear(hidden, len(stages)))
+        feat = 2 * hidden
+        if command_steps:
+            if command_dim < 1:
+                raise ValueError(f"command_dim {command_dim}: a judge reading commands needs their dimension")
+            mean = torch.tensor(command_mean or [0.0] * command_dim, dtype=torch.float32)
+            std = torch.tensor(command_std or [1.0] * command_dim, dtype=torch.float32)
+            self.register_buffer("_cmd_mean", mean, persistent=False)
+            self.register_buffer("_cmd_std", std.clamp_min(1e-3), persistent=False)
+            self.command_net = nn.Sequential(
+                nn.Linear(command_steps * command_dim, hidden), nn.GELU(), nn.Linear(hidden, hidden)
+            )
+            feat += hidden
+        self.head = nn.Sequential(nn.Linear(feat, hidden), nn.GELU(), nn.Linear(hidden, len(stages)))
 
-    def forward(self, frames: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
-        """``frames`` uint8 or float [B, T, V, H, W, 3], ``task`` long [B] → stage logits [B, len(stages)]."""
+    @property
+    def reads_commands(self) -> bool:
+        return bool(self.config.command_steps)
+
+    def forward(self, frames: torch.Tensor, task: torch.Tensor, commands: torch.Tensor | None = None) -> torch.Tensor:
+        """``frames`` uint8 or float [B, T, V, H, W, 3], ``task`` long [B] (``commands`` [B, command_steps,
+        command_dim] for a judge that reads them) → stage logits [B, len(stages)]."""
         B, T, V, H, W, _ = frames.shape
         x = frames.float().div(255.0) if frames.dtype == torch.uint8 else frames
         x = x.reshape(B * T * V, H, W, 3).permute(0, 3, 1, 2) * 2 - 1
         f = self.encoder(x).mean(dim=(2, 3)).reshape(B, T, -1)
         f = self.view_proj(f) + self.time_embed[None, :T] + self.task_embed(task)[:, None]
         pooled = torch.cat([f.max(dim=1).values, f[:, -1]], dim=-1)  # any time (latched stages) + the final state
+        if self.reads_commands:
+            if commands is None:
+                raise ValueError("this judge reads the episode's commanded joints too; pass them")
+            c = (commands.float() - self._cmd_mean) / self._cmd_std
+            pooled = torch.cat([pooled, self.command_net(c.reshape(B, -1))], dim=-1)
         return self.head(F.gelu(pooled))

@@ -23,6 +23,7 @@ from echoarena.judge.episodes import (
     replay_through,
     rubric_of,
     vae_roundtrip,
+    with_commands,
 )
 from echoarena.judge.evaluation import agreement
 from echoarena.judge.inference import FrameJudge, predict_stages
@@ -59,6 +60,9 @@ class JudgeTrainConfig:
     target_accuracy: float = 0.95  # of the confident verdicts on the validation episodes
     jitter: int = 3  # frames a sampled position may move in training
     cameras: list[str] | None = None  # the views the judge reads (default: the first training dataset's)
+    # Commanded joint vectors read beside the frames (0: frames alone). In closed loop the world model can draw a
+    # grasp that the actions did not make; the commands say where the gripper went and when it closed.
+    command_steps: int = 0
     extra: dict = field(default_factory=dict)
 
 
@@ -88,6 +92,8 @@ def calibrate_threshold(p_success: np.ndarray, y: np.ndarray, target: float) -> 
 
 def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "") -> dict:
     t0 = time.perf_counter()
+    if cfg.command_steps < 0:
+        raise ValueError(f"--command-steps {cfg.command_steps}: give 0 (frames alone) or a number of commands to read")
     cams = tuple(cfg.cameras) if cfg.cameras else dataset_cameras(cfg.data[0])
     wms = [judge_world_model(w, cams) for w in cfg.world_models]  # refused before anything runs or is written
     replay = set(cfg.replay_data if cfg.replay_data is not None else cfg.data)
@@ -115,7 +121,18 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
     cache = replay_cache_dir()
     for m, wm in enumerate(wms):
         replay_through(replayed[m :: len(wms)], wm, cfg.num_frames, seed=cfg.seed, cache=cfg.replay_cache or cache)
+    command = {}
+    if cfg.command_steps:
+        with_commands(train + val, cfg.command_steps)
+        every = np.concatenate([e["commands"] for e in train])
+        command = {
+            "command_steps": cfg.command_steps,
+            "command_dim": int(every.shape[1]),
+            "command_mean": tuple(round(float(v), 6) for v in every.mean(0)),
+            "command_std": tuple(round(float(v), 6) for v in every.std(0)),
+        }
     net = JudgeNet(
+        **command,
         num_views=len(cams),
         num_frames=cfg.num_frames,
         tasks=tuple(tasks),
@@ -144,7 +161,8 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
         x = (x * torch.empty(len(idx), 1, 1, 1, 1, 1).uniform_(0.85, 1.15)).clamp(0, 1)  # lighting jitter
         y = torch.from_numpy(np.stack([train[i]["y"] for i in idx]))
         t = torch.tensor([tasks.index(train[i]["task"]) for i in idx])
-        loss = F.binary_cross_entropy_with_logits(net(x, t), y)
+        c = torch.from_numpy(np.stack([train[i]["commands"] for i in idx])) if cfg.command_steps else None
+        loss = F.binary_cross_entropy_with_logits(net(x, t, c), y)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
