@@ -41,6 +41,7 @@ CODEC_TWIN = FRAME_DEPENDENCE.with_name("codec-twin-learned.json")
 REPLAY_SPLIT = FRAME_DEPENDENCE.with_name("replay-split.json")
 VIEW_SWAP = FRAME_DEPENDENCE.with_name("view-swap.json")
 VIEW_SWAP_JUDGED = FRAME_DEPENDENCE.with_name("view-swap-judged.json")
+JUDGE_CLOSED_LOOP = FRAME_DEPENDENCE.with_name("judge-closed-loop.json")
 VIEW_CONDITIONS = {"both": "both generated", "side": "side generated only", "wrist": "wrist generated only"}
 
 
@@ -763,6 +764,65 @@ def _closed_loop_truth_line(t: dict | None) -> list[str]:
     ]
 
 
+def _judges_on_closed_loop(path: Path = JUDGE_CLOSED_LOOP) -> tuple[list[str], dict | None]:
+    """Judges side by side on the same stored closed-loop episodes of the learned checkpoints (the headline's
+    scenes, MuJoCo's outcome in lockstep; ``benchmarks.judge_closed_loop``): which reading of the arena's frames
+    keeps the order of what the policies did."""
+    L = ["", "### Judges on the arena's closed loop (learned checkpoints, headline scenes)", ""]
+    if not path.is_file():
+        return L + [
+            f"Not measured yet (`make judge-closed-loop-headline`, then `python -m benchmarks.judge_closed_loop "
+            f"--data data/judge_cl_headline --judges … --json {_shown(str(path))}`)."
+        ], None
+    d = json.loads(path.read_text())
+    judges = list(d["totals"])
+    L += [
+        f"From `{_shown(str(path))}` (`{d['command']}`): the same closed-loop episodes (the policy shown only the "
+        "world model's frames, MuJoCo executing its actions in lockstep) read by each judge. Real: MuJoCo's "
+        "success rate; each judge's rate is over its decided episodes (their number in brackets).",
+        "",
+        "| policy | episodes | real | " + " | ".join(f"`{j}`" for j in judges) + " |",
+        "|---|---|---|" + "---|" * len(judges),
+    ]
+    for r in d["summary"]:
+        cells = [f"{fmt(r[j])} ({r[f'{j}:decided']})" for j in judges]
+        L.append(f"| {r['policy']} | {r['episodes']} | {fmt(r['real'])} | " + " | ".join(cells) + " |")
+    L += [
+        "",
+        "| judge | undecided | false successes | missed successes | accuracy when decided | Pearson / MMRV vs real |",
+        "|---|---|---|---|---|---|",
+    ]
+    for j in judges:
+        t, a = d["totals"][j], d["agreement"][f"all:{j}"]
+        L.append(
+            f"| `{j}` | {fmt(t['undecided'])} | {t['false_successes']} | {t['missed_successes']} | "
+            f"{fmt(t['accuracy_decided'])} | {fmt(a['pearson'])} / {fmt(a['mmrv'], 3)} |"
+        )
+    return L, {"file": _shown(str(path)), "totals": d["totals"], "agreement": d["agreement"], "judges": judges}
+
+
+def _judges_on_closed_loop_line(t: dict | None) -> list[str]:
+    """The judges' reading of the closed loop in one sentence each, best Pearson first."""
+    if not t:
+        return []
+    def pearson_of(j: str) -> float:
+        p = t["agreement"][f"all:{j}"]["pearson"]
+        return p if _defined(p) else -2.0  # none (a constant side) ranks last
+
+    ranked = sorted(t["judges"], key=lambda j: -pearson_of(j))
+    parts = [
+        f"`{j}` Pearson {fmt(t['agreement'][f'all:{j}']['pearson'])} / MMRV "
+        f"{fmt(t['agreement'][f'all:{j}']['mmrv'], 3)}, {t['totals'][j]['false_successes']} false successes, "
+        f"undecided {fmt(t['totals'][j]['undecided'])}"
+        for j in ranked
+    ]
+    return [
+        "",
+        f"Judges read the same closed-loop episodes of the learned checkpoints against what their actions did "
+        f"(`{t['file']}`): " + "; ".join(parts) + ".",
+    ]
+
+
 def _labels_line(res: dict) -> str:
     """How many human labels the run's report used (world-model episodes only; ground truth takes none)."""
     n, eps = res.get("human_labels", 0), res.get("labelled_episodes")
@@ -936,6 +996,8 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
     L += view_lines
     truth_lines, truth_totals = _closed_loop_truth(rows)
     L += truth_lines
+    judges_lines, judges_totals = _judges_on_closed_loop()
+    L += judges_lines
     jq = _judge_quality_of_run(res)
     o = jq.get("overall") or {}
     L += [
@@ -990,6 +1052,7 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         + _replay_bound_line(replay_totals)
         + _view_bound_line(view_totals)
         + _closed_loop_truth_line(truth_totals)
+        + _judges_on_closed_loop_line(judges_totals)
     )
     # The run's results.json beside the document (rates, comparisons, settings and model ids; no episode files), so a
     # reader can recompute every figure without the run's folder.

@@ -40,6 +40,38 @@ def test_rates_totals_and_ranking_of_a_judge_from_known_rows():
     assert a["learned:j"] == {"pearson": None, "mmrv": None, "policies": 2}  # too few to rank
 
 
+def test_evaluation_tables_the_judges_from_the_benchmarks_json(tmp_path):
+    """EVALUATION.md's section and "What bounds it" line read the benchmark's JSON: every judge's column, and the
+    judges ranked by how well their rates follow the real ones."""
+    import json
+
+    from echoarena.evaluation_document import _judges_on_closed_loop, _judges_on_closed_loop_line
+
+    real = {"a": [True, False, False, False], "b": [True, True, False, False], "c": [True, True, True, False]}
+    rows = [
+        {"policy": p, "task": "t", "seed": k, "success": ok, "good": ok, "blind": True}
+        for p, outcomes in real.items()
+        for k, ok in enumerate(outcomes)
+    ]
+    names = ["blind", "good"]
+    summary = summarise(rows, names)
+    record = {
+        "command": "python -m benchmarks.judge_closed_loop --data d",
+        "summary": summary,
+        "totals": judge_totals(rows, names),
+        "agreement": agreement(summary, names, learned={"a", "b", "c"}),
+    }
+    f = tmp_path / "jcl.json"
+    f.write_text(json.dumps(record))
+    lines, totals = _judges_on_closed_loop(f)
+    text = "\n".join(lines)
+    assert "| c | 4 | 0.75 | 1.00 (4) | 0.75 (4) |" in text
+    assert "| `blind` | 0.00 | 6 | 0 | 0.50 | — / " in text  # a constant rate has no correlation
+    line = "\n".join(_judges_on_closed_loop_line(totals))
+    assert line.index("`good` Pearson 1.00 / MMRV 0.000, 0 false successes") < line.index("`blind`")
+    assert _judges_on_closed_loop(tmp_path / "none.json")[1] is None
+
+
 @pytest.mark.slow
 def test_stored_closed_loop_episodes_get_one_row_each_with_the_real_outcome(tmp_path):
     out = tmp_path / "cl"
