@@ -107,8 +107,13 @@ def write_card(judge_dir: str | Path, evaluation: dict, command: str) -> Path:
         [
             "# Twin frame judge" if twin else "# Frame judge",
             "",
-            f"Reads an episode's frames ({views}, spread over the "
-            "episode) and predicts "
+            f"Reads an episode's frames ({views}, spread over the episode)"
+            + (
+                f" and {c['command_steps']} of its commanded joint vectors, spread from its first action to its last,"
+                if c.get("command_steps")
+                else ""
+            )
+            + " and predicts "
             + ("the four latched rubric stages" if twin else "whether it succeeded")
             + f" for its task ({', '.join(f'`{t}`' for t in train.get('tasks') or [])}). It is confident only when "
             f"max(p, 1 − p) ≥ {m['threshold']:.2f} for p = p(success), and says `unsure` otherwise; the threshold "
