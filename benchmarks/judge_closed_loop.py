@@ -99,11 +99,47 @@ def agreement(summary: list[dict], judges: list[str], learned: set[str]) -> dict
     return out
 
 
+def twin_rates(run: Path, policies: list[str], tasks: set[str]) -> dict[str, float]:
+    """Each policy's twin success rate in a leaderboard run (its ground truth: every twin episode of the tasks the
+    closed-loop episodes cover), so each judge's arena rates can be ranked against it as the headline does."""
+    from echoarena.leaderboard import load_rows
+
+    by = defaultdict(list)
+    for r in load_rows(run):
+        if r["env"] == "twin" and r["policy"] in policies and r["task"] in tasks and r["success"] is not None:
+            by[r["policy"]].append(bool(r["success"]))
+    return {p: float(np.mean(v)) for p, v in by.items()}
+
+
+def agreement_with_twin(summary: list[dict], judges: list[str], twin: dict[str, float]) -> dict[str, dict]:
+    """Pearson and MMRV against the twin's rates: of the real closed-loop rates and of each judge's."""
+    from echoarena.metrics import mmrv, pearson
+
+    out = {}
+    for col in ["real", *judges]:
+        have = [s for s in summary if s[col] is not None and s["policy"] in twin]
+        if len(have) < 3:
+            out[col] = {"pearson": None, "mmrv": None, "policies": len(have)}
+            continue
+        real, proxy = [twin[s["policy"]] for s in have], [s[col] for s in have]
+        out[col] = {"pearson": pearson(real, proxy), "mmrv": mmrv(real, proxy), "policies": len(have)}
+    return out
+
+
 def _f(x: float | None, d: int = 2) -> str:
     return "—" if x is None or x != x else f"{x:.{d}f}"
 
 
-def table(summary: list[dict], totals: dict, agree: dict, judges: list[str], data: list[str]) -> str:
+def table(
+    summary: list[dict],
+    totals: dict,
+    agree: dict,
+    judges: list[str],
+    data: list[str],
+    twin: dict[str, float] | None = None,
+    vs_twin: dict[str, dict] | None = None,
+    twin_run: str = "",
+) -> str:
     lines = [
         "## The judge on the arena's own closed loop",
         "",
@@ -111,12 +147,17 @@ def table(summary: list[dict], totals: dict, agree: dict, judges: list[str], dat
         "the world model's frames; MuJoCo, in lockstep on the same actions, gives the real outcome). Real rate and "
         "each judge's rate over its decided episodes (decided episodes in brackets).",
         "",
-        "| policy | episodes | real | " + " | ".join(f"`{j}`" for j in judges) + " |",
-        "|---|---|---|" + "---|" * len(judges),
+        "| policy | episodes | "
+        + ("twin | " if twin else "")
+        + "real | "
+        + " | ".join(f"`{j}`" for j in judges)
+        + " |",
+        "|---|---|---|" + ("---|" if twin else "") + "---|" * len(judges),
     ]
     for s in summary:
         cells = [f"{_f(s[j])} ({s[f'{j}:decided']})" for j in judges]
-        lines.append(f"| {s['policy']} | {s['episodes']} | {_f(s['real'])} | " + " | ".join(cells) + " |")
+        t = f"{_f(twin.get(s['policy']))} | " if twin else ""
+        lines.append(f"| {s['policy']} | {s['episodes']} | {t}{_f(s['real'])} | " + " | ".join(cells) + " |")
     lines += [
         "",
         "| judge | undecided | false successes | missed successes | accuracy when decided | "
@@ -130,6 +171,17 @@ def table(summary: list[dict], totals: dict, agree: dict, judges: list[str], dat
             f"{_f(t['accuracy_decided'])} | {_f(a['pearson'])} / {_f(a['mmrv'], 3)} ({a['policies']}) | "
             f"{_f(lrn['pearson'])} / {_f(lrn['mmrv'], 3)} ({lrn['policies']}) |"
         )
+    if twin and vs_twin:
+        lines += [
+            "",
+            f"Against the twin's rates (`{twin_run}`, every twin episode of these policies and tasks): "
+            + "; ".join(
+                f"{'MuJoCo on the arena closed loop' if c == 'real' else f'`{c}`'} Pearson "
+                f"{_f(vs_twin[c]['pearson'])} / MMRV {_f(vs_twin[c]['mmrv'], 3)}"
+                for c in ["real", *judges]
+            )
+            + ".",
+        ]
     return "\n".join(lines)
 
 
@@ -137,6 +189,9 @@ def build_parser():
     ap = parser(__doc__)
     ap.add_argument("--data", nargs="+", type=Path, required=True, help="datasets written by echoarena judge-episodes")
     ap.add_argument("--judges", nargs="+", default=None, help="judge folders (default: the shipped judge)")
+    ap.add_argument(
+        "--twin-run", type=Path, help="a leaderboard run whose twin rates rank them too (e.g. runs/headline)"
+    )
     ap.add_argument("--json", type=Path, help="also write the rows and the summary here")
     add_write(ap, "the markdown file whose section this result replaces (e.g. BENCHMARKS.md)")
     return ap
@@ -161,14 +216,18 @@ def main() -> None:
     summary = summarise(rows, names)
     totals = judge_totals(rows, names)
     agree = agreement(summary, names, {s["policy"] for s in summary if _is_learned(s["policy"])})
-    body = table(summary, totals, agree, names, [str(d) for d in args.data])
+    twin = vs_twin = None
+    if args.twin_run:
+        twin = twin_rates(args.twin_run, [s["policy"] for s in summary], {r["task"] for r in rows})
+        vs_twin = agreement_with_twin(summary, names, twin)
+    body = table(summary, totals, agree, names, [str(d) for d in args.data], twin, vs_twin, str(args.twin_run))
     command = command_of("benchmarks.judge_closed_loop", ap, args)
     publish(
         args,
         "The judge on the arena's own closed loop",
         body,
         command,
-        {"summary": summary, "totals": totals, "agreement": agree, "rows": rows},
+        {"summary": summary, "totals": totals, "agreement": agree, "twin": twin, "vs_twin": vs_twin, "rows": rows},
     )
 
 

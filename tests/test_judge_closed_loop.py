@@ -40,6 +40,28 @@ def test_rates_totals_and_ranking_of_a_judge_from_known_rows():
     assert a["learned:j"] == {"pearson": None, "mmrv": None, "policies": 2}  # too few to rank
 
 
+def test_twin_rates_come_from_the_runs_twin_rows_and_rank_each_column():
+    """The headline's carried rows (in git): a policy's twin rate is its twin successes over its twin episodes of
+    the tasks asked; each column's rates are then ranked against those."""
+    import json
+    from pathlib import Path
+
+    from benchmarks.judge_closed_loop import agreement_with_twin, twin_rates
+
+    run = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "headline-carry"
+    rows = [json.loads(x) for x in (run / "episodes.jsonl").read_text().splitlines() if x.strip()]
+    mine = [
+        r["success"] for r in rows if r["env"] == "twin" and r["policy"] == "act-6000" and r["task"] == "pick_place_red"
+    ]
+    assert len(mine) == 50
+    got = twin_rates(run, ["act-6000", "servo-expert"], {"pick_place_red"})
+    assert got["act-6000"] == pytest.approx(sum(mine) / 50) and set(got) == {"act-6000", "servo-expert"}
+    summary = [{"policy": p, "real": r, "j": r / 2} for p, r in (("a", 0.1), ("b", 0.5), ("c", 0.9))]
+    vs = agreement_with_twin(summary, ["j"], {"a": 0.2, "b": 0.4, "c": 0.8})
+    assert vs["real"]["pearson"] > 0.9 and vs["j"]["pearson"] == pytest.approx(vs["real"]["pearson"])
+    assert vs["j"]["mmrv"] == 0 and agreement_with_twin(summary, ["j"], {"a": 0.2})["j"]["pearson"] is None
+
+
 def test_evaluation_tables_the_judges_from_the_benchmarks_json(tmp_path):
     """EVALUATION.md's section and "What bounds it" line read the benchmark's JSON: every judge's column, and the
     judges ranked by how well their rates follow the real ones."""
