@@ -48,6 +48,7 @@ def judge_rows(data: list[Path], judges: dict[str, object]) -> list[dict]:
             for name, judge in judges.items():
                 v = judge.judge([(e.images, task, np.asarray(e.action)[: e.length - 1])])[0]
                 row[name] = None if v["unsure"] else bool(v["success"])
+                row[f"{name}:p"] = v["p_success"]
             rows.append(row)
     return rows
 
@@ -64,6 +65,8 @@ def summarise(rows: list[dict], judges: list[str]) -> list[dict]:
             decided = [r[j] for r in rs if r[j] is not None]
             s[j] = float(np.mean(decided)) if decided else None
             s[f"{j}:decided"] = len(decided)
+            # every episode's p(success), undecided ones included: with calibrated probabilities an unbiased rate
+            s[f"{j}:p"] = float(np.mean([r[f"{j}:p"] for r in rs])) if all(f"{j}:p" in r for r in rs) else None
         out.append(s)
     return out
 
@@ -89,8 +92,8 @@ def agreement(summary: list[dict], judges: list[str], learned: set[str]) -> dict
 
     out = {}
     for group, pols in (("all", summary), ("learned", [s for s in summary if s["policy"] in learned])):
-        for j in judges:
-            have = [s for s in pols if s[j] is not None]
+        for j in [*judges, *(f"{j}:p" for j in judges)]:
+            have = [s for s in pols if s.get(j) is not None]
             if len(have) < 3:
                 out[f"{group}:{j}"] = {"pearson": None, "mmrv": None, "policies": len(have)}
                 continue
@@ -116,8 +119,8 @@ def agreement_with_twin(summary: list[dict], judges: list[str], twin: dict[str, 
     from echoarena.metrics import mmrv, pearson
 
     out = {}
-    for col in ["real", *judges]:
-        have = [s for s in summary if s[col] is not None and s["policy"] in twin]
+    for col in ["real", *judges, *(f"{j}:p" for j in judges)]:
+        have = [s for s in summary if s.get(col) is not None and s["policy"] in twin]
         if len(have) < 3:
             out[col] = {"pearson": None, "mmrv": None, "policies": len(have)}
             continue
@@ -145,7 +148,8 @@ def table(
         "",
         f"Closed-loop arena episodes from `{'`, `'.join(data)}` (`echoarena judge-episodes`: the policy sees only "
         "the world model's frames; MuJoCo, in lockstep on the same actions, gives the real outcome). Real rate and "
-        "each judge's rate over its decided episodes (decided episodes in brackets).",
+        "each judge's rate over its decided episodes (decided episodes in brackets) and p̄, its mean p(success) "
+        "over every episode, undecided ones included (a rate that needs no abstention if p is calibrated).",
         "",
         "| policy | episodes | "
         + ("twin | " if twin else "")
@@ -155,30 +159,31 @@ def table(
         "|---|---|---|" + ("---|" if twin else "") + "---|" * len(judges),
     ]
     for s in summary:
-        cells = [f"{_f(s[j])} ({s[f'{j}:decided']})" for j in judges]
+        cells = [f"{_f(s[j])} ({s[f'{j}:decided']}) · p̄ {_f(s.get(f'{j}:p'))}" for j in judges]
         t = f"{_f(twin.get(s['policy']))} | " if twin else ""
         lines.append(f"| {s['policy']} | {s['episodes']} | {t}{_f(s['real'])} | " + " | ".join(cells) + " |")
     lines += [
         "",
         "| judge | undecided | false successes | missed successes | accuracy when decided | "
-        "Pearson / MMRV, every policy | Pearson / MMRV, learned |",
-        "|---|---|---|---|---|---|---|",
+        "Pearson / MMRV, every policy | Pearson / MMRV, learned | the same of p̄, every policy |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for j in judges:
-        t, a, lrn = totals[j], agree[f"all:{j}"], agree[f"learned:{j}"]
+        t, a, lrn, soft = totals[j], agree[f"all:{j}"], agree[f"learned:{j}"], agree.get(f"all:{j}:p", {})
         lines.append(
             f"| `{j}` | {_f(t['undecided'])} | {t['false_successes']} | {t['missed_successes']} | "
             f"{_f(t['accuracy_decided'])} | {_f(a['pearson'])} / {_f(a['mmrv'], 3)} ({a['policies']}) | "
-            f"{_f(lrn['pearson'])} / {_f(lrn['mmrv'], 3)} ({lrn['policies']}) |"
+            f"{_f(lrn['pearson'])} / {_f(lrn['mmrv'], 3)} ({lrn['policies']}) | "
+            f"{_f(soft.get('pearson'))} / {_f(soft.get('mmrv'), 3)} |"
         )
     if twin and vs_twin:
         lines += [
             "",
             f"Against the twin's rates (`{twin_run}`, every twin episode of these policies and tasks): "
             + "; ".join(
-                f"{'MuJoCo on the arena closed loop' if c == 'real' else f'`{c}`'} Pearson "
+                f"{'MuJoCo on the arena closed loop' if c == 'real' else f'`{c}`'.replace(':p`', '` p̄')} Pearson "
                 f"{_f(vs_twin[c]['pearson'])} / MMRV {_f(vs_twin[c]['mmrv'], 3)}"
-                for c in ["real", *judges]
+                for c in ["real", *judges, *(f"{j}:p" for j in judges)]
             )
             + ".",
         ]
