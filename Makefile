@@ -219,6 +219,14 @@ twin-judge-closed-loop: judge-data judge-closed-loop-data
 		--replay-data $(DATA)/judge_train --out $(JUDGE_CL_RUN) --steps 800 $(JUDGE_CL_FLAGS) --quiet
 	$(ECHO) judge-eval --judge $(JUDGE_CL_RUN) --data $(DATA)/judge_heldout --world-model $(JUDGE_WMS) --card > /dev/null
 
+# The candidate judge kept in git beside the shipped one (the shipped judge is what the headline's rows were judged
+# with; replacing it needs the headline's arenas run again): `judge = "echoarena/models/twin-judge-next"` in a
+# leaderboard config uses it.
+.PHONY: ship-twin-judge-next
+ship-twin-judge-next:
+	rm -rf echoarena/models/twin-judge-next
+	cp -r $(JUDGE_CL_RUN) echoarena/models/twin-judge-next
+
 # The headline's learned checkpoints on the headline's own scenes (seeds 100000+, 12 per task), closed loop with
 # MuJoCo in lockstep: the test set on which `benchmarks.judge_closed_loop` compares judges (never trained on).
 HEADLINE_LEARNED := act-6000 act-8000 act-cool-1000 act-cool-4000 dpt-8000 dpt-cool-4000
