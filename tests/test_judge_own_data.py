@@ -132,6 +132,7 @@ def test_a_judge_that_reads_the_commands_tells_outcomes_the_frames_do_not_show(t
     assert main(["judge-eval", "--judge", str(tmp_path / "cmd"), "--data", str(val), "--card"]) == 0
     card = (tmp_path / "cmd" / "README.md").read_text()
     assert "(6 of the front view, spread over the episode) and 8 of its commanded joint vectors" in card
+    assert "- Command: `echoarena " in card and "command_mean" not in card  # the command line, not the net's config
     with pytest.raises(ValueError, match="--command-steps -1"):
         train_judge(
             JudgeTrainConfig(data=[str(train)], val_data=[str(val)], out=str(tmp_path / "x"), command_steps=-1),

@@ -143,8 +143,9 @@ def replay_cache_dir() -> Path:
 
 
 def _replay_key(digest: str, e: dict, k: int, seed: int) -> str:
-    """An episode's replay is fixed by the world model's content, the first frame and joints, the actions, the
-    frames read and the noise seed: hash exactly those, so a cached replay is the one this call would make."""
+    """An episode's replay is fixed by the world model (its content and generation settings, ``digest``), the first
+    frame and joints, the actions, the frames read and the noise seed: hash exactly those, so a cached replay is the
+    one this call would make."""
     import hashlib
 
     n = len(e["frames"])
@@ -169,7 +170,9 @@ def replay_through(
     if cache is not None and getattr(wm, "path", None):
         from echoarena.leaderboard import model_digest
 
-        digest = model_digest(Path(wm.path))
+        # the weights, and the settings that change what the same weights generate
+        settings = [getattr(wm, a, None) for a in ("precision", "reproject_from", "detail_carry")]
+        digest = f"{model_digest(Path(wm.path))}|{settings}"
         todo = []
         for e in eps:
             keys[id(e)] = Path(cache) / f"{_replay_key(digest, e, k, seeds[id(e)])}.npy"

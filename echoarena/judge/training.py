@@ -121,18 +121,18 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
     cache = replay_cache_dir()
     for m, wm in enumerate(wms):
         replay_through(replayed[m :: len(wms)], wm, cfg.num_frames, seed=cfg.seed, cache=cfg.replay_cache or cache)
-    command = {}
+    reads = {}  # the command input's config (none for a judge of frames alone)
     if cfg.command_steps:
         with_commands(train + val, cfg.command_steps)
         every = np.concatenate([e["commands"] for e in train])
-        command = {
+        reads = {
             "command_steps": cfg.command_steps,
             "command_dim": int(every.shape[1]),
             "command_mean": tuple(round(float(v), 6) for v in every.mean(0)),
             "command_std": tuple(round(float(v), 6) for v in every.std(0)),
         }
     net = JudgeNet(
-        **command,
+        **reads,
         num_views=len(cams),
         num_frames=cfg.num_frames,
         tasks=tuple(tasks),
