@@ -86,19 +86,22 @@ def judge_totals(rows: list[dict], judges: list[str]) -> dict[str, dict]:
     return out
 
 
-def agreement(summary: list[dict], judges: list[str], learned: set[str]) -> dict[str, dict]:
-    """Pearson and MMRV of each judge's per-policy rates against the real ones: every policy, and learned alone."""
+def _ranked(real: list[float], proxy: list[float]) -> dict:
+    """Pearson and MMRV of ``proxy`` against ``real`` (None under three policies: no ranking to speak of)."""
     from echoarena.metrics import mmrv, pearson
 
+    if len(real) < 3:
+        return {"pearson": None, "mmrv": None, "policies": len(real)}
+    return {"pearson": pearson(real, proxy), "mmrv": mmrv(real, proxy), "policies": len(real)}
+
+
+def agreement(summary: list[dict], judges: list[str], learned: set[str]) -> dict[str, dict]:
+    """Pearson and MMRV of each judge's per-policy rates against the real ones: every policy, and learned alone."""
     out = {}
     for group, pols in (("all", summary), ("learned", [s for s in summary if s["policy"] in learned])):
         for j in [*judges, *(f"{j}:p" for j in judges)]:
             have = [s for s in pols if s.get(j) is not None]
-            if len(have) < 3:
-                out[f"{group}:{j}"] = {"pearson": None, "mmrv": None, "policies": len(have)}
-                continue
-            real, proxy = [s["real"] for s in have], [s[j] for s in have]
-            out[f"{group}:{j}"] = {"pearson": pearson(real, proxy), "mmrv": mmrv(real, proxy), "policies": len(have)}
+            out[f"{group}:{j}"] = _ranked([s["real"] for s in have], [s[j] for s in have])
     return out
 
 
@@ -116,16 +119,10 @@ def twin_rates(run: Path, policies: list[str], tasks: set[str]) -> dict[str, flo
 
 def agreement_with_twin(summary: list[dict], judges: list[str], twin: dict[str, float]) -> dict[str, dict]:
     """Pearson and MMRV against the twin's rates: of the real closed-loop rates and of each judge's."""
-    from echoarena.metrics import mmrv, pearson
-
     out = {}
     for col in ["real", *judges, *(f"{j}:p" for j in judges)]:
         have = [s for s in summary if s.get(col) is not None and s["policy"] in twin]
-        if len(have) < 3:
-            out[col] = {"pearson": None, "mmrv": None, "policies": len(have)}
-            continue
-        real, proxy = [twin[s["policy"]] for s in have], [s[col] for s in have]
-        out[col] = {"pearson": pearson(real, proxy), "mmrv": mmrv(real, proxy), "policies": len(have)}
+        out[col] = _ranked([twin[s["policy"]] for s in have], [s[col] for s in have])
     return out
 
 
