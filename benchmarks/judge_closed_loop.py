@@ -117,12 +117,20 @@ def twin_rates(run: Path, policies: list[str], tasks: set[str]) -> dict[str, flo
     return {p: float(np.mean(v)) for p, v in by.items()}
 
 
-def agreement_with_twin(summary: list[dict], judges: list[str], twin: dict[str, float]) -> dict[str, dict]:
-    """Pearson and MMRV against the twin's rates: of the real closed-loop rates and of each judge's."""
+def agreement_with_twin(
+    summary: list[dict], judges: list[str], twin: dict[str, float], learned: set[str] | None = None
+) -> dict[str, dict]:
+    """Pearson and MMRV against the twin's rates: of the real closed-loop rates and of each judge's; where the
+    policies mix ``learned`` checkpoints with scripted ones, the same on the learned alone (keys ``learned:COL``)."""
     out = {}
-    for col in ["real", *judges, *(f"{j}:p" for j in judges)]:
-        have = [s for s in summary if s.get(col) is not None and s["policy"] in twin]
-        out[col] = _ranked([twin[s["policy"]] for s in have], [s[col] for s in have])
+    groups = [("", summary)]
+    mine = [s for s in summary if s["policy"] in (learned or set())]
+    if mine and len(mine) < len(summary):
+        groups.append(("learned:", mine))
+    for prefix, pols in groups:
+        for col in ["real", *judges, *(f"{j}:p" for j in judges)]:
+            have = [s for s in pols if s.get(col) is not None and s["policy"] in twin]
+            out[prefix + col] = _ranked([twin[s["policy"]] for s in have], [s[col] for s in have])
     return out
 
 
@@ -184,6 +192,16 @@ def table(
             )
             + ".",
         ]
+        if "learned:real" in vs_twin:
+            lines[-1] += (
+                " The learned checkpoints alone: "
+                + "; ".join(
+                    f"{'MuJoCo' if c == 'real' else f'`{c}`'.replace(':p`', '` p̄')} Pearson "
+                    f"{_f(vs_twin['learned:' + c]['pearson'])} / MMRV {_f(vs_twin['learned:' + c]['mmrv'], 3)}"
+                    for c in ["real", *judges, *(f"{j}:p" for j in judges)]
+                )
+                + "."
+            )
     return "\n".join(lines)
 
 
@@ -217,11 +235,12 @@ def main() -> None:
         ap.error(f"--data {[str(d) for d in args.data]}: no episodes")
     summary = summarise(rows, names)
     totals = judge_totals(rows, names)
-    agree = agreement(summary, names, {s["policy"] for s in summary if _is_learned(s["policy"])})
+    learned = {s["policy"] for s in summary if _is_learned(s["policy"])}
+    agree = agreement(summary, names, learned)
     twin = vs_twin = None
     if args.twin_run:
         twin = twin_rates(args.twin_run, [s["policy"] for s in summary], {r["task"] for r in rows})
-        vs_twin = agreement_with_twin(summary, names, twin)
+        vs_twin = agreement_with_twin(summary, names, twin, learned)
     body = table(summary, totals, agree, names, [str(d) for d in args.data], twin, vs_twin, str(args.twin_run))
     command = command_of("benchmarks.judge_closed_loop", ap, args)
     publish(

@@ -23,10 +23,13 @@ import numpy as np
 from echoarena.leaderboard import LeaderboardConfig, load_rows
 from echoarena.leaderboard_report import (
     BOUNDS_HEADER,
+    EXPECTED_HEADER,
+    EXPECTED_NOTE,
     INTERVALS_NOTE,
     RANK_HEADER,
     _is_learned,
     bounds_rows,
+    expected_rows,
     floor_cell,
     fmt,
     rank_rows,
@@ -805,6 +808,7 @@ def _judges_on_closed_loop_line(t: dict | None) -> list[str]:
     """The judges' reading of the closed loop in one sentence each, best Pearson first."""
     if not t:
         return []
+
     def pearson_of(j: str) -> float:
         p = t["agreement"][f"all:{j}"]["pearson"]
         return p if _defined(p) else -2.0  # none (a constant side) ranks last
@@ -880,6 +884,19 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         *BOUNDS_HEADER,
         *bounds_rows(res["comparisons"], wms, missing="pending"),
         "",
+    ]
+    if any(res["comparisons"].get(e, {}).get("p_mean") for e in wms):
+        L += [
+            "With no episode left out — the judge's mean p(success) per task (the expected rate) beside the "
+            "decided-only rate:",
+            "",
+            *EXPECTED_HEADER,
+            *expected_rows(res["comparisons"], wms, missing="pending"),
+            "",
+            EXPECTED_NOTE,
+            "",
+        ]
+    L += [
         _labels_line(res),
         "",
         "## Against the targets",

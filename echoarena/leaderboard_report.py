@@ -23,7 +23,7 @@ import numpy as np
 from echoarena.ground_truth import REAL_ENV
 from echoarena.metrics import bradley_terry, mmrv, paired_wins, pearson, rank_agreement, wilson
 
-__all__ = ["write_report", "effective_outcome", "pooled", "judge_quality", "LabelError"]
+__all__ = ["write_report", "effective_outcome", "expected_outcome", "pooled", "judge_quality", "LabelError"]
 
 
 class LabelError(ValueError):
@@ -51,6 +51,22 @@ def effective_outcome(row: dict, labels: list[dict] | None = None) -> tuple[bool
     if row.get("unsure"):
         return None, "unsure"
     return (None if row["success"] is None else bool(row["success"])), "judge"
+
+
+def expected_outcome(row: dict, labels: list[dict] | None = None) -> float | None:
+    """An arena episode's probability of success with no abstention: a person's label (1 or 0), else the judge's
+    p(success), 0 for an episode a policy error cut short (never a success, whatever the frames say), None when nobody
+    judged it. Averaged per task this is the judge's expected success rate, which uses the episodes the decided-only
+    rate leaves out (``benchmarks.judge_closed_loop`` ranks the learned checkpoints better with it than with the
+    judge's decided verdicts)."""
+    if labels:
+        return float(bool(max(labels, key=lambda x: x.get("created", 0))["success"]))
+    if row.get("failure"):
+        return 0.0
+    p = (row.get("judge") or {}).get("p_success")
+    if p is not None:
+        return float(p)
+    return None if row.get("success") is None else float(bool(row["success"]))
 
 
 def _rate(outcomes: list[bool]) -> dict:
@@ -151,6 +167,50 @@ def _strata(cells: dict[str, list[bool | None]], tasks: list[str], rule: str) ->
     return out
 
 
+def _expected_strata(cells: dict[str, list[float | None]], tasks: list[str]) -> list[np.ndarray] | None:
+    """One array of expected outcomes (p(success)) per task, or None when a task has none or any episode in it has
+    no judgement (a dataset scene nobody judged): every episode counts, so none may be missing."""
+    out = []
+    for t in tasks:
+        o = cells.get(t, [])
+        if not o or any(v is None for v in o):
+            return None
+        out.append(np.array(o, float))
+    return out
+
+
+def _expected_comparison(cfg, pols: list[str], twin_cells: dict, arena: dict) -> dict | None:
+    """The rank metrics of the arena's expected rates (the judge's mean p(success) over every episode, no abstention)
+    against the ground truth, on every policy both sides rate, and on the learned checkpoints alone where the pool
+    mixes them with scripted policies."""
+    pols = [p for p in pols if arena[p] is not None]
+    if len(pols) < 3:
+        return None
+
+    def block(names: list[str]) -> dict:
+        ra = rank_agreement([twin_cells[p] for p in names], [arena[p] for p in names], n_boot=cfg.bootstrap)
+        real = np.array([np.mean([v.mean() for v in twin_cells[p]]) for p in names])
+        proxy = np.array([np.mean([v.mean() for v in arena[p]]) for p in names])
+        return {
+            "policies": len(names),
+            "pearson": ra.pearson,
+            "spearman": ra.spearman,
+            "kendall": ra.kendall,
+            "mmrv": ra.mmrv,
+            "intervals": ra.intervals,
+            "bootstrap_nan_fraction": ra.nan_fraction,
+            "noise_floor": ra.noise_floor,
+            "bias": float((proxy - real).mean()),
+            "mean_abs_error": float(np.abs(proxy - real).mean()),
+        }
+
+    out = block(pols) | {"rate": "each task's mean p(success) over every arena episode (labels as 1/0), tasks equal"}
+    learned = [p for p in pols if _is_learned(p)]
+    if 3 <= len(learned) < len(pols):
+        out["learned"] = block(learned) | {"names": learned}
+    return out
+
+
 def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
     """Every number of the report from the episode rows and the arena episodes' human labels.
 
@@ -173,10 +233,15 @@ def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
     undecided: dict[str, int] = defaultdict(int)
     decided_by: dict[str, dict[str, int]] = {e: defaultdict(int) for e in envs}
     failures: dict[str, dict[str, int]] = {e: defaultdict(int) for e in envs}
+    expected: dict[str, dict[str, dict[str, list[float | None]]]] = {
+        e: defaultdict(lambda: defaultdict(list)) for e in envs[1:]
+    }
     for r in rows:
         if r["env"] not in outcome or r["policy"] not in cfg.policies or r["task"] not in cfg.tasks:
             continue
         s, who = effective_outcome(r, labels.get(r.get("episode_id", ""), []))
+        if r["env"] in expected:
+            expected[r["env"]][r["policy"]][r["task"]].append(expected_outcome(r, labels.get(r.get("episode_id", ""))))
         decided_by[r["env"]][who] += 1
         if r.get("failure"):
             failures[r["env"]][r["failure"].split(":")[0]] += 1
@@ -195,6 +260,9 @@ def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
                 per_task[t]["undecided"] = sum(v is None for v in cells[e][p].get(t, []))
             pooled_all = pooled(cells[e][p], tasks)
             pooled_all["rate_unweighted"] = _rate(list(outcome[e][p].values()))["rate"]
+            if e in expected:
+                strata = _expected_strata(expected[e][p], tasks)
+                pooled_all["p_mean"] = None if strata is None else float(np.mean([v.mean() for v in strata]))
             rates[e][p] = {"all": pooled_all, "tasks": per_task}
 
     comparisons = {}
@@ -287,6 +355,9 @@ def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
                     "bias": float(np.mean([rates[e][p]["all"]["rate"] - rates[gt][p]["all"]["rate"] for p in learned])),
                     "paired_episode_agreement": float(np.mean(agree)) if agree else None,
                 }
+        rated = [p for p in cfg.policies if twin_cells[p] is not None]
+        expected_cells = {p: _expected_strata(expected[e][p], tasks) for p in rated}
+        comp["p_mean"] = _expected_comparison(cfg, rated, twin_cells, expected_cells)
         comparisons[e] = comp
 
     ab = {}
@@ -453,6 +524,44 @@ def bounds_rows(comparisons: dict, wms: list[str], missing: str = "—") -> list
     return out
 
 
+EXPECTED_HEADER = [
+    "| world model | policies | rate | Pearson | MMRV | noise floor: Pearson / MMRV | bias |",
+    "|---|---|---|---|---|---|---|",
+]
+EXPECTED_NOTE = (
+    "Expected rate: each task's mean of the judge's p(success) over every arena episode (a person's label counts as "
+    "1 or 0, an episode a policy error cut short as 0), tasks weighted equally — no episode left out, where the "
+    "decided-only rate above drops the ones the judge abstained on. The twin's side is its measured outcomes."
+)
+
+
+def expected_rows(comparisons: dict, wms: list[str], missing: str = "—") -> list[str]:
+    """Per world model, the rank metrics of its expected rates (``p_mean``) beside its decided-only ones, on the
+    whole pool and on the learned checkpoints alone."""
+    out = []
+    for e in wms:
+        c = comparisons.get(e, {})
+        x = c.get("p_mean")
+        if not x:
+            continue
+        for pool, d, dec in (("", x, c), (", learned only", x.get("learned"), c.get("learned"))):
+            if not d:
+                continue
+            for name, v in (("expected (all episodes)", d), ("decided only", dec or {})):
+                iv = v.get("intervals", {})
+                pi, mi = iv.get("pearson", (None, None)), iv.get("mmrv", (None, None))
+                out.append(
+                    f"| {e}{pool} | {v.get('policies', 0)} | {name} | "
+                    + (
+                        f"{fmt(v['pearson'])} [{fmt(pi[0])}, {fmt(pi[1])}] | {fmt(v['mmrv'], 3)} [{fmt(mi[0], 3)}, "
+                        f"{fmt(mi[1], 3)}] | {floor_cell(v.get('noise_floor'), missing)} | {fmt(v.get('bias'), 3)} |"
+                        if v.get("pearson") is not None or v.get("mmrv") is not None
+                        else f"{missing} | {missing} | {missing} | {missing} |"
+                    )
+                )
+    return out
+
+
 INTERVALS_NOTE = (
     "Intervals: 95% basic bootstrap (the resamples' spread reflected about the estimate, which undoes the bias a "
     "percentile interval inherits from resampling already-noisy trials), resampling trials within each policy and "
@@ -513,6 +622,18 @@ def _markdown(cfg, res: dict, meta: dict) -> str:
         *BOUNDS_HEADER,
         *bounds_rows(res["comparisons"], wms),
         "",
+    ]
+    if any(res["comparisons"].get(e, {}).get("p_mean") for e in wms):
+        L += [
+            "### The judge's expected rate: every episode, none left out",
+            "",
+            *EXPECTED_HEADER,
+            *expected_rows(res["comparisons"], wms),
+            "",
+            EXPECTED_NOTE,
+            "",
+        ]
+    L += [
         f"Human labels used: {meta.get('human_labels', 0)} (on world-model episodes only; a twin episode's outcome "
         "is the simulator's)."
         + (

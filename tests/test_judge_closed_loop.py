@@ -60,6 +60,13 @@ def test_twin_rates_come_from_the_runs_twin_rows_and_rank_each_column():
     vs = agreement_with_twin(summary, ["j"], {"a": 0.2, "b": 0.4, "c": 0.8})
     assert vs["real"]["pearson"] > 0.9 and vs["j"]["pearson"] == pytest.approx(vs["real"]["pearson"])
     assert vs["j"]["mmrv"] == 0 and agreement_with_twin(summary, ["j"], {"a": 0.2})["j"]["pearson"] is None
+    assert "learned:real" not in vs  # no learned subset named: one group
+    # a mixed pool: the learned checkpoints ranked alone too, where the judge gets them backwards
+    summary += [{"policy": "d", "real": 0.3, "j": 0.9}]
+    twin = {"a": 0.2, "b": 0.4, "c": 0.8, "d": 0.3}
+    mixed = agreement_with_twin(summary, ["j"], twin, learned={"b", "c", "d"})
+    assert mixed["learned:real"]["policies"] == 3 and mixed["j"]["policies"] == 4
+    assert mixed["learned:j"]["pearson"] < 0 < mixed["j"]["pearson"]
 
 
 def test_evaluation_tables_the_judges_from_the_benchmarks_json(tmp_path):

@@ -227,6 +227,10 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     pols = [p for p in POLICIES if carried["rates"]["joint"][p]["all"]["rate"] is not None]
     twin_r, arena_r = ([carried["rates"][e][p]["all"]["rate"] for p in pols] for e in ("twin", "joint"))
     assert carried["comparisons"]["joint"]["pearson"] == pytest.approx(np.corrcoef(twin_r, arena_r)[0, 1])
+    # the expected rate (the judge's mean p(success), no episode left out) rates every policy the judge saw
+    pm = carried["comparisons"]["joint"]["p_mean"]
+    assert pm["policies"] >= carried["comparisons"]["joint"]["policies"] and "With no episode left out" in ev
+    assert f"| joint | {pm['policies']} | expected (all episodes) | {pm['pearson']:.2f} [" in ev
     # the same scene in the twin and the arena, frame by frame, drawn from the MCAP files and named in the text
     from PIL import Image
 

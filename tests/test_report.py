@@ -57,6 +57,26 @@ def recompute_rank_metrics(out: Path, labels: dict[str, bool] | None = None) -> 
             return labels[r["episode_id"]]
         return None if r.get("unsure") or r["success"] is None else bool(r["success"])
 
+    def expected(r: dict) -> float | None:  # every episode: a label, 0 if a policy error cut it short, the judge's p
+        if r["env"] == "twin":
+            return float(r["success"])
+        if r.get("episode_id") in labels:
+            return float(labels[r["episode_id"]])
+        if r.get("failure"):
+            return 0.0
+        if (r.get("judge") or {}).get("p_success") is not None:
+            return r["judge"]["p_success"]
+        return None if r["success"] is None else float(r["success"])
+
+    def expected_rate(env: str, policy: str) -> float | None:
+        per_task = []
+        for t in cfg["tasks"]:
+            v = [expected(r) for (e, p, tt, _), r in rows.items() if (e, p, tt) == (env, policy, t)]
+            if not v or None in v:
+                return None
+            per_task.append(sum(v) / len(v))
+        return sum(per_task) / len(per_task)
+
     def rate(env: str, policy: str, fill: bool | None) -> float | None:
         per_task = []
         for t in cfg["tasks"]:
@@ -79,15 +99,32 @@ def recompute_rank_metrics(out: Path, labels: dict[str, bool] | None = None) -> 
                 continue
             real, proxy = [a for a, _ in pairs], [b for _, b in pairs]
             res[rule] = {"pearson": _pearson(real, proxy), "mmrv": _mmrv(real, proxy), "policies": len(pairs)}
+        pairs = [(rate("twin", p, None), expected_rate(wm, p)) for p in cfg["policies"]]
+        pairs = [(a, b) for a, b in pairs if a is not None and b is not None]
+        res["p_mean"] = None
+        if len(pairs) >= 3:
+            real, proxy = [a for a, _ in pairs], [b for _, b in pairs]
+            res["p_mean"] = {"pearson": _pearson(real, proxy), "mmrv": _mmrv(real, proxy), "policies": len(pairs)}
         out_metrics[wm] = res
     return out_metrics
 
 
 def assert_report_matches_episodes(out: Path, labels: dict[str, bool] | None = None) -> dict:
-    """results.json's Pearson/MMRV (the headline and both bounds) equal those recomputed from episodes.jsonl."""
+    """results.json's Pearson/MMRV (the headline, both bounds and the expected rate) equal those recomputed from
+    episodes.jsonl."""
     res = json.loads((out / "results.json").read_text())
     for wm, ref in recompute_rank_metrics(out, labels).items():
         c = res["comparisons"][wm]
+        want = ref.pop("p_mean")
+        if want is None:
+            assert c.get("p_mean") is None, (wm, c.get("p_mean"))
+        else:
+            assert c["p_mean"]["policies"] == want["policies"], wm
+            for k in ("pearson", "mmrv"):
+                if math.isnan(want[k]):
+                    assert c["p_mean"][k] is None or math.isnan(c["p_mean"][k]), (wm, "p_mean", k)
+                else:
+                    assert c["p_mean"][k] == pytest.approx(want[k], abs=1e-12), (wm, "p_mean", k)
         if ref["decided"] is None:
             assert c.get("pearson") is None, (wm, c)
             continue
@@ -122,6 +159,8 @@ def _rows() -> list[dict]:
                 # the arena gets the order right but abstains on 5 of 6 push_blue_target episodes of servo-expert
                 unsure = p == "servo-expert" and ti == 1 and seed < 5
                 arena_ok = None if unsure else ok
+                # the judge's p(success): sure either way, 0.6 on the episodes it abstained on
+                p_success = 0.6 if unsure else (0.9 if ok else 0.1)
                 rows.append(
                     {
                         "env": "joint",
@@ -130,6 +169,7 @@ def _rows() -> list[dict]:
                         "seed": seed,
                         "success": arena_ok,
                         "unsure": unsure,
+                        "judge": {"success": arena_ok, "unsure": unsure, "p_success": p_success},
                         "episode_id": f"a{k}",
                     }
                 )
@@ -172,6 +212,10 @@ def test_report_pools_tasks_equally_and_matches_an_independent_recomputation(tmp
     assert set(c["noise_floor"]) == {"pearson", "mmrv"} and c["noise_floor"]["pearson"]["median"] <= 1
     # all-success is the twin's order exactly here; all-fail is not
     assert c["undecided_bounds"]["undecided_success"]["mmrv"] == 0
+    # the expected rate counts every episode: servo-expert's push task is (5 × 0.6 + 0.1) / 6, not its one decided
+    # failure, so the expected rates keep the twin's order where the decided-only ones break it
+    assert expert["p_mean"] == pytest.approx((0.9 + (5 * 0.6 + 0.1) / 6) / 2)
+    assert c["mmrv"] > 0 and c["p_mean"]["mmrv"] == 0 and c["p_mean"]["policies"] == 4
     # the same numbers from the files alone
     out = tmp_path / "lb"
     out.mkdir()
@@ -181,6 +225,7 @@ def test_report_pools_tasks_equally_and_matches_an_independent_recomputation(tmp
     assert_report_matches_episodes(out)
     md = (out / "report.md").read_text()
     assert "noise floor: Pearson / MMRV" in md and "The undecided episodes, bounded both ways" in md
+    assert "The judge's expected rate: every episode, none left out" in md and "| joint | 4 | expected" in md
     assert "5 undecided: " in md and "Human labels used: 0" in md
     # report.html is report.md rendered as markdown: emphasis and code become tags, not literal asterisks/backticks,
     # every markdown table is an HTML table, and both plots sit inline.
