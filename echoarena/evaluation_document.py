@@ -8,7 +8,9 @@ judge's ``judge_eval.json`` (``echoarena judge-eval``), and how much each policy
 checkpoints do when the twin's own frames reach them through the arena's codec (``benchmarks/results/
 codec-twin-learned.json``, ``python -m benchmarks.codec_twin``), and what the arena makes of the twin's own actions
 replayed through it (``benchmarks/results/replay-split.json``, ``python -m benchmarks.replay_split``). Nothing is
-typed in by hand; rerun to refresh.
+typed in by hand; rerun to refresh. What only the run's MCAP files show (fine detail, the frames strip) is kept beside
+the document in ``EVALUATION-mcap.json``, so the document can be rewritten from the run's rows on a machine without
+the files (``_mcap_evidence``).
 """
 
 from __future__ import annotations
@@ -335,6 +337,60 @@ def _codecs(cfg: LeaderboardConfig) -> dict[str, object]:
         if (vae / "config.json").is_file():
             out[e] = FrameCodec.from_pretrained(vae)
     return out
+
+
+def _rows_digest(rows: list[dict]) -> str:
+    """Which episodes a document's MCAP evidence was read from: their ids and files, order-free."""
+    import hashlib
+
+    keys = sorted(f"{r.get('episode_id', '')}:{r.get('mcap') or ''}" for r in rows if r.get("mcap"))
+    return hashlib.sha256("\n".join(keys).encode()).hexdigest()[:16]
+
+
+def _mcap_evidence(
+    cfg: LeaderboardConfig, rows: list[dict], run: Path, out: Path, envs: list[str]
+) -> tuple[dict[str, dict[str, list[float]]], list[str], str]:
+    """The sections that need the run's MCAP files — fine detail per env and the frames strip — read from them where
+    they are here, and then kept beside the document (``EVALUATION-mcap.json``: the per-episode ratios, the strip's
+    section and its image's digest, and which rows they came from). Where the files are not here (a run carried to
+    another machine as its rows alone) and the rows are the same, the kept evidence stands in, and the document says
+    so; where they differ, the sections are left out rather than shown for other episodes. Returns (detail, strip
+    section, the note that says where the evidence came from, or '')."""
+    import hashlib
+
+    mine = [r for r in rows if r["policy"] in cfg.policies]
+    kept = out.with_name(out.stem + "-mcap.json")
+    image = out.with_name(out.stem + "-frames.jpg")
+    digest = _rows_digest(mine)
+    detail = _detail_ratios(mine, run, _codecs(cfg))
+    read = sum(len(d["last"]) for d in detail.values())
+    old = json.loads(kept.read_text()) if kept.is_file() else None
+    if old is not None and (old.get("rows_digest") != digest or old.get("episodes_read", 0) <= read):
+        old = None  # other episodes, or no more of them than the files here give
+    if old is None:
+        strips = _episode_strips(rows, run, envs, image)
+        if read:
+            kept.write_text(
+                json.dumps(
+                    {
+                        "rows_digest": digest,
+                        "episodes_read": read,
+                        "detail": {e: dict(d) for e, d in detail.items()},
+                        "strips": strips,
+                        "image_sha256": hashlib.sha256(image.read_bytes()).hexdigest() if strips else None,
+                    }
+                )
+            )
+        return detail, strips, ""
+    strips = old.get("strips") or []
+    if strips and not (image.is_file() and hashlib.sha256(image.read_bytes()).hexdigest() == old["image_sha256"]):
+        strips = []  # the strip's image is not the one its section names
+    note = (
+        f"The run's MCAP files are not on this machine ({read} of its episodes' files read here): the fine-detail "
+        f"table and the frames strip are those read from {old['episodes_read']} of them when this document was last "
+        f"written with the files, kept in `{kept.name}` for the same {len(mine)} episode rows (digest {digest})."
+    )
+    return old["detail"], strips, note
 
 
 def _sharpness(per: dict[str, dict[str, list[float]]], envs: list[str]) -> list[str]:
@@ -1001,9 +1057,11 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         )
     ratios, from_mcap = _object_ratios([r for r in rows if r["policy"] in cfg.policies], run)
     L += _object_visibility(ratios, from_mcap, ["twin", *wms])
-    detail = _detail_ratios([r for r in rows if r["policy"] in cfg.policies], run, _codecs(cfg))
+    detail, strips, carried_from = _mcap_evidence(cfg, rows, run, Path(out), ["twin", *wms])
     L += _sharpness(detail, ["twin", *wms])
-    L += _episode_strips(rows, run, ["twin", *wms], Path(out).with_name(Path(out).stem + "-frames.jpg"))
+    if detail and carried_from:
+        L += ["", carried_from]
+    L += strips
     L += _frame_dependence(list(cfg.policies))
     codec_lines, codec_totals = _codec_alone()
     L += codec_lines

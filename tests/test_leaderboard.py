@@ -246,6 +246,24 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     ev_carried = write_evaluation(out, tmp_path / "EVALUATION-carried.md")
     assert f"(`{best}`, seed 300)" not in ev_carried and "push_blue_target (`" in ev_carried
     gone.write_bytes(kept)
+    # the whole run carried to another machine as its rows alone: the MCAP evidence kept beside the document stands
+    # in for the files, said so, for the same rows only
+
+    sharp = ev.split("stay sharp?")[1].split("###")[0]
+    bare = tmp_path / "carried-run"
+    shutil.copytree(out, bare, ignore=shutil.ignore_patterns("mcap", "*.sqlite*"))
+    evidence = json.loads((tmp_path / "EVALUATION-mcap.json").read_text())
+    assert evidence["episodes_read"] == sum(1 for r in load_rows(out) if r["policy"] in POLICIES and r.get("mcap"))
+    ev_bare = write_evaluation(bare, tmp_path / "EVALUATION.md")
+    sharp_bare = ev_bare.split("stay sharp?")[1].split("###")[0]
+    assert sharp_bare.split("The run's MCAP files are not on this machine")[0].strip() == sharp.strip()
+    assert f"are those read from {evidence['episodes_read']} of them" in ev_bare
+    assert "![the same scenes in the twin and in each arena](EVALUATION-frames.jpg)" in ev_bare
+    lines = (bare / "episodes.jsonl").read_text().splitlines()
+    (bare / "episodes.jsonl").write_text("\n".join(lines[:-1]) + "\n")  # other rows: the kept evidence is not theirs
+    ev_other = write_evaluation(bare, tmp_path / "EVALUATION.md")
+    assert "stay sharp?" not in ev_other and "EVALUATION-frames.jpg" not in ev_other
+    assert json.loads((tmp_path / "EVALUATION-mcap.json").read_text()) == evidence  # nothing already written is lost
     rank = ev.split("## Rank agreement with the twin")[1].split("##")[0]
     assert f"| joint | {c['policies']} | {c['twin_trials']} / {c['arena_trials']} |" in rank
     section = ev.split("stay in the picture?")[1].split("###")[0]
@@ -504,7 +522,6 @@ def test_ray_backend_on_a_local_cluster(judge_dir, tmp_path):
 def test_model_digest_covers_what_defines_a_model_not_its_reports(tmp_path):
     """A policy's normalisation statistics change what it does, so they change its id; a card rewritten with new
     metrics (``--cards``) or a fresh fidelity report does not."""
-    import shutil
 
     from echoarena.leaderboard import model_digest
     from policies import registry
