@@ -192,7 +192,7 @@ JUDGE_CL_B := servo:confusion=0.3 servo:confusion=0.7,servo=off servo:slowness=1
 	servo:noise=0.018,bias=0.018,servo=off servo:pixel_noise=4 servo:noise=0.04,bias=0.03,servo=off
 JUDGE_CL_VAL_A := servo:noise=0.008 servo:bias=0.028,servo=off servo:confusion=0.4
 JUDGE_CL_VAL_B := servo:slowness=1.25,noise=0.01 servo:noise=0.022,bias=0.01,servo=off servo:pixel_noise=2,bias=0.012
-.PHONY: judge-closed-loop-data judge-cl-a judge-cl-b judge-closed-loop-headline judge-closed-loop-headline-servos
+.PHONY: judge-closed-loop-data judge-cl-a judge-cl-b judge-closed-loop-headline judge-closed-loop-headline-servos jcl-servos-a jcl-servos-b
 judge-closed-loop-data: judge-cl-a judge-cl-b
 judge-cl-a: $(STAMP)
 	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies $(JUDGE_CL_A) --episodes 3 --seed 910000 \
@@ -233,13 +233,16 @@ HEADLINE_LEARNED := act-6000 act-8000 act-cool-1000 act-cool-4000 dpt-8000 dpt-c
 judge-closed-loop-headline: $(STAMP)
 	$(ECHO) judge-episodes --policies $(HEADLINE_LEARNED) --episodes 12 --seed 100000 \
 		--out $(DATA)/judge_cl_headline --quiet
-# ... and the headline's nine scripted servos on the same scenes (~100 min at one thread), so that the benchmark ranks
-# the whole pool: python -m benchmarks.judge_closed_loop --data data/judge_cl_headline data/judge_cl_headline_servos
-HEADLINE_SERVOS := servo-expert servo-steady servo-noservo servo-biased servo-slow servo-shaky servo-confused \
-	servo-clumsy servo-lost
-judge-closed-loop-headline-servos: $(STAMP)
-	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies $(HEADLINE_SERVOS) --episodes 12 --seed 100000 \
-		--out $(DATA)/judge_cl_headline_servos --quiet
+# ... and the headline's nine scripted servos on the same scenes, in two halves (`make -j2`, one thread each), so that
+# the benchmark ranks the whole pool: python -m benchmarks.judge_closed_loop --data data/judge_cl_headline
+# data/judge_cl_headline_servos data/judge_cl_headline_servos_b
+judge-closed-loop-headline-servos: jcl-servos-a jcl-servos-b
+jcl-servos-a: $(STAMP)
+	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies servo-expert servo-steady servo-noservo servo-biased \
+		servo-slow --episodes 12 --seed 100000 --out $(DATA)/judge_cl_headline_servos --quiet
+jcl-servos-b: $(STAMP)
+	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies servo-shaky servo-confused servo-clumsy servo-lost \
+		--episodes 12 --seed 100000 --out $(DATA)/judge_cl_headline_servos_b --quiet
 
 # Learned reference policies: a compact ACT, then DP-T (the transformer-denoiser DP over the observation tokens) with
 # its vision CNN started from that ACT run's DPT_VISION checkpoint (`--vision-init`: from scratch, DP never learned
