@@ -1000,6 +1000,20 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
                 f"decided `joint` episodes the arena calls {wrong_yes} a success that failed in the twin's same scene "
                 f"and {wrong_no} a failure that succeeded there."
             )
+        pm = joint.get("p_mean") or {}
+        if pm.get("pearson") is not None:
+            lpm = pm.get("learned") or {}
+            L.append(
+                f"- The same targets on the judge's expected rate (mean p(success), no episode left out): "
+                f"{'met' if pm['pearson'] >= TARGETS['pearson'] and pm['mmrv'] <= TARGETS['mmrv'] else 'missed'} "
+                f"(Pearson {fmt(pm['pearson'])}, MMRV {fmt(pm['mmrv'], 3)} on {pm['policies']} policies"
+                + (
+                    f"; learned alone {fmt(lpm['pearson'])} / {fmt(lpm['mmrv'], 3)}"
+                    if lpm.get("pearson") is not None
+                    else ""
+                )
+                + ")."
+            )
         total = joint.get("arena_trials", 0) + joint.get("undecided", 0)
         if total:
             share = joint.get("undecided", 0) / total

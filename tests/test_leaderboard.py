@@ -231,6 +231,8 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     pm = carried["comparisons"]["joint"]["p_mean"]
     assert pm["policies"] >= carried["comparisons"]["joint"]["policies"] and "With no episode left out" in ev
     assert f"| joint | {pm['policies']} | expected (all episodes) | {pm['pearson']:.2f} [" in ev
+    assert "judge's expected rate (mean p(success), no episode left out): " in ev
+    assert f"(Pearson {pm['pearson']:.2f}, MMRV {pm['mmrv']:.3f} on {pm['policies']} policies" in ev
     # the same scene in the twin and the arena, frame by frame, drawn from the MCAP files and named in the text
     from PIL import Image
 
