@@ -824,10 +824,11 @@ def _closed_loop_truth_line(t: dict | None) -> list[str]:
 
 
 def _judges_on_closed_loop(path: Path = JUDGE_CLOSED_LOOP) -> tuple[list[str], dict | None]:
-    """Judges side by side on the same stored closed-loop episodes of the learned checkpoints (the headline's
-    scenes, MuJoCo's outcome in lockstep; ``benchmarks.judge_closed_loop``): which reading of the arena's frames
-    keeps the order of what the policies did."""
-    L = ["", "### Judges on the arena's closed loop (learned checkpoints, headline scenes)", ""]
+    """Judges side by side on the same stored closed-loop episodes of the headline's policies on its scenes (MuJoCo's
+    outcome in lockstep; ``benchmarks.judge_closed_loop``): which reading of the arena's frames keeps the order of
+    what the policies did, and of the twin's rates — by decided verdicts and by p̄, the mean p(success) over every
+    episode (the leaderboard's expected rate)."""
+    L = ["", "### Judges on the arena's closed loop (headline scenes)", ""]
     if not path.is_file():
         return L + [
             f"Not measured yet (`make judge-closed-loop-headline`, then `python -m benchmarks.judge_closed_loop "
@@ -835,29 +836,59 @@ def _judges_on_closed_loop(path: Path = JUDGE_CLOSED_LOOP) -> tuple[list[str], d
         ], None
     d = json.loads(path.read_text())
     judges = list(d["totals"])
+    twin, vs = d.get("twin") or {}, d.get("vs_twin") or {}
+    learned = sum(1 for r in d["summary"] if _is_learned(r["policy"]))
     L += [
-        f"From `{_shown(str(path))}` (`{d['command']}`): the same closed-loop episodes (the policy shown only the "
-        "world model's frames, MuJoCo executing its actions in lockstep) read by each judge. Real: MuJoCo's "
-        "success rate; each judge's rate is over its decided episodes (their number in brackets).",
+        f"From `{_shown(str(path))}` (`{d['command']}`): {len(d['summary'])} policies ({learned} learned "
+        "checkpoints), the same closed-loop episodes (the policy shown only the world model's frames, MuJoCo "
+        "executing its actions in lockstep) read by each judge. Real: MuJoCo's success rate on those episodes; "
+        "each judge's rate over its decided episodes (their number in brackets) and p̄, its mean p(success) over "
+        "every episode." + (" Twin: the policy's twin rate in the headline run." if twin else ""),
         "",
-        "| policy | episodes | real | " + " | ".join(f"`{j}`" for j in judges) + " |",
-        "|---|---|---|" + "---|" * len(judges),
+        "| policy | episodes | "
+        + ("twin | " if twin else "")
+        + "real | "
+        + " | ".join(f"`{j}`" for j in judges)
+        + " |",
+        "|---|---|---|" + ("---|" if twin else "") + "---|" * len(judges),
     ]
     for r in d["summary"]:
-        cells = [f"{fmt(r[j])} ({r[f'{j}:decided']})" for j in judges]
-        L.append(f"| {r['policy']} | {r['episodes']} | {fmt(r['real'])} | " + " | ".join(cells) + " |")
-    L += [
-        "",
-        "| judge | undecided | false successes | missed successes | accuracy when decided | Pearson / MMRV vs real |",
-        "|---|---|---|---|---|---|",
-    ]
+        cells = [f"{fmt(r[j])} ({r[f'{j}:decided']}) · p̄ {fmt(r.get(f'{j}:p'))}" for j in judges]
+        t = f"{fmt(twin.get(r['policy']))} | " if twin else ""
+        L.append(f"| {r['policy']} | {r['episodes']} | {t}{fmt(r['real'])} | " + " | ".join(cells) + " |")
+
+    def pm(a: dict | None) -> str:
+        return "—" if not a else f"{fmt(a.get('pearson'))} / {fmt(a.get('mmrv'), 3)}"
+
+    head = "| judge | undecided | false successes | missed successes | accuracy when decided | vs real | p̄ vs real |"
+    if vs:
+        head += " vs twin | p̄ vs twin | p̄ vs twin, learned |"
+    L += ["", head, "|---|---|---|---|---|---|---|" + ("---|---|---|" if vs else "")]
     for j in judges:
-        t, a = d["totals"][j], d["agreement"][f"all:{j}"]
-        L.append(
+        t, a = d["totals"][j], d["agreement"]
+        row = (
             f"| `{j}` | {fmt(t['undecided'])} | {t['false_successes']} | {t['missed_successes']} | "
-            f"{fmt(t['accuracy_decided'])} | {fmt(a['pearson'])} / {fmt(a['mmrv'], 3)} |"
+            f"{fmt(t['accuracy_decided'])} | {pm(a.get(f'all:{j}'))} | {pm(a.get(f'all:{j}:p'))} |"
         )
-    return L, {"file": _shown(str(path)), "totals": d["totals"], "agreement": d["agreement"], "judges": judges}
+        if vs:
+            row += f" {pm(vs.get(j))} | {pm(vs.get(f'{j}:p'))} | {pm(vs.get(f'learned:{j}:p'))} |"
+        L.append(row)
+    if vs.get("real"):
+        L += [
+            "",
+            f"What the actions did in MuJoCo on these closed-loop episodes, against the twin's rates: Pearson / MMRV "
+            f"{pm(vs['real'])}"
+            + (f"; the learned checkpoints alone {pm(vs['learned:real'])}" if vs.get("learned:real") else "")
+            + ".",
+        ]
+    return L, {
+        "file": _shown(str(path)),
+        "totals": d["totals"],
+        "agreement": d["agreement"],
+        "vs_twin": vs,
+        "judges": judges,
+        "policies": len(d["summary"]),
+    }
 
 
 def _judges_on_closed_loop_line(t: dict | None) -> list[str]:
@@ -870,16 +901,22 @@ def _judges_on_closed_loop_line(t: dict | None) -> list[str]:
         return p if _defined(p) else -2.0  # none (a constant side) ranks last
 
     ranked = sorted(t["judges"], key=lambda j: -pearson_of(j))
+    vs = t.get("vs_twin") or {}
     parts = [
         f"`{j}` Pearson {fmt(t['agreement'][f'all:{j}']['pearson'])} / MMRV "
         f"{fmt(t['agreement'][f'all:{j}']['mmrv'], 3)}, {t['totals'][j]['false_successes']} false successes, "
         f"undecided {fmt(t['totals'][j]['undecided'])}"
+        + (
+            f", its p̄ against the twin {fmt(vs[f'{j}:p']['pearson'])} / {fmt(vs[f'{j}:p']['mmrv'], 3)}"
+            if vs.get(f"{j}:p")
+            else ""
+        )
         for j in ranked
     ]
     return [
         "",
-        f"Judges read the same closed-loop episodes of the learned checkpoints against what their actions did "
-        f"(`{t['file']}`): " + "; ".join(parts) + ".",
+        f"Judges read the same closed-loop episodes of {t.get('policies', 'the')} policies against what their actions "
+        f"did (`{t['file']}`): " + "; ".join(parts) + ".",
     ]
 
 

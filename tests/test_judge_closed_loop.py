@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from benchmarks.judge_closed_loop import agreement, judge_rows, judge_totals, summarise
+from benchmarks.judge_closed_loop import agreement, agreement_with_twin, judge_rows, judge_totals, summarise
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
 from echoarena.judge import FrameJudge, default_judge_path
 from echoarena.judge.closed_loop_episodes import write_closed_loop_episodes
@@ -78,26 +78,34 @@ def test_evaluation_tables_the_judges_from_the_benchmarks_json(tmp_path):
 
     real = {"a": [True, False, False, False], "b": [True, True, False, False], "c": [True, True, True, False]}
     rows = [
-        {"policy": p, "task": "t", "seed": k, "success": ok, "good": ok, "blind": True}
+        {"policy": p, "task": "t", "seed": k, "success": ok, "good": ok, "blind": True, "good:p": 0.8 * ok + 0.1}
+        | {"blind:p": 0.9}
         for p, outcomes in real.items()
         for k, ok in enumerate(outcomes)
     ]
     names = ["blind", "good"]
     summary = summarise(rows, names)
+    twin = {"a": 0.3, "b": 0.5, "c": 0.6}
     record = {
         "command": "python -m benchmarks.judge_closed_loop --data d",
         "summary": summary,
         "totals": judge_totals(rows, names),
         "agreement": agreement(summary, names, learned={"a", "b", "c"}),
+        "twin": twin,
+        "vs_twin": agreement_with_twin(summary, names, twin),
     }
     f = tmp_path / "jcl.json"
     f.write_text(json.dumps(record))
     lines, totals = _judges_on_closed_loop(f)
     text = "\n".join(lines)
-    assert "| c | 4 | 0.75 | 1.00 (4) | 0.75 (4) |" in text
-    assert "| `blind` | 0.00 | 6 | 0 | 0.50 | — / " in text  # a constant rate has no correlation
+    assert "| c | 4 | 0.60 | 0.75 | 1.00 (4) · p̄ 0.90 | 0.75 (4) · p̄ 0.70 |" in text
+    # a constant rate has no correlation; the good judge's p̄ keeps the twin's order
+    assert "| `blind` | 0.00 | 6 | 0 | 0.50 | — / " in text
+    assert "| `good` | 0.00 | 0 | 0 | 1.00 | 1.00 / 0.000 | 1.00 / 0.000 | 0.98 / 0.000 | 0.98 / 0.000 | — |" in text
+    assert "What the actions did in MuJoCo on these closed-loop episodes, against the twin's rates" in text
     line = "\n".join(_judges_on_closed_loop_line(totals))
     assert line.index("`good` Pearson 1.00 / MMRV 0.000, 0 false successes") < line.index("`blind`")
+    assert "closed-loop episodes of 3 policies" in line and "its p̄ against the twin 0.98 / 0.000" in line
     assert _judges_on_closed_loop(tmp_path / "none.json")[1] is None
 
 
