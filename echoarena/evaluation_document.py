@@ -913,10 +913,18 @@ def _judges_on_closed_loop_line(t: dict | None) -> list[str]:
         )
         for j in ranked
     ]
+    real = vs.get("real")
+    ceiling = (
+        f" What those actions did (MuJoCo) ranks against the twin at Pearson {fmt(real['pearson'])} / MMRV "
+        f"{fmt(real['mmrv'], 3)}: acting on generated frames changes what the policies do, and a judge that read "
+        "every one of those episodes right would rank the policies that far from the twin."
+        if real and real.get("pearson") is not None
+        else ""
+    )
     return [
         "",
         f"Judges read the same closed-loop episodes of {t.get('policies', 'the')} policies against what their actions "
-        f"did (`{t['file']}`): " + "; ".join(parts) + ".",
+        f"did (`{t['file']}`): " + "; ".join(parts) + "." + ceiling,
     ]
 
 

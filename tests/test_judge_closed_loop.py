@@ -106,6 +106,7 @@ def test_evaluation_tables_the_judges_from_the_benchmarks_json(tmp_path):
     line = "\n".join(_judges_on_closed_loop_line(totals))
     assert line.index("`good` Pearson 1.00 / MMRV 0.000, 0 false successes") < line.index("`blind`")
     assert "closed-loop episodes of 3 policies" in line and "its p̄ against the twin 0.98 / 0.000" in line
+    assert "What those actions did (MuJoCo) ranks against the twin at Pearson 0.98 / MMRV 0.000" in line
     assert _judges_on_closed_loop(tmp_path / "none.json")[1] is None
 
 
