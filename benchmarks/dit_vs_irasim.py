@@ -189,12 +189,59 @@ def measure(irasim_folder: Path, repeats: int, compile_too: bool = False) -> lis
     return rows
 
 
+GEMM_OPS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::addbmm")
+
+
+def breakdown(irasim_folder: Path, batch: int = 8, repeats: int = 5) -> list[dict]:
+    """Where a forward+backward pass goes, per model: its FLOPs (``torch.utils.flop_counter``, the matmuls and
+    convolutions autograd runs) and, over ``repeats`` profiled passes alternating between the models (medians),
+    the time in matrix products (GEMM: mm, addmm, bmm) against everything else (elementwise ops, norms, copies).
+    Both models' FLOPs are nearly all in the same GEMMs, so the speed ratio of the pass is bounded by how much of
+    the rest one model saves."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    torch.manual_seed(0)
+    models = {"ActionDiT": ours(), "IRASim": load_irasim(irasim_folder)}
+    fns, flops = {}, {}
+    for name, m in models.items():
+        m.eval()
+        fns[name] = _calls(m, "forward+backward", batch)
+        fns[name]()
+        with FlopCounterMode(display=False) as fc:
+            fns[name]()
+        flops[name] = fc.get_total_flops()
+    times: dict[str, list[tuple[float, float]]] = {k: [] for k in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            with torch.profiler.profile() as prof:
+                fn()
+            ops = prof.key_averages()
+            times[name].append(
+                (
+                    sum(e.self_cpu_time_total for e in ops) / 1e3,
+                    sum(e.self_cpu_time_total for e in ops if e.key in GEMM_OPS) / 1e3,
+                )
+            )
+    return [
+        {
+            "model": name,
+            "gflop": flops[name] / 1e9,
+            "total_ms": statistics.median(t for t, _ in v),
+            "gemm_ms": statistics.median(g for _, g in v),
+        }
+        for name, v in times.items()
+    ]
+
+
 def main() -> None:
     ap = parser(__doc__)
     ap.add_argument("--irasim", type=Path, required=True, help="a folder holding IRASim's models/irasim.py")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--compile", action="store_true", help="also time both models under torch.compile")
+    ap.add_argument(
+        "--profile", action="store_true", help="also break one forward+backward pass down: FLOPs, GEMM vs the rest"
+    )
     add_pause(ap)
     add_write(ap, "write the section into this markdown file (BENCHMARKS.md)")
     args = ap.parse_args()
@@ -231,11 +278,39 @@ def main() -> None:
                 f"| {r['kind']} | {r['batch']} | {r['actiondit_compiled_ms']:.0f} | {r['irasim_compiled_ms']:.0f} | "
                 f"{r['speedup_compiled']:.2f}× | {r['speedup_compiled_vs_eager']:.2f}× |"
             )
+    if args.profile:
+        with paused(args.pause):
+            parts = breakdown(args.irasim)
+        a, b = parts
+        lines += [
+            "",
+            "Where one forward+backward pass (batch 8, eager) goes, from the profiler (medians of 5 profiled passes "
+            "each, alternating; self time of the matrix products — mm, addmm, bmm — against every other op) and "
+            "`torch.utils.flop_counter`:",
+            "",
+            "| model | GFLOP | profiled total (ms) | GEMM (ms) | the rest (ms) | GEMM share |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in parts:
+            lines.append(
+                f"| {r['model']} | {r['gflop']:.1f} | {r['total_ms']:.0f} | {r['gemm_ms']:.0f} | "
+                f"{r['total_ms'] - r['gemm_ms']:.0f} | {r['gemm_ms'] / r['total_ms']:.0%} |"
+            )
+        need = b["total_ms"] / 1.2 - a["gemm_ms"]
+        lines += [
+            "",
+            f"Both do nearly the same matrix products ({a['gflop']:.1f} vs {b['gflop']:.1f} GFLOP): at this pass's "
+            f"GEMM time ({a['gemm_ms']:.0f} ms), ActionDiT's profiled pass reaches 1.2× IRASim's "
+            f"({b['total_ms']:.0f} ms) only if everything else it runs fits in {max(need, 0):.0f} ms (now "
+            f"{a['total_ms'] - a['gemm_ms']:.0f} ms; IRASim's {b['total_ms'] - b['gemm_ms']:.0f} ms).",
+        ]
     body = "\n".join(lines)
     print(body)
     if args.write:
         cmd = f"python -m benchmarks.dit_vs_irasim --irasim {args.irasim} --repeats {args.repeats}"
         cmd += " --compile" if args.compile else ""
+        cmd += " --profile" if args.profile else ""
+        cmd += f" --threads {args.threads}" if args.threads != 2 else ""
         write_section(args.write, "dit-vs-irasim", body, cmd)
 
 
