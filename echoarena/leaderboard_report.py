@@ -4,7 +4,8 @@ From the episode rows alone (``OUT/episodes.jsonl``) — so the report is rebuil
 ``results.json`` (every number), ``report.md`` and ``report.html`` (tables, the arena-vs-ground-truth scatter with
 the identity line, per-policy success with Wilson intervals). Human labels in the store override the frame judge on
 world-model episodes (never on the twin's ground truth); episodes the judge was unsure about and nobody labelled are
-left out of the world model's decided-only rates, counted, and bound the rates both ways (all fail / all succeed).
+left out of the world model's decided-only rates, counted, and bound the rates both ways (all fail / all succeed);
+beside them, the expected rate (the judge's mean p(success) over every episode, none left out) is ranked too.
 Every rate weighs the tasks equally.
 """
 
