@@ -148,6 +148,8 @@ def table(
     vs_twin: dict[str, dict] | None = None,
     twin_run: str = "",
 ) -> str:
+    from echoarena.evaluation_document import judge_policy_table
+
     lines = [
         "## The judge on the arena's own closed loop",
         "",
@@ -156,17 +158,8 @@ def table(
         "each judge's rate over its decided episodes (decided episodes in brackets) and p̄, its mean p(success) "
         "over every episode, undecided ones included (a rate that needs no abstention if p is calibrated).",
         "",
-        "| policy | episodes | "
-        + ("twin | " if twin else "")
-        + "real | "
-        + " | ".join(f"`{j}`" for j in judges)
-        + " |",
-        "|---|---|---|" + ("---|" if twin else "") + "---|" * len(judges),
+        *judge_policy_table(summary, judges, twin),
     ]
-    for s in summary:
-        cells = [f"{_f(s[j])} ({s[f'{j}:decided']}) · p̄ {_f(s.get(f'{j}:p'))}" for j in judges]
-        t = f"{_f(twin.get(s['policy']))} | " if twin else ""
-        lines.append(f"| {s['policy']} | {s['episodes']} | {t}{_f(s['real'])} | " + " | ".join(cells) + " |")
     lines += [
         "",
         "| judge | undecided | false successes | missed successes | accuracy when decided | "

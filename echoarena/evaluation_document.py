@@ -37,7 +37,7 @@ from echoarena.leaderboard_report import (
     rank_rows,
 )
 
-__all__ = ["write_evaluation"]
+__all__ = ["write_evaluation", "judge_policy_table"]
 
 TARGETS = {"pearson": 0.9, "mmrv": 0.05, "undecided": 0.10}  # issue "The headline, again": judge-undecided ≤ 10%
 FRAME_DEPENDENCE = Path(__file__).resolve().parent.parent / "benchmarks" / "results" / "frame-dependence.json"
@@ -823,6 +823,24 @@ def _closed_loop_truth_line(t: dict | None) -> list[str]:
     ]
 
 
+def judge_policy_table(summary: list[dict], judges: list[str], twin: dict[str, float] | None = None) -> list[str]:
+    """Per policy of ``benchmarks.judge_closed_loop``'s summary: its episodes, twin rate (when given), real rate, and
+    each judge's decided rate (decided count) and p̄ — the table the benchmark prints and EVALUATION.md shows."""
+    L = [
+        "| policy | episodes | "
+        + ("twin | " if twin else "")
+        + "real | "
+        + " | ".join(f"`{j}`" for j in judges)
+        + " |",
+        "|---|---|---|" + ("---|" if twin else "") + "---|" * len(judges),
+    ]
+    for r in summary:
+        cells = [f"{fmt(r[j])} ({r[f'{j}:decided']}) · p̄ {fmt(r.get(f'{j}:p'))}" for j in judges]
+        t = f"{fmt(twin.get(r['policy']))} | " if twin else ""
+        L.append(f"| {r['policy']} | {r['episodes']} | {t}{fmt(r['real'])} | " + " | ".join(cells) + " |")
+    return L
+
+
 def _judges_on_closed_loop(path: Path = JUDGE_CLOSED_LOOP) -> tuple[list[str], dict | None]:
     """Judges side by side on the same stored closed-loop episodes of the headline's policies on its scenes (MuJoCo's
     outcome in lockstep; ``benchmarks.judge_closed_loop``): which reading of the arena's frames keeps the order of
@@ -845,17 +863,8 @@ def _judges_on_closed_loop(path: Path = JUDGE_CLOSED_LOOP) -> tuple[list[str], d
         "each judge's rate over its decided episodes (their number in brackets) and p̄, its mean p(success) over "
         "every episode." + (" Twin: the policy's twin rate in the headline run." if twin else ""),
         "",
-        "| policy | episodes | "
-        + ("twin | " if twin else "")
-        + "real | "
-        + " | ".join(f"`{j}`" for j in judges)
-        + " |",
-        "|---|---|---|" + ("---|" if twin else "") + "---|" * len(judges),
+        *judge_policy_table(d["summary"], judges, twin),
     ]
-    for r in d["summary"]:
-        cells = [f"{fmt(r[j])} ({r[f'{j}:decided']}) · p̄ {fmt(r.get(f'{j}:p'))}" for j in judges]
-        t = f"{fmt(twin.get(r['policy']))} | " if twin else ""
-        L.append(f"| {r['policy']} | {r['episodes']} | {t}{fmt(r['real'])} | " + " | ".join(cells) + " |")
 
     def pm(a: dict | None) -> str:
         return "—" if not a else f"{fmt(a.get('pearson'))} / {fmt(a.get('mmrv'), 3)}"
