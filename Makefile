@@ -194,14 +194,18 @@ JUDGE_CL_VAL_A := servo:noise=0.008 servo:bias=0.028,servo=off servo:confusion=0
 JUDGE_CL_VAL_B := servo:slowness=1.25,noise=0.01 servo:noise=0.022,bias=0.01,servo=off servo:pixel_noise=2,bias=0.012
 .PHONY: judge-closed-loop-data judge-cl-a judge-cl-b judge-closed-loop-headline judge-closed-loop-headline-servos jcl-servos-a jcl-servos-b
 judge-closed-loop-data: judge-cl-a judge-cl-b
-judge-cl-a: $(STAMP)
+judge-cl-a: jcl-val-a
 	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies $(JUDGE_CL_A) --episodes 3 --seed 910000 \
 		--out $(DATA)/judge_cl_train_a --quiet
-	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies $(JUDGE_CL_VAL_A) --episodes 2 --seed 920000 \
-		--out $(DATA)/judge_cl_val_a --quiet
-judge-cl-b: $(STAMP)
+judge-cl-b: jcl-val-b
 	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies $(JUDGE_CL_B) --episodes 3 --seed 910000 \
 		--out $(DATA)/judge_cl_train_b --quiet
+# the calibration halves alone (about 12 minutes each at one thread)
+.PHONY: jcl-val-a jcl-val-b
+jcl-val-a: $(STAMP)
+	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies $(JUDGE_CL_VAL_A) --episodes 2 --seed 920000 \
+		--out $(DATA)/judge_cl_val_a --quiet
+jcl-val-b: $(STAMP)
 	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies $(JUDGE_CL_VAL_B) --episodes 2 --seed 920000 \
 		--out $(DATA)/judge_cl_val_b --quiet
 
@@ -226,6 +230,16 @@ twin-judge-closed-loop: judge-data judge-closed-loop-data
 ship-twin-judge-next:
 	rm -rf echoarena/models/twin-judge-next
 	cp -r $(JUDGE_CL_RUN) echoarena/models/twin-judge-next
+
+# The judge ensemble (`echoarena judge-ensemble`): the shipped judge and the closed-loop candidate, their stage
+# probabilities mixed with the weights whose p(success) has the lowest Brier score on the calibration episodes
+# (off-pool servo variants, seeds 920000+; `make -j2 jcl-val-a jcl-val-b` writes them), its threshold from the same.
+# A folder of JSON and a card beside its members; `judge = "echoarena/models/twin-judge-ens"` in a leaderboard uses it.
+JUDGE_ENS ?= echoarena/models/twin-judge-ens
+.PHONY: twin-judge-ensemble
+twin-judge-ensemble: jcl-val-a jcl-val-b
+	$(ECHO) judge-ensemble --judges echoarena/models/twin-judge echoarena/models/twin-judge-next \
+		--calibration-data $(DATA)/judge_cl_val_a $(DATA)/judge_cl_val_b --out $(JUDGE_ENS)
 
 # The headline's learned checkpoints on the headline's own scenes (seeds 100000+, 12 per task), closed loop with
 # MuJoCo in lockstep: the test set on which `benchmarks.judge_closed_loop` compares judges (never trained on).

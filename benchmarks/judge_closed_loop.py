@@ -15,6 +15,8 @@ reads the closed loop right turns the arena's ranking into the ranking of what t
 
 from __future__ import annotations
 
+import itertools
+import json
 import os
 from collections import defaultdict
 from pathlib import Path
@@ -27,29 +29,56 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def judge_rows(data: list[Path], judges: dict[str, object]) -> list[dict]:
-    """One row per stored episode: policy, task, seed, MuJoCo's outcome and each judge's verdict (None: undecided).
-    Episodes are read one at a time, so a large dataset never sits in memory whole."""
-    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+    """One row per stored episode: policy, task, seed, MuJoCo's outcome and each judge's verdict (None: undecided)."""
+    from echoarena.judge.closed_loop_episodes import labelled_closed_loop
 
     rows = []
     for root in data:
-        ds = LeRobotV3Dataset(root)
-        for i in range(len(ds)):
-            e = ds.episode(i)
-            if "policy" not in e.extra or "twin_task" not in e.extra:
-                raise ValueError(f"--data {root}: episode {i} is not a judge-episodes one (no policy/twin_task)")
-            task = e.extra["twin_task"]
-            row = {
-                "policy": e.extra["policy"],
-                "task": task,
-                "seed": int(e.extra["seed"]),
-                "success": bool(e.extra["success"]),
-            }
+        for episode, facts in labelled_closed_loop(root):
+            row = dict(facts)
             for name, judge in judges.items():
-                v = judge.judge([(e.images, task, np.asarray(e.action)[: e.length - 1])])[0]
+                v = judge.judge([episode])[0]
                 row[name] = None if v["unsure"] else bool(v["success"])
                 row[f"{name}:p"] = v["p_success"]
             rows.append(row)
+    return rows
+
+
+def _data_of(record: dict) -> list[str]:
+    """The --data of an earlier run's record (kept in it; older records name it only in their command)."""
+    if record.get("data"):
+        return list(record["data"])
+    words = record.get("command", "").split()
+    if "--data" not in words:
+        return []
+    rest = words[words.index("--data") + 1 :]
+    return list(itertools.takewhile(lambda w: not w.startswith("--"), rest))
+
+
+def rows_from(record: dict, judges: dict[str, object], source: Path) -> list[dict]:
+    """An earlier run's rows, with each named judge's columns: carried where the rows hold them; an ensemble whose
+    members all have p columns there, scored from those (its p(success) is their weighted mean, from p rounded to
+    4 decimals, then its own threshold); any other judge refused, since only the stored episodes could score it."""
+    from echoarena.judge.ensemble import JudgeEnsemble
+    from echoarena.provenance import shown_path
+
+    rows = [dict(r) for r in record["rows"]]
+    for name, judge in judges.items():
+        if rows and f"{name}:p" in rows[0]:
+            continue
+        members = [shown_path(m.path) for m in judge.members] if isinstance(judge, JudgeEnsemble) else []
+        missing = [m for m in members if f"{m}:p" not in rows[0]] if rows else members
+        if not members or missing:
+            raise ValueError(
+                f"--judges {name}: {source} holds no verdicts of it"
+                + (f" nor of its members {missing}" if missing else "")
+                + "; score it on the episodes themselves (--data, without --rows-from)"
+            )
+        for r in rows:
+            p = float(sum(w * r[f"{m}:p"] for w, m in zip(judge.weights, members, strict=True)))
+            unsure = max(p, 1 - p) < judge.threshold
+            r[name] = None if unsure else p >= 0.5
+            r[f"{name}:p"] = round(p, 4)
     return rows
 
 
@@ -200,7 +229,13 @@ def table(
 
 def build_parser():
     ap = parser(__doc__)
-    ap.add_argument("--data", nargs="+", type=Path, required=True, help="datasets written by echoarena judge-episodes")
+    ap.add_argument("--data", nargs="+", type=Path, help="datasets written by echoarena judge-episodes")
+    ap.add_argument(
+        "--rows-from",
+        type=Path,
+        help="instead of --data: an earlier --json of this benchmark, its episodes' verdicts carried; an ensemble "
+        "of judges it scored is scored from their stored p(success) (seconds, not the hour the episodes take)",
+    )
     ap.add_argument("--judges", nargs="+", default=None, help="judge folders (default: the shipped judge)")
     ap.add_argument(
         "--twin-run", type=Path, help="a leaderboard run whose twin rates rank them too (e.g. runs/headline)"
@@ -211,21 +246,41 @@ def build_parser():
 
 
 def main() -> None:
-    from echoarena.judge import FrameJudge, default_judge_path
+    from echoarena.judge import default_judge_path
+    from echoarena.judge.ensemble import load_judge
     from echoarena.leaderboard_report import _is_learned
     from echoarena.provenance import shown_path
 
     ap = build_parser()
     args = ap.parse_args()
-    for d in args.data:
+    if bool(args.data) == bool(args.rows_from):
+        ap.error("give --data (judge the stored episodes) or --rows-from (an earlier --json's rows), one of them")
+    for d in args.data or []:
         if not (d / "meta" / "info.json").is_file():
             ap.error(f"--data {d}: no LeRobot dataset there (write one with `echoarena judge-episodes --out {d}`)")
     paths = args.judges or [str(default_judge_path())]
-    judges = {shown_path(p): FrameJudge.from_pretrained(p) for p in paths}
+    origin: list[str] = []
+    if args.rows_from:
+        try:
+            record = json.loads(args.rows_from.read_text())
+            stored = set(record["rows"][0]) if record["rows"] else set()
+        except (OSError, ValueError, KeyError, TypeError, IndexError) as err:
+            ap.error(f"--rows-from {args.rows_from}: not a --json of this benchmark ({err})")
+        # a judge whose verdicts the rows hold is carried, not loaded (its folder may be gone from this machine)
+        judges = {shown_path(p): None if f"{shown_path(p)}:p" in stored else load_judge(p) for p in paths}
+        data = _data_of(record)
+        origin = [*record.get("origin", []), record.get("command", str(args.rows_from))]
+        try:
+            rows = rows_from(record, judges, args.rows_from)
+        except ValueError as err:
+            ap.error(str(err))
+    else:
+        judges = {shown_path(p): load_judge(p) for p in paths}
+        data = [str(d) for d in args.data]
+        rows = judge_rows(args.data, judges)
     names = list(judges)
-    rows = judge_rows(args.data, judges)
     if not rows:
-        ap.error(f"--data {[str(d) for d in args.data]}: no episodes")
+        ap.error(f"{data}: no episodes")
     summary = summarise(rows, names)
     totals = judge_totals(rows, names)
     learned = {s["policy"] for s in summary if _is_learned(s["policy"])}
@@ -234,14 +289,29 @@ def main() -> None:
     if args.twin_run:
         twin = twin_rates(args.twin_run, [s["policy"] for s in summary], {r["task"] for r in rows})
         vs_twin = agreement_with_twin(summary, names, twin, learned)
-    body = table(summary, totals, agree, names, [str(d) for d in args.data], twin, vs_twin, str(args.twin_run))
+    body = table(summary, totals, agree, names, data, twin, vs_twin, str(args.twin_run))
+    if origin:
+        body += (
+            "\n\nRows (episodes, MuJoCo's outcomes, the judges' stored verdicts) carried from "
+            + " then ".join(f"`{c}`" for c in origin)
+            + "; an ensemble is scored from its members' stored p(success)."
+        )
     command = command_of("benchmarks.judge_closed_loop", ap, args)
     publish(
         args,
         "The judge on the arena's own closed loop",
         body,
         command,
-        {"summary": summary, "totals": totals, "agreement": agree, "twin": twin, "vs_twin": vs_twin, "rows": rows},
+        {
+            "origin": origin,  # the earlier commands whose rows these are (--rows-from), oldest first
+            "data": data,
+            "summary": summary,
+            "totals": totals,
+            "agreement": agree,
+            "twin": twin,
+            "vs_twin": vs_twin,
+            "rows": rows,
+        },
     )
 
 

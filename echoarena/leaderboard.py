@@ -353,13 +353,16 @@ def _world_env(
 def _judge(path: str | None):
     """The frame judge in ``path`` (None: the shipped one), loaded once per process, path and version: one process
     may run leaderboards with different (or retrained) judges one after another."""
-    from echoarena.judge import FrameJudge, default_judge_path
+    from echoarena.judge import default_judge_path
+    from echoarena.judge.ensemble import ENSEMBLE_FILE, JudgeEnsemble, load_judge
 
     folder = Path(path or default_judge_path()).resolve()
-    cfg = folder / "config.json"
-    key = f"judge:{folder}:{cfg.stat().st_mtime_ns if cfg.is_file() else 0}"
+    files = [folder / "config.json", folder / ENSEMBLE_FILE]
+    if files[1].is_file():  # an ensemble: a retrained member is a new judge too
+        files += [m / "config.json" for m in JudgeEnsemble.member_paths(folder)]
+    key = f"judge:{folder}:" + ":".join(str(f.stat().st_mtime_ns if f.is_file() else 0) for f in files)
     if key not in _CACHE:
-        _CACHE[key] = FrameJudge.from_pretrained(path or default_judge_path())
+        _CACHE[key] = load_judge(path or default_judge_path())
     return _CACHE[key]
 
 
@@ -379,7 +382,7 @@ def _check_judge_views(cfg: LeaderboardConfig, envs: set[str]) -> None:
     """Refuse, before any episode runs, a local world model whose views the judge cannot read (other cameras or
     another image size: a judge trained on another framing), rather than fail when its first batch is judged."""
     judge = _judge(cfg.judge)
-    size = tuple(int(x) for x in judge.net.config.image_size)
+    size = tuple(judge.image_size)
     for wm in cfg.world_models:
         if wm.id not in envs or wm.url:
             continue  # a service's views are checked when its frames arrive
@@ -611,6 +614,7 @@ def model_digest(folder: Path) -> str:
 def _model_ids(cfg: LeaderboardConfig) -> dict[str, str]:
     """A content hash of every model, so a report names exactly which weights produced it."""
     from echoarena.judge import default_judge_path
+    from echoarena.judge.ensemble import judge_digest
     from echoarena.provenance import shown_path
     from echoarena.wm.world_model import model_folder
 
@@ -625,7 +629,7 @@ def _model_ids(cfg: LeaderboardConfig) -> dict[str, str]:
         ids["judge"] = "none: dataset scenes with no judge named are undecided"
     else:
         j = Path(cfg.judge) if cfg.judge else default_judge_path()
-        ids["judge"] = f"{shown_path(j)} sha256:{model_digest(j)}" if j.is_dir() else str(j)
+        ids["judge"] = f"{shown_path(j)} sha256:{judge_digest(j)}" if j.is_dir() else str(j)
     from policies import registry
 
     for name in cfg.policies:

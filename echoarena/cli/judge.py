@@ -21,7 +21,14 @@ def cmd_train_judge(args: argparse.Namespace) -> int:
 
 def cmd_judge_eval(args: argparse.Namespace) -> int:
     from echoarena.judge import FrameJudge, evaluate_judge
+    from echoarena.judge.ensemble import ENSEMBLE_FILE
 
+    if (Path(args.judge) / ENSEMBLE_FILE).is_file():
+        raise ValueError(
+            f"--judge {args.judge}: an ensemble of judges; judge-eval scores one trained judge (each member "
+            "has its own card), the ensemble is measured on closed-loop episodes by "
+            f"`python -m benchmarks.judge_closed_loop --judges {args.judge} --data …`"
+        )
     r = evaluate_judge(FrameJudge.from_pretrained(args.judge), args.data, args.world_model)
     text = json.dumps(r, indent=2)
     out = Path(args.out) if args.out else (Path(args.judge) / "judge_eval.json" if args.card else None)
@@ -33,6 +40,39 @@ def cmd_judge_eval(args: argparse.Namespace) -> int:
         train_cmd = json.loads((Path(args.judge) / "judge.json").read_text()).get("command", "echoarena train-judge")
         print(f"card: {write_card(args.judge, r, train_cmd)}")
     print(text)
+    return 0
+
+
+def cmd_judge_ensemble(args: argparse.Namespace) -> int:
+    from echoarena.judge import FrameJudge
+    from echoarena.judge.closed_loop_episodes import labelled_closed_loop
+    from echoarena.judge.ensemble import ENSEMBLE_FILE, calibrate_ensemble, write_ensemble_card
+
+    out = Path(args.out)
+    if (out / "config.json").is_file():
+        raise ValueError(f"--out {out}: a trained judge is there; give the ensemble its own folder")
+    if len(set(args.judges)) != len(args.judges) or len(args.judges) < 2:
+        raise ValueError(f"--judges {args.judges}: give two or more different judge folders")
+    if not 0.5 < args.target_accuracy < 1:
+        raise ValueError(f"--target-accuracy {args.target_accuracy}: must be in (0.5, 1)")
+    members = [FrameJudge.from_pretrained(j) for j in args.judges]
+    episodes, truth = [], []
+    for root in args.calibration_data:
+        for episode, facts in labelled_closed_loop(root):
+            episodes.append(episode)
+            truth.append(facts["success"])
+    if not episodes:
+        raise ValueError(f"--calibration-data {args.calibration_data}: no episodes")
+    ensemble, report = calibrate_ensemble(members, episodes, truth, args.grid_step, args.target_accuracy)
+    report["data"] = [str(d) for d in args.calibration_data]
+    ensemble.save_pretrained(out, report, command_line())
+    card = write_ensemble_card(out)
+    brief = {k: report[k] for k in ("episodes", "successes", "chosen", "threshold", "coverage", "accuracy_confident")}
+    print(
+        json.dumps(
+            {"out": str(out / ENSEMBLE_FILE), "card": str(card), **brief, "members": report["members"]}, indent=2
+        )
+    )
     return 0
 
 
@@ -123,6 +163,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_train_judge)
+
+    s = sub.add_parser(
+        "judge-ensemble",
+        help="mix trained judges into one, its weights and threshold chosen on labelled closed-loop episodes",
+        description="The members' stage probabilities are averaged with the weights (a grid on the simplex) whose "
+        "p(success) has the lowest Brier score against MuJoCo's outcome on --calibration-data (episodes written by "
+        "`echoarena judge-episodes`, of policies and scenes the ranking it serves does not use); the abstention "
+        "threshold is then calibrated on the same episodes. Writes OUT/ensemble.json and a card; anything that "
+        "takes a judge folder (a leaderboard's judge = PATH, the closed-loop judge benchmark) takes OUT.",
+    )
+    s.add_argument("--judges", nargs="+", required=True, help="two or more trained judge folders")
+    s.add_argument(
+        "--calibration-data", nargs="+", required=True, help="judge-episodes datasets to choose the weights on"
+    )
+    s.add_argument("--grid-step", type=float, default=0.05, help="weight grid spacing (default 0.05)")
+    s.add_argument(
+        "--target-accuracy", type=float, default=0.95, help="of confident verdicts on the calibration episodes"
+    )
+    s.add_argument("--out", required=True, help="the ensemble's folder")
+    s.set_defaults(func=cmd_judge_ensemble)
 
     s = sub.add_parser(
         "judge-eval", help="measure the judge's agreement with ground truth on held-out labelled episodes"

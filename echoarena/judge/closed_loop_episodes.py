@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["closed_loop_origin", "write_closed_loop_episodes"]
+__all__ = ["closed_loop_origin", "labelled_closed_loop", "write_closed_loop_episodes"]
 
 
 def _episodes_done(out: Path) -> set[tuple[str, str, int]]:
@@ -138,6 +138,29 @@ def write_closed_loop_episodes(
         },
     )
     return {"out": str(out), "written": written, "skipped": len(done)}
+
+
+def labelled_closed_loop(root: str | Path):
+    """Each stored episode of a judge-episodes dataset as (what a judge reads: (frames, task, commands), its facts:
+    policy, task, seed, MuJoCo's success), one at a time, so a large dataset never sits in memory whole."""
+    from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+
+    root = Path(root)
+    if not (root / "meta" / "info.json").is_file():
+        raise ValueError(f"{root}: no LeRobot dataset there (write one with `echoarena judge-episodes --out {root}`)")
+    ds = LeRobotV3Dataset(root)
+    for i in range(len(ds)):
+        e = ds.episode(i)
+        if "policy" not in e.extra or "twin_task" not in e.extra or "success" not in e.extra:
+            raise ValueError(f"{root}: episode {i} is not a judge-episodes one (no policy/twin_task/success)")
+        task = e.extra["twin_task"]
+        facts = {
+            "policy": e.extra["policy"],
+            "task": task,
+            "seed": int(e.extra["seed"]),
+            "success": bool(e.extra["success"]),
+        }
+        yield (e.images, task, np.asarray(e.action)[: e.length - 1]), facts
 
 
 ORIGIN_FILE = "echoarena_closed_loop.json"  # under meta/: the calls that wrote the dataset, for a judge's card

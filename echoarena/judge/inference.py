@@ -88,19 +88,27 @@ class FrameJudge:
             raise ValueError(f"commands have {c.shape[1]} joints; the judge reads {self.net.config.command_dim}")
         return c
 
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(H, W) of the frames it reads."""
+        return tuple(int(x) for x in self.net.config.image_size)
+
     @torch.no_grad()
-    def judge(self, episodes: list[tuple], batch: int = 32) -> list[dict]:
-        """``episodes``: (camera → frames in time order, task[, the commanded joints, [steps, dof]]) each → one
-        verdict each; the commands are read by a judge trained to read them, and ignored by one that is not."""
+    def stage_probabilities(self, episodes: list[tuple], batch: int = 32) -> np.ndarray:
+        """[episodes, stages]: p(stage reached) for each episode, the rubric's order (success last)."""
         out = []
         for b in range(0, len(episodes), batch):
             part = episodes[b : b + batch]
             x = torch.from_numpy(np.stack([self._clip(ep[0], ep[1]) for ep in part]))
             task = torch.tensor([self.tasks.index(ep[1]) for ep in part])
             cmd = torch.from_numpy(np.stack([self._commands(ep) for ep in part])) if self.reads_commands else None
-            p = torch.sigmoid(self.net(x, task, cmd)).numpy()
-            out += [self.verdict(row) for row in p]
-        return out
+            out.append(torch.sigmoid(self.net(x, task, cmd)).numpy())
+        return np.concatenate(out) if out else np.zeros((0, len(self.stages)), np.float32)
+
+    def judge(self, episodes: list[tuple], batch: int = 32) -> list[dict]:
+        """``episodes``: (camera → frames in time order, task[, the commanded joints, [steps, dof]]) each → one
+        verdict each; the commands are read by a judge trained to read them, and ignored by one that is not."""
+        return [self.verdict(row) for row in self.stage_probabilities(episodes, batch)]
 
     def verdict(self, p: np.ndarray) -> dict:
         """One episode's verdict from its stage probabilities ``p`` (the rubric's order; success is the last)."""
