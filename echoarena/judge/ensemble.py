@@ -266,10 +266,26 @@ def write_ensemble_card(folder: str | Path) -> Path:
     for m, s in cal["members"].items():
         lines.append(f"| `{Path(m).name}` alone | {f(s['brier'])} | {f(s['log_loss'])} | {f(s['accuracy_forced'])} |")
     c = cal["chosen"]
+    overlap = []
+    for m in spec["members"]:
+        made = folder / m / "judge.json"
+        cfg = json.loads(made.read_text()).get("config", {}) if made.is_file() else {}
+        for key, what in (
+            ("data", "was trained on them (its scores here are in-sample)"),
+            ("val_data", "calibrated its own threshold on them (not its p(success), which these scores read)"),
+        ):
+            both = sorted({Path(d).as_posix() for d in cfg.get(key) or []} & {Path(d).as_posix() for d in cal["data"]})
+            if both:
+                overlap.append(f"`{Path(m).name}` {what}: {', '.join(f'`{d}`' for d in both)}")
     lines += [
         f"| this ensemble | {f(c['brier'])} | {f(c['log_loss'])} | {f(c['accuracy_forced'])} |",
         "",
         f"Confident share {f(cal['coverage'])}, accuracy when confident {f(cal['accuracy_confident'])}.",
+        "",
+        *([f"Of the members, {'; '.join(overlap)}.", ""] if overlap else []),
+        "Its test is on episodes nothing here was chosen on: `python -m benchmarks.judge_closed_loop --judges "
+        'THIS_FOLDER --data …` on closed-loop episodes of other policies and scenes (BENCHMARKS.md, "The judge on the '
+        "arena's own closed loop\").",
         "",
         "Every weight vector tried:",
         "",
