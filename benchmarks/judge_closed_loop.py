@@ -100,12 +100,27 @@ def summarise(rows: list[dict], judges: list[str]) -> list[dict]:
     return out
 
 
-def judge_totals(rows: list[dict], judges: list[str]) -> dict[str, dict]:
-    """Over every episode: each judge's undecided share, false successes and missed successes."""
+def auc(p: list[float], success: list[bool]) -> float | None:
+    """The probability that a successful episode gets a higher p(success) than a failed one (ties count half): how
+    well the judge tells the two apart episode by episode, whatever its threshold (None: one kind is missing)."""
+    p, y = np.asarray(p, dtype=np.float64), np.asarray(success, dtype=bool)
+    pos, neg = p[y], p[~y]
+    if not len(pos) or not len(neg):
+        return None
+    return float((pos[:, None] > neg[None]).mean() + 0.5 * (pos[:, None] == neg[None]).mean())
+
+
+def judge_totals(rows: list[dict], judges: list[str], learned: set[str] | None = None) -> dict[str, dict]:
+    """Over every episode: each judge's undecided share, false successes and missed successes, and the AUC of its
+    p(success) against MuJoCo's outcome (over every episode, and over the ``learned`` checkpoints' alone)."""
     out = {}
+    mine = [r for r in rows if r["policy"] in (learned or set())]
     for j in judges:
         decided = [r for r in rows if r[j] is not None]
+        has_p = bool(rows) and f"{j}:p" in rows[0]
         out[j] = {
+            "auc": auc([r[f"{j}:p"] for r in rows], [r["success"] for r in rows]) if has_p else None,
+            "auc_learned": auc([r[f"{j}:p"] for r in mine], [r["success"] for r in mine]) if has_p else None,
             "episodes": len(rows),
             "undecided": 1 - len(decided) / len(rows) if rows else None,
             "false_successes": sum(r[j] and not r["success"] for r in decided),
@@ -192,8 +207,9 @@ def table(
     lines += [
         "",
         "| judge | undecided | false successes | missed successes | accuracy when decided | "
-        "Pearson / MMRV, every policy | Pearson / MMRV, learned | the same of p̄, every policy |",
-        "|---|---|---|---|---|---|---|---|",
+        "Pearson / MMRV, every policy | Pearson / MMRV, learned | the same of p̄, every policy | "
+        "AUC of p, every episode / learned |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for j in judges:
         t, a, lrn, soft = totals[j], agree[f"all:{j}"], agree[f"learned:{j}"], agree.get(f"all:{j}:p", {})
@@ -201,7 +217,8 @@ def table(
             f"| `{j}` | {_f(t['undecided'])} | {t['false_successes']} | {t['missed_successes']} | "
             f"{_f(t['accuracy_decided'])} | {_f(a['pearson'])} / {_f(a['mmrv'], 3)} ({a['policies']}) | "
             f"{_f(lrn['pearson'])} / {_f(lrn['mmrv'], 3)} ({lrn['policies']}) | "
-            f"{_f(soft.get('pearson'))} / {_f(soft.get('mmrv'), 3)} |"
+            f"{_f(soft.get('pearson'))} / {_f(soft.get('mmrv'), 3)} | "
+            f"{_f(t.get('auc'))} / {_f(t.get('auc_learned'))} |"
         )
     if twin and vs_twin:
         lines += [
@@ -282,8 +299,8 @@ def main() -> None:
     if not rows:
         ap.error(f"{data}: no episodes")
     summary = summarise(rows, names)
-    totals = judge_totals(rows, names)
     learned = {s["policy"] for s in summary if _is_learned(s["policy"])}
+    totals = judge_totals(rows, names, learned)
     agree = agreement(summary, names, learned)
     twin = vs_twin = None
     if args.twin_run:

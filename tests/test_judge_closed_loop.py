@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from benchmarks.judge_closed_loop import agreement, agreement_with_twin, judge_rows, judge_totals, summarise
+from benchmarks.judge_closed_loop import agreement, agreement_with_twin, auc, judge_rows, judge_totals, summarise
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
 from echoarena.judge import FrameJudge, default_judge_path
 from echoarena.judge.closed_loop_episodes import write_closed_loop_episodes
@@ -33,7 +33,15 @@ def test_rates_totals_and_ranking_of_a_judge_from_known_rows():
     assert s["c"]["real"] == 0.75 and s["c"]["j"] == 0.5
     t = judge_totals(rows, ["j"])["j"]
     assert t["undecided"] == pytest.approx(4 / 12) and t["false_successes"] == 1 and t["missed_successes"] == 1
-    assert t["accuracy_decided"] == pytest.approx(6 / 8)
+    assert t["accuracy_decided"] == pytest.approx(6 / 8) and t["auc"] is None  # no p column: no AUC
+    # the AUC of p(success): successes above failures, ties half, over every episode and the learned alone
+    for r, p in zip(rows, [0.9, 0.8, 0.1, 0.2, 0.3, 0.3, 0.5, 0.4, 0.7, 0.7, 0.6, 0.3], strict=True):
+        r["j:p"] = p
+    t = judge_totals(rows, ["j"], learned={"a", "b"})["j"]
+    pos, neg = [0.9, 0.8, 0.7, 0.7, 0.6], [0.1, 0.2, 0.3, 0.3, 0.5, 0.4, 0.3]
+    want = sum((a > b) + 0.5 * (a == b) for a in pos for b in neg) / (len(pos) * len(neg))
+    assert t["auc"] == pytest.approx(want) and t["auc_learned"] == 1.0  # a's successes 0.9, 0.8 top all six others'
+    assert auc([0.5, 0.5], [True, False]) == 0.5 and auc([0.1], [True]) is None
     a = agreement(list(s.values()), ["j"], learned={"a", "b"})
     assert a["all:j"]["policies"] == 3 and a["all:j"]["pearson"] < 0  # b, worst in truth, judged best
     assert a["all:j"]["mmrv"] > 0
