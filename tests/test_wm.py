@@ -178,6 +178,11 @@ def test_codec_continues_and_fine_tunes_its_decoder_only(tiny, tmp_path):
     assert any(
         not torch.equal(v, base.state_dict()[k]) for k, v in tuned.state_dict().items() if k.startswith("decoder.")
     )
+    # what decides the latents (the cache's key, the resume check) is the encoder side alone
+    from echoarena.wm.vae.codec import latent_fingerprint
+
+    assert latent_fingerprint(tuned) == latent_fingerprint(base)
+    assert latent_fingerprint(AutoencoderKL.from_pretrained(cont, low_cpu_mem_usage=False)) != latent_fingerprint(base)
     from echoarena.wm.vae import codec_card, evaluate_vae
 
     card = codec_card(dec, evaluate_vae(dec, [tiny["data"]]))
@@ -291,6 +296,15 @@ def test_a_new_machine_resumes_from_the_committed_fp16_export(tiny):
             TrainConfig(**dict(cfg, vae=str(codec2)), out=str(root / "x3"), steps=5, resume_from=str(committed)),
             progress=False,
         )
+    # ... but the same codec with its decoder fine-tuned since makes the same latents: accepted
+    dec = root / "codec-dec" / "vae"
+    train_vae(
+        [tiny["data"]], dec, TwinVAEConfig(steps=2, batch_size=4, init=str(other / "vae"), decoder_only=True), False
+    )
+    last = train(
+        TrainConfig(**dict(cfg, vae=str(dec)), out=str(root / "x4"), steps=4, resume_from=str(committed)), False
+    )
+    assert last["step"] == 4
 
 
 def test_latent_object_mask_marks_the_cells_under_a_cube():

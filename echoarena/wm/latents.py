@@ -50,15 +50,12 @@ def latent_object_mask(frames: np.ndarray, factor: int) -> torch.Tensor:
 
 
 def _vae_fingerprint(codec: FrameCodec) -> str:
-    """The codec's weights and architecture. diffusers' private config keys (``_name_or_path``: the folder it was
-    loaded from) are left out, so the same codec in another checkout or worktree reuses the cached latents instead
-    of encoding every dataset again (~25 min on 2 cores)."""
-    config = {k: v for k, v in dict(codec.vae.config).items() if not k.startswith("_")}
-    h = hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode())
-    for k, v in sorted(codec.vae.state_dict().items()):
-        h.update(k.encode())
-        h.update(v.detach().to(torch.float32).cpu().numpy().tobytes())
-    return h.hexdigest()[:16]
+    """What decides the codec's latents (``latent_fingerprint``: config and encoder weights, not the folder it was
+    loaded from, nor the decoder), so the same encoder in another checkout, or under a fine-tuned decoder, reuses
+    the cached latents instead of encoding every dataset again (~25 min on 2 cores)."""
+    from echoarena.wm.vae.codec import latent_fingerprint
+
+    return latent_fingerprint(codec.vae)
 
 
 def _dataset_fingerprint(ds: LeRobotV3Dataset) -> str:

@@ -1204,16 +1204,6 @@ class TrainerState:
         ]
 
 
-def _file_digest(path: Path) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _check_resumable(export: Path, meta: dict, rc: dict) -> None:
     """Refuse to continue from an export that another recipe, data or codec made: the resumed run must be the same
     run. Paths are compared by their folder names (the export was made on another machine); the codec by its bytes."""
@@ -1239,10 +1229,19 @@ def _check_resumable(export: Path, meta: dict, rc: dict) -> None:
             f"--resume-from {export}: that model was trained with other settings ({', '.join(diff)}); resume with "
             "the command in its README.md (paths may differ) or start it with --init as a new stage"
         )
-    ours = Path(rc["vae"]) / "diffusion_pytorch_model.safetensors"
-    theirs = export / "vae" / "diffusion_pytorch_model.safetensors"
-    if ours.is_file() and theirs.is_file() and _file_digest(ours) != _file_digest(theirs):
-        raise ValueError(f"--resume-from {export}: --vae {rc['vae']} is not the codec that model was trained on")
+    if (Path(rc["vae"]) / "config.json").is_file() and (export / "vae" / "config.json").is_file():
+        from diffusers import AutoencoderKL
+
+        from echoarena.wm.vae.codec import latent_fingerprint
+
+        def encodes(folder: Path) -> str:
+            return latent_fingerprint(AutoencoderKL.from_pretrained(folder, low_cpu_mem_usage=False))
+
+        if encodes(Path(rc["vae"])) != encodes(export / "vae"):  # a decoder fine-tuned since is the same latents
+            raise ValueError(
+                f"--resume-from {export}: --vae {rc['vae']} is not the codec that model was trained on (another "
+                "encoder or latent scale; a decoder-only fine-tune of that codec would do)"
+            )
     step = int(meta["train"].get("step", 0))
     if step >= rc["steps"]:
         raise ValueError(f"--resume-from {export}: it already has {step} steps; pass --steps above {step}")

@@ -12,7 +12,7 @@ from diffusers import AutoencoderKL
 
 from echoarena.wm.precision import autocast, check_precision
 
-__all__ = ["FrameCodec", "twin_vae"]
+__all__ = ["FrameCodec", "latent_fingerprint", "twin_vae"]
 
 
 def twin_vae(
@@ -37,6 +37,25 @@ def twin_vae(
         scaling_factor=1.0,  # replaced by the measured value after training
         force_upcast=False,
     )
+
+
+ENCODER_PREFIXES = ("encoder.", "quant_conv.")  # the modules that turn frames into latents (with the scale)
+
+
+def latent_fingerprint(vae: AutoencoderKL) -> str:
+    """What decides the latents a codec makes: its architecture and scale (its config, less diffusers' private keys
+    such as the folder it was loaded from) and its encoder-side weights. A decoder-only fine-tune (``train-vae
+    --decoder-only``) keeps it, so latents cached or a world model trained under the old decoder stay valid."""
+    import hashlib
+    import json
+
+    config = {k: v for k, v in dict(vae.config).items() if not k.startswith("_")}
+    h = hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode())
+    for k, v in sorted(vae.state_dict().items()):
+        if k.startswith(ENCODER_PREFIXES):
+            h.update(k.encode())
+            h.update(v.detach().to(torch.float32).cpu().numpy().tobytes())
+    return h.hexdigest()[:16]
 
 
 class FrameCodec:
