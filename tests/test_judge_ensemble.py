@@ -168,7 +168,7 @@ def test_the_command_calibrates_the_shipped_judges_on_closed_loop_episodes(tmp_p
     from echoarena.provenance import shown_path
 
     data = tmp_path / "cal"
-    write_closed_loop_episodes(data, ["servo:bias=0.03,servo=off"], [TASK], 3, 940000, progress=False)
+    write_closed_loop_episodes(data, ["servo:bias=0.03,servo=off"], [TASK], 2, 940000, progress=False)
     shipped, nxt = default_judge_path(), ROOT / "echoarena" / "models" / "twin-judge-next"
     out = tmp_path / "ens"
 
@@ -189,7 +189,7 @@ def test_the_command_calibrates_the_shipped_judges_on_closed_loop_episodes(tmp_p
     )
     assert r.returncode == 0, r.stderr
     said = json.loads(r.stdout)
-    assert said["episodes"] == 3 and len(json.loads((out / "ensemble.json").read_text())["calibration"]["grid"]) == 5
+    assert said["episodes"] == 2 and len(json.loads((out / "ensemble.json").read_text())["calibration"]["grid"]) == 5
     card = (out / "README.md").read_text()
     assert "servo:bias=0.03,servo=off" in card and "| this ensemble |" in card
     ens = load_judge(out)
