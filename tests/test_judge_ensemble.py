@@ -82,6 +82,9 @@ def test_the_simplex_grid():
     assert len(simplex_weights(3, 0.1)) == 66 and all(abs(sum(w) - 1) < 1e-9 for w in simplex_weights(3, 0.1))
     with pytest.raises(ValueError, match="--grid-step 0.3: must divide 1"):
         simplex_weights(2, 0.3)
+    for bad in (0, -0.1, 2):
+        with pytest.raises(ValueError, match=f"--grid-step {bad}: must be in"):
+            simplex_weights(2, bad)
 
 
 def test_an_ensemble_folder_round_trips_moves_with_its_members_and_names_their_weights(members, tmp_path):

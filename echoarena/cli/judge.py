@@ -46,7 +46,7 @@ def cmd_judge_eval(args: argparse.Namespace) -> int:
 def cmd_judge_ensemble(args: argparse.Namespace) -> int:
     from echoarena.judge import FrameJudge
     from echoarena.judge.closed_loop_episodes import labelled_closed_loop
-    from echoarena.judge.ensemble import ENSEMBLE_FILE, calibrate_ensemble, write_ensemble_card
+    from echoarena.judge.ensemble import ENSEMBLE_FILE, calibrate_ensemble, simplex_weights, write_ensemble_card
 
     out = Path(args.out)
     if (out / "config.json").is_file():
@@ -55,6 +55,7 @@ def cmd_judge_ensemble(args: argparse.Namespace) -> int:
         raise ValueError(f"--judges {args.judges}: give two or more different judge folders")
     if not 0.5 < args.target_accuracy < 1:
         raise ValueError(f"--target-accuracy {args.target_accuracy}: must be in (0.5, 1)")
+    simplex_weights(len(args.judges), args.grid_step)  # a bad grid is refused before anything is read
     members = [FrameJudge.from_pretrained(j) for j in args.judges]
     episodes, truth = [], []
     for root in args.calibration_data:

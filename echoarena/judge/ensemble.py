@@ -169,6 +169,8 @@ def simplex_weights(members: int, step: float) -> list[tuple[float, ...]]:
     """Every weight vector on the simplex whose entries are multiples of ``step`` (members in order)."""
     if members < 1:
         raise ValueError("members: at least one")
+    if not 0 < step <= 1:
+        raise ValueError(f"--grid-step {step}: must be in (0, 1] and divide 1 (0.05, 0.1, 0.25, …)")
     n = round(1 / step)
     if n < 1 or abs(n * step - 1) > 1e-9:
         raise ValueError(f"--grid-step {step}: must divide 1 (0.05, 0.1, 0.25, …)")
