@@ -78,22 +78,25 @@ twin-codec: twin-data
 	$(ECHO) vae-eval --vae $(CODEC)/ds4-c8-w8-3k $(CODEC)/ds4-c8-w8-dec --data $(DATA)/twin_heldout --card
 
 # The shipped codec's decoder fine-tuned longer (issue 23, gate 2: a held-out round trip of 30 dB), the same recipe in
-# two more stages (1200 + 1500 steps, ~90 min at one thread): decoder only, so its latents are the shipped codec's and
-# every world model trained on them decodes through it as is (their resume check compares the encoder side). Kept as
-# the candidate echoarena/models/twin-codec-next with its card (written while the stages' folders are there to read);
-# each stage is skipped once it (or the candidate) exists.
+# three more stages (1200 + 1500 + 1000 steps, ~2.5 h at one thread): decoder only, so its latents are the shipped
+# codec's and every world model trained on them decodes through it as is (their resume check compares the encoder
+# side). Kept as the candidate echoarena/models/twin-codec-next with its card; each stage's record carries the stages
+# before it, so the card survives their folders. A stage is skipped once its folder exists, and the whole recipe once
+# the candidate is the last stage's result.
 CODEC_NEXT := echoarena/models/twin-codec-next
 DEC_FLAGS := --decoder-only --latent-noise 0.25 --lr 3e-4 --batch-size 16 --object-weight 20 --quiet
 .PHONY: twin-codec-next
 twin-codec-next: twin-data
-	test -f $(CODEC_NEXT)/config.json || test -f $(CODEC)/ds4-c8-w8-dec2/config.json || OMP_NUM_THREADS=1 $(ECHO) \
-		train-vae --data $(DATA)/twin_train --out $(CODEC)/ds4-c8-w8-dec2 --init echoarena/models/twin-codec \
-		--steps 1200 $(DEC_FLAGS)
-	test -f $(CODEC_NEXT)/config.json || test -f $(CODEC)/ds4-c8-w8-dec3/config.json || OMP_NUM_THREADS=1 $(ECHO) \
-		train-vae --data $(DATA)/twin_train --out $(CODEC)/ds4-c8-w8-dec3 --init $(CODEC)/ds4-c8-w8-dec2 \
-		--steps 1500 $(DEC_FLAGS)
-	test -f $(CODEC_NEXT)/config.json || { cp -r $(CODEC)/ds4-c8-w8-dec3 $(CODEC_NEXT) && \
-		$(ECHO) vae-eval --vae $(CODEC_NEXT) --data $(DATA)/twin_heldout --card; }
+	if grep -qs -- '--out $(CODEC)/ds4-c8-w8-dec4 ' $(CODEC_NEXT)/training.json; then \
+		echo "$(CODEC_NEXT) is already the last stage's result"; exit 0; fi; set -e; \
+	test -f $(CODEC)/ds4-c8-w8-dec2/config.json || OMP_NUM_THREADS=1 $(ECHO) train-vae --data $(DATA)/twin_train \
+		--out $(CODEC)/ds4-c8-w8-dec2 --init echoarena/models/twin-codec --steps 1200 $(DEC_FLAGS); \
+	test -f $(CODEC)/ds4-c8-w8-dec3/config.json || OMP_NUM_THREADS=1 $(ECHO) train-vae --data $(DATA)/twin_train \
+		--out $(CODEC)/ds4-c8-w8-dec3 --init $(CODEC)/ds4-c8-w8-dec2 --steps 1500 $(DEC_FLAGS); \
+	test -f $(CODEC)/ds4-c8-w8-dec4/config.json || OMP_NUM_THREADS=1 $(ECHO) train-vae --data $(DATA)/twin_train \
+		--out $(CODEC)/ds4-c8-w8-dec4 --init $(CODEC)/ds4-c8-w8-dec3 --steps 1000 $(DEC_FLAGS); \
+	rm -rf $(CODEC_NEXT); cp -r $(CODEC)/ds4-c8-w8-dec4 $(CODEC_NEXT); \
+	$(ECHO) vae-eval --vae $(CODEC_NEXT) --data $(DATA)/twin_heldout --card
 
 # WM_RUN names the fine-tuning run (its pre-training run is WM_RUN-pretrain), so a new recipe can train beside an old one.
 WM_RUN ?= $(RUNS)/twin-$(INTERFACE)

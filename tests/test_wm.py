@@ -188,6 +188,24 @@ def test_codec_continues_and_fine_tunes_its_decoder_only(tiny, tmp_path):
     card = codec_card(dec, evaluate_vae(dec, [tiny["data"]]))
     assert f"1. `{dec}`: 2 of 2 steps" in card and "decoder only, latent noise up to 0.3" in card
     assert f"2. `{tiny['vae']}`: 3 of 3 steps" in card and "Held-out round trip" in card
+    # continued from `dec` and copied back over it (a candidate replaced in place): the history travels in the
+    # record, so the card still lists every stage, and neither the walk nor the card loops
+    import shutil
+
+    more = tmp_path / "more"
+    train_vae([tiny["data"]], more, TwinVAEConfig(steps=1, batch_size=4, init=str(dec), decoder_only=True), False)
+    shutil.rmtree(dec)
+    shutil.copytree(more, dec)
+    shutil.rmtree(more)
+    card = codec_card(dec)
+    assert f"1. `{dec}`: 1 of 1 steps" in card and f"2. `{dec}`: 2 of 2 steps" in card
+    assert f"3. `{tiny['vae']}`: 3 of 3 steps" in card
+    rec = json.loads((dec / "training.json").read_text())
+    del rec["earlier"]  # a record from before train-vae carried its history, continued in place
+    (dec / "training.json").write_text(json.dumps(rec))
+    assert codec_card(dec).count(f"`{dec}`") == 1
+    with pytest.raises(ValueError, match="no training.json"):
+        codec_card(tmp_path)
     with pytest.raises(ValueError, match="--stop-after 9"):
         train_vae([tiny["data"]], tmp_path / "bad", TwinVAEConfig(steps=4, stop_after=9), False)
     r = subprocess.run(

@@ -28,6 +28,10 @@ def cmd_train_vae(args: argparse.Namespace) -> int:
 def cmd_vae_eval(args: argparse.Namespace) -> int:
     from echoarena.wm.vae import codec_card, evaluate_vae
 
+    if args.card:  # before any evaluation runs
+        for vae in args.vae:
+            if not (Path(vae) / "training.json").is_file():
+                raise ValueError(f"--card: {vae} has no training.json (a codec made by `echoarena train-vae` has one)")
     for vae in args.vae:
         result = evaluate_vae(vae, args.data, every=args.every)
         print(json.dumps(result))

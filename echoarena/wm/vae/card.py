@@ -6,20 +6,56 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-__all__ = ["codec_card"]
+__all__ = ["codec_card", "earlier_stages", "stage_records"]
+
+
+def _record(folder: Path) -> dict | None:
+    f = folder / "training.json"
+    return json.loads(f.read_text()) if f.is_file() else None
+
+
+def stage_records(vae: str | Path) -> list[tuple[str, dict]]:
+    """Every training stage of the codec in ``vae``, latest first, as (path, record): its own ``training.json``,
+    then the earlier stages that record carries (``earlier``, written by ``train-vae`` from its ``--init``), or —
+    for records made before it carried them — each ``config.init`` still on disk. A folder continued in place
+    (``--init`` naming the folder the result was later copied into) would lead back to itself: the walk stops at
+    a folder it has seen, so the card lists what is known instead of looping."""
+    vae = Path(vae)
+    rec = _record(vae)
+    if rec is None:
+        return []
+    stages: list[tuple[str, dict]] = [(str(vae), rec)]
+    if "earlier" in rec:
+        return stages + [(e["path"], e) for e in rec["earlier"]]
+    seen = {vae.resolve()}
+    init = rec["config"].get("init")
+    while init:
+        here = Path(init)
+        if here.resolve() in seen or (older := _record(here)) is None:
+            break
+        seen.add(here.resolve())
+        stages.append((init, older))
+        if "earlier" in older:
+            return stages + [(e["path"], e) for e in older["earlier"]]
+        init = older["config"].get("init")
+    return stages
+
+
+def earlier_stages(init: str | Path | None) -> list[dict]:
+    """What a stage trained from ``init`` carries of its history: every stage of ``init`` (``stage_records``),
+    each record with its path and without its own ``earlier``, so the history survives ``init`` being moved,
+    replaced or absent on another machine."""
+    if not init:
+        return []
+    return [{"path": path, **{k: v for k, v in rec.items() if k != "earlier"}} for path, rec in stage_records(init)]
 
 
 def codec_card(vae: str | Path, held_out: dict | None = None) -> str:
-    """The codec's model card (README.md) from its ``training.json`` — and, through ``config.init``, each earlier
-    stage's that is still on disk — plus a held-out round trip from ``evaluate_vae``."""
-    vae = Path(vae)
-    stages = []
-    here: Path | None = vae
-    while here is not None and (here / "training.json").is_file():
-        rec = json.loads((here / "training.json").read_text())
-        stages.append((here, rec))
-        init = rec["config"].get("init")
-        here = Path(init) if init else None
+    """The codec's model card (README.md) from its training stages (``stage_records``) plus a held-out round trip
+    from ``evaluate_vae``."""
+    stages = stage_records(vae)
+    if not stages:
+        raise ValueError(f"--vae {vae}: no training.json, so no card (a codec made by `echoarena train-vae` has one)")
     c = stages[0][1]["config"]
     lines = [
         "# EchoArena frame codec (diffusers AutoencoderKL)",

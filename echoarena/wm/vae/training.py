@@ -17,6 +17,7 @@ from tqdm import tqdm
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
 from echoarena.twin.colours import shows_twin_objects
 from echoarena.wm.metrics_image import pooled_psnr
+from echoarena.wm.vae.card import earlier_stages
 from echoarena.wm.vae.codec import FrameCodec, twin_vae
 
 __all__ = ["TWIN_OBJECT_WEIGHT", "TwinVAEConfig", "load_frames", "object_weights", "train_vae"]
@@ -108,6 +109,7 @@ def train_vae(
     elif cfg.object_weight < 0 or not math.isfinite(cfg.object_weight):
         raise ValueError(f"--object-weight {cfg.object_weight:g}: give a finite weight ≥ 0 (0 = a plain loss)")
     init_vae = None
+    earlier = earlier_stages(cfg.init)  # read now: the init folder may be replaced by the time this run ends
     if cfg.init:  # the shape is the initial VAE's
         init_vae = FrameCodec.from_pretrained(cfg.init).vae.float().train().requires_grad_(True)
         c = init_vae.config
@@ -207,6 +209,7 @@ def train_vae(
         "commit": commit,
         "machine": machine(),
         "command": command,
+        "earlier": earlier,
     }
     (out / "training.json").write_text(json.dumps(record, indent=1))
     return metrics
