@@ -142,12 +142,18 @@ ship-twin-pretrain:
 	rm -rf $(LONG_EXPORT)
 	cp -r $(LONG_RUN)/model $(LONG_EXPORT)
 
-# The long run's export as the shipped default `joint` model: then the baselines, the judge and the headline's arena
-# episodes are made again from it (make twin-baselines ship-twin-baselines twin-judge ship-twin-judge headline).
+# The long run's export as the shipped default `joint` model, decoding through the candidate codec's fine-tuned
+# decoder (swap-decoder: same encoder, so the same latents; its fidelity measured again on its card): then the
+# baselines, the judge and the headline's arena episodes are made again from it (make twin-baselines
+# ship-twin-baselines twin-judge ship-twin-judge headline).
 ship-twin-joint:
 	test -f $(LONG_EXPORT)/fidelity.json
+	test -f $(CODEC_NEXT)/config.json
 	rm -rf $(JOINT_MODEL)
 	cp -r $(LONG_EXPORT) $(JOINT_MODEL)
+	$(ECHO) swap-decoder --model $(JOINT_MODEL) --vae $(CODEC_NEXT)
+	$(ECHO) fidelity --model $(JOINT_MODEL) --data $(DATA)/twin_heldout --episodes 12 --still --frames 1 --card \
+		--summary-only --quiet --out $(JOINT_MODEL)/fidelity.json
 
 # The headline's two baselines on the re-framed twin (Ctrl-World-style absolute poses, IRASim-style deltas): the long
 # run's committed export with its action input layer learned anew for each interface (`--init` across interfaces:

@@ -190,8 +190,6 @@ def test_codec_continues_and_fine_tunes_its_decoder_only(tiny, tmp_path):
     assert f"2. `{tiny['vae']}`: 3 of 3 steps" in card and "Held-out round trip" in card
     # continued from `dec` and copied back over it (a candidate replaced in place): the history travels in the
     # record, so the card still lists every stage, and neither the walk nor the card loops
-    import shutil
-
     more = tmp_path / "more"
     train_vae([tiny["data"]], more, TwinVAEConfig(steps=1, batch_size=4, init=str(dec), decoder_only=True), False)
     shutil.rmtree(dec)
@@ -544,6 +542,63 @@ def test_fidelity_report_and_card(tiny):
     assert out.with_suffix(".png").stat().st_size > 1000
     card = (run / "model" / "README.md").read_text()
     assert "PSNR at step 15" in card and "echoarena fidelity ..." in card
+
+
+def test_swap_decoder_takes_only_a_decoder_fine_tuned_on_the_models_own_latents(tiny, tmp_path):
+    """`echoarena swap-decoder`: a decoder-only fine-tune of the model's codec goes in (same latents, so the rounds
+    are the same and only the decoded frames change), recorded in echoarena.json and the card, the stale fidelity
+    report dropped; a codec with another encoder, or the same weights again, is refused before anything changes."""
+    from dataclasses import replace
+
+    from echoarena.wm.decoder_swap import swap_decoder
+
+    run = tmp_path / "run"
+    train(_cfg(tiny, run, steps=2), progress=False)
+    model = tmp_path / "model"
+    shutil.copytree(run / "model", model)
+    (model / "fidelity.json").write_text("{}")  # as if measured under the old decoder
+    dec, other = tmp_path / "dec", tmp_path / "other"
+    base = TwinVAEConfig(steps=2, batch_size=4, init=str(model / "vae"))
+    train_vae([tiny["data"]], dec, replace(base, decoder_only=True), False)
+    train_vae([tiny["data"]], other, base, False)  # encoder and decoder: other latents
+
+    def rollout():
+        wm = WorldModel.from_pretrained(model)
+        ds = LeRobotV3Dataset(tiny["data"])
+        first = np.stack([ds.video(0, c)[0] for c in wm.cameras])
+        arr = ds.arrays(0)
+        st = wm.start([first], [arr["observation.state"][0]], [0], recorded=True)
+        return wm.step(st, [arr["action"][:15]])[0]
+
+    before = rollout()
+    r = subprocess.run(
+        [sys.executable, "-m", "echoarena", "swap-decoder", "--model", str(model), "--vae", str(other)],
+        capture_output=True,
+        text=True,
+    )
+    assert (
+        r.returncode == 2 and "--vae" in r.stderr and "latent fingerprint" in r.stderr and "Traceback" not in r.stderr
+    )
+    assert (model / "fidelity.json").is_file() and "decoder_swaps" not in json.loads(
+        (model / "echoarena.json").read_text()
+    )
+    rec = swap_decoder(model, dec, command="echoarena swap-decoder …", commit="abc")
+    meta = json.loads((model / "echoarena.json").read_text())
+    assert (
+        meta["decoder_swaps"] == [rec] and rec["vae"] == str(dec) and rec["replaced_weights"] != rec["decoder_weights"]
+    )
+    for f in dec.iterdir():
+        assert (model / "vae" / f.name).read_bytes() == f.read_bytes()
+    assert not (model / "fidelity.json").exists() and not (model / "vae.swap").exists()
+    card = (model / "README.md").read_text()
+    assert f"- Decoder replaced by `{dec}`'s" in card and "\n\n## Metrics" in card
+    after = rollout()
+    torch.testing.assert_close(after.latents, before.latents, rtol=0, atol=0)  # the same latents, round after round
+    assert not np.array_equal(after.frames, before.frames)  # decoded by the new decoder
+    with pytest.raises(ValueError, match="same weights"):
+        swap_decoder(model, dec)
+    with pytest.raises(ValueError, match="not an exported world model"):
+        swap_decoder(other, dec)
 
 
 def test_bad_training_input_is_refused(tiny):

@@ -1,5 +1,5 @@
-"""``echoarena train|fidelity``: the action-conditioned video DiT, trained one stage at a time and scored open loop
-on held-out episodes."""
+"""``echoarena train|fidelity|swap-decoder``: the action-conditioned video DiT, trained one stage at a time, scored
+open loop on held-out episodes, and given a decoder fine-tuned on its own codec's latents."""
 
 from __future__ import annotations
 
@@ -26,6 +26,14 @@ def cmd_fidelity(args: argparse.Namespace) -> int:
     cfg = config_from_args(FidelityConfig, args)
     report = run_fidelity(cfg, progress=not args.quiet, update_card_=args.card, command=command_line())
     print(json.dumps(report["summary"], indent=1))
+    return 0
+
+
+def cmd_swap_decoder(args: argparse.Namespace) -> int:
+    from echoarena.provenance import git_commit
+    from echoarena.wm.decoder_swap import swap_decoder
+
+    print(json.dumps(swap_decoder(args.model, args.vae, command=command_line(), commit=git_commit()), indent=1))
     return 0
 
 
@@ -249,3 +257,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_fidelity)
+
+    s = sub.add_parser(
+        "swap-decoder",
+        help="give a world model the decoder of a codec fine-tuned from its own (same encoder, same latents)",
+        description="Replace a world model's codec by a decoder-only fine-tune of it (`train-vae --init MODEL/vae "
+        "--decoder-only`): the DiT's latents are the encoder's, so they decode as before, only sharper. A codec with "
+        "another encoder is refused. The swap is recorded in echoarena.json and the card, and the fidelity report is "
+        "dropped (rerun `echoarena fidelity --card`).",
+    )
+    s.add_argument("--model", required=True, help="exported world model folder (changed in place)")
+    s.add_argument("--vae", required=True, help="the fine-tuned codec folder (diffusers AutoencoderKL)")
+    s.set_defaults(func=cmd_swap_decoder)
