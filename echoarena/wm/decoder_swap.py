@@ -29,7 +29,7 @@ def _weights_digest(folder: Path) -> str:
     import hashlib
 
     h = hashlib.sha256()
-    for f in sorted(folder.glob("*.safetensors")):
+    for f in sorted(p for p in folder.iterdir() if p.suffix in (".safetensors", ".bin")):  # either weight format
         h.update(f.read_bytes())
     return h.hexdigest()[:16]
 
