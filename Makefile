@@ -78,7 +78,7 @@ twin-codec: twin-data
 	$(ECHO) vae-eval --vae $(CODEC)/ds4-c8-w8-3k $(CODEC)/ds4-c8-w8-dec --data $(DATA)/twin_heldout --card
 
 # The shipped codec's decoder fine-tuned longer (issue 23, gate 2: a held-out round trip of 30 dB), the same recipe in
-# three more stages (1200 + 1500 + 1000 steps, ~2.5 h at one thread): decoder only, so its latents are the shipped
+# three more stages (1200 + 1500 + 1000 steps, ~2.2 h at one thread): decoder only, so its latents are the shipped
 # codec's and every world model trained on them decodes through it as is (their resume check compares the encoder
 # side). Kept as the candidate echoarena/models/twin-codec-next with its card; each stage's record carries the stages
 # before it, so the card survives their folders. A stage is skipped once its folder exists, and the whole recipe once

@@ -18,6 +18,7 @@ import re
 import shutil
 from pathlib import Path
 
+from echoarena.wm.fidelity import with_fidelity_section
 from echoarena.wm.model_files import MODEL_FORMAT, model_folder
 
 __all__ = ["swap_decoder", "FIDELITY_FILES"]
@@ -100,14 +101,10 @@ def swap_decoder(model: str | Path, vae: str | Path, command: str = "", commit: 
             + (f"; its card: {held_out}" if held_out else "")
         )
         text = text.replace("\n\n## Metrics", f"\n{line}\n\n## Metrics", 1) if "\n\n## Metrics" in text else text + line
-        text = re.sub(
-            r"<!-- fidelity:begin -->.*<!-- fidelity:end -->",
-            lambda _: (
-                "<!-- fidelity:begin -->\nNot measured since the decoder was replaced: `echoarena fidelity "
-                "--model THIS_FOLDER --data … --card` writes it here.\n<!-- fidelity:end -->"
-            ),
+        text = with_fidelity_section(
             text,
-            flags=re.S,
+            "Not measured since the decoder was replaced: `echoarena fidelity --model THIS_FOLDER --data … --card` "
+            "writes it here.",
         )
         readme.write_text(text)
     return record

@@ -296,14 +296,17 @@ def update_card(model_dir: Path, summary: dict, cfg: FidelityConfig, command: st
             "the frame and ground truth — whether the cubes and target are where they are, which PSNR barely sees.",
         ]
     )
-    text = card.read_text()
-    new = re.sub(
+    card.write_text(with_fidelity_section(card.read_text(), body))
+
+
+def with_fidelity_section(card: str, body: str) -> str:
+    """A world model card with its fidelity section (between the markers ``train`` writes) replaced by ``body``."""
+    return re.sub(
         r"<!-- fidelity:begin -->.*<!-- fidelity:end -->",
         lambda _: f"<!-- fidelity:begin -->\n{body}\n<!-- fidelity:end -->",
-        text,
+        card,
         flags=re.S,
     )
-    card.write_text(new)
 
 
 def run_fidelity(cfg: FidelityConfig, progress: bool = True, update_card_: bool = False, command: str = "") -> dict:

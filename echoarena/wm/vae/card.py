@@ -20,24 +20,16 @@ def stage_records(vae: str | Path) -> list[tuple[str, dict]]:
     for records made before it carried them — each ``config.init`` still on disk. A folder continued in place
     (``--init`` naming the folder the result was later copied into) would lead back to itself: the walk stops at
     a folder it has seen, so the card lists what is known instead of looping."""
-    vae = Path(vae)
-    rec = _record(vae)
-    if rec is None:
-        return []
-    stages: list[tuple[str, dict]] = [(str(vae), rec)]
-    if "earlier" in rec:
-        return stages + [(e["path"], e) for e in rec["earlier"]]
-    seen = {vae.resolve()}
-    init = rec["config"].get("init")
-    while init:
-        here = Path(init)
-        if here.resolve() in seen or (older := _record(here)) is None:
-            break
+    stages: list[tuple[str, dict]] = []
+    seen: set[Path] = set()
+    here: Path | None = Path(vae)
+    while here is not None and here.resolve() not in seen and (rec := _record(here)) is not None:
         seen.add(here.resolve())
-        stages.append((init, older))
-        if "earlier" in older:
-            return stages + [(e["path"], e) for e in older["earlier"]]
-        init = older["config"].get("init")
+        stages.append((str(here), rec))
+        if "earlier" in rec:
+            return stages + [(e["path"], e) for e in rec["earlier"]]
+        init = rec["config"].get("init")
+        here = Path(init) if init else None
     return stages
 
 
