@@ -939,14 +939,81 @@ def test_pushed_conditioning_is_the_models_own_chained_rounds(tiny):
     hand = x0[:, 0].clone()
     for m in range(1, max(ks) + 1):
         rows = [b for b in range(3) if ks[b] >= m]
-        wins = [bank.window(0, 40 - 15 * (ks[b] - m + 1)) for b in rows]
-        c_in = torch.stack([w[0] if m == 1 else hand[b] for b, w in zip(rows, wins, strict=True)])
+        true, feats, _ = bank.batch(np.array([40 - 15 * (ks[b] - m + 1) for b in rows]))  # episode 0's windows
+        c_in = true[:, 0] if m == 1 else hand[rows]
         x = torch.randn((len(rows), 16, *c_in.shape[1:]), generator=gen)
-        x = denoise(dit, sampler, sampler.timesteps, x, c_in, torch.stack([w[1] for w in wins]))
+        x = denoise(dit, sampler, sampler.timesteps, x, c_in, feats)
         hand[rows] = x[:, -1] + c_in
     torch.testing.assert_close(cond[:, 0], hand)
     if max(ks):
         assert (cond[:, 0] - x0[:, 0]).abs().max() > 1e-3  # a model-made context is not the true frame
+
+
+def test_pushforward_rounds_are_the_closed_loops_own_with_maps_warps_and_state(tiny):
+    """--pushforward beside every per-frame input the long recipe uses (EE and robot maps, the wrist warp, the chunk
+    start, held-still clips): the conditioning latent it trains on is exactly what `WorldModel.step` makes from the
+    true frame k rounds earlier with the episode's commands — the same features, maps and warps, the same noise."""
+    from echoarena.wm.dit import ActionDiT
+    from echoarena.wm.latents import encode_dataset
+    from echoarena.wm.robot_maps import frame_maps
+    from echoarena.wm.sampling import DEFAULT_SAMPLER, DEFAULT_STEPS, make_sampler
+    from echoarena.wm.train import _ClipBank, pushed_conditioning, training_scheduler
+    from echoarena.wm.vae import FrameCodec
+
+    root = tiny["root"]
+    if not (root / "straight" / "model").is_dir():
+        train(_cfg(tiny, root / "straight", steps=2), progress=False)
+    flags = dict(ee_maps=True, reproject=True, robot_maps=True, state_conditioning=True, still_clips=0.25)
+    train(_cfg(tiny, root / "pf-all", steps=3, init=str(root / "straight"), pushforward=2, **flags), progress=False)
+    model = root / "pf-all" / "model"
+    meta = json.loads((model / "echoarena.json").read_text())
+    assert meta["objective"]["pushforward"] == 2 and meta["interface"]["with_start"]
+    wm = WorldModel.from_pretrained(model)
+    dit = ActionDiT.from_pretrained(model / "dit", torch_dtype=torch.float32, low_cpu_mem_usage=False)
+    with torch.no_grad():  # 3 steps barely move the grown inputs' zero weights: make maps and warps matter
+        dit.patch.weight += 0.05 * torch.randn(dit.patch.weight.shape, generator=torch.Generator().manual_seed(3))
+    wm.dit.load_state_dict(dit.state_dict())
+
+    # The bank as training builds it, from the model's own interface, mappers and warps.
+    lat = encode_dataset(tiny["data"], FrameCodec.from_pretrained(model / "vae"), wm.cameras, tiny["cache"], False)
+    ee, robot = wm.mapper.parts
+    for e, m in zip(lat.episodes, frame_maps(lat, robot, tiny["cache"], progress=False), strict=True):
+        e.robot = m
+    bank = _ClipBank([lat], wm.interface, 16)
+    bank.mapper, bank.reprojector, bank.robot_maps = ee, wm.reprojector, True
+    sampler = make_sampler(DEFAULT_SAMPLER, dict(training_scheduler(meta["objective"]["prediction_type"]).config))
+    sampler.set_timesteps(DEFAULT_STEPS)
+
+    ep = lat.episodes[0]
+    for draw_seed in range(20):  # a draw that gives the clip from frame 40 both rounds before it
+        if np.random.default_rng(draw_seed).integers(0, 3) == 2:
+            break
+    idx = np.array([bank.recorded(0, 40)])
+    x0 = bank.batch(idx)[0]
+    rng, gen = np.random.default_rng(draw_seed), torch.Generator().manual_seed(7)
+    cond, ks = pushed_conditioning(dit, bank, idx, x0, None, 2, rng, gen, sampler, wm.residual)
+    assert ks == [2]
+    # The closed loop: from the true latent at frame 10, the commands that led from there to frame 40.
+    (st,) = wm.start([{c: np.zeros((*wm.image_size, 3), np.uint8) for c in wm.cameras}], [ep.state[0]], [0])
+    st.latent, st.joints = ep.latents[10].float(), np.asarray(ep.actions[9], np.float64)
+    st.generator = torch.Generator().manual_seed(7)
+    (res,) = wm.step([st], [np.asarray(ep.actions[10:40])], steps=DEFAULT_STEPS, sampler=DEFAULT_SAMPLER, fk=False)
+    torch.testing.assert_close(cond[0, 0], res.latents[-1], atol=1e-5, rtol=1e-5)
+    assert (cond[0, 0] - x0[0, 0]).abs().max() > 1e-3  # a model-made context is not the true frame
+    # With the robot maps blanked the rounds come out otherwise: the earlier rounds really read them.
+    drawn, ep.robot = ep.robot, np.zeros_like(ep.robot)
+    blank, _ = pushed_conditioning(
+        dit, bank, idx, x0, None, 2, np.random.default_rng(draw_seed), torch.Generator().manual_seed(7), sampler, True
+    )
+    assert (blank - cond).abs().max() > 1e-4
+    ep.robot = drawn
+    still = bank.draw(np.random.default_rng(0), 1, still=1.0)  # a held-still clip keeps its rest frame
+    assert still[0] >= len(bank)
+    c_still, k_still = pushed_conditioning(dit, bank, still, bank.batch(still)[0], None, 2, rng, gen, sampler, True)
+    assert k_still == [0]
+    torch.testing.assert_close(c_still[0, 0], bank.batch(still)[0][0, 0])
+    with pytest.raises(IndexError, match="no 16-frame window from frame"):
+        bank.recorded(0, ep.latents.shape[0] - 10)
 
 
 def test_an_anchored_model_carries_the_first_latent_through_the_closed_loop(tiny):
@@ -1075,8 +1142,6 @@ def test_ee_maps_are_a_setting_of_the_run(tiny):
         train(_cfg(tiny, root / "maps", steps=4, ee_maps=False), progress=False)
     with pytest.raises(ValueError, match="reads end-effector maps; pass --ee-maps"):
         train(_cfg(tiny, root / "maps-ft", steps=2, init=str(root / "maps")), progress=False)
-    with pytest.raises(ValueError, match="--pushforward.*--ee-maps"):
-        _cfg(tiny, root / "bad", ee_maps=True, pushforward=1).resolved()
 
     wm = WorldModel.from_pretrained(model)
     ds = LeRobotV3Dataset(tiny["data"])
@@ -1520,8 +1585,6 @@ def test_state_conditioning_and_still_clips(tiny):
     for bad, match in ((0.7, "--still-clips 0.7"), (float("nan"), "--still-clips nan")):
         with pytest.raises(ValueError, match=match):
             _cfg(tiny, root / "bad", still_clips=bad).resolved()
-    with pytest.raises(ValueError, match="--pushforward: not available with --state-conditioning"):
-        _cfg(tiny, root / "bad", state_conditioning=True, pushforward=1).resolved()
 
     # An export made before these settings existed still resumes (they count as off), and refuses them turned on.
     from echoarena.wm.train import _check_resumable

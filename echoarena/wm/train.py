@@ -182,14 +182,6 @@ class TrainConfig:
                 f"--context-frames {d['context_frames']}: give how many clean frames condition a round, 1–4 "
                 "(1: IRASim's single conditioning frame)"
             )
-        if (d["ee_maps"] or d["reproject"] or d["robot_maps"]) and d["pushforward"]:
-            raise ValueError(
-                "--pushforward: not available with --ee-maps, --reproject or --robot-maps yet; drop one of them"
-            )
-        if d["pushforward"] and (d["state_conditioning"] or d["still_clips"]):
-            raise ValueError(
-                "--pushforward: not available with --state-conditioning or --still-clips yet; drop one of them"
-            )
         if not (np.isfinite(d["still_clips"]) and 0.0 <= d["still_clips"] <= 0.5):
             raise ValueError(
                 f"--still-clips {d['still_clips']:g}: give the fraction of each batch made of held-still clips, "
@@ -531,9 +523,12 @@ class _ClipBank:
         k = int(np.searchsorted(self.cum, i, side="right"))
         return k, int(i - (self.cum[k - 1] if k else 0))
 
-    def window(self, k: int, s: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """Episode ``k``'s window from frame ``s``: its first latent [V, C, h, w] and normalised features [L-1, D]."""
-        return self.eps[k].latents[s].float(), torch.from_numpy(self.it.normalize(self._raw(k, s)))
+    def recorded(self, k: int, s: int) -> int:
+        """The index of episode ``k``'s recorded window from frame ``s``: ``locate``'s inverse, so that everything a
+        clip is conditioned on (``batch``, ``maps``, ``grids``) can be had for any window of the data."""
+        if not 0 <= s < self.windows[k]:
+            raise IndexError(f"episode {k} has no {self.L}-frame window from frame {s}")
+        return int((self.cum[k - 1] if k else 0) + s)
 
     def _raw(self, k: int, s: int) -> np.ndarray:
         """The actions of episode ``k``'s window from frame ``s`` that move it past its context frames, as the
@@ -1059,17 +1054,33 @@ def pushed_conditioning(
     L, R = bank.L, bank.L - 1
     locs = [bank.locate(int(i)) for i in idx]
     draws = rng.integers(0, max_rounds + 1, size=len(idx))
-    ks = [min(int(d), s // R) for d, (_, s) in zip(draws, locs, strict=True)]
+    # A held-still clip (--still-clips) has no rounds before it: it keeps its rest frame.
+    ks = [
+        0 if bank._held(int(i)) is not None else min(int(d), s // R)
+        for i, d, (_, s) in zip(idx, draws, locs, strict=True)
+    ]
     cond = x0[:, 0].clone()
     was_training = model.training
     model.eval()
     for m in range(1, max(ks) + 1):  # round m of every clip that has at least m
         rows = [b for b, k in enumerate(ks) if k >= m]
-        wins = [bank.window(locs[b][0], locs[b][1] - R * (ks[b] - m + 1)) for b in rows]
-        c_in = torch.stack([w[0] if m == 1 else cond[b] for b, w in zip(rows, wins, strict=True)])
-        feats = torch.stack([w[1] for w in wins])
+        # Each round is a recorded window of the same episode, conditioned on all that the clip itself is: its
+        # features (with the chunk start under --state-conditioning), maps and warps into its own context frame.
+        widx = np.array([bank.recorded(locs[b][0], locs[b][1] - R * (ks[b] - m + 1)) for b in rows])
+        true, feats, _ = bank.batch(widx)
+        c_in = true[:, 0] if m == 1 else cond[rows]
         x = torch.randn((len(rows), L, *c_in.shape[1:]), generator=gen)
-        x = denoise(model, sampler, sampler.timesteps, x, c_in, feats, anchor=None if anchor is None else anchor[rows])
+        x = denoise(
+            model,
+            sampler,
+            sampler.timesteps,
+            x,
+            c_in,
+            feats,
+            anchor=None if anchor is None else anchor[rows],
+            maps=bank.maps(widx),
+            reproject=bank.grids(widx),
+        )
         cond[rows] = x[:, -1] + c_in if residual else x[:, -1]
     model.train(was_training)
     return cond[:, None], ks
