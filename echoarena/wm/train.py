@@ -1048,9 +1048,11 @@ def pushed_conditioning(
 
     Each clip draws k in 0..K (at most the whole rounds before its first frame) and its conditioning latent becomes
     what the model predicts for that frame after k closed-loop rounds from the true frame k rounds earlier — with the
-    arena's sampler and the episode's actions, each round conditioned on the last one's final frame, exactly as
-    ``WorldModel.step`` chains them. The loss still scores the true frames: the model learns to pull its own drifted
-    context back to the data (the pushforward trick of neural PDE solvers; Diffusion Forcing's motivation)."""
+    arena's sampler and the episode's actions (and whatever else the clip reads: the chunk start, its maps, its warps
+    into the round's own context frame), each round conditioned on the last one's final frame, exactly as
+    ``WorldModel.step`` chains them (tests check the two agree). The loss still scores the true frames: the model
+    learns to pull its own drifted context back to the data (the pushforward trick of neural PDE solvers; Diffusion
+    Forcing's motivation)."""
     L, R = bank.L, bank.L - 1
     locs = [bank.locate(int(i)) for i in idx]
     draws = rng.integers(0, max_rounds + 1, size=len(idx))
