@@ -114,16 +114,18 @@ twin-world-model: twin-vae
 # a still arm) and the reprojection A/B's --reproject (README, "reproject-ab"). Its history, in run folders: the plain
 # long run (runs/wm-long, to step 2957), the objects run (runs/wm-objects, from that export), the reprojection A/B's
 # arm (runs/wm-ab-reproject, to step 7300: that export is the shipped default `joint` model, JOINT_MODEL, which the
-# headline ran); since then the anchor A/B's recipe arm (README, "anchor-ab"): the same recipe trained on from
-# JOINT_MODEL with `--init` (a fresh optimiser), the run this target goes on with. The same command resumes it in
-# LONG_RUN; on a new machine, where LONG_RUN is gone, it continues from the run's committed fp16 export LONG_EXPORT
-# (`make ship-twin-pretrain`: its latest export, card included; no optimiser state), or starts from JOINT_MODEL where
-# none is committed yet. The first leg on a machine encodes the datasets' latents (about 25 minutes on 2 cores).
+# headline ran); then the anchor A/B's recipe arm (README, "anchor-ab"): the same recipe trained on from JOINT_MODEL
+# with `--init` (a fresh optimiser), in runs/wm-ab-recipe7300/pretrain, to step 5684; since then the pushforward A/B's
+# arm (README, "pushforward-ab"): that export trained on with `--init` (a fresh optimiser) and --pushforward 2, the run
+# this target goes on with. The same command resumes it in LONG_RUN; on a new machine, where LONG_RUN is gone, it
+# continues from the run's committed fp16 export LONG_EXPORT (`make ship-twin-pretrain`: its latest export, card
+# included; no optimiser state). The first leg on a machine encodes the datasets' latents (about 25 minutes on 2
+# cores).
 JOINT_MODEL := echoarena/models/twin-joint
-LONG_RUN ?= $(RUNS)/wm-ab-recipe7300/pretrain
+LONG_RUN ?= $(RUNS)/ab-pf/pf2
 LONG_STEPS ?= 20000
 LONG_MINUTES ?= 140
-LONG_FLAGS := --object-weight 20 --state-conditioning --still-clips 0.1 --reproject
+LONG_FLAGS := --object-weight 20 --state-conditioning --still-clips 0.1 --reproject --pushforward 2
 # torch.compile (needs g++; ~70 s per leg): 1.0-1.1x per step (benchmarks.train_step); LONG_COMPILE= trains eagerly
 LONG_COMPILE ?= --compile
 # Mixed precision (`--bf16`: the forward pass in bfloat16) where the CPU has AMX matrix units (2.3x per step on one, 2.7x compiled;
@@ -131,10 +133,10 @@ LONG_COMPILE ?= --compile
 LONG_BF16 ?= $(shell $(PY) -c "import torch; print('--bf16' if torch.cpu._is_amx_tile_supported() else '')" 2>/dev/null)
 LONG_EXPORT := echoarena/models/twin-joint-next
 twin-world-model-long: twin-data
-	$(ECHO) train --stage pretrain --init $(JOINT_MODEL) --data $(DATA)/twin_play $(DATA)/twin_train --val-data $(DATA)/twin_heldout \
+	$(ECHO) train --stage pretrain --init $(LONG_EXPORT) --data $(DATA)/twin_play $(DATA)/twin_train --val-data $(DATA)/twin_heldout \
 		--vae echoarena/models/twin-codec --patch-size 4 --ee-maps $(LONG_FLAGS) \
-		--steps $(LONG_STEPS) --ckpt-every 100 --max-minutes $(LONG_MINUTES) $(LONG_COMPILE) $(LONG_BF16) --quiet --out $(LONG_RUN) \
-		$(if $(wildcard $(LONG_EXPORT)/echoarena.json),--resume-from $(LONG_EXPORT))
+		--steps $(LONG_STEPS) --ckpt-every 50 --max-minutes $(LONG_MINUTES) $(LONG_COMPILE) $(LONG_BF16) --quiet --out $(LONG_RUN) \
+		--resume-from $(LONG_EXPORT)
 
 # Commit point of the long run: its latest export (EMA DiT in fp16, codec, card), what a new machine resumes from.
 ship-twin-pretrain:
