@@ -977,7 +977,9 @@ def test_pushforward_rounds_are_the_closed_loops_own_with_maps_warps_and_state(t
     # The bank as training builds it, from the model's own interface, mappers and warps.
     lat = encode_dataset(tiny["data"], FrameCodec.from_pretrained(model / "vae"), wm.cameras, tiny["cache"], False)
     ee, robot = wm.mapper.parts
-    for e, m in zip(lat.episodes, frame_maps(lat, robot, tiny["cache"], progress=False), strict=True):
+    own = root / "pf-all-maps"  # (not the shared cache: the robot-maps test counts the selections drawn there)
+    own.mkdir(exist_ok=True)
+    for e, m in zip(lat.episodes, frame_maps(lat, robot, own, progress=False), strict=True):
         e.robot = m
     bank = _ClipBank([lat], wm.interface, 16)
     bank.mapper, bank.reprojector, bank.robot_maps = ee, wm.reprojector, True
