@@ -33,18 +33,43 @@ POLICIES = ["servo-expert", "servo-slow", "servo-shaky", "servo-lost"]
 LOST_BELOW = 0.25  # EVALUATION.md's "gone": under a quarter of the first frame's object pixels
 
 
-def side_ratios(records) -> list[float]:
-    """Each episode's task-object pixels in its last side-view frame over its first (those with enough at the start)."""
+FOREIGN_ABSENT_BELOW = 4  # a colour with fewer pixels than this in the first side-view frame is not in the scene
+TRACE_POINTS = 11  # where along an episode its object pixels are sampled for the per-episode trace
+
+
+def side_traces(records) -> list[dict]:
+    """Per episode: policy, task, seed, its last/first ratio (None where the first frame has too few object pixels
+    to count) and the ratio at ``TRACE_POINTS`` evenly spaced frames — where along the episode the objects go — and
+    ``foreign``: the last frame's pixels, over the same first count, of the object colours that its first frame does
+    not show (a cube whose colour the model changed: blue → green is an object "lost" that is still there, with
+    another identity). The first frame decides, not the task's list, because one colour mask can take in another
+    object (the orange target reads partly as the yellow cube's)."""
     from echoarena.evaluation_document import MIN_OBJECT_PIXELS  # EVALUATION.md's rule for which episodes count
     from echoarena.twin.tasks import get_task
-    from echoarena.wm.metrics_image import first_last_object_pixels
+    from echoarena.wm.metrics_image import OBJECTS, object_pixels
 
     out = []
     for r in records:
         frames = [f for f in r.frames["side"] if f is not None]
-        first, last = first_last_object_pixels({"side": (frames[0], frames[-1])}, get_task(r.spec.task).objects)["side"]
-        if first >= MIN_OBJECT_PIXELS:
-            out.append(last / first)
+        at = np.unique(np.linspace(0, len(frames) - 1, TRACE_POINTS).round().astype(int))
+        objects = get_task(r.spec.task).objects
+        px = object_pixels(np.stack([frames[i] for i in at]), objects)
+        absent = [n for n in OBJECTS if object_pixels(frames[0], [n]) < FOREIGN_ABSENT_BELOW]
+        foreign = int(object_pixels(frames[-1], absent)) if absent else 0
+        first = int(px[0])
+        counted = first >= MIN_OBJECT_PIXELS
+        out.append(
+            {
+                "policy": r.spec.policy,
+                "task": r.spec.task,
+                "seed": r.spec.seed,
+                "frames": len(frames),
+                "first_pixels": first,
+                "ratio": float(px[-1] / first) if counted else None,
+                "trace": [round(float(v / first), 3) for v in px] if counted else None,
+                "foreign": round(foreign / first, 3) if counted else None,
+            }
+        )
     return out
 
 
@@ -56,8 +81,13 @@ def measure(env, specs, policies_seeded) -> dict:
     bad = [r for r in recs if r.failure]
     if bad:
         raise SystemExit(f"{env.name}: {bad[0].spec.policy} on {bad[0].spec.task} failed: {bad[0].failure}")
-    ratios = np.array(side_ratios(recs))
+    detail = side_traces(recs)
+    ratios = np.array([d["ratio"] for d in detail if d["ratio"] is not None])
     success = [bool(r.outcome["success"]) for r in recs if r.outcome is not None]
+    by_task = {}
+    for t in sorted({d["task"] for d in detail}):
+        rt = np.array([d["ratio"] for d in detail if d["task"] == t and d["ratio"] is not None])
+        by_task[t] = float((rt < LOST_BELOW).mean()) if len(rt) else None
     return {
         "episodes": len(recs),
         "objects_counted": int(len(ratios)),
@@ -65,7 +95,14 @@ def measure(env, specs, policies_seeded) -> dict:
         "objects_ratio_median": float(np.median(ratios)) if len(ratios) else None,
         "success": float(np.mean(success)) if success else None,
         "minutes": round((time.perf_counter() - t0) / 60, 1),
+        "objects_lost_by_task": by_task,
+        "episodes_detail": detail,
     }
+
+
+def _brief(row: dict) -> dict:
+    """A row without its per-episode detail (for the progress printout)."""
+    return {k: v for k, v in row.items() if k != "episodes_detail"}
 
 
 def table(rows: list[dict], policies: list[str], episodes: int, tasks: list[str]) -> str:
@@ -124,9 +161,9 @@ def main() -> None:
             twin = TwinEnvironment(TwinConfig(image_size=size, cameras=tuple(env.cameras)))
             twins_done[size] = measure(twin, specs, make)
             rows.append({"env": "twin", "model": "MuJoCo (ground truth)", "size": f"{size[0]}²", **twins_done[size]})
-            print(json.dumps(rows[-1]), flush=True)
+            print(json.dumps(_brief(rows[-1])), flush=True)
         rows.append({"env": mid, "model": f"`{folder}`", "size": f"{size[0]}²", **measure(env, specs, make)})
-        print(json.dumps(rows[-1]), flush=True)
+        print(json.dumps(_brief(rows[-1])), flush=True)
     command = "python -m benchmarks.closed_loop_objects " + " ".join(f"--model {m}" for m in args.model)
     if list(args.policies) != POLICIES:
         command += " --policies " + " ".join(args.policies)
