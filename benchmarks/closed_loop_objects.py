@@ -133,20 +133,30 @@ def main() -> None:
     from policies import registry
 
     ap = parser(__doc__)
-    ap.add_argument("--model", action="append", required=True, help="ID=FOLDER: a world model to run (repeatable)")
+    ap.add_argument(
+        "--model",
+        action="append",
+        required=True,
+        help="ID=FOLDER or ID=FOLDER@STEPS: a world model to run, at STEPS DDIM steps a round (default 1; repeatable)",
+    )
     ap.add_argument("--policies", nargs="+", default=POLICIES, help=f"reference policies (default {POLICIES})")
     ap.add_argument("--episodes", type=int, default=2, help="episodes per policy and task in each environment")
     ap.add_argument("--json", type=Path, help="also write the rows here")
     add_write(ap)
     args = ap.parse_args()
-    models: dict[str, str] = {}
+    models: dict[str, tuple[str, int]] = {}
     for m in args.model:
-        mid, sep, folder = m.partition("=")
+        mid, sep, spec = m.partition("=")
+        folder, at, steps = spec.rpartition("@") if "@" in spec else (spec, "", "1")
         if not sep or not mid or not folder:
             raise SystemExit(f"--model {m!r}: give ID=FOLDER, e.g. new=echoarena/models/twin-joint-pretrain")
+        if not steps.isdigit() or not 1 <= int(steps) <= 50:
+            raise SystemExit(
+                f"--model {m!r}: give the sampler steps after @ as a whole number 1–50, e.g. {mid}=FOLDER@2"
+            )
         if not (model_folder(folder) / "echoarena.json").is_file():
             raise SystemExit(f"--model {m!r}: no world model in {folder} (expected echoarena.json)")
-        models[mid] = folder
+        models[mid] = (folder, int(steps))
     tasks = sorted(TASKS)
     specs = [EpisodeSpec(t, 100000 + k, p) for p in args.policies for t in tasks for k in range(args.episodes)]
 
@@ -154,15 +164,16 @@ def main() -> None:
         return registry.make(s.policy, s.seed)
 
     rows, twins_done = [], {}
-    for mid, folder in models.items():
-        env = WorldModelEnvironment.from_pretrained(folder)
+    for mid, (folder, steps) in models.items():
+        env = WorldModelEnvironment.from_pretrained(folder, steps=steps)
         size = tuple(env.image_size)
         if size not in twins_done:  # the ground truth at this model's size, once per size
             twin = TwinEnvironment(TwinConfig(image_size=size, cameras=tuple(env.cameras)))
             twins_done[size] = measure(twin, specs, make)
             rows.append({"env": "twin", "model": "MuJoCo (ground truth)", "size": f"{size[0]}²", **twins_done[size]})
             print(json.dumps(_brief(rows[-1])), flush=True)
-        rows.append({"env": mid, "model": f"`{folder}`", "size": f"{size[0]}²", **measure(env, specs, make)})
+        label = f"`{folder}`" + (f", {steps} DDIM steps" if steps != 1 else "")
+        rows.append({"env": mid, "model": label, "size": f"{size[0]}²", **measure(env, specs, make)})
         print(json.dumps(_brief(rows[-1])), flush=True)
     command = "python -m benchmarks.closed_loop_objects " + " ".join(f"--model {m}" for m in args.model)
     if list(args.policies) != POLICIES:
