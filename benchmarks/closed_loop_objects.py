@@ -88,6 +88,7 @@ def measure(env, specs, policies_seeded) -> dict:
     for t in sorted({d["task"] for d in detail}):
         rt = np.array([d["ratio"] for d in detail if d["task"] == t and d["ratio"] is not None])
         by_task[t] = float((rt < LOST_BELOW).mean()) if len(rt) else None
+    lost = [d for d in detail if d["ratio"] is not None and d["ratio"] < LOST_BELOW]
     return {
         "episodes": len(recs),
         "objects_counted": int(len(ratios)),
@@ -96,6 +97,8 @@ def measure(env, specs, policies_seeded) -> dict:
         "success": float(np.mean(success)) if success else None,
         "minutes": round((time.perf_counter() - t0) / 60, 1),
         "objects_lost_by_task": by_task,
+        # of the episodes whose objects are gone, those where other object colours took their place
+        "lost_repainted": sum(d["foreign"] >= LOST_BELOW for d in lost),
         "episodes_detail": detail,
     }
 
@@ -114,14 +117,25 @@ def table(rows: list[dict], policies: list[str], episodes: int, tasks: list[str]
         "the twin's row is at that size too). Objects gone: the share of episodes whose task objects keep under a "
         "quarter of their first-frame pixels in the last side-view frame (EVALUATION.md's measure). No judge.",
         "",
-        "| environment | model | image size | objects gone | median last / first | twin success | minutes |",
-        "|---|---|---|---|---|---|---|",
+        "Repainted: of those, the episodes where object colours that the first frame does not show cover at least "
+        "a quarter as many pixels (a cube the model gave another colour). Per task: the share gone.",
+        "",
+        "| environment | model | image size | objects gone | of them repainted | median last / first | "
+        + " | ".join(tasks)
+        + " | twin success | minutes |",
+        "|---|---|---|---|---|---|" + "---|" * len(tasks) + "---|---|",
     ]
     for r in rows:
         pct = "–" if r["objects_lost"] is None else f"{100 * r['objects_lost']:.0f}% of {r['objects_counted']}"
+        gone = round(r["objects_lost"] * r["objects_counted"]) if r["objects_lost"] is not None else 0
+        rep = f"{r['lost_repainted']} of {gone}" if gone else "–"
         med = "–" if r["objects_ratio_median"] is None else f"{r['objects_ratio_median']:.2f}"
+        by = r["objects_lost_by_task"]
+        per = " | ".join("–" if by.get(t) is None else f"{100 * by[t]:.0f}%" for t in tasks)
         succ = "–" if r["success"] is None else f"{r['success']:.2f}"
-        L.append(f"| {r['env']} | {r['model']} | {r['size']} | {pct} | {med} | {succ} | {r['minutes']} |")
+        L.append(
+            f"| {r['env']} | {r['model']} | {r['size']} | {pct} | {rep} | {med} | {per} | {succ} | {r['minutes']} |"
+        )
     return "\n".join(L)
 
 
