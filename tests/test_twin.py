@@ -168,3 +168,34 @@ def test_side_camera_calibration_projects_objects_onto_their_pixels(tmp_path):
     (tmp_path / "meta" / "camera_calibration.json").write_text(json.dumps({"corner": {"K": [1, 2]}}))
     with pytest.raises(ValueError, match="'corner' needs 'K'"):
         dataset_calibration(tmp_path, (128, 128))
+
+
+def test_recolour_paints_the_cubes_per_seed_and_changes_nothing_else():
+    """``TwinConfig.recolour``: each seed paints the task's cubes in distinct cube colours of its own draw; the
+    layout, the physics and the rubric are the default episode's, and without it nothing changes (the datasets and
+    headline scenes made before it stay what they are)."""
+    from echoarena.twin.colours import colour_mask
+    from echoarena.twin.env import CUBES
+
+    cfg, rc = TwinConfig(image_size=(64, 64)), TwinConfig(image_size=(64, 64), recolour=True)
+    plain, painted = TwinEnv("stack_green_yellow", cfg), TwinEnv("stack_green_yellow", rc)
+    drawn = []
+    for seed in range(6):
+        a, b = plain.reset(seed), painted.reset(seed)
+        colours = painted.layout.pop("cube_colours")
+        assert painted.layout == plain.layout and "cube_colours" not in plain.layout
+        assert set(colours) == {"green_cube", "yellow_cube"} and len(set(colours.values())) == 2
+        assert set(colours.values()) <= set(CUBES)
+        for cube, colour in colours.items():  # the cube shows in its painted colour where the plain one shows
+            shown = colour_mask(a.images["side"], cube)
+            assert colour_mask(b.images["side"], colour)[shown].mean() > 0.8
+        drawn.append(tuple(colours.values()))
+        np.testing.assert_array_equal(painted.reset(seed).images["side"], b.images["side"])  # its own, every time
+    assert len(set(drawn)) > 2 and any(d != ("green_cube", "yellow_cube") for d in drawn)
+    np.testing.assert_array_equal(
+        plain.reset(3).images["side"], TwinEnv("stack_green_yellow", cfg).reset(3).images["side"]
+    )
+    for env in (plain, painted):  # the same expert does the same thing in both: the rubric reads bodies
+        env.reset(11)
+        run(env, ScriptedExpert(env, Skill(), seed=0))
+    assert painted.outcome().success and painted.outcome().stages == plain.outcome().stages

@@ -85,5 +85,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--out", required=True, help="dataset folder (created, or resumed if it holds this plan)")
     s.add_argument("--workers", type=int, default=0, help="worker processes (default: one per CPU core)")
     s.add_argument("--image-size", type=size, default=(128, 128), help="HEIGHTxWIDTH per view (default 128x128)")
+    s.add_argument(
+        "--recolour",
+        action="store_true",
+        help="paint each episode's cubes in colours drawn from the four cube colours (world-model pre-training "
+        "data: no colour keeps one role; the rubrics read bodies, not colours)",
+    )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_twin_generate)

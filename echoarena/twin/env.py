@@ -32,6 +32,8 @@ __all__ = ["TwinConfig", "TwinEnv", "Observation", "HOME_Q", "START_JOINTS", "fi
 HOME_Q = np.array([0.0, -0.35, 0.0, -2.3, 0.0, 1.95, 0.785])  # tool above the workspace centre, pointing down
 # Every twin episode starts at the home pose with the gripper open; so does its world-model copy.
 START_JOINTS = np.r_[HOME_Q, 1.0]
+CUBES = tuple(n for n, o in OBJECTS.items() if o.kind == "cube")  # the colours a recoloured episode's cubes take
+RECOLOUR_STREAM = 7  # the recolouring's own random stream beside the layout's (TwinConfig.recolour)
 FINGER_OPEN = 0.04  # metres per finger at gripper value 1
 
 
@@ -42,6 +44,11 @@ class TwinConfig:
     physics_dt: float = 0.002
     cameras: tuple[str, ...] = ("side", "wrist")
     render: bool = True
+    # Paint each episode's cubes in colours drawn from the four cube colours (distinct, per seed) instead of their
+    # names' own. Pre-training data for a world model: in the tasks a colour always plays one role (the blue cube is
+    # only ever pushed, the green one grasped), and a model that learns the role for the colour repaints a pushed cube
+    # green in closed loop (benchmarks.closed_loop_objects' "repainted"). Rubrics read bodies, not colours.
+    recolour: bool = False
 
     def __post_init__(self) -> None:
         h, w = self.image_size
@@ -127,6 +134,14 @@ class TwinEnv:
             d.qpos[a + 3 : a + 7] = quat
         gid = m.geom("distractor_geom").id
         m.geom_rgba[gid] = DISTRACTOR_COLOURS[self.layout["distractor_colour"]]
+        cubes = [n for n in self.task.objects if OBJECTS[n].kind == "cube"]
+        painted = dict(zip(cubes, cubes, strict=True))
+        if self.config.recolour:  # its own draw, so that the layout of every seed stays what it is without it
+            pick = np.random.default_rng([self.seed, _stable_hash(self.task.name), RECOLOUR_STREAM])
+            painted = dict(zip(cubes, (CUBES[i] for i in pick.permutation(len(CUBES))[: len(cubes)]), strict=True))
+            self.layout["cube_colours"] = painted
+        for name, colour in painted.items():
+            m.geom_rgba[m.geom(f"{name}_geom").id] = OBJECTS[colour].rgba
         self._ctrl = np.concatenate([HOME_Q, [FINGER_OPEN]])
         d.ctrl[:] = self._ctrl
         mujoco.mj_forward(m, d)

@@ -40,6 +40,7 @@ class GenerateConfig:
     image_size: tuple[int, int] = (128, 128)
     task_agnostic: bool = False
     max_attempts_factor: int = 6
+    recolour: bool = False  # cubes in colours drawn per episode (TwinConfig.recolour): world-model pre-training data
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -59,7 +60,7 @@ class GenerateConfig:
             "seed": self.seed,
             "image_size": list(self.image_size),
             "task_agnostic": self.task_agnostic,
-        }
+        } | ({"recolour": True} if self.recolour else {})  # (a plan from before the option resumes as it was)
 
 
 def _intends_success(k: int, ratio: float) -> bool:
@@ -75,6 +76,7 @@ class _Attempt:
     intend_success: bool
     image_size: tuple[int, int]
     agnostic: bool
+    recolour: bool = False
 
 
 _ENVS: dict = {}
@@ -90,9 +92,9 @@ def run_attempt(a: _Attempt) -> dict:
     if a.agnostic:  # play happens in the scenes of the real tasks, drawn per attempt
         names = sorted(TASKS)
         scene_task = names[a.k % len(names)]
-    key = (scene_task, a.image_size)
+    key = (scene_task, a.image_size, a.recolour)
     if key not in _ENVS:
-        _ENVS[key] = TwinEnv(scene_task, TwinConfig(image_size=a.image_size))
+        _ENVS[key] = TwinEnv(scene_task, TwinConfig(image_size=a.image_size, recolour=a.recolour))
     env = _ENVS[key]
     t0 = time.perf_counter()
     env.reset(a.seed)  # the layout must exist before the expert plans (RandomMotionExpert reads object poses)
@@ -204,6 +206,7 @@ def generate(cfg: GenerateConfig, *, progress: bool = True) -> dict:
                         _intends_success(k, 0.5 if cfg.success_ratio is None else cfg.success_ratio),
                         tuple(cfg.image_size),
                         cfg.task_agnostic,
+                        cfg.recolour,
                     )
                     pending.append(pool.apply_async(run_attempt, (att,)) if pool else _Ready(run_attempt(att)))
                     k += 1
