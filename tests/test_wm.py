@@ -252,6 +252,17 @@ def test_training_resumes_exactly(tiny):
     assert all(a["step"] < b["step"] for a, b in zip(log, log[1:], strict=False)), "one history, no repeated steps"
     with pytest.raises(ValueError, match="different settings.*lr"):
         train(_cfg(tiny, root / "split", steps=6, lr=1e-2), progress=False)
+    # --stop-after: a leg that ends at a step of the same 6-step schedule, checkpointed and exported there, then
+    # resumed by the same command to the end, is the straight run.
+    stopped = train(_cfg(tiny, root / "stopped", steps=6), progress=False, stop_after=4)
+    assert stopped["step"] == 4 and np.isfinite(stopped["val_loss"])
+    assert json.loads((root / "stopped" / "model" / "echoarena.json").read_text())["train"]["step"] == 4
+    train(_cfg(tiny, root / "stopped", steps=6), progress=False)
+    c = _weights(root / "stopped")
+    for k in a:
+        torch.testing.assert_close(a[k], c[k], rtol=0, atol=0, msg=k)
+    with pytest.raises(ValueError, match="--stop-after 9"):
+        train(_cfg(tiny, root / "bad", steps=6), progress=False, stop_after=9)
 
 
 def test_a_new_machine_resumes_from_the_committed_fp16_export(tiny):

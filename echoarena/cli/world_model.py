@@ -13,7 +13,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     from echoarena.wm.train import TrainConfig, train
 
     cfg = config_from_args(TrainConfig, args, val_data=args.val_data or [], val_every=args.ckpt_every)
-    last = train(cfg, progress=not args.quiet, max_minutes=args.max_minutes, command=command_line())
+    last = train(
+        cfg, progress=not args.quiet, max_minutes=args.max_minutes, command=command_line(), stop_after=args.stop_after
+    )
     print(json.dumps(last))
     return 0
 
@@ -172,6 +174,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     s.add_argument("--ckpt-every", type=int, default=200, help="checkpoint and validate every N steps (default 200)")
     s.add_argument("--max-minutes", type=float, help="stop cleanly after this many minutes (resume later)")
+    s.add_argument(
+        "--stop-after",
+        type=int,
+        metavar="STEP",
+        help="stop cleanly at this step of the --steps schedule (an A/B arm matched in steps to another; resume later)",
+    )
     s.add_argument(
         "--resume-from",
         metavar="MODEL",

@@ -1667,8 +1667,17 @@ def _embodiment(rc: dict, preset: Preset) -> robots.Embodiment:
     return emb
 
 
-def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = None, command: str = "") -> dict:
-    """Run (or resume) one training stage; returns the last log entry."""
+def train(
+    cfg: TrainConfig,
+    progress: bool = True,
+    max_minutes: float | None = None,
+    command: str = "",
+    stop_after: int | None = None,
+) -> dict:
+    """Run (or resume) one training stage; returns the last log entry. ``max_minutes`` and ``stop_after`` (a step of
+    the ``steps``-long schedule: an A/B arm matched in steps to another) end this leg cleanly, checkpointed."""
+    if stop_after is not None and not 1 <= stop_after <= cfg.steps:
+        raise ValueError(f"--stop-after {stop_after}: give a step count between 1 and --steps ({cfg.steps})")
     commit = git_commit()  # the code this leg runs: read first, as the tree may change while data is encoded
     rc = cfg.resolved()
     preset = get_preset(rc["preset"])
@@ -1713,7 +1722,7 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
     bar = tqdm(total=total, initial=state.step, desc=f"train {rc['stage']}", disable=not progress, dynamic_ncols=True)
     loss_avg = None
     with (run / "log.jsonl").open("a") as log:
-        while state.step < total:
+        while state.step < min(total, stop_after or total):
             idx = banks.train.draw(state.rng, rc["batch_size"], rc["still_clips"])
             loss = objective.batch_loss(state.model, banks.train, idx, state.rng, state.gen, net=net)
             if not torch.isfinite(loss):
@@ -1737,11 +1746,15 @@ def train(cfg: TrainConfig, progress: bool = True, max_minutes: float | None = N
                 log.write(json.dumps(entry) + "\n")
                 log.flush()
             out_of_time = max_minutes is not None and time.time() - t0 > max_minutes * 60
-            if step % cfg.ckpt_every == 0 or step == total or out_of_time:
+            at_stop = step == stop_after and step < total
+            if step % cfg.ckpt_every == 0 or step == total or out_of_time or at_stop:
                 if "val_loss" not in entry:
                     entry.update(_validation_metrics(state, objective, val))
                     last.update(entry)
                 save(t0)
+            if at_stop:
+                print(f"stopped at step {step}/{total} (--stop-after); the same command resumes", file=sys.stderr)
+                break
             if out_of_time:
                 print(
                     f"stopped at step {step}/{total} after {max_minutes:g} min; the same command resumes",
