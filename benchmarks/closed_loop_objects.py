@@ -55,7 +55,8 @@ def side_traces(records) -> list[dict]:
         objects = get_task(r.spec.task).objects
         px = object_pixels(np.stack([frames[i] for i in at]), objects)
         absent = [n for n in OBJECTS if object_pixels(frames[0], [n]) < FOREIGN_ABSENT_BELOW]
-        foreign = int(object_pixels(frames[-1], absent)) if absent else 0
+        by_colour = {n: int(object_pixels(frames[-1], [n])) for n in absent}
+        foreign = sum(by_colour.values())
         first = int(px[0])
         counted = first >= MIN_OBJECT_PIXELS
         out.append(
@@ -68,6 +69,7 @@ def side_traces(records) -> list[dict]:
                 "ratio": float(px[-1] / first) if counted else None,
                 "trace": [round(float(v / first), 3) for v in px] if counted else None,
                 "foreign": round(foreign / first, 3) if counted else None,
+                "foreign_colour": max(by_colour, key=by_colour.get) if foreign else None,  # the most of them
             }
         )
     return out

@@ -39,3 +39,4 @@ def test_traces_follow_the_objects_and_count_a_repainted_cube_as_foreign():
     assert g["trace"][:-1] == d["trace"][:-1]
     assert g["ratio"] < LOST_BELOW < d["ratio"]
     assert g["foreign"] == pytest.approx(blue.sum() / g["first_pixels"], rel=0.2)
+    assert g["foreign_colour"] == "green_cube"
