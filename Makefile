@@ -54,6 +54,7 @@ twin-data: $(STAMP)
 	$(ECHO) twin generate --task all --episodes 50 --seed 0 --out $(DATA)/twin_train --quiet
 	$(ECHO) twin generate --task-agnostic --episodes 60 --seed 500000 --out $(DATA)/twin_play --quiet
 	$(ECHO) twin generate --task all --episodes 6 --seed 900000 --out $(DATA)/twin_heldout --quiet
+	$(ECHO) twin generate --task all --episodes 25 --seed 700000 --recolour --out $(DATA)/twin_recolour --quiet
 
 # The codec weights task-object pixels (--object-weight, default 20): without it the cubes vanish in its round
 # trip (object IoU 0.012 vs 0.617 on held-out frames) and no world model on its latents can show them.
@@ -116,13 +117,17 @@ twin-world-model: twin-vae
 # arm (runs/wm-ab-reproject, to step 7300: that export is the shipped default `joint` model, JOINT_MODEL, which the
 # headline ran); then the anchor A/B's recipe arm (README, "anchor-ab"): the same recipe trained on from JOINT_MODEL
 # with `--init` (a fresh optimiser), in runs/wm-ab-recipe7300/pretrain, to step 5684; since then the pushforward A/B's
-# arm (README, "pushforward-ab"): that export trained on with `--init` (a fresh optimiser) and --pushforward 2, the run
-# this target goes on with. The same command resumes it in LONG_RUN; on a new machine, where LONG_RUN is gone, it
+# arm (README, "pushforward-ab"): that export trained on with `--init` (a fresh optimiser) and --pushforward 2, to
+# step 674 of its stage; since then the recolour A/B's arm (README, "repainted"): that export trained on with `--init`
+# on the data plus WM_DATA's recoloured episodes (twin generate --recolour), the run this target goes on with. The same command resumes it in LONG_RUN; on a new machine, where LONG_RUN is gone, it
 # continues from the run's committed fp16 export LONG_EXPORT (`make ship-twin-pretrain`: its latest export, card
-# included; no optimiser state). The first leg on a machine encodes the datasets' latents (about 25 minutes on 2
+# included; no optimiser state). The first leg on a machine encodes the datasets' latents (about 30 minutes on 2
 # cores).
 JOINT_MODEL := echoarena/models/twin-joint
-LONG_RUN ?= $(RUNS)/ab-pf/pf2
+LONG_RUN ?= $(RUNS)/ab-recolour/recolour
+# The world models' training data: the task episodes, play, and the task episodes with their cubes recoloured (in the
+# plain tasks each colour has one role, and a model trained on them alone repaints a pushed blue cube green)
+WM_DATA := $(DATA)/twin_play $(DATA)/twin_train $(DATA)/twin_recolour
 LONG_STEPS ?= 20000
 LONG_MINUTES ?= 140
 LONG_FLAGS := --object-weight 20 --state-conditioning --still-clips 0.1 --reproject --pushforward 2
@@ -133,7 +138,7 @@ LONG_COMPILE ?= --compile
 LONG_BF16 ?= $(shell $(PY) -c "import torch; print('--bf16' if torch.cpu._is_amx_tile_supported() else '')" 2>/dev/null)
 LONG_EXPORT := echoarena/models/twin-joint-next
 twin-world-model-long: twin-data
-	$(ECHO) train --stage pretrain --init $(LONG_EXPORT) --data $(DATA)/twin_play $(DATA)/twin_train --val-data $(DATA)/twin_heldout \
+	$(ECHO) train --stage pretrain --init $(LONG_EXPORT) --data $(WM_DATA) --val-data $(DATA)/twin_heldout \
 		--vae echoarena/models/twin-codec --patch-size 4 --ee-maps $(LONG_FLAGS) \
 		--steps $(LONG_STEPS) --ckpt-every 50 --max-minutes $(LONG_MINUTES) $(LONG_COMPILE) $(LONG_BF16) --quiet --out $(LONG_RUN) \
 		--resume-from $(LONG_EXPORT)
@@ -166,8 +171,8 @@ BASE_RUN ?= $(RUNS)/wm-objects
 BASE_STEPS ?= 600
 BASE_ONLY ?= ee_pose ee_delta
 twin-baselines: twin-data
-	for i in $(BASE_ONLY); do $(ECHO) train --stage pretrain --interface $$i --data $(DATA)/twin_play \
-		$(DATA)/twin_train --val-data $(DATA)/twin_heldout --vae echoarena/models/twin-codec --patch-size 4 --ee-maps \
+	for i in $(BASE_ONLY); do $(ECHO) train --stage pretrain --interface $$i --data $(WM_DATA) \
+		--val-data $(DATA)/twin_heldout --vae echoarena/models/twin-codec --patch-size 4 --ee-maps \
 		$(LONG_FLAGS) --init $(JOINT_MODEL) --steps $(BASE_STEPS) --ckpt-every 100 --quiet --out $(BASE_RUN)/$$i \
 		$(LONG_COMPILE) $(LONG_BF16) || exit 1; \
 		test -f $(BASE_RUN)/$$i/model/fidelity.json || $(ECHO) fidelity --model $(BASE_RUN)/$$i/model \
