@@ -263,6 +263,9 @@ def test_training_resumes_exactly(tiny):
         torch.testing.assert_close(a[k], c[k], rtol=0, atol=0, msg=k)
     with pytest.raises(ValueError, match="--stop-after 9"):
         train(_cfg(tiny, root / "bad", steps=6), progress=False, stop_after=9)
+    assert train(_cfg(tiny, root / "stopped", steps=6), progress=False, stop_after=4) == {}  # already past it
+    for k in a:  # and untouched
+        torch.testing.assert_close(a[k], _weights(root / "stopped")[k], rtol=0, atol=0, msg=k)
 
 
 def test_a_new_machine_resumes_from_the_committed_fp16_export(tiny):

@@ -1676,10 +1676,10 @@ def train(
 ) -> dict:
     """Run (or resume) one training stage; returns the last log entry. ``max_minutes`` and ``stop_after`` (a step of
     the ``steps``-long schedule: an A/B arm matched in steps to another) end this leg cleanly, checkpointed."""
-    if stop_after is not None and not 1 <= stop_after <= cfg.steps:
-        raise ValueError(f"--stop-after {stop_after}: give a step count between 1 and --steps ({cfg.steps})")
     commit = git_commit()  # the code this leg runs: read first, as the tree may change while data is encoded
     rc = cfg.resolved()
+    if stop_after is not None and not 1 <= stop_after <= rc["steps"]:
+        raise ValueError(f"--stop-after {stop_after}: give a step count between 1 and --steps ({rc['steps']})")
     preset = get_preset(rc["preset"])
     emb = _embodiment(rc, preset)
     run = Path(cfg.out)
@@ -1721,6 +1721,7 @@ def train(
     total = rc["steps"]
     bar = tqdm(total=total, initial=state.step, desc=f"train {rc['stage']}", disable=not progress, dynamic_ncols=True)
     loss_avg = None
+    started = state.step
     with (run / "log.jsonl").open("a") as log:
         while state.step < min(total, stop_after or total):
             idx = banks.train.draw(state.rng, rc["batch_size"], rc["still_clips"])
@@ -1764,4 +1765,6 @@ def train(
     bar.close()
     if state.step >= total and not (run / "model").is_dir():
         save(t0)
+    if stop_after is not None and started >= stop_after:
+        print(f"{run} is at step {started}, at or past --stop-after {stop_after}: nothing to do", file=sys.stderr)
     return last
