@@ -99,6 +99,7 @@ def measure(env, specs, policies_seeded) -> dict:
         "success": float(np.mean(success)) if success else None,
         "minutes": round((time.perf_counter() - t0) / 60, 1),
         "objects_lost_by_task": by_task,
+        "objects_lost_episodes": len(lost),
         # of the episodes whose objects are gone, those where other object colours took their place
         "lost_repainted": sum(d["foreign"] >= LOST_BELOW for d in lost),
         "episodes_detail": detail,
@@ -129,7 +130,7 @@ def table(rows: list[dict], policies: list[str], episodes: int, tasks: list[str]
     ]
     for r in rows:
         pct = "–" if r["objects_lost"] is None else f"{100 * r['objects_lost']:.0f}% of {r['objects_counted']}"
-        gone = round(r["objects_lost"] * r["objects_counted"]) if r["objects_lost"] is not None else 0
+        gone = r["objects_lost_episodes"]
         rep = f"{r['lost_repainted']} of {gone}" if gone else "–"
         med = "–" if r["objects_ratio_median"] is None else f"{r['objects_ratio_median']:.2f}"
         by = r["objects_lost_by_task"]
