@@ -545,6 +545,11 @@ def test_fidelity_report_and_card(tiny):
             assert np.abs(tile - ds.video(e0, view)[step]).mean() < 8  # JPEG
     with pytest.raises(ValueError, match="--frames"):
         run_fidelity(FidelityConfig(data=str(tiny["data"]), out=str(out), model=str(run / "model"), frames=-1))
+    # push episodes are 61 frames: five rounds (76) leave every one out, and the error says which task
+    with pytest.raises(ValueError, match=r"76 frames that 5 rounds need \(push_blue_target: 3 shorter\)"):
+        run_fidelity(FidelityConfig(data=str(tiny["data"]), out=str(out), model=str(run / "model"), rounds=5))
+    assert s["episodes_too_short"] == {}
+    assert set(s["per_task"]["push_blue_target"]) >= {"objects_model_rollout", "psnr_repeat_step15"}
     assert s["episodes"] == 3 and len(s["psnr_model_per_step"]) == 30
     # The still-arm probe: scored against the first frame, a frame per step; the rows keep it per episode and view.
     assert len(s["psnr_still_per_step"]) == 30 and np.isfinite(s["psnr_still_step30"])
@@ -759,6 +764,15 @@ def test_fidelity_summary_splits_object_iou_by_view_and_step():
     s = summarise(rows, ["side", "wrist"], 1, 2)
     assert s["objects_model_per_view_per_step"] == {"side": [0.8, 0.7], "wrist": [0.3, 0.1]}
     assert s["objects_model_per_step"] == [round((0.9 + 0.5 + 0.7 + 0.1) / 4, 3), round((0.8 + 0.6 + 0.1) / 3, 3)]
+    # per task, object IoU as PSNR: a task that loses its objects open loop shows in its own row
+    rows.append({"task": "u", "objects_model": [[0.0, 0.0]] * 2, "psnr_model": [[10.0, 10.0]] * 2})
+    rows[-1]["psnr_repeat"] = rows[-1]["psnr_model"]
+    for r in rows:
+        r["objects_repeat"] = r["objects_model"]
+    pt = summarise(rows, ["side", "wrist"], 1, 2)["per_task"]
+    assert pt["u"]["objects_model_rollout"] == 0.0 and pt["u"]["psnr_model_rollout"] == 10.0
+    assert pt["t"]["objects_model_step1"] == round((0.9 + 0.5 + 0.7 + 0.1) / 4, 3)
+    assert pt["t"]["objects_model_rollout"] == s["objects_model_rollout"]
 
 
 def test_object_iou_sees_what_psnr_misses():

@@ -102,11 +102,19 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
             f"--data {ds.root}: recorded on {ds.info['robot_type']!r}; the model is for {wm.embodiment.name!r}"
         )
     eligible = [e for e in range(len(ds)) if int(ds.episodes[e]["length"]) >= T + 1]
+    # tasks whose episodes are too short for the rounds are left out entirely: say which, or a table hides them
+    too_short: dict[str, int] = {}
+    for e in range(len(ds)):
+        if int(ds.episodes[e]["length"]) < T + 1:
+            task = ds.episodes[e].get("twin_task") or ds.episodes[e]["tasks"][0]
+            too_short[task] = too_short.get(task, 0) + 1
     if cfg.episodes:
         eligible = eligible[: cfg.episodes]
     if not eligible:
         raise ValueError(
-            f"--data {ds.root}: no episode has the {T + 1} frames that {cfg.rounds} rounds need; pass fewer --rounds"
+            f"--data {ds.root}: no episode has the {T + 1} frames that {cfg.rounds} rounds need ("
+            + ", ".join(f"{t}: {n} shorter" for t, n in sorted(too_short.items()))
+            + "); pass fewer --rounds"
         )
     objects = shows_twin_objects(ds.root)  # object IoU needs the twin's colour masks; PSNR/SSIM apply everywhere
     rows, strays, sheets = [], [], []
@@ -160,6 +168,7 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
         "frames": len(eligible) * T * len(wm.cameras),
         "recorded_outside_limits": robots.merge_limit_reports(strays),
         "sheets": sheets,
+        "too_short": too_short,
     }
 
 
@@ -208,19 +217,20 @@ def summarise(rows: list[dict], cameras: list[str], R: int, rounds: int) -> dict
                     c: [m(a[:, t, v]) for t in range(a.shape[1])] for v, c in enumerate(cameras)
                 }
     tasks = sorted({r["task"] for r in rows})
+
+    def task_mean(metric: str, name: str, where: str, task: str) -> float | None:
+        """One task's mean of a metric at step R or over the rollout; object IoU's NaN (no object in view) left out."""
+        vals = [np.asarray(r[f"{metric}_{name}"], np.float64) for r in rows if r["task"] == task]
+        vals = [v[R - 1] if where == f"step{R}" else v for v in vals]
+        if metric == "psnr":
+            return _mean([float(np.mean(v)) for v in vals])
+        flat = np.concatenate([v.ravel() for v in vals])
+        return round(float(np.nanmean(flat)), 3) if np.isfinite(flat).any() else None
+
+    # per task: a failure in one task (a cube repainted as the gripper reaches it) shows here, open loop
+    pairs = [(m, n) for m in ("psnr", "objects") for n in ("model", "repeat") if all(f"{m}_{n}" in r for r in rows)]
     out["per_task"] = {
-        t: {
-            f"psnr_{n}_{k}": _mean(
-                [
-                    float(np.mean(r[f"psnr_{n}"][R - 1])) if k == f"step{R}" else float(np.mean(r[f"psnr_{n}"]))
-                    for r in rows
-                    if r["task"] == t
-                ]
-            )
-            for n in ("model", "repeat")
-            for k in (f"step{R}", "rollout")
-        }
-        for t in tasks
+        t: {f"{m}_{n}_{k}": task_mean(m, n, k, t) for m, n in pairs for k in (f"step{R}", "rollout")} for t in tasks
     }
     return out
 
@@ -291,6 +301,16 @@ def update_card(model_dir: Path, summary: dict, cfg: FidelityConfig, command: st
                 if summary.get(f"{m}_model_{k}") is not None
             ],
             *(["", still] if still else []),
+            *(
+                [
+                    "",
+                    f"Left out, shorter than the {T + 1} frames of {summary['rounds']} rounds: "
+                    + ", ".join(f"{n} episode(s) of `{t}`" for t, n in sorted(summary["episodes_too_short"].items()))
+                    + ".",
+                ]
+                if summary.get("episodes_too_short")
+                else []
+            ),
             "",
             "Object IoU: overlap of each task object's colour mask (the reference policies' own segmentation) between "
             "the frame and ground truth — whether the cubes and target are where they are, which PSNR barely sees.",
@@ -332,6 +352,13 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True, update_card_: bool 
     summary["reproject_from"] = cfg.reproject_from
     summary["generated_view_frames_per_s"] = round(ev["frames"] / ev["model_seconds"], 2)
     summary["wall_s"] = round(time.time() - t0, 1)
+    summary["episodes_too_short"] = ev["too_short"]
+    if ev["too_short"]:
+        print(
+            f"fidelity: left out, shorter than the {cfg.rounds * wm.round_len + 1} frames of {cfg.rounds} rounds: "
+            + ", ".join(f"{n} episode(s) of {t}" for t, n in sorted(ev["too_short"].items())),
+            file=sys.stderr,
+        )
     stray = summary["recorded_outside_limits"] = ev["recorded_outside_limits"]
     if stray["values"]:
         print(
