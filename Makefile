@@ -119,12 +119,14 @@ twin-world-model: twin-vae
 # with `--init` (a fresh optimiser), in runs/wm-ab-recipe7300/pretrain, to step 5684; since then the pushforward A/B's
 # arm (README, "pushforward-ab"): that export trained on with `--init` (a fresh optimiser) and --pushforward 2, to
 # step 674 of its stage; since then the recolour A/B's arm (README, "repainted"): that export trained on with `--init`
-# on the data plus WM_DATA's recoloured episodes (twin generate --recolour), the run this target goes on with. The same command resumes it in LONG_RUN; on a new machine, where LONG_RUN is gone, it
+# on the data plus WM_DATA's recoloured episodes (twin generate --recolour), to step 550 of its stage; since then the
+# push A/B's control (README, "repainted": that export trained on with `--init` on WM_DATA), the run this target goes
+# on with. The same command resumes it in LONG_RUN; on a new machine, where LONG_RUN is gone, it
 # continues from the run's committed fp16 export LONG_EXPORT (`make ship-twin-pretrain`: its latest export, card
 # included; no optimiser state). The first leg on a machine encodes the datasets' latents (about 30 minutes on 2
 # cores).
 JOINT_MODEL := echoarena/models/twin-joint
-LONG_RUN ?= $(RUNS)/ab-recolour/recolour
+LONG_RUN ?= $(RUNS)/ab-push/control
 # The world models' training data: the task episodes, play, and the task episodes with their cubes recoloured (in the
 # plain tasks each colour has one role, and a model trained on them alone repaints a pushed blue cube green)
 WM_DATA := $(DATA)/twin_play $(DATA)/twin_train $(DATA)/twin_recolour
