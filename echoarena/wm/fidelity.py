@@ -23,6 +23,7 @@ import json
 import re
 import sys
 import time
+from collections import Counter
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -69,6 +70,16 @@ def _mean(x: list[float]) -> float:
     return round(float(np.mean(x)), 3) if len(x) else float("nan")
 
 
+def _task_of(ds: LeRobotV3Dataset, e: int) -> str:
+    return ds.episodes[e].get("twin_task") or ds.episodes[e]["tasks"][0]
+
+
+def _left_out(too_short: dict[str, int], frames: int, rounds: int, quote: str = "") -> str:
+    """What --rounds left out (episodes shorter than its frames), said the same way on stderr and the card."""
+    shown = ", ".join(f"{n} episode(s) of {quote}{t}{quote}" for t, n in sorted(too_short.items()))
+    return f"Left out, shorter than the {frames} frames of {rounds} rounds: {shown}"
+
+
 def _rollout(wm: WorldModel, cfg: FidelityConfig, firsts: list, joints: list, seeds: list[int], chunks: list) -> list:
     """Episodes from their recorded first frames and joints through ``chunks``, with the run's sampler settings;
     recorded data is replayed as it is, even a hair past a joint limit (``evaluate`` reports how far)."""
@@ -101,13 +112,10 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
         raise ValueError(
             f"--data {ds.root}: recorded on {ds.info['robot_type']!r}; the model is for {wm.embodiment.name!r}"
         )
-    eligible = [e for e in range(len(ds)) if int(ds.episodes[e]["length"]) >= T + 1]
+    long_enough = {e: int(ds.episodes[e]["length"]) >= T + 1 for e in range(len(ds))}
+    eligible = [e for e, ok in long_enough.items() if ok]
     # tasks whose episodes are too short for the rounds are left out entirely: say which, or a table hides them
-    too_short: dict[str, int] = {}
-    for e in range(len(ds)):
-        if int(ds.episodes[e]["length"]) < T + 1:
-            task = ds.episodes[e].get("twin_task") or ds.episodes[e]["tasks"][0]
-            too_short[task] = too_short.get(task, 0) + 1
+    too_short = dict(Counter(_task_of(ds, e) for e, ok in long_enough.items() if not ok))
     if cfg.episodes:
         eligible = eligible[: cfg.episodes]
     if not eligible:
@@ -146,7 +154,7 @@ def evaluate(wm: WorldModel, ds: LeRobotV3Dataset, cfg: FidelityConfig, progress
             V = target.shape[1]
             rec = wm.codec.decode(wm.codec.encode(target.reshape(T * V, *target.shape[2:]))).reshape(target.shape)
             rep = np.broadcast_to(gt[:1], target.shape)
-            row = {"episode": e, "task": ds.episodes[e].get("twin_task") or ds.episodes[e]["tasks"][0]}
+            row = {"episode": e, "task": _task_of(ds, e)}
             for name, pred in (("model", res.frames), ("repeat", rep), ("vae", rec)):
                 row[f"psnr_{name}"] = psnr(pred, target).tolist()  # [T][V]
                 row[f"ssim_{name}"] = ssim(np.ascontiguousarray(pred), target).tolist()
@@ -302,12 +310,7 @@ def update_card(model_dir: Path, summary: dict, cfg: FidelityConfig, command: st
             ],
             *(["", still] if still else []),
             *(
-                [
-                    "",
-                    f"Left out, shorter than the {T + 1} frames of {summary['rounds']} rounds: "
-                    + ", ".join(f"{n} episode(s) of `{t}`" for t, n in sorted(summary["episodes_too_short"].items()))
-                    + ".",
-                ]
+                ["", _left_out(summary["episodes_too_short"], T + 1, summary["rounds"], "`") + "."]
                 if summary.get("episodes_too_short")
                 else []
             ),
@@ -354,11 +357,7 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True, update_card_: bool 
     summary["wall_s"] = round(time.time() - t0, 1)
     summary["episodes_too_short"] = ev["too_short"]
     if ev["too_short"]:
-        print(
-            f"fidelity: left out, shorter than the {cfg.rounds * wm.round_len + 1} frames of {cfg.rounds} rounds: "
-            + ", ".join(f"{n} episode(s) of {t}" for t, n in sorted(ev["too_short"].items())),
-            file=sys.stderr,
-        )
+        print("fidelity: " + _left_out(ev["too_short"], cfg.rounds * wm.round_len + 1, cfg.rounds), file=sys.stderr)
     stray = summary["recorded_outside_limits"] = ev["recorded_outside_limits"]
     if stray["values"]:
         print(
