@@ -10,7 +10,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
-.PHONY: headline-first twin-world-model-long ship-twin-pretrain ship-twin-joint twin-baselines ship-twin-baselines demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
+.PHONY: headline-first headline-next twin-world-model-long ship-twin-pretrain ship-twin-joint twin-baselines ship-twin-baselines demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
 	ship-twin-judge policy-data twin-policies ship-twin-policies headline headline-carry evaluation
 
 $(STAMP): pyproject.toml
@@ -376,6 +376,15 @@ headline-first: $(STAMP)
 	test -f $(RUNS)/headline/config.json
 	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline-first.toml --out $(RUNS)/headline-first \
 		--twin-from $(RUNS)/headline --quiet
+
+# The headline's `joint` arena with the candidate default model (twin-joint-next) against the headline's own twin
+# episodes (--twin-from; carried rows on a new machine), the same judge: what keeping the objects does to the ranking
+# before the candidate ships (~70 min on 2 cores; resumable, HEADLINE_MINUTES as for headline).
+headline-next: $(STAMP)
+	test -f $(RUNS)/headline/episodes.jsonl || { mkdir -p $(RUNS)/headline && for f in $(HEADLINE_FILES); do \
+		cp $(HEADLINE_CARRY)/$$f $(RUNS)/headline/ || exit 1; done; }
+	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline-next.toml --out $(RUNS)/headline-next \
+		--twin-from $(RUNS)/headline --quiet $(if $(HEADLINE_MINUTES),--max-minutes $(HEADLINE_MINUTES))
 
 headline-carry:
 	test -f $(RUNS)/headline/episodes.jsonl
