@@ -10,7 +10,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
-.PHONY: headline-first headline-next twin-world-model-long ship-twin-pretrain ship-twin-joint twin-baselines ship-twin-baselines demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
+.PHONY: headline-first headline-next headline-again twin-world-model-long ship-twin-pretrain ship-twin-joint twin-baselines ship-twin-baselines demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
 	ship-twin-judge policy-data twin-policies ship-twin-policies headline headline-carry evaluation
 
 $(STAMP): pyproject.toml
@@ -181,12 +181,17 @@ twin-baselines: twin-data
 		--data $(DATA)/twin_heldout --episodes 12 --still --card --summary-only --quiet \
 		--out $(BASE_RUN)/$$i/model/fidelity.json > /dev/null || exit 1; done
 
-# The baselines' exports (with their cards and fidelity) in place of the shipped ones.
+# The baselines' exports (with their cards) in place of the shipped ones, decoding through the candidate codec's
+# decoder as `make ship-twin-joint` gives the default (the same codec in all three arenas), their fidelity measured
+# again on their cards.
 ship-twin-baselines:
 	for i in ee_pose ee_delta; do test -f $(BASE_RUN)/$$i/model/fidelity.json || \
 		{ echo "no $(BASE_RUN)/$$i/model/fidelity.json: make twin-baselines first"; exit 1; }; done
 	for i in ee_pose ee_delta; do rm -rf echoarena/models/twin-$$i && \
-		cp -r $(BASE_RUN)/$$i/model echoarena/models/twin-$$i || exit 1; done
+		cp -r $(BASE_RUN)/$$i/model echoarena/models/twin-$$i && \
+		$(ECHO) swap-decoder --model echoarena/models/twin-$$i --vae $(CODEC_NEXT) && \
+		$(ECHO) fidelity --model echoarena/models/twin-$$i --data $(DATA)/twin_heldout --episodes 12 --still --card \
+		--summary-only --quiet --out echoarena/models/twin-$$i/fidelity.json > /dev/null || exit 1; done
 
 # Copy a model of the first recipe (with its card and fidelity report) into the package in place of the shipped one.
 ship-twin-model:
@@ -385,6 +390,16 @@ headline-next: $(STAMP)
 		cp $(HEADLINE_CARRY)/$$f $(RUNS)/headline/ || exit 1; done; }
 	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline-next.toml --out $(RUNS)/headline-next \
 		--twin-from $(RUNS)/headline --quiet $(if $(HEADLINE_MINUTES),--max-minutes $(HEADLINE_MINUTES))
+
+# The headline again after its world models (or judge) were made anew: runs/headline's rows moved to
+# runs/headline-prev, a fresh runs/headline started with their twin episodes (--twin-from: they depend on no world
+# model), then the arenas and EVALUATION.md as `make headline` runs them (which resumes it after a stop).
+headline-again: $(STAMP)
+	test -f $(RUNS)/headline/episodes.jsonl
+	rm -rf $(RUNS)/headline-prev && mv $(RUNS)/headline $(RUNS)/headline-prev
+	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline.toml --out $(RUNS)/headline \
+		--twin-from $(RUNS)/headline-prev --quiet $(if $(HEADLINE_MINUTES),--max-minutes $(HEADLINE_MINUTES))
+	$(MAKE) evaluation
 
 headline-carry:
 	test -f $(RUNS)/headline/episodes.jsonl
