@@ -169,7 +169,10 @@ ship-twin-joint:
 # the video layers carry over, the normalisation is refitted), then BASE_STEPS of the same recipe on the same data, so
 # that all three arenas share the pre-training and the codec (~30 min each at 2 threads alone; each resumes in its
 # run), then each one's fidelity on its card. BASE_ONLY=ee_pose trains one (two jobs side by side: one thread each).
-BASE_RUN ?= $(RUNS)/wm-objects
+# The shipped baselines came from runs/wm-objects; the next ones from the candidate twin-joint-next (the same DiT that
+# `make ship-twin-joint` ships): make twin-baselines JOINT_MODEL=echoarena/models/twin-joint-next, 600 steps each, side
+# by side at one thread (~8.3 s a step), in BASE_RUN.
+BASE_RUN ?= $(RUNS)/base-next
 BASE_STEPS ?= 600
 BASE_ONLY ?= ee_pose ee_delta
 twin-baselines: twin-data
