@@ -638,3 +638,27 @@ def test_a_new_arena_setting_runs_against_another_runs_twin_episodes(judge_dir, 
     assert seed_twin_rows(cfg, carried, src) == 4
     rows = load_rows(carried)
     assert twin(carried) == twin(src) and all(r["mcap"] is None for r in rows)
+
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+# learned-policy-screen.toml ranks `make twin-policies`' run folders (runs/policy-*), which no checkout ships
+SHIPPED_CONFIGS = [
+    p for p in sorted((REPO / "echoarena" / "configs").glob("*.toml")) if p.name != "learned-policy-screen.toml"
+]
+
+
+@pytest.mark.parametrize("path", SHIPPED_CONFIGS, ids=lambda p: p.name)
+def test_shipped_configs_parse_and_name_models_that_are_shipped(path, monkeypatch):
+    """Every config the Makefile and README run on shipped models (`make headline`, `headline-next`, the demo's) must
+    load as it is, and the world models and judge it names by path must be in the package: a typo or a renamed model
+    otherwise shows only hours into a run."""
+    monkeypatch.chdir(REPO)  # the configs' model paths are relative to the repository root, as `make` runs them
+    cfg = LeaderboardConfig.from_file(path)
+    assert cfg.policies and cfg.tasks
+    for w in cfg.world_models:
+        if w.path:
+            assert (REPO / w.path / "echoarena.json").is_file(), f"{path.name}: world model {w.id} at {w.path}"
+    if cfg.judge:
+        assert (REPO / cfg.judge).is_dir(), f"{path.name}: judge {cfg.judge}"
