@@ -398,7 +398,8 @@ headline-next: $(STAMP)
 # runs/headline-prev, a fresh runs/headline started with their twin episodes (--twin-from: they depend on no world
 # model), then the arenas and EVALUATION.md as `make headline` runs them (which resumes it after a stop).
 headline-again: $(STAMP)
-	test -f $(RUNS)/headline/episodes.jsonl
+	test -f $(RUNS)/headline/episodes.jsonl || { mkdir -p $(RUNS)/headline && for f in $(HEADLINE_FILES); do \
+		cp $(HEADLINE_CARRY)/$$f $(RUNS)/headline/ || exit 1; done; }
 	rm -rf $(RUNS)/headline-prev && mv $(RUNS)/headline $(RUNS)/headline-prev
 	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline.toml --out $(RUNS)/headline \
 		--twin-from $(RUNS)/headline-prev --quiet $(if $(HEADLINE_MINUTES),--max-minutes $(HEADLINE_MINUTES))

@@ -699,7 +699,8 @@ def _check_same_setting(old: dict, new: dict, out: Path, arena_rows: bool = True
     if changed:
         raise ValueError(
             f"{out} holds a leaderboard run with other {changed}; use a new --out "
-            "(finished episodes of another setting would be mixed in)"
+            f"(finished episodes of another setting would be mixed in), with --twin-from {out} to keep its twin "
+            "episodes"
         )
 
 

@@ -371,7 +371,7 @@ def test_config_errors_name_the_field(tmp_path, judge_dir):
     from echoarena.leaderboard import _check_same_setting
 
     _check_same_setting({"seed": 1}, {"seed": 1, "precision": "fp32"}, tmp_path)
-    with pytest.raises(ValueError, match=r"other \['precision'\]"):
+    with pytest.raises(ValueError, match=r"other \['precision'\].* with --twin-from .* to keep its twin episodes"):
         _check_same_setting({"seed": 1}, {"seed": 1, "precision": "bf16"}, tmp_path)
     # ... unless the folder holds twin rows only (the headline's ground truth run on its own first): the arena-only
     # settings never touched them, while a setting the twin rows depend on is still refused
