@@ -152,16 +152,17 @@ ship-twin-pretrain:
 	cp -r $(LONG_RUN)/model $(LONG_EXPORT)
 
 # The long run's export as the shipped default `joint` model, decoding through the candidate codec's fine-tuned
-# decoder (swap-decoder: same encoder, so the same latents; its fidelity measured again on its card): then the
-# baselines, the judge and the headline's arena episodes are made again from it (make twin-baselines
-# ship-twin-baselines twin-judge ship-twin-judge headline).
+# decoder (swap-decoder: same encoder, so the same latents; its fidelity measured again on its card, on all 24
+# held-out episodes: the first 12, which the earlier cards measured, are two of the four tasks, not the push scenes):
+# then the baselines, the judge and the headline's arena episodes are made again from it (make twin-baselines
+# ship-twin-baselines twin-judge ship-twin-judge headline-again).
 ship-twin-joint:
 	test -f $(LONG_EXPORT)/fidelity.json
 	test -f $(CODEC_NEXT)/config.json
 	rm -rf $(JOINT_MODEL)
 	cp -r $(LONG_EXPORT) $(JOINT_MODEL)
 	$(ECHO) swap-decoder --model $(JOINT_MODEL) --vae $(CODEC_NEXT)
-	$(ECHO) fidelity --model $(JOINT_MODEL) --data $(DATA)/twin_heldout --episodes 12 --still --frames 1 --card \
+	$(ECHO) fidelity --model $(JOINT_MODEL) --data $(DATA)/twin_heldout --still --frames 1 --card \
 		--summary-only --quiet --out $(JOINT_MODEL)/fidelity.json
 
 # The headline's two baselines on the re-framed twin (Ctrl-World-style absolute poses, IRASim-style deltas): the long
@@ -186,14 +187,14 @@ twin-baselines: twin-data
 
 # The baselines' exports (with their cards) in place of the shipped ones, decoding through the candidate codec's
 # decoder as `make ship-twin-joint` gives the default (the same codec in all three arenas), their fidelity measured
-# again on their cards.
+# again on their cards (all 24 held-out episodes, as the default's).
 ship-twin-baselines:
 	for i in ee_pose ee_delta; do test -f $(BASE_RUN)/$$i/model/fidelity.json || \
 		{ echo "no $(BASE_RUN)/$$i/model/fidelity.json: make twin-baselines first"; exit 1; }; done
 	for i in ee_pose ee_delta; do rm -rf echoarena/models/twin-$$i && \
 		cp -r $(BASE_RUN)/$$i/model echoarena/models/twin-$$i && \
 		$(ECHO) swap-decoder --model echoarena/models/twin-$$i --vae $(CODEC_NEXT) && \
-		$(ECHO) fidelity --model echoarena/models/twin-$$i --data $(DATA)/twin_heldout --episodes 12 --still --card \
+		$(ECHO) fidelity --model echoarena/models/twin-$$i --data $(DATA)/twin_heldout --still --card \
 		--summary-only --quiet --out echoarena/models/twin-$$i/fidelity.json > /dev/null || exit 1; done
 
 # Copy a model of the first recipe (with its card and fidelity report) into the package in place of the shipped one.
