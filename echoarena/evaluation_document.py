@@ -137,9 +137,22 @@ def _what_bounds_it(
     """Each arena's shortfall read off the evidence sections below, in numbers: whether its objects survive closed
     loop, how right the judge is on its frames, and how much it left undecided."""
 
+    def gone(env: str, cam: str = "side") -> dict[str, np.ndarray]:
+        """task → whether each of that task's episodes lost its objects from ``cam``'s last frame."""
+        return {t: (v < 0.25) for (e, c, t), v in ((k, np.array(x)) for k, x in ratios.items()) if (e, c) == (env, cam)}
+
     def lost(env: str, cam: str = "side") -> float | None:
-        v = np.array(ratios.get((env, cam), []))
-        return float((v < 0.25).mean()) if len(v) else None
+        v = np.concatenate(list(gone(env, cam).values()) or [np.zeros(0, bool)])
+        return float(v.mean()) if len(v) else None
+
+    def most(env: str) -> str:
+        """Where most of an arena's lost episodes are, when one task holds more than half of them."""
+        per = gone(env)
+        total = sum(int(v.sum()) for v in per.values())
+        if len(per) < 2 or not total:
+            return ""
+        t, v = max(per.items(), key=lambda kv: int(kv[1].sum()))
+        return f", {int(v.sum())} of those {total} among the {len(v)} of `{t}`" if 2 * int(v.sum()) > total else ""
 
     L = ["", "## What bounds it", ""]
     twin_lost = lost("twin")
@@ -152,7 +165,7 @@ def _what_bounds_it(
             parts.append(
                 f"the task's objects are gone (under a quarter of their first-frame pixels) from the last side-view "
                 f"frame of {fmt(100 * lost(e), 0)}% of its closed-loop episodes (the twin, same scenes: "
-                f"{fmt(100 * twin_lost, 0) if twin_lost is not None else '—'}%)"
+                f"{fmt(100 * twin_lost, 0) if twin_lost is not None else '—'}%){most(e)}"
             )
         if e in fid and fid[e].get("objects_model_rollout") is not None:
             m, r = fid[e]["objects_model_rollout"], fid[e].get("objects_repeat_rollout")
@@ -181,11 +194,11 @@ def _what_bounds_it(
             f"rest its verdict equals the twin's on {fmt(c.get('paired_episode_agreement'))} of the same scenes"
         )
         L.append(f"- `{e}` (Pearson {fmt(c['pearson'])}, MMRV {fmt(c.get('mmrv'), 3)}): " + "; ".join(parts) + ".")
-    gone = [e for e in wms if (lost(e) or 0) >= 0.5]
-    if gone:
+    faded = [e for e in wms if (lost(e) or 0) >= 0.5]
+    if faded:
         L += [
             "",
-            f"In {', '.join(f'`{e}`' for e in gone)} the policies, which find the objects by colour, act on frames "
+            f"In {', '.join(f'`{e}`' for e in faded)} the policies, which find the objects by colour, act on frames "
             "where the objects have faded, and the judge reads an outcome that the video no longer shows; the "
             "arena's rates then follow how the arm moves rather than what happened to the objects. What would move "
             "it is a world model that keeps the objects in closed loop (its object IoU near the VAE's ceiling); "
@@ -240,10 +253,11 @@ def _object_pixels(row: dict, run: Path) -> tuple[dict[str, list[int]], bool]:
 MIN_OBJECT_PIXELS = 8
 
 
-def _object_ratios(rows: list[dict], run: Path) -> tuple[dict[tuple[str, str], list[float]], int]:
-    """(env, camera) → each episode's task-object pixels in its last frame over its first, and how many episodes were
-    counted on MCAP frames. The twin's episodes are those of the arenas' scenes (same policy, task, seed)."""
-    per: dict[tuple[str, str], list[float]] = defaultdict(list)
+def _object_ratios(rows: list[dict], run: Path) -> tuple[dict[tuple[str, str, str], list[float]], int]:
+    """(env, camera, task) → each episode's task-object pixels in its last frame over its first, and how many
+    episodes were counted on MCAP frames. The twin's episodes are those of the arenas' scenes (same policy, task,
+    seed)."""
+    per: dict[tuple[str, str, str], list[float]] = defaultdict(list)
     from_mcap = 0
     arena = {(r["policy"], r["task"], r["seed"]) for r in rows if r["env"] != "twin"}
     for r in rows:
@@ -253,15 +267,22 @@ def _object_ratios(rows: list[dict], run: Path) -> tuple[dict[tuple[str, str], l
         from_mcap += read
         for cam, (first, last) in counts.items():
             if first >= MIN_OBJECT_PIXELS:
-                per[r["env"], cam].append(last / first)
+                per[r["env"], cam, r["task"]].append(last / first)
     return per, from_mcap
 
 
-def _object_visibility(per: dict[tuple[str, str], list[float]], from_mcap: int, envs: list[str]) -> list[str]:
-    """Closed-loop evidence of the commonest world-model failure: do the task's objects survive to the last frame?"""
+def _object_visibility(per: dict[tuple[str, str, str], list[float]], from_mcap: int, envs: list[str]) -> list[str]:
+    """Closed-loop evidence of the commonest world-model failure: do the task's objects survive to the last frame?
+    Over all tasks, then how many episodes lost them in each task: where an arena loses them is one task's scenes
+    more often than all of them evenly (the twin's push scenes, README "The lever, measured on the headline")."""
     if not per:
         return []
-    cams = sorted({c for _, c in per})
+    cams = sorted({c for _, c, _ in per})
+    tasks = sorted({t for _, _, t in per})
+
+    def pooled(e: str, c: str) -> np.ndarray:
+        return np.array([x for t in tasks for x in per.get((e, c, t), [])])
+
     L = [
         "",
         "### Do the task's objects stay in the picture? (closed-loop episodes)",
@@ -279,11 +300,26 @@ def _object_visibility(per: dict[tuple[str, str], list[float]], from_mcap: int, 
     for e in envs:
         cells = []
         for c in cams:
-            v = np.array(per.get((e, c), []))
+            v = pooled(e, c)
             cells += (
                 [fmt(float(np.median(v)), 2), fmt(float((v < 0.25).mean()), 2), str(len(v))] if len(v) else ["—"] * 3
             )
         L.append(f"| {e} | " + " | ".join(cells) + " |")
+    if len(tasks) > 1:
+        L += [
+            "",
+            "#### By task: episodes whose objects are gone (share < 0.25) of those counted",
+            "",
+            "| env | view | " + " | ".join(tasks) + " |",
+            "|---|---|" + "---|" * len(tasks),
+        ]
+        for e in envs:
+            for c in cams:
+                cells = []
+                for t in tasks:
+                    v = np.array(per.get((e, c, t), []))
+                    cells.append(f"{int((v < 0.25).sum())} of {len(v)}" if len(v) else "—")
+                L.append(f"| {e} | {c} | " + " | ".join(cells) + " |")
     return L
 
 

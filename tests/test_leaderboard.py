@@ -662,3 +662,31 @@ def test_shipped_configs_parse_and_name_models_that_are_shipped(path, monkeypatc
             assert (REPO / w.path / "echoarena.json").is_file(), f"{path.name}: world model {w.id} at {w.path}"
     if cfg.judge:
         assert (REPO / cfg.judge).is_dir(), f"{path.name}: judge {cfg.judge}"
+
+
+def test_object_visibility_by_task_and_where_the_lost_episodes_are():
+    """The evaluation's objects section splits the lost episodes by task, and "What bounds it" names the task that
+    holds most of them (the headline-next run: 74 of 105 in the push scenes) — a pooled share hides that."""
+    from echoarena.evaluation_document import _object_visibility, _what_bounds_it
+
+    per = {
+        ("twin", "side", "push"): [1.0, 0.9, 0.1, 1.2],  # 1 of 4 lost
+        ("twin", "side", "pick"): [1.0, 1.1, 0.8, 0.9],
+        ("joint", "side", "push"): [0.0, 0.1, 0.2, 0.9],  # 3 of 4
+        ("joint", "side", "pick"): [0.05, 1.0, 1.0, 1.0],  # 1 of 4
+    }
+    section = "\n".join(_object_visibility(per, 0, ["twin", "joint"]))
+    pooled = [ln.split(" | ") for ln in section.split("####")[0].splitlines() if ln.startswith("| ")][1:]
+    assert [(v[0], v[2], v[3].rstrip(" |")) for v in pooled] == [("| twin", "0.12", "8"), ("| joint", "0.50", "8")]
+    by_task = section.split("#### By task")[1]
+    assert "| env | view | pick | push |" in by_task
+    assert "| twin | side | 0 of 4 | 1 of 4 |" in by_task and "| joint | side | 1 of 4 | 3 of 4 |" in by_task
+    c = {"pearson": 0.5, "mmrv": 0.1, "arena_trials": 8, "undecided": 0, "paired_episode_agreement": 0.7}
+    bounds = "\n".join(_what_bounds_it({"joint": c}, ["joint"], per, {}, {}))
+    assert (
+        "frame of 50% of its closed-loop episodes (the twin, same scenes: 12%), 3 of those 4 among the 4 of `push`"
+        in bounds
+    )
+    # no task holds more than half of them (3 and 3): nothing named
+    even = {**per, ("joint", "side", "pick"): [0.0, 0.1, 0.2, 1.0]}
+    assert "among the" not in "\n".join(_what_bounds_it({"joint": c}, ["joint"], even, {}, {}))
