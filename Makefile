@@ -388,7 +388,7 @@ headline-first: $(STAMP)
 
 # The headline's `joint` arena with the candidate default model (twin-joint-next) against the headline's own twin
 # episodes (--twin-from; carried rows on a new machine), the same judge: what keeping the objects does to the ranking
-# before the candidate ships (~70 min on 2 cores; resumable, HEADLINE_MINUTES as for headline).
+# before the candidate ships (29 min on 2 cores, float32; resumable, HEADLINE_MINUTES as for headline).
 headline-next: $(STAMP)
 	test -f $(RUNS)/headline/episodes.jsonl || { mkdir -p $(RUNS)/headline && for f in $(HEADLINE_FILES); do \
 		cp $(HEADLINE_CARRY)/$$f $(RUNS)/headline/ || exit 1; done; }
