@@ -368,13 +368,16 @@ ship-twin-policies:
 # goes on with what is missing there (the run refuses rows made by other weights or settings).
 HEADLINE_CARRY := benchmarks/results/headline-carry
 HEADLINE_FILES := episodes.jsonl config.json model_ids.json
+# On a machine without runs/headline, the carried rows (if any) become it: what headline, headline-next and
+# headline-again start from.
+HEADLINE_RESTORE = test -f $(RUNS)/headline/episodes.jsonl || ! test -f $(HEADLINE_CARRY)/episodes.jsonl || { \
+	mkdir -p $(RUNS)/headline && for f in $(HEADLINE_FILES); do cp $(HEADLINE_CARRY)/$$f $(RUNS)/headline/ || exit 1; done; }
 headline: $(STAMP)
 	for i in ee_pose ee_delta; do $(PY) -c "import json; a, b = (json.load(open(f'echoarena/models/twin-{i}/echoarena.json'))\
 		['image_size'] for i in ('joint', '$$i')); raise SystemExit(a != b)" 2>/dev/null || { echo "echoarena/models/\
 		twin-$$i is missing or made for other frames than twin-joint's: make twin-baselines ship-twin-baselines"; \
 		exit 1; }; done
-	test -f $(RUNS)/headline/episodes.jsonl || ! test -f $(HEADLINE_CARRY)/episodes.jsonl || { mkdir -p \
-		$(RUNS)/headline && for f in $(HEADLINE_FILES); do cp $(HEADLINE_CARRY)/$$f $(RUNS)/headline/ || exit 1; done; }
+	$(HEADLINE_RESTORE)
 	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline.toml --out $(RUNS)/headline --quiet \
 		$(if $(HEADLINE_MINUTES),--max-minutes $(HEADLINE_MINUTES))
 	$(MAKE) evaluation
@@ -390,8 +393,7 @@ headline-first: $(STAMP)
 # episodes (--twin-from; carried rows on a new machine), the same judge: what keeping the objects does to the ranking
 # before the candidate ships (29 min on 2 cores, float32; resumable, HEADLINE_MINUTES as for headline).
 headline-next: $(STAMP)
-	test -f $(RUNS)/headline/episodes.jsonl || { mkdir -p $(RUNS)/headline && for f in $(HEADLINE_FILES); do \
-		cp $(HEADLINE_CARRY)/$$f $(RUNS)/headline/ || exit 1; done; }
+	$(HEADLINE_RESTORE)
 	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline-next.toml --out $(RUNS)/headline-next \
 		--twin-from $(RUNS)/headline --quiet $(if $(HEADLINE_MINUTES),--max-minutes $(HEADLINE_MINUTES))
 
@@ -399,8 +401,7 @@ headline-next: $(STAMP)
 # runs/headline-prev, a fresh runs/headline started with their twin episodes (--twin-from: they depend on no world
 # model), then the arenas and EVALUATION.md as `make headline` runs them (which resumes it after a stop).
 headline-again: $(STAMP)
-	test -f $(RUNS)/headline/episodes.jsonl || { mkdir -p $(RUNS)/headline && for f in $(HEADLINE_FILES); do \
-		cp $(HEADLINE_CARRY)/$$f $(RUNS)/headline/ || exit 1; done; }
+	$(HEADLINE_RESTORE)
 	rm -rf $(RUNS)/headline-prev && mv $(RUNS)/headline $(RUNS)/headline-prev
 	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline.toml --out $(RUNS)/headline \
 		--twin-from $(RUNS)/headline-prev --quiet $(if $(HEADLINE_MINUTES),--max-minutes $(HEADLINE_MINUTES))

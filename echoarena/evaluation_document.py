@@ -139,7 +139,7 @@ def _what_bounds_it(
 
     def gone(env: str, cam: str = "side") -> dict[str, np.ndarray]:
         """task → whether each of that task's episodes lost its objects from ``cam``'s last frame."""
-        return {t: (v < 0.25) for (e, c, t), v in ((k, np.array(x)) for k, x in ratios.items()) if (e, c) == (env, cam)}
+        return {t: np.array(x) < 0.25 for (e, c, t), x in ratios.items() if (e, c) == (env, cam)}
 
     def lost(env: str, cam: str = "side") -> float | None:
         v = np.concatenate(list(gone(env, cam).values()) or [np.zeros(0, bool)])
