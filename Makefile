@@ -168,11 +168,11 @@ ship-twin-joint:
 # The headline's two baselines on the re-framed twin (Ctrl-World-style absolute poses, IRASim-style deltas): the long
 # run's committed export with its action input layer learned anew for each interface (`--init` across interfaces:
 # the video layers carry over, the normalisation is refitted), then BASE_STEPS of the same recipe on the same data, so
-# that all three arenas share the pre-training and the codec (~30 min each at 2 threads alone; each resumes in its
+# that all three arenas share the pre-training and the codec (~40 min each at 2 threads alone; each resumes in its
 # run), then each one's fidelity on its card. BASE_ONLY=ee_pose trains one (two jobs side by side: one thread each).
-# The shipped baselines came from runs/wm-objects; the next ones from the candidate twin-joint-next (the same DiT that
-# `make ship-twin-joint` ships): make twin-baselines JOINT_MODEL=echoarena/models/twin-joint-next, 600 steps each, side
-# by side at one thread (~8.3 s a step), in BASE_RUN.
+# The shipped baselines come from the candidate twin-joint-next (the same DiT that `make ship-twin-joint` ships):
+# make twin-baselines JOINT_MODEL=echoarena/models/twin-joint-next, 600 steps each (side by side at one thread ~8.3 s a
+# step; one alone at 2 threads ~4 s, after ~18 min encoding the latents on a new machine), in BASE_RUN.
 BASE_RUN ?= $(RUNS)/base-next
 BASE_STEPS ?= 600
 BASE_ONLY ?= ee_pose ee_delta
@@ -187,11 +187,12 @@ twin-baselines: twin-data
 
 # The baselines' exports (with their cards) in place of the shipped ones, decoding through the candidate codec's
 # decoder as `make ship-twin-joint` gives the default (the same codec in all three arenas), their fidelity measured
-# again on their cards (all 24 held-out episodes, as the default's).
+# again on their cards (all 24 held-out episodes, as the default's). BASE_ONLY=ee_delta ships one (the other's run
+# may be gone on a new machine once it has shipped).
 ship-twin-baselines:
-	for i in ee_pose ee_delta; do test -f $(BASE_RUN)/$$i/model/fidelity.json || \
+	for i in $(BASE_ONLY); do test -f $(BASE_RUN)/$$i/model/fidelity.json || \
 		{ echo "no $(BASE_RUN)/$$i/model/fidelity.json: make twin-baselines first"; exit 1; }; done
-	for i in ee_pose ee_delta; do rm -rf echoarena/models/twin-$$i && \
+	for i in $(BASE_ONLY); do rm -rf echoarena/models/twin-$$i && \
 		cp -r $(BASE_RUN)/$$i/model echoarena/models/twin-$$i && \
 		$(ECHO) swap-decoder --model echoarena/models/twin-$$i --vae $(CODEC_NEXT) && \
 		$(ECHO) fidelity --model echoarena/models/twin-$$i --data $(DATA)/twin_heldout --still --card \

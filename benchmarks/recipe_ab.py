@@ -21,6 +21,12 @@ from), between ``<!-- continue-ab:begin -->`` and ``<!-- continue-ab:end -->``. 
 trained (``summary.model_training``), so the table needs nothing but the committed files. Both long tables split
 object IoU by view as well: the side view (which the judge and the servos' first look use) and, with the arm held
 still (``fidelity --still``), side / wrist — where a model drifts shows there, not in the mean.
+
+``--shipped`` tables the shipped world models' own cards (``echoarena/models/twin-*/fidelity.json``, which ``make
+ship-twin-joint ship-twin-baselines`` write), between ``<!-- shipped-models:begin -->`` and ``<!-- shipped-models:end
+-->``: what the three arenas each keep of the objects on the same held-out episodes.
+
+    python -m benchmarks.recipe_ab --shipped [--write README.md]
 """
 
 from __future__ import annotations
@@ -207,6 +213,36 @@ def continued_table(folder: Path, arms: str = "continue") -> str:
     return "\n".join(lines + ["", "Commands:", ""] + commands)
 
 
+SHIPPED = ("twin-joint", "twin-ee_pose", "twin-ee_delta")
+
+
+def shipped_table(models: Path = Path("echoarena/models")) -> str:
+    """The shipped arenas' fidelity cards side by side: object IoU where gate 4 reads it, the push scenes (where the
+    objects are lost) apart, the least margin over repeating the first frame, PSNR, and the held-still drift."""
+    reports = [(name, json.loads((models / name / "fidelity.json").read_text())) for name in SHIPPED]
+    s0 = reports[0][1]["summary"]
+    lines = [
+        f"{s0['episodes']} held-out episodes (`{reports[0][1]['config']['data']}`), {s0['rounds']} rounds; the "
+        f"codec's ceiling {s0['objects_vae_step15']:.3f} at step 15, {s0['objects_vae_rollout']:.3f} over the "
+        f"rollout, {s0['objects_vae_step45']:.3f} at step 45:",
+        "",
+        "| shipped model | object IoU step 15 | over the rollout | step 45 | `push_blue_target` over the rollout "
+        f"| least margin over repeating the first frame | PSNR over the rollout (repeat {s0['psnr_repeat_rollout']:.2f}"
+        " dB) | held still, step 45 |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, d in reports:
+        s = d["summary"]
+        margin = min(m - r for m, r in zip(s["objects_model_per_step"], s["objects_repeat_per_step"]))
+        push = s.get("per_task", {}).get("push_blue_target", {}).get("objects_model_rollout")
+        lines.append(
+            f"| `{name}` | {s['objects_model_step15']:.3f} | {s['objects_model_rollout']:.3f} | "
+            f"{s['objects_model_step45']:.3f} | {_fmt(push, 3)} | {margin:+.3f} | {s['psnr_model_rollout']:.2f} dB | "
+            f"{s['objects_still_step45']:.3f} |"
+        )
+    return "\n".join(lines + ["", "Commands:", ""] + [f"- `{d['command']}`" for _, d in reports])
+
+
 def _write(path: Path, name: str, text: str) -> None:
     doc = path.read_text()
     pattern = rf"<!-- {name}:begin -->.*<!-- {name}:end -->"
@@ -231,11 +267,16 @@ def main() -> None:
         help="with --continued: whose arms (default continue)",
     )
     ap.add_argument(
+        "--shipped", action="store_true", help="table the shipped world models' fidelity cards instead"
+    )
+    ap.add_argument(
         "--write", help="replace the table between its markers (recipe-ab, long-run or continue-ab) in this file"
     )
     ap.add_argument("--marker", help="the markers to write between (default: long-run, continue-ab or reproject-ab)")
     args = ap.parse_args()
-    if args.continued:
+    if args.shipped:
+        name, text = args.marker or "shipped-models", shipped_table()
+    elif args.continued:
         default = "continue-ab" if args.arms == "continue" else f"{args.arms}-ab"
         name, text = args.marker or default, continued_table(Path(args.continued), args.arms)
     elif args.long:

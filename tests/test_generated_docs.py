@@ -44,6 +44,10 @@ BLOCKS = {  # marker → (the table its command makes, the command that rewrites
         lambda: recipe_ab.continued_table(Path("benchmarks/results/wm-anchor"), "anchor"),
         "python -m benchmarks.recipe_ab --continued benchmarks/results/wm-anchor --arms anchor --write README.md",
     ),
+    "shipped-models": (
+        lambda: recipe_ab.shipped_table(),
+        "python -m benchmarks.recipe_ab --shipped --write README.md",
+    ),
     "robot-maps-ab": (
         lambda: recipe_ab.continued_table(Path("benchmarks/results/wm-robot-maps"), "robot-maps"),
         "python -m benchmarks.recipe_ab --continued benchmarks/results/wm-robot-maps --arms robot-maps "
