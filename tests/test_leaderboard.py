@@ -226,7 +226,14 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     assert f"- Judge-undecided episodes ≤ 10%: {met} ({j['undecided']} of {n}," in ev
     pols = [p for p in POLICIES if carried["rates"]["joint"][p]["all"]["rate"] is not None]
     twin_r, arena_r = ([carried["rates"][e][p]["all"]["rate"] for p in pols] for e in ("twin", "joint"))
-    assert carried["comparisons"]["joint"]["pearson"] == pytest.approx(np.corrcoef(twin_r, arena_r)[0, 1])
+    # (two episodes a policy: the arena may rate all three alike, and then Pearson is undefined in both)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        expected = float(np.corrcoef(twin_r, arena_r)[0, 1])
+    shown = carried["comparisons"]["joint"]["pearson"]
+    if np.isfinite(expected):
+        assert shown == pytest.approx(expected)
+    else:
+        assert shown is None or not np.isfinite(shown)
     # the expected rate (the judge's mean p(success), no episode left out) rates every policy the judge saw
     pm = carried["comparisons"]["joint"]["p_mean"]
     assert pm["policies"] >= carried["comparisons"]["joint"]["policies"] and "With no episode left out" in ev
