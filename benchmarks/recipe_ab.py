@@ -233,7 +233,7 @@ def shipped_table(models: Path = Path("echoarena/models")) -> str:
     ]
     for name, d in reports:
         s = d["summary"]
-        margin = min(m - r for m, r in zip(s["objects_model_per_step"], s["objects_repeat_per_step"]))
+        margin = min(m - r for m, r in zip(s["objects_model_per_step"], s["objects_repeat_per_step"], strict=True))
         push = s.get("per_task", {}).get("push_blue_target", {}).get("objects_model_rollout")
         lines.append(
             f"| `{name}` | {s['objects_model_step15']:.3f} | {s['objects_model_rollout']:.3f} | "
