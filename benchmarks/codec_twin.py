@@ -218,7 +218,11 @@ def main() -> None:
     command = command_of("benchmarks.codec_twin", ap, args)
     shown = None if args.plain else shown_codec
     body = table(summary, args.episodes, args.tasks, args.arena, args.detail_carry, shown)
-    record = {"arena": args.arena, "codec": shown, "summary": summary, "rows": rows}
+    from echoarena.provenance import weights_id
+
+    # the weights whose codec this measured, so a report on a run with other weights can say so (EVALUATION.md)
+    record = {"arena": args.arena, "codec": shown, "weights": {"world_model": weights_id(model)}}
+    record |= {"summary": summary, "rows": rows}
     publish(args, "codec-twin", body, command, record)
 
 

@@ -55,6 +55,19 @@ def _data_of(record: dict) -> list[str]:
     return list(itertools.takewhile(lambda w: not w.startswith("--"), rest))
 
 
+def episodes_weights(data: list[str]) -> dict[str, str]:
+    """The world model whose closed loop the stored episodes are (its ``PATH sha256:HASH``), where every dataset's
+    record names one and the same; empty when they differ or were written before the weights were recorded."""
+    from echoarena.judge.closed_loop_episodes import ORIGIN_FILE
+
+    ids = set()
+    for d in data:
+        path = Path(d) / "meta" / ORIGIN_FILE
+        calls = json.loads(path.read_text()) if path.is_file() else [{}]
+        ids |= {c.get("world_model_id") for c in calls}
+    return {"world_model": ids.pop()} if len(ids) == 1 and None not in ids else {}
+
+
 def rows_from(record: dict, judges: dict[str, object], source: Path) -> list[dict]:
     """An earlier run's rows, with each named judge's columns: carried where the rows hold them; an ensemble whose
     members all have p columns there, scored from those (its p(success) is their weighted mean, from p rounded to
@@ -287,6 +300,7 @@ def main() -> None:
         judges = {shown_path(p): None if f"{shown_path(p)}:p" in stored else load_judge(p) for p in paths}
         data = _data_of(record)
         origin = [*record.get("origin", []), record.get("command", str(args.rows_from))]
+        weights = record.get("weights", {})
         try:
             rows = rows_from(record, judges, args.rows_from)
         except ValueError as err:
@@ -294,6 +308,7 @@ def main() -> None:
     else:
         judges = {shown_path(p): load_judge(p) for p in paths}
         data = [str(d) for d in args.data]
+        weights = episodes_weights(data)
         rows = judge_rows(args.data, judges)
     names = list(judges)
     if not rows:
@@ -322,6 +337,7 @@ def main() -> None:
         {
             "origin": origin,  # the earlier commands whose rows these are (--rows-from), oldest first
             "data": data,
+            "weights": weights,  # the world model whose closed loop these episodes are, where recorded
             "summary": summary,
             "totals": totals,
             "agreement": agree,

@@ -266,9 +266,7 @@ def main() -> None:
         default="continue",
         help="with --continued: whose arms (default continue)",
     )
-    ap.add_argument(
-        "--shipped", action="store_true", help="table the shipped world models' fidelity cards instead"
-    )
+    ap.add_argument("--shipped", action="store_true", help="table the shipped world models' fidelity cards instead")
     ap.add_argument(
         "--write", help="replace the table between its markers (recipe-ab, long-run or continue-ab) in this file"
     )

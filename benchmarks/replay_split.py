@@ -317,7 +317,16 @@ def main() -> None:
     agree = agreement(summary, {p for p in pols if _is_learned(p)})
     command = command_of("benchmarks.replay_split", ap, args)
     body = table(summary, agree, args.arena, args.episodes, args.tasks)
-    record = {"arena": args.arena, "summary": summary, "agreement": agree, "rows": out}
+    from echoarena.judge import default_judge_path
+    from echoarena.provenance import weights_id
+    from echoarena.wm.world_model import model_folder
+
+    # the weights replayed through and judging, so a report on a run with other weights can say so (EVALUATION.md)
+    weights = {
+        "world_model": weights_id(model_folder(entry.get("path"))),
+        "judge": weights_id(cfg.get("judge") or default_judge_path()),
+    }
+    record = {"arena": args.arena, "weights": weights, "summary": summary, "agreement": agree, "rows": out}
     publish(args, "replay-split", body, command, record)
 
 

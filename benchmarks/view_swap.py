@@ -182,7 +182,15 @@ def main() -> None:
     command = command_of("benchmarks.view_swap", ap, args)
     model = args.model or "echoarena/models/twin-joint"
     body = table(summary, args.conditions, args.episodes, args.tasks, model, args.reproject_from)
-    publish(args, "view-swap", body, command, {"summary": summary, "rows": rows})
+    from echoarena.judge import default_judge_path
+    from echoarena.provenance import weights_id
+    from echoarena.wm.world_model import model_folder
+
+    # the weights it ran (and judged with), so a report on a run with other weights can say so (EVALUATION.md)
+    weights = {"world_model": weights_id(model_folder(args.model))}
+    if "both" in args.conditions:
+        weights["judge"] = weights_id(default_judge_path())
+    publish(args, "view-swap", body, command, {"weights": weights, "summary": summary, "rows": rows})
 
 
 if __name__ == "__main__":

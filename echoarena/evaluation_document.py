@@ -556,6 +556,27 @@ def _frame_dependence(policies: list[str], path: Path = FRAME_DEPENDENCE) -> lis
     return L
 
 
+def _other_weights(path: Path, res: dict) -> str | None:
+    """Why a benchmark's record does not describe this run's models, in words (None where it does): the weights it
+    records (its ``weights``: the world model it ran — as the arena it names, else ``joint`` — and the judge, where it
+    judged) against the run's ``model_ids``; a record without them predates the recording, so it cannot be matched."""
+    from echoarena.leaderboard import _sha
+
+    if not path.is_file():
+        return None
+    d = json.loads(path.read_text())
+    weights, ids = d.get("weights"), res.get("model_ids") or {}
+    if not weights:
+        return "its record names no weights (it was measured before benchmarks recorded them)"
+    arena = d.get("arena", "joint")
+    differ = []
+    for k, v in weights.items():
+        ours = ids.get(arena if k == "world_model" else k)
+        if ours is None or _sha(ours) != _sha(v):
+            differ.append(f"{k} `{v}`" + (f", this run's `{ours}`" if ours else ", which this run does not have"))
+    return "it was measured on other weights: " + "; ".join(differ) if differ else None
+
+
 def _pearson(a: list[float], b: list[float]) -> float | None:
     if len(a) < 3 or np.std(a) == 0 or np.std(b) == 0:
         return None
@@ -1167,16 +1188,29 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         L += ["", carried_from]
     L += strips
     L += _frame_dependence(list(cfg.policies))
-    codec_lines, codec_totals = _codec_alone()
-    L += codec_lines
-    replay_lines, replay_totals = _replay_split()
-    L += replay_lines
-    view_lines, view_totals = _view_swap(rows)
-    L += view_lines
-    truth_lines, truth_totals = _closed_loop_truth(rows)
-    L += truth_lines
-    judges_lines, judges_totals = _judges_on_closed_loop()
-    L += judges_lines
+    # The benchmarks that explain a shortfall measured some world model and judge; where those are not this run's
+    # (the models were made again since), their sections say so and "what bounds it" does not read them.
+    stale: list[str] = []
+    evidence = []
+    for path, (lines, totals) in (
+        (CODEC_TWIN, _codec_alone()),
+        (REPLAY_SPLIT, _replay_split()),
+        (VIEW_SWAP, _view_swap(rows)),
+        (VIEW_SWAP_JUDGED, _closed_loop_truth(rows)),
+        (JUDGE_CLOSED_LOOP, _judges_on_closed_loop()),
+    ):
+        why = _other_weights(path, res)
+        if why:
+            lines[3:3] = [
+                f"**Not this run's models.** {why[0].upper() + why[1:]}. The figures below describe those models, "
+                f"not the arenas above; its command (below) measures this run's again.",
+                "",
+            ]
+            stale.append(f"`{_shown(str(path))}`")
+            totals = None
+        L += lines
+        evidence.append(totals)
+    codec_totals, replay_totals, view_totals, truth_totals, judges_totals = evidence
     jq = _judge_quality_of_run(res)
     o = jq.get("overall") or {}
     L += [
@@ -1232,6 +1266,15 @@ def write_evaluation(run: str | Path, out: str | Path = "EVALUATION.md") -> str:
         + _view_bound_line(view_totals)
         + _closed_loop_truth_line(truth_totals)
         + _judges_on_closed_loop_line(judges_totals)
+        + (
+            [
+                "",
+                f"Not read here: {', '.join(stale)}, measured on other weights than this run's (their sections in "
+                "\"Evidence\" say which); each one's command measures this run's models again.",
+            ]
+            if stale
+            else []
+        )
     )
     # The run's results.json beside the document (rates, comparisons, settings and model ids; no episode files), so a
     # reader can recompute every figure without the run's folder.

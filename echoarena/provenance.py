@@ -8,7 +8,7 @@ import platform
 import subprocess
 from pathlib import Path
 
-__all__ = ["git_commit", "machine", "shown_path"]
+__all__ = ["git_commit", "machine", "shown_path", "weights_id"]
 
 _ROOT = Path(__file__).resolve().parents[1]
 
@@ -44,3 +44,12 @@ def machine() -> str:
     import torch
 
     return f"{platform.machine()} {os.cpu_count()} cores, torch {torch.__version__} ({torch.get_num_threads()} threads)"
+
+
+def weights_id(folder: str | Path) -> str:
+    """``PATH sha256:HASH`` of a model folder, as a leaderboard run's ``model_ids.json`` names its weights (a judge
+    ensemble's hash covers its members too), so a benchmark's record can be matched to the run whose figures it
+    explains — and a report can say when it was measured on other weights."""
+    from echoarena.judge.ensemble import judge_digest  # a plain folder's hash where it is no ensemble
+
+    return f"{shown_path(folder)} sha256:{judge_digest(folder)}"

@@ -133,6 +133,13 @@ def test_stored_closed_loop_episodes_get_one_row_each_with_the_real_outcome(tmp_
         assert r["shipped"] == (None if v["unsure"] else v["success"])
     with pytest.raises(ValueError, match="not a judge-episodes one"):
         judge_rows([_twin_dataset(tmp_path)], {"shipped": judge})
+    # the dataset names the weights whose closed loop it holds, which the benchmark's record carries to EVALUATION.md
+    from benchmarks.judge_closed_loop import episodes_weights
+    from echoarena.provenance import weights_id
+    from echoarena.wm.world_model import default_model_path
+
+    assert episodes_weights([str(out)]) == {"world_model": weights_id(default_model_path())}
+    assert episodes_weights([str(out), str(_twin_dataset(tmp_path / "b"))]) == {}  # one without a record: unknown
 
 
 def _twin_dataset(tmp_path):

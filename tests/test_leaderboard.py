@@ -296,6 +296,8 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
         assert f"(last frame {j[3]}, first step {j[2]}, the codec's round trip {j[1]} of the first" in bounds
     else:
         assert "`joint` (Pearson" not in bounds
+    # the committed benchmark records explain the shipped models, not this tiny one: said, and not read as its bounds
+    assert "**Not this run's models.**" in ev and "Not read here: `benchmarks/results/" in bounds
     # the judge's agreement on world-model replays, scored after the run (as `make headline` does) on the same
     # weights, is read from its folder; under other weights the run's own record stands
     from echoarena.wm.world_model import default_model_path
@@ -697,3 +699,30 @@ def test_object_visibility_by_task_and_where_the_lost_episodes_are():
     # no task holds more than half of them (3 and 3): nothing named
     even = {**per, ("joint", "side", "pick"): [0.0, 0.1, 0.2, 1.0]}
     assert "among the" not in "\n".join(_what_bounds_it({"joint": c}, ["joint"], even, {}, {}))
+
+
+def test_a_benchmark_record_is_matched_to_the_run_by_the_weights_it_names(tmp_path):
+    """Evidence that explains a run's shortfall must be of that run's models: a record whose world model (as the arena
+    it names) and judge are the run's is read; other weights, or none recorded, are named instead."""
+    from echoarena.evaluation_document import _other_weights
+
+    res = {"model_ids": {"joint": "m/twin-joint sha256:aaaa", "ee_pose": "m/p sha256:bbbb", "judge": "j sha256:cccc"}}
+    rec = tmp_path / "bench.json"
+    assert _other_weights(tmp_path / "absent.json", res) is None  # not measured: its own section says so
+    rec.write_text(json.dumps({"command": "x", "rows": []}))
+    assert "names no weights" in _other_weights(rec, res)
+    # the same hashes under another folder name (another machine's checkout) are the same weights
+    rec.write_text(
+        json.dumps({"weights": {"world_model": "/elsewhere/twin-joint sha256:aaaa", "judge": "j sha256:cccc"}})
+    )
+    assert _other_weights(rec, res) is None
+    rec.write_text(json.dumps({"arena": "ee_pose", "weights": {"world_model": "m/twin-joint sha256:aaaa"}}))
+    why = _other_weights(rec, res)
+    assert "world_model `m/twin-joint sha256:aaaa`, this run's `m/p sha256:bbbb`" in why
+    rec.write_text(json.dumps({"arena": "ee_delta", "weights": {"world_model": "m/d sha256:dddd"}}))
+    assert "which this run does not have" in _other_weights(rec, res)
+    rec.write_text(json.dumps({"weights": {"world_model": "m/twin-joint sha256:aaaa", "judge": "j sha256:eeee"}}))
+    assert (
+        _other_weights(rec, res)
+        == "it was measured on other weights: judge `j sha256:eeee`, this run's `j sha256:cccc`"
+    )

@@ -56,7 +56,7 @@ def write_closed_loop_episodes(
     os.environ.setdefault("MUJOCO_GL", "egl")
     from echoarena.arena import EpisodeSpec, LockstepEnvironment, TwinEnvironment, WorldModelEnvironment, run_episodes
     from echoarena.data.lerobot_v3 import DatasetWriter, EpisodeData
-    from echoarena.provenance import shown_path
+    from echoarena.provenance import shown_path, weights_id
     from echoarena.twin.env import TwinConfig
     from echoarena.twin.tasks import TASKS
     from echoarena.wm.detail_carry import DEFAULT_DETAIL_CARRY
@@ -134,6 +134,7 @@ def write_closed_loop_episodes(
             "episodes": episodes,
             "seed": seed,
             "world_model": shown_path(wm.wm.path),
+            "world_model_id": weights_id(wm.wm.path),  # its weights, which a report on a run can match
             "precision": precision,
         },
     )
