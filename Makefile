@@ -414,9 +414,13 @@ headline-carry:
 	for f in $(HEADLINE_FILES); do cp $(RUNS)/headline/$$f $(HEADLINE_CARRY)/ || exit 1; done
 
 # EVALUATION.md from the headline run: the shipped judge scored again on the held-out judge episodes as rendered and
-# as each of the three arenas replays them (its agreement, in the report), then the report and its frame strips.
+# as each of the three arenas replays them (its agreement, in the report), then the report and its frame strips. A
+# headline carried here as its rows (no MCAP files) has its twin episodes' frames from one scene per policy and task
+# recorded again (leaderboard-headline-twin-mcap.toml, a few minutes; used where the outcome is the carried row's).
 JUDGE ?= echoarena/models/twin-judge
 evaluation: $(STAMP)
 	$(ECHO) twin generate --task all --episodes 25 --seed 800000 --out $(DATA)/judge_heldout --quiet
 	$(ECHO) judge-eval --judge $(JUDGE) --data $(DATA)/judge_heldout --world-model $(JUDGE_WMS) --card > /dev/null
-	$(ECHO) evaluation --run $(RUNS)/headline --out EVALUATION.md
+	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline-twin-mcap.toml --out $(RUNS)/headline-twin-mcap \
+		--quiet > /dev/null
+	$(ECHO) evaluation --run $(RUNS)/headline --out EVALUATION.md --mcap-from $(RUNS)/headline-twin-mcap

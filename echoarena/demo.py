@@ -6,8 +6,9 @@
    a few episodes each — in the world model over HTTP (judged from the generated frames by the shipped frame judge)
    and in the twin (ground truth), from the same scene seeds. The task and policies are ones the shipped arena
    orders as the twin does in the headline run (its per-task rates, in EVALUATION-results.json: on
-   ``stack_green_yellow`` the scripted expert above the ACT checkpoint act-cool-1000 above the Diffusion Policy
-   checkpoint dpt-8000, in both); with a few episodes the demo's own rates can still cross, and it prints where.
+   ``pick_place_red`` the scripted expert above the ACT checkpoint act-6000 above the Diffusion Policy checkpoint
+   dpt-8000, in both, by a third or more); with a few episodes the demo's own rates can still cross, and it prints
+   where.
 3. Print the table and name what it wrote: the report (markdown and HTML), the results, one MCAP file per episode
    (open them in Foxglove, or ``echoarena inspect``), and the server's own episode store.
 """
@@ -23,8 +24,8 @@ from pathlib import Path
 
 __all__ = ["run_demo", "ranking_notes", "DEMO_POLICIES", "DEMO_TASK"]
 
-DEMO_POLICIES = ["servo-expert", "act-cool-1000", "dpt-8000"]
-DEMO_TASK = "stack_green_yellow"
+DEMO_POLICIES = ["servo-expert", "act-6000", "dpt-8000"]
+DEMO_TASK = "pick_place_red"
 
 
 def ranking_notes(twin: dict[str, float | None], arena: dict[str, float | None]) -> list[str]:

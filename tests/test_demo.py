@@ -24,7 +24,7 @@ def test_demo_runs_the_main_job_in_miniature(tmp_path):
         timeout=1200,
     )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    for line in ("| servo-expert |", "| act-cool-1000 |", "report:", "MCAP files", "stack_green_yellow"):
+    for line in ("| servo-expert |", "| act-6000 |", "report:", "MCAP files", "pick_place_red"):
         assert line in r.stdout, r.stdout
     lb = out / "leaderboard"
     assert (lb / "report.html").is_file() and (lb / "results.json").is_file()

@@ -23,9 +23,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     s.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
     s.add_argument("--episodes", type=int, default=4, help="episodes per policy in each environment (default 4)")
+    from echoarena.demo import DEMO_TASK  # light: the demo's heavy imports are inside run_demo
+
     s.add_argument(
         "--task",
-        default="stack_green_yellow",
-        help="twin task (default stack_green_yellow: one the shipped arena orders the demo's policies right on)",
+        default=DEMO_TASK,
+        help=f"twin task (default {DEMO_TASK}: one the shipped arena orders the demo's policies right on)",
     )
     s.set_defaults(func=cmd_demo)

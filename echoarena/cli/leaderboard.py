@@ -35,7 +35,7 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
 def cmd_evaluation(args: argparse.Namespace) -> int:
     from echoarena.evaluation_document import write_evaluation
 
-    write_evaluation(args.run, args.out)
+    write_evaluation(args.run, args.out, mcap_from=args.mcap_from)
     print(f"wrote {args.out}")
     return 0
 
@@ -71,4 +71,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     s = sub.add_parser("evaluation", help="write EVALUATION.md from the headline leaderboard run")
     s.add_argument("--run", default="runs/headline", help="the headline leaderboard's output folder")
     s.add_argument("--out", default="EVALUATION.md")
+    s.add_argument(
+        "--mcap-from",
+        nargs="*",
+        default=[],
+        metavar="RUN",
+        help="runs that recorded some of --run's episodes again (leaderboard-headline-twin-mcap.toml: the twin's, "
+        "for a run carried here without its MCAP files); their files stand in where the outcome is the same",
+    )
     s.set_defaults(func=cmd_evaluation)
