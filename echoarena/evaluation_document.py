@@ -596,6 +596,9 @@ def _frame_dependence(policies: list[str], path: Path = FRAME_DEPENDENCE) -> lis
     return L
 
 
+NO_WEIGHTS = "its record names no weights (it was measured before benchmarks recorded them)"
+
+
 def _other_weights(path: Path, res: dict) -> str | None:
     """Why a benchmark's record does not describe this run's models, in words (None where it does): the weights it
     records (its ``weights``: the world model it ran — as the arena it names, else ``joint`` — and the judge, where it
@@ -607,7 +610,7 @@ def _other_weights(path: Path, res: dict) -> str | None:
     d = json.loads(path.read_text())
     weights, ids = d.get("weights"), res.get("model_ids") or {}
     if not weights:
-        return "its record names no weights (it was measured before benchmarks recorded them)"
+        return NO_WEIGHTS
     arena = d.get("arena", "joint")
     differ = []
     for k, v in weights.items():
@@ -1249,8 +1252,13 @@ def write_evaluation(
         why = _other_weights(path, res)
         if why:
             lines[3:3] = [
-                f"**Not this run's models.** {why[0].upper() + why[1:]}. The figures below describe those models, "
-                f"not the arenas above; its command (below) measures this run's again.",
+                (
+                    f"**Not matched to this run's models.** {why[0].upper() + why[1:]}, so the figures below may "
+                    "describe other models than the arenas above; its command, below, measures this run's."
+                    if why == NO_WEIGHTS
+                    else f"**Not this run's models.** {why[0].upper() + why[1:]}. The figures below describe those "
+                    "models, not the arenas above; its command, below, measures this run's."
+                ),
                 "",
             ]
             stale.append(f"`{_shown(str(path))}`")
@@ -1316,8 +1324,8 @@ def write_evaluation(
         + (
             [
                 "",
-                f"Not read here: {', '.join(stale)}, measured on other weights than this run's (their sections in "
-                "\"Evidence\" say which); each one's command measures this run's models again.",
+                f"Not read here: {', '.join(stale)}, not measured on this run's weights, or not known to be (their "
+                "sections in \"Evidence\" say which); each one's command measures this run's models.",
             ]
             if stale
             else []

@@ -297,7 +297,7 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     else:
         assert "`joint` (Pearson" not in bounds
     # the committed benchmark records explain the shipped models, not this tiny one: said, and not read as its bounds
-    assert "**Not this run's models.**" in ev and "Not read here: `benchmarks/results/" in bounds
+    assert "**Not matched to this run's models.**" in ev and "Not read here: `benchmarks/results/" in bounds
     # the judge's agreement on world-model replays, scored after the run (as `make headline` does) on the same
     # weights, is read from its folder; under other weights the run's own record stands
     from echoarena.wm.world_model import default_model_path
