@@ -424,3 +424,18 @@ evaluation: $(STAMP)
 	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline-twin-mcap.toml --out $(RUNS)/headline-twin-mcap \
 		--quiet > /dev/null
 	$(ECHO) evaluation --run $(RUNS)/headline --out EVALUATION.md --mcap-from $(RUNS)/headline-twin-mcap
+
+# The evidence EVALUATION.md's "what bounds it" reads, measured again on the headline's models (each record names the
+# weights it ran; a record on other weights is shown as such and not read): the codec alone and the twin's own
+# actions replayed, for the headline's learned checkpoints and scenes. A headline carried here as its rows has its
+# 720 twin scenes recorded again first (leaderboard-headline-twin-mcap-all.toml, ~25 min), since the replay reads
+# their commands from the MCAP files; then `make evaluation`.
+.PHONY: evidence
+evidence: $(STAMP)
+	$(HEADLINE_RESTORE)
+	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline-twin-mcap-all.toml \
+		--out $(RUNS)/headline-twin-mcap-all --quiet > /dev/null
+	$(PY) -m benchmarks.codec_twin --rows $(RUNS)/headline/episodes.jsonl --policies $(HEADLINE_LEARNED) \
+		--json benchmarks/results/codec-twin-learned.json
+	$(PY) -m benchmarks.replay_split --run $(RUNS)/headline --mcap-from $(RUNS)/headline-twin-mcap-all \
+		--json benchmarks/results/replay-split.json

@@ -249,6 +249,14 @@ def build_parser():
 
     ap = parser(__doc__)
     ap.add_argument("--run", type=Path, required=True, help="a leaderboard run folder with MCAP logs (the headline's)")
+    ap.add_argument(
+        "--mcap-from",
+        type=Path,
+        nargs="*",
+        default=[],
+        help="runs that recorded the run's twin episodes again (a run carried here as its rows has no MCAP files): an "
+        "episode's file is taken from them where its outcome and length are the row's",
+    )
     ap.add_argument("--arena", default="joint", help="the world model id in the run's config (default joint)")
     ap.add_argument("--episodes", type=int, default=12, help="scenes per policy and task (default 12, the headline's)")
     ap.add_argument("--tasks", nargs="*", default=list(TASKS))
@@ -262,6 +270,7 @@ def build_parser():
 
 
 def main() -> None:
+    from echoarena.leaderboard import rerecorded_rows
     from echoarena.leaderboard_report import _is_learned
 
     ap = build_parser()
@@ -286,9 +295,15 @@ def main() -> None:
         and seed0 <= r["seed"] < seed0 + args.episodes
         and not r.get("failure")
     ]
+    twin, again = rerecorded_rows(twin, args.run, args.mcap_from)
+    if again:
+        print(again, flush=True)
     missing = [r for r in twin if not r.get("mcap") or not (args.run / r["mcap"]).is_file()]
     if not twin or missing:
-        raise SystemExit(f"--run {args.run}: {len(missing)} twin episodes have no MCAP log (the run needs mcap = true)")
+        raise SystemExit(
+            f"--run {args.run}: {len(missing)} twin episodes have no MCAP log (the run needs mcap = true; for a run "
+            "carried here as its rows, record its twin episodes again and pass that run as --mcap-from)"
+        )
     ctx = {
         "run": str(args.run),
         "model": entry.get("path"),

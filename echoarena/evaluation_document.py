@@ -16,14 +16,13 @@ the files (``_mcap_evidence``).
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
-from echoarena.leaderboard import LeaderboardConfig, load_rows
+from echoarena.leaderboard import LeaderboardConfig, load_rows, rerecorded_rows
 from echoarena.leaderboard_report import (
     BOUNDS_HEADER,
     EXPECTED_HEADER,
@@ -382,45 +381,6 @@ def _rows_digest(rows: list[dict]) -> str:
 
     keys = sorted(f"{r.get('episode_id', '')}:{r.get('mcap') or ''}" for r in rows if r.get("mcap"))
     return hashlib.sha256("\n".join(keys).encode()).hexdigest()[:16]
-
-
-def _rerecorded(rows: list[dict], run: Path, sources: list[Path]) -> tuple[list[dict], str]:
-    """Rows whose MCAP file is not here (a run carried to another machine as its rows: its twin episodes) take the
-    file of the same episode in a run that recorded it again — same env, policy, task and seed — where that
-    episode's outcome (success, steps) is the row's; the twin is deterministic from its seed, so another outcome means
-    another episode, and its file is not used. Returns the rows (copies, where a file was taken: its path relative to
-    ``run``) and the sentence saying how many were."""
-    from echoarena.leaderboard import _key
-
-    if not sources:
-        return rows, ""
-    found: dict[tuple, tuple[Path, dict]] = {}
-    for s in sources:
-        for r in load_rows(s):
-            if r.get("mcap") and (s / r["mcap"]).is_file():
-                found.setdefault(_key(r), (s, r))
-    out, taken, differ = [], 0, 0
-    for r in rows:
-        hit = found.get(_key(r)) if not (r.get("mcap") and (run / r["mcap"]).is_file()) else None
-        if hit is None:
-            out.append(r)
-            continue
-        s, again = hit
-        if (bool(again["success"]), again["steps"]) != (bool(r["success"]), r["steps"]):
-            differ += 1
-            out.append(r)
-            continue
-        out.append(dict(r, mcap=os.path.relpath(s / again["mcap"], run)))
-        taken += 1
-    if not taken and not differ:
-        return rows, ""
-    names = ", ".join(f"`{_shown(str(s))}`" for s in sources)
-    return out, (
-        f"{taken} episode(s) whose MCAP files this run does not hold here are read from the same episodes recorded "
-        f"again in {names} (same scene seed, the same outcome and length)"
-        + (f"; {differ} recorded again with another outcome are not used" if differ else "")
-        + "."
-    )
 
 
 def _mcap_evidence(
@@ -1229,7 +1189,7 @@ def write_evaluation(
         )
     ratios, from_mcap = _object_ratios([r for r in rows if r["policy"] in cfg.policies], run)
     L += _object_visibility(ratios, from_mcap, ["twin", *wms])
-    framed, again = _rerecorded(rows, run, [Path(p) for p in mcap_from])
+    framed, again = rerecorded_rows(rows, run, [Path(p) for p in mcap_from], _shown)
     detail, strips, carried_from = _mcap_evidence(cfg, framed, run, Path(out), ["twin", *wms])
     L += _sharpness(detail, ["twin", *wms])
     if detail and carried_from:

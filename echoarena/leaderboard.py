@@ -582,6 +582,46 @@ def load_rows(out: str | Path) -> list[dict]:
     return list(rows.values())
 
 
+def rerecorded_rows(
+    rows: list[dict], run: Path, sources: list[Path], shown: Callable[[str], str] = str
+) -> tuple[list[dict], str]:
+    """Rows whose MCAP file is not here (a run carried to another machine as its rows: its twin episodes) take the
+    file of the same episode in a run that recorded it again — same env, policy, task and seed — where that
+    episode's outcome (success, steps) is the row's; the twin is deterministic from its seed, so another outcome means
+    another episode, and its file is not used. Returns the rows (copies, where a file was taken: its path relative to
+    ``run``) and the sentence saying how many were
+    (``shown`` writes a source's path in it)."""
+    if not sources:
+        return rows, ""
+    found: dict[tuple, tuple[Path, dict]] = {}
+    for s in sources:
+        for r in load_rows(s):
+            if r.get("mcap") and (s / r["mcap"]).is_file():
+                found.setdefault(_key(r), (s, r))
+    out, taken, differ = [], 0, 0
+    for r in rows:
+        hit = found.get(_key(r)) if not (r.get("mcap") and (run / r["mcap"]).is_file()) else None
+        if hit is None:
+            out.append(r)
+            continue
+        s, again = hit
+        if (bool(again["success"]), again["steps"]) != (bool(r["success"]), r["steps"]):
+            differ += 1
+            out.append(r)
+            continue
+        out.append(dict(r, mcap=os.path.relpath(s / again["mcap"], run)))
+        taken += 1
+    if not taken and not differ:
+        return rows, ""
+    names = ", ".join(f"`{shown(str(s))}`" for s in sources)
+    return out, (
+        f"{taken} episode(s) whose MCAP files this run does not hold here are read from the same episodes recorded "
+        f"again in {names} (same scene seed, the same outcome and length)"
+        + (f"; {differ} recorded again with another outcome are not used" if differ else "")
+        + "."
+    )
+
+
 def _drop_torn_row(path: Path) -> None:
     """Cut off a last row the job was killed while writing, so the next row starts on its own line and that episode
     runs again (``load_rows`` already ignores it); every whole row stays as it was."""

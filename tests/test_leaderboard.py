@@ -731,7 +731,7 @@ def test_a_benchmark_record_is_matched_to_the_run_by_the_weights_it_names(tmp_pa
 def test_a_carried_runs_twin_episodes_take_their_frames_from_a_rerecording_with_the_same_outcome(tmp_path):
     """A headline carried to another machine keeps its rows, not their MCAP files; the frames sections read the same
     episodes recorded again (same seed) — only where the outcome is the carried row's, so no other episode stands in."""
-    from echoarena.evaluation_document import _rerecorded
+    from echoarena.leaderboard import rerecorded_rows
 
     def run(name: str, rows: list[dict]) -> Path:
         d = tmp_path / name
@@ -747,9 +747,9 @@ def test_a_carried_runs_twin_episodes_take_their_frames_from_a_rerecording_with_
 
     main = run("main", [row(1, True, None), row(2, False, None), row(3, True, "mcap/own.mcap"), row(4, True, None)])
     again = run("again", [row(1, True, "mcap/a1.mcap"), row(2, True, "mcap/a2.mcap"), row(3, True, "mcap/a3.mcap")])
-    rows, said = _rerecorded(load_rows(main), main, [again])
+    rows, said = rerecorded_rows(load_rows(main), main, [again])
     by = {r["seed"]: r["mcap"] for r in rows}
     assert by == {1: "../again/mcap/a1.mcap", 2: None, 3: "mcap/own.mcap", 4: None}
     assert (main / by[1]).is_file()
     assert said.startswith("1 episode(s) whose MCAP files") and "1 recorded again with another outcome" in said
-    assert _rerecorded(load_rows(main), main, []) == (load_rows(main), "")
+    assert rerecorded_rows(load_rows(main), main, []) == (load_rows(main), "")

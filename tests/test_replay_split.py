@@ -81,3 +81,30 @@ def test_summary_rates_count_decided_episodes_and_agreement_compares_each_column
     assert agree["all:judge_on_twin"]["pearson"] == pytest.approx(1.0) and agree["all:judge_on_twin"]["mmrv"] == 0
     assert agree["all:closed_loop"]["mmrv"] > 0  # policy a: never succeeds, always does in the closed loop
     assert agree["learned:replay"]["policies"] == 3
+
+
+def test_a_run_carried_without_its_mcap_files_is_refused_with_the_fix(tmp_path, monkeypatch, capsys):
+    """A headline carried to another machine holds its rows, not their MCAP logs: the replay cannot read the commands,
+    so it stops before loading any model and says how to get them (``--mcap-from`` a re-recording)."""
+    import json
+    import sys
+
+    from benchmarks import replay_split
+
+    run = tmp_path / "headline"
+    run.mkdir()
+    (run / "config.json").write_text(
+        json.dumps({"seed": 100000, "policies": ["p"], "world_models": [{"id": "joint", "path": "echoarena/models/x"}]})
+    )
+    row = {"env": "twin", "policy": "p", "task": "pick_place_red", "seed": 100000, "success": True, "steps": 30}
+    (run / "episodes.jsonl").write_text(json.dumps(row | {"mcap": None}) + "\n")
+    again = tmp_path / "again"
+    (again / "mcap").mkdir(parents=True)
+    (again / "mcap" / "e.mcap").write_bytes(b"x")
+    (again / "episodes.jsonl").write_text(json.dumps(row | {"success": False, "mcap": "mcap/e.mcap"}) + "\n")
+    for extra in ([], ["--mcap-from", str(again)]):  # the re-recording's episode had another outcome: not used
+        monkeypatch.setattr(sys, "argv", ["replay_split", "--run", str(run), *extra])
+        with pytest.raises(SystemExit) as e:
+            replay_split.main()
+        assert "1 twin episodes have no MCAP log" in str(e.value) and "--mcap-from" in str(e.value)
+    assert "recorded again with another outcome are not used" in capsys.readouterr().out
