@@ -244,6 +244,34 @@ def _closed_loop(rows: list[dict], arena: str) -> dict[tuple, dict]:
     return out
 
 
+def with_mcap(twin: list[dict], run: Path, mcap_from: list[Path]) -> tuple[list[dict], list[dict]]:
+    """The twin rows whose commands can be read: their MCAP file in ``run`` or, for a run carried here as its rows, the
+    same episode recorded again in ``mcap_from`` with the same outcome. With a re-recording, scenes whose episode here
+    ended otherwise (the twin is not bit for bit the same across CPUs) are left out and returned, named — their file
+    holds other commands than the row's outcome came from; without one, a row with no file stops the run, saying
+    how to get them."""
+    from echoarena.leaderboard import rerecorded_rows
+
+    twin, again = rerecorded_rows(twin, run, mcap_from)
+    if again:
+        print(again, flush=True)
+    missing = [r for r in twin if not r.get("mcap") or not (run / r["mcap"]).is_file()]
+    if twin and missing and mcap_from and len(missing) < len(twin):
+        left_out = [{k: r[k] for k in ("policy", "task", "seed")} for r in missing]
+        print(
+            f"{len(left_out)} of {len(twin)} scenes left out, their re-recording ended otherwise: "
+            + ", ".join(f"{r['policy']} {r['task']} {r['seed']}" for r in left_out),
+            flush=True,
+        )
+        return [r for r in twin if r not in missing], left_out
+    if not twin or missing:
+        raise SystemExit(
+            f"--run {run}: {len(missing)} twin episodes have no MCAP log (the run needs mcap = true; for a run "
+            "carried here as its rows, record its twin episodes again and pass that run as --mcap-from)"
+        )
+    return twin, []
+
+
 def build_parser():
     from echoarena.twin.tasks import TASKS
 
@@ -270,7 +298,6 @@ def build_parser():
 
 
 def main() -> None:
-    from echoarena.leaderboard import rerecorded_rows
     from echoarena.leaderboard_report import _is_learned
 
     ap = build_parser()
@@ -295,15 +322,7 @@ def main() -> None:
         and seed0 <= r["seed"] < seed0 + args.episodes
         and not r.get("failure")
     ]
-    twin, again = rerecorded_rows(twin, args.run, args.mcap_from)
-    if again:
-        print(again, flush=True)
-    missing = [r for r in twin if not r.get("mcap") or not (args.run / r["mcap"]).is_file()]
-    if not twin or missing:
-        raise SystemExit(
-            f"--run {args.run}: {len(missing)} twin episodes have no MCAP log (the run needs mcap = true; for a run "
-            "carried here as its rows, record its twin episodes again and pass that run as --mcap-from)"
-        )
+    twin, left_out = with_mcap(twin, args.run, args.mcap_from)
     ctx = {
         "run": str(args.run),
         "model": entry.get("path"),
@@ -342,6 +361,13 @@ def main() -> None:
         "judge": weights_id(cfg.get("judge") or default_judge_path()),
     }
     record = {"arena": args.arena, "weights": weights, "summary": summary, "agreement": agree, "rows": out}
+    if left_out:
+        record["left_out"] = left_out
+        body += (
+            f"\n\n{len(left_out)} of {len(out) + len(left_out)} scenes are left out: the run was carried here as its "
+            "rows, and their twin episodes recorded again on this machine ended otherwise (the twin is not bit for "
+            "bit the same across CPUs), so their commands are not the ones the row's outcome came from."
+        )
     publish(args, "replay-split", body, command, record)
 
 

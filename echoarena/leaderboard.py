@@ -582,15 +582,23 @@ def load_rows(out: str | Path) -> list[dict]:
     return list(rows.values())
 
 
+def _outcome(row: dict) -> tuple:
+    """What an episode ended with: success, length and the rubric's partial credit (rounded: a row read back from JSON
+    and one computed again may differ in the last bit)."""
+    credit = row.get("partial_credit")
+    return bool(row["success"]), row["steps"], None if credit is None else round(float(credit), 6)
+
+
 def rerecorded_rows(
     rows: list[dict], run: Path, sources: list[Path], shown: Callable[[str], str] = str
 ) -> tuple[list[dict], str]:
     """Rows whose MCAP file is not here (a run carried to another machine as its rows: its twin episodes) take the
     file of the same episode in a run that recorded it again — same env, policy, task and seed — where that
-    episode's outcome (success, steps) is the row's; the twin is deterministic from its seed, so another outcome means
-    another episode, and its file is not used. Returns the rows (copies, where a file was taken: its path relative to
-    ``run``) and the sentence saying how many were
-    (``shown`` writes a source's path in it)."""
+    episode's outcome (success, steps, partial credit) is the row's. The twin is deterministic from its seed on one
+    machine, but not bit for bit across CPUs (MuJoCo's contacts and the learned policies' float arithmetic): on
+    another machine a few contact-heavy episodes end otherwise, and such a file is another episode, so it is not
+    used. Returns the rows (copies, where a file was taken: its path relative to ``run``) and the sentence saying how
+    many were (``shown`` writes a source's path in it)."""
     if not sources:
         return rows, ""
     found: dict[tuple, tuple[Path, dict]] = {}
@@ -605,7 +613,7 @@ def rerecorded_rows(
             out.append(r)
             continue
         s, again = hit
-        if (bool(again["success"]), again["steps"]) != (bool(r["success"]), r["steps"]):
+        if _outcome(again) != _outcome(r):
             differ += 1
             out.append(r)
             continue

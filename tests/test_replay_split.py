@@ -108,3 +108,27 @@ def test_a_run_carried_without_its_mcap_files_is_refused_with_the_fix(tmp_path, 
             replay_split.main()
         assert "1 twin episodes have no MCAP log" in str(e.value) and "--mcap-from" in str(e.value)
     assert "recorded again with another outcome are not used" in capsys.readouterr().out
+
+
+def test_a_scene_whose_rerecording_ended_otherwise_is_left_out_and_named(tmp_path, capsys):
+    """On another machine the twin is not bit for bit the same: a re-recorded episode that ended otherwise holds other
+    commands than the carried row's outcome came from. With a re-recording given, that scene is left out (and named
+    in the record); the others are replayed from their re-recorded files."""
+    import json
+
+    from benchmarks.replay_split import with_mcap
+
+    run, again = tmp_path / "headline", tmp_path / "again"
+    (again / "mcap").mkdir(parents=True)
+    run.mkdir()
+    rows, recorded = [], []
+    for seed, credit_again in ((100000, 0.5), (100001, 0.75)):  # the second ended with other partial credit
+        row = {"env": "twin", "policy": "p", "task": "push_blue_target", "seed": seed, "success": False, "steps": 60}
+        rows.append(row | {"mcap": None, "partial_credit": 0.5})
+        (again / "mcap" / f"{seed}.mcap").write_bytes(b"x")
+        recorded.append(row | {"mcap": f"mcap/{seed}.mcap", "partial_credit": credit_again})
+    (again / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recorded))
+    kept, left_out = with_mcap(rows, run, [again])
+    assert [r["seed"] for r in kept] == [100000] and (run / kept[0]["mcap"]).is_file()
+    assert left_out == [{"policy": "p", "task": "push_blue_target", "seed": 100001}]
+    assert "1 of 2 scenes left out" in capsys.readouterr().out
