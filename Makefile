@@ -366,13 +366,16 @@ ship-twin-policies:
 # It runs for hours (about 7 on 2 cores): HEADLINE_MINUTES=N stops it cleanly after N minutes (exit status 75, no
 # report), and `make headline-carry` keeps what it has done in git (its episode rows and the ids of the weights that
 # made them; no MCAP files) under HEADLINE_CARRY, which a machine without runs/headline starts from: the same command
-# goes on with what is missing there (the run refuses rows made by other weights or settings).
+# goes on with what is missing there (the run refuses rows made by other weights or settings). A complete run's
+# results.json is carried too (the leaderboard writes it once, at the end, with that leg's episode count and wall
+# time), so `make evaluation` works from the carry without a leaderboard call that would restamp it.
 HEADLINE_CARRY := benchmarks/results/headline-carry
 HEADLINE_FILES := episodes.jsonl config.json model_ids.json
 # On a machine without runs/headline, the carried rows (if any) become it: what headline, headline-next and
 # headline-again start from.
 HEADLINE_RESTORE = test -f $(RUNS)/headline/episodes.jsonl || ! test -f $(HEADLINE_CARRY)/episodes.jsonl || { \
-	mkdir -p $(RUNS)/headline && for f in $(HEADLINE_FILES); do cp $(HEADLINE_CARRY)/$$f $(RUNS)/headline/ || exit 1; done; }
+	mkdir -p $(RUNS)/headline && for f in $(HEADLINE_FILES); do cp $(HEADLINE_CARRY)/$$f $(RUNS)/headline/ || exit 1; done; \
+	! test -f $(HEADLINE_CARRY)/results.json || cp $(HEADLINE_CARRY)/results.json $(RUNS)/headline/; }
 headline: $(STAMP)
 	for i in ee_pose ee_delta; do $(PY) -c "import json; a, b = (json.load(open(f'echoarena/models/twin-{i}/echoarena.json'))\
 		['image_size'] for i in ('joint', '$$i')); raise SystemExit(a != b)" 2>/dev/null || { echo "echoarena/models/\
@@ -412,6 +415,8 @@ headline-carry:
 	test -f $(RUNS)/headline/episodes.jsonl
 	mkdir -p $(HEADLINE_CARRY)
 	for f in $(HEADLINE_FILES); do cp $(RUNS)/headline/$$f $(HEADLINE_CARRY)/ || exit 1; done
+	rm -f $(HEADLINE_CARRY)/results.json && ! test -f $(RUNS)/headline/results.json || \
+		cp $(RUNS)/headline/results.json $(HEADLINE_CARRY)/
 
 # EVALUATION.md from the headline run: the shipped judge scored again on the held-out judge episodes as rendered and
 # as each of the three arenas replays them (its agreement, in the report), then the report and its frame strips. A
@@ -419,6 +424,7 @@ headline-carry:
 # recorded again (leaderboard-headline-twin-mcap.toml, a few minutes; used where the outcome is the carried row's).
 JUDGE ?= echoarena/models/twin-judge
 evaluation: $(STAMP)
+	$(HEADLINE_RESTORE)
 	$(ECHO) twin generate --task all --episodes 25 --seed 800000 --out $(DATA)/judge_heldout --quiet
 	$(ECHO) judge-eval --judge $(JUDGE) --data $(DATA)/judge_heldout --world-model $(JUDGE_WMS) --card > /dev/null
 	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline-twin-mcap.toml --out $(RUNS)/headline-twin-mcap \
@@ -428,7 +434,7 @@ evaluation: $(STAMP)
 # The evidence EVALUATION.md's "what bounds it" reads, measured again on the headline's models (each record names the
 # weights it ran; a record on other weights is shown as such and not read): the codec alone and the twin's own
 # actions replayed, for the headline's learned checkpoints and scenes. A headline carried here as its rows has its
-# 720 twin scenes recorded again first (leaderboard-headline-twin-mcap-all.toml, ~25 min), since the replay reads
+# 720 twin scenes recorded again first (leaderboard-headline-twin-mcap-all.toml, ~12 min), since the replay reads
 # their commands from the MCAP files; then `make evaluation`.
 .PHONY: evidence
 evidence: $(STAMP)

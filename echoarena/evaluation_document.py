@@ -719,13 +719,34 @@ def _replay_bound_line(t: dict | None) -> list[str]:
     lj, lr, ll = (a[f"learned:{c}"] for c in ("judge_on_twin", "replay", "closed_loop"))
     if lr["pearson"] is None:
         return []
-    whose = (
-        "the arena renders what their actions did well enough for the judge to keep their order; it is their "
-        "reactions to generated frames, closed loop, that lose it"
-        if lr["pearson"] >= 0.8 and (ll["pearson"] is None or ll["pearson"] < lr["pearson"] - 0.2)
-        else "even their own twin actions, replayed, come back out of order: the world model does not render what "
-        "the actions did (or the judge misreads it), whatever the policy does"
-    )
+    if lr["pearson"] >= 0.8 and ll["pearson"] is not None and ll["pearson"] >= lr["pearson"] - 0.2:
+        whose = (
+            "the arena keeps their order both ways: it renders what their actions did well enough for the judge, "
+            "and their reactions to generated frames, closed loop, do not lose it"
+        )
+    elif lr["pearson"] >= 0.8:
+        whose = (
+            "the arena renders what their actions did well enough for the judge to keep their order; it is their "
+            "reactions to generated frames, closed loop, that lose it"
+        )
+    else:
+        whose = (
+            "even their own twin actions, replayed, come back out of order: the world model does not render what "
+            "the actions did (or the judge misreads it), whatever the policy does"
+        )
+    aj, ar, al = (a.get(f"all:{c}") or {} for c in ("judge_on_twin", "replay", "closed_loop"))
+    pool = []
+    if aj.get("mmrv") is not None and ar.get("mmrv") is not None:
+        pool = [
+            f" Over all {aj['policies']} policies: the judge on the twin's own frames {fmt(aj['pearson'])} / "
+            f"{fmt(aj['mmrv'])}, replayed {fmt(ar['pearson'])} / {fmt(ar['mmrv'])}, closed loop "
+            f"{fmt(al.get('pearson'))} / {fmt(al.get('mmrv'))}"
+            + (
+                f": the judge alone, before any generated frame, already misses MMRV ≤ {TARGETS['mmrv']}."
+                if aj["mmrv"] > TARGETS["mmrv"]
+                else "."
+            )
+        ]
     fs = t["false_success"] / t["failures_decided"] if t["failures_decided"] else None
     return [
         "",
@@ -736,7 +757,7 @@ def _replay_bound_line(t: dict | None) -> list[str]:
         f"checkpoint's rate by {fmt(t['gap_learned'])} on average from its replay's, the other policies' by "
         f"{fmt(t['gap_other'])}. On generated frames the judge calls "
         f"{fmt(fs)} of the twin's decided failures successes, which lifts every failing policy's rate toward that "
-        "floor.",
+        "floor." + "".join(pool),
     ]
 
 

@@ -257,6 +257,9 @@ def test_evaluation_says_whose_shortfall_from_the_replay_split(tmp_path):
     assert "calls 0.33 of the twin's decided failures successes" in line
     _, totals = write(0.3, 0.04)
     assert "the world model does not render what the actions did" in "\n".join(_replay_bound_line(totals))
+    _, totals = write(0.95, 0.92)  # both keep the learned order: neither of the above is said
+    line = "\n".join(_replay_bound_line(totals))
+    assert "keeps their order both ways" in line and "that lose it" not in line and "does not render" not in line
     lines, totals = _replay_split(tmp_path / "missing.json")
     assert totals is None and "Not measured yet" in lines[-1] and _replay_bound_line(totals) == []
 
