@@ -433,9 +433,10 @@ evaluation: $(STAMP)
 
 # The evidence EVALUATION.md's "what bounds it" reads, measured again on the headline's models (each record names the
 # weights it ran; a record on other weights is shown as such and not read): the codec alone and the twin's own
-# actions replayed, for the headline's learned checkpoints and scenes. A headline carried here as its rows has its
-# 720 twin scenes recorded again first (leaderboard-headline-twin-mcap-all.toml, ~12 min), since the replay reads
-# their commands from the MCAP files; then `make evaluation`.
+# actions replayed, the policy on the arena's frames with MuJoCo deciding (view_swap: both views generated, judged;
+# then each view alone), for the headline's learned checkpoints and scenes (~85 min on 2 cores in all, float32). A
+# headline carried here as its rows has its 720 twin scenes recorded again first (leaderboard-headline-twin-mcap-all
+# .toml, ~12 min), since the replay reads their commands from the MCAP files; then `make evaluation`.
 .PHONY: evidence
 evidence: $(STAMP)
 	$(HEADLINE_RESTORE)
@@ -445,3 +446,7 @@ evidence: $(STAMP)
 		--json benchmarks/results/codec-twin-learned.json
 	$(PY) -m benchmarks.replay_split --run $(RUNS)/headline --mcap-from $(RUNS)/headline-twin-mcap-all \
 		--json benchmarks/results/replay-split.json
+	$(PY) -m benchmarks.view_swap --policies $(HEADLINE_LEARNED) --conditions both \
+		--json benchmarks/results/view-swap-judged.json
+	$(PY) -m benchmarks.view_swap --policies $(HEADLINE_LEARNED) --conditions both side wrist \
+		--json benchmarks/results/view-swap.json
