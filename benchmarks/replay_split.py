@@ -248,22 +248,26 @@ def with_mcap(twin: list[dict], run: Path, mcap_from: list[Path]) -> tuple[list[
     """The twin rows whose commands can be read: their MCAP file in ``run`` or, for a run carried here as its rows, the
     same episode recorded again in ``mcap_from`` with the same outcome. With a re-recording, scenes whose episode here
     ended otherwise (the twin is not bit for bit the same across CPUs) are left out and returned, named — their file
-    holds other commands than the row's outcome came from; without one, a row with no file stops the run, saying
-    how to get them."""
-    from echoarena.leaderboard import rerecorded_rows
+    holds other commands than the row's outcome came from; a row with no file that no re-recording holds stops the
+    run, saying how to get them."""
+    from echoarena.leaderboard import _key, load_rows, rerecorded_rows
 
     twin, again = rerecorded_rows(twin, run, mcap_from)
     if again:
         print(again, flush=True)
-    missing = [r for r in twin if not r.get("mcap") or not (run / r["mcap"]).is_file()]
-    if twin and missing and mcap_from and len(missing) < len(twin):
-        left_out = [{k: r[k] for k in ("policy", "task", "seed")} for r in missing]
+    kept = [r for r in twin if r.get("mcap") and (run / r["mcap"]).is_file()]
+    recorded = {_key(r) for s in mcap_from for r in load_rows(s)}  # a file missing here despite these: it differed
+    differed = [r for r in twin if r not in kept and _key(r) in recorded]
+    missing = [r for r in twin if r not in kept and _key(r) not in recorded]
+    if kept and differed and not missing:
+        left_out = [{k: r[k] for k in ("policy", "task", "seed")} for r in differed]
         print(
             f"{len(left_out)} of {len(twin)} scenes left out, their re-recording ended otherwise: "
             + ", ".join(f"{r['policy']} {r['task']} {r['seed']}" for r in left_out),
             flush=True,
         )
-        return [r for r in twin if r not in missing], left_out
+        return kept, left_out
+    missing += differed
     if not twin or missing:
         raise SystemExit(
             f"--run {run}: {len(missing)} twin episodes have no MCAP log (the run needs mcap = true; for a run "
