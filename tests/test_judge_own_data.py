@@ -138,3 +138,48 @@ def test_a_judge_that_reads_the_commands_tells_outcomes_the_frames_do_not_show(t
             JudgeTrainConfig(data=[str(train)], val_data=[str(val)], out=str(tmp_path / "x"), command_steps=-1),
             progress=False,
         )
+
+
+def _where_dataset(root, seed: int, n: int = 16):
+    """Episodes that differ only in *where* a green patch ends: in the frame's left part (success) or its right part
+    (failure) — the same pixels either way, as a cube pushed beside the target or onto it."""
+    rng = np.random.default_rng(seed)
+    w = _writer(root)
+    for i in range(n):
+        ok = i % 2 == 0
+        ep = _episode(rng, success=False, task=TASKS[0])
+        y = int(rng.integers(6, SIZE[0] - 12))
+        x = int(rng.integers(5, 11)) if ok else int(rng.integers(SIZE[1] - 17, SIZE[1] - 11))
+        ep.images["front"][len(ep.images["front"]) // 2 :, y : y + 6, x : x + 6] = (40, 220, 60)
+        ep.extra = {"success": ok}
+        w.add_episode(ep)
+    return root
+
+
+def test_spatial_keypoints_are_each_channels_expected_position():
+    import torch
+
+    from echoarena.judge.model import spatial_keypoints
+
+    fmap = torch.full((1, 2, 5, 9), -30.0)
+    fmap[0, 0, 0, 8] = 30.0  # top right
+    fmap[0, 1, 2, 4] = 30.0  # centre
+    kp = spatial_keypoints(fmap).reshape(2, 2)
+    assert torch.allclose(kp, torch.tensor([[1.0, -1.0], [0.0, 0.0]]), atol=1e-4), kp
+
+
+def test_a_keypoint_judge_reads_where_an_object_ends(tmp_path, capsys):
+    train, val = _where_dataset(tmp_path / "train", 1, n=24), _where_dataset(tmp_path / "val", 2)
+    common = ["--data", str(train), "--val-data", str(val), "--steps", "120", "--batch-size", "8", "--quiet"]
+    assert main(["train-judge", *common, "--out", str(tmp_path / "kp"), "--pool", "keypoints"]) == 0
+    capsys.readouterr()
+    kp = FrameJudge.from_pretrained(tmp_path / "kp")
+    assert kp.net.config.pool == "keypoints"
+    assert evaluate_judge(kp, [str(val)])["overall"]["accuracy_all_forced"] >= 0.9
+    assert main(["judge-eval", "--judge", str(tmp_path / "kp"), "--data", str(val), "--card"]) == 0
+    assert "spatial soft-argmax keypoints" in (tmp_path / "kp" / "README.md").read_text()
+    with pytest.raises(SystemExit):
+        main(["train-judge", *common, "--out", str(tmp_path / "x"), "--pool", "max"])
+    assert "--pool: invalid choice: 'max'" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="--pool 'max'"):
+        train_judge(JudgeTrainConfig(data=[str(train)], val_data=[str(val)], out=str(tmp_path / "y"), pool="max"))

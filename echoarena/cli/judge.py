@@ -162,6 +162,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="also read this many of each episode's commanded joint vectors, spread over it (default 0: frames "
         "alone); such a judge is then given the commands wherever it judges",
     )
+    s.add_argument(
+        "--pool",
+        choices=["mean", "keypoints"],
+        default="mean",
+        help="how each frame's feature map is read: mean (which objects are there; default) or keypoints (also "
+        "where: each channel's soft-argmax position, so the judge can compare a cube's place with the target's)",
+    )
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_train_judge)
 

@@ -113,6 +113,11 @@ def write_card(judge_dir: str | Path, evaluation: dict, command: str) -> Path:
                 if c.get("command_steps")
                 else ""
             )
+            + (
+                ", each frame's features with where they are in it (spatial soft-argmax keypoints),"
+                if c.get("pool") == "keypoints"
+                else ""
+            )
             + " and predicts "
             + ("the four latched rubric stages" if twin else "whether it succeeded")
             + f" for its task ({', '.join(f'`{t}`' for t in train.get('tasks') or [])}). It is confident only when "

@@ -13,7 +13,26 @@ from diffusers.configuration_utils import register_to_config
 
 from echoarena.twin.tasks import STAGES, TASKS
 
-__all__ = ["command_samples", "frame_positions", "JudgeNet"]
+__all__ = ["command_samples", "frame_positions", "JudgeNet", "POOLS", "spatial_keypoints"]
+
+# How a frame's feature map becomes its feature vector. "mean": global average pooling (what the judge did first):
+# which objects are in the picture, but hardly where. "keypoints": that, plus each channel's expected image position
+# under a softmax over the map (the spatial soft-argmax of Levine et al. 2016 / robomimic's SpatialSoftmax), so the
+# head can compare where the cube is with where the target is — the push rubric is a distance.
+POOLS = ("mean", "keypoints")
+
+
+def spatial_keypoints(fmap: torch.Tensor) -> torch.Tensor:
+    """[N, C, H, W] → [N, 2C]: each channel's expected (x, y) in [-1, 1] under the softmax over its H·W cells."""
+    n, c, h, w = fmap.shape
+    attn = fmap.reshape(n, c, h * w).softmax(dim=-1)
+    ys, xs = torch.meshgrid(
+        torch.linspace(-1, 1, h, dtype=fmap.dtype, device=fmap.device),
+        torch.linspace(-1, 1, w, dtype=fmap.dtype, device=fmap.device),
+        indexing="ij",
+    )
+    grid = torch.stack([xs.reshape(-1), ys.reshape(-1)], dim=-1)  # [H·W, 2]
+    return (attn @ grid).reshape(n, 2 * c)
 
 
 def frame_positions(n_frames: int, k: int) -> np.ndarray:
@@ -49,8 +68,11 @@ class JudgeNet(ModelMixin, ConfigMixin):
         command_dim: int = 0,
         command_mean: tuple[float, ...] | None = None,  # the training commands' statistics, to normalise them
         command_std: tuple[float, ...] | None = None,
+        pool: str = "mean",  # POOLS: a judge saved before this option read its frames by "mean"
     ):
         super().__init__()
+        if pool not in POOLS:
+            raise ValueError(f"pool {pool!r}: choose from {', '.join(POOLS)}")
         if not stages or stages[-1] != "complete":
             raise ValueError(f"stages {list(stages)}: the rubric's last stage must be 'complete' (success)")
         w = width
@@ -59,7 +81,8 @@ class JudgeNet(ModelMixin, ConfigMixin):
             return nn.Sequential(nn.Conv2d(i, o, 4, 2, 1), nn.GroupNorm(4, o), nn.GELU())
 
         self.encoder = nn.Sequential(block(3, w), block(w, 2 * w), block(2 * w, 4 * w), block(4 * w, 4 * w))
-        self.view_proj = nn.Linear(num_views * 4 * w, hidden)
+        per_view = 4 * w * (3 if pool == "keypoints" else 1)  # mean features (+ an (x, y) per channel)
+        self.view_proj = nn.Linear(num_views * per_view, hidden)
         self.task_embed = nn.Embedding(len(tasks), hidden)
         self.time_embed = nn.Parameter(torch.zeros(num_frames, hidden))
         feat = 2 * hidden
@@ -86,7 +109,11 @@ class JudgeNet(ModelMixin, ConfigMixin):
         B, T, V, H, W, _ = frames.shape
         x = frames.float().div(255.0) if frames.dtype == torch.uint8 else frames
         x = x.reshape(B * T * V, H, W, 3).permute(0, 3, 1, 2) * 2 - 1
-        f = self.encoder(x).mean(dim=(2, 3)).reshape(B, T, -1)
+        fmap = self.encoder(x)
+        f = fmap.mean(dim=(2, 3))
+        if self.config.pool == "keypoints":
+            f = torch.cat([f, spatial_keypoints(fmap)], dim=-1)
+        f = f.reshape(B, T, -1)
         f = self.view_proj(f) + self.time_embed[None, :T] + self.task_embed(task)[:, None]
         pooled = torch.cat([f.max(dim=1).values, f[:, -1]], dim=-1)  # any time (latched stages) + the final state
         if self.reads_commands:

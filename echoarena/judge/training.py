@@ -27,7 +27,7 @@ from echoarena.judge.episodes import (
 )
 from echoarena.judge.evaluation import agreement
 from echoarena.judge.inference import FrameJudge, predict_stages
-from echoarena.judge.model import JudgeNet, frame_positions
+from echoarena.judge.model import POOLS, JudgeNet, frame_positions
 from echoarena.provenance import git_commit
 
 __all__ = ["calibrate_threshold", "JudgeTrainConfig", "sample_clip", "train_judge"]
@@ -63,6 +63,7 @@ class JudgeTrainConfig:
     # Commanded joint vectors read beside the frames (0: frames alone). In closed loop the world model can draw a
     # grasp that the actions did not make; the commands say where the gripper went and when it closed.
     command_steps: int = 0
+    pool: str = "mean"  # how a frame's feature map is read: "mean", or "keypoints" (where, too): JudgeNet's POOLS
     extra: dict = field(default_factory=dict)
 
 
@@ -94,6 +95,8 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
     t0 = time.perf_counter()
     if cfg.command_steps < 0:
         raise ValueError(f"--command-steps {cfg.command_steps}: give 0 (frames alone) or a number of commands to read")
+    if cfg.pool not in POOLS:
+        raise ValueError(f"--pool {cfg.pool!r}: choose from {', '.join(POOLS)}")
     cams = tuple(cfg.cameras) if cfg.cameras else dataset_cameras(cfg.data[0])
     wms = [judge_world_model(w, cams) for w in cfg.world_models]  # refused before anything runs or is written
     replay = set(cfg.replay_data if cfg.replay_data is not None else cfg.data)
@@ -137,6 +140,7 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
         num_frames=cfg.num_frames,
         tasks=tuple(tasks),
         width=cfg.width,
+        pool=cfg.pool,
         image_size=(H, W),
         cameras=cams,
         stages=stages,

@@ -1,0 +1,220 @@
+"""The judge alone: judges reading the twin's own logged frames of a leaderboard run's scenes, against MuJoCo.
+
+    python -m benchmarks.judge_on_twin --run runs/headline-twin-mcap-all \
+        --judges echoarena/models/twin-judge runs/judge-kp --json benchmarks/results/judge-on-twin.json
+
+On the headline's scenes the shipped judge, reading the twin's rendered frames (no world model anywhere), already
+ranks the whole pool with MMRV 0.15 against MuJoCo's outcomes (``benchmarks.replay_split``'s "judge, twin frames"):
+the arena cannot rank better than its judge reads. This benchmark compares candidate judges on exactly that test —
+the run's twin episodes (each one's frames as its MCAP file logged them; where the log skipped a frame the judge
+reads, the last one logged before it, as the judge does for any skipped frame; a run that logs JPEG, the default,
+hands it JPEG's q92 round trip of them), never trained on — so a judge is
+chosen by how it ranks a pool, not only by its accuracy on scripted held-out episodes.
+
+Per judge: each policy's rate over its decided episodes, how many it left undecided, its false and missed successes
+(by policy family and task), and Pearson / MMRV of the per-policy rates against the twin's on the same scenes, for
+every policy and for the learned checkpoints alone.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import defaultdict
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.common import add_write, command_of, parser, publish
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def _verdict(v: dict) -> bool | None:
+    return None if v["unsure"] else bool(v["success"])
+
+
+def run_unit(items: list[dict], ctx: dict) -> list[dict]:
+    """One batch of twin episodes: every judge's verdict on their logged frames. One row per episode."""
+    import torch
+
+    from echoarena.judge import FrameJudge
+    from storage.recover import read_episode
+
+    torch.set_num_threads(ctx["threads"])
+    judges = {j: FrameJudge.from_pretrained(j) for j in ctx["judges"]}
+    inputs = []
+    for it in items:
+        c = read_episode(Path(ctx["run"]) / it["mcap"], decode=True)
+        if not c.complete:
+            raise RuntimeError(f"{it['mcap']}: the episode log is incomplete ({c.error})")
+        frames = {cam: [c.initial_frames[cam], *c.frames[cam]] for cam in c.cameras}
+        inputs.append((frames, it["task"], np.asarray(c.commands)))
+    rows = [dict(it) for it in items]
+    for name, judge in judges.items():
+        for row, v in zip(rows, judge.judge(inputs), strict=True):
+            row[name] = _verdict(v)
+            row[f"{name}:p"] = round(float(v["p_success"]), 4)
+    for row in rows:
+        row.pop("mcap")
+    return rows
+
+
+def summarise(rows: list[dict], judges: list[str], learned: set[str]) -> dict:
+    """Per judge: per-policy rates and counts, errors by family and task, and the ranking's agreement."""
+    from echoarena.metrics import mmrv, pearson
+
+    by_policy = defaultdict(list)
+    for r in rows:
+        by_policy[r["policy"]].append(r)
+    out = {}
+    for j in judges:
+        policies, errors = [], defaultdict(lambda: {"false_successes": 0, "missed_successes": 0, "undecided": 0})
+        for policy, rs in by_policy.items():
+            decided = [r for r in rs if r[j] is not None]
+            policies.append(
+                {
+                    "policy": policy,
+                    "episodes": len(rs),
+                    "twin": float(np.mean([r["success"] for r in rs])),
+                    "judge": float(np.mean([r[j] for r in decided])) if decided else None,
+                    "decided": len(decided),
+                    "false_successes": sum(r[j] is True and not r["success"] for r in rs),
+                    "missed_successes": sum(r[j] is False and r["success"] for r in rs),
+                }
+            )
+            for r in rs:
+                e = errors[f"{'learned' if policy in learned else 'scripted'} {r['task']}"]
+                e["false_successes"] += r[j] is True and not r["success"]
+                e["missed_successes"] += r[j] is False and r["success"]
+                e["undecided"] += r[j] is None
+        agree = {}
+        for group, pols in (("all", policies), ("learned", [p for p in policies if p["policy"] in learned])):
+            have = [p for p in pols if p["judge"] is not None]
+            real, proxy = [p["twin"] for p in have], [p["judge"] for p in have]
+            ok = len(have) >= 3
+            agree[group] = {
+                "pearson": pearson(real, proxy) if ok else None,
+                "mmrv": mmrv(real, proxy) if ok else None,
+                "policies": len(have),
+            }
+        decided = [r for r in rows if r[j] is not None]
+        out[j] = {
+            "policies": policies,
+            "errors": dict(sorted(errors.items())),
+            "agreement": agree,
+            "episodes": len(rows),
+            "undecided": len(rows) - len(decided),
+            "accuracy_decided": float(np.mean([r[j] == r["success"] for r in decided])) if decided else None,
+            "accuracy_forced": float(np.mean([(r[f"{j}:p"] >= 0.5) == r["success"] for r in rows])),
+        }
+    return out
+
+
+def _f(x: float | None, d: int = 2) -> str:
+    return "—" if x is None or x != x else f"{x:.{d}f}"
+
+
+def table(summary: dict, run: str) -> str:
+    judges = list(summary)
+    lines = [
+        "## The judge alone: candidate judges on the twin's own frames of a run's scenes",
+        "",
+        f"Each judge reads the twin's logged frames of `{run}`'s episodes (no world model); MuJoCo's outcome is the "
+        "truth. Rates over each judge's decided episodes.",
+        "",
+        "| policy | twin | " + " | ".join(f"`{j}`" for j in judges) + " |",
+        "|---|---|" + "---|" * len(judges),
+    ]
+    first = summary[judges[0]]["policies"]
+    for k, p in enumerate(first):
+        cells = [f"{_f(summary[j]['policies'][k]['judge'])} ({summary[j]['policies'][k]['decided']})" for j in judges]
+        lines.append(f"| {p['policy']} | {_f(p['twin'])} | " + " | ".join(cells) + " |")
+    lines += ["", "| | " + " | ".join(f"`{j}`" for j in judges) + " |", "|---|" + "---|" * len(judges)]
+    for label, get in (
+        ("Pearson, all policies", lambda s: _f(s["agreement"]["all"]["pearson"])),
+        ("MMRV, all policies", lambda s: _f(s["agreement"]["all"]["mmrv"], 3)),
+        ("Pearson, learned alone", lambda s: _f(s["agreement"]["learned"]["pearson"])),
+        ("MMRV, learned alone", lambda s: _f(s["agreement"]["learned"]["mmrv"], 3)),
+        ("accuracy when decided", lambda s: _f(s["accuracy_decided"], 3)),
+        ("accuracy if forced", lambda s: _f(s["accuracy_forced"], 3)),
+        ("undecided", lambda s: f"{s['undecided']} of {s['episodes']}"),
+        ("false successes", lambda s: str(sum(e["false_successes"] for e in s["errors"].values()))),
+        ("missed successes", lambda s: str(sum(e["missed_successes"] for e in s["errors"].values()))),
+    ):
+        lines.append(f"| {label} | " + " | ".join(get(summary[j]) for j in judges) + " |")
+    lines += ["", "Errors by policy family and task (false / missed successes, undecided):", ""]
+    lines += ["| family, task | " + " | ".join(f"`{j}`" for j in judges) + " |", "|---|" + "---|" * len(judges)]
+    for key in summary[judges[0]]["errors"]:
+        cells = []
+        for j in judges:
+            e = summary[j]["errors"][key]
+            cells.append(f"{e['false_successes']} / {e['missed_successes']} / {e['undecided']}")
+        lines.append(f"| {key} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def build_parser():
+    ap = parser(__doc__)
+    ap.add_argument(
+        "--run",
+        type=Path,
+        required=True,
+        help="a leaderboard run whose twin episodes were logged to MCAP (e.g. runs/headline-twin-mcap-all)",
+    )
+    ap.add_argument("--judges", nargs="+", required=True, help="judge folders to compare")
+    ap.add_argument("--policies", nargs="*", default=None, help="default: every policy of the run")
+    ap.add_argument("--batch", type=int, default=24, help="episodes per unit of work")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads per worker")
+    ap.add_argument("--json", type=Path, help="also write the rows and the summary here")
+    add_write(ap)
+    return ap
+
+
+def main() -> None:
+    from echoarena.leaderboard_report import _is_learned
+    from echoarena.provenance import weights_id
+
+    ap = build_parser()
+    args = ap.parse_args()
+    cfg_file, rows_file = args.run / "config.json", args.run / "episodes.jsonl"
+    if not cfg_file.is_file() or not rows_file.is_file():
+        raise SystemExit(f"--run {args.run}: not a leaderboard run (no config.json / episodes.jsonl)")
+    for j in args.judges:
+        if not (Path(j) / "config.json").is_file():
+            raise SystemExit(f"--judges {j}: no trained judge there (make one with `echoarena train-judge`)")
+    cfg = json.loads(cfg_file.read_text())
+    rows = [json.loads(line) for line in rows_file.read_text().splitlines() if line.strip()]
+    pols = args.policies or list(dict.fromkeys(cfg["policies"]))
+    twin = [r for r in rows if r["env"] == "twin" and r["policy"] in pols and not r.get("failure")]
+    missing = [r for r in twin if not r.get("mcap") or not (args.run / r["mcap"]).is_file()]
+    if not twin or missing:
+        raise SystemExit(
+            f"--run {args.run}: {len(missing)} of {len(twin)} twin episodes have no MCAP log (run the leaderboard "
+            "with mcap = true, as echoarena/configs/leaderboard-headline-twin-mcap-all.toml does)"
+        )
+    items = [{k: r[k] for k in ("policy", "task", "seed", "mcap")} | {"success": bool(r["success"])} for r in twin]
+    units = [items[i : i + args.batch] for i in range(0, len(items), args.batch)]
+    ctx = {"run": str(args.run), "judges": [str(j) for j in args.judges], "threads": args.threads}
+    out: list[dict] = []
+    with ProcessPoolExecutor(args.workers) as pool:
+        for k, rs in enumerate(pool.map(run_unit, units, [ctx] * len(units))):
+            out += rs
+            print(f"unit {k + 1}/{len(units)}: {len(rs)} episodes", flush=True)
+    out.sort(key=lambda r: (pols.index(r["policy"]), r["task"], r["seed"]))
+    summary = summarise(out, ctx["judges"], {p for p in pols if _is_learned(p)})
+    command = command_of("benchmarks.judge_on_twin", ap, args)
+    body = table(summary, str(args.run))
+    record = {
+        "run": str(args.run),
+        "judges": {j: weights_id(j) for j in ctx["judges"]},
+        "summary": summary,
+        "rows": out,
+    }
+    publish(args, "judge-on-twin", body, command, record)
+
+
+if __name__ == "__main__":
+    main()
