@@ -216,10 +216,11 @@ judge-data: $(STAMP)
 # twin's outcome; judge-eval scores it on the held-out episodes as rendered and as each model replays them.
 JUDGE_RUN ?= $(RUNS)/judge
 JUDGE_WMS ?= echoarena/models/twin-joint echoarena/models/twin-ee_pose echoarena/models/twin-ee_delta
+JUDGE_FLAGS ?=
 twin-judge: judge-data
 	test -f $(JUDGE_RUN)/config.json || $(ECHO) train-judge --data $(DATA)/twin_train $(DATA)/judge_train \
 		--val-data $(DATA)/twin_heldout --vae echoarena/models/twin-codec --world-model $(JUDGE_WMS) \
-		--replay-data $(DATA)/judge_train --out $(JUDGE_RUN) --steps 800 --quiet
+		--replay-data $(DATA)/judge_train --out $(JUDGE_RUN) --steps 800 $(JUDGE_FLAGS) --quiet
 	$(ECHO) judge-eval --judge $(JUDGE_RUN) --data $(DATA)/judge_heldout --world-model $(JUDGE_WMS) --card > /dev/null
 
 ship-twin-judge:

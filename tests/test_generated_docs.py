@@ -180,6 +180,7 @@ def test_first_look_shows_a_policy_only_its_first_frames():
         ("benchmarks.frame_dependence", []),
         ("benchmarks.frame_dependence", ["--policies", "servo-expert", "act-6000", "--json", "x.json"]),
         ("benchmarks.replay_split", ["--run", "runs/headline", "--episodes", "4", "--write", "B.md"]),
+        ("benchmarks.judge_on_twin", ["--run", "runs/x", "--judges", "a", "b", "--json", "j.json"]),
     ],
 )
 def test_a_benchmarks_recorded_command_parses_back_to_what_it_ran(module, argv):
