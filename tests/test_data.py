@@ -398,3 +398,45 @@ def test_object_metrics_and_weights_are_the_twins_only(tmp_path):
         train_vae([root], tmp_path / "vae2", TwinVAEConfig(steps=2, batch_size=4, object_weight=20), progress=False)
     ev = evaluate_vae(tmp_path / "vae", [root], every=1)
     assert ev["object_iou"] is None and np.isfinite(ev["psnr_db"])
+
+
+def test_slower_successes_for_a_judges_data_keep_the_default_plan_as_it_was(tmp_path):
+    """``--success-speeds``: the experts' speeds drawn from the range given (successes that finish late, as a slow
+    policy's do); the default draws exactly what it drew before the option, and a resumed plan must match it."""
+    import json as _json
+
+    from echoarena.cli import main
+    from echoarena.twin.experts import SPEEDS
+
+    base = GenerateConfig(tasks=("pick_place_red",), episodes=2, out=tmp_path / "a", workers=1, image_size=SIZE)
+    assert "success_speeds" not in base.key("pick_place_red") and base.success_speeds == SPEEDS
+    slow = GenerateConfig(
+        tasks=("pick_place_red",),
+        episodes=2,
+        out=tmp_path / "b",
+        workers=1,
+        image_size=SIZE,
+        success_speeds=(0.78, 0.85),
+    )
+    assert slow.key("pick_place_red")["success_speeds"] == [0.78, 0.85]
+    generate(slow, progress=False)
+    ds = LeRobotV3Dataset(tmp_path / "b")
+    speeds = [_json.loads(r["skill"])["speed"] for r in ds.episodes if r["failure_mode"] != "slow"]
+    assert speeds and all(0.78 <= v <= 0.85 for v in speeds), speeds
+    with pytest.raises(ValueError, match="--success-speeds 1.2,0.6"):
+        GenerateConfig(tasks=("pick_place_red",), episodes=1, out=tmp_path / "c", success_speeds=(1.2, 0.6))
+    with pytest.raises(SystemExit):
+        main(
+            [
+                "twin",
+                "generate",
+                "--task",
+                "pick_place_red",
+                "--episodes",
+                "1",
+                "--out",
+                str(tmp_path / "d"),
+                "--success-speeds",
+                "slow",
+            ]
+        )

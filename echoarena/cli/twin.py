@@ -25,6 +25,15 @@ def cmd_twin_tasks(args: argparse.Namespace) -> int:
     return 0
 
 
+def speed_range(text: str) -> tuple[float, float]:
+    """``LO,HI`` → (LO, HI): a range of expert speeds (its bounds are checked by GenerateConfig)."""
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give LO,HI, e.g. 0.6,1.2") from None
+    return lo, hi
+
+
 def cmd_twin_generate(args: argparse.Namespace) -> int:
     from echoarena.twin.generate import GenerateConfig, generate
     from echoarena.twin.tasks import TASKS
@@ -90,6 +99,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="paint each episode's cubes in colours drawn from the four cube colours (world-model pre-training "
         "data: no colour keeps one role; the rubrics read bodies, not colours)",
+    )
+    s.add_argument(
+        "--success-speeds",
+        type=speed_range,
+        default=(0.9, 1.2),
+        help="LO,HI: the range each episode's nominal expert speed is drawn from (default 0.9,1.2; 1 is nominal). "
+        "Slower successes for a judge's data: with the default every success finishes early, and a judge learns "
+        "that a late finish is a failure",
     )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_twin_generate)

@@ -25,6 +25,7 @@ __all__ = [
     "Skill",
     "WaypointFollower",
     "sample_skill",
+    "SPEEDS",
 ]
 
 DOWN = np.diag([1.0, -1.0, -1.0])  # tool z pointing at the table, fingers closing along world y (yaw 0)
@@ -52,9 +53,16 @@ class Skill:
 FAILURE_MODES = ("grasp_offset", "place_offset", "wrong_target", "drop", "slow", "shaky")
 
 
-def sample_skill(rng: np.random.Generator, *, fail: bool) -> tuple[Skill, str]:
-    """A clean-ish skill (``fail=False``) or one failure mode drawn uniformly (``fail=True``), with its name."""
-    base = dict(noise=float(rng.uniform(0.0, 0.004)), speed=float(rng.uniform(0.9, 1.2)))
+SPEEDS = (0.9, 1.2)  # the nominal speeds an episode's skill is drawn from (the "slow" failure mode: 0.35-0.55)
+
+
+def sample_skill(rng: np.random.Generator, *, fail: bool, speeds: tuple[float, float] = SPEEDS) -> tuple[Skill, str]:
+    """A clean-ish skill (``fail=False``) or one failure mode drawn uniformly (``fail=True``), with its name.
+
+    ``speeds``: the range the nominal speed is drawn from. The default keeps every success quick, so a judge trained
+    on such data learns that a late finish is a failure — and misses the successes of a policy that finishes late
+    (the headline's slow servo); its data wants slower successes too."""
+    base = dict(noise=float(rng.uniform(0.0, 0.004)), speed=float(rng.uniform(*speeds)))
     if not fail:
         return Skill(**base), "expert"
     mode = FAILURE_MODES[int(rng.integers(len(FAILURE_MODES)))]

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from echoarena.data.lerobot_v3 import DatasetWriter
+from echoarena.twin.experts import SPEEDS
 from echoarena.twin.tasks import TASKS, get_task
 
 __all__ = ["GenerateConfig", "generate", "run_attempt", "AGNOSTIC"]
@@ -41,26 +42,36 @@ class GenerateConfig:
     task_agnostic: bool = False
     max_attempts_factor: int = 6
     recolour: bool = False  # cubes in colours drawn per episode (TwinConfig.recolour): world-model pre-training data
+    success_speeds: tuple[float, float] = SPEEDS  # the range an episode's nominal speed is drawn from (experts.SPEEDS)
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
         if self.success_ratio is not None and not 0.0 <= self.success_ratio <= 1.0:
             raise ValueError(f"--success-ratio must be in [0, 1], got {self.success_ratio}")
+        lo, hi = self.success_speeds
+        if not 0.1 <= lo <= hi <= 3.0:
+            raise ValueError(f"--success-speeds {lo:g},{hi:g}: give LO,HI with 0.1 <= LO <= HI <= 3 (1 is nominal)")
         if not self.task_agnostic:
             for t in self.tasks:
                 get_task(t)
 
     def key(self, task: str) -> dict:
         """What must match for a resumed run to continue the same plan."""
-        return {
-            "task": task,
-            "episodes": self.episodes,
-            "success_ratio": self.success_ratio,
-            "seed": self.seed,
-            "image_size": list(self.image_size),
-            "task_agnostic": self.task_agnostic,
-        } | ({"recolour": True} if self.recolour else {})  # (a plan from before the option resumes as it was)
+        return (
+            {
+                "task": task,
+                "episodes": self.episodes,
+                "success_ratio": self.success_ratio,
+                "seed": self.seed,
+                "image_size": list(self.image_size),
+                "task_agnostic": self.task_agnostic,
+            }
+            | ({"recolour": True} if self.recolour else {})
+            | (  # (a plan from before an option resumes as it was)
+                {"success_speeds": list(self.success_speeds)} if tuple(self.success_speeds) != SPEEDS else {}
+            )
+        )
 
 
 def _intends_success(k: int, ratio: float) -> bool:
@@ -77,6 +88,7 @@ class _Attempt:
     image_size: tuple[int, int]
     agnostic: bool
     recolour: bool = False
+    speeds: tuple[float, float] = SPEEDS
 
 
 _ENVS: dict = {}
@@ -104,7 +116,7 @@ def run_attempt(a: _Attempt) -> dict:
         expert = RandomMotionExpert(env, seed=int(rng.integers(2**31)), noise=noise)
         skill, mode, instruction = {"noise": noise}, "random_motion", AGNOSTIC_INSTRUCTION
     else:
-        sk, mode = sample_skill(rng, fail=not a.intend_success)
+        sk, mode = sample_skill(rng, fail=not a.intend_success, speeds=a.speeds)
         expert = ScriptedExpert(env, sk, seed=int(rng.integers(2**31)))
         skill, instruction = sk.to_dict(), env.task.instruction
     episode, outcome = record_episode(env, expert, a.seed, instruction)
@@ -207,6 +219,7 @@ def generate(cfg: GenerateConfig, *, progress: bool = True) -> dict:
                         tuple(cfg.image_size),
                         cfg.task_agnostic,
                         cfg.recolour,
+                        tuple(cfg.success_speeds),
                     )
                     pending.append(pool.apply_async(run_attempt, (att,)) if pool else _Ready(run_attempt(att)))
                     k += 1
