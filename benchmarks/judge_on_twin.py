@@ -174,6 +174,7 @@ def build_parser():
 
 
 def main() -> None:
+    from echoarena.leaderboard import load_rows
     from echoarena.leaderboard_report import _is_learned
     from echoarena.provenance import weights_id
 
@@ -186,7 +187,7 @@ def main() -> None:
         if not (Path(j) / "config.json").is_file():
             raise SystemExit(f"--judges {j}: no trained judge there (make one with `echoarena train-judge`)")
     cfg = json.loads(cfg_file.read_text())
-    rows = [json.loads(line) for line in rows_file.read_text().splitlines() if line.strip()]
+    rows = load_rows(args.run)  # the run's own reader: a torn last line is dropped, a relabel's row wins
     pols = args.policies or list(dict.fromkeys(cfg["policies"]))
     twin = [r for r in rows if r["env"] == "twin" and r["policy"] in pols and not r.get("failure")]
     missing = [r for r in twin if not r.get("mcap") or not (args.run / r["mcap"]).is_file()]
