@@ -47,6 +47,7 @@ REPLAY_SPLIT = FRAME_DEPENDENCE.with_name("replay-split.json")
 VIEW_SWAP = FRAME_DEPENDENCE.with_name("view-swap.json")
 VIEW_SWAP_JUDGED = FRAME_DEPENDENCE.with_name("view-swap-judged.json")
 JUDGE_CLOSED_LOOP = FRAME_DEPENDENCE.with_name("judge-closed-loop.json")
+JUDGE_ON_TWIN = FRAME_DEPENDENCE.with_name("judge-on-twin.json")
 VIEW_CONDITIONS = {"both": "both generated", "side": "side generated only", "wrist": "wrist generated only"}
 
 
@@ -1018,6 +1019,106 @@ def _judges_on_closed_loop_line(t: dict | None) -> list[str]:
     ]
 
 
+def _judge_on_twin(rows: list[dict], res: dict, path: Path = JUDGE_ON_TWIN) -> tuple[list[str], dict | None]:
+    """Candidate judges reading the twin's own logged frames of this run's scenes (``benchmarks.judge_on_twin``), one
+    row each, the run's own judge marked; its figures for "what bounds it" (None: not measured, or the run's judge is
+    not among them, or the record's twin outcomes are not this run's)."""
+    from echoarena.leaderboard import _sha
+
+    L = ["", "### The judge alone: judges reading the twin's own frames of these scenes", ""]
+    if not path.is_file():
+        return L + [
+            f"Not measured yet (`python -m benchmarks.judge_on_twin --run RUN --judges … --json {_shown(str(path))}`, "
+            "RUN a run that logged this run's twin scenes to MCAP)."
+        ], None
+    d = json.loads(path.read_text())
+    ours = (res.get("model_ids") or {}).get("judge")
+    mine = next((j for j, v in d["judges"].items() if ours and _sha(v) == _sha(ours)), None)
+    twin = {(r["policy"], r["task"], r["seed"]): bool(r["success"]) for r in rows if r["env"] == "twin"}
+    keys = [(r["policy"], r["task"], r["seed"]) for r in d["rows"]]
+    absent = sum(k not in twin for k in keys)
+    differ = sum(k in twin and twin[k] != bool(r["success"]) for k, r in zip(keys, d["rows"], strict=True))
+    L += [
+        f"From `{_shown(str(path))}` (`{d['command']}`): {len(d['rows'])} twin episodes of this run's scenes, each "
+        "judge reading the frames their MCAP logs hold (no world model anywhere), against MuJoCo's outcome. "
+        "Rates over decided episodes; Pearson / MMRV of the per-policy rates against the twin's on the same scenes."
+        + (
+            f" **This run's judge** (`{ours}`) is marked."
+            if mine
+            else f" This run's judge (`{ours}`) is not among them."
+        ),
+        "",
+        "| judge | undecided | false successes | missed successes | accuracy when decided | all policies | "
+        "learned checkpoints |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for j, s in d["summary"].items():
+        a, lo = s["agreement"]["all"], s["agreement"]["learned"]
+        fs = sum(p["false_successes"] for p in s["policies"])
+        ms = sum(p["missed_successes"] for p in s["policies"])
+        name = f"**`{j}`** (this run's)" if j == mine else f"`{j}`"
+        L.append(
+            f"| {name} | {s['undecided']} of {s['episodes']} | {fs} | {ms} | {fmt(s['accuracy_decided'])} | "
+            f"{fmt(a['pearson'])} / {fmt(a['mmrv'], 3)} ({a['policies']}) | {fmt(lo['pearson'])} / "
+            f"{fmt(lo['mmrv'], 3)} ({lo['policies']}) |"
+        )
+    # The twin is deterministic per machine, not across CPUs: a few contact-heavy episodes recorded again elsewhere
+    # end otherwise. The record scores each judge against the episode its frames show; a handful is no other scene.
+    other = absent > 0 or differ > 0.02 * len(keys)
+    if differ and not other:
+        L += [
+            "",
+            f"{differ} of those {len(keys)} episodes end otherwise than this run's twin episodes on the same scenes "
+            "(recorded again on another CPU: MuJoCo's contacts are not bit for bit the same); each is scored against "
+            "the outcome its own frames show.",
+        ]
+    if other:
+        L += [
+            "",
+            f"**Not this run's scenes.** {absent} of the record's episodes are not among this run's twin episodes and "
+            f'{differ} have another outcome here, so "what bounds it" does not read it.',
+        ]
+    if not mine or other:
+        return L, None
+    return L, {"file": _shown(str(path)), "judge": mine, "summary": d["summary"]}
+
+
+def _judge_on_twin_line(t: dict | None) -> list[str]:
+    """The judge's own bound on the whole pool: how it ranks the policies on the twin's frames of these scenes, and
+    the candidate that reads them best where that is not the run's judge."""
+    if not t:
+        return []
+    s = t["summary"][t["judge"]]
+    a = s["agreement"]["all"]
+    if a.get("mmrv") is None:
+        return []
+
+    def mmrv_of(j: str) -> float:
+        m = t["summary"][j]["agreement"]["all"]["mmrv"]
+        return 2.0 if m is None else m  # none (too few policies decided) ranks last
+
+    best = min(t["summary"], key=mmrv_of)
+    b = t["summary"][best]
+    beaten = (
+        f" Of the candidate judges in that record, `{best}` reads them best (Pearson "
+        f"{fmt(b['agreement']['all']['pearson'])} / MMRV {fmt(b['agreement']['all']['mmrv'], 3)}, {b['undecided']} "
+        "undecided); it did not judge this run."
+        if best != t["judge"] and mmrv_of(best) < a["mmrv"]
+        else ""
+    )
+    verdict = (
+        f": the judge alone, before any generated frame, misses MMRV ≤ {TARGETS['mmrv']} on the whole pool"
+        if a["mmrv"] > TARGETS["mmrv"]
+        else ""
+    )
+    return [
+        "",
+        f"The run's judge on the twin's own frames of these scenes (`{t['file']}`, no world model) ranks all "
+        f"{a['policies']} policies at Pearson {fmt(a['pearson'])} / MMRV {fmt(a['mmrv'], 3)} against MuJoCo, "
+        f"leaving {s['undecided']} of {s['episodes']} undecided{verdict}." + beaten,
+    ]
+
+
 def _labels_line(res: dict) -> str:
     """How many human labels the run's report used (world-model episodes only; ground truth takes none)."""
     n, eps = res.get("human_labels", 0), res.get("labelled_episodes")
@@ -1247,6 +1348,8 @@ def write_evaluation(
         L += lines
         evidence.append(totals)
     codec_totals, replay_totals, view_totals, truth_totals, judges_totals = evidence
+    alone_lines, alone_totals = _judge_on_twin(rows, res)
+    L += alone_lines
     jq = _judge_quality_of_run(res)
     o = jq.get("overall") or {}
     L += [
@@ -1302,6 +1405,7 @@ def write_evaluation(
         + _view_bound_line(view_totals)
         + _closed_loop_truth_line(truth_totals)
         + _judges_on_closed_loop_line(judges_totals)
+        + _judge_on_twin_line(alone_totals)
         + (
             [
                 "",

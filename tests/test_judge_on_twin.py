@@ -96,3 +96,55 @@ def test_the_summary_counts_each_judges_errors_and_ranks_the_pool():
         "missed_successes": 0,
     }
     json.dumps(s)  # the record is plain JSON
+
+
+def test_evaluation_reads_the_run_judges_bound_only_from_its_own_judge_on_its_own_scenes(tmp_path):
+    """EVALUATION.md's "what bounds it" quotes the run's judge reading the twin's frames of the run's scenes; it
+    names a better candidate, tolerates a couple of episodes that ended otherwise when recorded again, and reads
+    nothing when the run's judge is not in the record or the record's scenes are another run's."""
+    from echoarena.evaluation_document import _judge_on_twin, _judge_on_twin_line
+
+    outcomes = {"servo-expert": [1, 1, 1, 1], "servo-slow": [1, 1, 0, 0], "servo-lost": [0, 0, 0, 1]}
+    reads = {  # A: the run's judge (misses servo-slow's successes); B reads every episode right
+        "A": {"servo-expert": [1, 1, 1, 0], "servo-slow": [0, 0, 0, 0], "servo-lost": [0, 1, 1, None]},
+        "B": {p: list(o) for p, o in outcomes.items()},
+    }
+    rows = []
+    for p, os_ in outcomes.items():
+        for k, ok in enumerate(os_):
+            r = {"policy": p, "task": "push_blue_target", "seed": k, "success": bool(ok)}
+            for j in reads:
+                v = reads[j][p][k]
+                r[j], r[f"{j}:p"] = (None if v is None else bool(v)), 0.5 if v is None else float(v)
+            rows.append(r)
+    record = {
+        "command": "python -m benchmarks.judge_on_twin --run r --judges A B",
+        "judges": {"A": "models/judge sha256:aaaa", "B": "runs/cand sha256:bbbb"},
+        "summary": summarise(rows, ["A", "B"], set()),
+        "rows": rows,
+    }
+    f = tmp_path / "jot.json"
+    f.write_text(json.dumps(record))
+    run_rows = [dict(r, env="twin") for r in rows] + [dict(rows[0], env="joint")]
+    res = {"model_ids": {"judge": "echoarena/models/twin-judge sha256:aaaa"}}
+    lines, totals = _judge_on_twin(run_rows, res, f)
+    text = "\n".join(lines)
+    assert "| **`A`** (this run's) | 1 of 12 | 2 | 3 | 0.55 |" in text
+    assert "| `B` | 0 of 12 | 0 | 0 | 1.00 | 1.00 / 0.000 (3) |" in text
+    line = "\n".join(_judge_on_twin_line(totals))
+    assert "ranks all 3 policies at Pearson" in line and "leaving 1 of 12 undecided" in line
+    assert "misses MMRV ≤ 0.05 on the whole pool" in line and "`B` reads them best (Pearson 1.00 / MMRV 0.000" in line
+
+    # another judge judged the run: the table stays, the bound is not read from it
+    lines, totals = _judge_on_twin(run_rows, {"model_ids": {"judge": "x sha256:cccc"}}, f)
+    assert totals is None and "is not among them" in "\n".join(lines)
+    # one of 12 episodes ended otherwise when recorded again (over 2%): another run's scenes
+    changed = [dict(r, success=not r["success"]) if i == 0 else r for i, r in enumerate(run_rows)]
+    lines, totals = _judge_on_twin(changed, res, f)
+    assert totals is None and "**Not this run's scenes.** 0 of the record's episodes" in "\n".join(lines)
+    # a scene the run never ran
+    lines, totals = _judge_on_twin(run_rows[1:], res, f)
+    assert totals is None and "1 of the record's episodes are not among" in "\n".join(lines)
+    # not measured: the command to measure it
+    lines, totals = _judge_on_twin(run_rows, res, tmp_path / "none.json")
+    assert totals is None and "Not measured yet" in lines[-1]
