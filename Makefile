@@ -10,7 +10,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.echoarena-installed
 export MUJOCO_GL ?= egl
 
-.PHONY: headline-first headline-next headline-again twin-world-model-long ship-twin-pretrain ship-twin-joint twin-baselines ship-twin-baselines demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
+.PHONY: headline-first headline-next headline-joint headline-again twin-world-model-long ship-twin-pretrain ship-twin-joint twin-baselines ship-twin-baselines demo test lint setup clean-venv twin-data twin-vae twin-codec twin-world-model ship-twin-model judge-data twin-judge \
 	ship-twin-judge policy-data twin-policies ship-twin-policies headline headline-carry evaluation
 
 $(STAMP): pyproject.toml
@@ -207,9 +207,14 @@ ship-twin-model:
 
 # The frame judge of world-model episodes (about 15 minutes): more twin task episodes to learn from and to measure
 # agreement on, then training with half the clips through the world model's VAE, then its card.
+# judge_train_slow: successes at slower expert speeds (a slow policy's late finish is still a success; with only the
+# default speeds the judge learnt otherwise); slow experts rarely stack both cubes, so that task keeps what its
+# attempts give (--keep-short).
 judge-data: $(STAMP)
 	$(ECHO) twin generate --task all --episodes 60 --seed 700000 --out $(DATA)/judge_train --quiet
 	$(ECHO) twin generate --task all --episodes 25 --seed 800000 --out $(DATA)/judge_heldout --quiet
+	$(ECHO) twin generate --task all --episodes 30 --seed 750000 --success-speeds 0.75,0.9 --keep-short \
+		--out $(DATA)/judge_train_slow --quiet
 
 # The judge also learns from the arenas' own frames: judge_train's episodes (no world model was trained on them) and
 # the validation episodes replayed open loop through each of the headline's world models in turn, labelled with the
@@ -219,8 +224,9 @@ JUDGE_WMS ?= echoarena/models/twin-joint echoarena/models/twin-ee_pose echoarena
 JUDGE_FLAGS ?=
 twin-judge: judge-data
 	test -f $(JUDGE_RUN)/config.json || $(ECHO) train-judge --data $(DATA)/twin_train $(DATA)/judge_train \
-		--val-data $(DATA)/twin_heldout --vae echoarena/models/twin-codec --world-model $(JUDGE_WMS) \
-		--replay-data $(DATA)/judge_train --out $(JUDGE_RUN) --steps 800 $(JUDGE_FLAGS) --quiet
+		$(DATA)/judge_train_slow --val-data $(DATA)/twin_heldout --vae echoarena/models/twin-codec \
+		--world-model $(JUDGE_WMS) --replay-data $(DATA)/judge_train --out $(JUDGE_RUN) --steps 800 \
+		--pool keypoints $(JUDGE_FLAGS) --quiet
 	$(ECHO) judge-eval --judge $(JUDGE_RUN) --data $(DATA)/judge_heldout --world-model $(JUDGE_WMS) --card > /dev/null
 
 ship-twin-judge:
@@ -405,6 +411,11 @@ headline-next: $(STAMP)
 # The headline again after its world models (or judge) were made anew: runs/headline's rows moved to
 # runs/headline-prev, a fresh runs/headline started with their twin episodes (--twin-from: they depend on no world
 # model), then the arenas and EVALUATION.md as `make headline` runs them (which resumes it after a stop).
+headline-joint: $(STAMP)
+	$(HEADLINE_RESTORE)
+	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline-joint.toml --out $(RUNS)/headline-joint \
+		--twin-from $(RUNS)/headline --quiet $(if $(HEADLINE_MINUTES),--max-minutes $(HEADLINE_MINUTES))
+
 headline-again: $(STAMP)
 	$(HEADLINE_RESTORE)
 	rm -rf $(RUNS)/headline-prev && mv $(RUNS)/headline $(RUNS)/headline-prev

@@ -14,6 +14,12 @@ chosen by how it ranks a pool, not only by its accuracy on scripted held-out epi
 Per judge: each policy's rate over its decided episodes, how many it left undecided, its false and missed successes
 (by policy family and task), and Pearson / MMRV of the per-policy rates against the twin's on the same scenes, for
 every policy and for the learned checkpoints alone.
+
+With ``--env ARENA`` the judges read that arena's closed-loop episodes of the run instead (the generated frames its
+MCAP logs hold: the frames the arena showed its judge), and the truth is the twin's outcome on the same scene — the
+arena's own ranking, as each judge would make it, without running the arena again. The run's live verdicts come
+beside them as the judge ``live`` (the judge that ran, on the unlogged frames): a judge of the run re-reading the
+log should give nearly the same, which checks the log's round trip.
 """
 
 from __future__ import annotations
@@ -59,6 +65,35 @@ def run_unit(items: list[dict], ctx: dict) -> list[dict]:
     for row in rows:
         row.pop("mcap")
     return rows
+
+
+def arena_items(rows: list[dict], run: Path, env: str, policies: list[str]) -> tuple[list[dict], dict[tuple, dict]]:
+    """An arena's logged episodes of the run as work items, each with the twin's outcome on its scene as the truth,
+    and the run's live verdict on each (as the pseudo-judge ``live``). Refused by name where an episode has no log
+    or its scene no twin episode."""
+    twin = {(r["policy"], r["task"], r["seed"]): r for r in rows if r["env"] == "twin" and not r.get("failure")}
+    arena = [r for r in rows if r["env"] == env and r["policy"] in policies and not r.get("failure")]
+    if not arena:
+        envs = sorted({r["env"] for r in rows} - {"twin"})
+        raise SystemExit(f"--env {env}: the run has no episodes in that arena (its arenas: {', '.join(envs)})")
+    nolog = [r for r in arena if not r.get("mcap") or not (run / r["mcap"]).is_file()]
+    notwin = [r for r in arena if (r["policy"], r["task"], r["seed"]) not in twin]
+    if nolog or notwin:
+        raise SystemExit(
+            f"--env {env}: {len(nolog)} of {len(arena)} episodes have no MCAP log here and {len(notwin)} have no twin "
+            "episode on their scene in the run (run the arena here with mcap = true and --twin-from, as "
+            "`make headline-joint` does)"
+        )
+    items, live = [], {}
+    for r in arena:
+        key = (r["policy"], r["task"], r["seed"])
+        items.append(
+            {"policy": key[0], "task": key[1], "seed": key[2], "mcap": r["mcap"]}
+            | {"success": bool(twin[key]["success"])}
+        )
+        v = r.get("judge") or {}
+        live[key] = {"live": None if r.get("unsure") else bool(r["success"]), "live:p": float(v.get("p_success", 0.5))}
+    return items, live
 
 
 def summarise(rows: list[dict], judges: list[str], learned: set[str]) -> dict:
@@ -116,14 +151,27 @@ def _f(x: float | None, d: int = 2) -> str:
     return "—" if x is None or x != x else f"{x:.{d}f}"
 
 
-def table(summary: dict, run: str) -> str:
+def table(summary: dict, run: str, env: str = "twin") -> str:
     judges = list(summary)
-    lines = [
-        "## The judge alone: candidate judges on the twin's own frames of a run's scenes",
-        "",
-        f"Each judge reads the twin's logged frames of `{run}`'s episodes (no world model); MuJoCo's outcome is the "
-        "truth. Rates over each judge's decided episodes.",
-        "",
+    lines = (
+        [
+            "## The judge alone: candidate judges on the twin's own frames of a run's scenes",
+            "",
+            f"Each judge reads the twin's logged frames of `{run}`'s episodes (no world model); MuJoCo's outcome is "
+            "the truth. Rates over each judge's decided episodes.",
+            "",
+        ]
+        if env == "twin"
+        else [
+            f"## Candidate judges on the `{env}` arena's own frames of a run's episodes",
+            "",
+            f"Each judge reads the generated frames `{run}`'s `{env}` episodes logged (the arena's closed loop, as it "
+            "ran); the twin's outcome on the same scene is the truth, so each judge's column is the arena's ranking "
+            "as it would make it. `live`: the verdicts the run's judge gave as the episodes ran. Rates over each "
+            "judge's decided episodes.",
+            "",
+        ]
+    ) + [
         "| policy | twin | " + " | ".join(f"`{j}`" for j in judges) + " |",
         "|---|---|" + "---|" * len(judges),
     ]
@@ -164,6 +212,12 @@ def build_parser():
         help="a leaderboard run whose twin episodes were logged to MCAP (e.g. runs/headline-twin-mcap-all)",
     )
     ap.add_argument("--judges", nargs="+", required=True, help="judge folders to compare")
+    ap.add_argument(
+        "--env",
+        default="twin",
+        help="whose logged episodes the judges read: the twin's (default; MuJoCo's outcome the truth) or an arena's "
+        "id in the run (its generated frames; the twin's outcome on the same scene the truth)",
+    )
     ap.add_argument("--policies", nargs="*", default=None, help="default: every policy of the run")
     ap.add_argument("--batch", type=int, default=24, help="episodes per unit of work")
     ap.add_argument("--workers", type=int, default=2)
@@ -187,16 +241,21 @@ def main() -> None:
         if not (Path(j) / "config.json").is_file():
             raise SystemExit(f"--judges {j}: no trained judge there (make one with `echoarena train-judge`)")
     cfg = json.loads(cfg_file.read_text())
+    ids_file = args.run / "model_ids.json"
+    run_judge = json.loads(ids_file.read_text()).get("judge") if ids_file.is_file() else None
     rows = load_rows(args.run)  # the run's own reader: a torn last line is dropped, a relabel's row wins
     pols = args.policies or list(dict.fromkeys(cfg["policies"]))
     twin = [r for r in rows if r["env"] == "twin" and r["policy"] in pols and not r.get("failure")]
     missing = [r for r in twin if not r.get("mcap") or not (args.run / r["mcap"]).is_file()]
-    if not twin or missing:
+    if args.env == "twin" and (not twin or missing):
         raise SystemExit(
             f"--run {args.run}: {len(missing)} of {len(twin)} twin episodes have no MCAP log (run the leaderboard "
             "with mcap = true, as echoarena/configs/leaderboard-headline-twin-mcap-all.toml does)"
         )
     items = [{k: r[k] for k in ("policy", "task", "seed", "mcap")} | {"success": bool(r["success"])} for r in twin]
+    live: dict[tuple, dict] = {}
+    if args.env != "twin":
+        items, live = arena_items(rows, args.run, args.env, pols)
     units = [items[i : i + args.batch] for i in range(0, len(items), args.batch)]
     ctx = {"run": str(args.run), "judges": [str(j) for j in args.judges], "threads": args.threads}
     out: list[dict] = []
@@ -204,17 +263,21 @@ def main() -> None:
         for k, rs in enumerate(pool.map(run_unit, units, [ctx] * len(units))):
             out += rs
             print(f"unit {k + 1}/{len(units)}: {len(rs)} episodes", flush=True)
+    for r in out:
+        r.update(live.get((r["policy"], r["task"], r["seed"]), {}))
     out.sort(key=lambda r: (pols.index(r["policy"]), r["task"], r["seed"]))
-    summary = summarise(out, ctx["judges"], {p for p in pols if _is_learned(p)})
+    names = ctx["judges"] + (["live"] if live else [])
+    summary = summarise(out, names, {p for p in pols if _is_learned(p)})
     command = command_of("benchmarks.judge_on_twin", ap, args)
-    body = table(summary, str(args.run))
+    body = table(summary, str(args.run), args.env)
     record = {
         "run": str(args.run),
-        "judges": {j: weights_id(j) for j in ctx["judges"]},
+        "env": args.env,
+        "judges": {j: weights_id(j) for j in ctx["judges"]} | ({"live": run_judge} if live else {}),
         "summary": summary,
         "rows": out,
     }
-    publish(args, "judge-on-twin", body, command, record)
+    publish(args, "judge-on-twin" if args.env == "twin" else f"judge-on-arena-{args.env}", body, command, record)
 
 
 if __name__ == "__main__":

@@ -1032,6 +1032,8 @@ def _judge_on_twin(rows: list[dict], res: dict, path: Path = JUDGE_ON_TWIN) -> t
             "RUN a run that logged this run's twin scenes to MCAP)."
         ], None
     d = json.loads(path.read_text())
+    if d.get("env", "twin") != "twin":
+        return L + [f"`{_shown(str(path))}` holds judges on the `{d['env']}` arena's frames, not the twin's."], None
     ours = (res.get("model_ids") or {}).get("judge")
     mine = next((j for j, v in d["judges"].items() if ours and _sha(v) == _sha(ours)), None)
     twin = {(r["policy"], r["task"], r["seed"]): bool(r["success"]) for r in rows if r["env"] == "twin"}

@@ -440,3 +440,41 @@ def test_slower_successes_for_a_judges_data_keep_the_default_plan_as_it_was(tmp_
                 "slow",
             ]
         )
+
+
+def test_a_task_that_runs_out_of_attempts_fails_by_name_or_keeps_what_it_has_with_keep_short(tmp_path, capsys):
+    """Slow experts never stack both cubes on the plate: its success quota cannot be met in the attempts allowed. By
+    default that is an error naming the fix; ``--keep-short`` keeps the failures accepted, goes on to the next task
+    and says in the summary what is missing — the same episodes either way, since the plan's key is unchanged."""
+
+    def cfg(out: str, **kw) -> GenerateConfig:
+        return GenerateConfig(
+            tasks=("both_cubes_plate", "pick_place_red"),
+            episodes=2,
+            out=tmp_path / out,
+            workers=1,
+            image_size=SIZE,
+            seed=750000,
+            success_speeds=(0.75, 0.8),
+            max_attempts_factor=1,
+            **kw,
+        )
+
+    assert cfg("k", keep_short=True).key("both_cubes_plate") == cfg("k").key("both_cubes_plate")
+    with pytest.raises(RuntimeError, match="both_cubes_plate.*--keep-short"):
+        generate(cfg("strict"), progress=False)
+    summary = generate(cfg("kept", keep_short=True), progress=False)
+    short = summary["tasks"]["both_cubes_plate"]
+    assert (
+        short["success"] == 0 and short["failure"] == 1 and short["short_of"] == {"success": 1, "failure": 1, "all": 2}
+    )
+    assert "pick_place_red" in summary["tasks"]  # the next task ran
+    assert "kept (--keep-short)" in capsys.readouterr().err
+    ds = LeRobotV3Dataset(tmp_path / "kept")
+    assert [r["twin_task"] for r in ds.episodes].count("both_cubes_plate") == 1
+    # the strict run wrote the same accepted episode before it stopped: resuming it with --keep-short finishes it
+    again = generate(cfg("strict", keep_short=True), progress=False)
+    assert (
+        again["tasks"]["both_cubes_plate"]["attempts"] == 2
+        and again["episodes_in_dataset"] == summary["episodes_in_dataset"]
+    )

@@ -148,3 +148,37 @@ def test_evaluation_reads_the_run_judges_bound_only_from_its_own_judge_on_its_ow
     # not measured: the command to measure it
     lines, totals = _judge_on_twin(run_rows, res, tmp_path / "none.json")
     assert totals is None and "Not measured yet" in lines[-1]
+
+
+def test_an_arenas_logged_episodes_are_judged_against_the_twins_outcome_on_the_same_scene(tmp_path):
+    """``--env joint``: the arena's episodes (their logs) are the work, the twin's outcome on each scene the truth,
+    and the run's live verdict rides along as the judge ``live``; episodes without a log or a twin scene are refused
+    by name, as is an arena the run does not have."""
+    from benchmarks.judge_on_twin import arena_items
+
+    (tmp_path / "mcap").mkdir()
+    rows = []
+    for seed, (truth, verdict, unsure) in enumerate([(True, False, False), (False, True, True)]):
+        rows.append({"policy": "act-1", "task": "t", "seed": seed, "env": "twin", "success": truth})
+        log = f"mcap/act-1__t__{seed}__wm-joint.mcap"
+        (tmp_path / log).write_bytes(b"")
+        judged = {"p_success": 0.3 if not verdict else 0.6}
+        rows.append(
+            {"policy": "act-1", "task": "t", "seed": seed, "env": "joint", "success": verdict, "unsure": unsure}
+            | {"judge": judged, "mcap": log}
+        )
+    items, live = arena_items(rows, tmp_path, "joint", ["act-1"])
+    assert [(i["seed"], i["success"], i["mcap"].endswith("wm-joint.mcap")) for i in items] == [
+        (0, True, True),
+        (1, False, True),
+    ]
+    assert live[("act-1", "t", 0)] == {"live": False, "live:p": 0.3}
+    assert live[("act-1", "t", 1)] == {"live": None, "live:p": 0.6}  # unsure: undecided
+    with pytest.raises(SystemExit, match="--env ee_pose: the run has no episodes in that arena .its arenas: joint"):
+        arena_items(rows, tmp_path, "ee_pose", ["act-1"])
+    (tmp_path / rows[3]["mcap"]).unlink()
+    with pytest.raises(SystemExit, match="1 of 2 episodes have no MCAP log here and 0 have no twin"):
+        arena_items(rows, tmp_path, "joint", ["act-1"])
+    (tmp_path / rows[3]["mcap"]).write_bytes(b"")
+    with pytest.raises(SystemExit, match="0 of 2 episodes have no MCAP log here and 1 have no twin"):
+        arena_items(rows[1:], tmp_path, "joint", ["act-1"])

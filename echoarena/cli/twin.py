@@ -108,5 +108,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "Slower successes for a judge's data: with the default every success finishes early, and a judge learns "
         "that a late finish is a failure",
     )
+    s.add_argument(
+        "--keep-short",
+        action="store_true",
+        help="where a task's attempts (6 × --episodes) run out before its success/failure quota is met, keep the "
+        "episodes accepted so far and go on to the next task (the summary's short_of says what is missing) "
+        "instead of failing",
+    )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_twin_generate)

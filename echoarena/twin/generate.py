@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -43,6 +44,10 @@ class GenerateConfig:
     max_attempts_factor: int = 6
     recolour: bool = False  # cubes in colours drawn per episode (TwinConfig.recolour): world-model pre-training data
     success_speeds: tuple[float, float] = SPEEDS  # the range an episode's nominal speed is drawn from (experts.SPEEDS)
+    # Where a task's attempts run out short of its quota (slow experts that never stack both cubes), keep what was
+    # accepted and go on instead of failing; the summary says what is missing. Not in the plan's key: it changes
+    # what happens after the last attempt, not which attempts are drawn or accepted.
+    keep_short: bool = False
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -238,12 +243,21 @@ def generate(cfg: GenerateConfig, *, progress: bool = True) -> dict:
                 state[task] = st
                 _save_state(cfg.out, state)
             bar.close()
-            if not _full(st["accepted"], quota):
+            short = not _full(st["accepted"], quota)
+            if short and not cfg.keep_short:
                 raise RuntimeError(
                     f"task {task!r}: after {max_attempts} attempts only {st['accepted']} episodes were accepted "
-                    f"(wanted {quota}); the experts rarely produce this outcome — change --success-ratio"
+                    f"(wanted {quota}); the experts rarely produce this outcome — change --success-ratio (or "
+                    "--success-speeds), or pass --keep-short to keep what was accepted"
                 )
             summary["tasks"][task] = dict(st["accepted"], attempts=st["next_attempt"])
+            if short:
+                summary["tasks"][task]["short_of"] = quota
+                print(
+                    f"warning: task {task!r}: after {max_attempts} attempts only {st['accepted']} episodes were "
+                    f"accepted (wanted {quota}); kept (--keep-short)",
+                    file=sys.stderr,
+                )
     finally:
         if pool:
             pool.close()
