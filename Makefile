@@ -207,12 +207,14 @@ ship-twin-model:
 
 # The frame judge of world-model episodes (about 15 minutes): more twin task episodes to learn from and to measure
 # agreement on, then training with half the clips through the world model's VAE, then its card.
-# judge_train_slow: successes at slower expert speeds (a slow policy's late finish is still a success; with only the
-# default speeds the judge learnt otherwise); slow experts rarely stack both cubes, so that task keeps what its
-# attempts give (--keep-short).
 judge-data: $(STAMP)
 	$(ECHO) twin generate --task all --episodes 60 --seed 700000 --out $(DATA)/judge_train --quiet
 	$(ECHO) twin generate --task all --episodes 25 --seed 800000 --out $(DATA)/judge_heldout --quiet
+
+# Successes at slower expert speeds (about 6 minutes): a slow policy's late finish is still a success, and with the
+# default speeds alone a judge can learn otherwise; slow experts rarely stack both cubes, so that task keeps what its
+# attempts give (--keep-short).
+judge-data-slow: $(STAMP)
 	$(ECHO) twin generate --task all --episodes 30 --seed 750000 --success-speeds 0.75,0.9 --keep-short \
 		--out $(DATA)/judge_train_slow --quiet
 
@@ -222,12 +224,21 @@ judge-data: $(STAMP)
 JUDGE_RUN ?= $(RUNS)/judge
 JUDGE_WMS ?= echoarena/models/twin-joint echoarena/models/twin-ee_pose echoarena/models/twin-ee_delta
 JUDGE_FLAGS ?=
+JUDGE_EXTRA_DATA ?=
 twin-judge: judge-data
 	test -f $(JUDGE_RUN)/config.json || $(ECHO) train-judge --data $(DATA)/twin_train $(DATA)/judge_train \
-		$(DATA)/judge_train_slow --val-data $(DATA)/twin_heldout --vae echoarena/models/twin-codec \
+		$(JUDGE_EXTRA_DATA) --val-data $(DATA)/twin_heldout --vae echoarena/models/twin-codec \
 		--world-model $(JUDGE_WMS) --replay-data $(DATA)/judge_train --out $(JUDGE_RUN) --steps 800 \
-		--pool keypoints $(JUDGE_FLAGS) --quiet
+		$(JUDGE_FLAGS) --quiet
 	$(ECHO) judge-eval --judge $(JUDGE_RUN) --data $(DATA)/judge_heldout --world-model $(JUDGE_WMS) --card > /dev/null
+
+# The candidate that reads the twin's own frames best (BENCHMARKS.md, "The judge alone": keypoint pooling and the
+# slow successes), not shipped: on the arena's generated frames it ranks worse than the shipped judge ("Candidate
+# judges on the joint arena's own frames").
+.PHONY: judge-data-slow twin-judge-kps
+twin-judge-kps: judge-data-slow
+	$(MAKE) twin-judge JUDGE_RUN=$(RUNS)/judge-kps JUDGE_EXTRA_DATA=$(DATA)/judge_train_slow \
+		JUDGE_FLAGS="--pool keypoints"
 
 ship-twin-judge:
 	rm -rf echoarena/models/twin-judge

@@ -48,6 +48,7 @@ VIEW_SWAP = FRAME_DEPENDENCE.with_name("view-swap.json")
 VIEW_SWAP_JUDGED = FRAME_DEPENDENCE.with_name("view-swap-judged.json")
 JUDGE_CLOSED_LOOP = FRAME_DEPENDENCE.with_name("judge-closed-loop.json")
 JUDGE_ON_TWIN = FRAME_DEPENDENCE.with_name("judge-on-twin.json")
+JUDGE_ON_ARENA = FRAME_DEPENDENCE.with_name("judge-on-arena-joint.json")
 VIEW_CONDITIONS = {"both": "both generated", "side": "side generated only", "wrist": "wrist generated only"}
 
 
@@ -1121,6 +1122,102 @@ def _judge_on_twin_line(t: dict | None) -> list[str]:
     ]
 
 
+def _judges_on_arena(rows: list[dict], res: dict, path: Path = JUDGE_ON_ARENA) -> tuple[list[str], dict | None]:
+    """Candidate judges reading an arena's own logged closed-loop episodes of this run's scenes (``benchmarks.
+    judge_on_twin --env``), the twin's outcome on each scene the truth: the arena's ranking as each judge would make
+    it. Its figures for "what bounds it" (None: not measured, or its episodes are not this run's — checked by the
+    run's live verdicts, which the record carries as ``live``)."""
+    L = ["", "### Judges reading the arena's own frames of these episodes", ""]
+    if not path.is_file():
+        return L + [
+            "Not measured yet (`make headline-joint`, then `python -m benchmarks.judge_on_twin --run "
+            f"runs/headline-joint --env joint --judges … --json {_shown(str(path))}`)."
+        ], None
+    d = json.loads(path.read_text())
+    env = d.get("env", "twin")
+    mine = {(r["policy"], r["task"], r["seed"]): r for r in rows if r["env"] == env}
+    twin = {(r["policy"], r["task"], r["seed"]): bool(r["success"]) for r in rows if r["env"] == "twin"}
+    keys = [(r["policy"], r["task"], r["seed"]) for r in d["rows"]]
+
+    def verdict(r: dict) -> bool | None:
+        return None if r.get("unsure") else bool(r["success"])
+
+    absent = sum(k not in mine or k not in twin for k in keys)
+    other_truth = sum(k in twin and twin[k] != bool(r["success"]) for k, r in zip(keys, d["rows"], strict=True))
+    other_live = sum(
+        k in mine and "live" in r and verdict(mine[k]) != r["live"] for k, r in zip(keys, d["rows"], strict=True)
+    )
+    L += [
+        f"From `{_shown(str(path))}` (`{d['command']}`): the `{env}` arena's {len(d['rows'])} closed-loop episodes of "
+        "this run's scenes as their MCAP logs hold them (JPEG), each judge reading the generated frames the arena "
+        "showed, against the twin's outcome on the same scene; `live` is the verdict the run's judge gave as each "
+        "episode ran. Rates over decided episodes.",
+        "",
+        "| judge | undecided | false successes | missed successes | accuracy when decided | accuracy if forced | "
+        "all policies | learned checkpoints |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for j, s in d["summary"].items():
+        a, lo = s["agreement"]["all"], s["agreement"]["learned"]
+        fs = sum(p["false_successes"] for p in s["policies"])
+        ms = sum(p["missed_successes"] for p in s["policies"])
+        L.append(
+            f"| `{j}` | {s['undecided']} of {s['episodes']} | {fs} | {ms} | {fmt(s['accuracy_decided'])} | "
+            f"{fmt(s['accuracy_forced'])} | {fmt(a['pearson'])} / {fmt(a['mmrv'], 3)} ({a['policies']}) | "
+            f"{fmt(lo['pearson'])} / {fmt(lo['mmrv'], 3)} ({lo['policies']}) |"
+        )
+    if absent or other_truth or other_live > 0.02 * len(keys):
+        L += [
+            "",
+            f"**Not this run's episodes.** {absent} of the record's episodes are not among this run's, "
+            f'{other_truth} have another twin outcome and {other_live} another live verdict here, so "what bounds '
+            'it" does not read it.',
+        ]
+        return L, None
+    return L, {"file": _shown(str(path)), "env": env, "summary": d["summary"]}
+
+
+def _judges_on_arena_line(arena: dict | None, twin: dict | None) -> list[str]:
+    """Whether a better reading of real frames makes a better arena: the judge that reads the twin's frames best,
+    read on the arena's own frames, beside the live verdicts and the judge that reads the arena's frames best."""
+    if not arena or not twin:
+        return []
+
+    def mmrv(summary: dict, j: str) -> float:
+        m = summary[j]["agreement"]["all"]["mmrv"]
+        return 2.0 if m is None else m
+
+    best_twin = min(twin["summary"], key=lambda j: mmrv(twin["summary"], j))
+    if best_twin not in arena["summary"] or "live" not in arena["summary"]:
+        return []
+    cands = [j for j in arena["summary"] if j != "live"]
+    best_arena = min(cands, key=lambda j: mmrv(arena["summary"], j))
+
+    def pm(summary: dict, j: str) -> str:
+        a = summary[j]["agreement"]["all"]
+        return f"Pearson {fmt(a['pearson'])} / MMRV {fmt(a['mmrv'], 3)}"
+
+    bt, live, ba = (arena["summary"][j] for j in (best_twin, "live", best_arena))
+    worse = mmrv(arena["summary"], best_twin) > mmrv(arena["summary"], "live")
+    return [
+        "",
+        f"The judge that reads the twin's own frames best, `{best_twin}` ({pm(twin['summary'], best_twin)} there), "
+        f"reads the `{arena['env']}` arena's own frames of the same scenes (`{arena['file']}`) at "
+        f"{pm(arena['summary'], best_twin)} with {bt['undecided']} of {bt['episodes']} undecided — "
+        + ("worse than" if worse else "against")
+        + f" the run's live verdicts' {pm(arena['summary'], 'live')} ({live['undecided']} undecided)"
+        + (
+            f"; the best reading of the arena's frames, `{best_arena}`, reaches {pm(arena['summary'], best_arena)} "
+            f"but leaves {ba['undecided']} of {ba['episodes']} undecided"
+            if best_arena != best_twin
+            else ""
+        )
+        + ". What the generated frames show — "
+        f"{sum(p['false_successes'] for p in bt['policies'])} successes of `{best_twin}` that the twin's same scene "
+        "did not have — bounds the ranking beyond any judge's reading of real frames.",
+    ]
+
+
 def _labels_line(res: dict) -> str:
     """How many human labels the run's report used (world-model episodes only; ground truth takes none)."""
     n, eps = res.get("human_labels", 0), res.get("labelled_episodes")
@@ -1242,11 +1339,16 @@ def write_evaluation(
                 f"decided `joint` episodes the arena calls {wrong_yes} a success that failed in the twin's same scene "
                 f"and {wrong_no} a failure that succeeded there."
             )
-        pm = joint.get("p_mean") or {}
-        if pm.get("pearson") is not None:
+        for key, what in (
+            ("p_mean", "the judge's expected rate (mean p(success), no episode left out)"),
+            ("p_forced", "the judge's forced verdicts (p(success) ≥ 0.5 on every episode, its unsure band ignored)"),
+        ):
+            pm = joint.get(key) or {}
+            if pm.get("pearson") is None:
+                continue
             lpm = pm.get("learned") or {}
             L.append(
-                f"- The same targets on the judge's expected rate (mean p(success), no episode left out): "
+                f"- The same targets on {what}: "
                 f"{'met' if pm['pearson'] >= TARGETS['pearson'] and pm['mmrv'] <= TARGETS['mmrv'] else 'missed'} "
                 f"(Pearson {fmt(pm['pearson'])}, MMRV {fmt(pm['mmrv'], 3)} on {pm['policies']} policies"
                 + (
@@ -1351,7 +1453,8 @@ def write_evaluation(
         evidence.append(totals)
     codec_totals, replay_totals, view_totals, truth_totals, judges_totals = evidence
     alone_lines, alone_totals = _judge_on_twin(rows, res)
-    L += alone_lines
+    arena_lines, arena_totals = _judges_on_arena(rows, res)
+    L += alone_lines + arena_lines
     jq = _judge_quality_of_run(res)
     o = jq.get("overall") or {}
     L += [
@@ -1408,6 +1511,7 @@ def write_evaluation(
         + _closed_loop_truth_line(truth_totals)
         + _judges_on_closed_loop_line(judges_totals)
         + _judge_on_twin_line(alone_totals)
+        + _judges_on_arena_line(arena_totals, alone_totals)
         + (
             [
                 "",

@@ -180,7 +180,11 @@ def _expected_strata(cells: dict[str, list[float | None]], tasks: list[str]) -> 
     return out
 
 
-def _expected_comparison(cfg, pols: list[str], twin_cells: dict, arena: dict) -> dict | None:
+FORCED_RATE = "each task's share of arena episodes with p(success) >= 0.5 (labels as 1/0), tasks equal"
+EXPECTED_RATE = "each task's mean p(success) over every arena episode (labels as 1/0), tasks equal"
+
+
+def _expected_comparison(cfg, pols: list[str], twin_cells: dict, arena: dict, rate: str = EXPECTED_RATE) -> dict | None:
     """The rank metrics of the arena's expected rates (the judge's mean p(success) over every episode, no abstention)
     against the ground truth, on every policy both sides rate, and on the learned checkpoints alone where the pool
     mixes them with scripted policies."""
@@ -205,7 +209,7 @@ def _expected_comparison(cfg, pols: list[str], twin_cells: dict, arena: dict) ->
             "mean_abs_error": float(np.abs(proxy - real).mean()),
         }
 
-    out = block(pols) | {"rate": "each task's mean p(success) over every arena episode (labels as 1/0), tasks equal"}
+    out = block(pols) | {"rate": rate}
     learned = [p for p in pols if _is_learned(p)]
     if 3 <= len(learned) < len(pols):
         out["learned"] = block(learned) | {"names": learned}
@@ -359,6 +363,12 @@ def compute(cfg, rows: list[dict], labels: dict[str, list[dict]]) -> dict:
         rated = [p for p in cfg.policies if twin_cells[p] is not None]
         expected_cells = {p: _expected_strata(expected[e][p], tasks) for p in rated}
         comp["p_mean"] = _expected_comparison(cfg, rated, twin_cells, expected_cells)
+        # Every episode by the judge's best guess, its unsure band ignored: where the judge abstains most on the
+        # episodes of some policies, leaving them out moves those policies' rates; guessing them does not.
+        forced_cells = {
+            p: None if c is None else [(v >= 0.5).astype(float) for v in c] for p, c in expected_cells.items()
+        }
+        comp["p_forced"] = _expected_comparison(cfg, rated, twin_cells, forced_cells, FORCED_RATE)
         comparisons[e] = comp
 
     ab = {}
@@ -532,7 +542,9 @@ EXPECTED_HEADER = [
 EXPECTED_NOTE = (
     "Expected rate: each task's mean of the judge's p(success) over every arena episode (a person's label counts as "
     "1 or 0, an episode a policy error cut short as 0), tasks weighted equally — no episode left out, where the "
-    "decided-only rate above drops the ones the judge abstained on. The twin's side is its measured outcomes."
+    "decided-only rate above drops the ones the judge abstained on. Forced rate: each task's share of every arena "
+    "episode whose p(success) is at least 0.5 — the judge's best guess on the episodes it was unsure of, where the "
+    "decided-only rate leaves them out. The twin's side is its measured outcomes."
 )
 
 
@@ -542,13 +554,17 @@ def expected_rows(comparisons: dict, wms: list[str], missing: str = "—") -> li
     out = []
     for e in wms:
         c = comparisons.get(e, {})
-        x = c.get("p_mean")
+        x, f = c.get("p_mean"), c.get("p_forced") or {}
         if not x:
             continue
-        for pool, d, dec in (("", x, c), (", learned only", x.get("learned"), c.get("learned"))):
+        for pool, d, fd, dec in (
+            ("", x, f, c),
+            (", learned only", x.get("learned"), f.get("learned"), c.get("learned")),
+        ):
             if not d:
                 continue
-            for name, v in (("expected (all episodes)", d), ("decided only", dec or {})):
+            kinds = [("expected (all episodes)", d)] + ([("forced (all episodes, p ≥ 0.5)", fd)] if fd else [])
+            for name, v in kinds + [("decided only", dec or {})]:
                 iv = v.get("intervals", {})
                 pi, mi = iv.get("pearson", (None, None)), iv.get("mmrv", (None, None))
                 out.append(

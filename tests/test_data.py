@@ -472,6 +472,15 @@ def test_a_task_that_runs_out_of_attempts_fails_by_name_or_keeps_what_it_has_wit
     assert "kept (--keep-short)" in capsys.readouterr().err
     ds = LeRobotV3Dataset(tmp_path / "kept")
     assert [r["twin_task"] for r in ds.episodes].count("both_cubes_plate") == 1
+    # a judge's card says how the folder was made, with the flags that made it and what it is short of
+    from echoarena.judge.card import dataset_origin
+
+    said = dataset_origin(str(tmp_path / "kept"))
+    assert (
+        "`echoarena twin generate --task both_cubes_plate,pick_place_red --episodes 2 --seed 750000 --image-size "
+        "32x48 --success-speeds 0.75,0.8 --keep-short`" in said
+    ), said
+    assert "short: both_cubes_plate 0 successes + 1 failures" in said
     # the strict run wrote the same accepted episode before it stopped: resuming it with --keep-short finishes it
     again = generate(cfg("strict", keep_short=True), progress=False)
     assert (

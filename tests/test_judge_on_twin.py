@@ -182,3 +182,50 @@ def test_an_arenas_logged_episodes_are_judged_against_the_twins_outcome_on_the_s
     (tmp_path / rows[3]["mcap"]).write_bytes(b"")
     with pytest.raises(SystemExit, match="0 of 2 episodes have no MCAP log here and 1 have no twin"):
         arena_items(rows[1:], tmp_path, "joint", ["act-1"])
+
+
+def test_evaluation_sets_the_best_twin_reader_against_the_arenas_own_frames(tmp_path):
+    """EVALUATION.md reads the arena record only for this run's arena episodes (its live verdicts are the run's), and
+    says where the judge that reads the twin's frames best lands on the arena's frames, against the live verdicts."""
+    from echoarena.evaluation_document import _judges_on_arena, _judges_on_arena_line
+
+    truth = {"servo-expert": [1, 1, 1, 1], "servo-slow": [1, 1, 0, 0], "servo-lost": [0, 0, 0, 1]}
+    reads = {  # on the arena's frames: A (the best twin reader) calls failures successes; B reads them right
+        "A": {"servo-expert": [1, 1, 0, 0], "servo-slow": [1, 1, 1, 1], "servo-lost": [1, 1, 0, 1]},
+        "B": {p: list(o) for p, o in truth.items()},
+        "live": {"servo-expert": [1, 1, 1, 0], "servo-slow": [1, 0, 0, 0], "servo-lost": [0, 1, 0, 1]},
+    }
+    rec_rows, run_rows = [], []
+    for p, os_ in truth.items():
+        for k, ok in enumerate(os_):
+            r = {"policy": p, "task": "push_blue_target", "seed": k, "success": bool(ok)}
+            for j in reads:
+                r[j], r[f"{j}:p"] = bool(reads[j][p][k]), float(reads[j][p][k])
+            rec_rows.append(r)
+            run_rows.append({"policy": p, "task": "push_blue_target", "seed": k, "env": "twin", "success": bool(ok)})
+            run_rows.append(
+                {"policy": p, "task": "push_blue_target", "seed": k, "env": "joint", "unsure": False}
+                | {"success": bool(reads["live"][p][k])}
+            )
+    record = {
+        "command": "python -m benchmarks.judge_on_twin --run r --env joint --judges A B",
+        "env": "joint",
+        "summary": summarise(rec_rows, ["A", "B", "live"], set()),
+        "rows": rec_rows,
+    }
+    f = tmp_path / "joa.json"
+    f.write_text(json.dumps(record))
+    lines, arena = _judges_on_arena(run_rows, {}, f)
+    assert arena is not None and "| `A` | 0 of 12 | 4 | 2 | 0.50 | 0.50 |" in "\n".join(lines)
+    twin = {"file": "jot.json", "judge": "A", "summary": summarise(rec_rows, ["B", "A"], set()) | {}}
+    twin["summary"]["A"]["agreement"]["all"]["mmrv"] = 0.0  # A reads the twin's frames best
+    twin["summary"]["B"]["agreement"]["all"]["mmrv"] = 0.1
+    line = "\n".join(_judges_on_arena_line(arena, twin))
+    assert "The judge that reads the twin's own frames best, `A`" in line and "worse than the run's live" in line
+    assert "the best reading of the arena's frames, `B`, reaches Pearson 1.00 / MMRV 0.000" in line
+    assert "4 successes of `A` that the twin's same scene did not have" in line
+    # another run's arena episodes: their live verdicts differ from this run's
+    other = [dict(r, success=not r["success"]) if r["env"] == "joint" else r for r in run_rows]
+    lines, arena = _judges_on_arena(other, {}, f)
+    assert arena is None and "**Not this run's episodes.**" in "\n".join(lines)
+    assert _judges_on_arena_line(None, twin) == []

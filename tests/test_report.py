@@ -68,12 +68,13 @@ def recompute_rank_metrics(out: Path, labels: dict[str, bool] | None = None) -> 
             return r["judge"]["p_success"]
         return None if r["success"] is None else float(r["success"])
 
-    def expected_rate(env: str, policy: str) -> float | None:
+    def expected_rate(env: str, policy: str, forced: bool = False) -> float | None:
         per_task = []
         for t in cfg["tasks"]:
             v = [expected(r) for (e, p, tt, _), r in rows.items() if (e, p, tt) == (env, policy, t)]
             if not v or None in v:
                 return None
+            v = [float(x >= 0.5) for x in v] if forced else v
             per_task.append(sum(v) / len(v))
         return sum(per_task) / len(per_task)
 
@@ -99,12 +100,13 @@ def recompute_rank_metrics(out: Path, labels: dict[str, bool] | None = None) -> 
                 continue
             real, proxy = [a for a, _ in pairs], [b for _, b in pairs]
             res[rule] = {"pearson": _pearson(real, proxy), "mmrv": _mmrv(real, proxy), "policies": len(pairs)}
-        pairs = [(rate("twin", p, None), expected_rate(wm, p)) for p in cfg["policies"]]
-        pairs = [(a, b) for a, b in pairs if a is not None and b is not None]
-        res["p_mean"] = None
-        if len(pairs) >= 3:
-            real, proxy = [a for a, _ in pairs], [b for _, b in pairs]
-            res["p_mean"] = {"pearson": _pearson(real, proxy), "mmrv": _mmrv(real, proxy), "policies": len(pairs)}
+        for key, forced in (("p_mean", False), ("p_forced", True)):
+            pairs = [(rate("twin", p, None), expected_rate(wm, p, forced)) for p in cfg["policies"]]
+            pairs = [(a, b) for a, b in pairs if a is not None and b is not None]
+            res[key] = None
+            if len(pairs) >= 3:
+                real, proxy = [a for a, _ in pairs], [b for _, b in pairs]
+                res[key] = {"pearson": _pearson(real, proxy), "mmrv": _mmrv(real, proxy), "policies": len(pairs)}
         out_metrics[wm] = res
     return out_metrics
 
@@ -115,16 +117,17 @@ def assert_report_matches_episodes(out: Path, labels: dict[str, bool] | None = N
     res = json.loads((out / "results.json").read_text())
     for wm, ref in recompute_rank_metrics(out, labels).items():
         c = res["comparisons"][wm]
-        want = ref.pop("p_mean")
-        if want is None:
-            assert c.get("p_mean") is None, (wm, c.get("p_mean"))
-        else:
-            assert c["p_mean"]["policies"] == want["policies"], wm
+        for key in ("p_mean", "p_forced"):
+            want = ref.pop(key)
+            if want is None:
+                assert c.get(key) is None, (wm, c.get(key))
+                continue
+            assert c[key]["policies"] == want["policies"], wm
             for k in ("pearson", "mmrv"):
                 if math.isnan(want[k]):
-                    assert c["p_mean"][k] is None or math.isnan(c["p_mean"][k]), (wm, "p_mean", k)
+                    assert c[key][k] is None or math.isnan(c[key][k]), (wm, key, k)
                 else:
-                    assert c["p_mean"][k] == pytest.approx(want[k], abs=1e-12), (wm, "p_mean", k)
+                    assert c[key][k] == pytest.approx(want[k], abs=1e-12), (wm, key, k)
         if ref["decided"] is None:
             assert c.get("pearson") is None, (wm, c)
             continue
@@ -216,6 +219,10 @@ def test_report_pools_tasks_equally_and_matches_an_independent_recomputation(tmp
     # failure, so the expected rates keep the twin's order where the decided-only ones break it
     assert expert["p_mean"] == pytest.approx((0.9 + (5 * 0.6 + 0.1) / 6) / 2)
     assert c["mmrv"] > 0 and c["p_mean"]["mmrv"] == 0 and c["p_mean"]["policies"] == 4
+    # forced verdicts count the five unsure push episodes (p 0.6) as successes: the twin's (1 + 5/6) / 2 exactly
+    assert (
+        c["p_forced"]["policies"] == 4 and c["p_forced"]["mmrv"] == 0 and "p(success) >= 0.5" in c["p_forced"]["rate"]
+    )
     # the same numbers from the files alone
     out = tmp_path / "lb"
     out.mkdir()

@@ -6,7 +6,50 @@ import json
 import re
 from pathlib import Path
 
-__all__ = ["write_card"]
+__all__ = ["write_card", "dataset_origin"]
+
+
+def dataset_origin(root: str, old_card: str = "") -> str:
+    """How a dataset folder was made, as the card says it: the command its generation plan records (only what
+    differs from the defaults), or its closed-loop origin; for a folder that is gone, what ``old_card`` said."""
+    gen = Path(root) / "meta" / "echoarena_generation.json"
+    plans = (
+        [v for v in json.loads(gen.read_text()).values() if isinstance(v, dict) and "key" in v] if gen.is_file() else []
+    )
+    keys = [v["key"] for v in plans]
+    from echoarena.judge.closed_loop_episodes import closed_loop_origin
+
+    closed = closed_loop_origin(root)
+    if closed:
+        return closed
+    if not keys:  # the folder is gone (a later checkout re-scoring the judge): keep how the card described it
+        said = re.search(rf"`{re.escape(root)}` \((`echoarena (twin generate|judge-episodes) [^`]*`[^)]*)\)", old_card)
+        return said.group(0) if said else f"`{root}`"
+    k = keys[0]
+    from echoarena.twin.generate import GenerateConfig
+    from echoarena.twin.tasks import TASKS
+
+    size = k.get("image_size")
+    flag = "" if size is None or tuple(size) == GenerateConfig.image_size else f" --image-size {size[0]}x{size[1]}"
+    if k.get("success_speeds"):  # the plan records only what differs from the defaults
+        flag += " --success-speeds " + ",".join(f"{v:g}" for v in k["success_speeds"])
+    if k.get("recolour"):
+        flag += " --recolour"
+    # a task whose attempts ran out short of its quota was kept by --keep-short: say what it holds
+    short = [
+        f"{v['key']['task']} {v['accepted']['success']} successes + {v['accepted']['failure']} failures"
+        for v in plans
+        if (v.get("accepted") or {}).get("all", k["episodes"]) < k["episodes"]
+    ]
+    flag += " --keep-short" if short else ""
+    named = [x["task"] for x in keys]
+    which = "all" if sorted(named) == sorted(TASKS) else ",".join(named)
+    return (
+        f"`{root}` (`echoarena twin generate --task {which} --episodes {k['episodes']} --seed {k['seed']}{flag}`, "
+        f"{len(keys)} tasks, success ratio {k['success_ratio']}"
+        + (f"; short: {', '.join(short)}" if short else "")
+        + ")"
+    )
 
 
 def write_card(judge_dir: str | Path, evaluation: dict, command: str) -> Path:
@@ -17,31 +60,7 @@ def write_card(judge_dir: str | Path, evaluation: dict, command: str) -> Path:
     old_card = (d / "README.md").read_text() if (d / "README.md").is_file() else ""
 
     def origin(root: str) -> str:
-        gen = Path(root) / "meta" / "echoarena_generation.json"
-        keys = (
-            [v["key"] for v in json.loads(gen.read_text()).values() if isinstance(v, dict) and "key" in v]
-            if gen.is_file()
-            else []
-        )
-        from echoarena.judge.closed_loop_episodes import closed_loop_origin
-
-        closed = closed_loop_origin(root)
-        if closed:
-            return closed
-        if not keys:  # the folder is gone (a later checkout re-scoring the judge): keep how the card described it
-            said = re.search(
-                rf"`{re.escape(root)}` \((`echoarena (twin generate|judge-episodes) [^`]*`[^)]*)\)", old_card
-            )
-            return said.group(0) if said else f"`{root}`"
-        k = keys[0]
-        from echoarena.twin.generate import GenerateConfig
-
-        size = k.get("image_size")
-        flag = "" if size is None or tuple(size) == GenerateConfig.image_size else f" --image-size {size[0]}x{size[1]}"
-        return (
-            f"`{root}` (`echoarena twin generate --task all --episodes {k['episodes']} --seed {k['seed']}{flag}`, "
-            f"{len(keys)} tasks, success ratio {k['success_ratio']})"
-        )
+        return dataset_origin(root, old_card)
 
     held_out = "; ".join(origin(x) for x in evaluation["data"])
 
