@@ -134,6 +134,15 @@ def summarise(rows: list[dict], judges: list[str], learned: set[str]) -> dict:
                 "mmrv": mmrv(real, proxy) if ok else None,
                 "policies": len(have),
             }
+            # every episode by its p(success) >= 0.5, the unsure band ignored (the leaderboard's forced rate)
+            real = [p["twin"] for p in pols]
+            forced = [float(np.mean([r[f"{j}:p"] >= 0.5 for r in by_policy[p["policy"]]])) for p in pols]
+            ok = len(pols) >= 3
+            agree[f"{group}:forced"] = {
+                "pearson": pearson(real, forced) if ok else None,
+                "mmrv": mmrv(real, forced) if ok else None,
+                "policies": len(pols),
+            }
         decided = [r for r in rows if r[j] is not None]
         out[j] = {
             "policies": policies,
@@ -151,6 +160,10 @@ def _f(x: float | None, d: int = 2) -> str:
     return "—" if x is None or x != x else f"{x:.{d}f}"
 
 
+def _pm(a: dict) -> str:
+    return f"{_f(a['pearson'])} / {_f(a['mmrv'], 3)}"
+
+
 def table(summary: dict, run: str, env: str = "twin") -> str:
     judges = list(summary)
     lines = (
@@ -158,7 +171,8 @@ def table(summary: dict, run: str, env: str = "twin") -> str:
             "## The judge alone: candidate judges on the twin's own frames of a run's scenes",
             "",
             f"Each judge reads the twin's logged frames of `{run}`'s episodes (no world model); MuJoCo's outcome is "
-            "the truth. Rates over each judge's decided episodes.",
+            "the truth. Rates over each judge's decided episodes; forced: every episode by its p(success) ≥ 0.5, "
+            "the unsure band ignored.",
             "",
         ]
         if env == "twin"
@@ -168,7 +182,7 @@ def table(summary: dict, run: str, env: str = "twin") -> str:
             f"Each judge reads the generated frames `{run}`'s `{env}` episodes logged (the arena's closed loop, as it "
             "ran); the twin's outcome on the same scene is the truth, so each judge's column is the arena's ranking "
             "as it would make it. `live`: the verdicts the run's judge gave as the episodes ran. Rates over each "
-            "judge's decided episodes.",
+            "judge's decided episodes; forced: every episode by its p(success) ≥ 0.5, the unsure band ignored.",
             "",
         ]
     ) + [
@@ -185,6 +199,8 @@ def table(summary: dict, run: str, env: str = "twin") -> str:
         ("MMRV, all policies", lambda s: _f(s["agreement"]["all"]["mmrv"], 3)),
         ("Pearson, learned alone", lambda s: _f(s["agreement"]["learned"]["pearson"])),
         ("MMRV, learned alone", lambda s: _f(s["agreement"]["learned"]["mmrv"], 3)),
+        ("Pearson / MMRV, all, forced", lambda s: _pm(s["agreement"]["all:forced"])),
+        ("Pearson / MMRV, learned, forced", lambda s: _pm(s["agreement"]["learned:forced"])),
         ("accuracy when decided", lambda s: _f(s["accuracy_decided"], 3)),
         ("accuracy if forced", lambda s: _f(s["accuracy_forced"], 3)),
         ("undecided", lambda s: f"{s['undecided']} of {s['episodes']}"),

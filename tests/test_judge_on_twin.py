@@ -85,6 +85,10 @@ def test_the_summary_counts_each_judges_errors_and_ranks_the_pool():
     assert b["agreement"]["all"]["pearson"] == pytest.approx(1.0) and b["agreement"]["all"]["mmrv"] == 0
     assert a["agreement"]["learned"]["policies"] == 3 and a["agreement"]["all"]["policies"] == 5
     assert a["accuracy_decided"] == pytest.approx(5 / 9)
+    # forced: every episode by p >= 0.5 — B's undecided act-2 episode (p 0) counts as the failure it was
+    fb = b["agreement"]["all:forced"]
+    assert fb["policies"] == 5 and fb["pearson"] == pytest.approx(1.0) and fb["mmrv"] == 0
+    assert a["agreement"]["learned:forced"]["policies"] == 3
     lost = next(p for p in a["policies"] if p["policy"] == "servo-lost")
     assert lost == {
         "policy": "servo-lost",
