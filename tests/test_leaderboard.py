@@ -125,7 +125,10 @@ def test_judge_learns_from_and_is_scored_on_world_model_replays(judge_dir, tmp_p
     assert f" --world-model {wm} --card`" in card  # the command that reproduces the table, as argparse reads it
     # re-scored where the training data is gone (a fresh checkout): the card still says how that data was made
     flag = "" if SIZE == GenerateConfig.image_size else f" --image-size {SIZE[0]}x{SIZE[1]}"  # said when not default
-    made = f"`{data}` (`echoarena twin generate --task push_blue_target --episodes 6 --seed 4242{flag}`, 1 tasks, success ratio 0.5)"
+    made = (
+        f"`{data}` (`echoarena twin generate --task push_blue_target --episodes 6 --seed 4242{flag}`, 1 tasks, "
+        "success ratio 0.5)"
+    )
     assert made in card
     meta = judge_dir.parent / "data" / "meta" / "echoarena_generation.json"
     meta.rename(meta.with_suffix(".away"))
