@@ -276,13 +276,18 @@ jcl-val-b: $(STAMP)
 # The judge as twin-judge's recipe with those closed-loop episodes added to its training and calibration data;
 # JUDGE_CL_FLAGS adds train-judge flags: the judge that also reads each episode's commanded joints is
 #   make twin-judge-closed-loop JUDGE_CL_RUN=runs/judge-cl-cmd JUDGE_CL_FLAGS="--command-steps 16"
-# (the world models' replays are cached between the two: ~/.cache/echoarena/judge-replays).
+# (the world models' replays are cached between the two: ~/.cache/echoarena/judge-replays). The keypoint judge that
+# also learns the slow successes (make judge-data-slow) on them:
+#   make twin-judge-closed-loop JUDGE_CL_RUN=runs/judge-cl-kps JUDGE_CL_FLAGS="--pool keypoints" \
+#     JUDGE_CL_EXTRA_DATA=data/judge_train_slow
 JUDGE_CL_RUN ?= $(RUNS)/judge-cl
 JUDGE_CL_FLAGS ?=
+JUDGE_CL_EXTRA_DATA ?=
 .PHONY: twin-judge-closed-loop
 twin-judge-closed-loop: judge-data judge-closed-loop-data
 	test -f $(JUDGE_CL_RUN)/config.json || $(ECHO) train-judge --data $(DATA)/twin_train $(DATA)/judge_train \
-		$(DATA)/judge_cl_train_a $(DATA)/judge_cl_train_b --val-data $(DATA)/twin_heldout $(DATA)/judge_cl_val_a \
+		$(DATA)/judge_cl_train_a $(DATA)/judge_cl_train_b $(JUDGE_CL_EXTRA_DATA) \
+		--val-data $(DATA)/twin_heldout $(DATA)/judge_cl_val_a \
 		$(DATA)/judge_cl_val_b --vae echoarena/models/twin-codec --world-model $(JUDGE_WMS) \
 		--replay-data $(DATA)/judge_train --out $(JUDGE_CL_RUN) --steps 800 $(JUDGE_CL_FLAGS) --quiet
 	$(ECHO) judge-eval --judge $(JUDGE_CL_RUN) --data $(DATA)/judge_heldout --world-model $(JUDGE_WMS) --card > /dev/null
