@@ -466,7 +466,7 @@ def test_a_task_that_runs_out_of_attempts_fails_by_name_or_keeps_what_it_has_wit
     summary = generate(cfg("kept", keep_short=True), progress=False)
     short = summary["tasks"]["both_cubes_plate"]
     assert (
-        short["success"] == 0 and short["failure"] == 1 and short["short_of"] == {"success": 1, "failure": 1, "all": 2}
+        short["success"] == 0 and short["failure"] == 1 and short["short_of"] == {"success": 1, "failure": 0, "all": 1}
     )
     assert "pick_place_red" in summary["tasks"]  # the next task ran
     assert "kept (--keep-short)" in capsys.readouterr().err

@@ -252,7 +252,7 @@ def generate(cfg: GenerateConfig, *, progress: bool = True) -> dict:
                 )
             summary["tasks"][task] = dict(st["accepted"], attempts=st["next_attempt"])
             if short:
-                summary["tasks"][task]["short_of"] = quota
+                summary["tasks"][task]["short_of"] = {k: max(0, v - st["accepted"][k]) for k, v in quota.items()}
                 print(
                     f"warning: task {task!r}: after {max_attempts} attempts only {st['accepted']} episodes were "
                     f"accepted (wanted {quota}); kept (--keep-short)",
