@@ -1020,6 +1020,27 @@ def _judges_on_closed_loop_line(t: dict | None) -> list[str]:
     ]
 
 
+def _judge_summary_row(name: str, s: dict, forced: bool = False) -> str:
+    """One judge of a ``benchmarks.judge_on_twin`` summary as a table row: undecided, false and missed successes,
+    accuracy when decided (and if forced), and Pearson / MMRV over all policies and the learned checkpoints."""
+    a, lo = s["agreement"]["all"], s["agreement"]["learned"]
+    fs = sum(p["false_successes"] for p in s["policies"])
+    ms = sum(p["missed_successes"] for p in s["policies"])
+    return (
+        f"| {name} | {s['undecided']} of {s['episodes']} | {fs} | {ms} | {fmt(s['accuracy_decided'])} | "
+        + (f"{fmt(s['accuracy_forced'])} | " if forced else "")
+        + f"{fmt(a['pearson'])} / {fmt(a['mmrv'], 3)} ({a['policies']}) | {fmt(lo['pearson'])} / "
+        f"{fmt(lo['mmrv'], 3)} ({lo['policies']}) |"
+    )
+
+
+def _mmrv_or_last(summary: dict, j: str) -> float:
+    """A judge's whole-pool MMRV in a ``judge_on_twin`` summary, for ranking judges; none (too few policies decided)
+    ranks last."""
+    m = summary[j]["agreement"]["all"]["mmrv"]
+    return 2.0 if m is None else m
+
+
 def _judge_on_twin(rows: list[dict], res: dict, path: Path = JUDGE_ON_TWIN) -> tuple[list[str], dict | None]:
     """Candidate judges reading the twin's own logged frames of this run's scenes (``benchmarks.judge_on_twin``), one
     row each, the run's own judge marked; its figures for "what bounds it" (None: not measured, or the run's judge is
@@ -1056,15 +1077,7 @@ def _judge_on_twin(rows: list[dict], res: dict, path: Path = JUDGE_ON_TWIN) -> t
         "|---|---|---|---|---|---|---|",
     ]
     for j, s in d["summary"].items():
-        a, lo = s["agreement"]["all"], s["agreement"]["learned"]
-        fs = sum(p["false_successes"] for p in s["policies"])
-        ms = sum(p["missed_successes"] for p in s["policies"])
-        name = f"**`{j}`** (this run's)" if j == mine else f"`{j}`"
-        L.append(
-            f"| {name} | {s['undecided']} of {s['episodes']} | {fs} | {ms} | {fmt(s['accuracy_decided'])} | "
-            f"{fmt(a['pearson'])} / {fmt(a['mmrv'], 3)} ({a['policies']}) | {fmt(lo['pearson'])} / "
-            f"{fmt(lo['mmrv'], 3)} ({lo['policies']}) |"
-        )
+        L.append(_judge_summary_row(f"**`{j}`** (this run's)" if j == mine else f"`{j}`", s))
     # The twin is deterministic per machine, not across CPUs: a few contact-heavy episodes recorded again elsewhere
     # end otherwise. The record scores each judge against the episode its frames show; a handful is no other scene.
     other = absent > 0 or differ > 0.02 * len(keys)
@@ -1096,17 +1109,13 @@ def _judge_on_twin_line(t: dict | None) -> list[str]:
     if a.get("mmrv") is None:
         return []
 
-    def mmrv_of(j: str) -> float:
-        m = t["summary"][j]["agreement"]["all"]["mmrv"]
-        return 2.0 if m is None else m  # none (too few policies decided) ranks last
-
-    best = min(t["summary"], key=mmrv_of)
+    best = min(t["summary"], key=lambda j: _mmrv_or_last(t["summary"], j))
     b = t["summary"][best]
     beaten = (
         f" Of the candidate judges in that record, `{best}` reads them best (Pearson "
         f"{fmt(b['agreement']['all']['pearson'])} / MMRV {fmt(b['agreement']['all']['mmrv'], 3)}, {b['undecided']} "
         "undecided); it did not judge this run."
-        if best != t["judge"] and mmrv_of(best) < a["mmrv"]
+        if best != t["judge"] and _mmrv_or_last(t["summary"], best) < a["mmrv"]
         else ""
     )
     verdict = (
@@ -1158,14 +1167,7 @@ def _judges_on_arena(rows: list[dict], res: dict, path: Path = JUDGE_ON_ARENA) -
         "|---|---|---|---|---|---|---|---|",
     ]
     for j, s in d["summary"].items():
-        a, lo = s["agreement"]["all"], s["agreement"]["learned"]
-        fs = sum(p["false_successes"] for p in s["policies"])
-        ms = sum(p["missed_successes"] for p in s["policies"])
-        L.append(
-            f"| `{j}` | {s['undecided']} of {s['episodes']} | {fs} | {ms} | {fmt(s['accuracy_decided'])} | "
-            f"{fmt(s['accuracy_forced'])} | {fmt(a['pearson'])} / {fmt(a['mmrv'], 3)} ({a['policies']}) | "
-            f"{fmt(lo['pearson'])} / {fmt(lo['mmrv'], 3)} ({lo['policies']}) |"
-        )
+        L.append(_judge_summary_row(f"`{j}`", s, forced=True))
     if absent or other_truth or other_live > 0.02 * len(keys):
         L += [
             "",
@@ -1183,22 +1185,18 @@ def _judges_on_arena_line(arena: dict | None, twin: dict | None) -> list[str]:
     if not arena or not twin:
         return []
 
-    def mmrv(summary: dict, j: str) -> float:
-        m = summary[j]["agreement"]["all"]["mmrv"]
-        return 2.0 if m is None else m
-
-    best_twin = min(twin["summary"], key=lambda j: mmrv(twin["summary"], j))
+    best_twin = min(twin["summary"], key=lambda j: _mmrv_or_last(twin["summary"], j))
     if best_twin not in arena["summary"] or "live" not in arena["summary"]:
         return []
     cands = [j for j in arena["summary"] if j != "live"]
-    best_arena = min(cands, key=lambda j: mmrv(arena["summary"], j))
+    best_arena = min(cands, key=lambda j: _mmrv_or_last(arena["summary"], j))
 
     def pm(summary: dict, j: str) -> str:
         a = summary[j]["agreement"]["all"]
         return f"Pearson {fmt(a['pearson'])} / MMRV {fmt(a['mmrv'], 3)}"
 
     bt, live, ba = (arena["summary"][j] for j in (best_twin, "live", best_arena))
-    worse = mmrv(arena["summary"], best_twin) > mmrv(arena["summary"], "live")
+    worse = _mmrv_or_last(arena["summary"], best_twin) > _mmrv_or_last(arena["summary"], "live")
     return [
         "",
         f"The judge that reads the twin's own frames best, `{best_twin}` ({pm(twin['summary'], best_twin)} there), "
