@@ -145,6 +145,20 @@ twin-world-model-long: twin-data
 		--steps $(LONG_STEPS) --ckpt-every 50 --max-minutes $(LONG_MINUTES) $(LONG_COMPILE) $(LONG_BF16) --quiet --out $(LONG_RUN) \
 		--resume-from $(LONG_EXPORT)
 
+# A cool-down stage of the long run (the stable-then-decay schedule): its committed export trained on with `--init`
+# (a fresh optimiser), the same recipe and data, the lr falling from WM_COOL_LR to 0 on a cosine over WM_COOL_STEPS
+# (`--lr-schedule cosine`), in WM_COOL_RUN; resumable with the same command (LONG_MINUTES a leg). The long run itself
+# goes on at its constant lr in LONG_RUN; a cooled export is a branch of it, measured against the export it left.
+WM_COOL_RUN ?= $(RUNS)/wm-cool
+WM_COOL_STEPS ?= 480
+WM_COOL_LR ?= 2e-4
+.PHONY: twin-world-model-cool
+twin-world-model-cool: twin-data
+	$(ECHO) train --stage pretrain --init $(LONG_EXPORT) --data $(WM_DATA) --val-data $(DATA)/twin_heldout \
+		--vae echoarena/models/twin-codec --patch-size 4 --ee-maps $(LONG_FLAGS) --lr $(WM_COOL_LR) --lr-schedule cosine \
+		--steps $(WM_COOL_STEPS) --ckpt-every 40 --max-minutes $(LONG_MINUTES) $(LONG_COMPILE) $(LONG_BF16) --quiet \
+		--out $(WM_COOL_RUN)
+
 # Commit point of the long run: its latest export (EMA DiT in fp16, codec, card), what a new machine resumes from.
 ship-twin-pretrain:
 	test -f $(LONG_RUN)/model/echoarena.json

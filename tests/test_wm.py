@@ -396,6 +396,36 @@ def test_object_weighted_loss_is_a_setting_of_the_run(tiny):
         train(_cfg(tiny, root / "ow-bad", steps=2, object_weight=-1.0), progress=False)
 
 
+def test_cosine_lr_schedule_cools_a_stage_down_to_zero(tiny):
+    """``--lr-schedule cosine``: each logged step's optimiser lr follows the half cosine from --lr to 0 at --steps; it
+    is a setting of the run (a resume with another schedule is refused) and the card says it; a run from before the
+    setting resumes as the constant lr it used."""
+    import math
+
+    from echoarena.wm.train import scheduled_lr
+
+    root = tiny["root"]
+    train(_cfg(tiny, root / "cos", steps=4, lr=1e-3, lr_schedule="cosine"), progress=False)
+    lrs = {e["step"]: e["lr"] for e in map(json.loads, (root / "cos" / "log.jsonl").read_text().splitlines())}
+    # the lr of logged step s (1-based) is scheduled after s - 1 steps: down the cosine, the last one above 0
+    assert sorted(lrs) == [2, 4]
+    assert lrs == pytest.approx({s: 1e-3 * 0.5 * (1 + math.cos(math.pi * (s - 1) / 4)) for s in lrs}, rel=1e-3)
+    assert scheduled_lr({"lr": 1e-3, "steps": 4, "lr_schedule": "cosine"}, 4) == 0.0
+    assert scheduled_lr({"lr": 1e-3, "steps": 4}, 3) == 1e-3  # a config without the key: constant
+    assert "on a cosine to 0 at the last step" in (root / "cos" / "model" / "README.md").read_text()
+    with pytest.raises(ValueError, match="different settings.*lr_schedule"):
+        train(_cfg(tiny, root / "cos", steps=6, lr=1e-3), progress=False)
+    with pytest.raises(ValueError, match="--lr-schedule 'linear': choose constant or cosine"):
+        train(_cfg(tiny, root / "cos-bad", steps=2, lr_schedule="linear"), progress=False)
+    plain = root / "cos-legacy"
+    train(_cfg(tiny, plain, steps=2), progress=False)
+    old = json.loads((plain / "config.json").read_text())
+    del old["lr_schedule"]
+    (plain / "config.json").write_text(json.dumps(old))
+    assert train(_cfg(tiny, plain, steps=3), progress=False)["step"] == 3
+    assert "lr" not in json.loads((plain / "log.jsonl").read_text().splitlines()[-1])
+
+
 def _straight_model(tiny):
     """A tiny model trained for a few steps (shared by the sampling tests), episode 0's arrays and first frames."""
     from echoarena.data.lerobot_v3 import LeRobotV3Dataset

@@ -81,6 +81,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--steps", type=int, help="optimiser steps (default: the preset's for the stage)")
     s.add_argument("--batch-size", type=int, help="clips per step (default: the preset's)")
     s.add_argument("--lr", type=float, help="learning rate (default: the preset's for the stage)")
+    s.add_argument(
+        "--lr-schedule",
+        choices=["constant", "cosine"],
+        default="constant",
+        help="constant --lr (default; a resumed run with more --steps is the longer run), or cosine from --lr to 0 "
+        "at --steps: a cool-down stage from an --init model",
+    )
     s.add_argument("--seed", type=int, help="seed (default 3407)")
     s.add_argument(
         "--object-weight",

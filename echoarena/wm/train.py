@@ -23,6 +23,7 @@ validates on a fixed batch (``_validation_metrics``) and exports (``_Export``, `
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import sys
 import time
@@ -59,6 +60,7 @@ __all__ = ["TrainConfig", "train", "training_scheduler", "pushed_conditioning", 
 
 STAGES = ("pretrain", "finetune")
 PREDICTION_TYPES = ("epsilon", "v_prediction", "sample")
+LR_SCHEDULES = ("constant", "cosine")
 RESUME_WARMUP = 100  # optimiser steps over which the lr ramps back up after a resume from an fp16 export
 _PATH_SETTINGS = ("data", "val_data", "vae", "init")  # compared by folder name: a new machine has other paths
 
@@ -92,6 +94,10 @@ class TrainConfig:
     steps: int | None = None  # default: the preset's for the stage
     batch_size: int | None = None
     lr: float | None = None
+    # "constant" (the long runs' recipe: a resumed run with more --steps is the longer run), or "cosine" from --lr to 0
+    # at --steps: a cool-down stage from an --init model, as train-policy's (the stable-then-decay schedule: most of
+    # what a decay gains comes in its last steps, which a constant-lr run never takes).
+    lr_schedule: str = "constant"
     seed: int | None = None
     object_weight: float | None = None  # default: the preset's
     concat_condition: bool | None = None  # default: the preset's (ActionDiT's concat_condition)
@@ -172,6 +178,8 @@ class TrainConfig:
             ),
             still_clips=float(p.still_clips if self.still_clips is None else self.still_clips),
         )
+        if d["lr_schedule"] not in LR_SCHEDULES:
+            raise ValueError(f"--lr-schedule {d['lr_schedule']!r}: choose {' or '.join(LR_SCHEDULES)}")
         if d["objective"]["prediction_type"] not in PREDICTION_TYPES:
             raise ValueError(
                 f"--prediction-type {d['objective']['prediction_type']!r}: choose one of {', '.join(PREDICTION_TYPES)}"
@@ -239,6 +247,7 @@ def _legacy_settings(old: dict) -> dict:
         "ee_frame": None,
         "state_conditioning": False,
         "still_clips": 0.0,
+        "lr_schedule": "constant",
     }
 
 
@@ -1132,10 +1141,12 @@ class TrainerState:
         return self.elapsed + time.time() - t_start
 
     def optimiser_step(self, loss: torch.Tensor, lr: float, grad_clip: float) -> torch.Tensor:
-        """Back-propagate ``loss``, clip the gradient, step the optimiser and the EMA; returns the gradient norm."""
+        """Back-propagate ``loss``, clip the gradient, step the optimiser and the EMA; returns the gradient norm.
+        ``lr``: this step's scheduled rate (``scheduled_lr``)."""
         if self.warm_from is not None:  # after a resume from an export: ramp the lr back up
-            for g in self.opt.param_groups:
-                g["lr"] = lr * min(1.0, (self.step - self.warm_from + 1) / RESUME_WARMUP)
+            lr = lr * min(1.0, (self.step - self.warm_from + 1) / RESUME_WARMUP)
+        for g in self.opt.param_groups:
+            g["lr"] = lr
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         gnorm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), grad_clip)
@@ -1492,7 +1503,9 @@ def _model_card(meta: dict, cfg: dict, log_tail: dict, command: str, init_meta: 
         ),
         f"- Data: {', '.join(f'`{shown_path(d)}`' for d in cfg['data'])} ({meta['train']['train_clips']} clip windows)",
         f"- Seed {cfg['seed']}, {meta['train']['step']}/{cfg['steps']} steps of batch {cfg['batch_size']}, "
-        f"lr {cfg['lr']:g}, grad clip {meta['train']['grad_clip']}, EMA {meta['train']['ema_decay']}",
+        f"lr {cfg['lr']:g}"
+        + (" on a cosine to 0 at the last step" if cfg.get("lr_schedule") == "cosine" else "")
+        + f", grad clip {meta['train']['grad_clip']}, EMA {meta['train']['ema_decay']}",
         f"- Objective: DDPM, {meta['objective']['prediction_type']}"
         + (", residual frames (differences from the conditioning latent)" if meta["objective"]["residual"] else "")
         + (
@@ -1667,6 +1680,14 @@ def _embodiment(rc: dict, preset: Preset) -> robots.Embodiment:
     return emb
 
 
+def scheduled_lr(rc: dict, step: int) -> float:
+    """The learning rate of the optimiser step after ``step`` steps: --lr, or with --lr-schedule cosine a half cosine
+    from --lr to 0 at the run's last step (0-based ``step`` of ``rc["steps"]``; a config without the key: constant)."""
+    if rc.get("lr_schedule", "constant") == "constant":
+        return float(rc["lr"])
+    return float(rc["lr"]) * 0.5 * (1.0 + math.cos(math.pi * min(step, rc["steps"]) / rc["steps"]))
+
+
 def train(
     cfg: TrainConfig,
     progress: bool = True,
@@ -1728,7 +1749,7 @@ def train(
             loss = objective.batch_loss(state.model, banks.train, idx, state.rng, state.gen, net=net)
             if not torch.isfinite(loss):
                 raise RuntimeError(f"loss became {float(loss)} at step {state.step}; lower --lr (now {rc['lr']:g})")
-            gnorm = state.optimiser_step(loss, rc["lr"], preset.grad_clip)
+            gnorm = state.optimiser_step(loss, scheduled_lr(rc, state.step), preset.grad_clip)
             step = state.step
             loss_f = loss.item()
             loss_avg = loss_f if loss_avg is None else 0.95 * loss_avg + 0.05 * loss_f
@@ -1740,6 +1761,8 @@ def train(
                 "grad_norm": round(float(gnorm), 4),
                 "time_s": round(state.elapsed_since(t0), 1),
             }
+            if rc["lr_schedule"] != "constant":
+                entry["lr"] = float(f"{state.opt.param_groups[0]['lr']:.4g}")
             if step % cfg.val_every == 0 or step == total:
                 entry.update(_validation_metrics(state, objective, val))
             last.update(entry)
