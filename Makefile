@@ -121,7 +121,7 @@ twin-world-model: twin-vae
 # step 674 of its stage; since then the recolour A/B's arm (README, "repainted"): that export trained on with `--init`
 # on the data plus WM_DATA's recoloured episodes (twin generate --recolour), to step 550 of its stage; since then the
 # push A/B's control (README, "repainted": that export trained on with `--init` on WM_DATA), the run this target goes
-# on with. The same command resumes it in LONG_RUN; on a new machine, where LONG_RUN is gone, it
+# on with (step 1209 of its stage; README, "A cool-down of the long run"). The same command resumes it in LONG_RUN; on a new machine, where LONG_RUN is gone, it
 # continues from the run's committed fp16 export LONG_EXPORT (`make ship-twin-pretrain`: its latest export, card
 # included; no optimiser state). The first leg on a machine encodes the datasets' latents (about 30 minutes on 2
 # cores).
@@ -148,7 +148,8 @@ twin-world-model-long: twin-data
 # A cool-down stage of the long run (the stable-then-decay schedule): its committed export trained on with `--init`
 # (a fresh optimiser), the same recipe and data, the lr falling from WM_COOL_LR to 0 on a cosine over WM_COOL_STEPS
 # (`--lr-schedule cosine`), in WM_COOL_RUN; resumable with the same command (LONG_MINUTES a leg). The long run itself
-# goes on at its constant lr in LONG_RUN; a cooled export is a branch of it, measured against the export it left.
+# goes on at its constant lr in LONG_RUN (a run refuses to resume from an export another lr schedule made): a cooled
+# export is a branch of it, a model to ship (README, "A cool-down of the long run": from step 729, 480 steps, 27 min).
 WM_COOL_RUN ?= $(RUNS)/wm-cool
 WM_COOL_STEPS ?= 480
 WM_COOL_LR ?= 2e-4

@@ -59,6 +59,10 @@ def _seconds_per_step(run: Path) -> float | None:
     return (b["time_s"] - a["time_s"]) / max(1, b["step"] - a["step"])
 
 
+def _minus(x: float | None, y: float | None) -> float | None:
+    return None if x is None else x - (y or 0)
+
+
 def _fmt(x: float | None, nd: int = 2) -> str:
     return "–" if x is None else f"{x:.{nd}f}"
 
@@ -173,21 +177,44 @@ ANCHOR = {  # report name → the arm (scripts/anchor-ab.sh's)
     "recipe": "the long run's recipe (`--object-weight 20 --state-conditioning --still-clips 0.1 --reproject`)",
     "anchor": "the same, with every frame also shown the episode's first latent (`--anchor`)",
 }
-AB_ARMS = {
-    "anchor": (ANCHOR, "scripts/anchor-ab.sh"),
-    "continue": (CONTINUED, "scripts/continue-ab.sh"),
-    "reproject": (REPROJECTED, "scripts/reproject-ab.sh"),
-    "robot-maps": (ROBOT_MAPS, "scripts/robot-maps-ab.sh"),
+COOLDOWN = {  # report name → the arm (the long run at its constant lr, and a cool-down branch of it)
+    "start": "the long run's step-729 export both arms start from (`echoarena/models/twin-joint-next` at c21905e)",
+    "constant": "the long run itself, on at its constant lr 4e-4 (`runs/ab-push/control`, its optimiser kept)",
+    "cool": "a cool-down stage from the export (`--init`, a fresh optimiser): lr 2e-4 → 0 on a cosine over its "
+    "480 steps (`--lr-schedule cosine`, `make twin-world-model-cool`)",
+}
+SIDE_BY_SIDE = (
+    "every arm trained on from the same export, at one thread, side by side, for the same wall time; fidelity on "
+    "the same 12 held-out episodes"
+)
+AB_ARMS = {  # arms → (their reports, what made them, how they were matched)
+    "anchor": (ANCHOR, "bash scripts/anchor-ab.sh", SIDE_BY_SIDE),
+    "continue": (CONTINUED, "bash scripts/continue-ab.sh", SIDE_BY_SIDE),
+    "reproject": (REPROJECTED, "bash scripts/reproject-ab.sh", SIDE_BY_SIDE),
+    "robot-maps": (ROBOT_MAPS, "bash scripts/robot-maps-ab.sh", SIDE_BY_SIDE),
+    "cooldown": (
+        COOLDOWN,
+        "each arm's command below",
+        "both arms trained on from the same step for the same 480 steps, one after the other, alone on the machine "
+        "at two threads; fidelity on all 24 held-out episodes (its first 12 hold no push scene)",
+    ),
 }
 
 
+def _out_folder(command: str | None) -> str | None:
+    """The run folder a training command writes (its ``--out``): an arm whose run is the start's own goes on from
+    the start's step and minutes, where an ``--init`` arm counts from zero."""
+    words = (command or "").split()
+    return words[words.index("--out") + 1] if "--out" in words[:-1] else None
+
+
 def continued_table(folder: Path, arms: str = "continue") -> str:
-    table, script = AB_ARMS[arms]
+    table, made_by, matched = AB_ARMS[arms]
     flag = "" if arms == "continue" else f" --arms {arms}"
     lines = [
         f"From `{folder}` (`python -m benchmarks.recipe_ab --continued {folder}{flag}`, after "
-        f"`bash {script}`): every arm trained on from the same export, at one thread, side by side, "
-        "for the same wall time; fidelity on the same 12 held-out episodes (3 rounds of 15 frames, one DDIM step); "
+        f"{made_by if made_by.startswith('each') else f'`{made_by}`'}): {matched} (3 rounds of 15 frames, one DDIM "
+        "step); "
         "each cell is model / repeat-the-first-frame, and for object IoU (the codec's ceiling) after it. "
         "Object-cell MSE: the EMA model's plain latent MSE on the validation clips' object cells (the training "
         "log's `val_object_loss`).",
@@ -197,14 +224,19 @@ def continued_table(folder: Path, arms: str = "continue") -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     commands = []
+    start_rep = folder / "start.json"
+    start = (json.loads(start_rep.read_text())["summary"].get("model_training") or {}) if start_rep.is_file() else {}
     for name, what in table.items():
         rep = folder / f"{name}.json"
         if not rep.is_file():
             continue
         d = json.loads(rep.read_text())
         s, tr = d["summary"], d["summary"].get("model_training") or {}
-        added = "–" if name == "start" else _fmt(tr.get("step"), 0)
-        minutes = "–" if name == "start" else _fmt(tr.get("minutes"), 0)
+        out = _out_folder(tr.get("command"))
+        same_run = name != "start" and out is not None and out == _out_folder(start.get("command"))
+        since = start if same_run else {}
+        added = "–" if name == "start" else _fmt(_minus(tr.get("step"), since.get("step")), 0)
+        minutes = "–" if name == "start" else _fmt(_minus(tr.get("minutes"), since.get("minutes")), 0)
         mse = _fmt(tr.get("val_object_loss"), 3)
         lines.append(f"| {what} | {added} | {minutes} | {mse} | {_cells(s)} | {_view_cells(s)} |")
         if tr.get("command"):

@@ -48,6 +48,10 @@ BLOCKS = {  # marker → (the table its command makes, the command that rewrites
         lambda: recipe_ab.shipped_table(),
         "python -m benchmarks.recipe_ab --shipped --write README.md",
     ),
+    "cooldown-ab": (
+        lambda: recipe_ab.continued_table(Path("benchmarks/results/wm-cool"), "cooldown"),
+        "python -m benchmarks.recipe_ab --continued benchmarks/results/wm-cool --arms cooldown --write README.md",
+    ),
     "robot-maps-ab": (
         lambda: recipe_ab.continued_table(Path("benchmarks/results/wm-robot-maps"), "robot-maps"),
         "python -m benchmarks.recipe_ab --continued benchmarks/results/wm-robot-maps --arms robot-maps "
@@ -88,6 +92,25 @@ def test_a_changed_number_is_caught(tmp_path, monkeypatch):
     rep.write_text(json.dumps(d))
     after = recipe_ab.long_table(copy).replace(str(copy), str(src))
     assert after != before
+
+
+def test_an_arm_that_goes_on_with_the_starts_own_run_counts_from_its_step(tmp_path):
+    """In a continuation table an ``--init`` arm's steps and minutes are its own; an arm that is the start's own run
+    gone on (the same ``--out``) counts only what it added since the start's export."""
+    import json
+
+    def report(step, minutes, out):
+        s = json.loads(Path(ROOT / "benchmarks/results/wm-cool/start.json").read_text())
+        s["summary"]["model_training"] = {"step": step, "minutes": minutes, "command": f"echoarena train --out {out}"}
+        return json.dumps(s)
+
+    (tmp_path / "start.json").write_text(report(729, 145.5, "runs/long"))
+    (tmp_path / "constant.json").write_text(report(1209, 173.0, "runs/long"))
+    (tmp_path / "cool.json").write_text(report(480, 27.4, "runs/cool"))
+    lines = recipe_ab.continued_table(tmp_path, "cooldown").split("\n")
+    arms = [ln for ln in lines if ln.startswith("| the long") or ln.startswith("| a cool-down")]
+    cells = {ln.split(" | ")[0]: ln.split(" | ")[1:3] for ln in arms}
+    assert sorted(cells.values()) == [["480", "27"], ["480", "28"], ["–", "–"]]
 
 
 def test_evaluation_tables_frame_dependence_from_its_file(tmp_path):

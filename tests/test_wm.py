@@ -415,6 +415,9 @@ def test_cosine_lr_schedule_cools_a_stage_down_to_zero(tiny):
     assert "on a cosine to 0 at the last step" in (root / "cos" / "model" / "README.md").read_text()
     with pytest.raises(ValueError, match="different settings.*lr_schedule"):
         train(_cfg(tiny, root / "cos", steps=6, lr=1e-3), progress=False)
+    # a cooled export is a branch, not a leg: a constant-lr run does not resume from it on a new machine
+    with pytest.raises(ValueError, match="other settings \\(lr_schedule\\)"):
+        train(_cfg(tiny, root / "cos-leg", steps=6, lr=1e-3, resume_from=str(root / "cos" / "model")), progress=False)
     with pytest.raises(ValueError, match="--lr-schedule 'linear': choose constant or cosine"):
         train(_cfg(tiny, root / "cos-bad", steps=2, lr_schedule="linear"), progress=False)
     plain = root / "cos-legacy"
