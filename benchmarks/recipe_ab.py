@@ -195,8 +195,8 @@ AB_ARMS = {  # arms → (their reports, what made them, how they were matched)
     "cooldown": (
         COOLDOWN,
         "each arm's command below",
-        "both arms trained on from the same step for the same 480 steps, one after the other, alone on the machine "
-        "at two threads; fidelity on all 24 held-out episodes (its first 12 hold no push scene)",
+        "both arms trained on from the same step for the same 480 steps, one after the other, nothing else heavy on "
+        "the machine, at two threads; fidelity on all 24 held-out episodes (its first 12 hold no push scene)",
     ),
 }
 
