@@ -182,6 +182,8 @@ COOLDOWN = {  # report name → the arm (the long run at its constant lr, and a 
     "constant": "the long run itself, on at its constant lr 4e-4 (`runs/ab-push/control`, its optimiser kept)",
     "cool": "a cool-down stage from the export (`--init`, a fresh optimiser): lr 2e-4 → 0 on a cosine over its "
     "480 steps (`--lr-schedule cosine`, `make twin-world-model-cool`)",
+    "cool-1209": "the same cool-down from the constant arm's step-1209 export (`make twin-world-model-cool "
+    "WM_COOL_RUN=runs/wm-cool-1209`; steps added: of its 480)",
 }
 SIDE_BY_SIDE = (
     "every arm trained on from the same export, at one thread, side by side, for the same wall time; fidelity on "
