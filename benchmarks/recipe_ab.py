@@ -189,11 +189,11 @@ SIDE_BY_SIDE = (
     "every arm trained on from the same export, at one thread, side by side, for the same wall time; fidelity on "
     "the same 12 held-out episodes"
 )
-AB_ARMS = {  # arms → (their reports, what made them, how they were matched)
-    "anchor": (ANCHOR, "bash scripts/anchor-ab.sh", SIDE_BY_SIDE),
-    "continue": (CONTINUED, "bash scripts/continue-ab.sh", SIDE_BY_SIDE),
-    "reproject": (REPROJECTED, "bash scripts/reproject-ab.sh", SIDE_BY_SIDE),
-    "robot-maps": (ROBOT_MAPS, "bash scripts/robot-maps-ab.sh", SIDE_BY_SIDE),
+AB_ARMS = {  # arms → (their reports, what made them as the table cites it, how they were matched)
+    "anchor": (ANCHOR, "`bash scripts/anchor-ab.sh`", SIDE_BY_SIDE),
+    "continue": (CONTINUED, "`bash scripts/continue-ab.sh`", SIDE_BY_SIDE),
+    "reproject": (REPROJECTED, "`bash scripts/reproject-ab.sh`", SIDE_BY_SIDE),
+    "robot-maps": (ROBOT_MAPS, "`bash scripts/robot-maps-ab.sh`", SIDE_BY_SIDE),
     "cooldown": (
         COOLDOWN,
         "each arm's command below",
@@ -215,7 +215,7 @@ def continued_table(folder: Path, arms: str = "continue") -> str:
     flag = "" if arms == "continue" else f" --arms {arms}"
     lines = [
         f"From `{folder}` (`python -m benchmarks.recipe_ab --continued {folder}{flag}`, after "
-        f"{made_by if made_by.startswith('each') else f'`{made_by}`'}): {matched} (3 rounds of 15 frames, one DDIM "
+        f"{made_by}): {matched} (3 rounds of 15 frames, one DDIM "
         "step); "
         "each cell is model / repeat-the-first-frame, and for object IoU (the codec's ceiling) after it. "
         "Object-cell MSE: the EMA model's plain latent MSE on the validation clips' object cells (the training "

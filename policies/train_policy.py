@@ -14,7 +14,6 @@ every ``--ckpt-every`` steps, and the same command resumes it (with more ``--ste
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -27,6 +26,7 @@ from PIL import Image
 from tqdm import tqdm
 
 from echoarena.data.lerobot_v3 import LeRobotV3Dataset
+from echoarena.lr_schedules import LR_SCHEDULES, lr_at
 from echoarena.twin.env import START_JOINTS
 from policies.act import ACTModel, check_act_options
 from policies.diffusion import DPModel, resolve_dp_options
@@ -75,8 +75,8 @@ class PolicyTrainConfig:
             self.backbone, self.pool, self.downsample, self.state_steps = resolve_dp_options(
                 self.backbone, self.pool, self.downsample, self.state_steps, self.image_size
             )
-        if self.lr_schedule not in ("constant", "cosine"):
-            raise ValueError(f"--lr-schedule {self.lr_schedule!r}: choose constant or cosine")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"--lr-schedule {self.lr_schedule!r}: choose {' or '.join(LR_SCHEDULES)}")
         if self.init is not None:
             self.init = str(Path(self.init))
             if not (Path(self.init) / "policy.json").is_file():
@@ -303,9 +303,7 @@ def _init_weights(model, samples: _Samples, folder: Path) -> int:
 
 def _lr_at(cfg: PolicyTrainConfig, step: int) -> float:
     """The learning rate of optimiser step ``step`` (1-based): constant, or a cosine from --lr to 0 at --steps."""
-    if cfg.lr_schedule == "constant":
-        return cfg.lr
-    return cfg.lr * 0.5 * (1 + math.cos(math.pi * min(step - 1, cfg.steps) / cfg.steps))
+    return lr_at(cfg.lr, cfg.lr_schedule, step - 1, cfg.steps)
 
 
 # Settings that may differ between the legs of one run: how long it goes and how often it saves.

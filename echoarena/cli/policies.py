@@ -7,6 +7,7 @@ import argparse
 import json
 
 from echoarena.cli.arguments import command_line, config_from_args
+from echoarena.lr_schedules import LR_SCHEDULES
 
 
 def cmd_policies(args: argparse.Namespace) -> int:
@@ -150,7 +151,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     s.add_argument(
         "--lr-schedule",
-        choices=["constant", "cosine"],
+        choices=list(LR_SCHEDULES),
         default="constant",
         help="constant --lr (default), or cosine from --lr to 0 at --steps",
     )

@@ -7,6 +7,7 @@ import argparse
 import json
 
 from echoarena.cli.arguments import add_detail_carry, command_line, config_from_args
+from echoarena.lr_schedules import LR_SCHEDULES
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -83,7 +84,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--lr", type=float, help="learning rate (default: the preset's for the stage)")
     s.add_argument(
         "--lr-schedule",
-        choices=["constant", "cosine"],
+        choices=list(LR_SCHEDULES),
         default="constant",
         help="constant --lr (default; a resumed run with more --steps is the longer run), or cosine from --lr to 0 "
         "at --steps: a cool-down stage from an --init model",

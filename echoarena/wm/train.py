@@ -23,7 +23,6 @@ validates on a fixed batch (``_validation_metrics``) and exports (``_Export``, `
 from __future__ import annotations
 
 import json
-import math
 import shutil
 import sys
 import time
@@ -39,6 +38,7 @@ from diffusers.training_utils import EMAModel
 from tqdm import tqdm
 
 from echoarena import robots
+from echoarena.lr_schedules import LR_SCHEDULES, lr_at
 from echoarena.provenance import git_commit, machine, shown_path
 from echoarena.twin.calibration import dataset_calibration, dataset_mounts
 from echoarena.twin.colours import shows_twin_objects
@@ -60,7 +60,6 @@ __all__ = ["TrainConfig", "train", "training_scheduler", "pushed_conditioning", 
 
 STAGES = ("pretrain", "finetune")
 PREDICTION_TYPES = ("epsilon", "v_prediction", "sample")
-LR_SCHEDULES = ("constant", "cosine")
 RESUME_WARMUP = 100  # optimiser steps over which the lr ramps back up after a resume from an fp16 export
 _PATH_SETTINGS = ("data", "val_data", "vae", "init")  # compared by folder name: a new machine has other paths
 
@@ -1683,9 +1682,7 @@ def _embodiment(rc: dict, preset: Preset) -> robots.Embodiment:
 def scheduled_lr(rc: dict, step: int) -> float:
     """The learning rate of the optimiser step after ``step`` steps: --lr, or with --lr-schedule cosine a half cosine
     from --lr to 0 at the run's last step (0-based ``step`` of ``rc["steps"]``; a config without the key: constant)."""
-    if rc.get("lr_schedule", "constant") == "constant":
-        return float(rc["lr"])
-    return float(rc["lr"]) * 0.5 * (1.0 + math.cos(math.pi * min(step, rc["steps"]) / rc["steps"]))
+    return lr_at(rc["lr"], rc.get("lr_schedule", "constant"), step, rc["steps"])
 
 
 def train(
