@@ -317,13 +317,18 @@ ship-twin-judge-next:
 
 # The judge ensemble (`echoarena judge-ensemble`): the shipped judge and the closed-loop candidate, their stage
 # probabilities mixed with the weights whose p(success) has the lowest Brier score on the calibration episodes
-# (off-pool servo variants, seeds 920000+; `make -j2 jcl-val-a jcl-val-b` writes them), its threshold from the same.
+# (off-pool servo variants, seeds 920000+; `make -j2 jcl-val-a jcl-val-b` writes them), its threshold from the same:
+# the lowest that reaches 95% accuracy there, capped so that it decides at least 90% of them (JUDGE_ENS_FLAGS; the
+# headline's target is ≤ 10% undecided, and a judge that abstains on most episodes reads each rate from a biased few),
+# then scored on the held-out judge episodes and the three arenas' replays of them (its card, as a trained judge's).
 # A folder of JSON and a card beside its members; `judge = "echoarena/models/twin-judge-ens"` in a leaderboard uses it.
 JUDGE_ENS ?= echoarena/models/twin-judge-ens
+JUDGE_ENS_FLAGS ?= --min-coverage 0.9
 .PHONY: twin-judge-ensemble
 twin-judge-ensemble: jcl-val-a jcl-val-b
 	$(ECHO) judge-ensemble --judges echoarena/models/twin-judge echoarena/models/twin-judge-next \
-		--calibration-data $(DATA)/judge_cl_val_a $(DATA)/judge_cl_val_b --out $(JUDGE_ENS)
+		--calibration-data $(DATA)/judge_cl_val_a $(DATA)/judge_cl_val_b --out $(JUDGE_ENS) $(JUDGE_ENS_FLAGS)
+	$(ECHO) judge-eval --judge $(JUDGE_ENS) --data $(DATA)/judge_heldout --world-model $(JUDGE_WMS) --card > /dev/null
 
 # The headline's learned checkpoints on the headline's own scenes (seeds 100000+, 12 per task), closed loop with
 # MuJoCo in lockstep: the test set on which `benchmarks.judge_closed_loop` compares judges (never trained on).

@@ -161,6 +161,33 @@ def test_the_benchmark_scores_an_ensemble_from_its_members_stored_probabilities(
     assert _data_of(record) == ["d1", "d2"] and _data_of({"data": ["x"]}) == ["x"]
 
 
+def test_a_coverage_floor_caps_the_calibrated_threshold():
+    """``--min-coverage``: the threshold that reaches the target accuracy, lowered to the highest one that still
+    decides the given share of the calibration episodes."""
+    from echoarena.judge import calibrate_threshold
+
+    y = np.array([1, 1, 1, 0, 0, 0, 1, 0], float)
+    p = np.array([0.95, 0.9, 0.8, 0.1, 0.05, 0.2, 0.375, 0.575])  # confidences 0.95 0.9 0.8 0.9 0.95 0.8 0.625 0.575
+    assert calibrate_threshold(p, y, 0.95) == 0.63  # 6 of 8 decided, all right
+    assert calibrate_threshold(p, y, 0.95, min_coverage=0.75) == 0.63  # 6 of 8 is 0.75: no cap
+    assert calibrate_threshold(p, y, 0.95, min_coverage=0.8) == 0.62  # 7 of 8: the 0.625 episode must be decided
+    assert calibrate_threshold(p, y, 0.95, min_coverage=1.0) == 0.57  # every one, the 0.575 too
+    never = (np.array([0.9, 0.1]), np.array([0.0, 1.0]))
+    assert calibrate_threshold(*never, 0.95) == 0.99 and calibrate_threshold(*never, 0.95, min_coverage=0.5) == 0.9
+    with pytest.raises(ValueError, match="min_coverage 1.5"):
+        calibrate_threshold(p, y, 0.95, min_coverage=1.5)
+
+
+def test_calibrate_ensemble_reports_the_threshold_the_floor_capped(members):
+    hi, lo = members
+    truth = [True] * 6 + [False] * 4  # hi is right on 6 of 10 at confidence 0.9: never 95%
+    _, plain = calibrate_ensemble([hi, lo], _episodes(10), truth, grid_step=0.5)
+    _, floored = calibrate_ensemble([hi, lo], _episodes(10), truth, grid_step=0.5, min_coverage=0.9)
+    assert plain["threshold"] == plain["threshold_for_accuracy"] and plain["min_coverage"] == 0.0
+    assert floored["threshold_for_accuracy"] == plain["threshold"] and floored["coverage"] >= 0.9
+    assert floored["threshold"] < plain["threshold"] and floored["min_coverage"] == 0.9
+
+
 @pytest.mark.slow
 def test_the_command_calibrates_the_shipped_judges_on_closed_loop_episodes(tmp_path):
     """``echoarena judge-ensemble`` on real closed-loop episodes; the benchmark then scores it on them directly and
@@ -196,6 +223,7 @@ def test_the_command_calibrates_the_shipped_judges_on_closed_loop_episodes(tmp_p
     card = (out / "README.md").read_text()
     assert "servo:bias=0.03,servo=off" in card and "| this ensemble |" in card
     ens = load_judge(out)
+    digest_before_eval = judge_digest(out)
     a, b = shown_path(shipped), shown_path(nxt)
     direct = judge_rows(
         [data], {"ens": ens, a: FrameJudge.from_pretrained(shipped), b: FrameJudge.from_pretrained(nxt)}
@@ -221,8 +249,24 @@ def test_the_command_calibrates_the_shipped_judges_on_closed_loop_episodes(tmp_p
         str(tmp_path / "e2"),
     )
     assert r.returncode != 0 and "no LeRobot dataset there" in r.stderr and not (tmp_path / "e2").exists()
-    r = cli("judge-eval", "--judge", str(out), "--data", str(data))
-    assert r.returncode != 0 and "benchmarks.judge_closed_loop" in r.stderr
+    # judge-eval scores the ensemble like a trained judge: its members' probabilities mixed, its own threshold (an
+    # ensemble of one member at the member's threshold is that member), and its card gains the agreement section
+    from echoarena.judge import evaluate_judge
+
+    for member in (FrameJudge.from_pretrained(shipped), FrameJudge.from_pretrained(nxt)):
+        alone = JudgeEnsemble(
+            [FrameJudge.from_pretrained(shipped), FrameJudge.from_pretrained(nxt)],
+            [1.0 if member.path == str(shipped) else 0.0, 0.0 if member.path == str(shipped) else 1.0],
+            member.threshold,
+        )
+        assert evaluate_judge(alone, [str(data)])["overall"] == evaluate_judge(member, [str(data)])["overall"]
+    r = cli("judge-eval", "--judge", str(out), "--data", str(data), "--card")
+    assert r.returncode == 0, r.stderr
+    ev = json.loads((out / "judge_eval.json").read_text())
+    assert ev["overall"]["episodes"] == 2 and ev["judge"] == str(out)
+    card = (out / "README.md").read_text()
+    assert "## Agreement with ground truth on held-out twin episodes" in card and "| this ensemble |" in card
+    assert judge_digest(out) == digest_before_eval  # the card and the scores are not part of what judges
     # a leaderboard whose judge is the ensemble
     cfg = LeaderboardConfig(
         name="ens",

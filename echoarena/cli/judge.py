@@ -20,21 +20,18 @@ def cmd_train_judge(args: argparse.Namespace) -> int:
 
 
 def cmd_judge_eval(args: argparse.Namespace) -> int:
-    from echoarena.judge import FrameJudge, evaluate_judge
-    from echoarena.judge.ensemble import ENSEMBLE_FILE
+    from echoarena.judge import evaluate_judge
+    from echoarena.judge.ensemble import ENSEMBLE_FILE, load_judge, write_ensemble_card
 
-    if (Path(args.judge) / ENSEMBLE_FILE).is_file():
-        raise ValueError(
-            f"--judge {args.judge}: an ensemble of judges; judge-eval scores one trained judge (each member "
-            "has its own card), the ensemble is measured on closed-loop episodes by "
-            f"`python -m benchmarks.judge_closed_loop --judges {args.judge} --data …`"
-        )
-    r = evaluate_judge(FrameJudge.from_pretrained(args.judge), args.data, args.world_model)
+    ensemble = (Path(args.judge) / ENSEMBLE_FILE).is_file()
+    r = evaluate_judge(load_judge(args.judge), args.data, args.world_model)
     text = json.dumps(r, indent=2)
     out = Path(args.out) if args.out else (Path(args.judge) / "judge_eval.json" if args.card else None)
     if out:
         out.write_text(text + "\n")
-    if args.card:
+    if args.card and ensemble:
+        print(f"card: {write_ensemble_card(args.judge)}")
+    elif args.card:
         from echoarena.judge import write_card
 
         train_cmd = json.loads((Path(args.judge) / "judge.json").read_text()).get("command", "echoarena train-judge")
@@ -55,6 +52,8 @@ def cmd_judge_ensemble(args: argparse.Namespace) -> int:
         raise ValueError(f"--judges {args.judges}: give two or more different judge folders")
     if not 0.5 < args.target_accuracy < 1:
         raise ValueError(f"--target-accuracy {args.target_accuracy}: must be in (0.5, 1)")
+    if not 0 <= args.min_coverage <= 1:
+        raise ValueError(f"--min-coverage {args.min_coverage}: must be in [0, 1] (a share of the episodes)")
     simplex_weights(len(args.judges), args.grid_step)  # a bad grid is refused before anything is read
     members = [FrameJudge.from_pretrained(j) for j in args.judges]
     episodes, truth = [], []
@@ -64,7 +63,9 @@ def cmd_judge_ensemble(args: argparse.Namespace) -> int:
             truth.append(facts["success"])
     if not episodes:
         raise ValueError(f"--calibration-data {args.calibration_data}: no episodes")
-    ensemble, report = calibrate_ensemble(members, episodes, truth, args.grid_step, args.target_accuracy)
+    ensemble, report = calibrate_ensemble(
+        members, episodes, truth, args.grid_step, args.target_accuracy, args.min_coverage
+    )
     report["data"] = [str(d) for d in args.calibration_data]
     ensemble.save_pretrained(out, report, command_line())
     card = write_ensemble_card(out)
@@ -156,6 +157,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--target-accuracy", type=float, default=0.95, help="of confident verdicts (default 0.95)")
     s.add_argument(
+        "--min-coverage",
+        type=float,
+        default=0.0,
+        help="the least share of validation episodes the judge decides: caps the threshold (default 0: no floor)",
+    )
+    s.add_argument(
         "--command-steps",
         type=int,
         default=0,
@@ -188,6 +195,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--grid-step", type=float, default=0.05, help="weight grid spacing (default 0.05)")
     s.add_argument(
         "--target-accuracy", type=float, default=0.95, help="of confident verdicts on the calibration episodes"
+    )
+    s.add_argument(
+        "--min-coverage",
+        type=float,
+        default=0.0,
+        help="the least share of calibration episodes the ensemble decides: caps the threshold that "
+        "--target-accuracy gives, since a leaderboard's rates come from the episodes its judge decides (default 0)",
     )
     s.add_argument("--out", required=True, help="the ensemble's folder")
     s.set_defaults(func=cmd_judge_ensemble)

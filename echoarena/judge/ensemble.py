@@ -151,9 +151,9 @@ class JudgeEnsemble:
         return sorted({i for m in self.members for i in m.steps_read(spec, episode_steps)})
 
     def stage_probabilities(self, episodes: list[tuple], batch: int = 32) -> np.ndarray:
-        """[episodes, stages]: the members' weighted mean."""
-        parts = [m.stage_probabilities(episodes, batch) for m in self.members]
-        return sum(w * p for w, p in zip(self.weights, parts, strict=True))
+        """[episodes, stages]: the members' weighted mean (a member of weight 0 is not run: it adds nothing)."""
+        used = [(w, m) for w, m in zip(self.weights, self.members, strict=True) if w > 0]
+        return sum(w * m.stage_probabilities(episodes, batch) for w, m in used)
 
     def judge(self, episodes: list[tuple], batch: int = 32) -> list[dict]:
         """One verdict per episode, as ``FrameJudge.judge`` gives (the same keys), from the mixed probabilities."""
@@ -193,10 +193,12 @@ def calibrate_ensemble(
     truth: list[bool],
     grid_step: float = 0.05,
     target_accuracy: float = 0.95,
+    min_coverage: float = 0.0,
 ) -> tuple[JudgeEnsemble, dict]:
     """The ensemble of ``members`` whose mixed p(success) has the lowest Brier score on the labelled ``episodes``
-    (ties: the earlier weight vector, members in order), and its threshold from the same episodes; returns it with
-    what the calibration measured (every weight vector's scores, each member's alone)."""
+    (ties: the earlier weight vector, members in order), and its threshold from the same episodes (``target_accuracy``,
+    capped by ``min_coverage``: ``calibrate_threshold``); returns it with what the calibration measured (every weight
+    vector's scores, each member's alone)."""
     if len(episodes) != len(truth) or not episodes:
         raise ValueError(f"calibration: {len(episodes)} episodes and {len(truth)} labels; need matching, non-empty")
     y = np.asarray(truth, dtype=np.float64)
@@ -208,7 +210,8 @@ def calibrate_ensemble(
         grid.append({"weights": list(w), **_scores(p_success @ np.asarray(w), y)})
     best = min(grid, key=lambda g: g["brier"])
     p_mix = p_success @ np.asarray(best["weights"])
-    threshold = calibrate_threshold(p_mix, y, target_accuracy)
+    threshold = calibrate_threshold(p_mix, y, target_accuracy, min_coverage)
+    for_accuracy = calibrate_threshold(p_mix, y, target_accuracy)
     confident = np.maximum(p_mix, 1 - p_mix) >= threshold
     report = {
         "episodes": len(episodes),
@@ -216,6 +219,8 @@ def calibrate_ensemble(
         "criterion": "brier",
         "grid_step": grid_step,
         "target_accuracy": target_accuracy,
+        "min_coverage": min_coverage,
+        "threshold_for_accuracy": for_accuracy,
         "chosen": best,
         "threshold": threshold,
         "coverage": float(confident.mean()),
@@ -257,7 +262,14 @@ def write_ensemble_card(folder: str | Path) -> Path:
         + f" ({cal['episodes']} episodes, {cal['successes']} successes by MuJoCo)",
         f"- Weights: the grid of step {cal['grid_step']} on the simplex, lowest Brier score of p(success) against "
         f"MuJoCo's outcome; threshold: the lowest whose confident verdicts reach {cal['target_accuracy']:.0%} "
-        "accuracy on the same episodes",
+        "accuracy on the same episodes"
+        + (
+            f" ({cal['threshold_for_accuracy']:.2f}), capped at the highest that leaves at least "
+            f"{cal['min_coverage']:.0%} of them confident ({spec['threshold']:.2f}): a leaderboard reads its rates "
+            "from the episodes its judge decides"
+            if cal.get("min_coverage")
+            else ""
+        ),
         f"- Commit {spec['commit']}",
         "",
         "## On the calibration episodes (in-sample: these chose the weights)",
@@ -279,6 +291,13 @@ def write_ensemble_card(folder: str | Path) -> Path:
             both = sorted({Path(d).as_posix() for d in cfg.get(key) or []} & {Path(d).as_posix() for d in cal["data"]})
             if both:
                 overlap.append(f"`{Path(m).name}` {what}: {', '.join(f'`{d}`' for d in both)}")
+    held_out = []
+    if (folder / "judge_eval.json").is_file():  # `echoarena judge-eval --judge THIS_FOLDER --card` wrote it
+        from echoarena.judge.card import dataset_origin, evaluation_section
+
+        old_card = (folder / "README.md").read_text() if (folder / "README.md").is_file() else ""
+        evaluation = json.loads((folder / "judge_eval.json").read_text())
+        held_out = [*evaluation_section(folder, evaluation, "twin ", lambda d: dataset_origin(d, old_card)), ""]
     lines += [
         f"| this ensemble | {f(c['brier'])} | {f(c['log_loss'])} | {f(c['accuracy_forced'])} |",
         "",
@@ -289,6 +308,7 @@ def write_ensemble_card(folder: str | Path) -> Path:
         'THIS_FOLDER --data …` on closed-loop episodes of other policies and scenes (BENCHMARKS.md, "The judge on the '
         "arena's own closed loop\").",
         "",
+        *held_out,
         "Every weight vector tried:",
         "",
         "| " + " | ".join(f"w `{n}`" for n in names) + " | Brier | log loss | accuracy if forced |",

@@ -3,8 +3,10 @@ rendered frames and on world-model replays of held-out episodes, overall and per
 
 from __future__ import annotations
 
+import numpy as np
+
 from echoarena.judge.episodes import judge_world_model, load_episodes, replay_cache_dir, replay_through, with_commands
-from echoarena.judge.inference import FrameJudge, predict_stages
+from echoarena.judge.inference import predict_stages
 
 __all__ = ["agreement", "evaluate_judge"]
 
@@ -32,10 +34,27 @@ def agreement(verdicts: list[dict], truth: list[bool]) -> dict:
     }
 
 
-def evaluate_judge(judge: FrameJudge, datasets: list[str], world_models: list[str] | None = None) -> dict:
+def _weighted_nets(judge) -> list[tuple]:
+    """The networks a judge's p(stage) is the weighted mean of: a trained judge's own, or an ensemble's members'
+    (those of weight 0 are not read: they add nothing)."""
+    members = getattr(judge, "members", None)
+    if members is None:
+        return [(judge.net, 1.0)]
+    cams = {tuple(m.cameras) for m in members}
+    if len(cams) > 1:
+        raise ValueError(
+            f"--judge {judge.path}: its members read different views ({sorted(cams)}); judge-eval scores members "
+            "that read the same ones (score each member with its own judge-eval)"
+        )
+    return [(m.net, w) for m, w in zip(members, judge.weights, strict=True) if w > 0]
+
+
+def evaluate_judge(judge, datasets: list[str], world_models: list[str] | None = None) -> dict:
     """Agreement with ground truth on episodes the judge never saw, overall and per task — on the rendered frames,
     and (``world_models``) on each model's open-loop replay of the same episodes, the frames an arena shows the
-    judge."""
+    judge. ``judge``: a ``FrameJudge`` or a ``JudgeEnsemble`` (its members' probabilities mixed by its weights, its
+    own threshold)."""
+    nets = _weighted_nets(judge)
     try:
         eps = load_episodes(datasets, tuple(judge.cameras), tuple(judge.stages))
     except ValueError as err:
@@ -43,13 +62,19 @@ def evaluate_judge(judge: FrameJudge, datasets: list[str], world_models: list[st
     unknown = sorted({e["task"] for e in eps} - set(judge.tasks))
     if unknown:
         raise ValueError(f"--data {datasets}: tasks {unknown} are not this judge's ({judge.tasks})")
-    if judge.reads_commands:
-        with_commands(eps, judge.net.config.command_steps)
     truth = [bool(e["y"][-1]) for e in eps]
-    k = judge.net.config.num_frames
+
+    def probabilities(source: str) -> np.ndarray:
+        total = 0.0
+        for net, w in nets:
+            if net.reads_commands:
+                with_commands(eps, net.config.command_steps)
+            k = net.config.num_frames
+            total = total + w * predict_stages(net, eps, k, source if source == "frames" else f"generated-{k}")
+        return total
 
     def scored(source: str) -> dict:
-        verdicts = [judge.verdict(p) for p in predict_stages(judge.net, eps, k, source)]
+        verdicts = [judge.verdict(p) for p in probabilities(source)]
         per_task = {}
         for task in sorted({e["task"] for e in eps}):
             idx = [i for i, e in enumerate(eps) if e["task"] == task]
@@ -61,6 +86,9 @@ def evaluate_judge(judge: FrameJudge, datasets: list[str], world_models: list[st
         w: judge_world_model(w, tuple(judge.cameras)) for w in world_models or []
     }  # all refused before any replay runs
     for wm, model in models.items():
-        replay_through(eps, model, k, cache=replay_cache_dir())
+        for k in sorted({net.config.num_frames for net, _ in nets}):  # each clip length the judge's nets read
+            replay_through(eps, model, k, cache=replay_cache_dir())
+            for e in eps:
+                e[f"generated-{k}"] = e.pop("generated")
         out.setdefault("generated", {})[wm] = scored("generated")
     return out

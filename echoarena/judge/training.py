@@ -58,6 +58,8 @@ class JudgeTrainConfig:
     # model's weights, the episode's first frame, joints and actions, and the seed, so a hit is the same replay.
     replay_cache: str | None = None
     target_accuracy: float = 0.95  # of the confident verdicts on the validation episodes
+    # The least share of validation episodes left confident (0: no floor): caps the threshold, see calibrate_threshold
+    min_coverage: float = 0.0
     jitter: int = 3  # frames a sampled position may move in training
     cameras: list[str] | None = None  # the views the judge reads (default: the first training dataset's)
     # Commanded joint vectors read beside the frames (0: frames alone). In closed loop the world model can draw a
@@ -80,21 +82,37 @@ def sample_clip(
     return e["frames"][np.sort(pos)]
 
 
-def calibrate_threshold(p_success: np.ndarray, y: np.ndarray, target: float) -> float:
-    """The lowest confidence threshold whose confident verdicts reach ``target`` accuracy on validation."""
-    for t in np.arange(0.5, 0.995, 0.01):
-        conf = np.maximum(p_success, 1 - p_success) >= t
+def calibrate_threshold(p_success: np.ndarray, y: np.ndarray, target: float, min_coverage: float = 0.0) -> float:
+    """The lowest confidence threshold whose confident verdicts reach ``target`` accuracy on validation, capped at
+    the highest that still leaves at least ``min_coverage`` of the episodes confident.
+
+    The cap is for ranking: a leaderboard's rates are read from the episodes its judge decides, and a judge that
+    abstains on most of them ranks each policy on the few it finds easy (a biased sample); one that decides nearly
+    all of them errs in both directions, and errors that both ways partly cancel in a rate."""
+    if not 0.0 <= min_coverage <= 1.0:
+        raise ValueError(f"min_coverage {min_coverage}: must be in [0, 1] (the share of episodes left confident)")
+    conf_of = np.maximum(p_success, 1 - p_success)
+    grid = [float(round(t, 2)) for t in np.arange(0.5, 0.995, 0.01)]
+    chosen = 0.99
+    for t in grid:
+        conf = conf_of >= t
         if conf.sum() == 0:
             break
         if ((p_success[conf] >= 0.5) == (y[conf] >= 0.5)).mean() >= target:
-            return float(round(t, 2))
-    return 0.99
+            chosen = t
+            break
+    if min_coverage > 0:
+        widest = max([t for t in grid if (conf_of >= t).mean() >= min_coverage], default=0.5)
+        chosen = min(chosen, widest)
+    return chosen
 
 
 def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "") -> dict:
     t0 = time.perf_counter()
     if cfg.command_steps < 0:
         raise ValueError(f"--command-steps {cfg.command_steps}: give 0 (frames alone) or a number of commands to read")
+    if not 0.0 <= cfg.min_coverage <= 1.0:
+        raise ValueError(f"--min-coverage {cfg.min_coverage}: must be in [0, 1] (a share of the validation episodes)")
     if cfg.pool not in POOLS:
         raise ValueError(f"--pool {cfg.pool!r}: choose from {', '.join(POOLS)}")
     cams = tuple(cfg.cameras) if cfg.cameras else dataset_cameras(cfg.data[0])
@@ -183,7 +201,7 @@ def train_judge(cfg: JudgeTrainConfig, progress: bool = True, command: str = "")
     pred = {src: p if src == "frames" else predict_stages(net, val, cfg.num_frames, src) for src in sources}
     calib_p = np.concatenate([pred[src][:, -1] for src in sources])  # success, the rubric's last stage
     calib_y = np.concatenate([y[:, -1]] * len(sources))
-    threshold = calibrate_threshold(calib_p, calib_y, cfg.target_accuracy)
+    threshold = calibrate_threshold(calib_p, calib_y, cfg.target_accuracy, cfg.min_coverage)
     net.register_to_config(threshold=threshold)
     net.save_pretrained(out)
     judge = FrameJudge(net, str(out))
