@@ -466,11 +466,12 @@ headline-carry:
 	rm -f $(HEADLINE_CARRY)/results.json && ! test -f $(RUNS)/headline/results.json || \
 		cp $(RUNS)/headline/results.json $(HEADLINE_CARRY)/
 
-# EVALUATION.md from the headline run: the shipped judge scored again on the held-out judge episodes as rendered and
+# EVALUATION.md from the headline run: the headline's judge scored again on the held-out judge episodes as rendered and
 # as each of the three arenas replays them (its agreement, in the report), then the report and its frame strips. A
 # headline carried here as its rows (no MCAP files) has its twin episodes' frames from one scene per policy and task
 # recorded again (leaderboard-headline-twin-mcap.toml, a few minutes; used where the outcome is the carried row's).
-JUDGE ?= echoarena/models/twin-judge
+# The headline's judge (leaderboard-headline.toml).
+JUDGE ?= echoarena/models/twin-judge-ens
 evaluation: $(STAMP)
 	$(HEADLINE_RESTORE)
 	$(ECHO) twin generate --task all --episodes 25 --seed 800000 --out $(DATA)/judge_heldout --quiet
