@@ -45,11 +45,11 @@ def run_unit(items: list[dict], ctx: dict) -> list[dict]:
     """One batch of twin episodes: every judge's verdict on their logged frames. One row per episode."""
     import torch
 
-    from echoarena.judge import FrameJudge
+    from echoarena.judge.ensemble import load_judge
     from storage.recover import read_episode
 
     torch.set_num_threads(ctx["threads"])
-    judges = {j: FrameJudge.from_pretrained(j) for j in ctx["judges"]}
+    judges = {j: load_judge(j) for j in ctx["judges"]}
     inputs = []
     for it in items:
         c = read_episode(Path(ctx["run"]) / it["mcap"], decode=True)
@@ -94,6 +94,46 @@ def arena_items(rows: list[dict], run: Path, env: str, policies: list[str]) -> t
         v = r.get("judge") or {}
         live[key] = {"live": None if r.get("unsure") else bool(r["success"]), "live:p": float(v.get("p_success", 0.5))}
     return items, live
+
+
+def carried_rows(source: Path, run: Path, env: str, judges: list[str], items: list[dict]) -> list[dict]:
+    """The rows of an earlier record of this benchmark (``--rows-from``), refused unless it read the same run's
+    episodes in the same env; each judge's columns carried, or an ensemble's computed from its members' stored p."""
+    from benchmarks.judge_closed_loop import rows_from
+    from echoarena.judge.ensemble import load_judge
+
+    try:
+        record = json.loads(Path(source).read_text())
+        record_run, record_env, rows = record["run"], record["env"], record["rows"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise SystemExit(f"--rows-from {source}: not a record of this benchmark ({err})") from None
+    if Path(record_run) != Path(run) or record_env != env:
+        raise SystemExit(f"--rows-from {source}: it read {record_run} (env {record_env}), not {run} (env {env})")
+    want = {(it["policy"], it["task"], it["seed"]) for it in items}
+    have = {(r["policy"], r["task"], r["seed"]) for r in rows}
+    if want != have:
+        raise SystemExit(
+            f"--rows-from {source}: its {len(have)} episodes are not the run's {len(want)} (the run changed since; "
+            "read the logs again, without --rows-from)"
+        )
+    from echoarena.judge.ensemble import JudgeEnsemble
+    from echoarena.provenance import shown_path, weights_id
+
+    loaded = {j: load_judge(j) for j in judges}
+    stored = record.get("judges") or {}
+    for j, judge in loaded.items():  # a column carried, or mixed from members', must be of today's weights
+        read = [m.path for m in judge.members] if isinstance(judge, JudgeEnsemble) and j not in stored else [j]
+        for folder in read:
+            name = j if folder == j else shown_path(folder)
+            if name in stored and stored[name] != weights_id(folder):
+                raise SystemExit(
+                    f"--rows-from {source}: its {name} verdicts are of {stored[name]}, not of {weights_id(folder)} "
+                    "(retrained since; read the logs again, without --rows-from)"
+                )
+    try:
+        return rows_from({"rows": rows}, loaded, Path(source))
+    except ValueError as err:
+        raise SystemExit(str(err)) from None
 
 
 def summarise(rows: list[dict], judges: list[str], learned: set[str]) -> dict:
@@ -239,6 +279,12 @@ def build_parser():
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--threads", type=int, default=1, help="torch threads per worker")
     ap.add_argument("--json", type=Path, help="also write the rows and the summary here")
+    ap.add_argument(
+        "--rows-from",
+        type=Path,
+        help="an earlier record of this benchmark on the same run and env: its rows carried (no log is read again), "
+        "an ensemble judge scored from its members' stored p (benchmarks.judge_closed_loop's rule)",
+    )
     add_write(ap)
     return ap
 
@@ -254,8 +300,11 @@ def main() -> None:
     if not cfg_file.is_file() or not rows_file.is_file():
         raise SystemExit(f"--run {args.run}: not a leaderboard run (no config.json / episodes.jsonl)")
     for j in args.judges:
-        if not (Path(j) / "config.json").is_file():
-            raise SystemExit(f"--judges {j}: no trained judge there (make one with `echoarena train-judge`)")
+        if not (Path(j) / "config.json").is_file() and not (Path(j) / "ensemble.json").is_file():
+            raise SystemExit(
+                f"--judges {j}: no trained judge or ensemble there (make one with `echoarena train-judge` or "
+                "`echoarena judge-ensemble`)"
+            )
     cfg = json.loads(cfg_file.read_text())
     ids_file = args.run / "model_ids.json"
     run_judge = json.loads(ids_file.read_text()).get("judge") if ids_file.is_file() else None
@@ -272,13 +321,16 @@ def main() -> None:
     live: dict[tuple, dict] = {}
     if args.env != "twin":
         items, live = arena_items(rows, args.run, args.env, pols)
-    units = [items[i : i + args.batch] for i in range(0, len(items), args.batch)]
     ctx = {"run": str(args.run), "judges": [str(j) for j in args.judges], "threads": args.threads}
-    out: list[dict] = []
-    with ProcessPoolExecutor(args.workers) as pool:
-        for k, rs in enumerate(pool.map(run_unit, units, [ctx] * len(units))):
-            out += rs
-            print(f"unit {k + 1}/{len(units)}: {len(rs)} episodes", flush=True)
+    if args.rows_from:
+        out = carried_rows(args.rows_from, args.run, args.env, ctx["judges"], items)
+    else:
+        units = [items[i : i + args.batch] for i in range(0, len(items), args.batch)]
+        out = []
+        with ProcessPoolExecutor(args.workers) as pool:
+            for k, rs in enumerate(pool.map(run_unit, units, [ctx] * len(units))):
+                out += rs
+                print(f"unit {k + 1}/{len(units)}: {len(rs)} episodes", flush=True)
     for r in out:
         r.update(live.get((r["policy"], r["task"], r["seed"]), {}))
     out.sort(key=lambda r: (pols.index(r["policy"]), r["task"], r["seed"]))

@@ -8,6 +8,7 @@ a real MCAP log and the shipped judge; the summary's counts and rankings on rows
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -233,3 +234,46 @@ def test_evaluation_sets_the_best_twin_reader_against_the_arenas_own_frames(tmp_
     lines, arena = _judges_on_arena(other, {}, f)
     assert arena is None and "**Not this run's episodes.**" in "\n".join(lines)
     assert _judges_on_arena_line(None, twin) == []
+
+
+def test_rows_from_an_earlier_record_score_an_ensemble_from_its_members_stored_p(tmp_path):
+    """``--rows-from``: no log is read again; an ensemble's verdicts come from its members' stored p (weighted mean,
+    its own threshold); a record of another run, env or episode set, or of members retrained since, is refused."""
+    import torch
+
+    from benchmarks.judge_on_twin import carried_rows
+    from echoarena.judge import JudgeNet
+    from echoarena.judge.ensemble import JudgeEnsemble
+    from echoarena.provenance import shown_path, weights_id
+
+    folders = []
+    for name, p in (("a", 0.9), ("b", 0.2)):
+        net = JudgeNet(tasks=("push_blue_target",), width=4, hidden=8, image_size=(16, 16), threshold=0.6)
+        with torch.no_grad():
+            net.head[-1].bias.fill_(float(torch.logit(torch.tensor(p))))
+        net.save_pretrained(tmp_path / name)
+        folders.append(tmp_path / name)
+    members = [FrameJudge.from_pretrained(f) for f in folders]
+    JudgeEnsemble(members, [0.75, 0.25], 0.65).save_pretrained(tmp_path / "ens")
+    a, b = (shown_path(str(f.resolve())) for f in folders)
+    rows = [
+        {"policy": "servo-expert", "task": "push_blue_target", "seed": s, "success": True, a: None, f"{a}:p": pa}
+        | {b: None, f"{b}:p": pb}
+        for s, pa, pb in ((0, 0.9, 0.9), (1, 0.9, 0.1), (2, 0.1, 0.3))
+    ]
+    record = {"run": "runs/x", "env": "joint", "judges": {a: weights_id(folders[0]), b: weights_id(folders[1])}}
+    src = tmp_path / "record.json"
+    src.write_text(json.dumps(record | {"rows": rows}))
+    items = [{k: r[k] for k in ("policy", "task", "seed")} for r in rows]
+    ens = str(tmp_path / "ens")
+    out = carried_rows(src, Path("runs/x"), "joint", [ens], items)
+    # 0.9, 0.75*0.9 + 0.25*0.1 = 0.7 and 0.75*0.1 + 0.25*0.3 = 0.15: all confident at 0.65
+    assert [r[f"{ens}:p"] for r in out] == pytest.approx([0.9, 0.7, 0.15])
+    assert [r[ens] for r in out] == [True, True, False]
+    with pytest.raises(SystemExit, match="env ee_pose"):
+        carried_rows(src, Path("runs/x"), "ee_pose", [ens], items)
+    with pytest.raises(SystemExit, match="episodes are not the run's"):
+        carried_rows(src, Path("runs/x"), "joint", [ens], items[:2])
+    src.write_text(json.dumps(record | {"rows": rows, "judges": {a: "a sha256:0000", b: record["judges"][b]}}))
+    with pytest.raises(SystemExit, match="retrained since"):
+        carried_rows(src, Path("runs/x"), "joint", [ens], items)
