@@ -44,6 +44,28 @@ def judge_rows(data: list[Path], judges: dict[str, object]) -> list[dict]:
     return rows
 
 
+def forget_ensembles(record: dict, paths: list[str]) -> set[str]:
+    """Drop from ``record``'s rows the stored columns of each ensemble among ``paths`` whose members' verdicts the
+    rows hold, so that ``rows_from`` scores it again from them: it may have been calibrated again (other weights,
+    another threshold) since the rows were written. Returns the columns dropped."""
+    from echoarena.judge.ensemble import ENSEMBLE_FILE, JudgeEnsemble
+    from echoarena.provenance import shown_path
+
+    rows = record.get("rows") or []
+    stored = set(rows[0]) if rows else set()
+    dropped: set[str] = set()
+    for p in paths:
+        name = shown_path(p)
+        if f"{name}:p" not in stored or not (Path(p) / ENSEMBLE_FILE).is_file():
+            continue
+        if all(f"{shown_path(m)}:p" in stored for m in JudgeEnsemble.member_paths(p)):
+            for r in rows:
+                r.pop(name, None)
+                r.pop(f"{name}:p", None)
+            dropped |= {name, f"{name}:p"}
+    return dropped
+
+
 def _data_of(record: dict) -> list[str]:
     """The --data of an earlier run's record (kept in it; older records name it only in their command)."""
     if record.get("data"):
@@ -296,7 +318,9 @@ def main() -> None:
             stored = set(record["rows"][0]) if record["rows"] else set()
         except (OSError, ValueError, KeyError, TypeError, IndexError) as err:
             ap.error(f"--rows-from {args.rows_from}: not a --json of this benchmark ({err})")
-        # a judge whose verdicts the rows hold is carried, not loaded (its folder may be gone from this machine)
+        # a judge whose verdicts the rows hold is carried, not loaded (its folder may be gone from this machine),
+        # except an ensemble here that can be scored again from its members' stored verdicts
+        stored -= forget_ensembles(record, paths)
         judges = {shown_path(p): None if f"{shown_path(p)}:p" in stored else load_judge(p) for p in paths}
         data = _data_of(record)
         origin = [*record.get("origin", []), record.get("command", str(args.rows_from))]

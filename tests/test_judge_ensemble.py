@@ -161,6 +161,24 @@ def test_the_benchmark_scores_an_ensemble_from_its_members_stored_probabilities(
     assert _data_of(record) == ["d1", "d2"] and _data_of({"data": ["x"]}) == ["x"]
 
 
+def test_a_stored_ensemble_column_is_scored_again_from_its_members(members, tmp_path):
+    """An ensemble calibrated again since a record was written: its stale columns are dropped and it is scored from
+    its members' stored p with today's weights and threshold; a trained judge's columns are carried as stored."""
+    from benchmarks.judge_closed_loop import forget_ensembles, rows_from
+    from echoarena.provenance import shown_path
+
+    hi, lo = members
+    folder = tmp_path / "ens"
+    JudgeEnsemble([hi, lo], [1, 1], 0.6).save_pretrained(folder)
+    a, b, e = shown_path(hi.path), shown_path(lo.path), shown_path(str(folder))
+    row = {"policy": "p", "task": TASK, "seed": 0, "success": True, a: True, f"{a}:p": 0.9, b: None, f"{b}:p": 0.5}
+    record = {"rows": [row | {e: False, f"{e}:p": 0.1}]}  # written by an earlier calibration of the ensemble
+    assert forget_ensembles(record, [hi.path, str(folder)]) == {e, f"{e}:p"}
+    again = rows_from(record, {a: None, e: load_judge(folder)}, tmp_path / "r.json")
+    assert again[0][f"{e}:p"] == pytest.approx(0.7) and again[0][e] is True and again[0][a] is True
+    assert forget_ensembles({"rows": [row | {"x": True, "x:p": 0.9}]}, [hi.path, str(tmp_path / "x")]) == set()
+
+
 def test_a_coverage_floor_caps_the_calibrated_threshold():
     """``--min-coverage``: the threshold that reaches the target accuracy, lowered to the highest one that still
     decides the given share of the calibration episodes."""
