@@ -3,12 +3,12 @@
 1. Start the service (``echoarena serve``) with the shipped twin world model, in its own process on loopback, with
    a fresh API key.
 2. Run a small leaderboard through it in closed loop: three reference policies of different skill on one twin task,
-   a few episodes each — in the world model over HTTP (judged from the generated frames by the shipped frame judge)
-   and in the twin (ground truth), from the same scene seeds. The task and policies are ones the shipped arena
-   orders as the twin does in the headline run (its per-task rates, in EVALUATION-results.json: on
-   ``pick_place_red`` the scripted expert above the ACT checkpoint act-6000 above the Diffusion Policy checkpoint
-   dpt-8000, in both, by a third or more); with a few episodes the demo's own rates can still cross, and it prints
-   where.
+   a few episodes each — in the world model over HTTP (judged from the generated frames by the headline's judge,
+   ``DEMO_JUDGE``) and in the twin (ground truth), from the same scene seeds. The task and policies are ones the
+   shipped arena orders as the twin does in the headline run (its per-task rates, in EVALUATION-results.json: on
+   ``pick_place_red`` the scripted expert above the ACT checkpoint act-6000 by more than half, act-6000 above the
+   Diffusion Policy checkpoint dpt-8000 by more than a quarter, in both); with a few episodes the demo's own rates
+   can still cross, and it prints where.
 3. Print the table and name what it wrote: the report (markdown and HTML), the results, one MCAP file per episode
    (open them in Foxglove, or ``echoarena inspect``), and the server's own episode store.
 """
@@ -22,10 +22,12 @@ import subprocess
 import time
 from pathlib import Path
 
-__all__ = ["run_demo", "ranking_notes", "DEMO_POLICIES", "DEMO_TASK"]
+__all__ = ["run_demo", "ranking_notes", "DEMO_JUDGE", "DEMO_POLICIES", "DEMO_TASK"]
 
 DEMO_POLICIES = ["servo-expert", "act-6000", "dpt-8000"]
 DEMO_TASK = "pick_place_red"
+# The headline's judge (echoarena/configs/leaderboard-headline.toml): the demo's claim above is that run's.
+DEMO_JUDGE = Path(__file__).resolve().parent / "models" / "twin-judge-ens"
 
 
 def ranking_notes(twin: dict[str, float | None], arena: dict[str, float | None]) -> list[str]:
@@ -84,6 +86,7 @@ def run_demo(out: Path, episodes: int = 4, task: str = DEMO_TASK, seed: int = 0)
             twin_episodes=episodes,
             seed=seed,
             world_models=[WorldModelEntry("joint", url=url)],
+            judge=str(DEMO_JUDGE),
             backend="inline",
             bootstrap=500,
         )

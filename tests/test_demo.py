@@ -65,3 +65,21 @@ def test_ranking_notes_name_every_pair_the_arena_orders_otherwise():
         "the arena orders the rated policies as the twin does",
         "no rate on one side for c (no episodes, or all undecided by the judge)",
     ]
+
+
+def test_the_demo_judges_as_the_headline_does_and_its_claim_holds_there():
+    """The demo's docstring claims the headline's per-task order of its policies; it must use that run's judge, and
+    the committed results must bear the claim out."""
+    import json
+    import tomllib
+    from pathlib import Path
+
+    from echoarena.demo import DEMO_JUDGE, DEMO_POLICIES, DEMO_TASK
+
+    root = Path(__file__).resolve().parents[1]
+    headline = tomllib.loads((root / "echoarena" / "configs" / "leaderboard-headline.toml").read_text())
+    assert (root / headline["judge"]).resolve() == DEMO_JUDGE and (DEMO_JUDGE / "ensemble.json").is_file()
+    rates = json.loads((root / "EVALUATION-results.json").read_text())["rates"]
+    for env in ("twin", "joint"):
+        r = [rates[env][p]["tasks"][DEMO_TASK]["rate"] for p in DEMO_POLICIES]
+        assert r[0] - r[1] > 0.5 and r[1] - r[2] > 0.25, (env, r)
