@@ -90,11 +90,12 @@ def run_unit(items: list[dict], ctx: dict) -> list[dict]:
     import torch
 
     from echoarena.arena import EpisodeSpec, WorldModelEnvironment, run_episodes
-    from echoarena.judge import FrameJudge, default_judge_path
+    from echoarena.judge import default_judge_path
+    from echoarena.judge.ensemble import load_judge
     from storage.recover import read_episode
 
     torch.set_num_threads(ctx["threads"])
-    judge = FrameJudge.from_pretrained(ctx["judge"] or default_judge_path())
+    judge = load_judge(ctx["judge"] or default_judge_path())  # the run's: a trained judge or an ensemble
     env = WorldModelEnvironment.from_pretrained(
         ctx["model"], ctx["steps"], ctx["sampler"], precision=ctx["precision"], detail_carry=ctx["detail_carry"]
     )

@@ -51,7 +51,7 @@ def run_cell(policy: str, task: str, episodes: int, condition: str, ctx: dict) -
     env = LockstepEnvironment(twin, wm, CONDITIONS[condition])
     specs = [EpisodeSpec(task, SEED + k, policy) for k in range(episodes)]
     # every view generated: the frames are an arena episode's, so the judge's verdict on them is the arena's
-    judge = _judge() if condition == "both" else None
+    judge = _judge(ctx.get("judge")) if condition == "both" else None
     recs = run_episodes(
         env,
         specs,
@@ -72,10 +72,12 @@ def run_cell(policy: str, task: str, episodes: int, condition: str, ctx: dict) -
     return rows
 
 
-def _judge():
-    from echoarena.judge import FrameJudge, default_judge_path
+def _judge(path: str | None = None):
+    """The judge of the "both" condition: ``--judge`` (a trained judge or an ensemble), else the default one."""
+    from echoarena.judge import default_judge_path
+    from echoarena.judge.ensemble import load_judge
 
-    return FrameJudge.from_pretrained(default_judge_path())
+    return load_judge(path or default_judge_path())
 
 
 def summarise(rows: list[dict]) -> list[dict]:
@@ -139,6 +141,12 @@ def build_parser():
     ap = parser(__doc__)
     ap.add_argument("--policies", nargs="+", required=True, help="the policies to run (registry names)")
     ap.add_argument("--model", default=None, help="the world model (default: the shipped joint model)")
+    ap.add_argument(
+        "--judge",
+        default=None,
+        help="the judge of the 'both' condition, a trained judge or an ensemble folder (default: the shipped judge; "
+        "the headline's is echoarena/models/twin-judge-ens)",
+    )
     ap.add_argument("--episodes", type=int, default=12, help="scenes per policy and task (default 12, the headline's)")
     ap.add_argument("--tasks", nargs="*", default=list(TASKS))
     ap.add_argument("--conditions", nargs="*", default=list(CONDITIONS), choices=list(CONDITIONS))
@@ -170,6 +178,7 @@ def main() -> None:
         "precision": resolve_precision(args.precision),
         "detail_carry": DEFAULT_DETAIL_CARRY,
         "reproject_from": args.reproject_from,
+        "judge": args.judge,
     }
     cells = [(p, t, c) for c in args.conditions for p in args.policies for t in args.tasks]
     rows: list[dict] = []
@@ -189,7 +198,7 @@ def main() -> None:
     # the weights it ran (and judged with), so a report on a run with other weights can say so (EVALUATION.md)
     weights = {"world_model": weights_id(model_folder(args.model))}
     if "both" in args.conditions:
-        weights["judge"] = weights_id(default_judge_path())
+        weights["judge"] = weights_id(args.judge or default_judge_path())
     publish(args, "view-swap", body, command, {"weights": weights, "summary": summary, "rows": rows})
 
 
