@@ -561,10 +561,12 @@ def _frame_dependence(policies: list[str], path: Path = FRAME_DEPENDENCE) -> lis
 NO_WEIGHTS = "its record names no weights (it was measured before benchmarks recorded them)"
 
 
-def _other_weights(path: Path, res: dict) -> str | None:
+def _other_weights(path: Path, res: dict, read: tuple[str, ...] | None = None) -> str | None:
     """Why a benchmark's record does not describe this run's models, in words (None where it does): the weights it
     records (its ``weights``: the world model it ran — as the arena it names, else ``joint`` — and the judge, where it
-    judged) against the run's ``model_ids``; a record without them predates the recording, so it cannot be matched."""
+    judged) against the run's ``model_ids``; a record without them predates the recording, so it cannot be matched.
+    ``read``: the weights whose figures the section reads (default: all it records) — MuJoCo's outcomes of a
+    lockstep episode do not depend on the judge that also read it."""
     from echoarena.leaderboard import _sha
 
     if not path.is_file():
@@ -576,6 +578,8 @@ def _other_weights(path: Path, res: dict) -> str | None:
     arena = d.get("arena", "joint")
     differ = []
     for k, v in weights.items():
+        if read is not None and k not in read:
+            continue
         ours = ids.get(arena if k == "world_model" else k)
         if ours is None or _sha(ours) != _sha(v):
             differ.append(f"{k} `{v}`" + (f", this run's `{ours}`" if ours else ", which this run does not have"))
@@ -1426,14 +1430,14 @@ def write_evaluation(
     # (the models were made again since), their sections say so and "what bounds it" does not read them.
     stale: list[str] = []
     evidence = []
-    for path, (lines, totals) in (
-        (CODEC_TWIN, _codec_alone()),
-        (REPLAY_SPLIT, _replay_split()),
-        (VIEW_SWAP, _view_swap(rows)),
-        (VIEW_SWAP_JUDGED, _closed_loop_truth(rows)),
-        (JUDGE_CLOSED_LOOP, _judges_on_closed_loop()),
+    for path, (lines, totals), read in (
+        (CODEC_TWIN, _codec_alone(), None),
+        (REPLAY_SPLIT, _replay_split(), None),
+        (VIEW_SWAP, _view_swap(rows), ("world_model",)),  # MuJoCo's outcomes only, whatever judged the "both" rows
+        (VIEW_SWAP_JUDGED, _closed_loop_truth(rows), None),
+        (JUDGE_CLOSED_LOOP, _judges_on_closed_loop(), None),
     ):
-        why = _other_weights(path, res)
+        why = _other_weights(path, res, read)
         if why:
             lines[3:3] = [
                 (

@@ -729,6 +729,8 @@ def test_a_benchmark_record_is_matched_to_the_run_by_the_weights_it_names(tmp_pa
         _other_weights(rec, res)
         == "it was measured on other weights: judge `j sha256:eeee`, this run's `j sha256:cccc`"
     )
+    # a section that reads only what MuJoCo decided is matched on the world model alone
+    assert _other_weights(rec, res, read=("world_model",)) is None
 
 
 def test_a_carried_runs_twin_episodes_take_their_frames_from_a_rerecording_with_the_same_outcome(tmp_path):
