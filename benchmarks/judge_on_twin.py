@@ -100,7 +100,8 @@ def carried_rows(source: Path, run: Path, env: str, judges: list[str], items: li
     """The rows of an earlier record of this benchmark (``--rows-from``), refused unless it read the same run's
     episodes in the same env; each judge's columns carried, or an ensemble's computed from its members' stored p."""
     from benchmarks.judge_closed_loop import rows_from
-    from echoarena.judge.ensemble import load_judge
+    from echoarena.judge.ensemble import JudgeEnsemble, load_judge
+    from echoarena.provenance import shown_path, weights_id
 
     try:
         record = json.loads(Path(source).read_text())
@@ -116,9 +117,6 @@ def carried_rows(source: Path, run: Path, env: str, judges: list[str], items: li
             f"--rows-from {source}: its {len(have)} episodes are not the run's {len(want)} (the run changed since; "
             "read the logs again, without --rows-from)"
         )
-    from echoarena.judge.ensemble import JudgeEnsemble
-    from echoarena.provenance import shown_path, weights_id
-
     loaded = {j: load_judge(j) for j in judges}
     stored = record.get("judges") or {}
     for j, judge in loaded.items():  # a column carried, or mixed from members', must be of today's weights

@@ -150,10 +150,14 @@ class JudgeEnsemble:
         """Every frame any member reads (the closed loop renders them all)."""
         return sorted({i for m in self.members for i in m.steps_read(spec, episode_steps)})
 
+    @property
+    def weighted_members(self) -> list[tuple[float, FrameJudge]]:
+        """(weight, member) for each member that counts: one of weight 0 adds nothing, so it is never run."""
+        return [(w, m) for w, m in zip(self.weights, self.members, strict=True) if w > 0]
+
     def stage_probabilities(self, episodes: list[tuple], batch: int = 32) -> np.ndarray:
-        """[episodes, stages]: the members' weighted mean (a member of weight 0 is not run: it adds nothing)."""
-        used = [(w, m) for w, m in zip(self.weights, self.members, strict=True) if w > 0]
-        return sum(w * m.stage_probabilities(episodes, batch) for w, m in used)
+        """[episodes, stages]: the members' weighted mean."""
+        return sum(w * m.stage_probabilities(episodes, batch) for w, m in self.weighted_members)
 
     def judge(self, episodes: list[tuple], batch: int = 32) -> list[dict]:
         """One verdict per episode, as ``FrameJudge.judge`` gives (the same keys), from the mixed probabilities."""
@@ -297,7 +301,7 @@ def write_ensemble_card(folder: str | Path) -> Path:
 
         old_card = (folder / "README.md").read_text() if (folder / "README.md").is_file() else ""
         evaluation = json.loads((folder / "judge_eval.json").read_text())
-        held_out = [*evaluation_section(folder, evaluation, "twin ", lambda d: dataset_origin(d, old_card)), ""]
+        held_out = [*evaluation_section(folder, evaluation, True, lambda d: dataset_origin(d, old_card)), ""]
     lines += [
         f"| this ensemble | {f(c['brier'])} | {f(c['log_loss'])} | {f(c['accuracy_forced'])} |",
         "",

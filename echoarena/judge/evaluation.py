@@ -36,7 +36,7 @@ def agreement(verdicts: list[dict], truth: list[bool]) -> dict:
 
 def _weighted_nets(judge) -> list[tuple]:
     """The networks a judge's p(stage) is the weighted mean of: a trained judge's own, or an ensemble's members'
-    (those of weight 0 are not read: they add nothing)."""
+    (``JudgeEnsemble.weighted_members``: those of weight 0 are not read)."""
     members = getattr(judge, "members", None)
     if members is None:
         return [(judge.net, 1.0)]
@@ -46,7 +46,7 @@ def _weighted_nets(judge) -> list[tuple]:
             f"--judge {judge.path}: its members read different views ({sorted(cams)}); judge-eval scores members "
             "that read the same ones (score each member with its own judge-eval)"
         )
-    return [(m.net, w) for m, w in zip(members, judge.weights, strict=True) if w > 0]
+    return [(m.net, w) for w, m in judge.weighted_members]
 
 
 def evaluate_judge(judge, datasets: list[str], world_models: list[str] | None = None) -> dict:
