@@ -133,11 +133,14 @@ WM_DATA := $(DATA)/twin_play $(DATA)/twin_train $(DATA)/twin_recolour
 LONG_STEPS ?= 20000
 LONG_MINUTES ?= 140
 LONG_FLAGS := --object-weight 20 --state-conditioning --still-clips 0.1 --reproject --pushforward 2
-# torch.compile (needs g++; ~70 s per leg): 1.0-1.1x per step (benchmarks.train_step); LONG_COMPILE= trains eagerly
+# torch.compile (needs g++; ~70 s per leg): 1.2-1.3x per bf16 step, ~1.0x in float32 now that the eager linear layers
+# pick their kernel (benchmarks.train_step); LONG_COMPILE= trains eagerly
 LONG_COMPILE ?= --compile
-# Mixed precision (`--bf16`: the forward pass in bfloat16) where the CPU has AMX matrix units (2.3x per step on one, 2.7x compiled;
-# BENCHMARKS.md, "train-step"), float32 elsewhere; LONG_BF16= trains in float32 everywhere.
-LONG_BF16 ?= $(shell $(PY) -c "import torch; print('--bf16' if torch.cpu._is_amx_tile_supported() else '')" 2>/dev/null)
+# Mixed precision (`--bf16`: the forward pass in bfloat16) where the CPU has bfloat16 instructions, AMX matrix units
+# or AVX-512 BF16 (BENCHMARKS.md, "train-step": 1.9x per step on an AVX-512 BF16 EPYC; 2.3x on an AMX Xeon at commit
+# cbc9ae7), float32 elsewhere (a CPU with neither runs a bfloat16 matmul far slower than a float32 one); LONG_BF16=
+# trains in float32.
+LONG_BF16 ?= $(shell $(PY) -c "import torch; c = torch.cpu; print('--bf16' if c._is_amx_tile_supported() or c._is_avx512_bf16_supported() else '')" 2>/dev/null)
 LONG_EXPORT := echoarena/models/twin-joint-next
 twin-world-model-long: twin-data
 	$(ECHO) train --stage pretrain --init $(LONG_EXPORT) --data $(WM_DATA) --val-data $(DATA)/twin_heldout \

@@ -7,8 +7,15 @@ The config (1 view, 4×16×16 latents, 16 frames, hidden 256, depth 8, 4 heads, 
 is the one both models can express; IRASim is its Frame-Ada variant (``extras=3``, the ``rt1`` 7-d action layout),
 the one ActionDiT follows. IRASim imports two layers from timm, which pulls torchvision (it does not import beside
 this machine's CPU torch); they are given here as timm defines them (``Mlp``: fc1 → GELU → fc2; ``PatchEmbed``: a
-stride-p convolution, flattened), so IRASim's own code runs unchanged. Runs alternate between the two models so
-that machine noise hits both alike; medians and their ratio are reported.
+stride-p convolution, flattened), so IRASim's own code runs unchanged; its other import, einops, comes with the
+project's ``lerobot`` extra (``make test`` installs it) or ``pip install einops``. Runs alternate between the models
+so that machine noise hits them alike; medians and their ratios are reported.
+
+ActionDiT's linear layers run by ``echoarena.wm.fast_linear`` (each matrix product by the faster of MKL and oneDNN
+for its shape: on this machine's AMD CPU PyTorch's MKL path reaches well under half of oneDNN's throughput on most of
+these shapes). That is a kernel, not the architecture, so each pass is also timed with ActionDiT on PyTorch's own
+kernel and with IRASim's ``nn.Linear`` layers on ActionDiT's (``same kernel``): the ratio at equal kernels is what the
+architecture and its code are worth, the headline ratio what a user of each project's code gets.
 
 With ``--compile`` each pass is also timed with both models under ``torch.compile`` (inductor, static shapes, warmed
 up before timing): EchoArena's training runs the DiT that way (``echoarena train --compile``), IRASim's code ships
@@ -18,6 +25,7 @@ vs eager IRASim says what each project's own training loop runs.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import statistics
 import sys
@@ -29,6 +37,7 @@ import torch
 from torch import nn
 
 from benchmarks.common import add_pause, add_write, parser, paused, write_section
+from echoarena.wm import fast_linear
 from echoarena.wm.dit import ActionDiT
 
 CFG = {"views": 1, "channels": 4, "size": 16, "frames": 16, "hidden": 256, "depth": 8, "heads": 4, "patch": 2}
@@ -96,6 +105,15 @@ def load_irasim(folder: Path):
     )
 
 
+def on_fast_linear(model: nn.Module) -> nn.Module:
+    """``model`` with every ``nn.Linear`` computed by ActionDiT's kernel choice (same parameters, same values up to
+    rounding): IRASim on the same kernel, for the like-for-like ratio."""
+    for m in model.modules():
+        if type(m) is nn.Linear:
+            m.__class__ = fast_linear.Linear
+    return model
+
+
 def ours() -> ActionDiT:
     """At the benchmark's config, with the twin preset's choices of what the config leaves open (the activation)."""
     from echoarena.wm.presets import get_preset
@@ -116,7 +134,7 @@ def ours() -> ActionDiT:
     )
 
 
-def _calls(model, kind: str, batch: int, compiled: bool = False):
+def _calls(model, kind: str, batch: int, compiled: bool = False, pytorch_linear: bool = False):
     c = CFG
     F, C, S = c["frames"], c["channels"], c["size"]
     t = torch.full((batch,), 500)
@@ -130,14 +148,18 @@ def _calls(model, kind: str, batch: int, compiled: bool = False):
 
     if kind == "forward":
 
-        def run():
+        def once():
             with torch.no_grad():
                 fwd()
     else:
 
-        def run():
+        def once():
             model.zero_grad(set_to_none=True)
             fwd().square().mean().backward()
+
+    def run():
+        with fast_linear.turned_off() if pytorch_linear else contextlib.nullcontext():
+            once()
 
     return run
 
@@ -146,11 +168,18 @@ def measure(irasim_folder: Path, repeats: int, compile_too: bool = False) -> lis
     torch.manual_seed(0)
     theirs = load_irasim(irasim_folder)
     mine = ours()
+    torch.manual_seed(0)
+    theirs_same = on_fast_linear(load_irasim(irasim_folder))
     rows = []
     for kind, batch in (("forward", 1), ("forward", 16), ("forward+backward", 8)):
-        for m in (mine, theirs):
+        for m in (mine, theirs, theirs_same):
             m.eval()  # no dropout either side; IRASim's training-time random action masking is not timed
-        runs = {"ActionDiT": _calls(mine, kind, batch), "IRASim": _calls(theirs, kind, batch)}
+        runs = {
+            "ActionDiT": _calls(mine, kind, batch),
+            "IRASim": _calls(theirs, kind, batch),
+            "ActionDiT, PyTorch's linear": _calls(mine, kind, batch, pytorch_linear=True),
+            "IRASim, same kernel": _calls(theirs_same, kind, batch),
+        }
         if compile_too:
             runs.update(
                 {
@@ -174,6 +203,10 @@ def measure(irasim_folder: Path, repeats: int, compile_too: bool = False) -> lis
             "actiondit_ms": med["ActionDiT"] * 1e3,
             "irasim_ms": med["IRASim"] * 1e3,
             "speedup": med["IRASim"] / med["ActionDiT"],
+            "actiondit_pytorch_linear_ms": med["ActionDiT, PyTorch's linear"] * 1e3,
+            "irasim_same_kernel_ms": med["IRASim, same kernel"] * 1e3,
+            "speedup_pytorch_linear": med["IRASim"] / med["ActionDiT, PyTorch's linear"],
+            "speedup_same_kernel": med["IRASim, same kernel"] / med["ActionDiT"],
         }
         if compile_too:
             row.update(
@@ -189,25 +222,31 @@ def measure(irasim_folder: Path, repeats: int, compile_too: bool = False) -> lis
     return rows
 
 
-GEMM_OPS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::addbmm")
+GEMM_OPS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::addbmm", "mkldnn::_linear_pointwise")
 
 
 def breakdown(irasim_folder: Path, batch: int = 8, repeats: int = 5) -> list[dict]:
     """Where a forward+backward pass goes, per model: its FLOPs (``torch.utils.flop_counter``, the matmuls and
     convolutions autograd runs) and, over ``repeats`` profiled passes alternating between the models (medians),
-    the time in matrix products (GEMM: mm, addmm, bmm) against everything else (elementwise ops, norms, copies).
-    Both models' FLOPs are nearly all in the same GEMMs, so the speed ratio of the pass is bounded by how much of
-    the rest one model saves."""
+    the time in matrix products (GEMM: mm, addmm, bmm, oneDNN's inner product) against everything else
+    (elementwise ops, norms, copies). Both models' FLOPs are nearly all in the same GEMMs, so the speed ratio of the
+    pass is bounded by how much of the rest one model saves."""
     from torch.utils.flop_counter import FlopCounterMode
 
     torch.manual_seed(0)
-    models = {"ActionDiT": ours(), "IRASim": load_irasim(irasim_folder)}
+    models = {
+        "ActionDiT": ours(),
+        "IRASim": load_irasim(irasim_folder),
+        "IRASim, same kernel": on_fast_linear(load_irasim(irasim_folder)),
+    }
     fns, flops = {}, {}
     for name, m in models.items():
         m.eval()
         fns[name] = _calls(m, "forward+backward", batch)
         fns[name]()
-        with FlopCounterMode(display=False) as fc:
+        # counted on PyTorch's kernel: the counter has no formula for oneDNN's inner product, and the FLOPs are the
+        # architecture's whichever kernel runs them
+        with fast_linear.turned_off(), FlopCounterMode(display=False) as fc:
             fns[name]()
         flops[name] = fc.get_total_flops()
     times: dict[str, list[tuple[float, float]]] = {k: [] for k in fns}
@@ -256,12 +295,19 @@ def main() -> None:
         f"{args.threads} threads; IRASim `models/irasim.py` at c72b6da, Frame-Ada (`extras=3`). Parameters: "
         f"ActionDiT {p_ours / 1e6:.2f}M, IRASim {p_theirs / 1e6:.2f}M. Medians of {args.repeats} alternating runs.",
         "",
-        "| pass | batch | ActionDiT (ms) | IRASim (ms) | ActionDiT speed ÷ IRASim's |",
-        "|---|---|---|---|---|",
+        "ActionDiT's linear layers by `echoarena.wm.fast_linear` (the faster of MKL and oneDNN per product shape); "
+        "beside them ActionDiT on PyTorch's own linear kernel, and IRASim's `nn.Linear` layers on ActionDiT's "
+        "kernel choice: the last column compares the two architectures at equal kernels.",
+        "",
+        "| pass | batch | ActionDiT (ms) | IRASim (ms) | ActionDiT speed ÷ IRASim's | ActionDiT, PyTorch's linear "
+        "(ms) | its speed ÷ IRASim's | IRASim, same kernel (ms) | ActionDiT ÷ IRASim, same kernel |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['kind']} | {r['batch']} | {r['actiondit_ms']:.0f} | {r['irasim_ms']:.0f} | {r['speedup']:.2f}× |"
+            f"| {r['kind']} | {r['batch']} | {r['actiondit_ms']:.0f} | {r['irasim_ms']:.0f} | {r['speedup']:.2f}× | "
+            f"{r['actiondit_pytorch_linear_ms']:.0f} | {r['speedup_pytorch_linear']:.2f}× | "
+            f"{r['irasim_same_kernel_ms']:.0f} | {r['speedup_same_kernel']:.2f}× |"
         )
     if args.compile:
         lines += [
@@ -281,11 +327,12 @@ def main() -> None:
     if args.profile:
         with paused(args.pause):
             parts = breakdown(args.irasim)
-        a, b = parts
+        a, b, same = parts
         lines += [
             "",
             "Where one forward+backward pass (batch 8, eager) goes, from the profiler (medians of 5 profiled passes "
-            "each, alternating; self time of the matrix products — mm, addmm, bmm — against every other op) and "
+            "each, alternating; self time of the matrix products — mm, addmm, bmm and oneDNN's inner product — "
+            "against every other op) and "
             "`torch.utils.flop_counter`:",
             "",
             "| model | GFLOP | profiled total (ms) | GEMM (ms) | the rest (ms) | GEMM share |",
@@ -296,13 +343,13 @@ def main() -> None:
                 f"| {r['model']} | {r['gflop']:.1f} | {r['total_ms']:.0f} | {r['gemm_ms']:.0f} | "
                 f"{r['total_ms'] - r['gemm_ms']:.0f} | {r['gemm_ms'] / r['total_ms']:.0%} |"
             )
-        need = b["total_ms"] / 1.2 - a["gemm_ms"]
         lines += [
             "",
-            f"Both do nearly the same matrix products ({a['gflop']:.1f} vs {b['gflop']:.1f} GFLOP): at this pass's "
-            f"GEMM time ({a['gemm_ms']:.0f} ms), ActionDiT's profiled pass reaches 1.2× IRASim's "
-            f"({b['total_ms']:.0f} ms) only if everything else it runs fits in {max(need, 0):.0f} ms (now "
-            f"{a['total_ms'] - a['gemm_ms']:.0f} ms; IRASim's {b['total_ms'] - b['gemm_ms']:.0f} ms).",
+            f"Both do nearly the same matrix products ({a['gflop']:.1f} vs {b['gflop']:.1f} GFLOP). ActionDiT's "
+            f"profiled pass is {b['total_ms'] / a['total_ms']:.2f}× IRASim's as IRASim's code runs, "
+            f"{same['total_ms'] / a['total_ms']:.2f}× IRASim's on the same kernel; outside the matrix products "
+            f"ActionDiT runs {a['total_ms'] - a['gemm_ms']:.0f} ms of other ops, IRASim "
+            f"{same['total_ms'] - same['gemm_ms']:.0f} ms.",
         ]
     body = "\n".join(lines)
     print(body)

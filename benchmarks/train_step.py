@@ -1,5 +1,6 @@
-"""One world-model training step, eager against ``torch.compile`` (``echoarena train --compile``) and each in mixed
-precision (``--bf16``: the forward pass under CPU autocast to bfloat16), side by side.
+"""One world-model training step, eager (with PyTorch's linear kernel and with ``echoarena.wm.fast_linear``'s)
+against ``torch.compile`` (``echoarena train --compile``) and each in mixed precision (``--bf16``: the forward pass
+under CPU autocast to bfloat16), side by side.
 
     python -m benchmarks.train_step --write BENCHMARKS.md
 
@@ -15,6 +16,7 @@ with the table.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import statistics
@@ -25,6 +27,7 @@ from pathlib import Path
 import torch
 
 from benchmarks.common import add_pause, add_write, parser, paused, write_section
+from echoarena.wm import fast_linear
 from echoarena.wm.dit import ActionDiT
 from echoarena.wm.precision import bf16_forward
 from echoarena.wm.train import compiled_forward
@@ -38,7 +41,7 @@ def _dit(model: Path) -> ActionDiT:
     return ActionDiT(**{k: v for k, v in cfg.items() if not k.startswith("_")}).train()
 
 
-def _step_fn(model: ActionDiT, net, batch: int):
+def _step_fn(model: ActionDiT, net, batch: int, pytorch_linear: bool = False):
     c = model.config
     F, V, C, h, w = c.num_frames, c.num_views, c.in_channels, c.latent_height, c.latent_width
     k = model.context_frames
@@ -52,6 +55,10 @@ def _step_fn(model: ActionDiT, net, batch: int):
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
 
     def step():
+        with fast_linear.turned_off() if pytorch_linear else contextlib.nullcontext():
+            _step()
+
+    def _step():
         kw = {"maps": maps} if maps is not None else {}
         if grids is not None:
             kw["reproject"] = grids
@@ -66,7 +73,9 @@ def _step_fn(model: ActionDiT, net, batch: int):
 
 def measure(model: Path, batch: int, repeats: int) -> dict:
     eager_model, compiled_model, bf16_model, bf16_compiled = _dit(model), _dit(model), _dit(model), _dit(model)
+    plain_model = _dit(model)
     runs = {
+        "eager_pytorch_linear": _step_fn(plain_model, plain_model, batch, pytorch_linear=True),
         "eager": _step_fn(eager_model, eager_model, batch),
         "compiled": _step_fn(compiled_model, compiled_forward(compiled_model), batch),
         "bf16": _step_fn(bf16_model, bf16_forward(bf16_model), batch),
@@ -89,6 +98,7 @@ def measure(model: Path, batch: int, repeats: int) -> dict:
         "first": first,
         "median": med,
         "speedup": med["eager"] / med["compiled"],
+        "speedup_onednn": med["eager_pytorch_linear"] / med["eager"],
         "speedup_bf16": med["eager"] / med["bf16"],
         "speedup_bf16_compiled": med["eager"] / med["bf16_compiled"],
         "params": eager_model.num_parameters(),
@@ -132,11 +142,17 @@ def main() -> None:
             "time is the compile (cold for the first row, inductor's kernels cached after). CPU: "
             f"{_cpu_flags()}.",
             "",
-            "| threads | eager step (s) | compiled ÷ eager | bf16 step (s) | bf16 ÷ eager | bf16 compiled ÷ eager | "
-            "first compiled step (s) |",
-            "|---|---|---|---|---|---|---|",
+            "The eager step's linear layers run by `echoarena.wm.fast_linear` (each product by the faster of MKL "
+            "and oneDNN for its shape); the first column is the same eager step with PyTorch's own kernel "
+            "(`fast_linear.turned_off()`), the ratio after it what the choice buys. Under `torch.compile` "
+            "inductor plans the products itself.",
+            "",
+            "| threads | eager step, PyTorch's linear (s) | eager step (s) | eager ÷ PyTorch's linear | "
+            "compiled ÷ eager | bf16 step (s) | bf16 ÷ eager | bf16 compiled ÷ eager | first compiled step (s) |",
+            "|---|---|---|---|---|---|---|---|---|",
             *(
-                f"| {n} | {r['median']['eager']:.2f} | {r['speedup']:.2f}× | {r['median']['bf16']:.2f} | "
+                f"| {n} | {r['median']['eager_pytorch_linear']:.2f} | {r['median']['eager']:.2f} | "
+                f"{r['speedup_onednn']:.2f}× | {r['speedup']:.2f}× | {r['median']['bf16']:.2f} | "
                 f"{r['speedup_bf16']:.2f}× | {r['speedup_bf16_compiled']:.2f}× | {r['first']['compiled']:.0f} |"
                 for n, r in rows
             ),

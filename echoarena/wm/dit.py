@@ -49,6 +49,7 @@ from diffusers.configuration_utils import register_to_config
 from diffusers.models.embeddings import TimestepEmbedding, Timesteps, get_1d_sincos_pos_embed_from_grid
 from torch import nn
 
+from echoarena.wm.fast_linear import Linear
 from echoarena.wm.reprojection import warp_latent
 
 __all__ = ["ActionDiT"]
@@ -83,13 +84,13 @@ class _Block(nn.Module):
         super().__init__()
         self.heads, self.activation = heads, activation
         self.norm1 = nn.LayerNorm(dim, elementwise_affine=False, eps=1e-6)
-        self.qkv = nn.Linear(dim, 3 * dim)
-        self.proj = nn.Linear(dim, dim)
+        self.qkv = Linear(dim, 3 * dim)
+        self.proj = Linear(dim, dim)
         self.norm2 = nn.LayerNorm(dim, elementwise_affine=False, eps=1e-6)
         hidden = int(dim * mlp_ratio)
         act = nn.GELU(approximate="tanh" if activation == "gelu_tanh" else "none")
-        self.mlp = nn.Sequential(nn.Linear(dim, hidden), act, nn.Linear(hidden, dim))
-        self.ada = nn.Sequential(nn.SiLU(), nn.Linear(dim, 6 * dim))
+        self.mlp = nn.Sequential(Linear(dim, hidden), act, Linear(hidden, dim))
+        self.ada = nn.Sequential(nn.SiLU(), Linear(dim, 6 * dim))
         nn.init.zeros_(self.ada[1].weight)  # adaLN-Zero: every block starts as the identity
         nn.init.zeros_(self.ada[1].bias)
 
@@ -160,7 +161,7 @@ class ActionDiT(ModelMixin, ConfigMixin):
         self.gh, self.gw = latent_height // p, latent_width // p
         self.out_channels = in_channels * (2 if learn_sigma else 1)
         extra = map_channels + (in_channels + 1 if reproject_condition else 0)
-        self.patch = nn.Linear((in_channels * self.input_groups + extra) * p * p, hidden_size)
+        self.patch = Linear((in_channels * self.input_groups + extra) * p * p, hidden_size)
         self.register_buffer("pos_space", _sincos_2d(hidden_size, self.gh, self.gw), persistent=False)
         t_pos = get_1d_sincos_pos_embed_from_grid(hidden_size, torch.arange(num_frames, dtype=torch.float64), "pt")
         self.register_buffer("pos_time", t_pos.float(), persistent=False)
@@ -168,9 +169,7 @@ class ActionDiT(ModelMixin, ConfigMixin):
         nn.init.normal_(self.view_embed, std=0.02)
         self.t_proj = Timesteps(256, flip_sin_to_cos=True, downscale_freq_shift=0)
         self.t_embed = TimestepEmbedding(256, hidden_size)
-        self.action_embed = nn.Sequential(
-            nn.Linear(action_dim, hidden_size), nn.SiLU(), nn.Linear(hidden_size, hidden_size)
-        )
+        self.action_embed = nn.Sequential(Linear(action_dim, hidden_size), nn.SiLU(), Linear(hidden_size, hidden_size))
         self.mask_embed = nn.Parameter(torch.zeros(hidden_size))  # stands in for the conditioning frame's action
         if cond_noise_conditioning:  # the conditioning latent's noise std, embedded like a timestep (×1000)
             self.cond_level_embed = TimestepEmbedding(256, hidden_size)
@@ -178,8 +177,8 @@ class ActionDiT(ModelMixin, ConfigMixin):
             nn.init.zeros_(self.cond_level_embed.linear_2.bias)  # without it predicts what that one did
         self.blocks = nn.ModuleList([_Block(hidden_size, num_heads, mlp_ratio, mlp_activation) for _ in range(depth)])
         self.final_norm = nn.LayerNorm(hidden_size, elementwise_affine=False, eps=1e-6)
-        self.final_ada = nn.Sequential(nn.SiLU(), nn.Linear(hidden_size, 2 * hidden_size))
-        self.final = nn.Linear(hidden_size, p * p * self.out_channels)
+        self.final_ada = nn.Sequential(nn.SiLU(), Linear(hidden_size, 2 * hidden_size))
+        self.final = Linear(hidden_size, p * p * self.out_channels)
         for m in (self.final_ada[1], self.final):
             nn.init.zeros_(m.weight)
             nn.init.zeros_(m.bias)
