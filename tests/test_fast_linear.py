@@ -132,3 +132,17 @@ def test_dit_forward_and_backward_match_pytorch_kernel() -> None:
     assert _rel(out_fast, out_ref) < 1e-4
     assert len(grads_fast) == len(grads_ref)
     assert max(_rel(gf, gr) for gf, gr in zip(grads_fast, grads_ref, strict=True)) < 1e-3
+
+
+@needs_onednn
+def test_inference_mode_and_no_grad() -> None:
+    """The arena's rounds run without autograd: the same product, no graph kept."""
+    torch.manual_seed(0)
+    layer, x = Linear(64, 32), torch.randn(2048, 64)
+    ref = F.linear(x, layer.weight, layer.bias)
+    with torch.inference_mode():
+        y = layer(x)
+    assert y.grad_fn is None and _rel(y, ref) < 1e-5
+    with torch.no_grad():
+        y = layer(x)
+    assert y.grad_fn is None and _rel(y, ref) < 1e-5
