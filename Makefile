@@ -121,7 +121,7 @@ twin-world-model: twin-vae
 # step 674 of its stage; since then the recolour A/B's arm (README, "repainted"): that export trained on with `--init`
 # on the data plus WM_DATA's recoloured episodes (twin generate --recolour), to step 550 of its stage; since then the
 # push A/B's control (README, "repainted": that export trained on with `--init` on WM_DATA), the run this target goes
-# on with (step 1209 of its stage; README, "A cool-down of the long run"). The same command resumes it in LONG_RUN; on a new machine, where LONG_RUN is gone, it
+# on with (step 2677 of its stage, its last leg in bf16; README, "A cool-down of the long run"). The same command resumes it in LONG_RUN; on a new machine, where LONG_RUN is gone, it
 # continues from the run's committed fp16 export LONG_EXPORT (`make ship-twin-pretrain`: its latest export, card
 # included; no optimiser state). The first leg on a machine encodes the datasets' latents (about 30 minutes on 2
 # cores).
