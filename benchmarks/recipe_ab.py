@@ -184,6 +184,9 @@ COOLDOWN = {  # report name → the arm (the long run at its constant lr, and a 
     "480 steps (`--lr-schedule cosine`, `make twin-world-model-cool`)",
     "cool-1209": "the same cool-down from the constant arm's step-1209 export (`make twin-world-model-cool "
     "WM_COOL_RUN=runs/wm-cool-1209`; steps added: of its 480)",
+    "constant-2677": "the long run itself, on to step 2677 (from step 1209 one `make twin-world-model-long` leg "
+    "of 40 min with `--bf16` on a new machine, resumed from the committed export: a fresh optimiser; steps added: "
+    "from step 729)",
 }
 SIDE_BY_SIDE = (
     "every arm trained on from the same export, at one thread, side by side, for the same wall time; fidelity on "
