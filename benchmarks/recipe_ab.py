@@ -187,6 +187,8 @@ COOLDOWN = {  # report name → the arm (the long run at its constant lr, and a 
     "constant-2677": "the long run itself, on to step 2677 (from step 1209 one `make twin-world-model-long` leg "
     "of 40 min with `--bf16` on a new machine, resumed from the committed export: a fresh optimiser; steps added: "
     "from step 729)",
+    "cool-2677": "the same cool-down from that step-2677 export (`make twin-world-model-cool "
+    "WM_COOL_RUN=runs/wm-cool-2677`, with `--bf16`; steps added: of its 480)",
 }
 SIDE_BY_SIDE = (
     "every arm trained on from the same export, at one thread, side by side, for the same wall time; fidelity on "
