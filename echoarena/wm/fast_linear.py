@@ -1,12 +1,13 @@
 """``nn.Linear`` whose matrix products on a CPU go through oneDNN where that kernel is the faster one.
 
-Why: on this project's machine (an AMD EPYC, Zen 5) PyTorch's float32 ``addmm``/``mm`` call MKL, which reaches
-about 170 GFLOP/s on two cores on the DiT's shapes (8192 × 256 × 1024), while oneDNN's inner product — the
-kernel ``torch.ops.mkldnn._linear_pointwise``, which inductor uses for frozen inference graphs — reaches 350–440 on
-the same shapes, and on others no more than MKL (``python -m benchmarks.dit_vs_irasim``, BENCHMARKS.md). Which is
-faster depends on the shape and on how the operands lie in memory, so each product is timed once per shape, both
-ways (and oneDNN with its operands swapped, ``(B Aᵀ)ᵀ``), and the fastest is kept for the process: the forward
-product ``x Wᵀ`` and the two of the backward pass, ``g W`` (the input's gradient) and ``gᵀ x`` (the weight's).
+Why: on this project's machine (an AMD EPYC, Zen 5) PyTorch's float32 ``addmm``/``mm`` call MKL, which is slower
+on most of the DiT's shapes than oneDNN's inner product — the kernel ``torch.ops.mkldnn._linear_pointwise``, which
+inductor uses for frozen inference graphs — and on others no faster (BENCHMARKS.md: ``python -m
+benchmarks.dit_vs_irasim`` times the DiT with and without this module, ``python -m benchmarks.train_step`` a
+training step). Which is faster depends on the shape and on how the operands lie in memory, so each product is
+timed once per shape, both ways (and oneDNN with its operands swapped, ``(B Aᵀ)ᵀ``), and the fastest is kept for
+the process: the forward product ``x Wᵀ`` and the two of the backward pass, ``g W`` (the input's gradient) and
+``gᵀ x`` (the weight's).
 
 Every candidate computes the same float32 product (the same values up to the order of the sums), so choosing by
 speed changes no result beyond rounding. The fast path is taken only where it applies: a CPU float32 input with
