@@ -83,12 +83,15 @@ twin-codec: twin-data
 # codec's and every world model trained on them decodes through it as is (their resume check compares the encoder
 # side). Kept as the candidate echoarena/models/twin-codec-next with its card; each stage's record carries the stages
 # before it, so the card survives their folders. A stage is skipped once its folder exists, and the whole recipe once
-# the candidate is the last stage's result.
+# the candidate is the last stage's result. The fifth stage (600 steps, ~13 min at two threads) also decodes half of
+# each batch from blends of two nearby latents of one view (--latent-blend 0.5; README, "More push scenes, and what
+# paints the cube green"); the committed candidate's fifth stage was the same command from the fourth stage's copy
+# in CODEC_NEXT (its card records it), into runs/codec/dec-blend.
 CODEC_NEXT := echoarena/models/twin-codec-next
 DEC_FLAGS := --decoder-only --latent-noise 0.25 --lr 3e-4 --batch-size 16 --object-weight 20 --quiet
 .PHONY: twin-codec-next
 twin-codec-next: twin-data
-	if grep -qs -- '--out $(CODEC)/ds4-c8-w8-dec4 ' $(CODEC_NEXT)/training.json; then \
+	if grep -qs -- '--latent-blend 0.5' $(CODEC_NEXT)/training.json; then \
 		echo "$(CODEC_NEXT) is already the last stage's result"; exit 0; fi; set -e; \
 	test -f $(CODEC)/ds4-c8-w8-dec2/config.json || OMP_NUM_THREADS=1 $(ECHO) train-vae --data $(DATA)/twin_train \
 		--out $(CODEC)/ds4-c8-w8-dec2 --init echoarena/models/twin-codec --steps 1200 $(DEC_FLAGS); \
@@ -96,7 +99,9 @@ twin-codec-next: twin-data
 		--out $(CODEC)/ds4-c8-w8-dec3 --init $(CODEC)/ds4-c8-w8-dec2 --steps 1500 $(DEC_FLAGS); \
 	test -f $(CODEC)/ds4-c8-w8-dec4/config.json || OMP_NUM_THREADS=1 $(ECHO) train-vae --data $(DATA)/twin_train \
 		--out $(CODEC)/ds4-c8-w8-dec4 --init $(CODEC)/ds4-c8-w8-dec3 --steps 1000 $(DEC_FLAGS); \
-	rm -rf $(CODEC_NEXT); cp -r $(CODEC)/ds4-c8-w8-dec4 $(CODEC_NEXT); \
+	test -f $(CODEC)/ds4-c8-w8-dec5/config.json || $(ECHO) train-vae --data $(DATA)/twin_train \
+		--out $(CODEC)/ds4-c8-w8-dec5 --init $(CODEC)/ds4-c8-w8-dec4 --steps 600 --latent-blend 0.5 $(DEC_FLAGS); \
+	rm -rf $(CODEC_NEXT); cp -r $(CODEC)/ds4-c8-w8-dec5 $(CODEC_NEXT); \
 	$(ECHO) vae-eval --vae $(CODEC_NEXT) --data $(DATA)/twin_heldout --card
 
 # WM_RUN names the fine-tuning run (its pre-training run is WM_RUN-pretrain), so a new recipe can train beside an old one.

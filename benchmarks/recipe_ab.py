@@ -189,6 +189,9 @@ COOLDOWN = {  # report name → the arm (the long run at its constant lr, and a 
     "from step 729)",
     "cool-2677": "the same cool-down from that step-2677 export (`make twin-world-model-cool "
     "WM_COOL_RUN=runs/wm-cool-2677`, with `--bf16`; steps added: of its 480)",
+    "cool-push-2677": "the same cool-down with 100 more `push_blue_target` episodes in the plain tasks' colours "
+    "added to its data (`echoarena twin generate --task push_blue_target --episodes 100 --seed 720000 --out "
+    "data/twin_push`)",
 }
 SIDE_BY_SIDE = (
     "every arm trained on from the same export, at one thread, side by side, for the same wall time; fidelity on "
@@ -215,8 +218,17 @@ def _out_folder(command: str | None) -> str | None:
     return words[words.index("--out") + 1] if "--out" in words[:-1] else None
 
 
+PUSH_HEADER = " `push_blue_target` IoU rollout |"
+
+
+def _push_cell(summary: dict) -> str:
+    """The push scenes' object IoU over the rollout: where the arena loses the objects, read apart."""
+    return _fmt(summary.get("per_task", {}).get("push_blue_target", {}).get("objects_model_rollout"), 3)
+
+
 def continued_table(folder: Path, arms: str = "continue") -> str:
     table, made_by, matched = AB_ARMS[arms]
+    per_task = arms == "cooldown"  # its reports read all 24 held-out episodes, the push scenes among them
     flag = "" if arms == "continue" else f" --arms {arms}"
     lines = [
         f"From `{folder}` (`python -m benchmarks.recipe_ab --continued {folder}{flag}`, after "
@@ -227,8 +239,8 @@ def continued_table(folder: Path, arms: str = "continue") -> str:
         "log's `val_object_loss`).",
         "",
         "| arm | steps added | minutes | object-cell MSE | PSNR step 15 (dB) | PSNR rollout | PSNR step 45 "
-        "| object IoU step 15 | IoU rollout | IoU step 45 " + VIEW_HEADER,
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| object IoU step 15 | IoU rollout | IoU step 45 " + VIEW_HEADER + (PUSH_HEADER if per_task else ""),
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if per_task else ""),
     ]
     commands = []
     start_rep = folder / "start.json"
@@ -245,7 +257,8 @@ def continued_table(folder: Path, arms: str = "continue") -> str:
         added = "–" if name == "start" else _fmt(_minus(tr.get("step"), since.get("step")), 0)
         minutes = "–" if name == "start" else _fmt(_minus(tr.get("minutes"), since.get("minutes")), 0)
         mse = _fmt(tr.get("val_object_loss"), 3)
-        lines.append(f"| {what} | {added} | {minutes} | {mse} | {_cells(s)} | {_view_cells(s)} |")
+        push = f" {_push_cell(s)} |" if per_task else ""
+        lines.append(f"| {what} | {added} | {minutes} | {mse} | {_cells(s)} | {_view_cells(s)} |{push}")
         if tr.get("command"):
             commands.append(f"- {name}: `{tr['command']}`")
         commands.append(f"- {name}, fidelity: `{d['command']}`")
@@ -282,6 +295,87 @@ def shipped_table(models: Path = Path("echoarena/models")) -> str:
     return "\n".join(lines + ["", "Commands:", ""] + [f"- `{d['command']}`" for _, d in reports])
 
 
+DECODERS = (  # (label, codec folder as vae-eval named it, fidelity report in the folder or its path, closed-loop id)
+    (
+        "`twin-codec`: the codec the DiT was trained on",
+        "echoarena/models/twin-codec",
+        "benchmarks/results/wm-cool/cool-2677.json",
+        None,
+    ),
+    (
+        "its decoder fine-tuned on noised latents: `twin-codec-next` to its fourth stage (at commit 71a16e1), the "
+        "shipped arenas' decoder",
+        "echoarena/models/twin-codec-next",
+        "cool-2677-codec-next.json",
+        "codec-next",
+    ),
+    (
+        "that decoder, 600 steps more with half of each batch decoded from blends (`--latent-blend 0.5`; "
+        "`twin-codec-next` since, its fifth stage)",
+        "runs/codec/dec-blend",
+        "cool-2677-dec-blend.json",
+        "dec-blend",
+    ),
+)
+
+
+def decoder_table(folder: Path) -> str:
+    """One DiT (the step-2677 cool-down) decoded by each codec of DECODERS: the codec's own round trip and its
+    decoding of latent means (``vae-eval.jsonl``: the output of ``echoarena vae-eval``), the world model's object IoU
+    open loop (the fidelity reports) and closed loop (``closed-loop-objects.json``)."""
+    evals = {}
+    for ln in (folder / "vae-eval.jsonl").read_text().splitlines():
+        if ln.strip():
+            e = json.loads(ln)
+            evals[e["vae"]] = e
+    loop_file = folder / "closed-loop-objects.json"
+    loop = json.loads(loop_file.read_text()) if loop_file.is_file() else {"rows": []}
+    by_id = {r["env"]: r for r in loop["rows"]}
+    lines = [
+        f"From `{folder}` (`python -m benchmarks.recipe_ab --decoders {folder}`): the step-2677 cool-down's DiT "
+        "(`runs/wm-cool-2677`) decoded by each codec (`echoarena swap-decoder` on a copy; the same latents). Codec: "
+        "round trip of every 5th held-out frame, and the mean of the latents of two frames 4 apart in one view "
+        "decoded against the mean of their pixels (foreign: pixels a frame in the colour of a task object neither "
+        "frame shows). World model: all 24 held-out episodes, 3 rounds, one DDIM step; closed loop: "
+        "`benchmarks.closed_loop_objects`, 4 re-looking servos × 4 tasks × 4 episodes, objects gone from the last "
+        "side-view frame (the twin: "
+        + (f"{by_id['twin']['objects_lost_episodes']} of {by_id['twin']['episodes']}" if "twin" in by_id else "–")
+        + ").",
+        "",
+        "| decoder | round trip PSNR / object IoU | latent mean: PSNR / object IoU / foreign px | object IoU step 15 "
+        "| over the rollout (ceiling) | step 45 | `push_blue_target` over the rollout | PSNR over the rollout "
+        "| held still, step 45 | closed loop: objects gone (repainted) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    commands = []
+    for label, vae, report, loop_id in DECODERS:
+        e = evals.get(vae, {})
+        b = e.get("blend") or {}
+        rep = Path(report) if "/" in report else folder / report
+        s = json.loads(rep.read_text())["summary"] if rep.is_file() else None
+        r = by_id.get(loop_id) if loop_id else None
+        codec = f"{_fmt(e.get('psnr_db'))} / {_fmt(e.get('object_iou'), 3)}"
+        blend = f"{_fmt(b.get('psnr_db'))} / {_fmt(b.get('object_iou'), 3)} / {_fmt(b.get('foreign_object_px'), 1)}"
+        if s:
+            push = s.get("per_task", {}).get("push_blue_target", {}).get("objects_model_rollout")
+            wm = (
+                f"{s['objects_model_step15']:.3f} | {s['objects_model_rollout']:.3f} ({s['objects_vae_rollout']:.3f})"
+                f" | {s['objects_model_step45']:.3f} | {_fmt(push, 3)} | {s['psnr_model_rollout']:.2f} dB | "
+                f"{s['objects_still_step45']:.3f}"
+            )
+            commands.append(f"- `{json.loads(rep.read_text())['command']}`")
+        else:
+            wm = " | ".join(["–"] * 6)
+        closed = f"{r['objects_lost_episodes']} of {r['episodes']} ({r['lost_repainted']})" if r else "–"
+        lines.append(f"| {label} | {codec} | {blend} | {wm} | {closed} |")
+    if evals:
+        data = " ".join(next(iter(evals.values()))["data"])
+        commands.insert(0, f"- `echoarena vae-eval --vae {' '.join(evals)} --data {data} > {folder}/vae-eval.jsonl`")
+    if loop.get("command"):
+        commands.append(f"- `{loop['command']}`")
+    return "\n".join(lines + ["", "Commands:", ""] + commands)
+
+
 def _write(path: Path, name: str, text: str) -> None:
     doc = path.read_text()
     pattern = rf"<!-- {name}:begin -->.*<!-- {name}:end -->"
@@ -306,6 +400,7 @@ def main() -> None:
         help="with --continued: whose arms (default continue)",
     )
     ap.add_argument("--shipped", action="store_true", help="table the shipped world models' fidelity cards instead")
+    ap.add_argument("--decoders", help="table one DiT decoded by several codecs, from this folder's reports")
     ap.add_argument(
         "--write", help="replace the table between its markers (recipe-ab, long-run or continue-ab) in this file"
     )
@@ -313,6 +408,8 @@ def main() -> None:
     args = ap.parse_args()
     if args.shipped:
         name, text = args.marker or "shipped-models", shipped_table()
+    elif args.decoders:
+        name, text = args.marker or "decoder-ab", decoder_table(Path(args.decoders))
     elif args.continued:
         default = "continue-ab" if args.arms == "continue" else f"{args.arms}-ab"
         name, text = args.marker or default, continued_table(Path(args.continued), args.arms)

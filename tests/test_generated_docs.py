@@ -52,6 +52,10 @@ BLOCKS = {  # marker → (the table its command makes, the command that rewrites
         lambda: recipe_ab.continued_table(Path("benchmarks/results/wm-cool"), "cooldown"),
         "python -m benchmarks.recipe_ab --continued benchmarks/results/wm-cool --arms cooldown --write README.md",
     ),
+    "decoder-ab": (
+        lambda: recipe_ab.decoder_table(Path("benchmarks/results/wm-blend")),
+        "python -m benchmarks.recipe_ab --decoders benchmarks/results/wm-blend --write README.md",
+    ),
     "robot-maps-ab": (
         lambda: recipe_ab.continued_table(Path("benchmarks/results/wm-robot-maps"), "robot-maps"),
         "python -m benchmarks.recipe_ab --continued benchmarks/results/wm-robot-maps --arms robot-maps "

@@ -151,6 +151,73 @@ def test_vae_folder_is_a_diffusers_autoencoder(tiny):
     assert tiny["vae_metrics"]["image_size"] == [32, 32]
 
 
+def test_latent_blend_pairs_frames_of_one_view_and_targets_the_mean_of_their_pixels(tiny, tmp_path):
+    """--latent-blend: a frame is paired with one of the same clip (episode and camera) at most --blend-gap frames
+    away — never a validation frame, itself where its clip has no other — and the decoder is trained to draw the
+    mean of the two frames from the mean of their latents (the same weight on both); vae-eval measures that mean
+    and counts the task-object colours that neither frame shows."""
+    from dataclasses import replace as _replace
+
+    from echoarena.wm.vae.evaluation import evaluate_vae, foreign_object_pixels
+    from echoarena.wm.vae.training import _blend, blend_partners, load_frame_clips
+
+    clips = np.array([0, 0, 0, 0, 0, 1, -1, 2, 2])
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        idx = np.array([0, 2, 4, 5, 7, 8])
+        j = blend_partners(clips, idx, 2, rng)
+        assert (clips[j] == clips[idx]).all() and (np.abs(j - idx) <= 2).all()
+        assert j[3] == 5 and set(j[4:]) <= {7, 8}  # a one-frame clip pairs with itself; the -1 frame with none
+        assert (j[[0, 1, 2]] != idx[[0, 1, 2]]).all()
+    frames, fc = load_frame_clips([tiny["data"]])
+    ds = LeRobotV3Dataset(tiny["data"])
+    assert len(np.unique(fc)) == len(ds) * len(ds.cameras) and len(frames) == len(fc)
+    from diffusers import AutoencoderKL
+
+    vae = AutoencoderKL.from_pretrained(tiny["vae"], low_cpu_mem_usage=False)
+    order = np.arange(len(frames))
+    cfg = _replace(TwinVAEConfig(), latent_blend=1.0, blend_gap=3, object_weight=20.0)
+    idx = np.array([1, 10, 20])
+    x = torch.from_numpy(frames[idx]).permute(0, 3, 1, 2).float().div(127.5).sub(1.0)
+    with torch.no_grad():
+        z = vae.encode(x).latent_dist.mean
+        torch.manual_seed(5)
+        zb, xb, w2 = _blend(vae, z, x, frames, order, order, fc, idx, False, cfg, np.random.default_rng(1))
+        replay = np.random.default_rng(1)  # the same draws: which frames blend, their partners, then the weights
+        assert (replay.random(3) < 1.0).all()
+        j = blend_partners(fc, idx, 3, replay)
+        a = torch.from_numpy(replay.random(3)).float()[:, None, None, None]
+        x2 = torch.from_numpy(frames[j]).permute(0, 3, 1, 2).float().div(127.5).sub(1.0)
+        torch.manual_seed(5)
+        z2 = vae.encode(x2).latent_dist.sample()
+    assert (fc[j] == fc[idx]).all() and (j != idx).all() and (np.abs(j - idx) <= 3).all()
+    assert torch.allclose(xb, a * x + (1 - a) * x2) and torch.allclose(zb, a * z + (1 - a) * z2)
+    assert not torch.equal(xb, x) and w2.shape == (3, 1, 32, 32)
+    dec = tmp_path / "dec-blend"
+    train_vae(
+        [tiny["data"]],
+        dec,
+        TwinVAEConfig(steps=2, batch_size=4, init=str(tiny["vae"]), decoder_only=True, latent_blend=0.5),
+        False,
+    )
+    from echoarena.wm.vae import codec_card
+
+    ev = evaluate_vae(dec, [tiny["data"]], every=1, blend_gap=4)
+    lengths = [int(ds.episodes[e]["length"]) for e in range(len(ds))] * len(ds.cameras)
+    assert ev["blend"]["pairs"] == sum(max(0, n - 4) for n in lengths) and ev["blend"]["foreign_object_px"] >= 0
+    card = codec_card(dec, ev)
+    assert "0.5 of each batch decoded from blends of latents up to 8 frames apart" in card
+    assert "The mean of two frames' latents (4 frames apart" in card
+    for bad, match in (({"latent_blend": 1.5}, "--latent-blend 1.5"), ({"blend_gap": 0}, "--blend-gap 0")):
+        with pytest.raises(ValueError, match=match):
+            train_vae([tiny["data"]], tmp_path / "bad", TwinVAEConfig(steps=1, **bad), False)
+    grey = np.full((2, 16, 16, 3), 128, np.uint8)
+    painted = grey.copy()
+    painted[:, 4:8, 4:8] = (20, 200, 30)  # a green patch
+    assert foreign_object_pixels(painted, grey, grey).tolist() == [16, 16]
+    assert foreign_object_pixels(painted, painted, grey).tolist() == [0, 0]  # a colour the scene shows is not foreign
+
+
 def test_codec_continues_and_fine_tunes_its_decoder_only(tiny, tmp_path):
     """train-vae --init continues a codec in its own shape; --decoder-only leaves the encoder — so the latents a
     world model was trained on, and their scale — exactly as they were, with --latent-noise robustness training."""

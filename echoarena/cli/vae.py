@@ -82,6 +82,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=0.0,
         help="largest std of noise added to the scaled latents before decoding (robust decoder; default 0)",
     )
+    s.add_argument(
+        "--latent-blend",
+        type=float,
+        default=0.0,
+        help="fraction of each batch decoded from a blend of two latents of one view a few frames apart, the same "
+        "blend of the frames the target: a world model's one-step mean decodes to the mean frame (default 0)",
+    )
+    s.add_argument(
+        "--blend-gap",
+        type=int,
+        default=8,
+        help="with --latent-blend: the most frames apart a blended pair may be (default 8)",
+    )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_train_vae)
 

@@ -67,6 +67,12 @@ def codec_card(vae: str | Path, held_out: dict | None = None) -> str:
             f"{i + 1}. `{path}`: {m['steps']} of {cfg['steps']} steps of batch {cfg['batch_size']}, lr {cfg['lr']:g} "
             f"(one-cycle), seed {cfg['seed']}, object weight {cfg['object_weight']:g}, {what}"
             + (f", latent noise up to {cfg['latent_noise']:g}" if cfg.get("latent_noise") else "")
+            + (
+                f", {cfg['latent_blend']:g} of each batch decoded from blends of latents up to {cfg['blend_gap']} "
+                "frames apart"
+                if cfg.get("latent_blend")
+                else ""
+            )
             + f"; {m['minutes']:.1f} min",
             f"   - Command: `{rec.get('command') or 'not recorded'}`",
             f"   - Commit: `{rec.get('commit') or 'not recorded'}`; machine: {rec.get('machine') or 'not recorded'}",
@@ -87,4 +93,13 @@ def codec_card(vae: str | Path, held_out: dict | None = None) -> str:
             f"`echoarena vae-eval --vae THIS_FOLDER --data {' '.join(held_out['data'])}` ({held_out['frames']} "
             f"frames): PSNR {held_out['psnr_db']} dB, object IoU {held_out['object_iou']}.",
         ]
+        blend = held_out.get("blend")
+        if blend:
+            lines += [
+                "",
+                f"The mean of two frames' latents ({blend['gap']} frames apart in one view, {blend['pairs']} pairs; "
+                "what a world model's one-step sample is where it is unsure) decoded against the mean of their "
+                f"pixels: PSNR {blend['psnr_db']} dB, object IoU {blend['object_iou']}, "
+                f"{blend['foreign_object_px']} pixels a frame in the colour of a task object neither frame shows.",
+            ]
     return "\n".join(lines) + "\n"

@@ -27,6 +27,12 @@ TWIN_OBJECT_WEIGHT = 20.0  # the object weight of the twin's codecs (their cards
 
 def load_frames(datasets: list[str | Path], every: int = 1) -> np.ndarray:
     """All camera frames of the given datasets (every ``every``-th frame), uint8 [N, H, W, 3]."""
+    return load_frame_clips(datasets, every)[0]
+
+
+def load_frame_clips(datasets: list[str | Path], every: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """``load_frames`` and, for each frame, which clip (one episode seen by one camera) it belongs to: int [N], so
+    that frames a few steps apart in the same view can be paired (``latent_blend``)."""
     frames = []
     for root in datasets:
         ds = LeRobotV3Dataset(root)
@@ -38,7 +44,21 @@ def load_frames(datasets: list[str | Path], every: int = 1) -> np.ndarray:
     shapes = {f.shape[1:] for f in frames}
     if len(shapes) > 1:
         raise ValueError(f"--data: frames of different sizes {sorted(shapes)}; train one VAE per image size")
-    return np.concatenate(frames)
+    clips = np.concatenate([np.full(len(f), i) for i, f in enumerate(frames)])
+    return np.concatenate(frames), clips
+
+
+def blend_partners(clips: np.ndarray, idx: np.ndarray, gap: int, rng: np.random.Generator) -> np.ndarray:
+    """For each frame ``idx``, a frame of the same clip 1..``gap`` steps before or after it (the frame itself where
+    the clip has no such frame): the pairs whose latent averages a world model's uncertain predictions resemble."""
+    d = rng.integers(1, gap + 1, size=len(idx)) * rng.choice([-1, 1], size=len(idx))
+
+    def same_clip(j: np.ndarray) -> np.ndarray:
+        inside = (j >= 0) & (j < len(clips))
+        return inside & (clips[np.clip(j, 0, len(clips) - 1)] == clips[idx])
+
+    j = np.where(same_clip(idx + d), idx + d, idx - d)  # the other direction at a clip's start or end
+    return np.where(same_clip(j), j, idx)
 
 
 @dataclass
@@ -71,6 +91,13 @@ class TwinVAEConfig:
     # Largest std of Gaussian noise added to the (scaled) latents before decoding, drawn per frame from [0, this]:
     # a decoder that has seen imperfect latents draws clean objects from a world model's slightly-off samples.
     latent_noise: float = 0.0
+    # Fraction of each batch decoded from a blend of two latents of the same view up to ``blend_gap`` frames apart
+    # (weights drawn from U(0, 1)), the same blend of their pixels the target. A one-step sample of a world model is
+    # the mean of what may come, and where a cube may have moved or been covered that mean lies between two codes:
+    # without this the twin's codec decodes such a mean of a blue cube as green (a task object's colour that the
+    # scene does not have); with it the mean of the codes decodes to the mean of the frames.
+    latent_blend: float = 0.0
+    blend_gap: int = 8
 
 
 def object_weights(x: torch.Tensor, weight: float) -> torch.Tensor:
@@ -81,6 +108,25 @@ def object_weights(x: torch.Tensor, weight: float) -> torch.Tensor:
     m = object_mask(img)
     mask = F.max_pool2d(torch.from_numpy(m).float()[:, None], 3, stride=1, padding=1)
     return 1.0 + weight * mask
+
+
+def _blend(vae, z, x, train, train_order, position, all_clips, idx, flip, cfg, rng):
+    """Replace a ``latent_blend`` fraction of the batch by blends with a nearby frame of the same view: the latents
+    and the pixels mixed with the same weight. Returns the latents, the targets and the partners' object weights."""
+    pick = rng.random(len(idx)) < cfg.latent_blend
+    if not pick.any():
+        return z, x, None
+    frame_of = train_order[idx]  # indices into the frames in their recorded order
+    partner = blend_partners(all_clips, frame_of, cfg.blend_gap, rng)
+    partner = np.where(pick & (position[partner] >= 0), partner, frame_of)
+    x2 = torch.from_numpy(train[position[partner]]).permute(0, 3, 1, 2).float().div(127.5).sub(1.0)
+    if flip:
+        x2 = x2.flip(-1)
+    with torch.no_grad():
+        z2 = vae.encode(x2).latent_dist.sample()
+    a = torch.from_numpy(np.where(pick, rng.random(len(idx)), 1.0)).float()[:, None, None, None]
+    w2 = object_weights(x2, cfg.object_weight) if cfg.object_weight > 0 else None
+    return a * z + (1 - a) * z2, a * x + (1 - a) * x2, w2
 
 
 def train_vae(
@@ -98,6 +144,10 @@ def train_vae(
         raise ValueError(f"--stop-after {cfg.stop_after}: give a step count between 1 and --steps ({cfg.steps})")
     if cfg.latent_noise < 0 or not math.isfinite(cfg.latent_noise):
         raise ValueError(f"--latent-noise {cfg.latent_noise:g}: give a finite std ≥ 0 (0 = off)")
+    if not 0 <= cfg.latent_blend <= 1:
+        raise ValueError(f"--latent-blend {cfg.latent_blend:g}: give the fraction of a batch to blend, 0–1 (0 = off)")
+    if cfg.blend_gap < 1:
+        raise ValueError(f"--blend-gap {cfg.blend_gap}: give the most frames apart a blended pair may be, ≥ 1")
     others = [str(d) for d in datasets if not shows_twin_objects(d)]
     if cfg.object_weight is None:
         cfg = replace(cfg, object_weight=0.0 if others else TWIN_OBJECT_WEIGHT)
@@ -120,7 +170,7 @@ def train_vae(
             width=int(c.block_out_channels[0]),
             layers_per_block=int(c.layers_per_block),
         )
-    frames = load_frames(datasets)
+    frames, clips = load_frame_clips(datasets)
     H, W = frames.shape[1:3]
     if H % cfg.downsample or W % cfg.downsample:
         raise ValueError(
@@ -130,6 +180,10 @@ def train_vae(
     perm = rng.permutation(len(frames))
     n_val = max(1, int(len(frames) * cfg.val_fraction))
     val, train = frames[perm[:n_val]], frames[perm[n_val:]]
+    train_order = perm[n_val:]  # train[i] is frames[train_order[i]]: partners are found in the frames' order
+    position = np.full(len(frames), -1)
+    position[train_order] = np.arange(len(train_order))
+    all_clips = np.where(position >= 0, clips, -1)  # validation frames are nobody's partner
     if init_vae is not None:
         vae = init_vae
     else:
@@ -149,16 +203,22 @@ def train_vae(
     for _ in bar:
         idx = rng.integers(len(train), size=cfg.batch_size)
         x = torch.from_numpy(train[idx]).permute(0, 3, 1, 2).float().div(127.5).sub(1.0)
-        if rng.random() < 0.5:  # the twin's scenes are not mirror-symmetric, but the codec should not care
+        flip = rng.random() < 0.5  # the twin's scenes are not mirror-symmetric, but the codec should not care
+        if flip:
             x = x.flip(-1)
         dist = vae.encode(x).latent_dist
         z = dist.sample()
+        w_extra = None
+        if cfg.latent_blend > 0:
+            z, x, w_extra = _blend(vae, z, x, train, train_order, position, all_clips, idx, flip, cfg, rng)
         if cfg.latent_noise > 0:
             sigma = torch.rand(len(z), 1, 1, 1) * cfg.latent_noise
             z = z + sigma * torch.randn_like(z) / scale
         rec = vae.decode(z).sample
         if cfg.object_weight > 0:
             w = object_weights(x, cfg.object_weight)
+            if w_extra is not None:  # a blended target: where either frame shows an object
+                w = torch.maximum(w, w_extra)
             err = (rec - x).abs() + (rec - x) ** 2
             rec_loss = (w * err).sum() / (w.sum() * x.shape[1])
         else:
