@@ -110,7 +110,19 @@ def object_weights(x: torch.Tensor, weight: float) -> torch.Tensor:
     return 1.0 + weight * mask
 
 
-def _blend(vae, z, x, train, train_order, position, all_clips, idx, flip, cfg, rng):
+def _blend(
+    vae: torch.nn.Module,
+    z: torch.Tensor,
+    x: torch.Tensor,
+    train: np.ndarray,
+    train_order: np.ndarray,
+    position: np.ndarray,
+    all_clips: np.ndarray,
+    idx: np.ndarray,
+    flip: bool,
+    cfg: TwinVAEConfig,
+    rng: np.random.Generator,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """Replace a ``latent_blend`` fraction of the batch by blends with a nearby frame of the same view: the latents
     and the pixels mixed with the same weight. Returns the latents, the targets and the partners' object weights."""
     pick = rng.random(len(idx)) < cfg.latent_blend
