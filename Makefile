@@ -419,7 +419,9 @@ ship-twin-policies:
 # made them; no MCAP files) under HEADLINE_CARRY, which a machine without runs/headline starts from: the same command
 # goes on with what is missing there (the run refuses rows made by other weights or settings). A complete run's
 # results.json is carried too (the leaderboard writes it once, at the end, with that leg's episode count and wall
-# time), so `make evaluation` works from the carry without a leaderboard call that would restamp it.
+# time), so `make evaluation` works from the carry without a leaderboard call that would restamp it. A model shipped
+# over one the rows were made with (`make ship-twin-joint`) runs only what it made again (`--rerun-changed`: the
+# joint arena's episodes, set aside in runs/headline/superseded/; the ground truth and the other arenas stay).
 HEADLINE_CARRY := benchmarks/results/headline-carry
 HEADLINE_FILES := episodes.jsonl config.json model_ids.json
 # On a machine without runs/headline, the carried rows (if any) become it: what headline, headline-next and
@@ -434,7 +436,7 @@ headline: $(STAMP)
 		exit 1; }; done
 	$(HEADLINE_RESTORE)
 	$(ECHO) leaderboard --config echoarena/configs/leaderboard-headline.toml --out $(RUNS)/headline --quiet \
-		$(if $(HEADLINE_MINUTES),--max-minutes $(HEADLINE_MINUTES))
+		--rerun-changed $(if $(HEADLINE_MINUTES),--max-minutes $(HEADLINE_MINUTES))
 	$(MAKE) evaluation
 
 # The headline's arenas with the wrist warp from each episode's first observation (reproject_from = "first"), against

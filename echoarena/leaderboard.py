@@ -719,6 +719,66 @@ def _check_same_models(out: Path, ids: dict[str, str], arena_rows: bool = True) 
     return merged
 
 
+SUPERSEDED = "superseded"  # OUT/superseded/STAMP/: rows set aside by --rerun-changed, with their MCAP files and ids
+
+
+def _stale(row: dict, changed: list[str]) -> bool:
+    """Whether a row was made by one of the ``changed`` model ids: a world model's id names its arena's rows, a
+    policy's (``policy NAME``) that policy's rows in every env, the judge's every arena row (it judged them)."""
+    for k in changed:
+        if k == "judge" and row["env"] != "twin":
+            return True
+        if k.startswith("policy ") and row["policy"] == k[len("policy ") :]:
+            return True
+        if row["env"] == k:
+            return True
+    return False
+
+
+def set_aside_changed(out: Path, ids: dict[str, str]) -> list[str]:
+    """The rows made by models whose weights changed since they ran (a retrained world model copied over the old
+    one), moved out of the run so that they run again — and the rest kept, which is the point: the headline's
+    ground truth and its other arenas need not run again when one arena's model is replaced. Nothing is deleted: the
+    rows (every line of them, relabels included), their MCAP files and the old ids go to
+    ``OUT/superseded/STAMP/``, then ``episodes.jsonl`` is rewritten without them (a temporary file renamed over it,
+    so a kill leaves either file whole). Returns the changed ids' names."""
+    path = out / "model_ids.json"
+    old = json.loads(path.read_text()) if path.is_file() else {}
+    changed = sorted(k for k in ids if k in old and _sha(old[k]) != _sha(ids[k]))
+    if not changed:
+        return []
+    rows_path = out / "episodes.jsonl"
+    _drop_torn_row(rows_path)
+    lines = rows_path.read_text().splitlines(keepends=True) if rows_path.is_file() else []
+    stale = {i for i, ln in enumerate(lines) if ln.strip() and _stale(json.loads(ln), changed)}
+    gone = [lines[i] for i in sorted(stale)]
+    stamp = time.strftime("%Y%m%dT%H%M%S")
+    dest = out / SUPERSEDED / stamp
+    dest.mkdir(parents=True, exist_ok=False)
+    (dest / "model_ids.json").write_text(json.dumps({k: old[k] for k in changed}, indent=1))
+    (dest / "episodes.jsonl").write_text("".join(gone))
+    from storage import EpisodeIndex
+
+    index = EpisodeIndex(out / "index.sqlite") if (out / "index.sqlite").is_file() else None
+    for r in {_key(r): r for r in map(json.loads, gone)}.values():
+        moved = None
+        if r.get("mcap") and (out / r["mcap"]).is_file():
+            moved = dest / r["mcap"]
+            moved.parent.mkdir(parents=True, exist_ok=True)
+            shutil.move(out / r["mcap"], moved)
+        if index is not None and r.get("episode_id"):
+            ep = index.get(r["episode_id"])
+            if ep is not None:  # the store keeps the episode, at its file's new place, marked as set aside (a
+                # carried row's id is another machine's store's)
+                extra = dict(ep.get("extra") or {}, superseded=stamp)
+                index.update_episode(r["episode_id"], path=moved, extra=extra)
+    tmp = rows_path.with_suffix(".jsonl.tmp")
+    tmp.write_text("".join(ln for i, ln in enumerate(lines) if i not in stale))
+    os.replace(tmp, rows_path)
+    path.write_text(json.dumps({k: v for k, v in old.items() if k not in changed}, indent=1))
+    return changed
+
+
 def _sha(model_id: str) -> str:
     """The content hash of a model id (``PATH sha256:HASH``); the whole id where there is none (a URL)."""
     return model_id.rsplit(" sha256:", 1)[-1]
@@ -826,13 +886,15 @@ def run_leaderboard(
     on_rows: Callable[[list[dict]], None] | None = None,
     max_minutes: float | None = None,
     twin_from: str | Path | None = None,
+    rerun_changed: bool = False,
 ) -> dict:
     """Run what is missing, then write the report; returns the results (also in ``OUT/results.json``).
 
     With ``max_minutes``, no new unit of work starts after that long (units in flight are dropped and run again on
     resume): then no report is written, and the result is ``{"stopped": True, "ran": …, "missing": …}`` — a run too
     long for one sitting (the headline: hours) goes on where it stopped with the same command. ``twin_from``: a run
-    folder whose twin episodes a new ``out`` starts with (``seed_twin_rows``)."""
+    folder whose twin episodes a new ``out`` starts with (``seed_twin_rows``). ``rerun_changed``: the rows made by
+    models whose weights changed since are set aside (``set_aside_changed``) and run again, instead of refusing."""
     from storage.reconcile import StoreLock
 
     out = Path(out)
@@ -842,16 +904,31 @@ def run_leaderboard(
     try:
         if twin_from is not None and not (out / "config.json").is_file():
             seed_twin_rows(cfg, out, Path(twin_from))
-        return _run_locked(cfg, out, progress, on_rows, max_minutes)
+        return _run_locked(cfg, out, progress, on_rows, max_minutes, rerun_changed)
     finally:
         lock.release()
 
 
-def _run_locked(cfg: LeaderboardConfig, out: Path, progress: bool, on_rows, max_minutes: float | None) -> dict:
+def _run_locked(
+    cfg: LeaderboardConfig, out: Path, progress: bool, on_rows, max_minutes: float | None, rerun_changed: bool = False
+) -> dict:
     from echoarena.leaderboard_report import write_report
     from storage import EpisodeIndex
 
     cfg_path = out / "config.json"
+    if rerun_changed:
+        rows = load_rows(out)
+        n0 = len(rows)
+        if cfg_path.is_file():  # another setting still refuses, before anything moves
+            arena = any(r["env"] != "twin" for r in rows)
+            _check_same_setting(json.loads(cfg_path.read_text()), cfg.to_dict(), out, arena)
+        changed = set_aside_changed(out, _model_ids(cfg))
+        if changed and progress:
+            print(
+                f"{out}: {n0 - len(load_rows(out))} episode(s) made by other weights of {', '.join(changed)} set "
+                f"aside in {out / SUPERSEDED}/; they run again",
+                flush=True,
+            )
     arena_rows = any(r["env"] != "twin" for r in load_rows(out))
     if cfg_path.is_file():
         _check_same_setting(json.loads(cfg_path.read_text()), cfg.to_dict(), out, arena_rows)

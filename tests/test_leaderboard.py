@@ -16,7 +16,14 @@ import numpy as np
 import pytest
 
 from echoarena.judge import FrameJudge, JudgeTrainConfig, evaluate_judge, train_judge
-from echoarena.leaderboard import LeaderboardConfig, WorldModelEntry, load_rows, run_leaderboard, seed_twin_rows
+from echoarena.leaderboard import (
+    LeaderboardConfig,
+    WorldModelEntry,
+    _key,
+    load_rows,
+    run_leaderboard,
+    seed_twin_rows,
+)
 from echoarena.twin.generate import GenerateConfig, generate
 from storage import EpisodeIndex
 from storage.episode_inspect import verify
@@ -214,7 +221,17 @@ def test_leaderboard_runs_reports_and_resumes(judge_dir, tmp_path):
     with pytest.raises(ValueError, match=r"other weights \(judge: .*sha256:0123456789abcdef → .*; use a new --out"):
         run_leaderboard(_cfg(judge_dir), out, progress=False)
     assert (out / "episodes.jsonl").read_text() == before
-    ids_path.write_text(json.dumps(ids))
+    # ... unless asked to run again what those weights made (the judge's: every arena episode), keeping the rest
+    res3 = run_leaderboard(_cfg(judge_dir), out, progress=False, rerun_changed=True)
+    assert res3["ran"] == 6 and json.loads(ids_path.read_text()) == ids
+    (aside,) = (out / "superseded").iterdir()
+    assert json.loads((aside / "model_ids.json").read_text())["judge"].endswith(":0123456789abcdef")
+    old_rows = [json.loads(ln) for ln in (aside / "episodes.jsonl").read_text().splitlines()]
+    assert sorted(_key(r) for r in old_rows) == sorted(_key(r) for r in load_rows(out) if r["env"] == "joint")
+    assert all(verify(aside / r["mcap"]) == [] for r in old_rows)  # their MCAP files moved beside them, intact
+    assert [r for r in load_rows(out) if r["env"] == "twin"] == twin  # the ground truth did not run again
+    assert len(index.list(owner="leaderboard")) == 18  # the store keeps the set-aside episodes, marked
+    assert sum(bool((e["extra"] or {}).get("superseded")) for e in index.list(owner="leaderboard")) == 6
     # the evaluation report is written from the run's files alone
     from echoarena.evaluation_document import write_evaluation
 

@@ -16,7 +16,12 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
 
     cfg = config_from_args(LeaderboardConfig, args, base=LeaderboardConfig.from_file(args.config), optional=True)
     res = run_leaderboard(
-        cfg, args.out, progress=not args.quiet, max_minutes=args.max_minutes, twin_from=args.twin_from
+        cfg,
+        args.out,
+        progress=not args.quiet,
+        max_minutes=args.max_minutes,
+        twin_from=args.twin_from,
+        rerun_changed=args.rerun_changed,
     )
     if res.get("stopped"):
         print(
@@ -64,6 +69,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="RUN",
         help="start a new --out with RUN's twin episodes (rows, MCAP files), which depend on no world-model "
         "setting: the same ground truth for another arena setting, without running it again",
+    )
+    s.add_argument(
+        "--rerun-changed",
+        action="store_true",
+        help="where a world model, the judge or a learned policy has other weights than made some of --out's "
+        "episodes (a retrained model copied over the old one), set those episodes aside in OUT/superseded/ and run "
+        "them again, keeping the rest (without it such a run is refused)",
     )
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_leaderboard)
