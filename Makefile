@@ -179,11 +179,14 @@ ship-twin-pretrain:
 # held-out episodes: the first 12, which the earlier cards measured, are two of the four tasks, not the push scenes):
 # then the baselines, the judge and the headline's arena episodes are made again from it (make twin-baselines
 # ship-twin-baselines twin-judge ship-twin-judge headline-again).
+# SHIP_JOINT_FROM names another export to ship so (the cool-down's: make ship-twin-joint
+# SHIP_JOINT_FROM=runs/wm-cool-2677/model, README, "Shipped: the cooled model").
+SHIP_JOINT_FROM ?= $(LONG_EXPORT)
 ship-twin-joint:
-	test -f $(LONG_EXPORT)/fidelity.json
+	test -f $(SHIP_JOINT_FROM)/echoarena.json
 	test -f $(CODEC_NEXT)/config.json
 	rm -rf $(JOINT_MODEL)
-	cp -r $(LONG_EXPORT) $(JOINT_MODEL)
+	cp -r $(SHIP_JOINT_FROM) $(JOINT_MODEL)
 	$(ECHO) swap-decoder --model $(JOINT_MODEL) --vae $(CODEC_NEXT)
 	$(ECHO) fidelity --model $(JOINT_MODEL) --data $(DATA)/twin_heldout --still --frames 1 --card \
 		--summary-only --quiet --out $(JOINT_MODEL)/fidelity.json
