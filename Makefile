@@ -180,7 +180,7 @@ ship-twin-pretrain:
 # then the baselines, the judge and the headline's arena episodes are made again from it (make twin-baselines
 # ship-twin-baselines twin-judge ship-twin-judge headline-again).
 # SHIP_JOINT_FROM names another export to ship so (the cool-down's: make ship-twin-joint
-# SHIP_JOINT_FROM=runs/wm-cool-2677/model, README, "Shipped: the cooled model").
+# SHIP_JOINT_FROM=runs/wm-cool-2677/model; README, "The cooled model on the headline").
 SHIP_JOINT_FROM ?= $(LONG_EXPORT)
 ship-twin-joint:
 	test -f $(SHIP_JOINT_FROM)/echoarena.json
