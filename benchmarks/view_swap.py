@@ -159,6 +159,13 @@ def build_parser():
     )
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", type=Path, help="also write the rows and the summary here")
+    ap.add_argument(
+        "--twin-run",
+        type=Path,
+        help="a leaderboard run folder (or its carried rows, benchmarks/results/headline-carry) whose twin episodes "
+        "of the same scenes are the ground truth: the both-generated episodes' rank figures against them, as "
+        "EVALUATION.md shows them (needs --conditions both)",
+    )
     add_write(ap)
     return ap
 
@@ -171,6 +178,10 @@ def main() -> None:
     args = ap.parse_args()
     if args.episodes < 1:
         raise SystemExit(f"--episodes {args.episodes}: give at least 1")
+    if args.twin_run is not None and not (args.twin_run / "episodes.jsonl").is_file():
+        raise SystemExit(f"--twin-run {args.twin_run}: no episodes.jsonl there (a leaderboard run folder)")
+    if args.twin_run is not None and "both" not in args.conditions:
+        raise SystemExit("--twin-run compares the both-generated episodes: add both to --conditions")
     ctx = {
         "model": args.model,
         "steps": 1,
@@ -199,7 +210,14 @@ def main() -> None:
     weights = {"world_model": weights_id(model_folder(args.model))}
     if "both" in args.conditions:
         weights["judge"] = weights_id(args.judge or default_judge_path())
-    publish(args, "view-swap", body, command, {"weights": weights, "summary": summary, "rows": rows})
+    record = {"command": command, "weights": weights, "summary": summary, "rows": rows}
+    if args.twin_run is not None:
+        from echoarena.evaluation_document import closed_loop_truth_report
+        from echoarena.leaderboard import load_rows
+
+        twin = [r for r in load_rows(args.twin_run) if r["env"] == "twin"]
+        body += "\n" + "\n".join(closed_loop_truth_report(twin, record, args.json or Path("(not written)")))
+    publish(args, "view-swap", body, command, record)
 
 
 if __name__ == "__main__":

@@ -829,17 +829,20 @@ def _view_bound_line(t: dict | None) -> list[str]:
     ]
 
 
-def _closed_loop_truth(rows: list[dict], path: Path = VIEW_SWAP_JUDGED) -> tuple[list[str], dict | None]:
+def _closed_loop_truth(
+    rows: list[dict], path: Path = VIEW_SWAP_JUDGED, record: dict | None = None
+) -> tuple[list[str], dict | None]:
     """The arena's closed loop with MuJoCo deciding what its actions did (the lockstep benchmark, every view
-    generated), beside the judge's verdicts on the same episodes' frames: the judge's share of the ranking's loss."""
+    generated), beside the judge's verdicts on the same episodes' frames: the judge's share of the ranking's loss.
+    ``record``: the benchmark's record itself, where it is not (yet) the file at ``path``."""
     from echoarena.metrics import mmrv, pearson
 
     L = ["", "### The arena's closed loop, judged by MuJoCo and by the judge (learned checkpoints)", ""]
-    if not path.is_file():
+    if record is None and not path.is_file():
         return L + [
             f"Not measured yet (`python -m benchmarks.view_swap --conditions both --json {_shown(str(path))} …`)."
         ], None
-    d = json.loads(path.read_text())
+    d = record if record is not None else json.loads(path.read_text())
     twin = {(r["policy"], r["task"], r["seed"]): bool(r["success"]) for r in rows if r["env"] == "twin"}
     by = defaultdict(list)
     for r in d["rows"]:
@@ -908,6 +911,13 @@ def _closed_loop_truth_line(t: dict | None) -> list[str]:
         f"{fmt(jd['pearson'])} / {fmt(jd['mmrv'])}, calling {t['false_success']} of the {t['decided']} decided "
         f"episodes successes that failed: {whose}.",
     ]
+
+
+def closed_loop_truth_report(twin_rows: list[dict], record: dict, path: Path) -> list[str]:
+    """``benchmarks.view_swap --twin-run``: its record's both-generated episodes against a run's twin episodes of the
+    same scenes — the table and the sentence EVALUATION.md shows for the headline's model, for any model."""
+    lines, totals = _closed_loop_truth(twin_rows, path, record)
+    return lines + _closed_loop_truth_line(totals)
 
 
 def judge_policy_table(summary: list[dict], judges: list[str], twin: dict[str, float] | None = None) -> list[str]:

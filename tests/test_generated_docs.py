@@ -338,3 +338,11 @@ def test_evaluation_tables_the_lockstep_runs_and_says_whose_loss_it_is(tmp_path)
         _closed_loop_truth_line(_closed_loop_truth(headline, f)[1])
     )
     assert _closed_loop_truth(headline, tmp_path / "none.json")[1] is None
+    # benchmarks.view_swap --twin-run: the same table and sentence from its record in memory, for any model
+    from echoarena.evaluation_document import closed_loop_truth_report
+
+    record = json.loads(f.read_text())
+    f.unlink()  # (read from the record, not the file)
+    report = closed_loop_truth_report(headline, record, f)
+    f.write_text(json.dumps(record))
+    assert report == _closed_loop_truth(headline, f)[0] + _closed_loop_truth_line(_closed_loop_truth(headline, f)[1])
