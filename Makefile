@@ -282,22 +282,28 @@ JUDGE_CL_B := servo:confusion=0.3 servo:confusion=0.7,servo=off servo:slowness=1
 	servo:noise=0.018,bias=0.018,servo=off servo:pixel_noise=4 servo:noise=0.04,bias=0.03,servo=off
 JUDGE_CL_VAL_A := servo:noise=0.008 servo:bias=0.028,servo=off servo:confusion=0.4
 JUDGE_CL_VAL_B := servo:slowness=1.25,noise=0.01 servo:noise=0.022,bias=0.01,servo=off servo:pixel_noise=2,bias=0.012
+# JUDGE_CL_WM: the world model whose frames the policies act on (default: the shipped joint model); another model's
+# episodes go to another JUDGE_CL_DATA folder, e.g. the cooled candidate's (README, "The cooled model on the
+# headline"): make -j2 judge-closed-loop-data JUDGE_CL_WM=runs/wm-cool-2677-blend JUDGE_CL_DATA=data/cool
+JUDGE_CL_WM ?=
+JUDGE_CL_DATA ?= $(DATA)
+JUDGE_CL_WM_FLAG = $(if $(JUDGE_CL_WM),--world-model $(JUDGE_CL_WM))
 .PHONY: judge-closed-loop-data judge-cl-a judge-cl-b judge-closed-loop-headline judge-closed-loop-headline-servos jcl-servos-a jcl-servos-b
 judge-closed-loop-data: judge-cl-a judge-cl-b
 judge-cl-a: jcl-val-a
 	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies $(JUDGE_CL_A) --episodes 3 --seed 910000 \
-		--out $(DATA)/judge_cl_train_a --quiet
+		--out $(JUDGE_CL_DATA)/judge_cl_train_a $(JUDGE_CL_WM_FLAG) --quiet
 judge-cl-b: jcl-val-b
 	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies $(JUDGE_CL_B) --episodes 3 --seed 910000 \
-		--out $(DATA)/judge_cl_train_b --quiet
+		--out $(JUDGE_CL_DATA)/judge_cl_train_b $(JUDGE_CL_WM_FLAG) --quiet
 # the calibration halves alone (about 12 minutes each at one thread)
 .PHONY: jcl-val-a jcl-val-b
 jcl-val-a: $(STAMP)
 	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies $(JUDGE_CL_VAL_A) --episodes 2 --seed 920000 \
-		--out $(DATA)/judge_cl_val_a --quiet
+		--out $(JUDGE_CL_DATA)/judge_cl_val_a $(JUDGE_CL_WM_FLAG) --quiet
 jcl-val-b: $(STAMP)
 	OMP_NUM_THREADS=1 $(ECHO) judge-episodes --policies $(JUDGE_CL_VAL_B) --episodes 2 --seed 920000 \
-		--out $(DATA)/judge_cl_val_b --quiet
+		--out $(JUDGE_CL_DATA)/judge_cl_val_b $(JUDGE_CL_WM_FLAG) --quiet
 
 # The judge as twin-judge's recipe with those closed-loop episodes added to its training and calibration data;
 # JUDGE_CL_FLAGS adds train-judge flags: the judge that also reads each episode's commanded joints is
@@ -312,9 +318,9 @@ JUDGE_CL_EXTRA_DATA ?=
 .PHONY: twin-judge-closed-loop
 twin-judge-closed-loop: judge-data judge-closed-loop-data
 	test -f $(JUDGE_CL_RUN)/config.json || $(ECHO) train-judge --data $(DATA)/twin_train $(DATA)/judge_train \
-		$(DATA)/judge_cl_train_a $(DATA)/judge_cl_train_b $(JUDGE_CL_EXTRA_DATA) \
-		--val-data $(DATA)/twin_heldout $(DATA)/judge_cl_val_a \
-		$(DATA)/judge_cl_val_b --vae echoarena/models/twin-codec --world-model $(JUDGE_WMS) \
+		$(JUDGE_CL_DATA)/judge_cl_train_a $(JUDGE_CL_DATA)/judge_cl_train_b $(JUDGE_CL_EXTRA_DATA) \
+		--val-data $(DATA)/twin_heldout $(JUDGE_CL_DATA)/judge_cl_val_a \
+		$(JUDGE_CL_DATA)/judge_cl_val_b --vae echoarena/models/twin-codec --world-model $(JUDGE_WMS) \
 		--replay-data $(DATA)/judge_train --out $(JUDGE_CL_RUN) --steps 800 $(JUDGE_CL_FLAGS) --quiet
 	$(ECHO) judge-eval --judge $(JUDGE_CL_RUN) --data $(DATA)/judge_heldout --world-model $(JUDGE_WMS) --card > /dev/null
 
@@ -338,7 +344,8 @@ JUDGE_ENS_FLAGS ?= --min-coverage 0.9
 .PHONY: twin-judge-ensemble
 twin-judge-ensemble: jcl-val-a jcl-val-b
 	$(ECHO) judge-ensemble --judges echoarena/models/twin-judge echoarena/models/twin-judge-next \
-		--calibration-data $(DATA)/judge_cl_val_a $(DATA)/judge_cl_val_b --out $(JUDGE_ENS) $(JUDGE_ENS_FLAGS)
+		--calibration-data $(JUDGE_CL_DATA)/judge_cl_val_a $(JUDGE_CL_DATA)/judge_cl_val_b --out $(JUDGE_ENS) \
+		$(JUDGE_ENS_FLAGS)
 	$(ECHO) judge-eval --judge $(JUDGE_ENS) --data $(DATA)/judge_heldout --world-model $(JUDGE_WMS) --card > /dev/null
 
 # The headline's learned checkpoints on the headline's own scenes (seeds 100000+, 12 per task), closed loop with
