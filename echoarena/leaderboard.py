@@ -916,23 +916,21 @@ def _run_locked(
     from storage import EpisodeIndex
 
     cfg_path = out / "config.json"
-    if rerun_changed:
-        rows = load_rows(out)
-        n0 = len(rows)
-        if cfg_path.is_file():  # another setting still refuses, before anything moves
-            arena = any(r["env"] != "twin" for r in rows)
-            _check_same_setting(json.loads(cfg_path.read_text()), cfg.to_dict(), out, arena)
-        changed = set_aside_changed(out, _model_ids(cfg))
-        if changed and progress:
+    rows = load_rows(out)
+    arena_rows = any(r["env"] != "twin" for r in rows)
+    if cfg_path.is_file():  # another setting refuses, before --rerun-changed moves anything
+        _check_same_setting(json.loads(cfg_path.read_text()), cfg.to_dict(), out, arena_rows)
+    current = _model_ids(cfg)
+    if rerun_changed and (changed := set_aside_changed(out, current)):
+        rows_left = load_rows(out)
+        arena_rows = any(r["env"] != "twin" for r in rows_left)
+        if progress:
             print(
-                f"{out}: {n0 - len(load_rows(out))} episode(s) made by other weights of {', '.join(changed)} set "
+                f"{out}: {len(rows) - len(rows_left)} episode(s) made by other weights of {', '.join(changed)} set "
                 f"aside in {out / SUPERSEDED}/; they run again",
                 flush=True,
             )
-    arena_rows = any(r["env"] != "twin" for r in load_rows(out))
-    if cfg_path.is_file():
-        _check_same_setting(json.loads(cfg_path.read_text()), cfg.to_dict(), out, arena_rows)
-    ids = _check_same_models(out, _model_ids(cfg), arena_rows)
+    ids = _check_same_models(out, current, arena_rows)
     cfg_path.write_text(json.dumps(cfg.to_dict(), indent=2))
     _drop_torn_row(out / "episodes.jsonl")
     done = {_key(r) for r in load_rows(out)}

@@ -129,8 +129,8 @@ def _blend(
     if not pick.any():
         return z, x, None
     frame_of = train_order[idx]  # indices into the frames in their recorded order
-    partner = blend_partners(all_clips, frame_of, cfg.blend_gap, rng)
-    partner = np.where(pick & (position[partner] >= 0), partner, frame_of)
+    # (validation frames have no clip in ``all_clips``, so a partner is always a training frame)
+    partner = np.where(pick, blend_partners(all_clips, frame_of, cfg.blend_gap, rng), frame_of)
     x2 = torch.from_numpy(train[position[partner]]).permute(0, 3, 1, 2).float().div(127.5).sub(1.0)
     if flip:
         x2 = x2.flip(-1)
