@@ -288,6 +288,7 @@ def build_parser():
 
 
 def main() -> None:
+    from echoarena.judge.ensemble import is_judge_folder
     from echoarena.leaderboard import load_rows
     from echoarena.leaderboard_report import _is_learned
     from echoarena.provenance import weights_id
@@ -298,10 +299,10 @@ def main() -> None:
     if not cfg_file.is_file() or not rows_file.is_file():
         raise SystemExit(f"--run {args.run}: not a leaderboard run (no config.json / episodes.jsonl)")
     for j in args.judges:
-        if not (Path(j) / "config.json").is_file() and not (Path(j) / "ensemble.json").is_file():
+        if not is_judge_folder(j):
             raise SystemExit(
-                f"--judges {j}: no trained judge or ensemble there (make one with `echoarena train-judge` or "
-                "`echoarena judge-ensemble`)"
+                f"--judges {j}: no trained judge, ensemble or geometric judge there (make one with `echoarena "
+                "train-judge`, `echoarena judge-ensemble` or `echoarena judge-geometric`)"
             )
     cfg = json.loads(cfg_file.read_text())
     ids_file = args.run / "model_ids.json"

@@ -355,9 +355,10 @@ def _judge(path: str | None):
     may run leaderboards with different (or retrained) judges one after another."""
     from echoarena.judge import default_judge_path
     from echoarena.judge.ensemble import ENSEMBLE_FILE, JudgeEnsemble, load_judge
+    from echoarena.judge.geometric import GEOMETRIC_FILE
 
     folder = Path(path or default_judge_path()).resolve()
-    files = [folder / "config.json", folder / ENSEMBLE_FILE]
+    files = [folder / "config.json", folder / ENSEMBLE_FILE, folder / GEOMETRIC_FILE]
     if files[1].is_file():  # an ensemble: a retrained member is a new judge too
         files += [m / "config.json" for m in JudgeEnsemble.member_paths(folder)]
     key = f"judge:{folder}:" + ":".join(str(f.stat().st_mtime_ns if f.is_file() else 0) for f in files)

@@ -7,7 +7,7 @@ import argparse
 import json
 from pathlib import Path
 
-from echoarena.cli.arguments import command_line, config_from_args
+from echoarena.cli.arguments import command_line, config_from_args, size
 
 
 def cmd_train_judge(args: argparse.Namespace) -> int:
@@ -22,8 +22,10 @@ def cmd_train_judge(args: argparse.Namespace) -> int:
 def cmd_judge_eval(args: argparse.Namespace) -> int:
     from echoarena.judge import evaluate_judge
     from echoarena.judge.ensemble import ENSEMBLE_FILE, load_judge, write_ensemble_card
+    from echoarena.judge.geometric import GEOMETRIC_FILE, write_geometric_card
 
     ensemble = (Path(args.judge) / ENSEMBLE_FILE).is_file()
+    geometric = (Path(args.judge) / GEOMETRIC_FILE).is_file()
     r = evaluate_judge(load_judge(args.judge), args.data, args.world_model)
     text = json.dumps(r, indent=2)
     out = Path(args.out) if args.out else (Path(args.judge) / "judge_eval.json" if args.card else None)
@@ -31,6 +33,8 @@ def cmd_judge_eval(args: argparse.Namespace) -> int:
         out.write_text(text + "\n")
     if args.card and ensemble:
         print(f"card: {write_ensemble_card(args.judge)}")
+    elif args.card and geometric:
+        print(f"card: {write_geometric_card(args.judge, r)}")
     elif args.card:
         from echoarena.judge import write_card
 
@@ -78,6 +82,27 @@ def cmd_judge_ensemble(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_judge_geometric(args: argparse.Namespace) -> int:
+    from echoarena.judge.geometric import GeometricJudgeConfig, write_geometric_judge
+
+    cfg = GeometricJudgeConfig(
+        camera=args.camera,
+        image_size=args.image_size,
+        num_frames=args.num_frames,
+        hold_frames=args.hold_frames,
+        min_pixels=args.min_pixels,
+        margin=args.margin,
+        held_radius=args.held_radius,
+        rest_tolerance=args.rest_tolerance,
+    )
+    from echoarena.judge.geometric import GeometricJudge
+
+    GeometricJudge(cfg)  # a camera the twin has not calibrated is refused before anything is written
+    f = write_geometric_judge(args.out, cfg, command_line())
+    print(json.dumps({"out": str(f), "config": json.loads(f.read_text())["config"]}, indent=2))
+    return 0
+
+
 def cmd_judge_episodes(args: argparse.Namespace) -> int:
     from echoarena.judge.closed_loop_episodes import write_closed_loop_episodes
     from echoarena.twin.tasks import TASKS
@@ -100,6 +125,8 @@ def cmd_judge_episodes(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from echoarena.judge.geometric import GeometricJudgeConfig
+
     s = sub.add_parser(
         "judge-episodes",
         help="closed-loop arena episodes labelled by the twin in lockstep: training data for the judge",
@@ -205,6 +232,52 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     s.add_argument("--out", required=True, help="the ensemble's folder")
     s.set_defaults(func=cmd_judge_ensemble)
+
+    d = GeometricJudgeConfig()
+    s = sub.add_parser(
+        "judge-geometric",
+        help="write a judge with no weights: the twin rubric's tests on where the objects are seen",
+        description="Segments each task object by its colour in the calibrated view, back-projects it onto the "
+        "plane it rests on and applies the twin rubric's tests; the commanded joints (Pinocchio FK) tell a cube in "
+        "the hand from one resting. It reads any world model's frames the same way (no training on them). Writes "
+        "OUT/geometric_judge.json; `echoarena judge-eval --judge OUT --data HELDOUT --card` measures it and writes its "
+        "card, and anything that takes a judge folder (a leaderboard's judge = PATH) takes OUT.",
+    )
+    s.add_argument("--out", required=True, help="the judge's folder")
+    s.add_argument("--camera", default=d.camera, help=f"the calibrated fixed view it reads (default {d.camera})")
+    s.add_argument(
+        "--image-size",
+        type=size,
+        default=d.image_size,
+        help=f"HxW of the frames it reads (default {d.image_size[0]}x{d.image_size[1]}: the twin's)",
+    )
+    s.add_argument("--num-frames", type=int, default=d.num_frames, help=f"frames read (default {d.num_frames})")
+    s.add_argument(
+        "--hold-frames",
+        type=int,
+        default=d.hold_frames,
+        help=f"consecutive read frames a stage's test must hold in (default {d.hold_frames})",
+    )
+    s.add_argument("--min-pixels", type=int, default=d.min_pixels, help=f"least blob seen (default {d.min_pixels})")
+    s.add_argument(
+        "--margin",
+        type=float,
+        default=d.margin,
+        help=f"metres: a deciding distance this close to its threshold is unsure (default {d.margin})",
+    )
+    s.add_argument(
+        "--held-radius",
+        type=float,
+        default=d.held_radius,
+        help=f"metres: a cube this close to a closed gripper's line of sight is in the hand (default {d.held_radius})",
+    )
+    s.add_argument(
+        "--rest-tolerance",
+        type=float,
+        default=d.rest_tolerance,
+        help=f"metres: a cube in the hand this close to its resting height rests (default {d.rest_tolerance})",
+    )
+    s.set_defaults(func=cmd_judge_geometric)
 
     s = sub.add_parser(
         "judge-eval", help="measure the judge's agreement with ground truth on held-out labelled episodes"

@@ -32,6 +32,7 @@ __all__ = [
     "calibrate_ensemble",
     "write_ensemble_card",
     "judge_digest",
+    "is_judge_folder",
     "load_judge",
     "simplex_weights",
 ]
@@ -39,11 +40,22 @@ __all__ = [
 ENSEMBLE_FILE = "ensemble.json"
 
 
+def is_judge_folder(path: str | Path) -> bool:
+    """Whether ``path`` holds a judge ``load_judge`` reads: a trained one, an ensemble or a geometric one."""
+    from echoarena.judge.geometric import GEOMETRIC_FILE
+
+    return any((Path(path) / f).is_file() for f in ("config.json", ENSEMBLE_FILE, GEOMETRIC_FILE))
+
+
 def load_judge(path: str | Path) -> FrameJudge | JudgeEnsemble:
     """The judge in ``path``: a trained ``JudgeNet`` folder (config.json) or an ensemble of them (ensemble.json)."""
+    from echoarena.judge.geometric import GEOMETRIC_FILE, GeometricJudge
+
     path = Path(path)
     if (path / ENSEMBLE_FILE).is_file():
         return JudgeEnsemble.from_pretrained(path)
+    if (path / GEOMETRIC_FILE).is_file():
+        return GeometricJudge.from_pretrained(path)
     return FrameJudge.from_pretrained(path)
 
 

@@ -53,7 +53,9 @@ def evaluate_judge(judge, datasets: list[str], world_models: list[str] | None = 
     """Agreement with ground truth on episodes the judge never saw, overall and per task — on the rendered frames,
     and (``world_models``) on each model's open-loop replay of the same episodes, the frames an arena shows the
     judge. ``judge``: a ``FrameJudge`` or a ``JudgeEnsemble`` (its members' probabilities mixed by its weights, its
-    own threshold)."""
+    own threshold) or a ``GeometricJudge`` (rendered frames only)."""
+    if getattr(judge, "reads_commands", False) and not hasattr(judge, "net") and not hasattr(judge, "members"):
+        return _evaluate_geometric(judge, datasets, world_models)
     nets = _weighted_nets(judge)
     try:
         eps = load_episodes(datasets, tuple(judge.cameras), tuple(judge.stages))
@@ -92,3 +94,31 @@ def evaluate_judge(judge, datasets: list[str], world_models: list[str] | None = 
                 e[f"generated-{k}"] = e.pop("generated")
         out.setdefault("generated", {})[wm] = scored("generated")
     return out
+
+
+def _evaluate_geometric(judge, datasets: list[str], world_models: list[str] | None) -> dict:
+    """A geometric judge's agreement on the rendered frames: it reads each whole episode's frames of its view and
+    commanded joints, as the leaderboard hands them to it."""
+    if world_models:
+        raise ValueError(
+            f"--world-model {world_models}: the geometric judge {judge.path} is scored here on rendered frames only; "
+            "to score it on an arena's frames, judge the arena's own closed-loop episodes: python -m "
+            "benchmarks.judge_on_twin --run RUN --env ARENA --judges " + str(judge.path)
+        )
+    cam = judge.cameras[0]
+    try:
+        eps = load_episodes(datasets, (cam,), tuple(judge.stages))
+    except ValueError as err:
+        raise ValueError(f"--data: {err}") from None
+    unknown = sorted({e["task"] for e in eps} - set(judge.tasks))
+    if unknown:
+        raise ValueError(f"--data {datasets}: tasks {unknown} are not this judge's ({judge.tasks})")
+    truth = [bool(e["y"][-1]) for e in eps]
+    verdicts = judge.judge(
+        [({cam: e["frames"][:, 0]}, e["task"], e["action"][: max(1, len(e["frames"]) - 1)]) for e in eps]
+    )
+    per_task = {}
+    for task in sorted({e["task"] for e in eps}):
+        idx = [i for i, e in enumerate(eps) if e["task"] == task]
+        per_task[task] = agreement([verdicts[i] for i in idx], [truth[i] for i in idx])
+    return {"judge": judge.path, "data": datasets, "overall": agreement(verdicts, truth), "per_task": per_task}
