@@ -143,10 +143,10 @@ def test_the_cli_writes_a_judge_folder_that_anything_taking_a_judge_reads(tmp_pa
     (tmp_path / "trained" / "config.json").write_text("{}")
     with pytest.raises(ValueError, match="its own folder"):
         write_geometric_judge(tmp_path / "trained", GeometricJudgeConfig())
-    with pytest.raises(ValueError, match="--world-model"):
-        from echoarena.judge import evaluate_judge
+    from echoarena.judge import evaluate_judge
 
-        evaluate_judge(judge, ["data/none"], ["echoarena/models/twin-joint"])
+    with pytest.raises(FileNotFoundError, match="--world-model"):
+        evaluate_judge(judge, ["data/none"], [str(tmp_path / "no-model")])
 
 
 @pytest.mark.slow
@@ -163,11 +163,13 @@ def test_judge_eval_scores_it_on_a_rendered_dataset_and_writes_its_card(tmp_path
     )
     assert main(["judge-geometric", "--out", str(judge)]) == 0
     capsys.readouterr()
-    assert main(["judge-eval", "--judge", str(judge), "--data", str(data), "--card"]) == 0
+    wm = "echoarena/models/twin-joint"  # the shipped world model replays them open loop: the frames an arena shows
+    assert main(["judge-eval", "--judge", str(judge), "--data", str(data), "--world-model", wm, "--card"]) == 0
     ev = json.loads((judge / "judge_eval.json").read_text())
-    assert ev["overall"]["episodes"] == 4
+    assert ev["overall"]["episodes"] == 4 and ev["generated"][wm]["overall"]["episodes"] == 4
     a = ev["overall"]
     assert a["true_positive"] + a["true_negative"] + a["false_positive"] + a["false_negative"] == a["confident"]
     assert a["accuracy_confident"] is None or a["accuracy_confident"] >= 0.75
     card = (judge / "README.md").read_text()
     assert "# Geometric twin judge" in card and "judge-eval --judge" in card and "push_blue_target" in card
+    assert f"through the world model `{wm}`" in card

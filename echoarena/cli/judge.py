@@ -94,6 +94,7 @@ def cmd_judge_geometric(args: argparse.Namespace) -> int:
         margin=args.margin,
         held_radius=args.held_radius,
         rest_tolerance=args.rest_tolerance,
+        moved_distance=args.moved_distance,
     )
     from echoarena.judge.geometric import GeometricJudge
 
@@ -276,6 +277,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=float,
         default=d.rest_tolerance,
         help=f"metres: a cube in the hand this close to its resting height rests (default {d.rest_tolerance})",
+    )
+    s.add_argument(
+        "--moved-distance",
+        type=float,
+        default=d.moved_distance,
+        help=f"metres: a cube seen this far from where it started has moved (default {d.moved_distance})",
     )
     s.set_defaults(func=cmd_judge_geometric)
 

@@ -97,28 +97,54 @@ def evaluate_judge(judge, datasets: list[str], world_models: list[str] | None = 
 
 
 def _evaluate_geometric(judge, datasets: list[str], world_models: list[str] | None) -> dict:
-    """A geometric judge's agreement on the rendered frames: it reads each whole episode's frames of its view and
-    commanded joints, as the leaderboard hands them to it."""
-    if world_models:
-        raise ValueError(
-            f"--world-model {world_models}: the geometric judge {judge.path} is scored here on rendered frames only; "
-            "to score it on an arena's frames, judge the arena's own closed-loop episodes: python -m "
-            "benchmarks.judge_on_twin --run RUN --env ARENA --judges " + str(judge.path)
-        )
+    """A geometric judge's agreement, as the leaderboard hands it episodes: each one's frames of its view (the first
+    observation and those it reads, ``geometric.read_positions``) and its commanded joints — as rendered, and
+    (``world_models``) as each model replays the episode open loop from its recorded first frame."""
+    from echoarena.judge.model import frame_positions
+    from echoarena.wm.world_model import WorldModel
+
     cam = judge.cameras[0]
+    models = {}
+    for w in world_models or []:  # all refused before any replay runs
+        try:
+            models[w] = WorldModel.from_pretrained(w)
+        except FileNotFoundError as err:
+            raise FileNotFoundError(str(err).replace("--model", "--world-model", 1)) from None
+        if cam not in models[w].cameras:
+            raise ValueError(f"--world-model {w}: renders {list(models[w].cameras)}; the judge reads {cam!r}")
+    cams = tuple(next(iter(models.values())).cameras) if models else (cam,)
+    if any(tuple(m.cameras) != cams for m in models.values()):
+        raise ValueError(f"--world-model {world_models}: they render different views; score them one at a time")
     try:
-        eps = load_episodes(datasets, (cam,), tuple(judge.stages))
+        eps = load_episodes(datasets, cams, tuple(judge.stages))
     except ValueError as err:
         raise ValueError(f"--data: {err}") from None
     unknown = sorted({e["task"] for e in eps} - set(judge.tasks))
     if unknown:
         raise ValueError(f"--data {datasets}: tasks {unknown} are not this judge's ({judge.tasks})")
     truth = [bool(e["y"][-1]) for e in eps]
-    verdicts = judge.judge(
-        [({cam: e["frames"][:, 0]}, e["task"], e["action"][: max(1, len(e["frames"]) - 1)]) for e in eps]
-    )
-    per_task = {}
-    for task in sorted({e["task"] for e in eps}):
-        idx = [i for i, e in enumerate(eps) if e["task"] == task]
-        per_task[task] = agreement([verdicts[i] for i in idx], [truth[i] for i in idx])
-    return {"judge": judge.path, "data": datasets, "overall": agreement(verdicts, truth), "per_task": per_task}
+    v = cams.index(cam)
+
+    def scored(views: list[list]) -> dict:
+        commands = [e["action"][: max(1, len(e["frames"]) - 1)] for e in eps]
+        verdicts = judge.judge([({cam: f}, e["task"], c) for f, e, c in zip(views, eps, commands, strict=True)])
+        per_task = {}
+        for task in sorted({e["task"] for e in eps}):
+            idx = [i for i, e in enumerate(eps) if e["task"] == task]
+            per_task[task] = agreement([verdicts[i] for i in idx], [truth[i] for i in idx])
+        return {"overall": agreement(verdicts, truth), "per_task": per_task}
+
+    out = {"judge": judge.path, "data": datasets, **scored([e["frames"][:, v] for e in eps])}
+    k = judge.config.num_frames
+    for w, model in models.items():
+        replay_through(eps, model, k, cache=replay_cache_dir())
+        views = []
+        for e in eps:
+            n = len(e["frames"])
+            f: list = [None] * n
+            f[0] = e["frames"][0, v]  # the recorded first frame the replay starts from
+            for i, g in zip(np.unique(frame_positions(n, k)), e.pop("generated"), strict=True):
+                f[int(i)] = g[v]
+            views.append(f)
+        out.setdefault("generated", {})[w] = scored(views)
+    return out

@@ -36,9 +36,10 @@ __all__ = [
 
 GEOMETRIC_FILE = "geometric_judge.json"
 PLATE_TOP = 0.012  # the plate's top above the table (twin/scene.py)
-# The height each object's visible blob is back-projected to: a resting cube's centre, the flat objects' tops (the
-# target is a film on the table).
-REST_Z = {"plate": PLATE_TOP, "target": 0.0}
+# The height each object's visible blob is back-projected to: a resting cube's centre; the target, a film on the
+# table; the plate, half its height — its visible rim wall lies below its top, and the pixels of top and wall meet
+# their plane there centred within 4 mm of the plate's centre (its top's plane: 5 mm toward the camera).
+REST_Z = {"plate": PLATE_TOP / 2, "target": 0.0}
 
 
 @dataclass
@@ -54,6 +55,7 @@ class GeometricJudgeConfig:
     held_radius: float = 0.04  # metres: a source whose line of sight passes this close to a closed gripper's tool
     # point is in the hand, not resting where it is seen
     rest_tolerance: float = 0.015  # metres: a cube in the hand this close to its resting height there rests on it
+    moved_distance: float = 0.03  # metres: a cube seen this far from where it started has moved
     tasks: list[str] = field(default_factory=lambda: list(TASKS))
 
     def __post_init__(self) -> None:
@@ -70,7 +72,7 @@ class GeometricJudgeConfig:
                 f"num_frames {self.num_frames}, hold_frames {self.hold_frames}: need num_frames ≥ 2 and "
                 "1 ≤ hold_frames ≤ num_frames"
             )
-        for name in ("margin", "held_radius", "rest_tolerance"):
+        for name in ("margin", "held_radius", "rest_tolerance", "moved_distance"):
             if not np.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise ValueError(f"{name} {getattr(self, name)}: must be a finite distance ≥ 0 (metres)")
         unknown = [t for t in self.tasks if t not in TASKS]
@@ -133,6 +135,15 @@ def write_geometric_card(folder: str | Path, evaluation: dict) -> Path:
     )
     (d / "README.md").write_text(text)
     return d / "README.md"
+
+
+def read_positions(n_frames: int, k: int) -> np.ndarray:
+    """The frames a geometric judge reads of an episode of ``n_frames``: the first observation — a real frame in any
+    arena, so where the objects start (and the plate and target stay) is read off a rendered one — and the ``k`` a
+    frame judge reads (``frame_positions``), the last included."""
+    from echoarena.judge.model import frame_positions
+
+    return np.unique(np.r_[0, frame_positions(n_frames, k)])
 
 
 def components(mask: np.ndarray) -> np.ndarray:
@@ -298,9 +309,7 @@ class GeometricJudge:
         return self.config.image_size
 
     def steps_read(self, spec, episode_steps: int) -> list[int]:
-        from echoarena.judge.model import frame_positions
-
-        return frame_positions(episode_steps + 1, self.config.num_frames).tolist()
+        return read_positions(episode_steps + 1, self.config.num_frames).tolist()
 
     def judge(self, episodes: list[tuple], batch: int = 32) -> list[dict]:
         return [self.judge_one(*ep) if len(ep) > 2 else self._needs_commands() for ep in episodes]
@@ -312,7 +321,6 @@ class GeometricJudge:
 
     def judge_one(self, frames: dict, task: str, commands) -> dict:
         from echoarena.judge.inference import rendered_at
-        from echoarena.judge.model import frame_positions
 
         if task not in self.tasks:
             raise ValueError(f"task {task!r}: this judge knows {self.tasks}")
@@ -321,7 +329,7 @@ class GeometricJudge:
             raise ValueError(f"frames: missing camera {cam!r}; the judge reads it")
         cfg, spec = self.config, TASKS[task]
         n = len(frames[cam])
-        pos = frame_positions(n, cfg.num_frames)
+        pos = read_positions(n, cfg.num_frames)
         clip = np.stack([np.asarray(rendered_at(frames[cam], int(i), cam)) for i in pos])
         if clip.shape[1:] != (*cfg.image_size, 3):
             raise ValueError(f"frames[{cam!r}] are {clip.shape[1:]}; the judge reads {cfg.image_size} RGB")
@@ -348,6 +356,13 @@ class GeometricJudge:
             shown = seen[dst][np.isfinite(seen[dst]).all(axis=1)]
             ref = first[0] if np.isfinite(first[0]).all() else np.median(shown, axis=0) if len(shown) else first[0]
             seen[dst] = np.repeat(ref[None], len(pos), axis=0)
+        elif np.isfinite(seen[dst][0]).all():
+            # A cube to stack on: where the first frame shows it, until it is seen moved (knocked or carried) —
+            # a cube set on top hides part of it, which shifts its visible centroid by 1–2 cm, as much as the
+            # rubric's whole tolerance (1.1 cube half-sizes).
+            q = seen[dst]
+            moved = np.hypot(*(q[:, :2] - q[0, :2]).T) > cfg.moved_distance
+            seen[dst] = np.where(moved[:, None], q, q[:1])
         near, on, dist_on = [], [], []
         for s in spec.sources:
             p, q = seen[s], seen[dst]
@@ -384,7 +399,7 @@ class GeometricJudge:
             _held_for(np.hypot(tcp[:, 0] - p[0], tcp[:, 1] - p[1]) < 0.05, 1) for p in src0 if np.isfinite(p).all()
         )
         moved = any(
-            _held_for(np.nan_to_num(np.hypot(*(seen[s][:, :2] - src0[j, :2]).T), nan=0) > 0.03, k)
+            _held_for(np.nan_to_num(np.hypot(*(seen[s][:, :2] - src0[j, :2]).T), nan=0) > cfg.moved_distance, k)
             for j, s in enumerate(spec.sources)
         )
         grasp = reach and moved
@@ -402,8 +417,8 @@ class GeometricJudge:
         close = any(abs(f - thr) < cfg.margin for f, (_, thr) in zip(final, dist_on, strict=True) if np.isfinite(f))
         unsure = bool(close or unseen)
         stages = {"reach_source": reach, "grasp": grasp, "reach_destination": reach_dst, "complete": complete}
-        # The weakest source decides: its distance past (or short of) its threshold.
-        margin = max((f - thr) if not np.isnan(f) else 0.0 for f, (_, thr) in zip(final, dist_on, strict=True))
+        # The weakest source decides: its distance past (or short of) its threshold; one not seen leans to failure.
+        margin = max((f - thr) if not np.isnan(f) else cfg.margin for f, (_, thr) in zip(final, dist_on, strict=True))
         p = float(1 / (1 + np.exp(np.clip(margin, -1, 1) / 0.01)))  # a soft p(success) for reports
         return {
             "judge": "geometric",
@@ -412,6 +427,8 @@ class GeometricJudge:
             "p_success": round(p, 4),
             "stages": {s: float(v) for s, v in stages.items()},
             "partial_credit": sum(stages.values()) / len(STAGES),
+            # metres past (> 0) or short of (< 0) the rubric's threshold, for the weakest source at the end
+            "margin_m": round(float(np.clip(margin, -1, 1)), 4),
         }
 
 
