@@ -25,7 +25,7 @@ from echoarena.judge.geometric import (
 from echoarena.twin.calibration import twin_calibration
 from echoarena.twin.env import TwinEnv
 from echoarena.twin.scene import CUBE_HALF
-from echoarena.twin.tasks import TASKS
+from echoarena.twin.tasks import STAGES, TASKS
 from policies import registry
 
 
@@ -173,3 +173,34 @@ def test_judge_eval_scores_it_on_a_rendered_dataset_and_writes_its_card(tmp_path
     card = (judge / "README.md").read_text()
     assert "# Geometric twin judge" in card and "judge-eval --judge" in card and "push_blue_target" in card
     assert f"through the world model `{wm}`" in card
+
+
+@pytest.mark.slow
+def test_a_leaderboard_judged_by_it_reads_the_arenas_frames_and_names_its_config(tmp_path):
+    from echoarena.leaderboard import LeaderboardConfig, load_rows, run_leaderboard
+
+    judge = tmp_path / "geo"
+    write_geometric_judge(judge, GeometricJudgeConfig())
+    cfg = LeaderboardConfig(
+        name="geo",
+        policies=["servo-expert", "servo-lost"],
+        tasks=["pick_place_red"],
+        episodes=1,
+        twin_episodes=1,
+        seed=300,
+        judge=str(judge),
+        backend="inline",
+        bootstrap=10,
+        batch=8,
+    )
+    res = run_leaderboard(cfg, tmp_path / "lb", progress=False)
+    arena = [r for r in load_rows(tmp_path / "lb") if r["env"] == "joint"]
+    assert len(arena) == 2 and all(r["judge"]["judge"] == "geometric" for r in arena)
+    assert all(set(r["judge"]["stages"]) == set(STAGES) for r in arena)
+    assert res["model_ids"]["judge"].startswith(f"{judge} sha256:")
+    # the judge's settings are what it is: changed in place, the run refuses to mix its verdicts with the old ones
+    rec = json.loads((judge / GEOMETRIC_FILE).read_text())
+    rec["config"]["margin"] = 0.02
+    (judge / GEOMETRIC_FILE).write_text(json.dumps(rec))
+    with pytest.raises(ValueError, match="other weights"):
+        run_leaderboard(cfg, tmp_path / "lb", progress=False)
