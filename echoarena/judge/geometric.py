@@ -8,10 +8,11 @@ those positions. From the robot it knows only what a lab knows: the commanded jo
 position and the gripper's opening), so that a cube still in the hand above the plate is not called placed. It never
 reads simulator state, so it judges the twin's rendered frames and any world model's generated ones alike.
 
-The stages latch as the twin's do, but a generated frame flickers: a stage counts once its test holds in
-``hold_frames`` consecutive read frames. It abstains (``unsure``) where what decides the verdict is not visible —
-the source object not found in the last frames read — or where the deciding distance lies within ``margin`` metres
-of the rubric's threshold.
+The first three stages latch as the twin's do, but a generated frame flickers: a stage counts once its test holds in
+``hold_frames`` consecutive read frames; success is the final state, as the twin's is (the last ``hold_frames`` read
+frames that show each source). It abstains (``unsure``) where what decides the verdict is not visible — a source seen
+in fewer than ``hold_frames`` read frames — or where the deciding distance lies within ``margin`` metres of the
+rubric's threshold.
 """
 
 from __future__ import annotations
@@ -110,16 +111,20 @@ def write_geometric_card(folder: str | Path, evaluation: dict) -> Path:
         [
             "# Geometric twin judge",
             "",
-            f"No weights. Reads {c['num_frames']} frames of the `{c['camera']}` view ({c['image_size'][0]}×"
-            f"{c['image_size'][1]}), spread over the episode, and the episode's commanded joints: each task object is "
-            "segmented by its colour (the twin's palette), its largest blob back-projected through the twin's camera "
-            "calibration onto the plane it rests on, and the twin rubric's own tests applied to those positions "
-            f"(a stage holds once its test holds in {c['hold_frames']} consecutive read frames). A cube whose line of "
-            f"sight passes within {c['held_radius']} m of a closed gripper's tool point (Pinocchio FK of the commands) "
-            f"is in the hand, and rests only if the hand is within {c['rest_tolerance']} m of its resting height. It "
-            f"says `unsure` where the deciding distance is within {c['margin']} m of the rubric's threshold or the "
-            f"source is not seen (fewer than {c['min_pixels']} px) in the last read frames. It reads no simulator "
-            "state, so it judges the twin's rendered frames and any world model's generated ones the same way; it "
+            f"No weights. Reads the episode's first frame and {c['num_frames']} more of the `{c['camera']}` view "
+            f"({c['image_size'][0]}×{c['image_size'][1]}), spread over it, and its commanded joints: each task object "
+            "is segmented by its colour (the twin's palette; the target by its lit hue), its largest blob "
+            "back-projected through the twin's camera calibration onto the plane it rests on, and the twin rubric's "
+            "own tests applied to those positions — the plate, the target and a stack's base where the first (real) "
+            f"frame shows them. A stage holds once its test holds in {c['hold_frames']} consecutive read frames; "
+            f"success is the final state, as in the twin: the last {c['hold_frames']} read frames that show each "
+            f"source. A cube whose line of sight passes within {c['held_radius']} m of a closed gripper's tool point "
+            "(Pinocchio FK of the commands) is in the hand, and rests only if the hand is within "
+            f"{c['rest_tolerance']} m of its resting height; one still in the closed hand at the end is not released. "
+            f"It says `unsure` where the deciding distance is within {c['margin']} m of the rubric's threshold or a "
+            f"source is seen (at least {c['min_pixels']} px) in fewer than {c['hold_frames']} read frames. It reads "
+            "no simulator state, so it judges the twin's rendered frames and any world model's generated ones the "
+            "same way; it "
             "knows only the twin's tasks and colours.",
             "",
             "## How it was made",
