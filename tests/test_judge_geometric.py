@@ -204,3 +204,24 @@ def test_a_leaderboard_judged_by_it_reads_the_arenas_frames_and_names_its_config
     (judge / GEOMETRIC_FILE).write_text(json.dumps(rec))
     with pytest.raises(ValueError, match="other weights"):
         run_leaderboard(cfg, tmp_path / "lb", progress=False)
+
+
+@pytest.mark.slow
+def test_a_source_smeared_over_the_deciding_frames_makes_it_unsure():
+    from echoarena.twin.colours import colour_mask
+
+    judge = GeometricJudge(GeometricJudgeConfig(garble_ratio=2.0))
+    plain = GeometricJudge(GeometricJudgeConfig())
+    rec = _episodes("push_blue_target", ["servo-expert"], [4], judge)[0]
+    assert rec.outcome["success"], "the expert no longer pushes the cube home on this scene"
+    frames = [None if f is None else f.copy() for f in rec.frames["side"]]
+    ep = ({"side": frames}, "push_blue_target", rec.commands)
+    assert judge.judge([ep])[0]["success"] is True and plain.judge([ep])[0]["success"] is True
+    # A generated frame's failure: the cube drawn three times its size about where it is, in the last frames read
+    blue = frames[0][colour_mask(frames[0], "blue_cube")][0]
+    for i in judge.steps_read(None, len(frames) - 1)[-3:]:
+        vs, us = np.nonzero(colour_mask(frames[i], "blue_cube"))
+        cv, cu, r = int(vs.mean()), int(us.mean()), int(np.sqrt(len(vs)) * 0.9)
+        frames[i][max(cv - r, 0) : cv + r + 1, max(cu - r, 0) : cu + r + 1] = blue
+    assert judge.judge([ep])[0]["unsure"], "a smeared cube decided the verdict"
+    assert plain.judge([ep])[0]["success"] is True  # its centroid did not move: only the area rule sees it

@@ -95,6 +95,7 @@ def cmd_judge_geometric(args: argparse.Namespace) -> int:
         held_radius=args.held_radius,
         rest_tolerance=args.rest_tolerance,
         moved_distance=args.moved_distance,
+        garble_ratio=args.garble_ratio,
     )
     from echoarena.judge.geometric import GeometricJudge
 
@@ -283,6 +284,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=float,
         default=d.moved_distance,
         help=f"metres: a cube seen this far from where it started has moved (default {d.moved_distance})",
+    )
+    s.add_argument(
+        "--garble-ratio",
+        type=float,
+        default=d.garble_ratio,
+        help="a source whose colour covers more than this many times its first frame's pixels in a frame that "
+        f"decides the final state is smeared there: unsure (default {d.garble_ratio}; leave out for the default)",
     )
     s.set_defaults(func=cmd_judge_geometric)
 

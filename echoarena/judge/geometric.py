@@ -57,6 +57,9 @@ class GeometricJudgeConfig:
     # point is in the hand, not resting where it is seen
     rest_tolerance: float = 0.015  # metres: a cube in the hand this close to its resting height there rests on it
     moved_distance: float = 0.03  # metres: a cube seen this far from where it started has moved
+    # A source whose colour covers more than this many times its first frame's pixels in a frame that decides the
+    # final state is smeared or drawn twice there (a generated frame's failure, not a scene): unsure. None: off.
+    garble_ratio: float | None = None
     tasks: list[str] = field(default_factory=lambda: list(TASKS))
 
     def __post_init__(self) -> None:
@@ -73,6 +76,8 @@ class GeometricJudgeConfig:
                 f"num_frames {self.num_frames}, hold_frames {self.hold_frames}: need num_frames ≥ 2 and "
                 "1 ≤ hold_frames ≤ num_frames"
             )
+        if self.garble_ratio is not None and not (np.isfinite(self.garble_ratio) and self.garble_ratio > 1):
+            raise ValueError(f"garble_ratio {self.garble_ratio}: must be a finite ratio > 1 (or None: off)")
         for name in ("margin", "held_radius", "rest_tolerance", "moved_distance"):
             if not np.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise ValueError(f"{name} {getattr(self, name)}: must be a finite distance ≥ 0 (metres)")
@@ -122,7 +127,14 @@ def write_geometric_card(folder: str | Path, evaluation: dict) -> Path:
             "(Pinocchio FK of the commands) is in the hand, and rests only if the hand is within "
             f"{c['rest_tolerance']} m of its resting height; one still in the closed hand at the end is not released. "
             f"It says `unsure` where the deciding distance is within {c['margin']} m of the rubric's threshold or a "
-            f"source is seen (at least {c['min_pixels']} px) in fewer than {c['hold_frames']} read frames. It reads "
+            f"source is seen (at least {c['min_pixels']} px) in fewer than {c['hold_frames']} read frames"
+            + (
+                f", or its colour covers more than {c['garble_ratio']}× its first frame's pixels in a frame that "
+                "decides (smeared or drawn twice: a generated frame's failure)"
+                if c.get("garble_ratio")
+                else ""
+            )
+            + ". It reads "
             "no simulator state, so it judges the twin's rendered frames and any world model's generated ones the "
             "same way; it "
             "knows only the twin's tasks and colours.",
@@ -350,6 +362,12 @@ class GeometricJudge:
         dst = spec.destination
         heights = {n: REST_Z.get(n, CUBE_HALF) for n in dict.fromkeys([*spec.sources, dst])}
         seen = _positions(clip, heights, self.calib, cfg.min_pixels)
+        hsv = rgb_to_hsv(clip)
+        garbled = {}
+        for src in spec.sources:  # each source's colour area against the first (real) frame's
+            area = _mask(clip, src, hsv).sum(axis=(1, 2))
+            limit = np.inf if cfg.garble_ratio is None or area[0] < cfg.min_pixels else cfg.garble_ratio * area[0]
+            garbled[src] = area > limit
         if spec.kind != "push":  # where each source would rest on its destination: on the plate, or a cube higher
             z_on = PLATE_TOP + CUBE_HALF if spec.kind == "place" else 3 * CUBE_HALF
             onto = _positions(clip, dict.fromkeys(spec.sources, z_on), self.calib, cfg.min_pixels)
@@ -394,9 +412,9 @@ class GeometricJudge:
             dist_on.append((d_on, thr))  # NaN where the source is not seen
             near.append(np.nan_to_num(dxy, nan=np.inf) < reach)
             on.append(np.nan_to_num(d_on, nan=np.inf) < thr)
-        return self._verdict(spec, seen, tcp, gripper_closed, near, on, dist_on)
+        return self._verdict(spec, seen, tcp, gripper_closed, near, on, dist_on, garbled)
 
-    def _verdict(self, spec, seen, tcp, closed, near, on, dist_on) -> dict:
+    def _verdict(self, spec, seen, tcp, closed, near, on, dist_on, garbled) -> dict:
         cfg = self.config
         k = cfg.hold_frames
         src0 = np.stack([seen[s][0] for s in spec.sources])  # where frame 0 shows the sources
@@ -411,16 +429,17 @@ class GeometricJudge:
         reach_dst = all(_held_for(x, k) for x in near)
         # The final state decides, as the twin's does: each source's deciding distance is the largest over the last
         # ``hold_frames`` read frames that show it (a cube the arm hides at the end is where it was last seen).
-        final = []
-        for d, _ in dist_on:
-            shown = d[np.isfinite(d) | np.isposinf(d)]
-            final.append(float(shown[-k:].max()) if len(shown) >= k else np.nan)
+        final, smeared = [], False
+        for s, (d, _) in zip(spec.sources, dist_on, strict=True):
+            shown = np.nonzero(np.isfinite(d) | np.isposinf(d))[0][-k:]
+            final.append(float(d[shown].max()) if len(shown) >= k else np.nan)
+            smeared |= bool(garbled[s][shown].any())
         complete = all(np.isfinite(f) and f < thr for f, (_, thr) in zip(final, dist_on, strict=True))
         # Unsure: a source seen in fewer than ``hold_frames`` read frames, or a deciding distance within the margin
         # of its threshold.
         unseen = any(np.isnan(f) for f in final)
         close = any(abs(f - thr) < cfg.margin for f, (_, thr) in zip(final, dist_on, strict=True) if np.isfinite(f))
-        unsure = bool(close or unseen)
+        unsure = bool(close or unseen or smeared)
         stages = {"reach_source": reach, "grasp": grasp, "reach_destination": reach_dst, "complete": complete}
         # The weakest source decides: its distance past (or short of) its threshold; one not seen leans to failure.
         margin = max((f - thr) if not np.isnan(f) else cfg.margin for f, (_, thr) in zip(final, dist_on, strict=True))
