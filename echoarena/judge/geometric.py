@@ -329,6 +329,8 @@ class GeometricJudge:
         return read_positions(episode_steps + 1, self.config.num_frames).tolist()
 
     def judge(self, episodes: list[tuple], batch: int = 32) -> list[dict]:
+        """``episodes``: (camera → frames in time order, task, the commanded joints [steps, 8]) each → one verdict
+        each (``batch`` is the trained judges' and ignored: nothing here is batched)."""
         return [self.judge_one(*ep) if len(ep) > 2 else self._needs_commands() for ep in episodes]
 
     def _needs_commands(self):
@@ -362,19 +364,20 @@ class GeometricJudge:
         dst = spec.destination
         heights = {n: REST_Z.get(n, CUBE_HALF) for n in dict.fromkeys([*spec.sources, dst])}
         seen = _positions(clip, heights, self.calib, cfg.min_pixels)
-        hsv = rgb_to_hsv(clip)
-        garbled = {}
-        for src in spec.sources:  # each source's colour area against the first (real) frame's
-            area = _mask(clip, src, hsv).sum(axis=(1, 2))
-            limit = np.inf if cfg.garble_ratio is None or area[0] < cfg.min_pixels else cfg.garble_ratio * area[0]
-            garbled[src] = area > limit
+        garbled = {s: np.zeros(len(pos), bool) for s in spec.sources}
+        if cfg.garble_ratio is not None:
+            hsv = rgb_to_hsv(clip)
+            for src in spec.sources:  # each source's colour area against the first (real) frame's
+                area = _mask(clip, src, hsv).sum(axis=(1, 2))
+                if area[0] >= cfg.min_pixels:
+                    garbled[src] = area > cfg.garble_ratio * area[0]
         if spec.kind != "push":  # where each source would rest on its destination: on the plate, or a cube higher
             z_on = PLATE_TOP + CUBE_HALF if spec.kind == "place" else 3 * CUBE_HALF
             onto = _positions(clip, dict.fromkeys(spec.sources, z_on), self.calib, cfg.min_pixels)
         if dst in ("plate", "target"):
-            # Fixed to the table, and the first frame is always a real one: read it there, off the image's edge (the
-            # arm, white like the plate, enters from it); where the arm's shadow hides it then, the median of the
-            # frames that show it (a cube pushed onto the target moves its visible centroid in a few).
+            # Fixed to the table, and the first frame is always a real one: read it there, leaving out blobs that
+            # touch the image's top (the arm, white like the plate, enters from it); where the arm hides it then, the
+            # median of the frames that show it.
             first = _positions(clip[:1], {dst: heights[dst]}, self.calib, cfg.min_pixels, fixed=True)[dst]
             shown = seen[dst][np.isfinite(seen[dst]).all(axis=1)]
             ref = first[0] if np.isfinite(first[0]).all() else np.median(shown, axis=0) if len(shown) else first[0]
