@@ -83,7 +83,7 @@ def cmd_judge_ensemble(args: argparse.Namespace) -> int:
 
 
 def cmd_judge_geometric(args: argparse.Namespace) -> int:
-    from echoarena.judge.geometric import GeometricJudgeConfig, write_geometric_judge
+    from echoarena.judge.geometric import GeometricJudge, GeometricJudgeConfig, write_geometric_judge
 
     cfg = GeometricJudgeConfig(
         camera=args.camera,
@@ -97,8 +97,6 @@ def cmd_judge_geometric(args: argparse.Namespace) -> int:
         moved_distance=args.moved_distance,
         garble_ratio=args.garble_ratio,
     )
-    from echoarena.judge.geometric import GeometricJudge
-
     GeometricJudge(cfg)  # a camera the twin has not calibrated is refused before anything is written
     f = write_geometric_judge(args.out, cfg, command_line())
     print(json.dumps({"out": str(f), "config": json.loads(f.read_text())["config"]}, indent=2))

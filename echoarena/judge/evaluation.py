@@ -53,8 +53,10 @@ def evaluate_judge(judge, datasets: list[str], world_models: list[str] | None = 
     """Agreement with ground truth on episodes the judge never saw, overall and per task — on the rendered frames,
     and (``world_models``) on each model's open-loop replay of the same episodes, the frames an arena shows the
     judge. ``judge``: a ``FrameJudge`` or a ``JudgeEnsemble`` (its members' probabilities mixed by its weights, its
-    own threshold) or a ``GeometricJudge`` (rendered frames only)."""
-    if getattr(judge, "reads_commands", False) and not hasattr(judge, "net") and not hasattr(judge, "members"):
+    own threshold) or a ``GeometricJudge`` (no networks: it reads each whole episode, ``_evaluate_geometric``)."""
+    from echoarena.judge.geometric import GeometricJudge
+
+    if isinstance(judge, GeometricJudge):
         return _evaluate_geometric(judge, datasets, world_models)
     nets = _weighted_nets(judge)
     try:
