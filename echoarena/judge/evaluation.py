@@ -34,6 +34,15 @@ def agreement(verdicts: list[dict], truth: list[bool]) -> dict:
     }
 
 
+def _by_task(verdicts: list[dict], truth: list[bool], eps: list[dict]) -> dict:
+    """``agreement`` over all episodes and for each task's."""
+    per_task = {}
+    for task in sorted({e["task"] for e in eps}):
+        idx = [i for i, e in enumerate(eps) if e["task"] == task]
+        per_task[task] = agreement([verdicts[i] for i in idx], [truth[i] for i in idx])
+    return {"overall": agreement(verdicts, truth), "per_task": per_task}
+
+
 def _weighted_nets(judge) -> list[tuple]:
     """The networks a judge's p(stage) is the weighted mean of: a trained judge's own, or an ensemble's members'
     (``JudgeEnsemble.weighted_members``: those of weight 0 are not read)."""
@@ -78,12 +87,7 @@ def evaluate_judge(judge, datasets: list[str], world_models: list[str] | None = 
         return total
 
     def scored(source: str) -> dict:
-        verdicts = [judge.verdict(p) for p in probabilities(source)]
-        per_task = {}
-        for task in sorted({e["task"] for e in eps}):
-            idx = [i for i, e in enumerate(eps) if e["task"] == task]
-            per_task[task] = agreement([verdicts[i] for i in idx], [truth[i] for i in idx])
-        return {"overall": agreement(verdicts, truth), "per_task": per_task}
+        return _by_task([judge.verdict(p) for p in probabilities(source)], truth, eps)
 
     out = {"judge": judge.path, "data": datasets, **scored("frames")}
     models = {
@@ -130,11 +134,7 @@ def _evaluate_geometric(judge, datasets: list[str], world_models: list[str] | No
     def scored(views: list[list]) -> dict:
         commands = [e["action"][: max(1, len(e["frames"]) - 1)] for e in eps]
         verdicts = judge.judge([({cam: f}, e["task"], c) for f, e, c in zip(views, eps, commands, strict=True)])
-        per_task = {}
-        for task in sorted({e["task"] for e in eps}):
-            idx = [i for i, e in enumerate(eps) if e["task"] == task]
-            per_task[task] = agreement([verdicts[i] for i in idx], [truth[i] for i in idx])
-        return {"overall": agreement(verdicts, truth), "per_task": per_task}
+        return _by_task(verdicts, truth, eps)
 
     out = {"judge": judge.path, "data": datasets, **scored([e["frames"][:, v] for e in eps])}
     k = judge.config.num_frames
