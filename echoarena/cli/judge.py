@@ -85,18 +85,7 @@ def cmd_judge_ensemble(args: argparse.Namespace) -> int:
 def cmd_judge_geometric(args: argparse.Namespace) -> int:
     from echoarena.judge.geometric import GeometricJudge, GeometricJudgeConfig, write_geometric_judge
 
-    cfg = GeometricJudgeConfig(
-        camera=args.camera,
-        image_size=args.image_size,
-        num_frames=args.num_frames,
-        hold_frames=args.hold_frames,
-        min_pixels=args.min_pixels,
-        margin=args.margin,
-        held_radius=args.held_radius,
-        rest_tolerance=args.rest_tolerance,
-        moved_distance=args.moved_distance,
-        garble_ratio=args.garble_ratio,
-    )
+    cfg = config_from_args(GeometricJudgeConfig, args)
     GeometricJudge(cfg)  # a camera the twin has not calibrated is refused before anything is written
     f = write_geometric_judge(args.out, cfg, command_line())
     print(json.dumps({"out": str(f), "config": json.loads(f.read_text())["config"]}, indent=2))

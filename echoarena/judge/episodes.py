@@ -118,16 +118,17 @@ def vae_roundtrip(eps: list[dict], vae: str, k: int) -> None:
         e["roundtrip"] = codec.decode(codec.encode(flat)).reshape(clip.shape)
 
 
-def judge_world_model(path: str | Path, cameras: tuple[str, ...] = ("side", "wrist")):
+def judge_world_model(path: str | Path, cameras: tuple[str, ...] | None = ("side", "wrist")):
     """The world model whose replays the judge learns from or is scored on, refused early and by its flag's name:
-    it must render the judge's ``cameras``, in that order (its start frames are the dataset's, view by view)."""
+    it must render the judge's ``cameras``, in that order (its start frames are the dataset's, view by view; None:
+    the caller checks its views)."""
     from echoarena.wm.world_model import WorldModel
 
     try:
         wm = WorldModel.from_pretrained(path)
     except FileNotFoundError as err:
         raise FileNotFoundError(str(err).replace("--model", "--world-model", 1)) from None
-    if tuple(wm.cameras) != tuple(cameras):
+    if cameras is not None and tuple(wm.cameras) != tuple(cameras):
         raise ValueError(f"--world-model {path}: renders {list(wm.cameras)}; the judge reads {list(cameras)}")
     return wm
 

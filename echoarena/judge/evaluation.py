@@ -34,6 +34,19 @@ def agreement(verdicts: list[dict], truth: list[bool]) -> dict:
     }
 
 
+def _labelled(judge, datasets: list[str], cameras: tuple[str, ...]) -> tuple[list[dict], list[bool]]:
+    """The held-out episodes (their ``cameras``) and each one's true success, refused by flag where the data has
+    other views or tasks than the judge knows."""
+    try:
+        eps = load_episodes(datasets, cameras, tuple(judge.stages))
+    except ValueError as err:
+        raise ValueError(f"--data: {err}") from None
+    unknown = sorted({e["task"] for e in eps} - set(judge.tasks))
+    if unknown:
+        raise ValueError(f"--data {datasets}: tasks {unknown} are not this judge's ({judge.tasks})")
+    return eps, [bool(e["y"][-1]) for e in eps]
+
+
 def _by_task(verdicts: list[dict], truth: list[bool], eps: list[dict]) -> dict:
     """``agreement`` over all episodes and for each task's."""
     per_task = {}
@@ -68,14 +81,7 @@ def evaluate_judge(judge, datasets: list[str], world_models: list[str] | None = 
     if isinstance(judge, GeometricJudge):
         return _evaluate_geometric(judge, datasets, world_models)
     nets = _weighted_nets(judge)
-    try:
-        eps = load_episodes(datasets, tuple(judge.cameras), tuple(judge.stages))
-    except ValueError as err:
-        raise ValueError(f"--data: {err}") from None
-    unknown = sorted({e["task"] for e in eps} - set(judge.tasks))
-    if unknown:
-        raise ValueError(f"--data {datasets}: tasks {unknown} are not this judge's ({judge.tasks})")
-    truth = [bool(e["y"][-1]) for e in eps]
+    eps, truth = _labelled(judge, datasets, tuple(judge.cameras))
 
     def probabilities(source: str) -> np.ndarray:
         total = 0.0
@@ -107,28 +113,17 @@ def _evaluate_geometric(judge, datasets: list[str], world_models: list[str] | No
     observation and those it reads, ``geometric.read_positions``) and its commanded joints — as rendered, and
     (``world_models``) as each model replays the episode open loop from its recorded first frame."""
     from echoarena.judge.model import frame_positions
-    from echoarena.wm.world_model import WorldModel
 
     cam = judge.cameras[0]
     models = {}
     for w in world_models or []:  # all refused before any replay runs
-        try:
-            models[w] = WorldModel.from_pretrained(w)
-        except FileNotFoundError as err:
-            raise FileNotFoundError(str(err).replace("--model", "--world-model", 1)) from None
+        models[w] = judge_world_model(w, cameras=None)
         if cam not in models[w].cameras:
             raise ValueError(f"--world-model {w}: renders {list(models[w].cameras)}; the judge reads {cam!r}")
     cams = tuple(next(iter(models.values())).cameras) if models else (cam,)
     if any(tuple(m.cameras) != cams for m in models.values()):
         raise ValueError(f"--world-model {world_models}: they render different views; score them one at a time")
-    try:
-        eps = load_episodes(datasets, cams, tuple(judge.stages))
-    except ValueError as err:
-        raise ValueError(f"--data: {err}") from None
-    unknown = sorted({e["task"] for e in eps} - set(judge.tasks))
-    if unknown:
-        raise ValueError(f"--data {datasets}: tasks {unknown} are not this judge's ({judge.tasks})")
-    truth = [bool(e["y"][-1]) for e in eps]
+    eps, truth = _labelled(judge, datasets, cams)
     v = cams.index(cam)
 
     def scored(views: list[list]) -> dict:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from echoarena.twin.colours import colour_mask, rgb_to_hsv
+from echoarena.twin.colours import COLOURS, colour_mask, rgb_to_hsv
 from echoarena.twin.scene import CUBE_HALF, PLATE_RADIUS, TARGET_HALF
 from echoarena.twin.tasks import STAGES, TASKS
 
@@ -198,18 +198,11 @@ def largest_blob(mask: np.ndarray, off_top: bool = False) -> np.ndarray:
 # The judge's palette: the twin's (``twin/colours.py``), except the target, whose lit face shows a hue of about 44°
 # at 128² — outside the shared palette's 18–36°, which finds only its shadowed part (a 4–6 cm error in its centre);
 # no task that shows the target has a yellow cube, whose hue that is.
-JUDGE_COLOURS = {"target": {"hue": [(18, 50)], "sat": 0.6, "val": 0.45}}
+JUDGE_COLOURS = {**COLOURS, "target": {"hue": [(18, 50)], "sat": 0.6, "val": 0.45}}
 
 
 def _mask(frames: np.ndarray, name: str, hsv: np.ndarray) -> np.ndarray:
-    c = JUDGE_COLOURS.get(name)
-    if c is None:
-        return colour_mask(frames, name, hsv=hsv)
-    h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
-    m = np.zeros(h.shape, bool)
-    for lo, hi in c["hue"]:
-        m |= (h >= lo) & (h <= hi)
-    return m & (s >= c["sat"]) & (v >= c["val"])
+    return colour_mask(frames, name, hsv=hsv, palette=JUDGE_COLOURS)
 
 
 def _on_plane(us: np.ndarray, vs: np.ndarray, z: float, calib: dict) -> np.ndarray:

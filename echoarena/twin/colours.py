@@ -40,12 +40,16 @@ def rgb_to_hsv(img: np.ndarray) -> np.ndarray:
 
 
 def colour_mask(
-    img: np.ndarray | None, name: str, ignore: np.ndarray | None = None, hsv: np.ndarray | None = None
+    img: np.ndarray | None,
+    name: str,
+    ignore: np.ndarray | None = None,
+    hsv: np.ndarray | None = None,
+    palette: dict[str, dict] | None = None,
 ) -> np.ndarray:
     """Where the object ``name`` of :data:`COLOURS` shows: uint8 [..., H, W, 3] → bool [..., H, W] (``ignore``: pixels
     to leave out). ``hsv``: the image's :func:`rgb_to_hsv`, where the caller masks several objects in one image (the
-    conversion is most of the cost)."""
-    c = COLOURS[name]
+    conversion is most of the cost). ``palette``: ranges to use instead of :data:`COLOURS`."""
+    c = (COLOURS if palette is None else palette)[name]
     hsv = rgb_to_hsv(img) if hsv is None else hsv
     h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
     if c.get("white"):
